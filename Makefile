@@ -1,0 +1,31 @@
+# The two commands of the README: `make demo` and `make test`.
+# Each bootstraps .venv when it is missing (or when the requirements change).
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+DEMO_OUT ?= demo_out
+
+.PHONY: demo test bench clean venv
+
+$(STAMP): requirements.txt requirements-dev.txt setup.py
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements-dev.txt
+	$(PY) -m pip install -q --no-deps depth-anything-3==0.1.1
+	$(PY) -m pip install -q --no-deps -e .
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m panoimager_ros.demo -o $(DEMO_OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -q test
+
+bench: $(STAMP)
+	$(PY) -m panoimager_ros.cli bench -o bench_out
+
+clean:
+	rm -rf $(VENV) $(DEMO_OUT) bench_out build *.egg-info

@@ -1,0 +1,1 @@
+"""Ground-truth scenes for tests and benchmarks: procedural rooms, mesh renderer, bag writer."""

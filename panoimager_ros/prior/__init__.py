@@ -1,0 +1,1 @@
+"""Geometry-prior stage: per-chart poses and depth with no SfM."""

@@ -1,0 +1,1 @@
+"""Depth-constrained 3D Gaussian optimisation (Ω4): rasterizers, losses, densification, export."""

@@ -1,0 +1,43 @@
+"""ament_python package: builds with `colcon build` in a ROS 2 Jazzy workspace, and
+installs with pip into a virtual environment (see README)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "panoimager_ros"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),  # panoimager_ros and msg_adapters
+    package_data={PACKAGE: ["bench/sample/*", "splat/csrc/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+    ],
+    install_requires=["numpy", "scipy", "opencv-python-headless", "torch", "rosbags", "plyfile", "pyyaml"],
+    extras_require={
+        "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces", "mcap", "mcap-ros2-support"],
+        "mesh": ["trimesh", "embreex"],
+        "diffusion": ["diffusers", "safetensors"],
+        "da3": ["addict", "omegaconf", "einops", "huggingface_hub", "safetensors"],
+        "bench": ["pycolmap==4.2.1"],
+        "test": ["pytest"],
+    },
+    zip_safe=True,
+    maintainer="PanoImager maintainers",
+    maintainer_email="panoimager@example.com",
+    description="SfM-free panoramic mapping fallback for ROS 2 (PanoImager pipeline).",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "panoimager = panoimager_ros.cli:main",
+            "panoimager_node = panoimager_ros.node:main",
+            "panoimager_replay = panoimager_ros.replay:main",
+        ],
+    },
+)
