@@ -1,0 +1,22 @@
+# Parameters of the panoimager node (see panoimager_ros/node_config.py for each field).
+panoimager:
+  ros__parameters:
+    image_topics: ["/camera/pano/image_raw"]   # ERP panorama topics (Image or CompressedImage)
+    compressed: "auto"                          # auto | true | false
+    slam_status_topic: "/slam/status"           # SLAM health topic
+    slam_status_type: "string"                  # string | bool | odometry | diagnostics
+    slam_failure_states: ["NOT_INITIALIZED", "INITIALIZING", "LOST"]
+    slam_diagnostic_name: ""                    # diagnostics: status name to watch ("" = any)
+    slam_init_timeout: 10.0                     # s of SLAM silence while panoramas arrive = failure (0 = off)
+    num_panoramas: 4                            # keyframes per job (3-6)
+    min_rotation_deg: 20.0                      # minimum yaw between kept frames
+    trigger_policy: "on_failure"                # on_failure | manual
+    cooldown_s: 30.0                            # minimum time between automatic jobs
+    output_dir: "panoimager_out"                # jobs go to output_dir/job_N/
+    world_frame_id: "panoimager_map"            # frame of the published map
+    preset: "fast"                              # fast | default | quality
+    prior: "classical"                          # classical | da3 | vggt | oracle
+    completion: "warp_inpaint"                  # warp_inpaint | diffusion | none
+    qos_image: 0                                # 0 system default (sensor data), 1 reliable, 2 best effort
+    pipeline_overrides: [""]                    # extra pipeline settings, "key=value" (as panoimager refine --set)
+    render_height: 256                          # ERP render published on ~/rendered/image

@@ -1,0 +1,29 @@
+"""``make demo``: refine the bundled sample bag with the ``fast`` preset and say where the outputs are."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+SAMPLE = Path(__file__).resolve().parent / "bench" / "sample" / "demo_bag"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("-o", "--output", default="demo_out", help="output folder")
+    parser.add_argument("--preset", default="fast")
+    args = parser.parse_args(argv)
+    if not SAMPLE.exists():
+        from panoimager_ros.bench.make_sample import main as make_sample
+
+        print(f"demo: bundled sample missing, regenerating it in {SAMPLE}", file=sys.stderr)
+        make_sample([])
+    from panoimager_ros.cli import main as cli_main
+
+    print(f"demo: panoimager refine {SAMPLE} -o {args.output} --preset {args.preset}", file=sys.stderr)
+    return cli_main(["refine", str(SAMPLE), "-o", args.output, "--preset", args.preset])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""The offline refinement pipeline: Ω1 panoramas → Ω2 charts → prior → completion → Gaussians.
+
+:func:`run_pipeline` is ROS-free and used by the CLI, the node, the tests and
+the benchmarks alike. It reports progress through a callback
+``(stage, fraction, message)`` and checks a :class:`CancelToken` between steps.
+For a fixed ``seed`` it is deterministic.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import cv2
+import numpy as np
+
+from panoimager_ros.config import PipelineConfig
+from panoimager_ros.errors import InputError
+from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.geometry.erp import check_erp_shape
+from panoimager_ros.types import (
+    CancelToken,
+    Chart,
+    CompletionResult,
+    Panorama,
+    PriorResult,
+    ProgressCallback,
+)
+
+STAGES = ("charts", "prior", "completion", "splat")
+
+
+@dataclass
+class PipelineResult:
+    panoramas: list[Panorama]  # the (downscaled) inputs, in keyframe order
+    charts: list[Chart]  # Ω2 charts, panorama-major
+    prior: PriorResult
+    completion: Optional[CompletionResult]  # None when completion is switched off
+    fit: Any  # splat.train.FitResult (model + diagnostics)
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+    warnings: list[str] = field(default_factory=list)
+
+
+def _noop_progress(stage: str, fraction: float, message: str) -> None:
+    return None
+
+
+def prepare_panoramas(panoramas: list[Panorama], max_height: int) -> list[Panorama]:
+    """Check sizes (typed errors name the panorama) and downscale to ``max_height``."""
+    if len(panoramas) < 2:
+        raise InputError("panoramas", f"need at least 2 panoramas, got {len(panoramas)}")
+    shapes = {p.image.shape for p in panoramas}
+    out = []
+    for i, p in enumerate(panoramas):
+        check_erp_shape(p.image, f"panorama {i}")
+        if p.image.dtype != np.uint8 or p.image.ndim != 3 or p.image.shape[2] != 3:
+            raise InputError(f"panorama {i}", f"expected (H, W, 3) uint8 RGB, got {p.image.dtype} {p.image.shape}")
+        if len(shapes) > 1:
+            raise InputError(f"panorama {i}", f"all panoramas must share one size, got {sorted(s[:2] for s in shapes)}")
+        out.append(_downscale(p, max_height, i))
+    return out
+
+
+def _downscale(p: Panorama, max_height: int, index: int) -> Panorama:
+    h = p.image.shape[0]
+    if h <= max_height:
+        return Panorama(p.image, p.stamp, index, p.frame_id, p.world_from_cam_gt, p.depth_gt)
+    size = (2 * max_height, max_height)
+    img = cv2.resize(p.image, size, interpolation=cv2.INTER_AREA)
+    depth = None
+    if p.depth_gt is not None:
+        depth = cv2.resize(p.depth_gt.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
+    return Panorama(img, p.stamp, index, p.frame_id, p.world_from_cam_gt, depth)
+
+
+def run_pipeline(
+    panoramas: list[Panorama],
+    cfg: PipelineConfig,
+    progress: Optional[ProgressCallback] = None,
+    cancel: Optional[CancelToken] = None,
+) -> PipelineResult:
+    """Run every stage; raises CancelledError when ``cancel`` fires, typed errors on bad input."""
+    report = progress or _noop_progress
+    cancel = cancel or CancelToken()
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+
+    t0 = time.perf_counter()
+    report("charts", 0.0, f"decomposing {len(panoramas)} panoramas")
+    panos = prepare_panoramas(panoramas, cfg.max_pano_height)
+    charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
+    timings["charts"] = time.perf_counter() - t0
+    report("charts", 1.0, f"{len(charts)} charts")
+    cancel.raise_if_cancelled("charts")
+
+    prior = _run_prior(panos, charts, cfg, report, timings)
+    if prior.diagnostics.degenerate:
+        warnings.append(f"prior: {prior.diagnostics.degenerate}")
+    warnings.extend(f"prior: {w}" for w in prior.diagnostics.warnings)
+    cancel.raise_if_cancelled("prior")
+
+    completion = _run_completion(panos, charts, prior, cfg, report, cancel, timings)
+    cancel.raise_if_cancelled("completion")
+
+    fit = _run_splat(charts, prior, completion, cfg, report, cancel, timings)
+    warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
+    return PipelineResult(panos, charts, prior, completion, fit, timings, warnings)
+
+
+def _run_prior(panos, charts, cfg, report, timings) -> PriorResult:  # noqa: ANN001
+    from panoimager_ros.prior.factory import make_prior
+
+    t0 = time.perf_counter()
+    backend = make_prior(cfg.prior)
+    report("prior", 0.0, f"{backend.name} prior")
+    prior = backend.estimate(panos, charts)
+    timings["prior"] = time.perf_counter() - t0
+    report("prior", 1.0, f"{backend.name} prior done")
+    return prior
+
+
+def _run_completion(panos, charts, prior, cfg, report, cancel, timings) -> Optional[CompletionResult]:  # noqa: ANN001
+    from panoimager_ros.completion.config import CompletionKind
+
+    if cfg.completion.backend == CompletionKind.NONE or not cfg.splat.switches.use_synthetic:
+        return None
+    from panoimager_ros.completion.stage import run_completion
+
+    t0 = time.perf_counter()
+    result = run_completion(panos, charts, prior, cfg.completion, progress=report, cancel=cancel)
+    timings["completion"] = time.perf_counter() - t0
+    return result
+
+
+def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[CompletionResult]) -> list[Any]:
+    from panoimager_ros.splat.train import TrainView
+
+    views = []
+    for chart, geo in zip(charts, prior.charts):
+        views.append(TrainView(
+            image=chart.image.astype(np.float32) / 255.0, cam_from_world=geo.cam_from_world, K=geo.K,
+            depth=geo.depth, depth_conf=geo.confidence, weight=1.0, synthetic=False,
+            pixel_weight=None if chart.valid is None else chart.valid.astype(np.float32),
+        ))
+    for t in completion.targets if completion is not None else []:
+        if t.omega <= 0.0:
+            continue
+        views.append(TrainView(
+            image=t.image.astype(np.float32) / 255.0, cam_from_world=t.cam_from_world, K=t.K,
+            depth=t.proxy_depth, depth_conf=(t.proxy_depth > 0).astype(np.float32), weight=float(t.omega),
+            synthetic=True, pixel_weight=t.pixel_reliability,
+        ))
+    return views
+
+
+def _run_splat(charts, prior, completion, cfg, report, cancel, timings):  # noqa: ANN001, ANN202
+    from panoimager_ros.splat.train import fit_gaussians
+
+    t0 = time.perf_counter()
+    views = _train_views(charts, prior, completion)
+    report("splat", 0.0, f"fitting Gaussians to {len(views)} views")
+    fit = fit_gaussians(views, cfg.splat, progress=report, cancel=cancel)
+    timings["splat"] = time.perf_counter() - t0
+    return fit
