@@ -21,8 +21,10 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m panoimager_ros.demo -o $(DEMO_OUT)
 
+# pytest exits 5 when it collects no test: that is a broken suite, so say so and fail.
 test: $(STAMP)
-	$(PY) -m pytest -q test
+	@$(PY) -m pytest -q test; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5) - failing"; fi; exit $$rc
 
 bench: $(STAMP)
 	$(PY) -m panoimager_ros.cli bench -o bench_out
