@@ -11,13 +11,15 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from panoimager_ros.errors import ConfigError
+
 Mat = NDArray[np.float64]
 
 
 def intrinsics_from_fov(fov_x_deg: float, width: int, height: int) -> Mat:
     """K for a horizontal field of view (deg), square pixels, centred principal point."""
     if not 0.0 < fov_x_deg < 180.0:
-        raise ValueError(f"fov_x_deg must lie in (0, 180), got {fov_x_deg}")
+        raise ConfigError("fov_x_deg", f"must lie in (0, 180), got {fov_x_deg}")
     f = 0.5 * width / np.tan(np.radians(fov_x_deg) / 2.0)
     return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 

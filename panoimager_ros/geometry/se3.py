@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from panoimager_ros.errors import InputError
+
 Mat = NDArray[np.float64]
 
 # Rotation taking optical-frame coordinates (x right, y down, z forward) into
@@ -189,7 +191,7 @@ def umeyama(src: Mat, dst: Mat, with_scale: bool = True) -> tuple[float, Mat, Ma
     src = np.asarray(src, dtype=np.float64)
     dst = np.asarray(dst, dtype=np.float64)
     if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
-        raise ValueError(f"umeyama: expected two (N, 3) arrays, got {src.shape} and {dst.shape}")
+        raise InputError("umeyama src/dst", f"expected two (N, 3) arrays, got {src.shape} and {dst.shape}")
     mu_s = src.mean(0)
     mu_d = dst.mean(0)
     xs = src - mu_s

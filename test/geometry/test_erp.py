@@ -1,0 +1,120 @@
+"""Tests of the ERP convention (panoimager_ros/geometry/erp.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from panoimager_ros.errors import InputError
+from panoimager_ros.geometry import erp
+
+H, W = 8, 16
+
+
+def test_check_erp_shape() -> None:
+    assert erp.check_erp_shape(np.zeros((H, W, 3))) == (H, W)
+    assert erp.check_erp_shape(np.zeros((H, W))) == (H, W)
+    with pytest.raises(InputError):
+        erp.check_erp_shape(np.zeros((H, H, 3)))
+    with pytest.raises(InputError):
+        erp.check_erp_shape(np.zeros((H,)))
+
+
+def test_centre_pixel_looks_forward() -> None:
+    # The centre of the image is the corner between the four middle pixels.
+    d = erp.pixel_to_dir(np.array(W / 2 - 0.5), np.array(H / 2 - 0.5), W, H)
+    np.testing.assert_allclose(d, [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_row_zero_looks_up_and_last_row_down() -> None:
+    top = erp.pixel_to_dir(np.array(W / 2 - 0.5), np.array(-0.5), W, H)
+    bottom = erp.pixel_to_dir(np.array(W / 2 - 0.5), np.array(H - 0.5), W, H)
+    np.testing.assert_allclose(top, [0.0, -1.0, 0.0], atol=1e-12)  # optical -y is up
+    np.testing.assert_allclose(bottom, [0.0, 1.0, 0.0], atol=1e-12)
+    d0 = erp.pixel_to_dir(np.array(3.0), np.array(0.0), W, H)
+    assert d0[1] < -0.9  # row 0 is close to straight up
+
+
+def test_known_directions_right_and_back() -> None:
+    # lon = +90 deg (3/4 of the width) looks along +x (right); the seam looks along -z.
+    right = erp.pixel_to_dir(np.array(0.75 * W - 0.5), np.array(H / 2 - 0.5), W, H)
+    back = erp.pixel_to_dir(np.array(-0.5), np.array(H / 2 - 0.5), W, H)
+    np.testing.assert_allclose(right, [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(back, [0.0, 0.0, -1.0], atol=1e-12)
+
+
+def test_u_wraps() -> None:
+    lon = np.array([np.pi - 1e-9, -np.pi, np.pi + 0.1, -np.pi - 0.1])
+    u, _ = erp.lonlat_to_pixel(lon, np.zeros(4), W, H)
+    assert np.all(u >= -0.5) and np.all(u < W - 0.5)
+    np.testing.assert_allclose(u[2], 0.1 / (2 * np.pi) * W - 0.5, atol=1e-9)
+    np.testing.assert_allclose(u[3], W - 0.1 / (2 * np.pi) * W - 0.5, atol=1e-9)
+
+
+def test_pixel_dir_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    u = rng.uniform(-0.49, W - 0.51, 500)
+    v = rng.uniform(0.0, H - 1.0, 500)
+    d = erp.pixel_to_dir(u, v, W, H)
+    assert d.shape == (500, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1.0, atol=1e-12)
+    u2, v2 = erp.dir_to_pixel(d * 3.0, W, H)  # non-unit directions are fine
+    np.testing.assert_allclose(u2, u, atol=1e-9)
+    np.testing.assert_allclose(v2, v, atol=1e-9)
+
+
+def test_dir_pixel_round_trip() -> None:
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(500, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    u, v = erp.dir_to_pixel(d, W, H)
+    np.testing.assert_allclose(erp.pixel_to_dir(u, v, W, H), d, atol=1e-9)
+
+
+def test_erp_directions_grid() -> None:
+    g = erp.erp_directions(H, W)
+    assert g.shape == (H, W, 3)
+    np.testing.assert_allclose(g[2, 5], erp.pixel_to_dir(np.array(5.0), np.array(2.0), W, H))
+    assert np.all(g[0, :, 1] < 0) and np.all(g[-1, :, 1] > 0)
+
+
+def test_sample_erp_integer_pixels_exact() -> None:
+    rng = np.random.default_rng(2)
+    img = rng.uniform(size=(H, W, 3))
+    vv, uu = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    out = erp.sample_erp(img, uu.astype(float), vv.astype(float))
+    assert out.shape == (H, W, 3) and out.dtype == np.float64
+    np.testing.assert_allclose(out, img, atol=1e-12)
+    gray = erp.sample_erp(img[..., 0], np.array([1.5]), np.array([2.0]))
+    np.testing.assert_allclose(gray, [(img[2, 1, 0] + img[2, 2, 0]) / 2])
+
+
+def test_sample_erp_seam_wrap() -> None:
+    img = np.zeros((H, W))
+    img[:, W - 1] = 1.0
+    img[:, 0] = 3.0
+    out = erp.sample_erp(img, np.array([W - 0.5, -0.5, W - 0.75]), np.full(3, 3.0))
+    np.testing.assert_allclose(out, [2.0, 2.0, 0.75 * 1.0 + 0.25 * 3.0])
+
+
+def test_sample_erp_pole_reflection() -> None:
+    img = np.zeros((H, W))
+    img[0, 2] = 1.0
+    img[0, 2 + W // 2] = 5.0
+    img[H - 1, 3] = 2.0
+    img[H - 1, 3 + W // 2] = 4.0
+    # v = -0.5 is the north pole: half row 0 at u, half row 0 at u + W/2 (across the pole).
+    np.testing.assert_allclose(erp.sample_erp(img, np.array([2.0]), np.array([-0.5])), [3.0])
+    np.testing.assert_allclose(erp.sample_erp(img, np.array([3.0]), np.array([H - 0.5])), [3.0])
+    # v = -1 is row 0 seen from the other side of the pole.
+    np.testing.assert_allclose(erp.sample_erp(img, np.array([2.0 + W // 2]), np.array([-1.0])), [1.0])
+
+
+def test_sample_erp_continuous_across_seam() -> None:
+    # A smooth function of the direction sampled just left / right of the seam agrees.
+    g = erp.erp_directions(64, 128)
+    img = g[..., 0] + 2 * g[..., 1]
+    eps = 1e-6
+    a = erp.sample_erp(img, np.array([128 - 0.5 - eps]), np.array([20.0]))
+    b = erp.sample_erp(img, np.array([-0.5 + eps]), np.array([20.0]))
+    np.testing.assert_allclose(a, b, atol=1e-4)
