@@ -1,0 +1,243 @@
+"""The ``panoimager`` ROS 2 node: buffers panoramas beside a SLAM stack, refines a map on failure.
+
+Run: ``panoimager_node --ros-args --params-file config/panoimager.yaml`` (or ``ros2 run
+panoimager_ros panoimager_node``). The logic lives in :mod:`panoimager_ros.node_core`
+(ROS-free); this module only wires it to topics, services and a MultiThreadedExecutor:
+
+* subscriptions (one callback group each) only convert messages and offer them to the buffer;
+* services (a reentrant group) answer at once — a job runs in a worker thread;
+* a 2 Hz timer publishes ``~/status`` and ``/diagnostics`` and checks the trigger/watchdog.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Path as PathMsg
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CompressedImage, Image, PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from msg_adapters.image import numpy_to_image
+from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
+from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
+from panoimager_ros.config_tree import coerce, flatten
+from panoimager_ros.node_config import ImageQos, NodeConfig
+from panoimager_ros.node_core import CoreState, JobOutcome, NodeCore
+from panoimager_ros.types import CancelToken, Panorama
+
+MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+
+
+def image_qos(kind: ImageQos) -> QoSProfile:
+    if kind is ImageQos.RELIABLE:
+        return QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    if kind is ImageQos.BEST_EFFORT:
+        return QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+    return qos_profile_sensor_data
+
+
+def run_pipeline_job(cfg: NodeConfig, panos: list[Panorama], cancel: CancelToken, progress: Any, out_dir: Path) -> Any:
+    """The node's job: the same pipeline and output layout as ``panoimager refine``."""
+    from panoimager_ros.config import make_config
+    from panoimager_ros.outputs import write_outputs
+    from panoimager_ros.pipeline import run_pipeline
+
+    overrides = [o for o in cfg.pipeline_overrides if o.strip()] + [f"num_panoramas={len(panos)}"]
+    pcfg = make_config(cfg.preset, None, overrides, cfg.prior, cfg.completion)
+    result = run_pipeline(panos, pcfg, progress=progress, cancel=cancel)
+    cancel.raise_if_cancelled("writing outputs")
+    write_outputs(result, pcfg, out_dir)
+    return result
+
+
+class PanoImagerNode(Node):
+    def __init__(self, node_name: str = "panoimager", **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.cfg = self._read_parameters()
+        self.core = NodeCore(self.cfg, run_job=lambda p, c, pr, o: run_pipeline_job(self.cfg, p, c, pr, o),
+                             on_done=self._publish_outcome, log=self.get_logger().info)
+        self._make_publishers()
+        self._make_subscriptions()
+        services = ReentrantCallbackGroup()
+        self.create_service(Trigger, "~/reconstruct", self._srv_reconstruct, callback_group=services)
+        self.create_service(Trigger, "~/cancel", self._srv_cancel, callback_group=services)
+        self.create_service(Trigger, "~/reset", self._srv_reset, callback_group=services)
+        self.create_timer(0.5, self._tick, callback_group=MutuallyExclusiveCallbackGroup())
+        self._last_status = ""
+
+    # ------------------------------------------------------------ parameters
+    def _read_parameters(self) -> NodeConfig:
+        defaults = NodeConfig()
+        values: dict[str, Any] = {}
+        for key, default in flatten(defaults).items():
+            declared = self.declare_parameter(key, _param_default(key, default)).value
+            values[key] = declared
+        hints = {k: t for k, _, t in _leaves(defaults)}
+        cfg = NodeConfig(**{k: coerce(_clean(v), hints[k]) for k, v in values.items()})
+        for key, value in flatten(cfg).items():
+            self.get_logger().info(f"param {key} = {value!r}")
+        return cfg
+
+    # ------------------------------------------------------------ wiring
+    def _make_publishers(self) -> None:
+        self.pub_cloud = self.create_publisher(PointCloud2, "~/cloud", MAP_QOS)
+        self.pub_poses = self.create_publisher(PoseArray, "~/poses", MAP_QOS)
+        self.pub_path = self.create_publisher(PathMsg, "~/path", MAP_QOS)
+        self.pub_render = self.create_publisher(Image, "~/rendered/image", MAP_QOS)
+        status_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_status = self.create_publisher(String, "~/status", status_qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+    def _make_subscriptions(self) -> None:
+        qos = image_qos(self.cfg.qos_image)
+        for topic in self.cfg.image_topics:
+            compressed = self.cfg.compressed == "true" or (self.cfg.compressed == "auto" and topic.endswith("compressed"))
+            msg_type = CompressedImage if compressed else Image
+            self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_image(m, t), qos,
+                                     callback_group=MutuallyExclusiveCallbackGroup())
+        status_type = _status_class(self.cfg.slam_status_type)
+        self.create_subscription(status_type, self.cfg.slam_status_topic, self._on_status, 10,
+                                 callback_group=MutuallyExclusiveCallbackGroup())
+
+    def _on_image(self, msg: Any, topic: str) -> None:
+        try:
+            self.core.on_image_msg(msg, topic)
+        except Exception as exc:  # never die from one message
+            self.get_logger().error(f"{topic}: {exc}")
+
+    def _on_status(self, msg: Any) -> None:
+        try:
+            self.core.on_status_msg(msg)
+        except Exception as exc:
+            self.get_logger().error(f"{self.cfg.slam_status_topic}: {exc}")
+
+    # ------------------------------------------------------------ services
+    def _srv_reconstruct(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success, resp.message = self.core.request_reconstruct()
+        self._publish_status()
+        return resp
+
+    def _srv_cancel(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success, resp.message = self.core.cancel()
+        return resp
+
+    def _srv_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success, resp.message = self.core.reset()
+        self._publish_status()
+        return resp
+
+    # ------------------------------------------------------------ outputs
+    def _tick(self) -> None:
+        try:
+            self.core.check_trigger()
+        except Exception as exc:
+            self.get_logger().error(f"trigger check failed: {exc}")
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        status = self.core.status_dict()
+        self.pub_status.publish(String(data=self.core.status_json()))
+        diag = DiagnosticArray()
+        diag.header.stamp = self.get_clock().now().to_msg()
+        level = _diag_level(status["state"])
+        diag.status = [DiagnosticStatus(level=level, name="panoimager", message=status["state"], hardware_id="panoimager",
+                                        values=[KeyValue(key=k, value=str(v)) for k, v in sorted(status.items())])]
+        self.pub_diag.publish(diag)
+
+    def _publish_outcome(self, outcome: JobOutcome) -> None:
+        from panoimager_ros.outputs import model_arrays, render_panorama
+
+        result = outcome.result
+        frame = self.cfg.world_frame_id
+        stamp = self.get_clock().now().nanoseconds * 1e-9
+        arrays = model_arrays(result.fit.model)
+        keep = 1.0 / (1.0 + np.exp(-arrays["opacity_logits"])) >= 0.3
+        rgb8 = (np.clip(arrays["colors"][keep], 0, 1) * 255 + 0.5).astype(np.uint8)
+        self.pub_cloud.publish(xyz_rgb_to_pointcloud2(arrays["means"][keep], rgb8, frame, stamp))
+        poses = result.prior.pano_world_from_cam
+        self.pub_poses.publish(matrices_to_pose_array(poses, frame, stamp))
+        self.pub_path.publish(matrices_to_path(poses, frame, stamp))
+        rgb, _ = render_panorama(result.fit.model, poses[-1], self.cfg.render_height)
+        img8 = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
+        self.pub_render.publish(numpy_to_image(img8, "rgb8", stamp, frame))
+        self.get_logger().info(f"job {outcome.job_id}: published {int(keep.sum())} points, {len(poses)} poses")
+
+    def destroy_node(self) -> None:
+        self.core.shutdown()
+        super().destroy_node()
+
+
+def _leaves(cfg: NodeConfig) -> list[tuple[str, Any, Any]]:
+    from panoimager_ros.config_tree import iter_leaves
+
+    return list(iter_leaves(cfg))
+
+
+def _param_default(key: str, value: Any) -> Any:
+    if isinstance(value, list) and not value:
+        return [""]  # ROS parameters cannot infer the type of an empty array
+    return value
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        return [v for v in value if not (isinstance(v, str) and not v.strip())]
+    return value
+
+
+def _status_class(kind: str) -> type:
+    if kind == "bool":
+        from std_msgs.msg import Bool
+
+        return Bool
+    if kind == "odometry":
+        from nav_msgs.msg import Odometry
+
+        return Odometry
+    if kind == "diagnostics":
+        return DiagnosticArray
+    return String
+
+
+def _diag_level(state: str) -> bytes:
+    if state.startswith("failed"):
+        return DiagnosticStatus.ERROR
+    if state.startswith(("cancelled", "waiting_for_slam")):
+        return DiagnosticStatus.WARN
+    return DiagnosticStatus.OK
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node: Optional[PanoImagerNode] = None
+    try:
+        node = PanoImagerNode()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,269 @@
+"""The node's logic, free of rclpy: keyframe buffer, SLAM failure trigger, background jobs.
+
+:class:`NodeCore` is driven by the ROS node's callbacks (or directly by the bag
+replayer's direct mode, for fast deterministic tests). It never blocks a
+callback: frames are converted and offered to a bounded keyframe buffer, and a
+job runs the pipeline in a worker thread. While a job runs, new frames are
+counted and dropped, not queued.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+from msg_adapters.image import msg_to_numpy
+from msg_adapters.slam_status import SlamState, SlamStatusType, SlamWatchdog, interpret_status
+from panoimager_ros.errors import CancelledError, PanoImagerError
+from panoimager_ros.keyframes import KeyframeBuffer
+from panoimager_ros.node_config import NodeConfig, TriggerPolicy
+from panoimager_ros.types import CancelToken, Panorama
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+
+
+class CoreState(enum.Enum):
+    IDLE = "idle"  # nothing buffered
+    BUFFERING = "buffering"  # collecting keyframes
+    WAITING_FOR_SLAM = "waiting_for_slam"  # buffer full, SLAM fine (on_failure policy)
+    RUNNING = "running"  # a job is running (status adds :stage:fraction)
+    DONE = "done"  # the last job finished
+    FAILED = "failed"  # the last job failed (status adds :reason)
+    CANCELLED = "cancelled"  # the last job was cancelled
+
+
+@dataclass
+class JobOutcome:
+    job_id: int
+    out_dir: Path
+    state: CoreState  # DONE, FAILED or CANCELLED
+    result: Any = None  # pipeline.PipelineResult when DONE
+    error: str = ""
+
+
+@dataclass
+class _Job:
+    job_id: int
+    cancel: CancelToken
+    thread: threading.Thread
+    stage: str = "starting"
+    fraction: float = 0.0
+
+
+RunJob = Callable[[list[Panorama], CancelToken, Callable[[str, float, str], None], Path], Any]
+
+
+@dataclass
+class NodeCore:
+    cfg: NodeConfig
+    run_job: RunJob  # (panoramas, cancel, progress, out_dir) -> result; writes out_dir atomically
+    on_done: Callable[[JobOutcome], None] = lambda outcome: None  # publish results (called in the worker)
+    log: Callable[[str], None] = print
+    clock: Callable[[], float] = time.monotonic
+    buffer: KeyframeBuffer = field(init=False)
+    watchdog: SlamWatchdog = field(init=False)
+    dropped: int = 0  # frames dropped while a job ran
+    rejected: int = 0  # malformed / unsupported messages
+    last_error: str = ""
+    state: CoreState = CoreState.IDLE
+    _job: Optional[_Job] = None
+    _next_job_id: int = 1
+    _last_job_end: float = -1e18
+    _new_frames_since_job: int = 0
+    _lock: threading.RLock = field(default_factory=threading.RLock)
+
+    def __post_init__(self) -> None:
+        self.buffer = KeyframeBuffer(capacity=self.cfg.num_panoramas, min_rotation_deg=self.cfg.min_rotation_deg)
+        self.watchdog = SlamWatchdog(self.cfg.slam_init_timeout if self.cfg.slam_init_timeout > 0 else 1e12)
+
+    # ------------------------------------------------------------ inputs
+    def on_image_msg(self, msg: Any, topic: str, t: Optional[float] = None) -> None:
+        """Image / CompressedImage callback: convert and buffer; never raises."""
+        t = self.clock() if t is None else t
+        try:
+            image = msg_to_numpy(msg, source=topic)
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        except (PanoImagerError, AttributeError, ValueError) as exc:
+            self._reject(f"{topic}: {exc}")
+            return
+        self.on_panorama(image, stamp, t)
+
+    def on_panorama(self, image: np.ndarray, stamp: float, t: Optional[float] = None) -> None:
+        t = self.clock() if t is None else t
+        with self._lock:
+            self.watchdog.on_panorama(t)
+            if self._job is not None:
+                self.dropped += 1
+                return
+            try:
+                kept = self.buffer.offer(stamp, image)
+            except PanoImagerError as exc:
+                self._reject(f"panorama at {stamp:.3f}s: {exc}")
+                return
+            if kept:
+                self._new_frames_since_job += 1
+            if self.state in (CoreState.IDLE, CoreState.DONE, CoreState.FAILED, CoreState.CANCELLED) and kept:
+                self.state = CoreState.BUFFERING
+        self.check_trigger(t)
+
+    def on_status_msg(self, msg: Any, t: Optional[float] = None) -> None:
+        """SLAM status callback; never raises."""
+        t = self.clock() if t is None else t
+        try:
+            state = interpret_status(msg, SlamStatusType(self.cfg.slam_status_type), self.cfg.slam_failure_states,
+                                     self.cfg.slam_diagnostic_name or None)
+        except PanoImagerError as exc:
+            self._reject(f"{self.cfg.slam_status_topic}: {exc}")
+            return
+        with self._lock:
+            self.watchdog.on_status(state, t)
+        self.check_trigger(t)
+
+    def on_message(self, topic: str, msgtype: str, msg: Any, stamp_s: float) -> None:
+        """ReplaySink protocol (replay direct mode): route by topic, with bag time as the clock."""
+        if topic in self.cfg.image_topics and msgtype in IMAGE_TYPES:
+            self.on_image_msg(msg, topic, stamp_s)
+        elif topic == self.cfg.slam_status_topic:
+            self.on_status_msg(msg, stamp_s)
+
+    def _reject(self, reason: str) -> None:
+        with self._lock:
+            self.rejected += 1
+            self.last_error = reason
+        self.log(f"rejected message: {reason}")
+
+    # ------------------------------------------------------------ triggering
+    def slam_failed(self, t: Optional[float] = None) -> bool:
+        return self.watchdog.failed(self.clock() if t is None else t)
+
+    def check_trigger(self, t: Optional[float] = None) -> Optional[int]:
+        """Start a job if the on_failure policy says so; returns the job id if one started."""
+        t = self.clock() if t is None else t
+        with self._lock:
+            if self._job is not None or len(self.buffer) < self.cfg.num_panoramas:
+                return None
+            if self.cfg.trigger_policy is not TriggerPolicy.ON_FAILURE:
+                return None
+            if not self.slam_failed(t):
+                self.state = CoreState.WAITING_FOR_SLAM
+                return None
+            if self._new_frames_since_job == 0 or time.monotonic() - self._last_job_end < self.cfg.cooldown_s:
+                return None
+            return self._start_job()
+
+    def request_reconstruct(self) -> tuple[bool, str]:
+        """The ~/reconstruct service: start now, or say why not. Returns at once."""
+        with self._lock:
+            if self._job is not None:
+                return False, f"busy: job {self._job.job_id} is running"
+            need = min(3, self.cfg.num_panoramas)
+            if len(self.buffer) < need:
+                return False, f"only {len(self.buffer)} panoramas buffered, need {need}"
+            job_id = self._start_job()
+        return True, f"job {job_id} started"
+
+    def cancel(self) -> tuple[bool, str]:
+        with self._lock:
+            if self._job is None:
+                return False, "no job is running"
+            self._job.cancel.cancel()
+            return True, f"cancelling job {self._job.job_id}"
+
+    def reset(self) -> tuple[bool, str]:
+        with self._lock:
+            n = len(self.buffer)
+            self.buffer.clear()
+            self.watchdog.reset()
+            self._new_frames_since_job = 0
+            if self._job is None:
+                self.state = CoreState.IDLE
+        return True, f"cleared {n} buffered panoramas"
+
+    # ------------------------------------------------------------ jobs
+    def _start_job(self) -> int:
+        job_id = self._next_job_id
+        self._next_job_id += 1
+        frames = self.buffer.ordered()
+        panos = [Panorama(img, stamp, i) for i, (stamp, img) in enumerate(frames)]
+        token = CancelToken()
+        out_dir = Path(self.cfg.output_dir) / f"job_{job_id}"
+        thread = threading.Thread(target=self._worker, args=(job_id, panos, token, out_dir),
+                                  name=f"panoimager-job-{job_id}", daemon=True)
+        self._job = _Job(job_id, token, thread)
+        self._new_frames_since_job = 0
+        self.state = CoreState.RUNNING
+        self.log(f"job {job_id} started with {len(panos)} panoramas -> {out_dir}")
+        thread.start()
+        return job_id
+
+    def _progress(self, stage: str, fraction: float, message: str) -> None:
+        with self._lock:
+            if self._job is not None:
+                self._job.stage, self._job.fraction = stage, float(fraction)
+
+    def _worker(self, job_id: int, panos: list[Panorama], token: CancelToken, out_dir: Path) -> None:
+        try:
+            result = self.run_job(panos, token, self._progress, out_dir)
+            outcome = JobOutcome(job_id, out_dir, CoreState.DONE, result)
+        except CancelledError as exc:
+            outcome = JobOutcome(job_id, out_dir, CoreState.CANCELLED, error=str(exc))
+        except Exception as exc:  # a pipeline failure must never kill the node
+            outcome = JobOutcome(job_id, out_dir, CoreState.FAILED, error=f"{type(exc).__name__}: {exc}")
+            self.log(f"job {job_id} failed: {outcome.error}\n{traceback.format_exc()}")
+        try:
+            if outcome.state is CoreState.DONE:
+                self.on_done(outcome)
+        except Exception as exc:
+            outcome = JobOutcome(job_id, out_dir, CoreState.FAILED, error=f"publishing failed: {exc}")
+        with self._lock:
+            self.state = outcome.state
+            self.last_error = outcome.error
+            self._last_job_end = time.monotonic()
+            self._job = None
+        self.log(f"job {job_id} {outcome.state.value}{': ' + outcome.error if outcome.error else ''}")
+
+    def wait(self, timeout: Optional[float] = None) -> bool:
+        """Block until the running job (if any) ends; True if none is running afterwards."""
+        job = self._job
+        if job is not None:
+            job.thread.join(timeout)
+        return self._job is None
+
+    def shutdown(self, timeout: float = 30.0) -> None:
+        """Cancel a running job and wait for it (its partial output is removed by atomic_dir)."""
+        self.cancel()
+        self.wait(timeout)
+
+    # ------------------------------------------------------------ status
+    def status_text(self) -> str:
+        with self._lock:
+            job = self._job
+            if job is not None:
+                return f"running:{job.stage}:{job.fraction:.2f}"
+            if self.state is CoreState.FAILED:
+                return f"failed:{self.last_error}"
+            return self.state.value
+
+    def status_dict(self) -> dict[str, Any]:
+        with self._lock:
+            return {
+                "state": self.status_text(),
+                "buffer_size": len(self.buffer),
+                "buffer_capacity": self.cfg.num_panoramas,
+                "dropped": self.dropped,
+                "rejected": self.rejected,
+                "last_job_id": self._next_job_id - 1,
+                "slam_failed": self.slam_failed(),
+                "last_error": self.last_error,
+            }
+
+    def status_json(self) -> str:
+        return json.dumps(self.status_dict(), sort_keys=True)
