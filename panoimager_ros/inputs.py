@@ -111,20 +111,26 @@ def _select_connections(reader, p: Path, image_topic: Optional[str]) -> list:  #
         return named
     if not images:
         raise InputError(str(p), f"bag has no image topic ({' or '.join(IMAGE_TYPES)})")
+    reasons = []
     for topic in sorted({c.topic for c in images}):
         conns = [c for c in images if c.topic == topic]
-        if _first_frame_is_erp(reader, conns):
+        reason = _first_frame_problem(reader, conns)
+        if reason is None:
             return conns
-    raise InputError(str(p), "no image topic carries 2:1 equirectangular frames; pass --image-topic")
+        reasons.append(f"{topic}: {reason}")
+    raise InputError(str(p), f"no image topic carries 2:1 equirectangular frames ({'; '.join(reasons)}); "
+                             "pass --image-topic")
 
 
-def _first_frame_is_erp(reader, conns: list) -> bool:  # noqa: ANN001
+def _first_frame_problem(reader, conns: list) -> Optional[str]:  # noqa: ANN001
+    """None if the topic's first frame is a decodable 2:1 ERP image, else why not."""
     from msg_adapters.image import msg_to_numpy
 
     for conn, _t, raw in reader.messages(connections=conns):
         try:
-            img = msg_to_numpy(reader.deserialize(raw, conn.msgtype))
-        except InputError:
-            return False
-        return img.shape[1] == 2 * img.shape[0]
-    return False
+            img = msg_to_numpy(reader.deserialize(raw, conn.msgtype), source=conn.topic)
+        except InputError as exc:
+            return str(exc)
+        h, w = img.shape[:2]
+        return None if w == 2 * h else f"frames are {w}x{h}, not 2:1"
+    return "no messages"

@@ -1,0 +1,87 @@
+"""Tests of panoimager_ros/cli.py: argument handling and the bad-input contract.
+
+Each bad input must give a non-zero exit code and a one-line error naming the input.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from panoimager_ros.cli import EXIT_INPUT, main, parse_pose
+from panoimager_ros.errors import InputError
+
+
+def _run_refine(capsys, *args: str) -> tuple[int, str]:
+    rc = main(["refine", *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    return rc, err[-1] if err else ""
+
+
+@pytest.mark.parametrize("case", ["missing", "empty_bag", "no_image_topic", "named_topic", "encoding", "non_erp",
+                                  "one_frame", "truncated"])
+def test_bad_input_exit_code_and_one_line(case, tmp_path, make_bag, pano, capsys) -> None:
+    extra: list[str] = []
+    named = None
+    if case == "missing":
+        src = tmp_path / "missing.mcap"
+        named = "missing.mcap"
+    elif case == "empty_bag":
+        src = tmp_path / "empty.mcap"
+        src.write_bytes(b"")
+        named = "empty.mcap"
+    elif case == "no_image_topic":
+        src = make_bag(strings=["LOST"])
+        named = "no image topic"
+    elif case == "named_topic":
+        src = make_bag([pano(1), pano(2)])
+        extra = ["--image-topic", "/nope"]
+        named = "/nope"
+    elif case == "encoding":
+        src = make_bag([pano(1), pano(2)], encoding="yuv422")
+        named = "yuv422"
+    elif case == "non_erp":
+        src = make_bag([np.zeros((20, 30, 3), np.uint8)] * 2)
+        extra = ["--image-topic", "/camera/pano/image_raw"]
+        named = "2:1"
+    elif case == "one_frame":
+        src = make_bag([pano(1)])
+        named = "at least 2"
+    else:
+        src = make_bag([pano(1), pano(2)])
+        mcap = next(src.glob("*.mcap"))
+        mcap.write_bytes(mcap.read_bytes()[:150])
+        named = str(src.name)
+    rc, line = _run_refine(capsys, str(src), "-o", str(tmp_path / "out"), *extra)
+    assert rc == EXIT_INPUT
+    assert line.startswith("panoimager: error:") and named in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_unknown_set_key_lists_valid_keys(tmp_path, make_bag, pano, capsys) -> None:
+    rc, line = _run_refine(capsys, str(make_bag([pano(1), pano(2)])), "-o", str(tmp_path / "o"),
+                           "--set", "splat.nope=3")
+    assert rc == EXIT_INPUT and "splat.nope" in line and "splat.iterations" in line
+
+
+def test_unwritable_output_dir(tmp_path, make_bag, pano, capsys) -> None:
+    blocker = tmp_path / "blocker"
+    blocker.write_text("a file, not a folder")
+    rc, line = _run_refine(capsys, str(make_bag([pano(1), pano(2)])), "-o", str(blocker / "sub" / "out"))
+    assert rc == EXIT_INPUT and "blocker" in line
+
+
+def test_parse_pose_known_value_and_error() -> None:
+    pose = parse_pose("1 2 3 0 0 0.7071067811865476 0.7071067811865476")  # 90 deg about z, quat xyzw
+    np.testing.assert_allclose(pose[:3, 3], [1, 2, 3])
+    np.testing.assert_allclose(pose[:3, :3] @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    with pytest.raises(InputError):
+        parse_pose("1 2 3")
+
+
+def test_render_needs_a_result_folder(tmp_path, capsys) -> None:
+    rc = main(["render", str(tmp_path), "--pose", "0 0 0 0 0 0 1", "-o", str(tmp_path / "x.png")])
+    assert rc == EXIT_INPUT and "gaussians.ply" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "x.png")
