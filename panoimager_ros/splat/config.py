@@ -1,0 +1,127 @@
+"""Configuration of the Ω4 depth-constrained Gaussian optimisation.
+
+Symbols follow the paper's "Depth-Constrained 3D Gaussian Optimization":
+``L = lambda_c L_c + lambda_d L_d + lambda_g L_g + lambda_a L_a``.
+Lengths (``huber_delta``, ``tau_d``) are in scene units (metres when the prior is metric);
+``tau`` is in pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+from panoimager_ros.errors import ConfigError
+from panoimager_ros.splat.densify import DensifyPolicy
+from panoimager_ros.splat.rasterize import RasterBackend
+
+
+@dataclass
+class LearningRates:
+    """Adam learning rates per parameter group."""
+
+    means_init: float = 1.6e-4  # means lr at step 0, multiplied by the scene extent
+    means_final: float = 1.6e-6  # means lr at the last step (exponential decay), times the scene extent
+    log_scales: float = 5e-3  # log-scale lr
+    quats: float = 1e-3  # quaternion lr
+    opacity_logits: float = 5e-2  # opacity-logit lr
+    colors: float = 2.5e-3  # colour-logit lr (the colour is sigmoid(logit))
+
+    def validate(self) -> None:
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if not (math.isfinite(val) and val >= 0.0):
+                raise ConfigError(f"lr.{f.name}", f"must be a finite number >= 0, got {val}")
+        if self.means_init > 0 and self.means_final <= 0:
+            raise ConfigError("lr.means_final", "must be > 0 when means_init > 0 (exponential decay)")
+
+
+@dataclass
+class LossWeights:
+    """Weights and thresholds of the four loss terms."""
+
+    lambda_c: float = 1.0  # weight of the photometric term L_c
+    lambda_d: float = 0.1  # weight of the depth anchoring term L_d
+    lambda_g: float = 0.05  # weight of the multi-view geometric consistency term L_g
+    lambda_a: float = 0.05  # weight of the anti-floater term L_a
+    lambda_syn: float = 0.5  # strength of the synthesized-view photometric prior inside L_c
+    lambda_d_syn: float = 0.5  # strength of the synthesized-view proxy-depth prior inside L_d
+    lambda_dssim: float = 0.2  # l_pho = (1 - lambda_dssim) L1 + lambda_dssim (1 - SSIM)
+    tau: float = 1.0  # forward-backward reprojection threshold of L_g (pixels); w = 0 at phi >= tau
+    huber_delta: float = 0.1  # Huber parameter delta of L_g (scene units)
+    tau_d: float = 0.2  # L_a: a pixel is suspicious when |D_hat - D| > tau_d (scene units)
+    a0: float = 0.5  # L_a: ... and the rendered alpha exceeds a0
+    # L_a weights. The depth part is what tells a floater (in front: lowering its opacity moves
+    # D_hat towards D) from the surface behind it (raising it does); the alpha part alone also
+    # erodes the occluded surface, so it is kept small (see test_losses' floater test).
+    lambda_alpha: float = 0.2  # L_a: weight of the rendered alpha on suspicious pixels
+    lambda_D: float = 1.0  # L_a: weight of |D_hat - D| on suspicious pixels (per scene unit)
+    depth_conf_threshold: float = 0.5  # confidence a prior-depth pixel needs for L_a, L_g sources and init
+
+    def validate(self) -> None:
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if not (math.isfinite(val) and val >= 0.0):
+                raise ConfigError(f"loss.{f.name}", f"must be a finite number >= 0, got {val}")
+        for key in ("lambda_dssim", "a0", "depth_conf_threshold"):
+            if getattr(self, key) > 1.0:
+                raise ConfigError(f"loss.{key}", f"must lie in [0, 1], got {getattr(self, key)}")
+        for key in ("tau", "huber_delta"):
+            if getattr(self, key) <= 0.0:
+                raise ConfigError(f"loss.{key}", f"must be > 0, got {getattr(self, key)}")
+
+
+@dataclass
+class LossSwitches:
+    """Enable flags per term, for the paper's ablation columns (L_c is always on)."""
+
+    use_l_d: bool = True  # depth anchoring L_d
+    use_l_g: bool = True  # geometric consistency L_g
+    use_l_a: bool = True  # anti-floater L_a
+    use_synthetic: bool = True  # False drops synthesized views entirely ("w/o Diffusion")
+
+
+@dataclass
+class SplatConfig:
+    """Everything `fit_gaussians` needs besides the views."""
+
+    iterations: int = 7000  # optimisation steps (one view per step)
+    seed: int = 0  # seeds torch and the numpy Generator (init sampling, view order)
+    init_budget: int = 100_000  # at most this many Gaussians from the back-projected depth
+    init_opacity: float = 0.3  # opacity of the initial Gaussians (paper range 0.1-0.5)
+    max_gaussians: int = 300_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
+    image_downscale: int = 1  # integer factor the training images (and K, depth) are reduced by
+    lr: LearningRates = field(default_factory=LearningRates)  # Adam learning rates
+    loss: LossWeights = field(default_factory=LossWeights)  # loss weights / thresholds
+    switches: LossSwitches = field(default_factory=LossSwitches)  # ablation switches
+    densify: DensifyPolicy = field(default_factory=DensifyPolicy)  # adaptive density control
+    lg_neighbors: int = 2  # L_g: sources per view (its 1-2 most overlapping other views with depth)
+    max_bad_steps: int = 5  # stop after this many consecutive non-finite steps
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)  # render background colour (RGB in [0, 1])
+    backend: RasterBackend = RasterBackend.AUTO  # rasterizer backend
+    device: str = "cpu"  # torch device ("cpu", "cuda", "cuda:0")
+    log_every: int = 1  # record the per-term loss history every this many steps
+
+    def validate(self) -> "SplatConfig":
+        """Raise ConfigError naming the first bad field; returns self for chaining."""
+        ints = {"iterations": self.iterations, "init_budget": self.init_budget, "max_gaussians": self.max_gaussians,
+                "image_downscale": self.image_downscale, "lg_neighbors": self.lg_neighbors,
+                "max_bad_steps": self.max_bad_steps, "log_every": self.log_every}
+        for key, val in ints.items():
+            if not isinstance(val, int) or isinstance(val, bool):
+                raise ConfigError(key, f"must be an integer, got {val!r}")
+        for key in ("iterations", "init_budget", "max_gaussians", "image_downscale", "max_bad_steps", "log_every"):
+            if getattr(self, key) < 1:
+                raise ConfigError(key, f"must be >= 1, got {getattr(self, key)}")
+        if self.lg_neighbors < 0:
+            raise ConfigError("lg_neighbors", f"must be >= 0, got {self.lg_neighbors}")
+        if not 0.0 < self.init_opacity < 1.0:
+            raise ConfigError("init_opacity", f"must lie in (0, 1), got {self.init_opacity}")
+        if len(self.background) != 3 or not all(0.0 <= c <= 1.0 for c in self.background):
+            raise ConfigError("background", f"three values in [0, 1], got {self.background}")
+        if not isinstance(self.backend, RasterBackend):
+            raise ConfigError("backend", f"a RasterBackend, got {self.backend!r}")
+        self.lr.validate()
+        self.loss.validate()
+        self.densify.validate()
+        return self

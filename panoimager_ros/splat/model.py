@@ -1,0 +1,220 @@
+"""The 3D Gaussian set being optimised, and its initialisation from depth.
+
+Storage (all leaf tensors with ``requires_grad``, float32, one row per Gaussian):
+
+* ``means``           [N, 3] world positions (world frame of the ``cam_from_world`` poses);
+* ``quats_wxyz``      [N, 4] rotations, scalar first, *unnormalised* (normalised on access);
+* ``log_scales``      [N, 3] natural log of the per-axis standard deviations (world units);
+* ``opacity_logits``  [N]    logit of the opacity in (0, 1);
+* ``color_logits``    [N, 3] logit of the RGB colour in (0, 1) (stored as logits, not clamped raw
+  values, so that every optimiser step keeps colours valid).
+
+Use the activation accessors (``scales``, ``opacities``, ``colors``, ``quats_normalized``) to
+render; they are differentiable.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Optional, Protocol, Sequence
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+from panoimager_ros.errors import InputError
+from panoimager_ros.geometry.pinhole import backproject
+from panoimager_ros.geometry.se3 import camera_center, invert_pose, transform_points
+
+PARAM_NAMES = ("means", "quats_wxyz", "log_scales", "opacity_logits", "color_logits")
+DEFAULT_SPHERE_RADIUS = 3.0  # metres (scene units) when no depth at all is known
+
+
+class ViewLike(Protocol):
+    """What initialisation reads from a training view (see ``train.TrainView``)."""
+
+    image: Any  # (h, w, 3) float32 in [0, 1]
+    cam_from_world: Any  # (4, 4)
+    K: Any  # (3, 3)
+    depth: Any  # (h, w) z-depth, 0 unknown, or None
+    depth_conf: Any  # (h, w) in [0, 1] or None
+
+
+def _logit(p: Tensor) -> Tensor:
+    return torch.log(p) - torch.log1p(-p)
+
+
+def quat_wxyz_to_rotmat(q: Tensor) -> Tensor:  # q: [N, 4] -> [N, 3, 3]
+    """Unit-normalise and convert scalar-first quaternions to rotation matrices (differentiable)."""
+    q = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    w, x, y, z = q.unbind(-1)
+    rows = [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]
+    return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
+
+
+class GaussianModel:
+    """A set of N anisotropic 3D Gaussians with colour (no view dependence)."""
+
+    def __init__(self, means: Tensor, quats_wxyz: Tensor, log_scales: Tensor, opacity_logits: Tensor,
+                 color_logits: Tensor, init_info: Optional[dict[str, Any]] = None) -> None:
+        n = means.shape[0]
+        shapes = {"means": (means, (n, 3)), "quats_wxyz": (quats_wxyz, (n, 4)), "log_scales": (log_scales, (n, 3)),
+                  "opacity_logits": (opacity_logits, (n,)), "color_logits": (color_logits, (n, 3))}
+        for name, (t, shape) in shapes.items():
+            if tuple(t.shape) != shape:
+                raise InputError(f"GaussianModel.{name}", f"shape {shape}, got {tuple(t.shape)}")
+        self.means = means.detach().float().clone().requires_grad_(True)  # [N, 3]
+        self.quats_wxyz = quats_wxyz.detach().float().clone().requires_grad_(True)  # [N, 4]
+        self.log_scales = log_scales.detach().float().clone().requires_grad_(True)  # [N, 3]
+        self.opacity_logits = opacity_logits.detach().float().clone().requires_grad_(True)  # [N]
+        self.color_logits = color_logits.detach().float().clone().requires_grad_(True)  # [N, 3]
+        self.init_info: dict[str, Any] = dict(init_info or {})  # how the set was initialised
+
+    # ------------------------------------------------------------ constructors
+    @classmethod
+    def from_activated(cls, means: Tensor, scales: Tensor, opacities: Tensor, colors: Tensor,
+                       quats_wxyz: Optional[Tensor] = None, init_info: Optional[dict[str, Any]] = None
+                       ) -> "GaussianModel":
+        """Build from activated values: scales [N,3] > 0, opacities [N] and colors [N,3] in (0, 1)."""
+        n = means.shape[0]
+        q = quats_wxyz if quats_wxyz is not None else torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(n, 4)
+        eps = 1e-4
+        return cls(means, q, torch.log(scales.clamp(min=1e-8)), _logit(opacities.clamp(eps, 1 - eps)),
+                   _logit(colors.clamp(0.01, 0.99)), init_info)
+
+    @classmethod
+    def init_from_views(cls, views: Sequence[ViewLike], budget: int, seed: int = 0, opacity: float = 0.3,
+                        conf_threshold: float = 0.5) -> "GaussianModel":
+        """Back-project the confident depth of the captured views into at most `budget` Gaussians.
+
+        Pixels with depth > 0 and confidence >= conf_threshold (all depth > 0 when a view has no
+        confidence) are lifted with ``K`` and ``world_from_cam``; a random subset of `budget` is
+        kept; colours are the pixels'; scales are the mean distance to the 3 nearest neighbours.
+        Without any confident depth, Gaussians are put on a sphere (``init_info["init"] == "sphere"``).
+        """
+        if budget < 1:
+            raise InputError("budget", f"at least 1 Gaussian, got {budget}")
+        rng = np.random.default_rng(seed)
+        captured = [v for v in views if not getattr(v, "synthetic", False)] or list(views)
+        pts, cols = _lift_confident(captured, conf_threshold)
+        if len(pts) == 0:
+            return cls._sphere_init(captured, budget, rng, opacity)
+        n_candidates = len(pts)
+        if n_candidates > budget:
+            idx = rng.choice(n_candidates, size=budget, replace=False)
+            pts, cols = pts[idx], cols[idx]
+        scales = np.repeat(_knn_spacing(pts)[:, None], 3, axis=1)
+        info = {"init": "depth", "n_candidates": int(n_candidates), "n_init": int(len(pts))}
+        return cls.from_activated(torch.from_numpy(pts).float(), torch.from_numpy(scales).float(),
+                                  torch.full((len(pts),), opacity), torch.from_numpy(cols).float(), init_info=info)
+
+    @classmethod
+    def _sphere_init(cls, views: Sequence[ViewLike], budget: int, rng: np.random.Generator,
+                     opacity: float) -> "GaussianModel":
+        """Gaussians on a Fibonacci sphere around the mean camera centre at the median known depth."""
+        depths = [np.asarray(v.depth, np.float64) for v in views if v.depth is not None]
+        known = np.concatenate([d[d > 0].ravel() for d in depths]) if depths else np.zeros(0)
+        radius = float(np.median(known)) if known.size else DEFAULT_SPHERE_RADIUS
+        centre = np.mean([camera_center(np.asarray(v.cam_from_world, np.float64)) for v in views], axis=0) \
+            if views else np.zeros(3)
+        i = np.arange(budget) + 0.5
+        polar = np.arccos(1.0 - 2.0 * i / budget)
+        azim = math.pi * (1.0 + 5.0 ** 0.5) * i
+        dirs = np.stack([np.sin(polar) * np.cos(azim), np.sin(polar) * np.sin(azim), np.cos(polar)], axis=1)
+        pts = centre + radius * dirs
+        spacing = radius * math.sqrt(4.0 * math.pi / budget)
+        mean_col = np.mean([np.asarray(v.image, np.float64).reshape(-1, 3).mean(0) for v in views], axis=0) \
+            if views else np.full(3, 0.5)
+        cols = np.clip(mean_col + rng.normal(0.0, 0.02, size=(budget, 3)), 0.0, 1.0)
+        info = {"init": "sphere", "sphere_radius": radius, "n_init": budget}
+        return cls.from_activated(torch.from_numpy(pts).float(), torch.full((budget, 3), spacing),
+                                  torch.full((budget,), opacity), torch.from_numpy(cols).float(), init_info=info)
+
+    # ------------------------------------------------------------ accessors
+    @property
+    def num_gaussians(self) -> int:
+        return int(self.means.shape[0])
+
+    @property
+    def scales(self) -> Tensor:  # [N, 3] linear, positive
+        return torch.exp(self.log_scales)
+
+    @property
+    def opacities(self) -> Tensor:  # [N] in (0, 1)
+        return torch.sigmoid(self.opacity_logits)
+
+    @property
+    def colors(self) -> Tensor:  # [N, 3] in (0, 1)
+        return torch.sigmoid(self.color_logits)
+
+    @property
+    def quats_normalized(self) -> Tensor:  # [N, 4] unit, scalar first
+        return self.quats_wxyz / self.quats_wxyz.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+
+    def named_params(self) -> dict[str, Tensor]:
+        """The five leaf tensors by name, in PARAM_NAMES order."""
+        return {n: getattr(self, n) for n in PARAM_NAMES}
+
+    def all_finite(self) -> bool:
+        return all(bool(torch.isfinite(p).all()) for p in self.named_params().values())
+
+    def snapshot(self) -> dict[str, Tensor]:
+        """Detached copies of the parameters (to restore after a bad step)."""
+        return {n: p.detach().clone() for n, p in self.named_params().items()}
+
+    def restore(self, snap: dict[str, Tensor]) -> None:
+        """Copy a snapshot back in place (shapes must match)."""
+        with torch.no_grad():
+            for n, p in self.named_params().items():
+                p.copy_(snap[n])
+
+    def detached(self) -> "GaussianModel":
+        """An independent copy (new leaf tensors)."""
+        return GaussianModel(self.means, self.quats_wxyz, self.log_scales, self.opacity_logits, self.color_logits,
+                             self.init_info)
+
+
+def make_optimizer(model: GaussianModel, lrs: dict[str, float]) -> torch.optim.Adam:
+    """Adam with one named param group per model parameter (the layout densify.py relies on)."""
+    missing = [n for n in PARAM_NAMES if n not in lrs]
+    if missing:
+        raise InputError("lrs", f"a learning rate for each of {PARAM_NAMES}, missing {missing}")
+    groups = [{"params": [getattr(model, n)], "lr": float(lrs[n]), "name": n} for n in PARAM_NAMES]
+    return torch.optim.Adam(groups, lr=0.0, eps=1e-15)
+
+
+def _lift_confident(views: Sequence[ViewLike], conf_threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """World points (M, 3) and colours (M, 3) of the confident depth pixels of all views."""
+    pts, cols = [], []
+    for i, v in enumerate(views):
+        if v.depth is None:
+            continue
+        depth = np.asarray(v.depth, np.float64)
+        image = np.asarray(v.image, np.float64)
+        if image.shape[:2] != depth.shape:
+            raise InputError(f"view {i} depth", f"shape {image.shape[:2]} like its image, got {depth.shape}")
+        ok = np.isfinite(depth) & (depth > 0)
+        if v.depth_conf is not None:
+            ok &= np.asarray(v.depth_conf, np.float64) >= conf_threshold
+        if not ok.any():
+            continue
+        cam_pts = backproject(np.where(ok, depth, 0.0), np.asarray(v.K, np.float64))[ok]
+        pts.append(transform_points(invert_pose(np.asarray(v.cam_from_world, np.float64)), cam_pts))
+        cols.append(image[ok])
+    if not pts:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    return np.concatenate(pts), np.clip(np.concatenate(cols), 0.0, 1.0)
+
+
+def _knn_spacing(pts: np.ndarray, k: int = 3) -> np.ndarray:  # pts (M, 3) -> (M,)
+    """Mean distance of each point to its k nearest neighbours (floored to stay positive)."""
+    if len(pts) <= 1:
+        return np.full(len(pts), 0.01)
+    kk = min(k, len(pts) - 1)
+    dist, _ = cKDTree(pts).query(pts, k=kk + 1)
+    spacing = dist[:, 1:].mean(axis=1)
+    floor = max(float(np.median(spacing)) * 0.1, 1e-6)
+    return np.maximum(spacing, floor)

@@ -1,0 +1,378 @@
+"""Fit 3D Gaussians to captured and synthesized views (paper Ω4).
+
+``L = lambda_c L_c + lambda_d L_d + lambda_g L_g + lambda_a L_a``, one view per step in a
+seeded random order (reshuffled every epoch). Adam with one param group per parameter,
+exponential decay of the means' learning rate, adaptive density control from
+:mod:`.densify`. Every step is checked for NaN/Inf in the loss terms, the gradients and the
+parameters; a bad step is skipped (and the parameters restored), and the fit stops cleanly
+after ``cfg.max_bad_steps`` consecutive bad steps, so the returned model is always finite.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Optional, Sequence
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from panoimager_ros.errors import InputError, NumericalError
+from panoimager_ros.geometry.se3 import camera_center
+from panoimager_ros.splat import losses as L
+from panoimager_ros.splat.config import SplatConfig
+from panoimager_ros.splat.densify import DensifyState
+from panoimager_ros.splat.model import GaussianModel, make_optimizer
+from panoimager_ros.splat.rasterize import RenderOutput, render
+from panoimager_ros.types import CancelToken, ProgressCallback
+
+TERMS = ("L_c", "L_d", "L_g", "L_a")
+
+
+@dataclass
+class TrainView:
+    """One supervising view (captured chart or synthesized target)."""
+
+    image: Any  # (h, w, 3) float32 RGB in [0, 1], numpy or tensor
+    cam_from_world: Any  # (4, 4) OpenCV cam_from_world
+    K: Any  # (3, 3) pinhole intrinsics, pixel centres at integer coordinates
+    depth: Any = None  # (h, w) float32 z-depth, 0 = unknown (prior depth D, or proxy D~ when synthetic), or None
+    depth_conf: Any = None  # (h, w) float32 confidence of `depth` in [0, 1], or None (= all 1)
+    weight: float = 1.0  # 1 for a captured view, omega_t for a synthesized one
+    synthetic: bool = False  # True for a synthesized (completed) target
+    pixel_weight: Any = None  # (h, w) per-pixel photometric weight (e.g. pixel reliability), or None
+
+
+@dataclass
+class FitResult:
+    model: GaussianModel  # the fitted Gaussians (always finite)
+    diagnostics: dict[str, Any] = field(default_factory=dict)  # loss history per term, counts, timings...
+
+
+@dataclass
+class _Prepared:
+    """A TrainView as tensors on the training device."""
+
+    image: Tensor  # [h, w, 3]
+    cam: Tensor  # [4, 4] float32 cam_from_world
+    K: Tensor  # [3, 3] float32
+    depth: Optional[Tensor]  # [h, w] or None
+    conf: Optional[Tensor]  # [h, w] or None
+    pixel_weight: Optional[Tensor]  # [h, w] or None
+    confident_depth: Optional[Tensor]  # [h, w] depth where conf >= threshold, else 0 (captured only)
+    weight: float
+    synthetic: bool
+    hw: tuple[int, int]
+    sources: list[int] = field(default_factory=list)  # L_g source views (indices into the prepared list)
+
+
+# ------------------------------------------------------------ view preparation
+def _arr(x: Any) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, Tensor) else np.asarray(x)
+
+
+def validate_view(v: TrainView, i: int) -> None:
+    """Raise InputError naming the first bad field of view i."""
+    img = _arr(v.image)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise InputError(f"view {i} image", f"(h, w, 3) float RGB, got shape {img.shape}")
+    if not np.isfinite(img).all():
+        raise InputError(f"view {i} image", "finite values in [0, 1], got NaN/Inf")
+    for name, shape in (("cam_from_world", (4, 4)), ("K", (3, 3))):
+        m = _arr(getattr(v, name))
+        if m.shape != shape or not np.isfinite(m).all():
+            raise InputError(f"view {i} {name}", f"finite {shape} matrix, got shape {m.shape}")
+    for name in ("depth", "depth_conf", "pixel_weight"):
+        val = getattr(v, name)
+        if val is not None and _arr(val).shape != img.shape[:2]:
+            raise InputError(f"view {i} {name}", f"shape {img.shape[:2]} like the image, got {_arr(val).shape}")
+    if not (math.isfinite(v.weight) and 0.0 <= v.weight):
+        raise InputError(f"view {i} weight", f"finite omega >= 0, got {v.weight}")
+
+
+def downscale_view(v: TrainView, factor: int) -> TrainView:
+    """Reduce a view by an integer factor: area-averaged image, strided depth/weights, matching K."""
+    if factor == 1:
+        return v
+    img = _arr(v.image).astype(np.float32)
+    h, w = img.shape[0] // factor, img.shape[1] // factor
+    k = _arr(v.K).astype(np.float64).copy()
+    k[0, 0] /= factor
+    k[1, 1] /= factor
+    k[0, 2] = (k[0, 2] + 0.5) / factor - 0.5
+    k[1, 2] = (k[1, 2] + 0.5) / factor - 0.5
+
+    def pick(m: Any) -> Any:
+        return None if m is None else np.ascontiguousarray(_arr(m)[factor // 2::factor, factor // 2::factor][:h, :w])
+
+    small = cv2.resize(img[:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
+    return replace(v, image=small, K=k, depth=pick(v.depth), depth_conf=pick(v.depth_conf),
+                   pixel_weight=pick(v.pixel_weight))
+
+
+def _prepare(v: TrainView, cfg: SplatConfig, dev: torch.device) -> _Prepared:
+    def t(x: Any) -> Optional[Tensor]:
+        return None if x is None else torch.as_tensor(np.asarray(_arr(x), np.float32), device=dev)
+
+    depth, conf = t(v.depth), t(v.depth_conf)
+    confident = None
+    if depth is not None and not v.synthetic:
+        ok = torch.isfinite(depth) & (depth > 0)
+        if conf is not None:
+            ok &= conf >= cfg.loss.depth_conf_threshold
+        confident = torch.where(ok, depth, torch.zeros_like(depth))
+    img = t(v.image)
+    return _Prepared(img, t(v.cam_from_world), t(v.K), depth, conf, t(v.pixel_weight), confident,
+                     float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])))
+
+
+def lg_sources(views: Sequence[_Prepared], k: int, samples: int = 400) -> list[list[int]]:
+    """For each view, the k other views with confident depth that overlap it most (ties: nearest centre).
+
+    Overlap = fraction of a subsample of the source's confident depth pixels that project inside the view.
+    """
+    centres = [camera_center(v.cam.double().cpu().numpy()) for v in views]
+    out: list[list[int]] = []
+    for i, dst in enumerate(views):
+        scored = []
+        for j, src in enumerate(views):
+            if j == i or src.confident_depth is None or k == 0:
+                continue
+            vs, us = torch.nonzero(src.confident_depth > 0, as_tuple=True)
+            if len(vs) == 0:
+                continue
+            sel = torch.linspace(0, len(vs) - 1, min(samples, len(vs))).long()
+            uv = torch.stack([us[sel], vs[sel]], 1).double()
+            pts = L._lift(src.confident_depth[vs[sel], us[sel]].double(), uv, src.K.double(),
+                          torch.linalg.inv(src.cam.double()))
+            q, z = L._project(pts, dst.K.double(), dst.cam.double())
+            h, w = dst.hw
+            inside = (z > 0) & (q[:, 0] > -0.5) & (q[:, 0] < w - 0.5) & (q[:, 1] > -0.5) & (q[:, 1] < h - 0.5)
+            score = float(inside.double().mean())
+            if score > 0.05:
+                scored.append((-score, float(np.linalg.norm(centres[i] - centres[j])), j))
+        out.append([j for _, _, j in sorted(scored)[:k]])
+    return out
+
+
+def scene_extent(views: Sequence[_Prepared], model: GaussianModel) -> float:
+    """max(1.1 x camera radius, median distance of the Gaussians to the mean camera centre)."""
+    centres = np.array([camera_center(v.cam.double().cpu().numpy()) for v in views])
+    mean = centres.mean(0)
+    cam_radius = 1.1 * float(np.linalg.norm(centres - mean, axis=1).max())
+    dist = (model.means.detach().double().cpu() - torch.from_numpy(mean)).norm(dim=1)
+    return max(cam_radius, float(dist.median()) if len(dist) else 0.0, 1e-3)
+
+
+# ------------------------------------------------------------ losses of one step
+def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Sequence[_Prepared],
+               cfg: SplatConfig) -> dict[str, Tensor]:
+    """The four (unweighted) terms for the rendered view pv; switched-off terms are absent."""
+    lw, sw = cfg.loss, cfg.switches
+    terms = {"L_c": L.color_term(out.rgb, pv.image, pv.synthetic, pv.weight, lw.lambda_syn, lw.lambda_dssim,
+                                 pv.pixel_weight)}
+    if sw.use_l_d and pv.depth is not None:
+        terms["L_d"] = L.depth_term(out.depth, pv.depth, pv.synthetic, pv.weight, lw.lambda_d_syn, pv.conf)
+    if sw.use_l_g and pv.sources:
+        parts = []
+        for j in pv.sources:
+            src = views[j]
+            rep = L.reprojected_depth(src.confident_depth, src.K, src.cam, pv.K, pv.cam, pv.hw,
+                                      dst_depth=out.depth.detach())
+            parts.append(L.geometric_consistency_loss(out.depth, rep.depth, rep.phi, lw.tau, lw.huber_delta))
+        terms["L_g"] = torch.stack(parts).mean()
+    if sw.use_l_a and pv.confident_depth is not None:
+        terms["L_a"] = L.anti_floater_loss(out.depth, out.alpha, pv.confident_depth, lw.tau_d, lw.a0,
+                                           lw.lambda_alpha, lw.lambda_D)
+    return terms
+
+
+def total_loss(terms: dict[str, Tensor], cfg: SplatConfig) -> Tensor:
+    lw = cfg.loss
+    weights = {"L_c": lw.lambda_c, "L_d": lw.lambda_d, "L_g": lw.lambda_g, "L_a": lw.lambda_a}
+    return sum(weights[k] * v for k, v in terms.items())  # type: ignore[return-value]
+
+
+def first_non_finite(terms: dict[str, Tensor], model: GaussianModel, check_grads: bool) -> Optional[str]:
+    """Name of the first loss term / gradient holding NaN or Inf, or None."""
+    for name, val in terms.items():
+        if not bool(torch.isfinite(val).all()):
+            return f"loss {name}"
+    if check_grads:
+        for name, p in model.named_params().items():
+            if p.grad is not None and not bool(torch.isfinite(p.grad).all()):
+                return f"gradient of {name}"
+    return None
+
+
+# ------------------------------------------------------------ the fit
+@dataclass
+class _Loop:
+    """Mutable bookkeeping of one fit."""
+
+    history: dict[str, list[float]]  # per term (and "total"), one value per logged step
+    logged_steps: list[int] = field(default_factory=list)
+    nan_skips: int = 0  # bad steps skipped
+    nan_events: list[str] = field(default_factory=list)  # "step k: what" of the first bad steps
+    consecutive_bad: int = 0
+    densify_counts: dict[str, int] = field(default_factory=lambda: {"cloned": 0, "split": 0, "pruned": 0,
+                                                                     "reset": 0})
+    stop_reason: str = "completed"
+    steps_run: int = 0
+
+
+def _means_lr(cfg: SplatConfig, extent: float, step: int) -> float:
+    """Exponential decay from lr.means_init to lr.means_final (both times the scene extent)."""
+    a, b = cfg.lr.means_init, cfg.lr.means_final
+    if a <= 0:
+        return 0.0
+    t = step / max(cfg.iterations - 1, 1)
+    return extent * math.exp((1 - t) * math.log(a) + t * math.log(b))
+
+
+def _lrs(cfg: SplatConfig, extent: float) -> dict[str, float]:
+    return {"means": _means_lr(cfg, extent, 0), "quats_wxyz": cfg.lr.quats, "log_scales": cfg.lr.log_scales,
+            "opacity_logits": cfg.lr.opacity_logits, "color_logits": cfg.lr.colors}
+
+
+def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -> RenderOutput:
+    return render(model.means, model.quats_normalized, model.scales, model.opacities, model.colors, pv.cam, pv.K,
+                  pv.hw[1], pv.hw[0], background=bg, backend=cfg.backend)
+
+
+def _bad_step(loop: _Loop, step: int, what: str, cfg: SplatConfig) -> bool:
+    """Record a skipped step; True when the fit must stop."""
+    loop.nan_skips += 1
+    loop.consecutive_bad += 1
+    if len(loop.nan_events) < 50:
+        loop.nan_events.append(f"step {step}: {what}")
+    if loop.consecutive_bad >= cfg.max_bad_steps:
+        loop.stop_reason = (f"numerical: {loop.consecutive_bad} consecutive non-finite steps, "
+                            f"last at step {step}: {what}")
+        return True
+    return False
+
+
+def _one_step(model: GaussianModel, opt: torch.optim.Optimizer, pv: _Prepared, views: Sequence[_Prepared],
+              cfg: SplatConfig, bg: Tensor) -> tuple[Optional[str], dict[str, float], dict[str, Any]]:
+    """Render, loss, backward, Adam step. Returns (what was non-finite or None, term values, render meta)."""
+    opt.zero_grad(set_to_none=True)
+    out = _render(model, pv, cfg, bg)
+    cfg.densify.step_pre_backward(out.meta)
+    terms = step_terms(model, out, pv, views, cfg)
+    total = total_loss(terms, cfg)
+    values = {k: float(v.detach()) for k, v in terms.items()}
+    values["total"] = float(total.detach())
+    bad = first_non_finite({**terms, "total": total}, model, check_grads=False)
+    if bad is None:
+        total.backward()
+        bad = first_non_finite({}, model, check_grads=True)
+    if bad is not None:
+        opt.zero_grad(set_to_none=True)
+        return bad, values, out.meta
+    snap = model.snapshot()
+    opt.step()
+    if not model.all_finite():
+        model.restore(snap)
+        opt.state.clear()  # Adam moments may have absorbed the bad update
+        return "parameters after the optimizer step", values, out.meta
+    return None, values, out.meta
+
+
+def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[ProgressCallback] = None,
+                  cancel: Optional[CancelToken] = None, init: Optional[GaussianModel] = None) -> FitResult:
+    """Optimise Gaussians to the views; see the module docstring. Raises CancelledError when cancelled."""
+    t0 = time.perf_counter()
+    cfg.validate()
+    if not views:
+        raise InputError("views", "at least one TrainView")
+    for i, v in enumerate(views):
+        validate_view(v, i)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    dev = torch.device(cfg.device)
+    used = [downscale_view(v, cfg.image_downscale) for v in views if cfg.switches.use_synthetic or not v.synthetic]
+    if not used:
+        raise InputError("views", "at least one captured view when use_synthetic is False")
+    model = _initial_model(used, cfg, init, dev)
+    prepared = [_prepare(v, cfg, dev) for v in used]
+    for pv, src in zip(prepared, lg_sources(prepared, cfg.lg_neighbors if cfg.switches.use_l_g else 0)):
+        pv.sources = src
+    extent = scene_extent(prepared, model)
+    policy = replace(cfg.densify, max_gaussians=min(cfg.densify.max_gaussians, cfg.max_gaussians))
+    cfg = replace(cfg, densify=policy)
+    opt = make_optimizer(model, _lrs(cfg, extent))
+    state = DensifyState(scene_extent=extent)
+    state.reset(model.num_gaussians, dev)
+    loop = _Loop(history={k: [] for k in (*TERMS, "total")})
+    t_init = time.perf_counter() - t0
+    _run(model, opt, state, prepared, cfg, extent, rng, loop, progress, cancel, dev)
+    if not model.all_finite():  # cannot happen (bad steps are restored); never hand out NaN
+        raise NumericalError("splat fit", "non-finite parameters after the fit")
+    t_total = time.perf_counter() - t0
+    diag = {"loss_history": loop.history, "logged_steps": loop.logged_steps, "n_gaussians": model.num_gaussians,
+            "nan_skips": loop.nan_skips, "nan_events": loop.nan_events, "stop_reason": loop.stop_reason,
+            "steps_run": loop.steps_run, "init": model.init_info.get("init", "given"), "init_info": model.init_info,
+            "scene_extent": extent, "densify": loop.densify_counts, "lg_sources": [p.sources for p in prepared],
+            "n_views": len(prepared),
+            "timings": {"init_s": t_init, "train_s": t_total - t_init,
+                        "per_step_ms": 1000.0 * (t_total - t_init) / max(loop.steps_run, 1)}}
+    return FitResult(model=model, diagnostics=diag)
+
+
+def _initial_model(used: list[TrainView], cfg: SplatConfig, init: Optional[GaussianModel],
+                   dev: torch.device) -> GaussianModel:
+    if init is not None:
+        if not init.all_finite():
+            raise InputError("init", "a GaussianModel with finite parameters")
+        model = init.detached()
+    else:
+        model = GaussianModel.init_from_views(used, min(cfg.init_budget, cfg.max_gaussians), cfg.seed,
+                                              cfg.init_opacity, cfg.loss.depth_conf_threshold)
+    for name, p in model.named_params().items():
+        setattr(model, name, p.detach().to(dev).requires_grad_(True))
+    return model
+
+
+def _run(model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState, views: list[_Prepared],
+         cfg: SplatConfig, extent: float, rng: np.random.Generator, loop: _Loop,
+         progress: Optional[ProgressCallback], cancel: Optional[CancelToken], dev: torch.device) -> None:
+    bg = torch.tensor(cfg.background, dtype=torch.float32, device=dev)
+    every = max(1, cfg.iterations // 20)
+    order: list[int] = []
+    for step in range(cfg.iterations):
+        if cancel is not None:
+            cancel.raise_if_cancelled(f"splat step {step}")
+        if not order:
+            order = list(rng.permutation(len(views)))
+        pv = views[order.pop()]
+        for group in opt.param_groups:
+            if group["name"] == "means":
+                group["lr"] = _means_lr(cfg, extent, step)
+        bad, values, meta = _one_step(model, opt, pv, views, cfg, bg)
+        loop.steps_run = step + 1
+        if bad is not None:
+            if _bad_step(loop, step, bad, cfg):
+                break
+        else:
+            _after_good_step(loop, model, opt, state, meta, values, step, pv.hw, cfg)
+        if progress is not None and ((step + 1) % every == 0 or step + 1 == cfg.iterations):
+            progress("splat", (step + 1) / cfg.iterations,
+                     f"step {step + 1}/{cfg.iterations} loss {values['total']:.4f} {model.num_gaussians} Gaussians")
+
+
+def _after_good_step(loop: _Loop, model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState,
+                     meta: dict[str, Any], values: dict[str, float], step: int, hw: tuple[int, int],
+                     cfg: SplatConfig) -> None:
+    """Log the term values and run the densification schedule."""
+    loop.consecutive_bad = 0
+    if step % cfg.log_every == 0:
+        loop.logged_steps.append(step)
+        for k in loop.history:
+            loop.history[k].append(values.get(k, 0.0))
+    fired = cfg.densify.step_post_backward(model, opt, state, meta, step, image_hw=hw)
+    for k, n in fired.items():
+        loop.densify_counts[k] += n

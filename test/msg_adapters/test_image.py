@@ -1,0 +1,178 @@
+"""msg_adapters.image: Image / CompressedImage <-> numpy, rclpy and rosbags classes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from msg_adapters.image import (SUPPORTED_ENCODINGS, ImageCodec, ImageEncoding, compressed_to_numpy,
+                                image_to_numpy, msg_to_numpy, numpy_to_compressed, numpy_to_image, parse_codec)
+from panoimager_ros.errors import InputError
+
+RNG = np.random.default_rng(0)
+RGB = RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+
+
+def _raw(cls_of, h, w, encoding, step, data, bigendian=0):
+    """An Image built field by field (rosbags needs every field)."""
+    from msg_adapters._ros import byte_data, make_header
+
+    cls = cls_of("sensor_msgs/msg/Image")
+    return cls(header=make_header(0.0, "cam", cls), height=h, width=w, encoding=encoding,
+               is_bigendian=bigendian, step=step, data=byte_data(np.asarray(data, np.uint8), cls))
+
+
+def _input_for(enc: str) -> tuple[np.ndarray, np.ndarray]:
+    """(array to encode, RGB expected back)."""
+    if enc == "mono8":
+        return RGB[:, :, 0], np.repeat(RGB[:, :, :1], 3, axis=2)
+    if enc == "mono16":
+        return RGB[:, :, 0].astype(np.uint16) * 257, np.repeat(RGB[:, :, :1], 3, axis=2)
+    return RGB, RGB
+
+
+@pytest.mark.parametrize("enc", SUPPORTED_ENCODINGS)
+def test_round_trip_every_encoding(family, enc):
+    arr, expected = _input_for(enc)
+    msg = numpy_to_image(arr, enc, stamp=3.5, frame_id="cam", msg_cls=family("sensor_msgs/msg/Image"))
+    assert isinstance(msg, family("sensor_msgs/msg/Image"))
+    assert (msg.height, msg.width, msg.encoding) == (5, 7, enc)
+    assert msg.header.frame_id == "cam" and (msg.header.stamp.sec, msg.header.stamp.nanosec) == (3, 500_000_000)
+    out = image_to_numpy(msg)
+    assert out.shape == (5, 7, 3) and out.dtype == np.uint8
+    np.testing.assert_array_equal(out, expected)
+
+
+def test_default_class_is_rclpy():
+    pytest.importorskip("rclpy")
+    from sensor_msgs.msg import Image
+
+    assert isinstance(numpy_to_image(RGB, ImageEncoding.RGB8), Image)
+
+
+def test_bgr_swap_known_value(family):
+    msg = _raw(family, 1, 1, "bgr8", 3, [10, 20, 30])
+    np.testing.assert_array_equal(image_to_numpy(msg)[0, 0], [30, 20, 10])
+    msg = _raw(family, 1, 1, "bgra8", 4, [10, 20, 30, 40])
+    np.testing.assert_array_equal(image_to_numpy(msg)[0, 0], [30, 20, 10])
+    msg = _raw(family, 1, 1, "rgba8", 4, [10, 20, 30, 40])
+    np.testing.assert_array_equal(image_to_numpy(msg)[0, 0], [10, 20, 30])
+    out = numpy_to_image(np.array([[[1, 2, 3]]], np.uint8), "bgr8", msg_cls=family("sensor_msgs/msg/Image"))
+    np.testing.assert_array_equal(np.asarray(out.data), [3, 2, 1])
+
+
+def test_step_with_row_padding(family):
+    h, w, pad = 3, 4, 5
+    rows = RNG.integers(0, 256, (h, w * 3), dtype=np.uint8)
+    padded = np.concatenate([rows, np.full((h, pad), 77, np.uint8)], axis=1)
+    msg = _raw(family, h, w, "rgb8", w * 3 + pad, padded.reshape(-1))
+    np.testing.assert_array_equal(image_to_numpy(msg), rows.reshape(h, w, 3))
+    # the last row's padding may be absent
+    msg = _raw(family, h, w, "rgb8", w * 3 + pad, padded.reshape(-1)[:-pad])
+    np.testing.assert_array_equal(image_to_numpy(msg), rows.reshape(h, w, 3))
+
+
+@pytest.mark.parametrize("bigendian", [0, 1])
+def test_mono16_endianness_and_scaling(family, bigendian):
+    values = np.array([[0, 257, 65535, 128 * 257 + 100]], dtype=np.uint16)
+    expected = np.rint(values / 257.0).astype(np.uint8)
+    data = values.astype(">u2" if bigendian else "<u2").view(np.uint8).reshape(-1)
+    msg = _raw(family, 1, 4, "mono16", 8, data, bigendian=bigendian)
+    out = image_to_numpy(msg)
+    np.testing.assert_array_equal(out[..., 0], expected)
+    np.testing.assert_array_equal(out[..., 0], out[..., 2])
+
+
+def test_bad_encoding_names_topic_and_supported_list(family):
+    msg = _raw(family, 1, 1, "32FC1", 4, [0, 0, 0, 0])
+    with pytest.raises(InputError) as err:
+        image_to_numpy(msg, source="/camera/image")
+    text = str(err.value)
+    assert "/camera/image" in text and "32FC1" in text
+    assert all(enc in text for enc in SUPPORTED_ENCODINGS)
+
+
+def test_bad_sizes_raise(family):
+    with pytest.raises(InputError, match="step"):
+        image_to_numpy(_raw(family, 2, 2, "rgb8", 5, np.zeros(12)))
+    with pytest.raises(InputError, match="bytes"):
+        image_to_numpy(_raw(family, 2, 2, "rgb8", 6, np.zeros(7)))
+    with pytest.raises(InputError):
+        numpy_to_image(np.zeros((2, 2), np.uint8), "rgb8", msg_cls=family("sensor_msgs/msg/Image"))
+    with pytest.raises(InputError):
+        numpy_to_image(np.zeros((2, 2, 3), np.uint8), "mono8", msg_cls=family("sensor_msgs/msg/Image"))
+
+
+def _smooth(h=32, w=48) -> np.ndarray:
+    y, x = np.mgrid[0:h, 0:w]
+    return np.stack([x * 255 // w, y * 255 // h, (x + y) * 255 // (w + h)], axis=2).astype(np.uint8)
+
+
+def test_png_round_trip_is_exact(family):
+    img = _smooth()
+    msg = numpy_to_compressed(img, 1.0, "cam", fmt=ImageCodec.PNG, msg_cls=family("sensor_msgs/msg/CompressedImage"))
+    assert "png" in msg.format
+    np.testing.assert_array_equal(compressed_to_numpy(msg), img)
+    np.testing.assert_array_equal(msg_to_numpy(msg), img)
+
+
+def test_jpeg_round_trip_is_close(family):
+    img = _smooth()
+    msg = numpy_to_compressed(img, 1.0, "cam", fmt=ImageCodec.JPEG, quality=95,
+                              msg_cls=family("sensor_msgs/msg/CompressedImage"))
+    assert msg.format == "rgb8; jpeg compressed bgr8"
+    out = compressed_to_numpy(msg)
+    assert out.shape == img.shape
+    assert np.abs(out.astype(int) - img.astype(int)).mean() < 3.0
+    # channel order survives: the red ramp grows along x
+    assert out[16, -1, 0] > out[16, 0, 0] + 200
+
+
+@pytest.mark.parametrize("fmt, codec", [("jpeg", ImageCodec.JPEG), ("JPG", ImageCodec.JPEG), ("png", ImageCodec.PNG),
+                                        ("rgb8; jpeg compressed bgr8", ImageCodec.JPEG),
+                                        ("bgr8; png compressed bgr8", ImageCodec.PNG)])
+def test_parse_codec(fmt, codec):
+    assert parse_codec(fmt) is codec
+
+
+def test_bad_compressed_raises(family, typestore):
+    from msg_adapters._ros import byte_data, make_header
+
+    cls = family("sensor_msgs/msg/CompressedImage")
+    with pytest.raises(InputError, match="tiff"):
+        parse_codec("tiff", "/cam/compressed")
+    junk = cls(header=make_header(0.0, "", cls), format="jpeg", data=byte_data(np.arange(20, dtype=np.uint8), cls))
+    with pytest.raises(InputError, match="decodable"):
+        compressed_to_numpy(junk)
+
+
+def test_msg_to_numpy_dispatch_and_duck_typing():
+    class Duck:  # any object with Image fields
+        encoding, height, width, step, is_bigendian = "rgb8", 5, 7, 21, 0
+        data = RGB.tobytes()
+
+    np.testing.assert_array_equal(msg_to_numpy(Duck()), RGB)
+    with pytest.raises(InputError, match="Image or sensor_msgs/CompressedImage"):
+        msg_to_numpy(object())
+
+
+def test_cdr_between_families(typestore):
+    """A rosbags-built Image serializes to CDR that rclpy deserializes to the same pixels."""
+    pytest.importorskip("rclpy")
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import Image
+
+    msg = numpy_to_image(RGB, "bgr8", 2.0, "cam", msg_cls=typestore.types["sensor_msgs/msg/Image"])
+    as_rclpy = deserialize_message(bytes(typestore.serialize_cdr(msg, "sensor_msgs/msg/Image")), Image)
+    np.testing.assert_array_equal(image_to_numpy(as_rclpy), RGB)
+    back = typestore.deserialize_cdr(serialize_message(as_rclpy), "sensor_msgs/msg/Image")
+    np.testing.assert_array_equal(image_to_numpy(back), RGB)
+
+
+def test_no_rclpy_import_at_module_import():
+    code = ("import sys, msg_adapters.image, msg_adapters.pointcloud, msg_adapters.poses, "
+            "msg_adapters.slam_status; assert 'rclpy' not in sys.modules, 'rclpy imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

@@ -1,0 +1,71 @@
+"""Tests of panoimager_ros/splat/config.py."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from panoimager_ros.errors import ConfigError
+from panoimager_ros.splat.config import LearningRates, LossSwitches, LossWeights, SplatConfig
+from panoimager_ros.splat.densify import DensifyPolicy
+from panoimager_ros.splat.rasterize import RasterBackend
+
+
+def test_defaults_validate_and_match_paper_choices():
+    cfg = SplatConfig().validate()
+    assert cfg.loss.lambda_dssim == pytest.approx(0.2)
+    assert isinstance(cfg.densify, DensifyPolicy)
+    assert cfg.switches == LossSwitches(True, True, True, True)
+    assert isinstance(cfg.backend, RasterBackend)
+
+
+def test_configs_are_independent_instances():
+    a, b = SplatConfig(), SplatConfig()
+    a.loss.lambda_d = 7.0
+    a.densify.interval = 3
+    assert b.loss.lambda_d != 7.0 and b.densify.interval != 3
+
+
+@pytest.mark.parametrize("field,value", [
+    ("iterations", 0), ("init_budget", 0), ("max_gaussians", 0), ("image_downscale", 0),
+    ("max_bad_steps", 0), ("lg_neighbors", -1), ("init_opacity", 1.0), ("iterations", 2.5),
+    ("background", (0.0, 2.0, 0.0)), ("backend", "auto"),
+])
+def test_top_level_bad_values_name_their_key(field, value):
+    cfg = dataclasses.replace(SplatConfig(), **{field: value})
+    with pytest.raises(ConfigError) as e:
+        cfg.validate()
+    assert e.value.key == field
+
+
+@pytest.mark.parametrize("field,value", [("lambda_d", -1.0), ("lambda_dssim", 1.5), ("tau", 0.0),
+                                         ("huber_delta", 0.0), ("a0", 2.0), ("lambda_g", float("nan"))])
+def test_loss_bad_values(field, value):
+    cfg = SplatConfig(loss=dataclasses.replace(LossWeights(), **{field: value}))
+    with pytest.raises(ConfigError) as e:
+        cfg.validate()
+    assert e.value.key == f"loss.{field}"
+
+
+@pytest.mark.parametrize("field,value", [("log_scales", -1.0), ("means_init", float("inf"))])
+def test_lr_bad_values(field, value):
+    cfg = SplatConfig(lr=dataclasses.replace(LearningRates(), **{field: value}))
+    with pytest.raises(ConfigError) as e:
+        cfg.validate()
+    assert e.value.key == f"lr.{field}"
+
+
+def test_frozen_means_are_allowed():
+    SplatConfig(lr=LearningRates(means_init=0.0, means_final=0.0)).validate()
+    with pytest.raises(ConfigError):
+        SplatConfig(lr=LearningRates(means_init=1e-4, means_final=0.0)).validate()
+
+
+@pytest.mark.parametrize("field,value", [("interval", 0), ("grad_threshold", 0.0), ("split_factor", 1.0),
+                                         ("prune_opacity", 1.0), ("max_gaussians", 0), ("start_iter", -1)])
+def test_densify_bad_values(field, value):
+    cfg = SplatConfig(densify=dataclasses.replace(DensifyPolicy(), **{field: value}))
+    with pytest.raises(ConfigError) as e:
+        cfg.validate()
+    assert e.value.key == f"densify.{field}"

@@ -1,0 +1,128 @@
+"""Tests of panoimager_ros/splat/model.py."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from panoimager_ros.errors import InputError
+from panoimager_ros.geometry.pinhole import intrinsics_from_fov
+from panoimager_ros.geometry.se3 import axis_angle_to_matrix, camera_center, make_pose
+from panoimager_ros.splat.model import PARAM_NAMES, GaussianModel, make_optimizer, quat_wxyz_to_rotmat
+
+
+@dataclass
+class View:
+    image: Any
+    cam_from_world: Any
+    K: Any
+    depth: Any = None
+    depth_conf: Any = None
+    synthetic: bool = False
+
+
+def _plane_view(depth_value=2.0, h=12, w=16, rot=(0.0, 0.3, 0.0), t=(0.5, -0.2, 1.0)):
+    rng = np.random.default_rng(1)
+    img = rng.uniform(0.1, 0.9, (h, w, 3)).astype(np.float32)
+    cam = make_pose(axis_angle_to_matrix(np.array(rot)), np.array(t))
+    return View(img, cam, intrinsics_from_fov(60.0, w, h), np.full((h, w), depth_value, np.float32))
+
+
+def test_activations_round_trip():
+    n = 5
+    means = torch.randn(n, 3)
+    scales = torch.rand(n, 3) + 0.1
+    opac = torch.rand(n) * 0.8 + 0.1
+    cols = torch.rand(n, 3) * 0.9 + 0.05
+    m = GaussianModel.from_activated(means, scales, opac, cols)
+    assert torch.allclose(m.means, means)
+    assert torch.allclose(m.scales, scales, rtol=1e-5)
+    assert torch.allclose(m.opacities, opac, atol=1e-5)
+    assert torch.allclose(m.colors, cols, atol=1e-5)
+    assert torch.allclose(m.quats_normalized.norm(dim=1), torch.ones(n))
+    assert all(p.requires_grad and p.is_leaf for p in m.named_params().values())
+
+
+def test_accessors_are_differentiable():
+    m = GaussianModel.from_activated(torch.zeros(3, 3), torch.ones(3, 3), torch.full((3,), 0.5), torch.rand(3, 3))
+    (m.scales.sum() + m.opacities.sum() + m.colors.sum()).backward()
+    assert torch.allclose(m.log_scales.grad, torch.ones(3, 3))  # d exp(x)/dx at 0
+    assert torch.allclose(m.opacity_logits.grad, torch.full((3,), 0.25))  # sigmoid' at 0
+
+
+def test_shape_errors_name_the_parameter():
+    with pytest.raises(InputError, match="quats_wxyz"):
+        GaussianModel(torch.zeros(2, 3), torch.zeros(3, 4), torch.zeros(2, 3), torch.zeros(2), torch.zeros(2, 3))
+
+
+def test_rotmat_known_value_and_orthonormal():
+    q = torch.tensor([[math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]])  # 90 deg about z
+    r = quat_wxyz_to_rotmat(q * 3.0)[0]
+    assert torch.allclose(r, torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), atol=1e-6)
+    rr = quat_wxyz_to_rotmat(torch.randn(10, 4))
+    assert torch.allclose(rr @ rr.transpose(1, 2), torch.eye(3).expand(10, 3, 3), atol=1e-5)
+
+
+def test_init_from_depth_lies_on_the_plane_in_world():
+    v = _plane_view()
+    m = GaussianModel.init_from_views([v], budget=10_000, seed=0, opacity=0.3)
+    assert m.init_info["init"] == "depth" and m.num_gaussians == 12 * 16
+    cam_pts = m.means.detach().double().numpy() @ v.cam_from_world[:3, :3].T + v.cam_from_world[:3, 3]
+    assert np.allclose(cam_pts[:, 2], 2.0, atol=1e-5)  # back in the camera, z-depth is the input
+    assert torch.allclose(m.opacities, torch.full((m.num_gaussians,), 0.3), atol=1e-5)
+    # colours are the pixels' (logit round trip, colours in [0.1, 0.9])
+    got = np.sort(m.colors.detach().numpy().reshape(-1))
+    assert np.allclose(got, np.sort(v.image.reshape(-1)), atol=1e-4)
+    # pixel spacing at 2 m is 2 / f; scales follow the 3-NN spacing
+    spacing = 2.0 / v.K[0, 0]
+    assert np.median(m.scales.detach().numpy()) == pytest.approx(spacing, rel=0.25)
+
+
+def test_init_respects_budget_confidence_and_seed():
+    v = _plane_view()
+    conf = np.zeros((12, 16), np.float32)
+    conf[:, :8] = 1.0
+    v.depth_conf = conf
+    m = GaussianModel.init_from_views([v], budget=40, seed=3)
+    assert m.num_gaussians == 40 and m.init_info["n_candidates"] == 12 * 8
+    cam_pts = m.means.detach().double().numpy() @ v.cam_from_world[:3, :3].T + v.cam_from_world[:3, 3]
+    u = cam_pts[:, 0] / cam_pts[:, 2] * v.K[0, 0] + v.K[0, 2]
+    assert (u < 7.5).all()  # only the confident left half
+    again = GaussianModel.init_from_views([v], budget=40, seed=3)
+    other = GaussianModel.init_from_views([v], budget=40, seed=4)
+    assert torch.equal(m.means, again.means)
+    assert not torch.equal(m.means, other.means)
+
+
+def test_sphere_init_without_confident_depth():
+    v = _plane_view(depth_value=2.5)
+    v.depth_conf = np.zeros((12, 16), np.float32)  # depth known but not confident
+    m = GaussianModel.init_from_views([v], budget=200, seed=0)
+    assert m.init_info["init"] == "sphere"
+    centre = camera_center(v.cam_from_world)
+    r = np.linalg.norm(m.means.detach().double().numpy() - centre, axis=1)
+    assert np.allclose(r, 2.5, atol=1e-5)  # median of the known depth
+    v2 = _plane_view()
+    v2.depth = None
+    m2 = GaussianModel.init_from_views([v2], budget=50, seed=0)
+    r2 = np.linalg.norm(m2.means.detach().double().numpy() - centre, axis=1)
+    assert m2.init_info["init"] == "sphere" and np.allclose(r2, 3.0, atol=1e-5)
+
+
+def test_snapshot_restore_and_optimizer_layout():
+    m = GaussianModel.init_from_views([_plane_view()], budget=20, seed=0)
+    snap = m.snapshot()
+    opt = make_optimizer(m, {n: 0.1 for n in PARAM_NAMES})
+    assert [g["name"] for g in opt.param_groups] == list(PARAM_NAMES)
+    (m.means.sum() + m.colors.sum()).backward()
+    opt.step()
+    assert not torch.equal(m.means, snap["means"])
+    m.restore(snap)
+    assert torch.equal(m.means, snap["means"]) and m.all_finite()
+    with pytest.raises(InputError):
+        make_optimizer(m, {"means": 0.1})
