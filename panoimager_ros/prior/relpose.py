@@ -1,0 +1,346 @@
+"""Relative pose of two panoramas from matched unit bearings, and global pose averaging.
+
+Convention for a pair ``(i, j)``: bearings ``f_i`` (panorama i optical frame),
+``f_j`` (panorama j), and the relative pose ``cam_j_from_cam_i``:
+``X_j = R @ X_i + t``. Under pure rotation ``f_j = R f_i`` and ``t`` is
+unobservable; under translation ``f_j^T E f_i = 0`` with ``E = [t]_x R``.
+
+Two models are fitted with RANSAC on angular errors: a rotation (Kabsch on
+2-point minimal sets) and an essential matrix (8-point on bearings, valid for
+any central camera, decomposed with a cheirality test on bearings). The
+rotation model wins when it explains (nearly) as many matches, or when the
+rotation-compensated parallax is too small: a translation is never invented.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from panoimager_ros.geometry.se3 import axis_angle_to_matrix, matrix_to_axis_angle
+
+
+class PairModel(enum.Enum):
+    ROTATION = "rotation"  # pure rotation, translation unobservable (t = 0)
+    ESSENTIAL = "essential"  # rotation + unit translation direction
+
+
+@dataclass
+class RansacParams:
+    threshold_deg: float = 0.3  # angular inlier threshold on bearings (deg)
+    iterations: int = 1000  # RANSAC hypotheses per model
+    min_parallax_deg: float = 1.0  # median rotation-compensated parallax below which motion is rotation
+    rotation_inlier_ratio: float = 0.9  # rotation wins if its inliers >= ratio * essential inliers
+    seed: int = 0  # RNG seed
+
+
+@dataclass
+class PairPose:
+    """Result of :func:`estimate_pair` for ``cam_j_from_cam_i``."""
+
+    model: PairModel  # selected model
+    R: np.ndarray  # (3, 3) rotation j_from_i
+    t: np.ndarray  # (3,) unit translation j_from_i (zeros under ROTATION)
+    inliers: np.ndarray  # (M,) bool over the matches, for the selected model
+    residual_deg: float  # median angular residual of the inliers (deg)
+    parallax_deg: float  # median rotation-compensated parallax of the essential inliers (deg)
+    num_rotation_inliers: int  # inliers of the rotation model
+    num_essential_inliers: int  # inliers of the essential model
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-300)
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (deg) between unit vectors ``a``, ``b`` of shape (..., 3), stable near 0."""
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)))
+
+
+def _svd_rotation(m: np.ndarray) -> np.ndarray:
+    """Nearest rotation(s) to (..., 3, 3)."""
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    u = u.copy()
+    u[..., :, 2] *= d[..., None]
+    return u @ vt
+
+
+def kabsch_rotation(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Rotation R (3, 3) minimising ``sum w |dst - R src|^2`` for bearings (N, 3)."""
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, dtype=np.float64)
+    return _svd_rotation(np.einsum("n,ni,nj->ij", w, dst, src))
+
+
+def _needed_iterations(inlier_frac: float, sample: int, cap: int, confidence: float = 0.999) -> int:
+    """Hypotheses needed to draw one all-inlier minimal set with ``confidence``."""
+    good = inlier_frac ** sample
+    if good <= 1e-12:
+        return cap
+    if good >= 1.0 - 1e-12:
+        return 1
+    return min(cap, int(np.ceil(np.log(1.0 - confidence) / np.log(1.0 - good))))
+
+
+def ransac_rotation(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> tuple[np.ndarray, np.ndarray]:
+    """Robust ``f_j ~= R f_i``: returns (R (3, 3), inliers (N,) bool). Needs N >= 2.
+
+    Adaptive RANSAC over 2-point Kabsch hypotheses, capped at a quarter of ``p.iterations``
+    (2-point sets need far fewer draws than 8-point ones), then Kabsch refits on the inliers.
+    """
+    rng = np.random.default_rng(p.seed)
+    n = len(f_i)
+    thr = np.radians(p.threshold_deg)
+    best_r, best_in = np.eye(3), np.zeros(n, bool)
+    done, chunk = 0, 64
+    while done < _needed_iterations(best_in.mean(), 2, max(chunk, p.iterations // 4)):
+        idx = rng.integers(0, n, (chunk, 2))
+        hyp = _svd_rotation(np.einsum("bki,bkj->bij", f_j[idx], f_i[idx]))  # (B, 3, 3)
+        pred = np.einsum("bij,nj->bni", hyp, f_i)
+        inl = np.linalg.norm(pred - f_j[None], axis=-1) < thr  # chord ~ angle for small angles
+        k = int(np.argmax(inl.sum(1)))
+        if inl[k].sum() > best_in.sum():
+            best_r, best_in = hyp[k], inl[k]
+        done += chunk
+    for _ in range(3):  # least-squares refit on inliers, re-threshold
+        if best_in.sum() < 2:
+            break
+        best_r = kabsch_rotation(f_i[best_in], f_j[best_in])
+        best_in = angle_deg(f_i @ best_r.T, f_j) < p.threshold_deg
+    return best_r, best_in
+
+
+def eight_point(f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
+    """Linear E from (..., K >= 8, 3) bearings with ``f_j^T E f_i = 0``: (..., 3, 3).
+
+    The null vector of the K x 9 design matrix is the eigenvector of its 9 x 9 normal matrix
+    with the smallest eigenvalue (bearings are unit vectors, so no normalisation is needed).
+    """
+    a = np.einsum("...ka,...kb->...kab", f_j, f_i).reshape(*f_i.shape[:-2], f_i.shape[-2], 9)
+    _, vec = np.linalg.eigh(np.swapaxes(a, -1, -2) @ a)
+    return vec[..., :, 0].reshape(*f_i.shape[:-2], 3, 3)
+
+
+def epipolar_error(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
+    """Symmetric angular distance (rad) of bearings to their epipolar planes.
+
+    ``e`` (..., 3, 3), bearings (N, 3) -> (..., N): mean of the angles of ``f_j``
+    to the plane with normal ``E f_i`` and of ``f_i`` to the plane ``E^T f_j``.
+    """
+    n_j = np.einsum("...ab,nb->...na", e, f_i)
+    n_i = np.einsum("...ab,na->...nb", e, f_j)
+    s_j = np.abs(np.sum(n_j * f_j, -1)) / np.maximum(np.linalg.norm(n_j, axis=-1), 1e-12)
+    s_i = np.abs(np.sum(n_i * f_i, -1)) / np.maximum(np.linalg.norm(n_i, axis=-1), 1e-12)
+    return 0.5 * (np.arcsin(np.clip(s_j, 0, 1)) + np.arcsin(np.clip(s_i, 0, 1)))
+
+
+def triangulate_depths(f_i, f_j, R, t) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint ray depths (d_i, d_j), each (N,), with ``d_j f_j ~= R d_i f_i + t``."""
+    a = f_i @ R.T
+    c = np.sum(a * f_j, -1)
+    at, bt = a @ t, f_j @ t
+    den = np.maximum(1.0 - c * c, 1e-12)
+    return (-at + c * bt) / den, (bt - c * at) / den
+
+
+def skew(t: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+
+
+def decompose_essential(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """E -> (R, unit t) of the 4 candidates with most points in front of both cameras."""
+    u, _, vt = np.linalg.svd(e)
+    u = u * np.sign(np.linalg.det(u))
+    vt = vt * np.sign(np.linalg.det(vt))
+    w = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    best, best_count = (np.eye(3), u[:, 2]), -1
+    for r in (u @ w @ vt, u @ w.T @ vt):
+        for t in (u[:, 2], -u[:, 2]):
+            d_i, d_j = triangulate_depths(f_i, f_j, r, t)
+            count = int(np.sum((d_i > 0) & (d_j > 0)))
+            if count > best_count:
+                best, best_count = (r, t), count
+    return best
+
+
+def ransac_essential(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> tuple[np.ndarray, np.ndarray]:
+    """Robust E (3, 3) and inliers (N,) bool (adaptive number of hypotheses). Needs N >= 8."""
+    rng = np.random.default_rng(p.seed + 1)
+    n = len(f_i)
+    thr = np.radians(p.threshold_deg)
+    best_e, best_in = np.eye(3), np.zeros(n, bool)
+    done, chunk = 0, 32
+    while done < _needed_iterations(best_in.mean(), 8, p.iterations):
+        idx = rng.integers(0, n, (chunk, 8))
+        hyp = eight_point(f_i[idx], f_j[idx])  # (B, 3, 3)
+        inl = epipolar_error(hyp, f_i, f_j) < thr
+        k = int(np.argmax(inl.sum(1)))
+        if inl[k].sum() > best_in.sum():
+            best_e, best_in = hyp[k], inl[k]
+        done += chunk
+    if best_in.sum() >= 8:
+        best_e = eight_point(f_i[best_in], f_j[best_in])
+        best_in = epipolar_error(best_e, f_i, f_j) < thr
+    return best_e, best_in
+
+
+def refine_relpose(R, t, f_i, f_j, threshold_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Nonlinear (rotation vector, unit t) refinement of the epipolar angular error (robust loss)."""
+    def res(x: np.ndarray) -> np.ndarray:
+        e = skew(x[3:] / np.linalg.norm(x[3:])) @ axis_angle_to_matrix(x[:3])
+        return np.concatenate([epipolar_error(e, f_i, f_j), [np.linalg.norm(x[3:]) - 1.0]])
+
+    x0 = np.concatenate([matrix_to_axis_angle(R), t / np.linalg.norm(t)])
+    sol = least_squares(res, x0, loss="soft_l1", f_scale=np.radians(threshold_deg), max_nfev=50)
+    return axis_angle_to_matrix(sol.x[:3]), sol.x[3:] / np.linalg.norm(sol.x[3:])
+
+
+def _rotation_pose(r, inl, f_i, f_j, n_e: int, parallax: float) -> PairPose:
+    res = float(np.median(angle_deg(f_i[inl] @ r.T, f_j[inl]))) if inl.any() else float("nan")
+    return PairPose(PairModel.ROTATION, r, np.zeros(3), inl, res, parallax, int(inl.sum()), n_e)
+
+
+def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> PairPose:
+    """Fit both models on matched bearings (M, 3) and select one (see module doc).
+
+    The parallax is measured against a Kabsch rotation fitted on all essential inliers: over a
+    full sphere of bearings the translation flow (curl-free) barely biases a rotation fit, so the
+    remaining angle is the translation-induced parallax, whichever model is true.
+    """
+    if len(f_i) < 8:
+        r, inl = ransac_rotation(f_i, f_j, p) if len(f_i) >= 2 else (np.eye(3), np.zeros(len(f_i), bool))
+        return _rotation_pose(r, inl, f_i, f_j, 0, 0.0)
+    r_rot, in_rot = ransac_rotation(f_i, f_j, p)
+    e, in_e = ransac_essential(f_i, f_j, p)
+    n_r, n_e = int(in_rot.sum()), int(in_e.sum())
+    if n_e < 8:
+        return _rotation_pose(r_rot, in_rot, f_i, f_j, n_e, 0.0)
+    r_k = kabsch_rotation(f_i[in_e], f_j[in_e])
+    parallax = float(np.median(angle_deg(f_i[in_e] @ r_k.T, f_j[in_e])))
+    if n_r >= p.rotation_inlier_ratio * n_e:
+        return _rotation_pose(r_rot, in_rot, f_i, f_j, n_e, parallax)
+    if parallax < p.min_parallax_deg:
+        return _rotation_pose(r_k, in_e, f_i, f_j, n_e, parallax)
+    r_e, t_e = decompose_essential(e, f_i[in_e], f_j[in_e])
+    r_e, t_e = refine_relpose(r_e, t_e, f_i[in_e], f_j[in_e], p.threshold_deg)
+    err = epipolar_error(skew(t_e) @ r_e, f_i, f_j)
+    in_e = err < np.radians(p.threshold_deg)
+    d_i, d_j = triangulate_depths(f_i, f_j, r_e, t_e)
+    in_e &= (d_i > 0) & (d_j > 0)
+    res = float(np.degrees(np.median(err[in_e]))) if in_e.any() else float("nan")
+    return PairPose(PairModel.ESSENTIAL, r_e, t_e, in_e, res, parallax, n_r, int(in_e.sum()))
+
+
+# ------------------------------------------------------------ global poses
+
+@dataclass
+class PairEdge:
+    """One estimated pair of the pose graph."""
+
+    i: int  # first panorama
+    j: int  # second panorama
+    pose: PairPose  # cam_j_from_cam_i
+    matches: np.ndarray  # (M, 2) feature indices (in pano i, in pano j)
+
+
+def _edge_weight(e: PairEdge) -> float:
+    return float(np.sqrt(max(int(e.pose.inliers.sum()), 1)))
+
+
+def _spanning_rotations(n: int, edges: list[PairEdge]) -> list[np.ndarray]:
+    """Initial world_from_cam rotations (pano 0 = identity) along a max-inlier spanning tree."""
+    rot: list[np.ndarray | None] = [np.eye(3)] + [None] * (n - 1)
+    for e in sorted(edges, key=lambda e: -int(e.pose.inliers.sum())) * n:  # repeated passes join the tree
+        if rot[e.i] is not None and rot[e.j] is None:
+            rot[e.j] = rot[e.i] @ e.pose.R.T
+        elif rot[e.j] is not None and rot[e.i] is None:
+            rot[e.i] = rot[e.j] @ e.pose.R
+    return [np.eye(3) if r is None else r for r in rot]
+
+
+def global_rotations(n: int, edges: list[PairEdge]) -> list[np.ndarray]:
+    """world_from_cam rotations (3, 3) of n panoramas from pairwise ``R = W_j^T W_i`` (W_0 = I)."""
+    init = _spanning_rotations(n, edges)
+    if n < 3 or len(edges) < n:
+        return init  # a tree: nothing to average
+
+    def res(x: np.ndarray) -> np.ndarray:
+        w = [np.eye(3)] + [axis_angle_to_matrix(x[3 * k:3 * k + 3]) for k in range(n - 1)]
+        return np.concatenate([
+            _edge_weight(e) * matrix_to_axis_angle(e.pose.R.T @ w[e.j].T @ w[e.i]) for e in edges])
+
+    x0 = np.concatenate([matrix_to_axis_angle(r) for r in init[1:]])
+    sol = least_squares(res, x0, loss="soft_l1", f_scale=np.radians(1.0) * 10)
+    return [np.eye(3)] + [axis_angle_to_matrix(sol.x[3 * k:3 * k + 3]) for k in range(n - 1)]
+
+
+def edge_depths(e: PairEdge, f_i: np.ndarray, f_j: np.ndarray) -> tuple[dict[int, float], dict[int, float]]:
+    """Unit-baseline ray depths of the inlier features: ({feature in i: d_i}, {feature in j: d_j})."""
+    m = e.matches[e.pose.inliers]
+    d_i, d_j = triangulate_depths(f_i[m[:, 0]], f_j[m[:, 1]], e.pose.R, e.pose.t)
+    return dict(zip(m[:, 0].tolist(), d_i.tolist())), dict(zip(m[:, 1].tolist(), d_j.tolist()))
+
+
+def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_common: int = 5) -> np.ndarray:
+    """Per-edge baseline scale (nan = unknown) so that shared features get equal depths.
+
+    ``depths[k]`` is :func:`edge_depths` of ``edges[k]``. The first essential edge has scale 1;
+    ``log s_a - log s_b = median(log d_b - log d_a)`` over features of a panorama both edges see.
+    """
+    ess = [k for k, e in enumerate(edges) if e.pose.model is PairModel.ESSENTIAL]
+    scales = np.full(len(edges), np.nan)
+    if not ess:
+        return scales
+    rows, rhs = [], []
+    per_pano = lambda k, p: depths[k][0] if edges[k].i == p else depths[k][1]  # noqa: E731
+    for ia, a in enumerate(ess):
+        for b in ess[ia + 1:]:
+            for p in {edges[a].i, edges[a].j} & {edges[b].i, edges[b].j}:
+                da, db = per_pano(a, p), per_pano(b, p)
+                common = [f for f in da if f in db and da[f] > 0 and db[f] > 0]
+                if len(common) >= min_common:
+                    rows.append((a, b, np.sqrt(len(common))))
+                    rhs.append(float(np.median([np.log(db[f] / da[f]) for f in common])))
+    col = {k: c for c, k in enumerate(ess)}
+    a_mat = np.zeros((len(rows) + 1, len(ess)))
+    b_vec = np.zeros(len(rows) + 1)
+    for r, ((a, b, w), y) in enumerate(zip(rows, rhs)):
+        a_mat[r, col[a]], a_mat[r, col[b]], b_vec[r] = w, -w, w * y
+    a_mat[-1, 0] = 1e3  # anchor: first essential edge has log-scale 0
+    log_s = np.linalg.lstsq(a_mat, b_vec, rcond=None)[0]
+    known = connected_to_first(len(ess), [(col[a], col[b]) for a, b, _ in rows])
+    for c, k in enumerate(ess):
+        scales[k] = np.exp(log_s[c]) if known[c] else np.nan
+    return scales
+
+
+def connected_to_first(n: int, links: list[tuple[int, int]]) -> np.ndarray:
+    seen = np.zeros(n, bool)
+    seen[0] = True
+    for _ in range(n):
+        for a, b in links:
+            if seen[a] or seen[b]:
+                seen[a] = seen[b] = True
+    return seen
+
+
+def global_centres(n: int, edges: list[PairEdge], rotations: list[np.ndarray], scales: np.ndarray) -> np.ndarray:
+    """Camera centres (n, 3), c_0 = 0, from ``c_i - c_j = s W_j t`` (known scale), the direction
+    alone (unknown scale) or ``c_i = c_j`` (rotation pairs). Not normalised."""
+    rows, rhs = [], []
+    for e, s in zip(edges, scales):
+        sel = np.zeros((3, 3 * n))
+        sel[:, 3 * e.i:3 * e.i + 3], sel[:, 3 * e.j:3 * e.j + 3] = np.eye(3), -np.eye(3)
+        w = _edge_weight(e)
+        if e.pose.model is PairModel.ROTATION:
+            rows.append(w * sel), rhs.append(np.zeros(3))
+        elif np.isfinite(s):
+            rows.append(w * sel), rhs.append(w * s * rotations[e.j] @ e.pose.t)
+        else:
+            rows.append(w * skew(rotations[e.j] @ e.pose.t) @ sel), rhs.append(np.zeros(3))
+    a_mat = np.concatenate(rows)[:, 3:]  # c_0 = 0 is fixed
+    sol = np.linalg.lstsq(a_mat, np.concatenate(rhs), rcond=None)[0]
+    return np.concatenate([np.zeros(3), sol]).reshape(n, 3)

@@ -1,0 +1,146 @@
+"""Tests of relative pose on bearings and pose averaging (panoimager_ros/prior/relpose.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose, rotation_error_deg
+from panoimager_ros.prior import relpose as rp
+
+P = rp.RansacParams(threshold_deg=0.3, iterations=1000, seed=0)
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def room_points(n: int = 500, seed: int = 0) -> np.ndarray:
+    """World points (n, 3) on the walls of a 6 x 3 x 5 box around the origin."""
+    rng = np.random.default_rng(seed)
+    d = _unit(rng.normal(size=(n, 3)))
+    half = np.array([3.0, 1.5, 2.5])
+    return d * np.min(half / np.maximum(np.abs(d), 1e-9), axis=1, keepdims=True)
+
+
+def bearings(points: np.ndarray, world_from_cam: np.ndarray, noise_deg: float = 0.0, seed: int = 0) -> np.ndarray:
+    local = (points - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
+    f = _unit(local)
+    if noise_deg > 0:
+        f = _unit(f + np.random.default_rng(seed + 1000).normal(0, np.radians(noise_deg) / np.sqrt(2), f.shape))
+    return f
+
+
+def pair_data(t: np.ndarray, outliers: int = 0, noise_deg: float = 0.03, seed: int = 0):
+    """Bearings of room points in cam i = world and cam j, and the true cam_j_from_cam_i (R, t)."""
+    x = room_points(500, seed)
+    world_from_j = make_pose(axis_angle_to_matrix([0.1, 0.7, -0.05]), t)
+    f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j, noise_deg, seed)
+    if outliers:
+        f_j[:outliers] = _unit(np.random.default_rng(seed + 9).normal(size=(outliers, 3)))
+    j_from_i = np.linalg.inv(world_from_j)
+    return f_i, f_j, j_from_i[:3, :3], j_from_i[:3, 3]
+
+
+def test_angle_and_kabsch_known_values() -> None:
+    a, b = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    assert rp.angle_deg(a, b) == pytest.approx(90.0)
+    assert rp.angle_deg(a, a) == pytest.approx(0.0, abs=1e-12)
+    r = axis_angle_to_matrix([0.3, -0.2, 0.9])
+    src = _unit(np.random.default_rng(0).normal(size=(20, 3)))
+    np.testing.assert_allclose(rp.kabsch_rotation(src, src @ r.T), r, atol=1e-12)
+
+
+def test_ransac_rotation_with_outliers() -> None:
+    f_i, f_j, r, _ = pair_data(np.zeros(3), outliers=150)
+    r_est, inl = rp.ransac_rotation(f_i, f_j, P)
+    assert rotation_error_deg(r_est, r) < 0.02
+    assert inl[150:].mean() > 0.95 and inl[:150].mean() < 0.05
+
+
+def test_eight_point_and_epipolar_error_noiseless() -> None:
+    f_i, f_j, r, t = pair_data(np.array([0.4, 0.1, -0.2]), noise_deg=0.0)
+    e = rp.eight_point(f_i[:40], f_j[:40])
+    true_e = rp.skew(t) @ r
+    e, true_e = e / np.linalg.norm(e), true_e / np.linalg.norm(true_e)
+    assert min(np.abs(e - true_e).max(), np.abs(e + true_e).max()) < 1e-8
+    assert rp.epipolar_error(true_e, f_i, f_j).max() < 1e-9
+    batched = rp.eight_point(np.stack([f_i[:8], f_i[8:16]]), np.stack([f_j[:8], f_j[8:16]]))
+    assert batched.shape == (2, 3, 3)
+
+
+def test_decompose_and_triangulate() -> None:
+    f_i, f_j, r, t = pair_data(np.array([0.4, 0.1, -0.2]), noise_deg=0.0)
+    r_d, t_d = rp.decompose_essential(rp.skew(t) @ r, f_i, f_j)
+    assert rotation_error_deg(r_d, r) < 1e-4
+    np.testing.assert_allclose(t_d, t / np.linalg.norm(t), atol=1e-8)
+    x = room_points(500, 0)
+    d_i, d_j = rp.triangulate_depths(f_i, f_j, r, t)
+    np.testing.assert_allclose(d_i, np.linalg.norm(x, axis=1), rtol=1e-8)
+    np.testing.assert_allclose(d_i[:, None] * f_i @ r.T + t, d_j[:, None] * f_j, atol=1e-8)
+
+
+def test_estimate_pair_translation_is_essential() -> None:
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), outliers=100)
+    pose = rp.estimate_pair(f_i, f_j, P)
+    assert pose.model is rp.PairModel.ESSENTIAL
+    assert rotation_error_deg(pose.R, r) < 0.1
+    assert rp.angle_deg(pose.t, t / np.linalg.norm(t)) < 1.0
+    assert pose.inliers[:100].mean() < 0.1 and pose.residual_deg < P.threshold_deg
+
+
+@pytest.mark.parametrize("baseline", [0.0, 0.005])
+def test_estimate_pair_rotation_never_invents_translation(baseline: float) -> None:
+    f_i, f_j, r, _ = pair_data(np.array([baseline, 0.0, 0.0]), outliers=100)
+    pose = rp.estimate_pair(f_i, f_j, P)
+    assert pose.model is rp.PairModel.ROTATION
+    np.testing.assert_array_equal(pose.t, np.zeros(3))
+    assert rotation_error_deg(pose.R, r) < 0.1
+
+
+def test_identical_bearings_are_identity_rotation() -> None:
+    f = _unit(np.random.default_rng(4).normal(size=(200, 3)))
+    pose = rp.estimate_pair(f, f.copy(), P)
+    assert pose.model is rp.PairModel.ROTATION and rotation_error_deg(pose.R, np.eye(3)) < 1e-4
+
+
+def _graph(centres: np.ndarray, seed: int = 0):
+    """Exact pairwise edges (all pairs) of cameras at ``centres`` seeing shared room points."""
+    rng = np.random.default_rng(seed)
+    x = room_points(300, seed)
+    poses = [np.eye(4)] + [make_pose(axis_angle_to_matrix(rng.normal(0, 0.5, 3)), c) for c in centres[1:]]
+    f = [bearings(x, p, 0.01, seed + k) for k, p in enumerate(poses)]
+    idx = np.stack([np.arange(len(x))] * 2, axis=1)
+    edges = []
+    for i in range(len(poses)):
+        for j in range(i + 1, len(poses)):
+            edges.append(rp.PairEdge(i, j, rp.estimate_pair(f[i], f[j], P), idx))
+    return poses, f, edges
+
+
+@pytest.mark.parametrize("kind", ["orbit", "collinear"])
+def test_global_poses_recover_trajectory(kind: str) -> None:
+    if kind == "orbit":
+        centres = np.array([[0, 0, 0], [0.6, 0.1, 0.2], [0.9, -0.1, 0.9], [0.1, 0.05, 0.8]])
+    else:  # collinear: directions alone cannot fix the spacing, shared points must
+        centres = np.array([[0, 0, 0], [0.2, 0, 0.1], [0.6, 0, 0.3], [0.8, 0, 0.4]])
+    poses, f, edges = _graph(centres)
+    assert all(e.pose.model is rp.PairModel.ESSENTIAL for e in edges)
+    rots = rp.global_rotations(len(poses), edges)
+    for r, p in zip(rots, poses):
+        assert rotation_error_deg(r, p[:3, :3]) < 0.05
+    depths = [rp.edge_depths(e, f[e.i], f[e.j]) for e in edges]
+    scales = rp.relative_scales(edges, depths)
+    assert scales[0] == pytest.approx(1.0) and np.isfinite(scales).all()
+    c = rp.global_centres(len(poses), edges, rots, scales)
+    c = c / np.linalg.norm(c[1])
+    np.testing.assert_allclose(c, centres / np.linalg.norm(centres[1]), atol=0.01)
+
+
+def test_rotation_edges_pin_centres_together() -> None:
+    centres = np.zeros((3, 3))
+    poses, _, edges = _graph(centres, seed=2)
+    assert all(e.pose.model is rp.PairModel.ROTATION for e in edges)
+    c = rp.global_centres(3, edges, rp.global_rotations(3, edges), np.full(len(edges), np.nan))
+    np.testing.assert_allclose(c, 0.0, atol=1e-12)
+    assert rp.connected_to_first(3, [(0, 1)]).tolist() == [True, True, False]
