@@ -18,6 +18,7 @@ from panoimager_ros.bench.metrics import ate, depth_metrics, rotation_error_deg
 from panoimager_ros.bench.scenes import TrajectoryKind, make_capture
 from panoimager_ros.geometry.charts import ChartConfig, decompose
 from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior
+from panoimager_ros.prior.features import Detector
 from panoimager_ros.types import PriorResult
 
 
@@ -61,6 +62,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--chart-size", type=int, default=256)
     ap.add_argument("--depth-height", type=int, default=128)
+    ap.add_argument("--detector", choices=[d.value for d in Detector], default=Detector.SIFT.value)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     cap = make_capture(TrajectoryKind(args.scene), num_panos=args.num_panos, height=args.height, seed=args.seed)
@@ -69,7 +71,8 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     charts = [c for p in cap.panoramas for c in decompose(p.image, p.index, ccfg)]
     t_charts = time.perf_counter() - t0
-    prior = ClassicalPrior(ClassicalConfig(depth_height=args.depth_height, seed=args.seed))
+    prior = ClassicalPrior(ClassicalConfig(detector=Detector(args.detector), depth_height=args.depth_height,
+                                           seed=args.seed))
     t0 = time.perf_counter()
     res = prior.estimate(cap.panoramas, charts)
     t_total = time.perf_counter() - t0
