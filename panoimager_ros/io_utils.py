@@ -19,6 +19,10 @@ import numpy as np
 
 from panoimager_ros.errors import InputError
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+FILE_MODE = 0o666 & ~_UMASK  # what open() would give; mkstemp's 0600 is too strict for outputs
+
 
 def ensure_writable_dir(path: str | os.PathLike[str], name: str = "output directory") -> Path:
     """Create ``path`` if needed and check that files can be written there."""
@@ -42,6 +46,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, FILE_MODE)
         os.replace(tmp_path, dst)
     finally:
         if tmp_path.exists():

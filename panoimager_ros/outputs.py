@@ -108,7 +108,9 @@ def build_report(result: PipelineResult, cfg: PipelineConfig, cloud_points: int)
     """The report.json dictionary."""
     prior = result.prior
     comp = result.completion
-    fit_diag = {k: v for k, v in result.fit.diagnostics.items() if k != "history"}
+    fit_diag = {k: v for k, v in result.fit.diagnostics.items() if k not in ("loss_history", "logged_steps")}
+    history = result.fit.diagnostics.get("loss_history", {})
+    fit_diag["final_losses"] = {k: float(v[-1]) for k, v in history.items() if len(v)}
     return {
         "config": to_dict(cfg),
         "timings_s": result.timings,

@@ -50,15 +50,15 @@ def prepare_panoramas(panoramas: list[Panorama], max_height: int) -> list[Panora
     """Check sizes (typed errors name the panorama) and downscale to ``max_height``."""
     if len(panoramas) < 2:
         raise InputError("panoramas", f"need at least 2 panoramas, got {len(panoramas)}")
-    shapes = {p.image.shape for p in panoramas}
-    out = []
     for i, p in enumerate(panoramas):
         check_erp_shape(p.image, f"panorama {i}")
         if p.image.dtype != np.uint8 or p.image.ndim != 3 or p.image.shape[2] != 3:
             raise InputError(f"panorama {i}", f"expected (H, W, 3) uint8 RGB, got {p.image.dtype} {p.image.shape}")
-        if len(shapes) > 1:
-            raise InputError(f"panorama {i}", f"all panoramas must share one size, got {sorted(s[:2] for s in shapes)}")
-        out.append(_downscale(p, max_height, i))
+        if p.image.shape != panoramas[0].image.shape:
+            raise InputError(f"panorama {i}", f"all panoramas must share one size: {p.image.shape[1]}x"
+                                              f"{p.image.shape[0]} vs {panoramas[0].image.shape[1]}x"
+                                              f"{panoramas[0].image.shape[0]} for panorama 0")
+    out = [_downscale(p, max_height, i) for i, p in enumerate(panoramas)]
     return out
 
 

@@ -85,3 +85,31 @@ def test_render_needs_a_result_folder(tmp_path, capsys) -> None:
     rc = main(["render", str(tmp_path), "--pose", "0 0 0 0 0 0 1", "-o", str(tmp_path / "x.png")])
     assert rc == EXIT_INPUT and "gaussians.ply" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "x.png")
+
+
+def test_refine_then_render_end_to_end(tmp_path, capsys) -> None:
+    from panoimager_ros.bench.scenes import make_capture
+    from panoimager_ros.bench.trajectories import TrajectoryKind
+    from panoimager_ros.bench.writer import write_bag
+    from panoimager_ros.tum import read_tum
+
+    bag = write_bag(make_capture(TrajectoryKind.ORBIT, num_panos=3, height=64), tmp_path / "bag")
+    out = tmp_path / "out"
+    tiny = ["max_pano_height=64", "charts.size=32", "completion.num_targets=2", "completion.size=32",
+            "completion.pano_height=16", "splat.iterations=5", "splat.init_budget=500", "output.render_height=16"]
+    args = ["refine", str(bag), "-o", str(out), "--preset", "fast", "--num-panoramas", "3"]
+    assert main(args + [x for kv in tiny for x in ("--set", kv)]) == 0
+    printed = capsys.readouterr().out
+    assert f"outputs in {out}" in printed and "summary: 3 panoramas" in printed
+    stamps, poses = read_tum(out / "poses.tum")
+    assert len(poses) == 3 and list(stamps) == sorted(stamps)
+    png, depth = tmp_path / "r.png", tmp_path / "d.npy"
+    assert main(["render", str(out), "--pose", "0 0 0 0 0 0 1", "--size", "32x16", "-o", str(png),
+                 "--depth", str(depth)]) == 0
+    import cv2
+
+    assert cv2.imread(str(png)).shape == (16, 32, 3) and np.load(depth).shape == (16, 32)
+    assert main(["render", str(out), "--poses", str(out / "poses.tum"), "--size", "32x16", "-o",
+                 str(tmp_path / "many")]) == 0
+    assert len(list((tmp_path / "many").glob("render_*.png"))) == 3
+    assert main(["render", str(out), "--pose", "0 0 0 0 0 0 1", "--size", "30x16", "-o", str(png)]) == EXIT_INPUT

@@ -53,3 +53,10 @@ def test_unwritable_dir_is_named(tmp_path) -> None:
     blocker.write_text("not a dir")
     with pytest.raises(InputError, match="file"):
         ensure_writable_dir(blocker / "sub")
+
+
+def test_atomic_files_get_normal_permissions(tmp_path) -> None:
+    from panoimager_ros.io_utils import FILE_MODE, atomic_write_text
+
+    atomic_write_text(tmp_path / "t.txt", "x")
+    assert (tmp_path / "t.txt").stat().st_mode & 0o777 == FILE_MODE
