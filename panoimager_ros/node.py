@@ -12,7 +12,6 @@ panoimager_ros panoimager_node``). The logic lives in :mod:`panoimager_ros.node_
 from __future__ import annotations
 
 import sys
-import threading
 from pathlib import Path
 from typing import Any, Optional
 
@@ -21,10 +20,10 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path as PathMsg
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 from std_msgs.msg import String
@@ -34,8 +33,9 @@ from msg_adapters.image import numpy_to_image
 from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
 from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
 from panoimager_ros.config_tree import coerce, flatten
+from panoimager_ros.errors import ConfigError, PanoImagerError
 from panoimager_ros.node_config import ImageQos, NodeConfig
-from panoimager_ros.node_core import CoreState, JobOutcome, NodeCore
+from panoimager_ros.node_core import JobOutcome, NodeCore
 from panoimager_ros.types import CancelToken, Panorama
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -83,11 +83,18 @@ class PanoImagerNode(Node):
     def _read_parameters(self) -> NodeConfig:
         defaults = NodeConfig()
         values: dict[str, Any] = {}
+        # dynamic typing: "-p cooldown_s:=5" (an INTEGER) is fine for a float field; coerce() converts
+        loose = ParameterDescriptor(dynamic_typing=True)
         for key, default in flatten(defaults).items():
-            declared = self.declare_parameter(key, _param_default(key, default)).value
-            values[key] = declared
+            values[key] = self.declare_parameter(key, _param_default(key, default), loose).value
         hints = {k: t for k, _, t in _leaves(defaults)}
-        cfg = NodeConfig(**{k: coerce(_clean(v), hints[k]) for k, v in values.items()})
+        coerced: dict[str, Any] = {}
+        for key, value in values.items():
+            try:
+                coerced[key] = coerce(_clean(value), hints[key])
+            except (ValueError, TypeError) as exc:
+                raise ConfigError(key, f"cannot use {value!r}: {exc}") from exc
+        cfg = NodeConfig(**coerced)
         for key, value in flatten(cfg).items():
             self.get_logger().info(f"param {key} = {value!r}")
         return cfg
@@ -178,6 +185,10 @@ class PanoImagerNode(Node):
         self.get_logger().info(f"job {outcome.job_id}: published {int(keep.sum())} points, {len(poses)} poses")
 
     def destroy_node(self) -> None:
+        # after SIGINT the context is already shut down: the worker's last log lines cannot go
+        # through rosout any more, so they go to stderr
+        name = self.get_name()
+        self.core.log = lambda text: print(f"[{name}] {text}", file=sys.stderr, flush=True)
         self.core.shutdown()
         super().destroy_node()
 
@@ -232,6 +243,9 @@ def main(argv: Optional[list[str]] = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except PanoImagerError as exc:  # a bad parameter: one line naming it, no traceback
+        print(f"panoimager_node: {exc}", file=sys.stderr)
+        return 2
     finally:
         if node is not None:
             node.destroy_node()

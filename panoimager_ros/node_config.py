@@ -10,6 +10,7 @@ the CLI's ``--set``.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,10 +58,14 @@ class NodeConfig:
             raise ConfigError("slam_status_type", f"expected string|bool|odometry|diagnostics, got {self.slam_status_type!r}")
         if self.compressed not in ("auto", "true", "false"):
             raise ConfigError("compressed", f"expected auto|true|false, got {self.compressed!r}")
-        if self.slam_init_timeout < 0 or self.cooldown_s < 0 or self.min_rotation_deg < 0:
-            raise ConfigError("slam_init_timeout/cooldown_s/min_rotation_deg", "must be >= 0")
+        for key in ("slam_init_timeout", "cooldown_s", "min_rotation_deg"):
+            value = getattr(self, key)
+            if not (value >= 0 and math.isfinite(value)):
+                raise ConfigError(key, f"must be a finite number >= 0, got {value}")
         if not self.image_topics:
             raise ConfigError("image_topics", "needs at least one topic")
+        if self.render_height < 8:
+            raise ConfigError("render_height", f"must be >= 8, got {self.render_height}")
 
 
 def load_node_yaml(path: str | Path, node_name: str = "panoimager") -> dict[str, Any]:

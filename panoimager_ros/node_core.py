@@ -21,8 +21,9 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from msg_adapters.image import msg_to_numpy
-from msg_adapters.slam_status import SlamState, SlamStatusType, SlamWatchdog, interpret_status
-from panoimager_ros.errors import CancelledError, PanoImagerError
+from msg_adapters.slam_status import SlamStatusType, SlamWatchdog, interpret_status
+from panoimager_ros.errors import CancelledError, InputError, PanoImagerError
+from panoimager_ros.geometry.erp import check_erp_shape
 from panoimager_ros.keyframes import KeyframeBuffer
 from panoimager_ros.node_config import NodeConfig, TriggerPolicy
 from panoimager_ros.types import CancelToken, Panorama
@@ -72,8 +73,9 @@ class NodeCore:
     watchdog: SlamWatchdog = field(init=False)
     dropped: int = 0  # frames dropped while a job ran
     rejected: int = 0  # malformed / unsupported messages
-    last_error: str = ""
+    last_error: str = ""  # the latest error of any kind (rejected message or job failure)
     state: CoreState = CoreState.IDLE
+    _job_error: str = ""  # why the last job failed (status "failed:<reason>")
     _job: Optional[_Job] = None
     _next_job_id: int = 1
     _last_job_end: float = -1e18
@@ -86,19 +88,33 @@ class NodeCore:
 
     # ------------------------------------------------------------ inputs
     def on_image_msg(self, msg: Any, topic: str, t: Optional[float] = None) -> None:
-        """Image / CompressedImage callback: convert and buffer; never raises."""
-        t = self.clock() if t is None else t
+        """Image / CompressedImage callback: convert and buffer; never raises.
+
+        ``t`` (seconds on the trigger clock) defaults to ``clock()``, read under the lock.
+        """
         try:
             image = msg_to_numpy(msg, source=topic)
-            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        except (PanoImagerError, AttributeError, ValueError) as exc:
+            stamp = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
+        except Exception as exc:  # any malformed message (TypeError from a None field too) is rejected
             self._reject(f"{topic}: {exc}")
             return
-        self.on_panorama(image, stamp, t)
+        self.on_panorama(image, stamp, t, source=topic)
 
-    def on_panorama(self, image: np.ndarray, stamp: float, t: Optional[float] = None) -> None:
-        t = self.clock() if t is None else t
+    def on_panorama(self, image: np.ndarray, stamp: float, t: Optional[float] = None,
+                    source: str = "panorama") -> None:
+        """Offer one ERP frame ((H, 2H, 3) uint8 RGB); a malformed one is counted in ``rejected``."""
+        try:
+            check_erp_shape(image, f"{source} at {stamp:.3f}s")
+            if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+                raise InputError(f"{source} at {stamp:.3f}s",
+                                 f"expected (H, 2H, 3) uint8 RGB, got {image.dtype} {image.shape}")
+        except PanoImagerError as exc:
+            self._reject(str(exc))  # the error names the source and the stamp
+            return
         with self._lock:
+            # read the clock under the lock: callbacks of other threads must reach the watchdog in
+            # time order, or it takes an earlier time for a looping bag and resets
+            t = self.clock() if t is None else t
             self.watchdog.on_panorama(t)
             if self._job is not None:
                 self.dropped += 1
@@ -115,15 +131,15 @@ class NodeCore:
         self.check_trigger(t)
 
     def on_status_msg(self, msg: Any, t: Optional[float] = None) -> None:
-        """SLAM status callback; never raises."""
-        t = self.clock() if t is None else t
+        """SLAM status callback; never raises. ``t`` defaults to ``clock()``, read under the lock."""
         try:
             state = interpret_status(msg, SlamStatusType(self.cfg.slam_status_type), self.cfg.slam_failure_states,
                                      self.cfg.slam_diagnostic_name or None)
-        except PanoImagerError as exc:
+        except Exception as exc:  # PanoImagerError, or a TypeError from a malformed field
             self._reject(f"{self.cfg.slam_status_topic}: {exc}")
             return
         with self._lock:
+            t = self.clock() if t is None else t
             self.watchdog.on_status(state, t)
         self.check_trigger(t)
 
@@ -146,8 +162,8 @@ class NodeCore:
 
     def check_trigger(self, t: Optional[float] = None) -> Optional[int]:
         """Start a job if the on_failure policy says so; returns the job id if one started."""
-        t = self.clock() if t is None else t
         with self._lock:
+            t = self.clock() if t is None else t
             if self._job is not None or len(self.buffer) < self.cfg.num_panoramas:
                 return None
             if self.cfg.trigger_policy is not TriggerPolicy.ON_FAILURE:
@@ -225,7 +241,9 @@ class NodeCore:
             outcome = JobOutcome(job_id, out_dir, CoreState.FAILED, error=f"publishing failed: {exc}")
         with self._lock:
             self.state = outcome.state
-            self.last_error = outcome.error
+            self._job_error = outcome.error
+            if outcome.state is CoreState.FAILED:
+                self.last_error = outcome.error
             self._last_job_end = time.monotonic()
             self._job = None
         self.log(f"job {job_id} {outcome.state.value}{': ' + outcome.error if outcome.error else ''}")
@@ -249,7 +267,7 @@ class NodeCore:
             if job is not None:
                 return f"running:{job.stage}:{job.fraction:.2f}"
             if self.state is CoreState.FAILED:
-                return f"failed:{self.last_error}"
+                return f"failed:{self._job_error}"
             return self.state.value
 
     def status_dict(self) -> dict[str, Any]:
