@@ -11,7 +11,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),  # panoimager_ros and msg_adapters
-    package_data={PACKAGE: ["bench/sample/*", "bench/sample/demo_bag/*", "splat/csrc/*"]},
+    package_data={PACKAGE: ["bench/sample/*", "bench/sample/demo_bag/*", "splat/csrc/*", "bench/lpips_weights/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 from typing import Any, Optional
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
@@ -24,7 +23,13 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
 from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -34,8 +39,10 @@ from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
 from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
 from panoimager_ros.config_tree import coerce, flatten
 from panoimager_ros.errors import ConfigError, PanoImagerError
+from panoimager_ros.job_process import run_in_process
 from panoimager_ros.node_config import ImageQos, NodeConfig
 from panoimager_ros.node_core import JobOutcome, NodeCore
+from panoimager_ros.node_job import pipeline_job
 from panoimager_ros.types import CancelToken, Panorama
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -50,25 +57,18 @@ def image_qos(kind: ImageQos) -> QoSProfile:
     return qos_profile_sensor_data
 
 
-def run_pipeline_job(cfg: NodeConfig, panos: list[Panorama], cancel: CancelToken, progress: Any, out_dir: Path) -> Any:
-    """The node's job: the same pipeline and output layout as ``panoimager refine``."""
-    from panoimager_ros.config import make_config
-    from panoimager_ros.outputs import write_outputs
-    from panoimager_ros.pipeline import run_pipeline
-
-    overrides = [o for o in cfg.pipeline_overrides if o.strip()] + [f"num_panoramas={len(panos)}"]
-    pcfg = make_config(cfg.preset, None, overrides, cfg.prior, cfg.completion)
-    result = run_pipeline(panos, pcfg, progress=progress, cancel=cancel)
-    cancel.raise_if_cancelled("writing outputs")
-    write_outputs(result, pcfg, out_dir)
-    return result
+def run_job_in_child(cfg: NodeConfig, panos: list[Panorama], cancel: CancelToken, progress: Any,
+                     out_dir: Path) -> dict[str, Any]:
+    """The node's job, in a spawned child process so the node's GIL stays free for callbacks."""
+    partial = out_dir.with_name(out_dir.name + ".partial")
+    return run_in_process(pipeline_job, (cfg, panos, out_dir), cancel, progress, partial_dir=partial)
 
 
 class PanoImagerNode(Node):
     def __init__(self, node_name: str = "panoimager", **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.cfg = self._read_parameters()
-        self.core = NodeCore(self.cfg, run_job=lambda p, c, pr, o: run_pipeline_job(self.cfg, p, c, pr, o),
+        self.core = NodeCore(self.cfg, run_job=lambda p, c, pr, o: run_job_in_child(self.cfg, p, c, pr, o),
                              on_done=self._publish_outcome, log=self.get_logger().info)
         self._make_publishers()
         self._make_subscriptions()
@@ -167,22 +167,14 @@ class PanoImagerNode(Node):
         self.pub_diag.publish(diag)
 
     def _publish_outcome(self, outcome: JobOutcome) -> None:
-        from panoimager_ros.outputs import model_arrays, render_panorama
-
-        result = outcome.result
+        out = outcome.result  # node_job.pipeline_job's dict
         frame = self.cfg.world_frame_id
         stamp = self.get_clock().now().nanoseconds * 1e-9
-        arrays = model_arrays(result.fit.model)
-        keep = 1.0 / (1.0 + np.exp(-arrays["opacity_logits"])) >= 0.3
-        rgb8 = (np.clip(arrays["colors"][keep], 0, 1) * 255 + 0.5).astype(np.uint8)
-        self.pub_cloud.publish(xyz_rgb_to_pointcloud2(arrays["means"][keep], rgb8, frame, stamp))
-        poses = result.prior.pano_world_from_cam
-        self.pub_poses.publish(matrices_to_pose_array(poses, frame, stamp))
-        self.pub_path.publish(matrices_to_path(poses, frame, stamp))
-        rgb, _ = render_panorama(result.fit.model, poses[-1], self.cfg.render_height)
-        img8 = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
-        self.pub_render.publish(numpy_to_image(img8, "rgb8", stamp, frame))
-        self.get_logger().info(f"job {outcome.job_id}: published {int(keep.sum())} points, {len(poses)} poses")
+        self.pub_cloud.publish(xyz_rgb_to_pointcloud2(out["xyz"], out["rgb"], frame, stamp))
+        self.pub_poses.publish(matrices_to_pose_array(out["poses"], frame, stamp))
+        self.pub_path.publish(matrices_to_path(out["poses"], frame, stamp))
+        self.pub_render.publish(numpy_to_image(out["render"], "rgb8", stamp, frame))
+        self.get_logger().info(f"job {outcome.job_id}: published {len(out['xyz'])} points, {len(out['poses'])} poses")
 
     def destroy_node(self) -> None:
         # after SIGINT the context is already shut down: the worker's last log lines cannot go

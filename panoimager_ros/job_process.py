@@ -1,0 +1,123 @@
+"""Run a job function in a child process, with progress relayed and cancellation forwarded.
+
+The node runs its pipeline jobs this way so that a long job never holds the node
+process's GIL: status and service callbacks stay answered within milliseconds.
+
+The child gets a :class:`ProcessCancelToken` (backed by a ``multiprocessing.Event``)
+and a progress callback that puts ``(stage, fraction, message)`` on a queue. The
+parent thread polls the queue, forwards progress, forwards a cancellation, and
+re-raises the child's outcome: the return value, :class:`CancelledError`, or a
+``RuntimeError`` carrying the child's error text.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import shutil
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+from panoimager_ros.errors import CancelledError
+from panoimager_ros.types import CancelToken, ProgressCallback
+
+_CTX = mp.get_context("spawn")  # never fork a process that holds DDS threads
+
+
+class ProcessCancelToken(CancelToken):
+    """A CancelToken whose flag lives in a multiprocessing Event (shared with the parent)."""
+
+    def __init__(self, event: Any) -> None:
+        super().__init__()
+        self._mp_event = event
+
+    def cancel(self) -> None:
+        self._mp_event.set()
+
+    @property
+    def cancelled(self) -> bool:
+        return self._mp_event.is_set()
+
+    def raise_if_cancelled(self, where: str = "") -> None:
+        if self._mp_event.is_set():
+            raise CancelledError(f"cancelled{' at ' + where if where else ''}")
+
+
+def _child(fn: Callable[..., Any], args: tuple, event: Any, q: Any) -> None:
+    token = ProcessCancelToken(event)
+
+    def progress(stage: str, fraction: float, message: str) -> None:
+        q.put(("progress", (stage, float(fraction), str(message))))
+
+    try:
+        q.put(("done", fn(*args, cancel=token, progress=progress)))
+    except CancelledError as exc:
+        q.put(("cancelled", str(exc)))
+    except BaseException as exc:  # report everything to the parent, then exit non-zero
+        q.put(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+
+
+def run_in_process(
+    fn: Callable[..., Any],
+    args: tuple,
+    cancel: CancelToken,
+    progress: Optional[ProgressCallback] = None,
+    partial_dir: Optional[Path] = None,
+    poll_s: float = 0.1,
+    grace_s: float = 20.0,
+) -> Any:
+    """Call ``fn(*args, cancel=token, progress=cb)`` in a spawned child; block until it ends.
+
+    ``fn`` must be importable at module level (it is pickled by reference). When
+    ``cancel`` fires, the child's token is set; a child that has not stopped
+    ``grace_s`` seconds later is terminated, and ``partial_dir`` (the half-built
+    output folder, if any) is removed.
+    """
+    event = _CTX.Event()
+    q = _CTX.Queue()
+    proc = _CTX.Process(target=_child, args=(fn, args, event, q), daemon=True)
+    proc.start()
+    outcome: Optional[tuple[str, Any]] = None
+    deadline: Optional[float] = None
+    while outcome is None:
+        if cancel.cancelled and deadline is None:
+            event.set()
+            deadline = time.monotonic() + grace_s
+        if deadline is not None and time.monotonic() > deadline:
+            proc.terminate()
+            outcome = ("cancelled", "job process terminated after cancellation")
+            break
+        try:
+            kind, payload = q.get(timeout=poll_s)
+        except queue.Empty:
+            if not proc.is_alive():
+                outcome = _last_words(q, proc)
+            continue
+        if kind == "progress":
+            if progress is not None:
+                progress(*payload)
+        else:
+            outcome = (kind, payload)
+    proc.join(timeout=grace_s)
+    if proc.is_alive():
+        proc.terminate()
+    if outcome[0] != "done" and partial_dir is not None:
+        shutil.rmtree(partial_dir, ignore_errors=True)
+    if outcome[0] == "cancelled":
+        raise CancelledError(outcome[1])
+    if outcome[0] == "error":
+        raise RuntimeError(outcome[1].splitlines()[0] if outcome[1] else "job failed")
+    return outcome[1]
+
+
+def _last_words(q: Any, proc: Any) -> tuple[str, Any]:
+    """The outcome a child that already exited left on the queue, or a death notice."""
+    try:
+        while True:
+            kind, payload = q.get(timeout=1.0)
+            if kind != "progress":
+                return kind, payload
+    except queue.Empty:
+        return "error", f"job process died with exit code {proc.exitcode}"

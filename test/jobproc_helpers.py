@@ -1,0 +1,29 @@
+"""Job functions for test_job_process.py: importable by name in a spawned child process."""
+
+from __future__ import annotations
+
+import time
+
+
+def job_ok(x: int, cancel, progress) -> int:  # noqa: ANN001
+    progress("work", 0.5, "half")
+    progress("work", 1.0, "done")
+    return x * 2
+
+
+def job_waits_for_cancel(path: str, cancel, progress) -> None:  # noqa: ANN001
+    from pathlib import Path
+
+    Path(path).mkdir()
+    while True:
+        progress("work", 0.1, "spinning")
+        cancel.raise_if_cancelled("spin")
+        time.sleep(0.02)
+
+
+def job_raises(cancel, progress) -> None:  # noqa: ANN001
+    raise ValueError("bad panorama 3")
+
+
+def job_ignores_cancel(cancel, progress) -> None:  # noqa: ANN001
+    time.sleep(30)
