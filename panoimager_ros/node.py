@@ -111,15 +111,40 @@ class PanoImagerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
     def _make_subscriptions(self) -> None:
-        qos = image_qos(self.cfg.qos_image)
+        self._pending_image_topics: list[str] = []
         for topic in self.cfg.image_topics:
-            compressed = self.cfg.compressed == "true" or (self.cfg.compressed == "auto" and topic.endswith("compressed"))
-            msg_type = CompressedImage if compressed else Image
-            self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_image(m, t), qos,
-                                     callback_group=MutuallyExclusiveCallbackGroup())
+            if self.cfg.compressed == "auto":
+                self._pending_image_topics.append(topic)  # typed once a publisher shows up
+            else:
+                self._subscribe_image(topic, CompressedImage if self.cfg.compressed == "true" else Image)
+        if self._pending_image_topics:
+            self._discovery_timer = self.create_timer(0.2, self._resolve_image_types,
+                                                      callback_group=MutuallyExclusiveCallbackGroup())
         status_type = _status_class(self.cfg.slam_status_type)
         self.create_subscription(status_type, self.cfg.slam_status_topic, self._on_status, 10,
                                  callback_group=MutuallyExclusiveCallbackGroup())
+
+    def _subscribe_image(self, topic: str, msg_type: type) -> None:
+        self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_image(m, t), image_qos(self.cfg.qos_image),
+                                 callback_group=MutuallyExclusiveCallbackGroup())
+        self.get_logger().info(f"subscribed to {topic} as {msg_type.__name__}")
+
+    def _resolve_image_types(self) -> None:
+        """compressed=auto: subscribe to each image topic with the type its publishers use."""
+        graph = dict(self.get_topic_names_and_types())
+        for topic in list(self._pending_image_topics):
+            types = graph.get(self.resolve_topic_name(topic), [])
+            if "sensor_msgs/msg/CompressedImage" in types:
+                self._subscribe_image(topic, CompressedImage)
+            elif "sensor_msgs/msg/Image" in types:
+                self._subscribe_image(topic, Image)
+            elif types:
+                self.get_logger().error(f"{topic} has type {types}; expected sensor_msgs Image or CompressedImage")
+            else:
+                continue
+            self._pending_image_topics.remove(topic)
+        if not self._pending_image_topics:
+            self._discovery_timer.cancel()
 
     def _on_image(self, msg: Any, topic: str) -> None:
         try:

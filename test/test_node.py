@@ -223,7 +223,11 @@ def test_bag_replay_triggers_on_slam_failure_and_publishes_map(nodes, ros, captu
 
     node, probe = nodes["auto"], ros[1]["auto"]
     ready(node, probe)
-    bag = write_bag(capture, tmp_path / "bag", gt_pose_topic=None, status_sequence=("INITIALIZING", "LOST"))
+    from panoimager_ros.bench.writer import ImageFormat
+
+    # CompressedImage on a topic named like a raw one: compressed=auto must go by the type, not the name
+    bag = write_bag(capture, tmp_path / "bag", gt_pose_topic=None, status_sequence=("INITIALIZING", "LOST"),
+                    image_format=ImageFormat.JPEG, image_topic="/camera/pano/image_raw")
     replay = subprocess.run(
         [sys.executable, "-m", "panoimager_ros.replay", str(bag), "--rate", "0", "--wait-for-subscribers", "15",
          "--topics", "/camera/pano/image_raw", "/slam/status"],
@@ -232,6 +236,7 @@ def test_bag_replay_triggers_on_slam_failure_and_publishes_map(nodes, ros, captu
     assert "done: 6 messages published" in replay.stdout
     assert probe.wait_status(lambda s: s["state"] == "done", JOB_TIMEOUT_S), \
         f"states {probe.states}\n{node.log()}"
+    assert "subscribed to /camera/pano/image_raw as CompressedImage" in node.log()
     assert any(s.startswith("running") for s in probe.states)
     assert probe.status["last_job_id"] == 1 and probe.status["slam_failed"]
     deadline = time.monotonic() + 5.0
