@@ -8,6 +8,7 @@ For a fixed ``seed`` it is deterministic.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any, Optional
@@ -63,15 +64,15 @@ def prepare_panoramas(panoramas: list[Panorama], max_height: int) -> list[Panora
 
 
 def _downscale(p: Panorama, max_height: int, index: int) -> Panorama:
-    h = p.image.shape[0]
-    if h <= max_height:
-        return Panorama(p.image, p.stamp, index, p.frame_id, p.world_from_cam_gt, p.depth_gt)
+    if p.image.shape[0] <= max_height:
+        return dataclasses.replace(p, index=index)
     size = (2 * max_height, max_height)
-    img = cv2.resize(p.image, size, interpolation=cv2.INTER_AREA)
-    depth = None
-    if p.depth_gt is not None:
-        depth = cv2.resize(p.depth_gt.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
-    return Panorama(img, p.stamp, index, p.frame_id, p.world_from_cam_gt, depth)
+
+    def nearest(d: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        return None if d is None else cv2.resize(np.asarray(d, np.float32), size, interpolation=cv2.INTER_NEAREST)
+
+    return dataclasses.replace(p, image=cv2.resize(p.image, size, interpolation=cv2.INTER_AREA), index=index,
+                               depth_gt=nearest(p.depth_gt), depth=nearest(p.depth))
 
 
 def run_pipeline(

@@ -31,6 +31,7 @@ class Panorama:
     frame_id: str = "camera_optical"  # optical frame of the panorama camera
     world_from_cam_gt: Optional[np.ndarray] = None  # (4, 4), ground truth when known (benchmarks, oracle)
     depth_gt: Optional[np.ndarray] = None  # (H, W) float32 ray depth, ground truth when known
+    depth: Optional[np.ndarray] = None  # (H, W) float32 metric ray depth from a supplied sensor, 0 = unknown
 
 
 @dataclass

@@ -32,6 +32,7 @@ from panoimager_ros.geometry.se3 import invert_pose, make_pose
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.features import Detector, PanoFeatures, detect_pano_features, match_features
 from panoimager_ros.prior.planesweep import SweepParams, sweep_depths
+from panoimager_ros.prior.supplied_depth import scale_from_overlap, supplied_depths
 from panoimager_ros.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
 
 
@@ -61,6 +62,7 @@ class ClassicalConfig:
     depth_range_margin: float = 1.5  # sweep range = sparse-depth percentiles widened by this factor
     metric_scale: Optional[float] = None  # known first baseline (m) -> METRIC; else first baseline = 1
     camera_height: Optional[float] = None  # camera height above the floor (m), alternative metric scale
+    use_supplied_depth: bool = True  # use Panorama.depth (metric ERP ray depth) when every panorama has one
     seed: int = 0  # RANSAC seed
 
     def __post_init__(self) -> None:
@@ -163,6 +165,22 @@ class ClassicalPrior:
             st.times["planesweep"] = time.perf_counter() - t0
         return self._result(panoramas, charts, groups, st, depth, conf)
 
+    def _use_supplied(self, panoramas: list[Panorama], st: _State, depth, conf):  # noqa: ANN001, ANN202
+        """(depth in solver units, conf, metric factor) from Panorama.depth, or None (see supplied_depth.py)."""
+        sup = supplied_depths(panoramas, self.config.depth_height) if self.config.use_supplied_depth else None
+        if sup is None:
+            return None
+        moving = any(np.linalg.norm(m[:3, 3]) > 0 for m in st.world_from_cam)
+        s = scale_from_overlap(sup, depth, conf) if (moving and depth is not None) else None
+        if moving and s is None:
+            st.diag.warnings.append("supplied depth: too little overlap with the swept depth to fix the pose scale")
+            s = 1.0
+        s = 1.0 if s is None else s
+        st.diag.extra["supplied_depth_scale"] = s
+        if st.diag.degenerate and st.diag.degenerate.startswith("pure rotation"):
+            st.diag.degenerate += "; depth taken from the supplied depth panoramas"
+        return [d / s for d in sup], [(d > 0).astype(np.float32) for d in sup], s
+
     # -------------------------------------------------------------- stages
 
     def _pairs(self, st: _State) -> None:
@@ -243,7 +261,12 @@ class ClassicalPrior:
         return 1.0, ScaleKind.UP_TO_SCALE
 
     def _result(self, panoramas, charts, groups, st: _State, depth, conf) -> PriorResult:
-        s, kind = self._metric_factor(st, depth, conf)
+        supplied = self._use_supplied(panoramas, st, depth, conf)
+        if supplied is not None:
+            depth, conf, s = supplied
+            kind = ScaleKind.METRIC
+        else:
+            s, kind = self._metric_factor(st, depth, conf)
         poses = [make_pose(m[:3, :3], s * m[:3, 3]) for m in st.world_from_cam]
         h = self.config.depth_height
         if depth is None:
