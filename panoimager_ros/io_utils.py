@@ -100,14 +100,19 @@ def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
-    if dst.exists():
-        old = dst.with_name(dst.name + ".old")
+    move_into_place(partial, dst)
+
+
+def move_into_place(built: Path, dst: Path) -> None:
+    """os.replace ``built`` onto ``dst``: a file, or a complete directory replacing an older one."""
+    if built.is_dir() and dst.exists():
+        old = dst.with_name(f".{dst.name}.old")
         shutil.rmtree(old, ignore_errors=True)
         os.replace(dst, old)
-        os.replace(partial, dst)
+        os.replace(built, dst)
         shutil.rmtree(old, ignore_errors=True)
     else:
-        os.replace(partial, dst)
+        os.replace(built, dst)
 
 
 def _json_default(o: Any) -> Any:

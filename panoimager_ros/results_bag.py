@@ -35,6 +35,7 @@ from msg_adapters.image import numpy_to_image
 from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
 from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
 from panoimager_ros.errors import InputError
+from panoimager_ros.io_utils import move_into_place
 
 if TYPE_CHECKING:  # heavy imports (torch) only where the results are really built
     from panoimager_ros.config import PipelineConfig
@@ -123,18 +124,6 @@ def _write_bag_dir(bag_dir: Path, messages: list[BagMessage]) -> None:
             writer.write(conns[m.topic], m.stamp_ns, ts.serialize_cdr(m.msg, m.msgtype))
 
 
-def _move_into_place(built: Path, dst: Path) -> None:
-    """os.replace ``built`` onto ``dst`` (a file, or a directory replacing an older one)."""
-    if built.is_dir() and dst.exists():
-        old = dst.with_name(f".{dst.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(dst, old)
-        os.replace(built, dst)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(built, dst)
-
-
 def write_results_bag(result: "PipelineResult", cfg: "PipelineConfig", path: str | os.PathLike[str], frame_id: str = WORLD_FRAME_ID) -> Path:
     """Write a job's results (a PipelineResult under a PipelineConfig) as an mcap bag at ``path``.
 
@@ -160,9 +149,9 @@ def write_results_bag(result: "PipelineResult", cfg: "PipelineConfig", path: str
             files = sorted(bag_dir.glob("*.mcap"))
             if len(files) != 1:
                 raise InputError(f"bag written in {bag_dir}", f"exactly one .mcap file, found {len(files)}")
-            _move_into_place(files[0], dst)
+            move_into_place(files[0], dst)
         else:
-            _move_into_place(bag_dir, dst)
+            move_into_place(bag_dir, dst)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return dst

@@ -218,3 +218,32 @@ def _knn_spacing(pts: np.ndarray, k: int = 3) -> np.ndarray:  # pts (M, 3) -> (M
     spacing = dist[:, 1:].mean(axis=1)
     floor = max(float(np.median(spacing)) * 0.1, 1e-6)
     return np.maximum(spacing, floor)
+
+
+FRUSTUM_CLAMP = 1.3  # the reference rasterizer's Jacobian clamp (units of the half-FoV tangent)
+EPS2D = 0.3  # its low-pass dilation of the 2D covariance (pixels^2)
+
+
+@torch.no_grad()
+def frustum_candidates(means: Tensor, scales: Tensor, cam_from_world: Tensor, K: Tensor, width: int,
+                       height: int, near: float = 0.01) -> Tensor:  # means [N, 3], scales [N, 3] -> [N] bool
+    """A superset of the Gaussians the reference rasterizer draws in a view (rendering only these is exact).
+
+    The rasterizer keeps a Gaussian when its mean is in front (z > near) and its 3-sigma screen
+    radius reaches the image. The radius is bounded here by the Frobenius norm of the (clamped)
+    EWA Jacobian times the largest scale, which is never smaller than the true radius.
+    """
+    p = means @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    z = p[:, 2]
+    in_front = z > near
+    zs = torch.where(in_front, z, torch.ones_like(z))
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    lim_x = FRUSTUM_CLAMP * torch.maximum(cx + 0.5, width - 0.5 - cx) / fx
+    lim_y = FRUSTUM_CLAMP * torch.maximum(cy + 0.5, height - 0.5 - cy) / fy
+    tx = torch.minimum((p[:, 0] / zs).abs(), lim_x)
+    ty = torch.minimum((p[:, 1] / zs).abs(), lim_y)
+    jac_f2 = (fx / zs) ** 2 * (1 + tx * tx) + (fy / zs) ** 2 * (1 + ty * ty)
+    radius = 3.0 * torch.sqrt(jac_f2 * scales.max(dim=1).values ** 2 + EPS2D) + 2.0
+    u, v = fx * p[:, 0] / zs + cx, fy * p[:, 1] / zs + cy
+    on_screen = (u + radius > -0.5) & (u - radius < width - 0.5) & (v + radius > -0.5) & (v - radius < height - 0.5)
+    return in_front & (on_screen | ~torch.isfinite(u) | ~torch.isfinite(v))
