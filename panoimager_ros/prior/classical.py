@@ -45,6 +45,7 @@ class ClassicalConfig:
     ratio_test: float = 0.8  # Lowe ratio of nearest / second-nearest descriptor distance
     mutual_check: bool = True  # keep only mutual nearest-neighbour matches
     min_matches: int = 20  # a pair with fewer matches is not used
+    min_inliers: int = 15  # a pair whose selected model keeps fewer inliers is not used
     max_pair_gap: int = 3  # pairs (i, j) with 0 < j - i <= gap are estimated
     ransac_threshold_deg: float = 0.3  # angular inlier threshold on bearings (deg)
     ransac_iterations: int = 1000  # RANSAC hypotheses per model and pair
@@ -193,6 +194,10 @@ class ClassicalPrior:
                     continue
                 pose = rp.estimate_pair(st.features[i].bearings[m[:, 0]], st.features[j].bearings[m[:, 1]],
                                         cfg.ransac())
+                if int(pose.inliers.sum()) < cfg.min_inliers:
+                    st.diag.warnings.append(f"pair ({i}, {j}): only {int(pose.inliers.sum())} {pose.model.value} "
+                                            f"inliers of {len(m)} matches, not used")
+                    continue
                 st.edges.append(rp.PairEdge(i, j, pose, m))
                 st.diag.inlier_counts.append(int(pose.inliers.sum()))
                 st.diag.residuals.append(pose.residual_deg)

@@ -128,3 +128,13 @@ def test_bad_inputs_raise_input_error() -> None:
 def test_bad_config_raises(bad) -> None:
     with pytest.raises(ConfigError):
         ClassicalConfig(**bad)
+
+
+def test_pairs_with_too_few_model_inliers_are_not_used() -> None:
+    # Real photos with large viewpoint changes give "essential" fits with a handful of inliers:
+    # such pairs must be dropped, so that the unlinked panoramas are reported as degenerate.
+    cap = make_capture(TrajectoryKind.ORBIT, num_panos=2, height=128)
+    charts = [c for p in cap.panoramas for c in decompose(p.image, p.index, ChartConfig(size=96))]
+    res = ClassicalPrior(ClassicalConfig(depth_height=32, min_inliers=100000)).estimate(cap.panoramas, charts)
+    assert res.diagnostics.degenerate is not None and res.diagnostics.degenerate.startswith("no matches")
+    assert any("inliers of" in w for w in res.diagnostics.warnings)
