@@ -206,8 +206,9 @@ class ClassicalPrior:
         st.diag.extra["parallax_deg"] = [e.pose.parallax_deg for e in st.edges]
         linked = rp.connected_to_first(n, [(e.i, e.j) for e in st.edges])
         if not linked.all():
-            st.diag.degenerate = (f"no matches: panorama(s) {np.nonzero(~linked)[0].tolist()} share fewer than "
-                                  f"{cfg.min_matches} matches with the others")
+            st.diag.degenerate = (f"no matches: panorama(s) {np.nonzero(~linked)[0].tolist()} share no usable pair "
+                                  f"(>= {cfg.min_matches} matches and >= {cfg.min_inliers} model inliers) with "
+                                  "panorama 0; their poses are unknown")
 
     def _poses(self, st: _State, n: int) -> None:
         rots = rp.global_rotations(n, st.edges)
