@@ -96,6 +96,7 @@ def run_pipeline(
     cancel.raise_if_cancelled("charts")
 
     prior = _run_prior(panos, charts, cfg, report, timings)
+    panos, charts, prior = drop_unregistered(panos, charts, prior, warnings)
     if prior.diagnostics.degenerate:
         warnings.append(f"prior: {prior.diagnostics.degenerate}")
     warnings.extend(f"prior: {w}" for w in prior.diagnostics.warnings)
@@ -119,6 +120,30 @@ def _run_prior(panos, charts, cfg, report, timings) -> PriorResult:  # noqa: ANN
     timings["prior"] = time.perf_counter() - t0
     report("prior", 1.0, f"{backend.name} prior done")
     return prior
+
+
+def drop_unregistered(panos: list[Panorama], charts: list[Chart], prior: PriorResult,
+                      warnings: list[str]) -> tuple[list[Panorama], list[Chart], PriorResult]:
+    """Remove the panoramas the prior could not register (``diagnostics.extra["unregistered"]``).
+
+    Their poses are unknown, so fitting them would corrupt the map. At least 2 must remain.
+    """
+    bad = set(prior.diagnostics.extra.get("unregistered", []))
+    if not bad:
+        return panos, charts, prior
+    keep = [i for i in range(len(panos)) if i not in bad]
+    if len(keep) < 2:
+        raise InputError("panoramas", f"only {len(keep)} of {len(panos)} could be registered "
+                                      f"({prior.diagnostics.degenerate}); need at least 2")
+    warnings.append(f"pipeline: panoramas {sorted(bad)} could not be registered and were dropped")
+    new_index = {old: new for new, old in enumerate(keep)}
+    idx = [k for k, c in enumerate(charts) if c.pano_index in new_index]
+    new_charts = [dataclasses.replace(charts[k], pano_index=new_index[charts[k].pano_index]) for k in idx]
+    pick = (lambda xs: None if xs is None else [xs[i] for i in keep])
+    new_prior = dataclasses.replace(
+        prior, charts=[prior.charts[k] for k in idx], pano_world_from_cam=pick(prior.pano_world_from_cam),
+        pano_depth=pick(prior.pano_depth), pano_confidence=pick(prior.pano_confidence))
+    return [dataclasses.replace(panos[i], index=new_index[i]) for i in keep], new_charts, new_prior
 
 
 def _run_completion(panos, charts, prior, cfg, report, cancel, timings) -> Optional[CompletionResult]:  # noqa: ANN001

@@ -97,3 +97,22 @@ def test_prepare_rejects_bad_panoramas(capture) -> None:
         prepare_panoramas([Panorama(img), Panorama(np.zeros((10, 30, 3), np.uint8))], 32)
     small = prepare_panoramas([Panorama(img), Panorama(img)], 16)
     assert small[0].image.shape == (16, 32, 3) and small[1].index == 1
+
+
+def test_unregistered_panoramas_are_dropped(capture, result) -> None:
+    import dataclasses
+
+    from panoimager_ros.pipeline import drop_unregistered
+
+    cfg, res, _ = result
+    prior = dataclasses.replace(res.prior, diagnostics=dataclasses.replace(
+        res.prior.diagnostics, extra={"unregistered": [1]}, degenerate="no matches: panorama(s) [1]"))
+    warnings: list[str] = []
+    panos, charts, new = drop_unregistered(res.panoramas, res.charts, prior, warnings)
+    assert [p.index for p in panos] == [0, 1] and panos[1].stamp == res.panoramas[2].stamp
+    assert len(charts) == len(new.charts) == 2 * cfg.charts.num_charts and {c.pano_index for c in charts} == {0, 1}
+    np.testing.assert_array_equal(new.pano_world_from_cam[1], res.prior.pano_world_from_cam[2])
+    assert "dropped" in warnings[0]
+    both = dataclasses.replace(prior, diagnostics=dataclasses.replace(prior.diagnostics, extra={"unregistered": [1, 2]}))
+    with pytest.raises(InputError, match="only 1 of 3"):
+        drop_unregistered(res.panoramas, res.charts, both, [])

@@ -206,6 +206,7 @@ class ClassicalPrior:
         st.diag.extra["parallax_deg"] = [e.pose.parallax_deg for e in st.edges]
         linked = rp.connected_to_first(n, [(e.i, e.j) for e in st.edges])
         if not linked.all():
+            st.diag.extra["unregistered"] = np.nonzero(~linked)[0].tolist()
             st.diag.degenerate = (f"no matches: panorama(s) {np.nonzero(~linked)[0].tolist()} share no usable pair "
                                   f"(>= {cfg.min_matches} matches and >= {cfg.min_inliers} model inliers) with "
                                   "panorama 0; their poses are unknown")
