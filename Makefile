@@ -16,17 +16,25 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py
 	$(PY) -m pip install -q --no-deps -e .
 	@touch $(STAMP)
 
-venv: $(STAMP)
+# The optional C++/OpenMP rasterizer: rebuilt when its sources change. A failed build only
+# means the pure-PyTorch reference rasterizer is used.
+CSRC := $(wildcard panoimager_ros/splat/csrc/*)
+EXT_STAMP := $(VENV)/.cpp_ext
+$(EXT_STAMP): $(STAMP) $(CSRC)
+	$(PY) -m panoimager_ros.splat.build_ext || true
+	@touch $(EXT_STAMP)
 
-demo: $(STAMP)
+venv: $(EXT_STAMP)
+
+demo: $(EXT_STAMP)
 	$(PY) -m panoimager_ros.demo -o $(DEMO_OUT)
 
 # pytest exits 5 when it collects no test: that is a broken suite, so say so and fail.
-test: $(STAMP)
+test: $(EXT_STAMP)
 	@$(PY) -m pytest -q test; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5) - failing"; fi; exit $$rc
 
-bench: $(STAMP)
+bench: $(EXT_STAMP)
 	$(PY) -m panoimager_ros.cli bench -o bench_out
 
 clean:

@@ -33,9 +33,9 @@ rclpy = pytest.importorskip("rclpy")
 
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN = random.randint(100, 200)  # one DDS domain for this module (subprocesses and this process)
-PANO_H = 64  # rows of the generated panoramas
+PANO_H = 128  # rows of the generated panoramas (enough texture for the classical prior)
 FAST_OVERRIDES = [
-    "max_pano_height=64", "charts.size=48", "completion.num_targets=2", "completion.size=48",
+    "max_pano_height=128", "charts.size=64", "completion.num_targets=2", "completion.size=48",
     "splat.iterations=30", "splat.init_budget=3000", "splat.init_opacity=0.6",
     "output.render_height=16", "output.write_completed=false",
 ]

@@ -6,9 +6,10 @@ coordinates, see :mod:`panoimager_ros.geometry.pinhole`). It is differentiable
 in every Gaussian parameter. Backends:
 
 * ``REFERENCE`` — plain PyTorch EWA splatting (:mod:`.rasterize_ref`), CPU or GPU, the test oracle;
-* ``CPP`` — an optional C++/OpenMP kernel (not built in this version: always unavailable);
+* ``CPP`` — the C++/OpenMP compositing kernel (:mod:`.rasterize_cpp`), CPU only, when built by
+  ``python -m panoimager_ros.splat.build_ext`` (the Makefile's venv step);
 * ``GSPLAT`` — gsplat's CUDA ``rasterization`` (:mod:`.rasterize_gsplat`), CUDA only;
-* ``AUTO`` — GSPLAT on CUDA tensors when importable, else CPP when built, else REFERENCE.
+* ``AUTO`` — GSPLAT on CUDA tensors when importable, CPP on CPU tensors when built, else REFERENCE.
 
 Activations are the caller's job: scales are linear and positive, opacities lie in
 (0, 1), colours in [0, 1]. Quaternions (w, x, y, z) are normalised inside.
@@ -102,13 +103,23 @@ def _gsplat_ok(device: torch.device) -> bool:
     return rasterize_gsplat.available()
 
 
+def _cpp_ok(device: torch.device) -> bool:
+    if device.type != "cpu":
+        return False
+    from panoimager_ros.splat import rasterize_cpp
+
+    return rasterize_cpp.available()
+
+
 def resolve_backend(backend: RasterBackend, device: torch.device) -> RasterBackend:
     """The concrete backend AUTO picks for tensors on ``device`` (others are returned as is)."""
     if backend is not RasterBackend.AUTO:
         return backend
     if _gsplat_ok(device):
         return RasterBackend.GSPLAT
-    return RasterBackend.REFERENCE  # the C++ kernel is not built in this version
+    if _cpp_ok(device):
+        return RasterBackend.CPP
+    return RasterBackend.REFERENCE
 
 
 def render(
@@ -144,8 +155,13 @@ def render(
 
         out = render_gsplat(means, quats_wxyz, scales, opacities, colors, cam_from_world[None], K[None],
                             width, height, background=background, near=near)[0]
+    elif chosen is RasterBackend.CPP:
+        from panoimager_ros.splat.rasterize_cpp import render_cpp
+
+        out = render_cpp(means, quats_wxyz, scales, opacities, colors, cam_from_world, K, width, height,
+                         background=background, near=near)
     else:
-        raise BackendUnavailableError(chosen.value, "the C++ rasterizer is not built in this version")
+        raise BackendUnavailableError(chosen.value, "no such concrete backend")
     out.meta["backend"] = chosen
     return out
 

@@ -239,11 +239,11 @@ def _lrs(cfg: SplatConfig, extent: float) -> dict[str, float]:
 
 
 def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -> RenderOutput:
-    """Render pv; on the reference backend only the frustum candidates are drawn (same image, far
+    """Render pv; on the CPU backends only the frustum candidates are drawn (same image, far
     less projection work). ``meta["subset"]`` then holds their indices, see :func:`_full_meta`."""
     params = (model.means, model.quats_normalized, model.scales, model.opacities, model.colors)
     idx = None
-    if resolve_backend(cfg.backend, model.means.device) is RasterBackend.REFERENCE:
+    if resolve_backend(cfg.backend, model.means.device) in (RasterBackend.REFERENCE, RasterBackend.CPP):
         keep = frustum_candidates(model.means.detach(), model.scales.detach(), pv.cam, pv.K, pv.hw[1], pv.hw[0])
         if 0 < int(keep.sum()) < keep.numel():
             idx = torch.nonzero(keep, as_tuple=True)[0]

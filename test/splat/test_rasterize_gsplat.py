@@ -36,8 +36,9 @@ def _K(f: float, w: int, h: int) -> torch.Tensor:
     return torch.tensor([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
-def test_auto_on_cpu_is_reference():
-    assert resolve_backend(RasterBackend.AUTO, torch.device("cpu")) is RasterBackend.REFERENCE
+def test_auto_on_cpu_is_not_gsplat():
+    # REFERENCE, or CPP when the C++ kernel is built (test/splat/test_rasterize_cpp.py checks which)
+    assert resolve_backend(RasterBackend.AUTO, torch.device("cpu")) in (RasterBackend.REFERENCE, RasterBackend.CPP)
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA error path")

@@ -1,0 +1,96 @@
+"""Build the optional C++/OpenMP compositing kernel of the CPU rasterizer.
+
+    python -m panoimager_ros.splat.build_ext [--verbose]
+
+Compiles ``csrc/composite.cpp`` with ``torch.utils.cpp_extension.load`` (ninja, ``-O3 -fopenmp``)
+into the git-ignored ``panoimager_ros/splat/_cpp_build/`` and prints where the library went.
+The module name carries a hash of the sources, flags and torch version, so a stale build is
+never loaded (see :func:`panoimager_ros.splat.rasterize_cpp.load_extension`). A failed build
+prints why and still exits 0: the rasterizer then falls back to the PyTorch reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import sys
+from pathlib import Path
+from types import ModuleType
+
+CSRC_DIR = Path(__file__).resolve().parent / "csrc"  # C++ sources
+BUILD_DIR = Path(__file__).resolve().parent / "_cpp_build"  # build output (git-ignored)
+SOURCES = ("composite.cpp", "binning.cpp")  # compiled translation units, relative to CSRC_DIR
+HEADERS = ("kernels.h",)  # included headers (part of the hash)
+CFLAGS = ("-O3", "-fopenmp")  # compiler flags
+LDFLAGS = ("-fopenmp",)  # linker flags
+NAME_PREFIX = "panoimager_splat_cpp"  # Python module name prefix; the hash follows
+
+
+def extension_name() -> str:
+    """Module name of the current sources: prefix + 12 hex digits of (sources, flags, torch version)."""
+    import torch
+
+    h = hashlib.sha256()
+    for src in SOURCES + HEADERS:
+        h.update((CSRC_DIR / src).read_bytes())
+    h.update(" ".join(CFLAGS + LDFLAGS).encode())
+    h.update(torch.__version__.encode())
+    return f"{NAME_PREFIX}_{h.hexdigest()[:12]}"
+
+
+def library_path() -> Path:
+    """Where the built extension of the current sources lies (it may not exist)."""
+    return BUILD_DIR / f"{extension_name()}.so"
+
+
+def _ninja_on_path() -> None:
+    """Let torch find the venv's ninja (pip's ``ninja`` package) when the venv is not activated."""
+    bin_dir = str(Path(sys.executable).parent)
+    path = os.environ.get("PATH", "")
+    if bin_dir not in path.split(os.pathsep):
+        os.environ["PATH"] = bin_dir + os.pathsep + path
+
+
+def build(verbose: bool = False) -> ModuleType:
+    """Compile (or reuse an up-to-date build of) the extension and return the loaded module."""
+    from torch.utils import cpp_extension
+
+    _ninja_on_path()
+    os.environ.setdefault("MAX_JOBS", "2")
+    BUILD_DIR.mkdir(parents=True, exist_ok=True)
+    return cpp_extension.load(
+        name=extension_name(),
+        sources=[str(CSRC_DIR / s) for s in SOURCES],
+        extra_cflags=list(CFLAGS),
+        extra_ldflags=list(LDFLAGS),
+        build_directory=str(BUILD_DIR),
+        verbose=verbose,
+    )
+
+
+def _remove_stale_builds() -> None:
+    """Delete libraries of older sources (their hash no longer matches; they would never be loaded)."""
+    current = library_path()
+    for old in BUILD_DIR.glob(f"{NAME_PREFIX}_*.so"):
+        if old != current:
+            old.unlink(missing_ok=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--verbose", action="store_true", help="show the compiler's output")
+    args = ap.parse_args(argv)
+    try:
+        build(verbose=args.verbose)
+    except Exception as exc:  # noqa: BLE001 - any build failure means: use the reference
+        print(f"build_ext: the C++ rasterizer was NOT built ({type(exc).__name__}: {exc}); "
+              "the PyTorch reference rasterizer will be used instead.")
+        return 0
+    _remove_stale_builds()
+    print(f"build_ext: built the C++ rasterizer kernel: {library_path()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

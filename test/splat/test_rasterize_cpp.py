@@ -1,0 +1,227 @@
+"""Tests of the C++/OpenMP rasterizer backend against the PyTorch reference (the oracle)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from panoimager_ros.errors import BackendUnavailableError
+from panoimager_ros.splat import build_ext, rasterize, rasterize_cpp, rasterize_ref
+from panoimager_ros.splat.rasterize import RasterBackend, means2d_grad, render, resolve_backend
+
+CPP, REF = RasterBackend.CPP, RasterBackend.REFERENCE
+needs_cpp = pytest.mark.skipif(not rasterize_cpp.available(),
+                               reason="C++ rasterizer not built (python -m panoimager_ros.splat.build_ext)")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _K(f: float, w: int, h: int, dtype=torch.float32) -> torch.Tensor:
+    return torch.tensor([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]], dtype=dtype)
+
+
+def _random_scene(n: int, seed: int = 0, dtype=torch.float32, spread: float = 2.0):
+    g = torch.Generator().manual_seed(seed)
+    means = (torch.rand(n, 3, generator=g, dtype=dtype) - 0.5) * torch.tensor([spread, spread, 1.0], dtype=dtype)
+    means[:, 2] += 3.0
+    quats = torch.randn(n, 4, generator=g, dtype=dtype)
+    scales = torch.rand(n, 3, generator=g, dtype=dtype) * 0.1 + 0.03
+    opac = torch.rand(n, generator=g, dtype=dtype) * 0.7 + 0.2
+    cols = torch.rand(n, 3, generator=g, dtype=dtype)
+    return means, quats, scales, opac, cols
+
+
+def _loss_weights(h: int, w: int, dtype=torch.float32):
+    g = torch.Generator().manual_seed(7)
+    return (torch.rand(h, w, 3, generator=g, dtype=dtype), torch.rand(h, w, generator=g, dtype=dtype),
+            torch.rand(h, w, generator=g, dtype=dtype))
+
+
+def _render_and_grads(scene, backend, w, h, dtype=torch.float32, bg=None):
+    params = [t.clone().requires_grad_(True) for t in scene]
+    out = render(*params, torch.eye(4, dtype=dtype), _K(0.9 * w, w, h, dtype), w, h, background=bg, backend=backend)
+    wr, wd, wa = _loss_weights(h, w, dtype)
+    ((out.rgb * wr).sum() + 0.1 * (out.depth * wd).sum() + (out.alpha * wa).sum()).backward()
+    return out, [p.grad for p in params]
+
+
+@needs_cpp
+@pytest.mark.parametrize("size", [(64, 64), (50, 37)])
+def test_forward_matches_reference(size):
+    w, h = size
+    scene = _random_scene(300, seed=1)
+    bg = torch.tensor([0.2, 0.3, 0.4])
+    ref, _ = _render_and_grads(scene, REF, w, h, bg=bg)
+    cpp, _ = _render_and_grads(scene, CPP, w, h, bg=bg)
+    assert cpp.meta["backend"] is CPP and cpp.rgb.shape == (h, w, 3) and cpp.depth.shape == (h, w)
+    assert float(ref.alpha.detach().mean()) > 0.3  # the scene covers the image, several tiles
+    for name in ("rgb", "depth", "alpha", "depth_accum"):
+        torch.testing.assert_close(getattr(cpp, name), getattr(ref, name), atol=1e-5, rtol=1e-5, msg=name)
+    assert torch.equal(cpp.meta["radii"], ref.meta["radii"])
+
+
+@needs_cpp
+def test_backward_matches_reference():
+    w = h = 64
+    scene = _random_scene(300, seed=2)
+    ref, g_ref = _render_and_grads(scene, REF, w, h)
+    cpp, g_cpp = _render_and_grads(scene, CPP, w, h)
+    for name, a, b in zip(("means", "quats", "scales", "opacities", "colors"), g_cpp, g_ref):
+        assert float(b.abs().max()) > 0, name
+        assert float((a - b).abs().max() / b.abs().max()) < 1e-4, name
+    torch.testing.assert_close(means2d_grad(cpp.meta), means2d_grad(ref.meta), atol=1e-4, rtol=1e-4)
+
+
+@needs_cpp
+def test_gradcheck_float64():
+    w, h = 14, 12
+    base = _random_scene(5, seed=3, dtype=torch.float64, spread=0.8)
+    base[2].mul_(2.0)  # overlapping footprints
+
+    def fn(*p):
+        out = render(*p, torch.eye(4, dtype=torch.float64), _K(12.0, w, h, torch.float64), w, h, backend=CPP)
+        return out.rgb, out.depth, out.alpha
+
+    params = tuple(t.clone().requires_grad_(True) for t in base)
+    assert torch.autograd.gradcheck(fn, params, eps=1e-6, atol=1e-5, rtol=1e-3)
+
+
+def _kernel_inputs(n: int, opacity: float, dtype=torch.float64):
+    """n identical narrow Gaussians on pixel (3, 2) of an 8x8 image (neighbours get alpha < 1/255)."""
+    m2d = torch.tensor([[3.0, 2.0]], dtype=dtype).repeat(n, 1)
+    con = torch.tensor([[50.0, 0.0, 50.0]], dtype=dtype).repeat(n, 1)
+    opac = torch.full((n,), opacity, dtype=dtype)
+    feats = torch.rand(n, 4, generator=torch.Generator().manual_seed(0), dtype=dtype)
+    offsets = torch.tensor([0, n], dtype=torch.int64)  # one 8x8 block holding all, front to back
+    ids = torch.arange(n, dtype=torch.int64)
+    return m2d, con, opac, feats, offsets, ids
+
+
+def _composite(m2d, con, opac, feats, offsets, ids):
+    return rasterize_cpp._CompositeCpp.apply(m2d, con, opac, feats, offsets, ids, (8, 8, 1))
+
+
+@needs_cpp
+def test_single_gaussian_known_value():
+    m2d, con, opac, feats, offsets, ids = _kernel_inputs(1, 0.5)
+    out, alpha = _composite(m2d, con, opac, feats, offsets, ids)
+    assert float(alpha[2, 3]) == pytest.approx(0.5)
+    torch.testing.assert_close(out[2, 3], 0.5 * feats[0])
+    alpha_off = alpha.clone()
+    alpha_off[2, 3] = 0.0
+    assert float(alpha_off.abs().max()) == 0.0  # exp(-25) * 0.5 < 1/255: skipped
+
+
+@needs_cpp
+def test_opacity_clamp_and_early_stop():
+    m2d, con, opac, feats, offsets, ids = _kernel_inputs(4, 0.999)
+    opac.requires_grad_(True)
+    feats.requires_grad_(True)
+    out, alpha = _composite(m2d, con, opac, feats, offsets, ids)
+    # a = 0.99 (clamped) for two Gaussians: T = 1e-4 is kept, the third would bring it to 1e-6: stop.
+    assert float(alpha[2, 3].detach()) == pytest.approx(1.0 - 0.01**2, abs=1e-12)
+    torch.testing.assert_close(out[2, 3], 0.99 * feats[0] + 0.0099 * feats[1])
+    (out.sum() + alpha.sum()).backward()
+    assert float(opac.grad.abs().max()) == 0.0  # clamped alpha: no opacity gradient
+    assert float(feats.grad[2:].abs().max()) == 0.0  # past the early stop: no contribution
+    torch.testing.assert_close(feats.grad[:2, 0], torch.tensor([0.99, 0.0099], dtype=torch.float64))
+
+
+@needs_cpp
+def test_kernel_matches_reference_compositing_with_stop():
+    """Many opaque Gaussians over a small image: the early stop is hit at most pixels."""
+    w = h = 24
+    scene = list(_random_scene(120, seed=4, spread=2.5))
+    scene[2] = scene[2] * 4.0
+    scene[3] = torch.full_like(scene[3], 0.95)
+    ref, g_ref = _render_and_grads(scene, REF, w, h)
+    cpp, g_cpp = _render_and_grads(scene, CPP, w, h)
+    assert float((ref.alpha.detach() > 0.99).float().mean()) > 0.5  # the walk stopped early at most pixels
+    torch.testing.assert_close(cpp.rgb, ref.rgb, atol=1e-5, rtol=1e-5)
+    for a, b in zip(g_cpp, g_ref):
+        assert float((a - b).abs().max() / b.abs().max().clamp_min(1e-12)) < 1e-4
+
+
+@needs_cpp
+@pytest.mark.parametrize("n", [0, 3])
+def test_empty_scene(n):
+    scene = _random_scene(n, seed=5)
+    scene[0][:, 2] = -3.0  # behind the camera
+    bg = torch.tensor([0.1, 0.2, 0.3])
+    out, grads = _render_and_grads(scene, CPP, 16, 16, bg=bg)
+    assert float(out.alpha.detach().abs().max()) == 0.0 and float(out.depth.detach().abs().max()) == 0.0
+    torch.testing.assert_close(out.rgb, bg.expand(16, 16, 3))
+    assert all(g is None or float(g.abs().sum()) == 0.0 for g in grads)
+
+
+@needs_cpp
+def test_thread_count_does_not_change_result_bitwise():
+    scene = _random_scene(200, seed=6)
+    one, g_one = _render_and_grads(scene, CPP, 48, 48)
+    torch.set_num_threads(2)
+    two, g_two = _render_and_grads(scene, CPP, 48, 48)
+    assert torch.equal(one.rgb, two.rgb)
+    assert all(torch.equal(a, b) for a, b in zip(g_one, g_two))  # bitwise: the pipeline is seeded
+
+
+@needs_cpp
+def test_float64_matches_reference_tightly():
+    scene = _random_scene(100, seed=8, dtype=torch.float64)
+    ref, g_ref = _render_and_grads(scene, REF, 32, 32, dtype=torch.float64)
+    cpp, g_cpp = _render_and_grads(scene, CPP, 32, 32, dtype=torch.float64)
+    assert cpp.rgb.dtype == torch.float64
+    torch.testing.assert_close(cpp.rgb, ref.rgb, atol=1e-10, rtol=1e-10)
+    for a, b in zip(g_cpp, g_ref):
+        torch.testing.assert_close(a, b, atol=1e-9, rtol=1e-8)
+
+
+def test_auto_picks_cpp_only_when_built(monkeypatch):
+    monkeypatch.setattr(rasterize, "_gsplat_ok", lambda device: False)
+    monkeypatch.setattr(rasterize_cpp, "available", lambda: True)
+    assert resolve_backend(RasterBackend.AUTO, torch.device("cpu")) is CPP
+    assert resolve_backend(RasterBackend.AUTO, torch.device("cuda")) is REF  # CPU kernel only
+    monkeypatch.setattr(rasterize_cpp, "available", lambda: False)
+    assert resolve_backend(RasterBackend.AUTO, torch.device("cpu")) is REF
+    assert resolve_backend(CPP, torch.device("cpu")) is CPP  # explicit choices are kept
+
+
+def test_explicit_cpp_without_build_names_the_reason(monkeypatch):
+    monkeypatch.setattr(rasterize_cpp, "load_extension", lambda: None)
+    with pytest.raises(BackendUnavailableError, match="cpp.*build_ext"):
+        render(*_random_scene(3), torch.eye(4), _K(10.0, 8, 8), 8, 8, backend=CPP)
+    out = render(*_random_scene(3), torch.eye(4), _K(10.0, 8, 8), 8, 8, backend=RasterBackend.AUTO)
+    assert out.meta["backend"] is not CPP
+
+
+def test_build_ext_names_and_failure_exit(monkeypatch, capsys):
+    name = build_ext.extension_name()
+    assert name.startswith(build_ext.NAME_PREFIX + "_") and name == build_ext.extension_name()
+    assert build_ext.library_path().parent == build_ext.BUILD_DIR
+    monkeypatch.setattr(build_ext, "build", lambda verbose=False: (_ for _ in ()).throw(RuntimeError("no compiler")))
+    assert build_ext.main([]) == 0
+    assert "NOT built" in capsys.readouterr().out
+
+
+def test_reference_constants_shared():
+    """The kernel is driven with the reference's constants and block size (one forward model)."""
+    assert rasterize_cpp.SUBTILE == rasterize_ref.SUBTILE <= 16
+    assert rasterize_cpp.ALPHA_MAX == rasterize_ref.ALPHA_MAX and rasterize_cpp.T_MIN == rasterize_ref.T_MIN
+
+
+@needs_cpp
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_binning_matches_reference(dtype):
+    w, h = 70, 45  # partial tiles on both edges
+    means, quats, scales, opac, _ = _random_scene(400, seed=9, dtype=dtype, spread=3.0)
+    proj = rasterize_ref.project_gaussians(means, quats, scales, torch.eye(4, dtype=dtype), _K(40.0, w, h, dtype),
+                                           w, h, 0.01)
+    ref_offsets, ref_ids = rasterize_cpp.block_lists(rasterize_ref.bin_tiles(proj, opac, w, h))
+    offsets, ids, blocks_x = rasterize_cpp.bin_blocks(proj, opac, w, h)
+    assert ids.numel() > 400 and blocks_x == 10
+    assert torch.equal(offsets, ref_offsets) and torch.equal(ids, ref_ids)
