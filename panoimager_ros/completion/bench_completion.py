@@ -37,7 +37,11 @@ from panoimager_ros.prior.oracle import OraclePrior  # noqa: E402
 NON_VISIBLE_COVERAGE = 0.35  # the paper's non-visible protocol threshold
 
 
-def _prior(cap, charts, depth_noise: float, chart_depth: bool, seed: int = 0):
+def _prior(cap, charts, depth_noise: float, chart_depth: bool, seed: int = 0, kind: str = "oracle"):
+    if kind == "classical":
+        from panoimager_ros.prior.classical import ClassicalPrior
+
+        return ClassicalPrior().estimate(cap.panoramas, charts)
     prior = OraclePrior().estimate(cap.panoramas, charts)
     if depth_noise > 0:
         rng = np.random.default_rng(seed)
@@ -54,19 +58,34 @@ def _score(images, gts, masks=None) -> tuple[float, float]:
     return (float(np.mean(ps)) if ps else float("nan")), (float(np.mean(ss)) if ss else float("nan"))
 
 
-def evaluate(scene: str, cfg: CompletionConfig, depth_noise: float = 0.0, chart_depth: bool = False) -> list[str]:
+def _gt_cam_from_world(prior, cap, kind: str):  # noqa: ANN001, ANN202
+    """Map est-frame target poses to the GT frame (identity for the oracle; Sim(3) for classical)."""
+    if kind == "oracle":
+        return lambda cam_from_world: cam_from_world
+    from panoimager_ros.bench.eval_views import align_trajectory
+    from panoimager_ros.geometry.se3 import invert_pose
+
+    gt = [p.world_from_cam_gt for p in cap.panoramas]
+    rot_only = bool(prior.diagnostics.degenerate and prior.diagnostics.degenerate.startswith("pure rotation"))
+    align = align_trajectory(prior.pano_world_from_cam, gt, rotation_only=rot_only)
+    return lambda cam_from_world: invert_pose(align.gt_pose(invert_pose(cam_from_world)))
+
+
+def evaluate(scene: str, cfg: CompletionConfig, depth_noise: float = 0.0, chart_depth: bool = False,
+             prior_kind: str = "oracle") -> list[str]:
     cap = make_capture(TrajectoryKind[scene.upper()], num_panos=4, height=256)
     charts = [c for p in cap.panoramas for c in decompose(p.image, p.index, ChartConfig())]
-    prior = _prior(cap, charts, depth_noise, chart_depth)
+    prior = _prior(cap, charts, depth_noise, chart_depth, kind=prior_kind)
     targets = sample_targets(prior.pano_world_from_cam, cfg)
     clouds = build_reference_clouds(cap.panoramas, charts, prior, cfg)
     conds = [build_conditions(clouds, t, i, cfg) for i, t in enumerate(targets)]
-    gts = [render_pinhole(cap.scene, t.cam_from_world, t.K, t.height, t.width)[0] for t in targets]
+    to_gt = _gt_cam_from_world(prior, cap, prior_kind)
+    gts = [render_pinhole(cap.scene, to_gt(t.cam_from_world), t.K, t.height, t.width)[0] for t in targets]
     nonvis = [i for i, c in enumerate(conds) if max(c.per_reference_coverage.values(), default=0.0) < NON_VISIBLE_COVERAGE]
     t0 = time.perf_counter()
     res = run_completion(cap.panoramas, charts, prior, cfg)
     per_target = (time.perf_counter() - t0) / len(targets)
-    lines = [f"scene {scene}: {len(targets)} targets {cfg.size}px, depth noise {depth_noise}, "
+    lines = [f"scene {scene} ({prior_kind} prior): {len(targets)} targets {cfg.size}px, depth noise {depth_noise}, "
              f"depth source {'charts' if chart_depth else 'ERP'}, mean coverage "
              f"{np.mean([c.coverage for c in conds]):.3f}, mean omega_t {res.diagnostics['mean_omega']:.3f}, "
              f"{per_target:.2f} s/target (full stage, {cfg.inpaint.name}), non-visible targets {len(nonvis)}",
@@ -91,9 +110,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--views-per-position", type=int, default=4)
     ap.add_argument("--depth-noise", type=float, default=0.0, help="log-normal sigma on the oracle ERP depth")
     ap.add_argument("--chart-depth", action="store_true", help="warp per-chart depth instead of the ERP depth")
+    ap.add_argument("--prior", default="oracle", choices=["oracle", "classical"], help="geometry prior feeding the stage")
     args = ap.parse_args(argv)
     cfg = CompletionConfig(num_targets=args.num_targets, size=args.size, views_per_position=args.views_per_position)
-    print("\n".join(evaluate(args.scene, cfg, args.depth_noise, args.chart_depth)))
+    print("\n".join(evaluate(args.scene, cfg, args.depth_noise, args.chart_depth, args.prior)))
     return 0
 
 
