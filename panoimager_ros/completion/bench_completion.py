@@ -26,7 +26,11 @@ import numpy as np  # noqa: E402
 
 from panoimager_ros.bench.metrics import psnr, ssim  # noqa: E402
 from panoimager_ros.bench.scenes import TrajectoryKind, make_capture, render_pinhole  # noqa: E402
-from panoimager_ros.completion.conditions import build_conditions, build_reference_clouds  # noqa: E402
+from panoimager_ros.completion.conditions import (  # noqa: E402
+    build_conditions,
+    build_reference_clouds,
+    fill_from_coincident_reference,
+)
 from panoimager_ros.completion.config import CompletionConfig, InpaintMethod  # noqa: E402
 from panoimager_ros.completion.stage import run_completion  # noqa: E402
 from panoimager_ros.completion.targets import sample_targets  # noqa: E402
@@ -79,6 +83,8 @@ def evaluate(scene: str, cfg: CompletionConfig, depth_noise: float = 0.0, chart_
     targets = sample_targets(prior.pano_world_from_cam, cfg)
     clouds = build_reference_clouds(cap.panoramas, charts, prior, cfg)
     conds = [build_conditions(clouds, t, i, cfg) for i, t in enumerate(targets)]
+    for c in conds:  # as run_completion does: same-centre targets are pure rotations of a panorama
+        fill_from_coincident_reference(c, cap.panoramas, prior, cfg)
     to_gt = _gt_cam_from_world(prior, cap, prior_kind)
     gts = [render_pinhole(cap.scene, to_gt(t.cam_from_world), t.K, t.height, t.width)[0] for t in targets]
     nonvis = [i for i, c in enumerate(conds) if max(c.per_reference_coverage.values(), default=0.0) < NON_VISIBLE_COVERAGE]

@@ -362,7 +362,44 @@ def attach_reference(cond: TargetConditions, panoramas: list[Panorama], prior: P
     cond.reference_cam_from_world = invert_pose(make_pose(world_from_pano[:3, :3] @ pano_from_cam, world_from_pano[:3, 3]))
 
 
-__all__ = ["attach_reference", 
+def fill_from_coincident_reference(cond: TargetConditions, panoramas: list[Panorama], prior: PriorResult,
+                                   cfg: CompletionConfig, rel_tol: float = 1e-3) -> int:
+    """Fill unwarped pixels from a panorama whose centre coincides with the target's.
+
+    Seen from the same optical centre, a new viewing direction is a pure rotation of the
+    panorama: its colours need no depth at all. This is what makes targets useful under pure
+    rotation, where the prior has no depth to warp with. The filled pixels keep depth 0
+    (unknown) and full reliability; returns how many pixels were filled.
+    """
+    t = cond.target
+    c_t = camera_center(t.cam_from_world)
+    centres = [np.asarray(m, np.float64)[:3, 3] for m in prior.pano_world_from_cam]
+    spread = max((float(np.linalg.norm(a - b)) for a in centres for b in centres), default=0.0)
+    dists = [float(np.linalg.norm(c - c_t)) for c in centres]
+    r = int(np.argmin(dists)) if dists else -1
+    hole = ~cond.mask
+    if r < 0 or dists[r] > 1e-9 + rel_tol * spread or not hole.any():
+        return 0
+    world_from_pano = np.asarray(prior.pano_world_from_cam[r], np.float64)
+    pano_from_cam = world_from_pano[:3, :3].T @ invert_pose(t.cam_from_world)[:3, :3]
+    img = resample_erp_to_pinhole(panoramas[r].image, t.K, pano_from_cam, t.height, t.width) / 255.0
+    cond.warp_rgb = np.where(hole[..., None], img, cond.warp_rgb).astype(np.float32)
+    cond.pixel_reliability = np.where(hole, 1.0, cond.pixel_reliability).astype(np.float32)
+    cond.mask = cond.mask | hole
+    cond.coverage = float(cond.mask.mean())
+    if cond.omega_t == 0.0:  # nothing was warped: no residual or disagreement to penalise
+        cond.omega_t = 1.0
+    cond.omega_i = float(np.clip(cond.coverage * np.exp(-cond.residual_px / (cfg.tau_R + cfg.eps)), 0.0, 1.0))
+    cond.gate = sample_gate(cond.omega_i, cond.index, cfg)
+    cond.per_reference_coverage[r] = max(cond.per_reference_coverage.get(r, 0.0), cond.coverage)
+    cond.reference_index = r if cond.reference_index < 0 else cond.reference_index
+    cond.fallback_rgb = cond.warp_rgb[cond.mask].mean(axis=0).astype(np.float32)
+    cond.diagnostics.append(f"target {cond.index}: {int(hole.sum())} pixels filled by rotation from coincident "
+                            f"panorama {r} (depth unknown)")
+    return int(hole.sum())
+
+
+__all__ = ["attach_reference", "fill_from_coincident_reference", 
     "ReferenceCloud", "GateSample", "TargetConditions", "build_reference_clouds", "warp_reference",
     "see_through_mask", "pool_warps", "consistency_maps", "sample_gate", "build_conditions",
 ]

@@ -8,7 +8,12 @@ from typing import Optional
 import numpy as np
 
 from panoimager_ros.completion.blend import blend_completed_panoramas
-from panoimager_ros.completion.conditions import attach_reference, build_conditions, build_reference_clouds
+from panoimager_ros.completion.conditions import (
+    attach_reference,
+    build_conditions,
+    build_reference_clouds,
+    fill_from_coincident_reference,
+)
 from panoimager_ros.completion.config import CompletionConfig, CompletionKind
 from panoimager_ros.completion.targets import TargetCamera, position_frames, sample_targets
 from panoimager_ros.completion.warp_inpaint import PassThroughBackend, WarpInpaintBackend
@@ -74,6 +79,7 @@ def run_completion(
             cancel.raise_if_cancelled(f"{STAGE} target {i}")
         t0 = time.perf_counter()
         cond = build_conditions(clouds, target, i, cfg)
+        fill_from_coincident_reference(cond, panoramas, prior, cfg)
         if cfg.backend is CompletionKind.DIFFUSION:
             attach_reference(cond, panoramas, prior)
         image, rel = backend.complete(cond)

@@ -143,3 +143,42 @@ def test_reference_count_mismatch_raises(small_capture):
     cap, charts, prior = small_capture
     with pytest.raises(Exception, match="pano_world_from_cam"):
         build_reference_clouds(cap.panoramas[:2], charts, prior, CompletionConfig())
+
+
+def test_pure_rotation_targets_are_filled_by_rotation_without_depth():
+    """No depth at all (pure rotation prior): a target at the common centre is an exact rotation."""
+    import dataclasses
+
+    from panoimager_ros.bench.scenes import TrajectoryKind, make_capture, render_pinhole
+    from panoimager_ros.bench.metrics import psnr
+    from panoimager_ros.completion.conditions import (
+        build_conditions, build_reference_clouds, fill_from_coincident_reference)
+    from panoimager_ros.completion.config import CompletionConfig
+    from panoimager_ros.completion.targets import sample_targets
+    from panoimager_ros.geometry.charts import ChartConfig, decompose
+    from panoimager_ros.prior.oracle import OraclePrior
+
+    cap = make_capture(TrajectoryKind.ROTATION, num_panos=2, height=64)
+    centre = cap.panoramas[0].world_from_cam_gt[:3, 3]
+    panos = []
+    for p in cap.panoramas:  # put every panorama exactly at one centre, as the classical prior does
+        pose = p.world_from_cam_gt.copy()
+        pose[:3, 3] = centre
+        panos.append(dataclasses.replace(p, world_from_cam_gt=pose))
+    charts = [c for p in panos for c in decompose(p.image, p.index, ChartConfig(size=32))]
+    prior = OraclePrior().estimate(panos, charts)
+    prior = dataclasses.replace(prior, pano_depth=[np.zeros_like(d) for d in prior.pano_depth],
+                                charts=[dataclasses.replace(g, depth=np.zeros_like(g.depth)) for g in prior.charts])
+    cfg = CompletionConfig(num_targets=2, size=32)
+    target = sample_targets(prior.pano_world_from_cam, cfg)[1]
+    cond = build_conditions(build_reference_clouds(panos, charts, prior, cfg), target, 1, cfg)
+    assert cond.coverage == 0.0 and cond.omega_t == 0.0
+    filled = fill_from_coincident_reference(cond, panos, prior, cfg)
+    assert filled == 32 * 32 and cond.coverage == 1.0 and cond.omega_t == 1.0
+    assert not cond.warp_depth.any()  # depth stays unknown
+    gt = render_pinhole(cap.scene, target.cam_from_world, target.K, 32, 32)[0]
+    assert psnr((cond.warp_rgb * 255).astype(np.float64), gt.astype(np.float64), data_range=255) > 20.0
+    moved = dataclasses.replace(target, cam_from_world=target.cam_from_world @ np.diag([1.0, 1.0, 1.0, 1.0]))
+    moved.cam_from_world[:3, 3] += 0.5  # 0.5 m away from every centre: no rotation fill
+    cond2 = build_conditions(build_reference_clouds(panos, charts, prior, cfg), moved, 1, cfg)
+    assert fill_from_coincident_reference(cond2, panos, prior, cfg) == 0
