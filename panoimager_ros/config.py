@@ -65,13 +65,15 @@ _PRESETS: dict[Preset, dict[str, Any]] = {
     Preset.FAST: {
         "max_pano_height": 256, "charts.size": 96,
         "completion.num_targets": 8, "completion.size": 96,
-        "splat.iterations": 300, "splat.init_budget": 12000, "splat.max_gaussians": 25000,
+        "splat.iterations": 900, "splat.init_budget": 12000, "splat.max_gaussians": 25000,
+        "splat.densify.start_iter": 300,
         "output.render_height": 128,
     },
     Preset.DEFAULT: {
         "max_pano_height": 512, "charts.size": 160,
         "completion.num_targets": 16, "completion.size": 160,
         "splat.iterations": 1500, "splat.init_budget": 40000, "splat.max_gaussians": 80000,
+        "splat.densify.start_iter": 100,
         "output.render_height": 256,
     },
     Preset.QUALITY: {

@@ -25,7 +25,8 @@ class LearningRates:
     log_scales: float = 5e-3  # log-scale lr
     quats: float = 1e-3  # quaternion lr
     opacity_logits: float = 5e-2  # opacity-logit lr
-    colors: float = 2.5e-3  # colour-logit lr (the colour is sigmoid(logit))
+    colors: float = 1e-2  # colour-logit lr (the colour is sigmoid(logit)); 4x 3DGS's 2.5e-3, which is tuned
+    #   for 30k steps: here a view is drawn every ~1/80 steps and a Gaussian is seen in ~1/4 of them
 
     def validate(self) -> None:
         for f in fields(self):
@@ -88,7 +89,8 @@ class SplatConfig:
     iterations: int = 7000  # optimisation steps (one view per step)
     seed: int = 0  # seeds torch and the numpy Generator (init sampling, view order)
     init_budget: int = 100_000  # at most this many Gaussians from the back-projected depth
-    init_opacity: float = 0.3  # opacity of the initial Gaussians (paper range 0.1-0.5)
+    init_opacity: float = 0.5  # opacity of the initial Gaussians (paper range 0.1-0.5; the top end covers the
+    #   surfaces at once; with lr.colors 1e-2 it gave +0.6 dB captured PSNR on the fast preset, BENCHMARKS.md)
     max_gaussians: int = 300_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
     image_downscale: int = 1  # integer factor the training images (and K, depth) are reduced by
     lr: LearningRates = field(default_factory=LearningRates)  # Adam learning rates

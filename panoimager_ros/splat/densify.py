@@ -178,6 +178,29 @@ def accumulate(state: DensifyState, meta: dict[str, Any], n: int, image_hw: Opti
         state.max_radii = torch.maximum(state.max_radii, torch.where(vis, r, torch.zeros_like(r)))
 
 
+def full_render_meta(meta: dict[str, Any]) -> dict[str, Any]:
+    """Per-Gaussian render meta of a subset render scattered back to all N rows (call after backward).
+
+    ``meta["subset"]`` [K] int64 indices of the rendered Gaussians (None: meta is returned as is) and
+    ``meta["num_gaussians"]`` N; means2d becomes a zero [N, 2] leaf whose .grad holds the subset's
+    screen-space gradient, radii / visible / depths are zero outside the subset.
+    """
+    idx, n = meta.get("subset"), int(meta.get("num_gaussians", 0))
+    if idx is None:
+        return meta
+    out = dict(meta)
+    m2d = meta["means2d"]
+    full = torch.zeros((n, 2), dtype=m2d.dtype, device=m2d.device, requires_grad=True)
+    if m2d.grad is not None:
+        full.grad = torch.zeros_like(full).index_copy(0, idx, m2d.grad.detach())
+    out["means2d"] = full
+    for key in ("radii", "visible", "depths"):
+        if isinstance(meta.get(key), Tensor):
+            val = meta[key].detach()
+            out[key] = torch.zeros((n,) + val.shape[1:], dtype=val.dtype, device=val.device).index_copy(0, idx, val)
+    return out
+
+
 def _cap_growth(clone_mask: Tensor, split_mask: Tensor, grads: Tensor, room: int) -> tuple[Tensor, Tensor]:
     """Keep only the largest-gradient candidates so the set stays under the cap (a split adds 1 net)."""
     cand = clone_mask | split_mask

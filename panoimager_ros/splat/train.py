@@ -24,7 +24,7 @@ from panoimager_ros.errors import InputError, NumericalError
 from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
 from panoimager_ros.splat.config import SplatConfig
-from panoimager_ros.splat.densify import DensifyState
+from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.model import GaussianModel, frustum_candidates, make_optimizer
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.types import CancelToken, ProgressCallback
@@ -240,7 +240,7 @@ def _lrs(cfg: SplatConfig, extent: float) -> dict[str, float]:
 
 def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -> RenderOutput:
     """Render pv; on the CPU backends only the frustum candidates are drawn (same image, far
-    less projection work). ``meta["subset"]`` then holds their indices, see :func:`_full_meta`."""
+    less projection work). ``meta["subset"]`` then holds their indices, see :func:`.densify.full_render_meta`."""
     params = (model.means, model.quats_normalized, model.scales, model.opacities, model.colors)
     idx = None
     if resolve_backend(cfg.backend, model.means.device) in (RasterBackend.REFERENCE, RasterBackend.CPP):
@@ -251,25 +251,6 @@ def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -
     out = render(*params, pv.cam, pv.K, pv.hw[1], pv.hw[0], background=bg, backend=cfg.backend)
     out.meta["subset"] = idx
     out.meta["num_gaussians"] = model.num_gaussians
-    return out
-
-
-def _full_meta(meta: dict[str, Any]) -> dict[str, Any]:
-    """Per-Gaussian render meta of a subset render scattered back to all N rows (after backward):
-    means2d becomes a zero [N, 2] leaf whose .grad holds the subset's screen-space gradient."""
-    idx, n = meta.get("subset"), int(meta.get("num_gaussians", 0))
-    if idx is None:
-        return meta
-    out = dict(meta)
-    m2d = meta["means2d"]
-    full = torch.zeros((n, 2), dtype=m2d.dtype, device=m2d.device, requires_grad=True)
-    if m2d.grad is not None:
-        full.grad = torch.zeros_like(full).index_copy(0, idx, m2d.grad.detach())
-    out["means2d"] = full
-    for key in ("radii", "visible", "depths"):
-        if isinstance(meta.get(key), Tensor):
-            val = meta[key].detach()
-            out[key] = torch.zeros((n,) + val.shape[1:], dtype=val.dtype, device=val.device).index_copy(0, idx, val)
     return out
 
 
@@ -309,7 +290,7 @@ def _one_step(model: GaussianModel, opt: torch.optim.Optimizer, pv: _Prepared, v
         model.restore(snap)
         opt.state.clear()  # Adam moments may have absorbed the bad update
         return "parameters after the optimizer step", values, out.meta
-    return None, values, _full_meta(out.meta)
+    return None, values, full_render_meta(out.meta)
 
 
 def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[ProgressCallback] = None,

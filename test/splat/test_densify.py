@@ -208,3 +208,19 @@ def test_ndc_gradient_scaling():
     assert float(state.grad_accum[0]) == pytest.approx(0.01 * 40 / 2)
     assert float(state.counts[0]) == 1.0 and float(state.max_radii[0]) == 5.0
     assert math.isclose(float(state.mean_grad()[1]), 0.0)
+
+
+def test_full_render_meta_scatters_a_subset_render():
+    from panoimager_ros.splat.densify import full_render_meta
+
+    sub = torch.tensor([[1.0, 2.0], [3.0, 4.0]], requires_grad=True)
+    sub.grad = torch.tensor([[0.5, -0.5], [1.0, 2.0]])
+    meta = {"means2d": sub, "radii": torch.tensor([3, 4]), "visible": torch.tensor([True, True]),
+            "depths": torch.tensor([1.5, 2.5]), "subset": torch.tensor([1, 3]), "num_gaussians": 5, "width": 8}
+    full = full_render_meta(meta)
+    assert full["means2d"].shape == (5, 2) and full["means2d"].grad.shape == (5, 2)
+    assert torch.equal(full["means2d"].grad[[1, 3]], sub.grad) and float(full["means2d"].grad[[0, 2, 4]].abs().sum()) == 0
+    assert full["radii"].tolist() == [0, 3, 0, 4, 0] and full["visible"].tolist() == [False, True, False, True, False]
+    assert full["width"] == 8
+    whole = {"means2d": sub, "subset": None, "num_gaussians": 2}
+    assert full_render_meta(whole) is whole  # nothing to scatter

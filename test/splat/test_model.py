@@ -126,3 +126,38 @@ def test_snapshot_restore_and_optimizer_layout():
     assert torch.equal(m.means, snap["means"]) and m.all_finite()
     with pytest.raises(InputError):
         make_optimizer(m, {"means": 0.1})
+
+
+# ------------------------------------------------------------ frustum_candidates
+def _random_gaussians(n=1500, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    means = (torch.rand(n, 3, generator=g) - 0.5) * 8.0
+    scales = torch.exp(torch.randn(n, 3, generator=g) * 0.8 - 3.0)
+    quats = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=1)
+    return means, quats, scales, torch.rand(n, generator=g) * 0.9 + 0.05, torch.rand(n, 3, generator=g)
+
+
+def test_frustum_candidates_shape_and_superset_of_drawn():
+    from panoimager_ros.splat.model import frustum_candidates
+    from panoimager_ros.splat.rasterize import RasterBackend, render
+
+    means, quats, scales, op, col = _random_gaussians()
+    cam, k = torch.eye(4), torch.as_tensor(intrinsics_from_fov(90.0, 48, 40), dtype=torch.float32)
+    keep = frustum_candidates(means, scales, cam, k, 48, 40)
+    assert keep.shape == (1500,) and keep.dtype == torch.bool
+    assert 0 < int(keep.sum()) < 1500  # the view sees part of the cloud
+    full = render(means, quats, scales, op, col, cam, k, 48, 40, backend=RasterBackend.REFERENCE)
+    assert not bool((full.meta["visible"] & ~keep).any())  # nothing drawn is dropped
+    sub = render(means[keep], quats[keep], scales[keep], op[keep], col[keep], cam, k, 48, 40,
+                 backend=RasterBackend.REFERENCE)
+    assert torch.allclose(sub.rgb, full.rgb, atol=1e-6) and torch.allclose(sub.alpha, full.alpha, atol=1e-6)
+
+
+def test_frustum_candidates_known_values():
+    from panoimager_ros.splat.model import frustum_candidates
+
+    k = torch.as_tensor(intrinsics_from_fov(90.0, 32, 32), dtype=torch.float32)
+    means = torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, -2.0], [50.0, 0.0, 2.0], [2.3, 0.0, 2.0]])
+    scales = torch.tensor([[0.01] * 3, [0.01] * 3, [0.01] * 3, [0.5] * 3])  # the last is big enough to reach in
+    keep = frustum_candidates(means, scales, torch.eye(4), k, 32, 32)
+    assert keep.tolist() == [True, False, False, True]
