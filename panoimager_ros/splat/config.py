@@ -2,7 +2,9 @@
 
 Symbols follow the paper's "Depth-Constrained 3D Gaussian Optimization":
 ``L = lambda_c L_c + lambda_d L_d + lambda_g L_g + lambda_a L_a``.
-Lengths (``huber_delta``, ``tau_d``) are in scene units (metres when the prior is metric);
+Lengths (``huber_delta``, ``tau_d``, ``lambda_D``'s unit) are in metres of a room-sized world:
+the fit runs in a world rescaled so that the median confident prior depth is
+``reference_depth`` (see splat/scale.py), so they mean the same for up-to-scale priors.
 ``tau`` is in pixels.
 """
 
@@ -58,6 +60,7 @@ class LossWeights:
     lambda_alpha: float = 0.2  # L_a: weight of the rendered alpha on suspicious pixels
     lambda_D: float = 1.0  # L_a: weight of |D_hat - D| on suspicious pixels (per scene unit)
     depth_conf_threshold: float = 0.5  # confidence a prior-depth pixel needs for L_a, L_g sources and init
+    reference_depth: float = 2.0  # the fit's world is scaled so the median confident depth is this (0 = no scaling)
 
     def validate(self) -> None:
         for f in fields(self):

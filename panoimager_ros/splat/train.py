@@ -27,6 +27,7 @@ from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.model import GaussianModel, frustum_candidates, make_optimizer
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
+from panoimager_ros.splat.scale import normalise_views, rescale_model
 from panoimager_ros.types import CancelToken, ProgressCallback
 
 TERMS = ("L_c", "L_d", "L_g", "L_a")
@@ -308,6 +309,8 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[P
     used = [downscale_view(v, cfg.image_downscale) for v in views if cfg.switches.use_synthetic or not v.synthetic]
     if not used:
         raise InputError("views", "at least one captured view when use_synthetic is False")
+    used, world_scale = normalise_views(used, cfg.loss.reference_depth, cfg.loss.depth_conf_threshold)
+    init = None if init is None else rescale_model(init, world_scale)
     model = _initial_model(used, cfg, init, dev)
     prepared = [_prepare(v, cfg, dev) for v in used]
     for pv, src in zip(prepared, lg_sources(prepared, cfg.lg_neighbors if cfg.switches.use_l_g else 0)):
@@ -328,10 +331,10 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[P
             "nan_skips": loop.nan_skips, "nan_events": loop.nan_events, "stop_reason": loop.stop_reason,
             "steps_run": loop.steps_run, "init": model.init_info.get("init", "given"), "init_info": model.init_info,
             "scene_extent": extent, "densify": loop.densify_counts, "lg_sources": [p.sources for p in prepared],
-            "n_views": len(prepared),
+            "n_views": len(prepared), "world_scale": world_scale,
             "timings": {"init_s": t_init, "train_s": t_total - t_init,
                         "per_step_ms": 1000.0 * (t_total - t_init) / max(loop.steps_run, 1)}}
-    return FitResult(model=model, diagnostics=diag)
+    return FitResult(model=rescale_model(model, 1.0 / world_scale), diagnostics=diag)
 
 
 def _initial_model(used: list[TrainView], cfg: SplatConfig, init: Optional[GaussianModel],

@@ -139,7 +139,8 @@ def test_persistent_nan_stops_cleanly(scene, monkeypatch):
     res = T.fit_gaussians(views, _cfg(50, max_bad_steps=3), init=init)
     assert res.diagnostics["steps_run"] == 3 and res.diagnostics["stop_reason"].startswith("numerical")
     assert res.model.all_finite()
-    assert torch.equal(res.model.means, init.means)  # no bad update was applied
+    # no bad update was applied (equal up to the float rounding of the fit's world scaling, splat/scale.py)
+    torch.testing.assert_close(res.model.means, init.means, rtol=1e-6, atol=1e-6)
 
 
 def test_nan_gradient_is_detected(scene, monkeypatch):
