@@ -12,14 +12,12 @@ sees stay black. Translation between targets of one position is zero by construc
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from panoimager_ros.errors import InputError
+from panoimager_ros.io_utils import atomic_write_png
 from panoimager_ros.geometry.charts import blend_to_erp
 from panoimager_ros.geometry.se3 import invert_pose
 from panoimager_ros.types import CompletionResult, TargetView
@@ -53,21 +51,6 @@ def blend_completed_panoramas(
     return out
 
 
-def _atomic_write_png(path: Path, rgb: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise InputError(str(path), "PNG encoding failed")
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_completed_panoramas(result: CompletionResult, directory: str | Path) -> list[Path]:
     """Write ``completed_pano_{k:03d}.png`` per completed panorama (atomic: temp file + os.replace)."""
     d = Path(directory)
@@ -78,6 +61,6 @@ def write_completed_panoramas(result: CompletionResult, directory: str | Path) -
         if p.ndim != 3 or p.shape[2] != 3 or p.dtype != np.uint8:
             raise InputError(f"completed_panoramas[{k}]", f"expected (H, W, 3) uint8, got {p.shape} {p.dtype}")
         path = d / f"completed_pano_{k:03d}.png"
-        _atomic_write_png(path, p)
+        atomic_write_png(path, p)
         paths.append(path)
     return paths

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import enum
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional, Union
@@ -30,6 +29,7 @@ import numpy as np
 from plyfile import PlyData, PlyElement
 
 from panoimager_ros.errors import InputError, NumericalError
+from panoimager_ros.io_utils import atomic_path
 
 SH_C0 = 0.28209479177387814  # degree-0 real spherical harmonic
 ArrayLike = Any  # numpy array or torch tensor (detached and copied to CPU)
@@ -78,18 +78,11 @@ def _check_finite(arrays: dict[str, np.ndarray], path: Path) -> None:
 def _atomic_write_ply(path: Union[str, Path], element: PlyElement) -> Path:
     """Write one element as binary little-endian PLY through a temp file + os.replace."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
             PlyData([element], text=False, byte_order="<").write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
