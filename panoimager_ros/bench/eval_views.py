@@ -72,14 +72,36 @@ def align_trajectory(est: Sequence[np.ndarray], gt: Sequence[np.ndarray], rotati
     rotation-only alignment; None keeps 1.
     """
     res = ate(est, gt, with_scale=True)
-    if not rotation_only and res.degenerate is None:
-        return Alignment(Sim3(res.scale, res.rotation, res.translation), False)
     e, g = np.asarray(est, dtype=np.float64), np.asarray(gt, dtype=np.float64)
     r = average_rotations(g[:, :3, :3] @ np.transpose(e[:, :3, :3], (0, 2, 1)))
+    if not rotation_only and res.degenerate is None:
+        if rotation_error_deg_between(np.asarray(res.rotation), r) <= MAX_CENTRE_ROTATION_GAP_DEG:
+            return Alignment(Sim3(res.scale, res.rotation, res.translation), False)
+        return _centres_with_rotation(e[:, :3, 3], g[:, :3, 3], r)
     s = 1.0 if depth_scale is None or not np.isfinite(depth_scale) or depth_scale <= 0 else float(depth_scale)
     t = g[:, :3, 3].mean(0) - s * r @ e[:, :3, 3].mean(0)
     note = res.degenerate or "pure rotation: rotation-only alignment"
     return Alignment(Sim3(s, r, t), True, note + ("" if depth_scale is None else ", scale from depth"))
+
+
+MAX_CENTRE_ROTATION_GAP_DEG = 1.0  # Umeyama's rotation farther than this from the cameras' own: centres can't fix it
+
+
+def rotation_error_deg_between(r_a: np.ndarray, r_b: np.ndarray) -> float:
+    c = (np.trace(np.asarray(r_a).T @ np.asarray(r_b)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _centres_with_rotation(ce: np.ndarray, cg: np.ndarray, r: np.ndarray) -> Alignment:
+    """Scale and translation fitted to the centres for a rotation fixed by the camera orientations.
+
+    Near-collinear centres leave Umeyama's rotation about their line free (seen: 3.4 deg off on
+    a 0.3 m line while the cameras agree to 0.02 deg); the orientations pin it down.
+    """
+    de, dg = ce - ce.mean(0), cg - cg.mean(0)
+    s = float(np.sum(dg * (de @ r.T)) / max(float(np.sum(de * de)), 1e-12))
+    t = cg.mean(0) - s * r @ ce.mean(0)
+    return Alignment(Sim3(s, r, t), False, "sim3 with the rotation of the camera orientations (centres near-collinear)")
 
 
 class ViewRenderer(Protocol):

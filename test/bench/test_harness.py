@@ -267,3 +267,20 @@ def test_lpips_hook_fallback_and_sizes(monkeypatch) -> None:  # noqa: ANN001
     monkeypatch.delattr(panoimager_ros.bench, "lpips", raising=False)
     fn, note = eval_views.lpips_function()
     assert fn is None and note.startswith("LPIPS skipped")
+
+
+def test_alignment_of_collinear_centres_takes_rotation_from_orientations() -> None:
+    """Collinear centres leave the rotation about their line free; the cameras' orientations fix it."""
+    from panoimager_ros.bench.eval_views import align_trajectory
+    from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
+
+    r_true = axis_angle_to_matrix(np.array([0.3, -0.2, 0.5]))
+    gt = [make_pose(axis_angle_to_matrix(np.array([0.0, 0.0, 0.4 * k])), np.array([0.1 * k, 0.0, 1.4]))
+          for k in range(4)]
+    s_true, t_true = 2.5, np.array([1.0, -2.0, 0.5])
+    est = [make_pose(r_true.T @ p[:3, :3], r_true.T @ (p[:3, 3] - t_true) / s_true) for p in gt]
+    al = align_trajectory(est, gt)
+    np.testing.assert_allclose(al.gt_from_est.rotation, r_true, atol=1e-6)
+    assert al.gt_from_est.scale == pytest.approx(s_true, rel=1e-6)
+    for e, g in zip(est, gt):
+        np.testing.assert_allclose(al.gt_pose(e), g, atol=1e-6)
