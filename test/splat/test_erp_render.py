@@ -22,14 +22,6 @@ DIST = 3.0
 CFG = dataclasses.replace(ChartConfig(), size=64)  # chart pixels 4x finer than the ERP's
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small renders are dominated by thread hand-offs on a shared 2-core box: run on one thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _scene(world_from_cam: np.ndarray):
     dirs = np.stack([pixel_to_dir(np.array(u + 0.0), np.array(v + 0.0), W, H) for u, v in PIXELS])

@@ -14,14 +14,6 @@ from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
 from panoimager_ros.splat import losses as L
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """The CI box is shared: one intra-op thread keeps these small problems fast."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 def _img(h=16, w=16, seed=0):
     g = torch.Generator().manual_seed(seed)

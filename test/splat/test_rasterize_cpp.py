@@ -14,13 +14,6 @@ needs_cpp = pytest.mark.skipif(not rasterize_cpp.available(),
                                reason="C++ rasterizer not built (python -m panoimager_ros.splat.build_ext)")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _K(f: float, w: int, h: int, dtype=torch.float32) -> torch.Tensor:
     return torch.tensor([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]], dtype=dtype)

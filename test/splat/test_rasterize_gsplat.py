@@ -12,14 +12,6 @@ from panoimager_ros.splat.rasterize import RasterBackend, means2d_grad, render, 
 HAS_GSPLAT = rasterize_gsplat.available()
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small renders are dominated by thread hand-offs on a shared 2-core box: run on one thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _scene(n: int, device: str, seed: int = 0):
     g = torch.Generator().manual_seed(seed)

@@ -14,14 +14,6 @@ from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, means2d_
 REF = RasterBackend.REFERENCE
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small renders are dominated by thread hand-offs on a shared 2-core box: run on one thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _K(f: float, w: int, h: int, dtype=torch.float32) -> torch.Tensor:
     return torch.tensor([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]], dtype=dtype)

@@ -20,13 +20,6 @@ from panoimager_ros.types import CancelToken
 K = np.array([[28.0, 0.0, 15.5], [0.0, 28.0, 15.5], [0.0, 0.0, 1.0]])
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 def _plane_model(n_side=14) -> GaussianModel:
     g = torch.linspace(-1.0, 1.0, n_side)
