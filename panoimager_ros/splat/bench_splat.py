@@ -2,8 +2,8 @@
 
 ``python -m panoimager_ros.splat.bench_splat --scene orbit --prior oracle --preset default [--set k=v ...]``
 
-Prints, per configuration: captured-view PSNR / SSIM (every input chart rendered at its prior pose
-vs the chart image), held-out PSNR / SSIM (pinhole FoV-90 views at ``capture.held_out`` poses,
+Prints, per configuration (and per seed with ``--seeds``): captured-view PSNR / SSIM (every input
+chart rendered at its prior pose vs the chart image), held-out PSNR / SSIM (pinhole FoV-90 views at ``capture.held_out`` poses,
 several directions each, vs ground-truth renders), iterations/s (wall and per CPU second), the
 pipeline's wall and CPU time, peak RSS and the Gaussian count. ``--ablation`` runs the columns
 L_c+L_d, +L_g, +L_a, all and w/o completion. Held-out poses are in the ground-truth world, so the
@@ -190,6 +190,48 @@ def _table(rows: list[tuple[str, dict[str, Any]]]) -> str:
     return "\n".join(lines)
 
 
+METRICS = ("captured_psnr", "captured_ssim", "heldout_psnr", "heldout_ssim")
+
+
+def paired_summary(rows: Sequence[tuple[str, int, dict[str, Any]]], baseline: str) -> dict[str, dict[str, Any]]:
+    """Per column: mean and sample std over seeds of each metric, and the paired difference to ``baseline``.
+
+    rows: (column, seed, metrics) triples. The difference is taken seed by seed (same init and view
+    order, so the seed's shared noise cancels), then averaged; its std over seeds says whether a
+    column's lead is larger than the run-to-run spread. Columns without the baseline's seeds get no delta.
+    """
+    by_col: dict[str, dict[int, dict[str, Any]]] = {}
+    for col, seed, row in rows:
+        by_col.setdefault(col, {})[seed] = row
+    base = by_col.get(baseline, {})
+    out: dict[str, dict[str, Any]] = {}
+    for col, per_seed in by_col.items():
+        seeds = sorted(per_seed)
+        summ: dict[str, Any] = {"seeds": seeds}
+        for m in METRICS:
+            vals = np.array([per_seed[s][m] for s in seeds], dtype=np.float64)
+            summ[m] = (float(vals.mean()), float(vals.std(ddof=1)) if len(vals) > 1 else 0.0)
+            if col != baseline and seeds and all(s in base for s in seeds):
+                diff = vals - np.array([base[s][m] for s in seeds], dtype=np.float64)
+                summ[f"delta_{m}"] = (float(diff.mean()), float(diff.std(ddof=1)) if len(diff) > 1 else 0.0)
+        out[col] = summ
+    return out
+
+
+def _seed_table(summary: dict[str, dict[str, Any]], baseline: str) -> str:
+    def pm(x: tuple[float, float], nd: int) -> str:
+        return f"{x[0]:.{nd}f} ± {x[1]:.{nd}f}"
+
+    lines = [f"| column | captured PSNR | captured SSIM | held-out PSNR | held-out SSIM | Δ captured PSNR vs {baseline} "
+             f"| Δ held-out PSNR vs {baseline} |", "|---|---|---|---|---|---|---|"]
+    for col, s in summary.items():
+        dc = pm(s["delta_captured_psnr"], 3) if "delta_captured_psnr" in s else "–"
+        dh = pm(s["delta_heldout_psnr"], 3) if "delta_heldout_psnr" in s else "–"
+        lines.append(f"| {col} | {pm(s['captured_psnr'], 2)} | {pm(s['captured_ssim'], 4)} | {pm(s['heldout_psnr'], 2)} "
+                     f"| {pm(s['heldout_ssim'], 4)} | {dc} | {dh} |")
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="orbit", choices=["orbit", "line", "rotation"])
@@ -200,6 +242,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--num-panos", type=int, default=4)
     ap.add_argument("--height", type=int, default=512, help="input panorama height (width = 2 x height)")
     ap.add_argument("--seed", type=int, default=0, help="scene seed")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0],
+                    help="pipeline seeds (config `seed`: init sampling, view order, condition dropout); "
+                         "with several, mean ± std per column and the paired difference to the first column")
     ap.add_argument("--heldout-size", type=int, default=0, help="held-out view size (0 = the preset's chart size)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reuse-stages", action="store_true",
@@ -210,16 +255,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     capture = _capture(args.scene, args.num_panos, args.height, args.seed)
     columns = ABLATION_COLUMNS if args.ablation else (("all", ()),)
-    rows = []
-    for name, extra in columns:
-        row = run_one(capture, args, [*args.sets, *extra])
-        _print_row(name, row)
-        rows.append((name, row))
+    rows: list[tuple[str, int, dict[str, Any]]] = []
+    for seed in args.seeds:
+        for name, extra in columns:
+            row = run_one(capture, args, [*args.sets, f"seed={seed}", *extra])
+            _print_row(f"{name}, seed {seed}", row)
+            rows.append((name, seed, row))
     if args.ablation:
-        print(_table(rows))
+        print(_table([(f"{n} (seed {s})", r) for n, s, r in rows]))
+    summary = paired_summary(rows, columns[0][0]) if len(args.seeds) > 1 else None
+    if summary is not None:
+        print(_seed_table(summary, columns[0][0]))
     if args.json is not None:
-        args.json.write_text(json.dumps({"args": vars(args) | {"json": str(args.json)},
-                                         "rows": [{"column": n, **r} for n, r in rows]}, indent=1, default=str))
+        args.json.write_text(json.dumps({"args": vars(args) | {"json": str(args.json)}, "summary": summary,
+                                         "rows": [{"column": n, "seed": sd, **r} for n, sd, r in rows]},
+                                        indent=1, default=str))
     return 0
 
 

@@ -94,6 +94,9 @@ class SplatConfig:
     init_budget: int = 100_000  # at most this many Gaussians from the back-projected depth
     init_opacity: float = 0.5  # opacity of the initial Gaussians (paper range 0.1-0.5; the top end covers the
     #   surfaces at once; with lr.colors 1e-2 it gave +0.6 dB captured PSNR on the fast preset, BENCHMARKS.md)
+    init_normal_ratio: float = 0.5  # initial Gaussians are discs on the depth's surface: thickness along the local
+    #   normal = this x their in-plane scale (1 = isotropic, as 3DGS). 0.5: +0.1 dB captured and held-out PSNR,
+    #   +0.006 SSIM, a tenth as many Gaussians > 5 cm off the surfaces (fast preset, 3 seeds, BENCHMARKS.md)
     max_gaussians: int = 300_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
     image_downscale: int = 1  # integer factor the training images (and K, depth) are reduced by
     lr: LearningRates = field(default_factory=LearningRates)  # Adam learning rates
@@ -122,6 +125,8 @@ class SplatConfig:
             raise ConfigError("lg_neighbors", f"must be >= 0, got {self.lg_neighbors}")
         if not 0.0 < self.init_opacity < 1.0:
             raise ConfigError("init_opacity", f"must lie in (0, 1), got {self.init_opacity}")
+        if not 0.0 < self.init_normal_ratio <= 1.0:
+            raise ConfigError("init_normal_ratio", f"must lie in (0, 1], got {self.init_normal_ratio}")
         if len(self.background) != 3 or not all(0.0 <= c <= 1.0 for c in self.background):
             raise ConfigError("background", f"three values in [0, 1], got {self.background}")
         if not isinstance(self.backend, RasterBackend):

@@ -87,14 +87,19 @@ class GaussianModel:
 
     @classmethod
     def init_from_views(cls, views: Sequence[ViewLike], budget: int, seed: int = 0, opacity: float = 0.3,
-                        conf_threshold: float = 0.5) -> "GaussianModel":
+                        conf_threshold: float = 0.5, normal_ratio: float = 1.0) -> "GaussianModel":
         """Back-project the confident depth of the captured views into at most `budget` Gaussians.
 
         Pixels with depth > 0 and confidence >= conf_threshold (all depth > 0 when a view has no
         confidence) are lifted with ``K`` and ``world_from_cam``; a random subset of `budget` is
         kept; colours are the pixels'; scales are the mean distance to the 3 nearest neighbours.
+        With ``normal_ratio`` < 1 each Gaussian is a disc: its local z axis is the normal of its
+        neighbourhood (:func:`surface_frames`) and its scale along it is ``normal_ratio`` times the
+        in-plane scale; 1 keeps isotropic spheres (3DGS).
         Without any confident depth, Gaussians are put on a sphere (``init_info["init"] == "sphere"``).
         """
+        if not 0.0 < normal_ratio <= 1.0:
+            raise InputError("normal_ratio", f"a thickness ratio in (0, 1], got {normal_ratio}")
         if budget < 1:
             raise InputError("budget", f"at least 1 Gaussian, got {budget}")
         rng = np.random.default_rng(seed)
@@ -107,9 +112,15 @@ class GaussianModel:
             idx = rng.choice(n_candidates, size=budget, replace=False)
             pts, cols = pts[idx], cols[idx]
         scales = np.repeat(_knn_spacing(pts)[:, None], 3, axis=1)
-        info = {"init": "depth", "n_candidates": int(n_candidates), "n_init": int(len(pts))}
+        info = {"init": "depth", "n_candidates": int(n_candidates), "n_init": int(len(pts)),
+                "normal_ratio": float(normal_ratio)}
+        quats = None
+        if normal_ratio < 1.0:
+            scales[:, 2] *= normal_ratio
+            quats = rotmat_to_quat_wxyz(torch.from_numpy(surface_frames(pts))).float()
         return cls.from_activated(torch.from_numpy(pts).float(), torch.from_numpy(scales).float(),
-                                  torch.full((len(pts),), opacity), torch.from_numpy(cols).float(), init_info=info)
+                                  torch.full((len(pts),), opacity), torch.from_numpy(cols).float(),
+                                  quats_wxyz=quats, init_info=info)
 
     @classmethod
     def _sphere_init(cls, views: Sequence[ViewLike], budget: int, rng: np.random.Generator,
@@ -207,6 +218,48 @@ def _lift_confident(views: Sequence[ViewLike], conf_threshold: float) -> tuple[n
     if not pts:
         return np.zeros((0, 3)), np.zeros((0, 3))
     return np.concatenate(pts), np.clip(np.concatenate(cols), 0.0, 1.0)
+
+
+def surface_frames(pts: np.ndarray, k: int = 10) -> np.ndarray:  # pts (M, 3) -> (M, 3, 3)
+    """Right-handed local frames whose third column is the normal of each point's neighbourhood.
+
+    The normal is the eigenvector of the smallest eigenvalue of the covariance of the point and its
+    k - 1 nearest neighbours (PCA); columns 1 and 2 are the largest and middle eigenvectors. The
+    normal's sign is arbitrary (a Gaussian is symmetric). Fewer than 3 points: identity frames.
+    """
+    m = len(pts)
+    if m < 3:
+        return np.repeat(np.eye(3)[None], m, axis=0)
+    _, idx = cKDTree(pts).query(pts, k=min(k, m))
+    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)  # (M, k, 3)
+    _, vecs = np.linalg.eigh(np.einsum("mki,mkj->mij", nb, nb))  # eigenvalues ascending
+    frames = vecs[:, :, ::-1].copy()  # columns: largest, middle, smallest (= normal)
+    flip = np.linalg.det(frames) < 0
+    frames[flip, :, 0] *= -1.0
+    return frames
+
+
+def rotmat_to_quat_wxyz(r: Tensor) -> Tensor:  # r [..., 3, 3] rotations -> [..., 4] unit, w >= 0
+    """Rotation matrices to quaternions (w, x, y, z), the inverse of :func:`quat_wxyz_to_rotmat`.
+
+    Shepperd's method: the largest of 4w², 4x², 4y², 4z² picks the numerically safe branch.
+    """
+    m = r.to(torch.float64)
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    cand = torch.stack([
+        torch.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+        torch.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0],
+                     m[..., 0, 2] + m[..., 2, 0]], -1),
+        torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - tr,
+                     m[..., 1, 2] + m[..., 2, 1]], -1),
+        torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1],
+                     1 + 2 * m[..., 2, 2] - tr], -1),
+    ], -2)  # [..., 4 branches, 4]; branch i is 4 q_i q
+    diag = torch.stack([1 + tr, 1 + 2 * m[..., 0, 0] - tr, 1 + 2 * m[..., 1, 1] - tr, 1 + 2 * m[..., 2, 2] - tr], -1)
+    best = diag.argmax(-1)
+    q = torch.take_along_dim(cand, best[..., None, None].expand(*best.shape, 1, 4), dim=-2)[..., 0, :]
+    q = q / q.norm(dim=-1, keepdim=True)
+    return torch.where(q[..., :1] < 0, -q, q).to(r.dtype)
 
 
 def _knn_spacing(pts: np.ndarray, k: int = 3) -> np.ndarray:  # pts (M, 3) -> (M,)

@@ -30,6 +30,7 @@ def test_configs_are_independent_instances():
 @pytest.mark.parametrize("field,value", [
     ("iterations", 0), ("init_budget", 0), ("max_gaussians", 0), ("image_downscale", 0),
     ("max_bad_steps", 0), ("lg_neighbors", -1), ("init_opacity", 1.0), ("iterations", 2.5),
+    ("init_normal_ratio", 0.0), ("init_normal_ratio", 1.5),
     ("background", (0.0, 2.0, 0.0)), ("backend", "auto"),
 ])
 def test_top_level_bad_values_name_their_key(field, value):

@@ -13,7 +13,8 @@ import torch
 from panoimager_ros.errors import InputError
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, camera_center, make_pose
-from panoimager_ros.splat.model import PARAM_NAMES, GaussianModel, make_optimizer, quat_wxyz_to_rotmat
+from panoimager_ros.splat.model import (PARAM_NAMES, GaussianModel, make_optimizer, quat_wxyz_to_rotmat,
+                                        rotmat_to_quat_wxyz, surface_frames)
 
 
 @dataclass
@@ -161,3 +162,60 @@ def test_frustum_candidates_known_values():
     scales = torch.tensor([[0.01] * 3, [0.01] * 3, [0.01] * 3, [0.5] * 3])  # the last is big enough to reach in
     keep = frustum_candidates(means, scales, torch.eye(4), k, 32, 32)
     assert keep.tolist() == [True, False, False, True]
+
+
+# ------------------------------------------------------------ surface-aligned init
+def _random_rotations(n: int, seed: int = 0) -> torch.Tensor:  # [n, 3, 3]
+    g = torch.Generator().manual_seed(seed)
+    return quat_wxyz_to_rotmat(torch.randn(n, 4, generator=g, dtype=torch.float64))
+
+
+def test_rotmat_to_quat_known_value_and_round_trip():
+    rz = torch.tensor([[[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])  # 90 deg about z
+    q = rotmat_to_quat_wxyz(rz)
+    assert torch.allclose(q, torch.tensor([[math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]]), atol=1e-6)
+    # 180 deg turns (trace -1) take the x/y/z branches; random ones mostly the w branch
+    half_turns = torch.diag_embed(torch.tensor([[1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]]))
+    r = torch.cat([_random_rotations(200).float(), half_turns])
+    q = rotmat_to_quat_wxyz(r)
+    assert q.shape == (203, 4) and (q[:, 0] >= 0).all()
+    assert torch.allclose(q.norm(dim=1), torch.ones(203), atol=1e-6)
+    assert torch.allclose(quat_wxyz_to_rotmat(q), r, atol=1e-5)
+
+
+def test_rotmat_to_quat_gradient():
+    r = _random_rotations(3, seed=2).requires_grad_(True)
+    assert torch.autograd.gradcheck(rotmat_to_quat_wxyz, (r,), eps=1e-6, atol=1e-5)
+
+
+def test_surface_frames_on_a_tilted_plane():
+    rng = np.random.default_rng(0)
+    normal = np.array([1.0, 2.0, 2.0]) / 3.0
+    t1 = np.cross(normal, [0.0, 0.0, 1.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(normal, t1)
+    ab = rng.uniform(-1, 1, size=(300, 2))
+    pts = ab[:, :1] * t1 + ab[:, 1:] * t2 + np.array([0.5, -1.0, 3.0])
+    f = surface_frames(pts)
+    assert f.shape == (300, 3, 3)
+    assert np.allclose(np.abs(f[:, :, 2] @ normal), 1.0, atol=1e-6)  # third column = the normal (either sign)
+    assert np.allclose(np.linalg.det(f), 1.0, atol=1e-9)  # right-handed rotations
+    assert np.allclose(np.einsum("mji,mjk->mik", f, f), np.eye(3), atol=1e-9)
+    assert np.array_equal(surface_frames(pts[:2]), np.repeat(np.eye(3)[None], 2, axis=0))  # too few: identity
+
+
+def test_disc_init_lies_flat_on_the_depth_surface():
+    v = _plane_view()
+    m = GaussianModel.init_from_views([v], budget=10_000, seed=0, normal_ratio=0.25)
+    iso = GaussianModel.init_from_views([v], budget=10_000, seed=0)
+    assert torch.equal(m.means, iso.means) and m.init_info["normal_ratio"] == 0.25
+    s = m.scales.detach()
+    assert torch.allclose(s[:, 2], 0.25 * s[:, 0]) and torch.allclose(s[:, 0], s[:, 1])
+    assert torch.allclose(s[:, 0], iso.scales.detach()[:, 0])
+    # the thin axis is the plane's normal: the camera's optical axis in the world
+    normal_world = torch.as_tensor(v.cam_from_world[2, :3], dtype=torch.float32)
+    thin_axis = quat_wxyz_to_rotmat(m.quats_normalized.detach())[:, :, 2]
+    assert torch.allclose((thin_axis @ normal_world).abs(), torch.ones(m.num_gaussians), atol=1e-4)
+    assert torch.allclose(iso.quats_normalized, torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(iso.num_gaussians, 4))
+    with pytest.raises(InputError, match="normal_ratio"):
+        GaussianModel.init_from_views([v], budget=10, normal_ratio=0.0)
