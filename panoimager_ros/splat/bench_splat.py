@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from panoimager_ros.bench.metrics import psnr, ssim  # noqa: E402
+from panoimager_ros.bench.seed_stats import markdown_table, paired_summary  # noqa: E402
 from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations  # noqa: E402
 from panoimager_ros.geometry.se3 import invert_pose, make_pose  # noqa: E402
 
@@ -193,43 +194,10 @@ def _table(rows: list[tuple[str, dict[str, Any]]]) -> str:
 METRICS = ("captured_psnr", "captured_ssim", "heldout_psnr", "heldout_ssim")
 
 
-def paired_summary(rows: Sequence[tuple[str, int, dict[str, Any]]], baseline: str) -> dict[str, dict[str, Any]]:
-    """Per column: mean and sample std over seeds of each metric, and the paired difference to ``baseline``.
-
-    rows: (column, seed, metrics) triples. The difference is taken seed by seed (same init and view
-    order, so the seed's shared noise cancels), then averaged; its std over seeds says whether a
-    column's lead is larger than the run-to-run spread. Columns without the baseline's seeds get no delta.
-    """
-    by_col: dict[str, dict[int, dict[str, Any]]] = {}
-    for col, seed, row in rows:
-        by_col.setdefault(col, {})[seed] = row
-    base = by_col.get(baseline, {})
-    out: dict[str, dict[str, Any]] = {}
-    for col, per_seed in by_col.items():
-        seeds = sorted(per_seed)
-        summ: dict[str, Any] = {"seeds": seeds}
-        for m in METRICS:
-            vals = np.array([per_seed[s][m] for s in seeds], dtype=np.float64)
-            summ[m] = (float(vals.mean()), float(vals.std(ddof=1)) if len(vals) > 1 else 0.0)
-            if col != baseline and seeds and all(s in base for s in seeds):
-                diff = vals - np.array([base[s][m] for s in seeds], dtype=np.float64)
-                summ[f"delta_{m}"] = (float(diff.mean()), float(diff.std(ddof=1)) if len(diff) > 1 else 0.0)
-        out[col] = summ
-    return out
-
-
 def _seed_table(summary: dict[str, dict[str, Any]], baseline: str) -> str:
-    def pm(x: tuple[float, float], nd: int) -> str:
-        return f"{x[0]:.{nd}f} ± {x[1]:.{nd}f}"
-
-    lines = [f"| column | captured PSNR | captured SSIM | held-out PSNR | held-out SSIM | Δ captured PSNR vs {baseline} "
-             f"| Δ held-out PSNR vs {baseline} |", "|---|---|---|---|---|---|---|"]
-    for col, s in summary.items():
-        dc = pm(s["delta_captured_psnr"], 3) if "delta_captured_psnr" in s else "–"
-        dh = pm(s["delta_heldout_psnr"], 3) if "delta_heldout_psnr" in s else "–"
-        lines.append(f"| {col} | {pm(s['captured_psnr'], 2)} | {pm(s['captured_ssim'], 4)} | {pm(s['heldout_psnr'], 2)} "
-                     f"| {pm(s['heldout_ssim'], 4)} | {dc} | {dh} |")
-    return "\n".join(lines)
+    labels = {"captured_psnr": "captured PSNR", "captured_ssim": "captured SSIM", "heldout_psnr": "held-out PSNR",
+              "heldout_ssim": "held-out SSIM"}
+    return markdown_table(summary, baseline, METRICS, ("captured_psnr", "heldout_psnr"), labels)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -263,7 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             rows.append((name, seed, row))
     if args.ablation:
         print(_table([(f"{n} (seed {s})", r) for n, s, r in rows]))
-    summary = paired_summary(rows, columns[0][0]) if len(args.seeds) > 1 else None
+    summary = paired_summary(rows, columns[0][0], METRICS) if len(args.seeds) > 1 else None
     if summary is not None:
         print(_seed_table(summary, columns[0][0]))
     if args.json is not None:
