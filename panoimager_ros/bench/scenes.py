@@ -54,6 +54,14 @@ class Box:
         inside = np.min(np.minimum(point - lo, hi - point))
         return float(np.linalg.norm(out)) if np.any(out > 0) else -float(inside)
 
+    def clearances(self, points: np.ndarray) -> np.ndarray:  # points (N, 3) -> (N,)
+        """:meth:`clearance` of many points at once."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        out = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+        inside = np.min(np.minimum(p - lo, hi - p), axis=1)
+        return np.where(np.any(out > 0, axis=1), np.linalg.norm(out, axis=1), -inside)
+
 
 @dataclass(frozen=True)
 class Room:
@@ -69,6 +77,15 @@ class Room:
         lo, hi = np.asarray(self.shell.lo), np.asarray(self.shell.hi)
         d_shell = float(np.min(np.minimum(p - lo, hi - p)))
         return min([d_shell] + [b.clearance(p) for b in self.furniture])
+
+    def clearances(self, points: np.ndarray) -> np.ndarray:  # points (N, 3) -> (N,)
+        """:meth:`clearance` of many points at once; ``abs`` of it is the distance to the nearest surface."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        lo, hi = np.asarray(self.shell.lo), np.asarray(self.shell.hi)
+        d = np.min(np.minimum(p - lo, hi - p), axis=1)
+        for b in self.furniture:
+            d = np.minimum(d, b.clearances(p))
+        return d
 
 
 def default_room(seed: int = 0) -> Room:

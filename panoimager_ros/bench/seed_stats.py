@@ -62,7 +62,7 @@ def markdown_table(summary: Mapping[str, Mapping[str, Any]], baseline: str, metr
     head = [labels.get(m, m) for m in metrics] + [f"Δ {labels.get(m, m)} vs {baseline}" for m in delta_metrics]
     lines = ["| column | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
     for col, s in summary.items():
-        cells = [_pm(s[m], 4 if "ssim" in m or "lpips" in m else 2) if m in s else "–" for m in metrics]
+        cells = [_pm(s[m], 2 if "psnr" in m else 4) if m in s else "–" for m in metrics]
         for m in delta_metrics:
             key = f"delta_{m}"
             cells.append(f"{_pm(s[key], 3)} ({s[f'wins_{m}']}/{len(s['seeds'])})" if key in s else "–")

@@ -28,7 +28,7 @@ import pickle  # noqa: E402
 import resource  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any, Sequence  # noqa: E402
+from typing import Any, Optional, Sequence  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -108,7 +108,16 @@ def evaluate(capture: Any, result: Any, cfg: Any, key: str, heldout_size: int) -
     held_pairs = [(_render(model, cam, k, heldout_size, bg), rgb) for cam, k, rgb in held]
     cp, cs = _scores(cap_pairs)
     hp, hs = _scores(held_pairs)
-    return {"captured_psnr": cp, "captured_ssim": cs, "heldout_psnr": hp, "heldout_ssim": hs}
+    return {"captured_psnr": cp, "captured_ssim": cs, "heldout_psnr": hp, "heldout_ssim": hs,
+            "off_surface_5cm": off_surface_fraction(capture.scene, model.means.detach().cpu().numpy())}
+
+
+def off_surface_fraction(scene: Any, means: np.ndarray, tol_m: float = 0.05) -> Optional[float]:
+    """Fraction of Gaussian centres (N, 3) farther than tol_m from every surface of a procedural room
+    (None for scenes without ``clearances``, e.g. meshes). Only meaningful in the ground-truth world."""
+    if not hasattr(scene, "clearances") or len(means) == 0:
+        return None
+    return float((np.abs(scene.clearances(means)) > tol_m).mean())
 
 
 def _stages_then_fit(capture: Any, cfg: Any, key: str, progress: Any) -> tuple[Any, float, float]:
@@ -174,9 +183,14 @@ def run_one(capture: Any, args: argparse.Namespace, overrides: Sequence[str]) ->
     return row
 
 
+def _fmt(x: Optional[float]) -> str:
+    return "–" if x is None else f"{x:.3f}"
+
+
 def _print_row(name: str, row: dict[str, Any]) -> None:
     print(f"[{name}] captured PSNR {row['captured_psnr']:.2f} dB SSIM {row['captured_ssim']:.4f} | held-out PSNR "
-          f"{row['heldout_psnr']:.2f} dB SSIM {row['heldout_ssim']:.4f} | {row['it_per_s']:.2f} it/s "
+          f"{row['heldout_psnr']:.2f} dB SSIM {row['heldout_ssim']:.4f} | off-surface "
+          f"{_fmt(row.get('off_surface_5cm'))} | {row['it_per_s']:.2f} it/s "
           f"({row['steps']} steps) | pipeline {row['pipeline_wall_s']:.0f} s wall, {row['pipeline_cpu_s']:.0f} s CPU "
           f"| fit CPU {row['cpu_ms_per_step']:.0f} ms/step | stages {row['stage_wall_s']} | {row['n_gaussians']} Gaussians, {row['n_views']} views | "
           f"peak RSS {row['peak_rss_mib']:.0f} MiB | densify {row['densify']}", flush=True)
@@ -191,12 +205,12 @@ def _table(rows: list[tuple[str, dict[str, Any]]]) -> str:
     return "\n".join(lines)
 
 
-METRICS = ("captured_psnr", "captured_ssim", "heldout_psnr", "heldout_ssim")
+METRICS = ("captured_psnr", "captured_ssim", "heldout_psnr", "heldout_ssim", "off_surface_5cm")
 
 
 def _seed_table(summary: dict[str, dict[str, Any]], baseline: str) -> str:
     labels = {"captured_psnr": "captured PSNR", "captured_ssim": "captured SSIM", "heldout_psnr": "held-out PSNR",
-              "heldout_ssim": "held-out SSIM"}
+              "heldout_ssim": "held-out SSIM", "off_surface_5cm": "Gaussians > 5 cm off surface"}
     return markdown_table(summary, baseline, METRICS, ("captured_psnr", "heldout_psnr"), labels)
 
 

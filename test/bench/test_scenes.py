@@ -190,6 +190,15 @@ def test_box_clearance() -> None:
     assert b.clearance(np.array([2.0, 0.5, 0.5])) == pytest.approx(1.0)
     assert b.clearance(np.array([0.5, 0.5, 0.9])) == pytest.approx(-0.1)
     assert BODY_FROM_OPTICAL.shape == (3, 3)
+    pts = np.array([[2.0, 0.5, 0.5], [0.5, 0.5, 0.9], [2.0, 2.0, 0.5]])
+    np.testing.assert_allclose(b.clearances(pts), [1.0, -0.1, np.sqrt(2.0)])
+
+
+def test_room_clearances_match_the_scalar_form() -> None:
+    pts = np.random.default_rng(0).uniform(-3.5, 3.5, size=(500, 3))
+    got = ROOM.clearances(pts)
+    assert got.shape == (500,)
+    np.testing.assert_allclose(got, [ROOM.clearance(p) for p in pts], atol=1e-12)
 
 
 def test_render_scene_dispatch() -> None:

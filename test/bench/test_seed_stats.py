@@ -37,12 +37,14 @@ def test_paired_summary_single_seed_unpaired_and_missing_metric():
 
 
 def test_markdown_table_rows_and_cells():
-    rows = [("base", 0, {"a": 30.0, "b": 0.8}), ("base", 1, {"a": 30.2, "b": 0.8}),
-            ("all", 0, {"a": 30.1, "b": 0.9}), ("all", 1, {"a": 30.4, "b": 0.9})]
-    table = markdown_table(paired_summary(rows, "base", M), "base", M, ("a",), {"a": "PSNR"}).splitlines()
+    rows = [("base", 0, {"psnr": 30.0, "b": 0.8}), ("base", 1, {"psnr": 30.2, "b": 0.8}),
+            ("all", 0, {"psnr": 30.1, "b": 0.9}), ("all", 1, {"psnr": 30.4, "b": 0.9})]
+    metrics = ("psnr", "b")
+    table = markdown_table(paired_summary(rows, "base", metrics), "base", metrics, ("psnr",),
+                           {"psnr": "PSNR"}).splitlines()
     assert table[0] == "| column | PSNR | b | Δ PSNR vs base |"
-    assert len(table) == 4 and table[2].startswith("| base | 30.10 ± 0.14 |") and table[2].endswith("| – |")
-    assert "0.150 ± 0.071 (2/2)" in table[3]
+    assert len(table) == 4 and table[2].startswith("| base | 30.10 ± 0.14 | 0.8000 ± 0.0000 |")
+    assert table[2].endswith("| – |") and "0.150 ± 0.071 (2/2)" in table[3]
 
 
 def _write_run(folder, seed, vis, variant_shift):

@@ -2,11 +2,26 @@
 themselves by test_train and the pipeline tests)."""
 
 from panoimager_ros.bench.seed_stats import paired_summary
-from panoimager_ros.splat.bench_splat import METRICS, _seed_table
+import numpy as np
+
+from panoimager_ros.bench.scenes import default_room
+from panoimager_ros.splat.bench_splat import METRICS, _seed_table, off_surface_fraction
 
 
 def _row(cp: float, hp: float) -> dict[str, float]:
-    return {"captured_psnr": cp, "captured_ssim": cp / 100, "heldout_psnr": hp, "heldout_ssim": hp / 100}
+    return {"captured_psnr": cp, "captured_ssim": cp / 100, "heldout_psnr": hp, "heldout_ssim": hp / 100,
+            "off_surface_5cm": 0.1}
+
+
+def test_off_surface_fraction():
+    room = default_room()
+    lo = np.asarray(room.shell.lo)
+    pts = np.array([lo + [3.0, 2.5, 0.0],  # on the floor
+                    lo + [3.0, 2.5, 0.04],  # 4 cm above it
+                    lo + [3.0, 2.5, 1.4]])  # mid-air in the free centre
+    assert off_surface_fraction(room, pts) == 1 / 3
+    assert off_surface_fraction(room, pts, tol_m=0.03) == 2 / 3
+    assert off_surface_fraction(object(), pts) is None  # e.g. a mesh scene
 
 
 def test_seed_table_lists_every_column_with_paired_deltas():
