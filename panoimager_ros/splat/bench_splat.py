@@ -183,6 +183,20 @@ def run_one(capture: Any, args: argparse.Namespace, overrides: Sequence[str]) ->
     return row
 
 
+def parse_columns(specs: Sequence[str]) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """``"NAME:k=v k2=v2"`` -> (NAME, ("k=v", "k2=v2")); raises InputError naming a malformed spec."""
+    from panoimager_ros.errors import InputError
+
+    out = []
+    for spec in specs:
+        name, sep, rest = spec.partition(":")
+        overrides = tuple(rest.split())
+        if not sep or not name.strip() or not all("=" in o for o in overrides):
+            raise InputError("--column", f"NAME:KEY=VALUE[ KEY=VALUE...], got {spec!r}")
+        out.append((name.strip(), overrides))
+    return tuple(out)
+
+
 def _fmt(x: Optional[float]) -> str:
     return "–" if x is None else f"{x:.3f}"
 
@@ -221,6 +235,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--preset", default="default", choices=["fast", "default", "quality"])
     ap.add_argument("--set", dest="sets", action="append", default=[], help="dotted config override k=v")
     ap.add_argument("--ablation", action="store_true", help="run the ablation columns")
+    ap.add_argument("--column", dest="columns", action="append", default=[], metavar="NAME:KEY=V[ KEY=V...]",
+                    help="a custom column (repeatable; replaces the default/ablation columns): its name, a colon, "
+                         "then space-separated overrides; the first column is the paired baseline")
     ap.add_argument("--num-panos", type=int, default=4)
     ap.add_argument("--height", type=int, default=512, help="input panorama height (width = 2 x height)")
     ap.add_argument("--seed", type=int, default=0, help="scene seed")
@@ -236,7 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     capture = _capture(args.scene, args.num_panos, args.height, args.seed)
-    columns = ABLATION_COLUMNS if args.ablation else (("all", ()),)
+    columns = parse_columns(args.columns) if args.columns else ABLATION_COLUMNS if args.ablation else (("all", ()),)
     rows: list[tuple[str, int, dict[str, Any]]] = []
     for seed in args.seeds:
         for name, extra in columns:

@@ -3,9 +3,11 @@ themselves by test_train and the pipeline tests)."""
 
 from panoimager_ros.bench.seed_stats import paired_summary
 import numpy as np
+import pytest
 
 from panoimager_ros.bench.scenes import default_room
-from panoimager_ros.splat.bench_splat import METRICS, _seed_table, off_surface_fraction
+from panoimager_ros.errors import InputError
+from panoimager_ros.splat.bench_splat import METRICS, _seed_table, off_surface_fraction, parse_columns
 
 
 def _row(cp: float, hp: float) -> dict[str, float]:
@@ -31,3 +33,12 @@ def test_seed_table_lists_every_column_with_paired_deltas():
     assert table[0].startswith("| column | captured PSNR | captured SSIM | held-out PSNR | held-out SSIM |")
     assert len(table) == 4 and table[2].startswith("| Lc+Ld |") and table[3].startswith("| all |")
     assert "0.100 ± 0.000 (2/2)" in table[3] and "0.150 ± 0.071 (2/2)" in table[3]
+
+
+def test_parse_columns():
+    cols = parse_columns(["iso:splat.init_normal_ratio=1.0", "disc: splat.init_normal_ratio=0.5 seed=3", "plain:"])
+    assert cols == (("iso", ("splat.init_normal_ratio=1.0",)), ("disc", ("splat.init_normal_ratio=0.5", "seed=3")),
+                    ("plain", ()))
+    for bad in ("no-colon", ":k=v", "x:novalue"):
+        with pytest.raises(InputError, match="--column"):
+            parse_columns([bad])
