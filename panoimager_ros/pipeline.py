@@ -95,8 +95,7 @@ def run_pipeline(
     report("charts", 1.0, f"{len(charts)} charts")
     cancel.raise_if_cancelled("charts")
 
-    prior = _run_prior(panos, charts, cfg, report, timings)
-    panos, charts, prior = drop_unregistered(panos, charts, prior, warnings)
+    panos, charts, prior = prior_stage(panos, charts, cfg, report, timings, warnings)
     if prior.diagnostics.degenerate:
         warnings.append(f"prior: {prior.diagnostics.degenerate}")
     warnings.extend(f"prior: {w}" for w in prior.diagnostics.warnings)
@@ -120,6 +119,23 @@ def _run_prior(panos, charts, cfg, report, timings) -> PriorResult:  # noqa: ANN
     timings["prior"] = time.perf_counter() - t0
     report("prior", 1.0, f"{backend.name} prior done")
     return prior
+
+
+def prior_stage(panos: list[Panorama], charts: list[Chart], cfg: PipelineConfig, report: ProgressCallback,
+                timings: dict[str, float], warnings: list[str]) -> tuple[list[Panorama], list[Chart], PriorResult]:
+    """The prior, minus the panoramas it could not register, with its depth free-space checked."""
+    prior = _run_prior(panos, charts, cfg, report, timings)
+    panos, charts, prior = drop_unregistered(panos, charts, prior, warnings)
+    if cfg.prior.consistency.enabled:
+        from panoimager_ros.prior.consistency import free_space_check
+
+        t0 = time.perf_counter()
+        prior, stats = free_space_check(prior, [c.pano_index for c in charts], cfg.prior.consistency)
+        prior.diagnostics.extra["consistency"] = stats
+        timings["prior"] = timings.get("prior", 0.0) + time.perf_counter() - t0
+        report("prior", 1.0, f"free-space check: {stats['dropped_frac']:.1%} of "
+                             f"{int(stats['checked'])} depth pixels contradicted by the other panoramas")
+    return panos, charts, prior
 
 
 def drop_unregistered(panos: list[Panorama], charts: list[Chart], prior: PriorResult,

@@ -14,6 +14,7 @@ import importlib.util
 from dataclasses import dataclass, field
 
 from panoimager_ros.errors import BackendUnavailableError, ConfigError
+from panoimager_ros.prior.consistency import ConsistencyConfig
 from panoimager_ros.prior.da3 import Da3Config
 from panoimager_ros.prior.oracle import OracleConfig
 from panoimager_ros.prior.vggt import VggtConfig, vggt_unavailable_reason
@@ -48,6 +49,7 @@ class PriorConfig:
     da3: Da3Config = field(default_factory=Da3Config)  # options of the Depth Anything 3 backend
     vggt: VggtConfig = field(default_factory=VggtConfig)  # options of the VGGT backend
     oracle: OracleConfig = field(default_factory=OracleConfig)  # options of the ground-truth backend
+    consistency: ConsistencyConfig = field(default_factory=ConsistencyConfig)  # free-space check of the depth
 
     def __post_init__(self) -> None:
         if not isinstance(self.kind, PriorKind):

@@ -141,7 +141,7 @@ def _stages_then_fit(capture: Any, cfg: Any, key: str, progress: Any) -> tuple[A
         panos = P.prepare_panoramas(capture.panoramas, cfg.max_pano_height)
         charts = [c for p in panos for c in P.decompose(p.image, p.index, cfg.charts)]
         timings: dict[str, float] = {}
-        prior = P._run_prior(panos, charts, cfg, progress, timings)
+        panos, charts, prior = P.prior_stage(panos, charts, cfg, progress, timings, [])
         completion = P._run_completion(panos, charts, prior, cfg, progress, P.CancelToken(), timings)
         cpu = time.process_time() - c0
         path.write_bytes(pickle.dumps((panos, charts, prior, completion, timings, cpu)))

@@ -1,0 +1,124 @@
+"""Multi-view free-space check of the prior's chart depth (a reliability gate for the anchors).
+
+A depth pixel of chart i is a claim "there is a surface at X". Another panorama's chart j that
+sees X's direction either
+
+* **supports** it: some depth within 3×3 pixels of X's projection agrees with X's z in j to
+  ``rel_tol`` (relative);
+* **contradicts** it: X lies in front of *every* surface j sees within those 3×3 pixels (by more
+  than ``rel_tol``), i.e. j looks through X at something farther, so X is free space;
+* or says nothing (X is occluded in j, outside j, or j has no confident depth there).
+
+A pixel contradicted by more panoramas than support it loses its confidence (set to 0): it is
+then neither used to initialise Gaussians nor as a depth anchor (L_d, L_a) nor as an L_g source.
+This removes the patches of wrong-but-confident depth a prior can produce (a plane sweep locking
+onto the wrong depth, a feed-forward predictor's flying pixels) that otherwise become floaters.
+Panoramas are counted, not charts, since charts of one panorama overlap and share its errors.
+Poses are OpenCV ``cam_from_world``; depth is z-depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+from scipy.ndimage import maximum_filter, minimum_filter
+
+from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.types import ChartGeometry, PriorResult
+
+
+@dataclass
+class ConsistencyConfig:
+    """Options of the free-space check."""
+
+    enabled: bool = True  # run the check after the prior (a no-op for exact depth, see BENCHMARKS.md)
+    rel_tol: float = 0.05  # relative z agreement that counts as support; contradiction needs X this much in front
+    conf_threshold: float = 0.5  # pixels below this confidence neither vote nor are checked
+
+    def validate(self) -> None:
+        if not 0.0 < self.rel_tol < 1.0:
+            raise ConfigError("prior.consistency.rel_tol", f"must lie in (0, 1), got {self.rel_tol}")
+        if not 0.0 <= self.conf_threshold <= 1.0:
+            raise ConfigError("prior.consistency.conf_threshold", f"must lie in [0, 1], got {self.conf_threshold}")
+
+
+def _confident(g: ChartGeometry, thr: float) -> np.ndarray:  # -> (h, w) z-depth, 0 where not confident
+    d = np.nan_to_num(np.asarray(g.depth, np.float64))
+    ok = (d > 0) & (np.asarray(g.confidence, np.float64) >= thr)
+    return np.where(ok, d, 0.0)
+
+
+def _lift(g: ChartGeometry, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Confident pixels -> (flat pixel indices (M,), world points (M, 3))."""
+    vs, us = np.nonzero(depth > 0)
+    k = np.asarray(g.K, np.float64)
+    z = depth[vs, us]
+    cam = np.stack([(us - k[0, 2]) / k[0, 0] * z, (vs - k[1, 2]) / k[1, 1] * z, z], axis=1)
+    world_from_cam = np.linalg.inv(np.asarray(g.cam_from_world, np.float64))
+    return vs * depth.shape[1] + us, cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+
+
+def _votes(pts: np.ndarray, g: ChartGeometry, depth: np.ndarray, near: np.ndarray, far: np.ndarray,
+           tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(supports (M,) bool, contradicts (M,) bool) of chart g for world points pts (M, 3)."""
+    cam = pts @ np.asarray(g.cam_from_world, np.float64)[:3, :3].T + np.asarray(g.cam_from_world)[:3, 3]
+    z = cam[:, 2]
+    k = np.asarray(g.K, np.float64)
+    h, w = depth.shape
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(k[0, 0] * cam[:, 0] / z + k[0, 2])
+        v = np.round(k[1, 1] * cam[:, 1] / z + k[1, 2])
+    inside = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    sup, con = np.zeros(len(pts), bool), np.zeros(len(pts), bool)
+    idx = np.nonzero(inside)[0]
+    ui, vi, zi = u[idx].astype(np.int64), v[idx].astype(np.int64), z[idx]
+    lo, hi = near[vi, ui], far[vi, ui]  # nearest / farthest confident depth in the 3x3 window (0: none)
+    has = hi > 0
+    sup[idx] = has & (zi >= lo * (1 - tol)) & (zi <= hi * (1 + tol))
+    con[idx] = has & (lo > 0) & (zi < lo * (1 - tol))
+    return sup, con
+
+
+def free_space_check(prior: PriorResult, pano_index: Sequence[int],
+                     cfg: ConsistencyConfig | None = None) -> tuple[PriorResult, dict[str, float]]:
+    """Zero the confidence of chart depth pixels contradicted by more panoramas than support them.
+
+    pano_index[i] is the panorama of chart i. Returns the new PriorResult (charts replaced; the
+    rest shared) and stats: ``checked`` pixels, ``dropped`` pixels and their fraction.
+    """
+    cfg = cfg or ConsistencyConfig()
+    cfg.validate()
+    if len(pano_index) != len(prior.charts):
+        raise InputError("pano_index", f"one panorama index per chart ({len(prior.charts)}), got {len(pano_index)}")
+    depths = [_confident(g, cfg.conf_threshold) for g in prior.charts]
+    # 3x3 nearest (min over confident) and farthest depth of every chart, for the tolerant lookups
+    nears = [minimum_filter(np.where(d > 0, d, np.inf), size=3, mode="nearest") for d in depths]
+    nears = [np.where(np.isfinite(n), n, 0.0) for n in nears]
+    fars = [maximum_filter(d, size=3, mode="nearest") for d in depths]
+    panos = sorted(set(pano_index))
+    charts_of = {p: [j for j, q in enumerate(pano_index) if q == p] for p in panos}
+    new_charts, checked, dropped = [], 0, 0
+    for i, g in enumerate(prior.charts):
+        flat, pts = _lift(g, depths[i])
+        support = np.zeros(len(pts), np.int64)
+        contra = np.zeros(len(pts), np.int64)
+        for p in panos:
+            if p == pano_index[i]:
+                continue
+            sup_p, con_p = np.zeros(len(pts), bool), np.zeros(len(pts), bool)
+            for j in charts_of[p]:
+                s, c = _votes(pts, prior.charts[j], depths[j], nears[j], fars[j], cfg.rel_tol)
+                sup_p |= s
+                con_p |= c
+            support += sup_p
+            contra += con_p & ~sup_p
+        bad = contra > support
+        checked += len(pts)
+        dropped += int(bad.sum())
+        conf = np.array(g.confidence, dtype=np.float32, copy=True)
+        conf.reshape(-1)[flat[bad]] = 0.0
+        new_charts.append(replace(g, confidence=conf))
+    stats = {"checked": float(checked), "dropped": float(dropped), "dropped_frac": dropped / max(checked, 1)}
+    return replace(prior, charts=new_charts), stats
