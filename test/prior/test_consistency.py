@@ -1,0 +1,88 @@
+"""Tests of panoimager_ros/prior/consistency.py: a wall seen by two panoramas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.prior.consistency import ConsistencyConfig, free_space_check
+from panoimager_ros.types import ChartGeometry, PriorDiagnostics, PriorResult, ScaleKind
+
+H = W = 32
+K = np.array([[16.0, 0.0, 15.5], [0.0, 16.0, 15.5], [0.0, 0.0, 1.0]])
+WALL_Z = 3.0  # world plane z = 3, cameras on z = 0 looking along +z
+
+
+def _chart(cx: float, depth: np.ndarray | None = None, conf: float = 1.0) -> ChartGeometry:
+    cam_from_world = np.eye(4)
+    cam_from_world[0, 3] = -cx  # camera centre at (cx, 0, 0), no rotation
+    d = np.full((H, W), WALL_Z, np.float32) if depth is None else depth.astype(np.float32)
+    return ChartGeometry(cam_from_world, K.copy(), d, np.full((H, W), conf, np.float32))
+
+
+def _prior(*charts: ChartGeometry) -> PriorResult:
+    return PriorResult(list(charts), [np.eye(4)] * len(charts), ScaleKind.METRIC, PriorDiagnostics())
+
+
+def _patched(value: float) -> np.ndarray:
+    d = np.full((H, W), WALL_Z, np.float32)
+    d[12:20, 12:20] = value
+    return d
+
+
+def test_consistent_wall_keeps_everything():
+    out, stats = free_space_check(_prior(_chart(0.0), _chart(0.3)), [0, 1])
+    assert stats["checked"] == 2 * H * W and stats["dropped"] == 0
+    assert all(np.array_equal(g.confidence, np.ones((H, W), np.float32)) for g in out.charts)
+
+
+def test_patch_in_front_of_the_wall_is_dropped():
+    prior = _prior(_chart(0.0, _patched(1.5)), _chart(0.3))
+    out, stats = free_space_check(prior, [0, 1])
+    conf = out.charts[0].confidence
+    assert (conf[12:20, 12:20] == 0).all()  # the other panorama sees the wall through it
+    outside = np.ones((H, W), bool)
+    outside[12:20, 12:20] = False
+    assert (conf[outside] == 1).all() and stats["dropped"] == 64
+    assert np.array_equal(out.charts[0].depth, prior.charts[0].depth)  # depth is kept, only trusted less
+    assert (prior.charts[0].confidence == 1).all()  # the input is not modified
+    # the wall pixels of chart 1 behind the patch are not contradicted: chart 0's patch is in front of them
+    assert (out.charts[1].confidence == 1).all()
+
+
+def test_occluded_points_are_not_contradicted():
+    # a patch BEHIND the wall (a hole in it): the other panorama's wall hides the patch, which says
+    # nothing about it; but the hole says chart 0 sees through chart 1's wall there, so those wall
+    # pixels of chart 1 are the contradicted ones (with two panoramas the check cannot tell who is right)
+    out, stats = free_space_check(_prior(_chart(0.0, _patched(4.5)), _chart(0.3)), [0, 1])
+    assert (out.charts[0].confidence == 1).all()
+    dropped = out.charts[1].confidence == 0
+    assert stats["dropped"] == dropped.sum() > 0
+    cols = np.nonzero(dropped.any(axis=0))[0]
+    assert 0 <= cols.min() and cols.max() < 20  # chart 1 (0.3 m to the right) sees the hole left of centre
+
+
+def test_only_other_panoramas_vote_and_support_outvotes():
+    bad = _chart(0.0, _patched(1.5))
+    _, same_pano = free_space_check(_prior(bad, _chart(0.3)), [0, 0])
+    assert same_pano["dropped"] == 0  # charts of one panorama do not check each other
+    # one panorama contradicts, two support (they share the patch's claim): kept
+    _, outvoted = free_space_check(_prior(bad, _chart(0.3), _chart(0.1, _patched(1.5)), _chart(-0.1, _patched(1.5))),
+                                   [0, 1, 2, 3])
+    assert outvoted["dropped"] < 64
+
+
+def test_unconfident_pixels_neither_vote_nor_get_checked():
+    _, stats = free_space_check(_prior(_chart(0.0, _patched(1.5)), _chart(0.3, conf=0.2)), [0, 1])
+    assert stats["dropped"] == 0 and stats["checked"] == H * W
+    off = ConsistencyConfig(conf_threshold=0.1)
+    _, stats = free_space_check(_prior(_chart(0.0, _patched(1.5)), _chart(0.3, conf=0.2)), [0, 1], off)
+    assert stats["dropped"] == 64
+
+
+def test_bad_input_names_it():
+    with pytest.raises(InputError, match="pano_index"):
+        free_space_check(_prior(_chart(0.0)), [0, 1])
+    with pytest.raises(ConfigError, match="rel_tol"):
+        free_space_check(_prior(_chart(0.0)), [0], ConsistencyConfig(rel_tol=0.0))
