@@ -37,6 +37,9 @@ class ConsistencyConfig:
     rel_tol: float = 0.05  # relative z agreement that counts as support; contradiction needs X this much in front
     conf_threshold: float = 0.5  # pixels below this confidence neither vote nor are checked
 
+    def __post_init__(self) -> None:  # config_tree.revalidate calls this after overrides
+        self.validate()
+
     def validate(self) -> None:
         if not 0.0 < self.rel_tol < 1.0:
             raise ConfigError("prior.consistency.rel_tol", f"must lie in (0, 1), got {self.rel_tol}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from panoimager_ros.config import make_config
 from panoimager_ros.errors import ConfigError, InputError
 from panoimager_ros.prior.consistency import ConsistencyConfig, free_space_check
 from panoimager_ros.types import ChartGeometry, PriorDiagnostics, PriorResult, ScaleKind
@@ -85,4 +86,6 @@ def test_bad_input_names_it():
     with pytest.raises(InputError, match="pano_index"):
         free_space_check(_prior(_chart(0.0)), [0, 1])
     with pytest.raises(ConfigError, match="rel_tol"):
-        free_space_check(_prior(_chart(0.0)), [0], ConsistencyConfig(rel_tol=0.0))
+        ConsistencyConfig(rel_tol=0.0)
+    with pytest.raises(ConfigError, match="prior.consistency.conf_threshold"):
+        make_config("fast", overrides=["prior.consistency.conf_threshold=2"])
