@@ -9,8 +9,12 @@ sees X's direction either
   than ``rel_tol``), i.e. j looks through X at something farther, so X is free space;
 * or says nothing (X is occluded in j, outside j, or j has no confident depth there).
 
-A pixel contradicted by more panoramas than support it loses its confidence (set to 0): it is
-then neither used to initialise Gaussians nor as a depth anchor (L_d, L_a) nor as an L_g source.
+A pixel loses its confidence (set to 0) when more panoramas contradict it than support it, or
+when fewer than ``min_support`` other panoramas support it: it is then neither used to
+initialise Gaussians nor as a depth anchor (L_d, L_a) nor as an L_g source. With 360° inputs
+every point lies in some chart of every panorama, so a true surface is unsupported only where
+all the others are occluded (0.1 % of the oracle's pixels in the procedural orbit room), while a
+patch of wrong depth typically finds no other panorama that agrees (BENCHMARKS.md §4.3).
 This removes the patches of wrong-but-confident depth a prior can produce (a plane sweep locking
 onto the wrong depth, a feed-forward predictor's flying pixels) that otherwise become floaters.
 Panoramas are counted, not charts, since charts of one panorama overlap and share its errors.
@@ -36,6 +40,7 @@ class ConsistencyConfig:
     enabled: bool = True  # run the check after the prior (a no-op for exact depth, see BENCHMARKS.md)
     rel_tol: float = 0.05  # relative z agreement that counts as support; contradiction needs X this much in front
     conf_threshold: float = 0.5  # pixels below this confidence neither vote nor are checked
+    min_support: int = 1  # a pixel needs this many other panoramas that agree with it (0: only contradictions drop)
 
     def __post_init__(self) -> None:  # config_tree.revalidate calls this after overrides
         self.validate()
@@ -45,6 +50,8 @@ class ConsistencyConfig:
             raise ConfigError("prior.consistency.rel_tol", f"must lie in (0, 1), got {self.rel_tol}")
         if not 0.0 <= self.conf_threshold <= 1.0:
             raise ConfigError("prior.consistency.conf_threshold", f"must lie in [0, 1], got {self.conf_threshold}")
+        if not isinstance(self.min_support, int) or self.min_support < 0:
+            raise ConfigError("prior.consistency.min_support", f"must be an integer >= 0, got {self.min_support!r}")
 
 
 def _confident(g: ChartGeometry, thr: float) -> np.ndarray:  # -> (h, w) z-depth, 0 where not confident
@@ -86,7 +93,7 @@ def _votes(pts: np.ndarray, g: ChartGeometry, depth: np.ndarray, near: np.ndarra
 
 def free_space_check(prior: PriorResult, pano_index: Sequence[int],
                      cfg: ConsistencyConfig | None = None) -> tuple[PriorResult, dict[str, float]]:
-    """Zero the confidence of chart depth pixels contradicted by more panoramas than support them.
+    """Zero the confidence of chart depth pixels that other panoramas contradict or fail to support.
 
     pano_index[i] is the panorama of chart i. Returns the new PriorResult (charts replaced; the
     rest shared) and stats: ``checked`` pixels, ``dropped`` pixels and their fraction.
@@ -117,7 +124,7 @@ def free_space_check(prior: PriorResult, pano_index: Sequence[int],
                 con_p |= c
             support += sup_p
             contra += con_p & ~sup_p
-        bad = contra > support
+        bad = (contra > support) | (support < min(cfg.min_support, len(panos) - 1))
         checked += len(pts)
         dropped += int(bad.sum())
         conf = np.array(g.confidence, dtype=np.float32, copy=True)

@@ -15,11 +15,15 @@ K = np.array([[16.0, 0.0, 15.5], [0.0, 16.0, 15.5], [0.0, 0.0, 1.0]])
 WALL_Z = 3.0  # world plane z = 3, cameras on z = 0 looking along +z
 
 
-def _chart(cx: float, depth: np.ndarray | None = None, conf: float = 1.0) -> ChartGeometry:
+CONTRA_ONLY = ConsistencyConfig(min_support=0)  # only the contradiction rule
+WIDE = np.array([[8.0, 0.0, 15.5], [0.0, 8.0, 15.5], [0.0, 0.0, 1.0]])  # FoV 127°: sees all of a K chart's wall
+
+
+def _chart(cx: float, depth: np.ndarray | None = None, conf: float = 1.0, k: np.ndarray = K) -> ChartGeometry:
     cam_from_world = np.eye(4)
     cam_from_world[0, 3] = -cx  # camera centre at (cx, 0, 0), no rotation
     d = np.full((H, W), WALL_Z, np.float32) if depth is None else depth.astype(np.float32)
-    return ChartGeometry(cam_from_world, K.copy(), d, np.full((H, W), conf, np.float32))
+    return ChartGeometry(cam_from_world, k.copy(), d, np.full((H, W), conf, np.float32))
 
 
 def _prior(*charts: ChartGeometry) -> PriorResult:
@@ -33,14 +37,14 @@ def _patched(value: float) -> np.ndarray:
 
 
 def test_consistent_wall_keeps_everything():
-    out, stats = free_space_check(_prior(_chart(0.0), _chart(0.3)), [0, 1])
+    out, stats = free_space_check(_prior(_chart(0.0), _chart(0.3)), [0, 1], CONTRA_ONLY)
     assert stats["checked"] == 2 * H * W and stats["dropped"] == 0
     assert all(np.array_equal(g.confidence, np.ones((H, W), np.float32)) for g in out.charts)
 
 
 def test_patch_in_front_of_the_wall_is_dropped():
     prior = _prior(_chart(0.0, _patched(1.5)), _chart(0.3))
-    out, stats = free_space_check(prior, [0, 1])
+    out, stats = free_space_check(prior, [0, 1], CONTRA_ONLY)
     conf = out.charts[0].confidence
     assert (conf[12:20, 12:20] == 0).all()  # the other panorama sees the wall through it
     outside = np.ones((H, W), bool)
@@ -56,7 +60,7 @@ def test_occluded_points_are_not_contradicted():
     # a patch BEHIND the wall (a hole in it): the other panorama's wall hides the patch, which says
     # nothing about it; but the hole says chart 0 sees through chart 1's wall there, so those wall
     # pixels of chart 1 are the contradicted ones (with two panoramas the check cannot tell who is right)
-    out, stats = free_space_check(_prior(_chart(0.0, _patched(4.5)), _chart(0.3)), [0, 1])
+    out, stats = free_space_check(_prior(_chart(0.0, _patched(4.5)), _chart(0.3)), [0, 1], CONTRA_ONLY)
     assert (out.charts[0].confidence == 1).all()
     dropped = out.charts[1].confidence == 0
     assert stats["dropped"] == dropped.sum() > 0
@@ -66,20 +70,34 @@ def test_occluded_points_are_not_contradicted():
 
 def test_only_other_panoramas_vote_and_support_outvotes():
     bad = _chart(0.0, _patched(1.5))
-    _, same_pano = free_space_check(_prior(bad, _chart(0.3)), [0, 0])
+    _, same_pano = free_space_check(_prior(bad, _chart(0.3)), [0, 0], CONTRA_ONLY)
     assert same_pano["dropped"] == 0  # charts of one panorama do not check each other
     # one panorama contradicts, two support (they share the patch's claim): kept
     _, outvoted = free_space_check(_prior(bad, _chart(0.3), _chart(0.1, _patched(1.5)), _chart(-0.1, _patched(1.5))),
-                                   [0, 1, 2, 3])
+                                   [0, 1, 2, 3], CONTRA_ONLY)
     assert outvoted["dropped"] < 64
 
 
 def test_unconfident_pixels_neither_vote_nor_get_checked():
-    _, stats = free_space_check(_prior(_chart(0.0, _patched(1.5)), _chart(0.3, conf=0.2)), [0, 1])
+    _, stats = free_space_check(_prior(_chart(0.0, _patched(1.5)), _chart(0.3, conf=0.2)), [0, 1], CONTRA_ONLY)
     assert stats["dropped"] == 0 and stats["checked"] == H * W
-    off = ConsistencyConfig(conf_threshold=0.1)
+    off = ConsistencyConfig(conf_threshold=0.1, min_support=0)
     _, stats = free_space_check(_prior(_chart(0.0, _patched(1.5)), _chart(0.3, conf=0.2)), [0, 1], off)
     assert stats["dropped"] == 64
+
+
+def test_min_support_drops_what_no_other_panorama_confirms():
+    # chart 1 sees all of chart 0's wall: only the patch behind it (hidden from chart 1) is unsupported
+    out, stats = free_space_check(_prior(_chart(0.0, _patched(4.5)), _chart(0.3, k=WIDE)), [0, 1])
+    conf = out.charts[0].confidence
+    assert (conf[12:20, 12:20] == 0).all() and (conf[:12] == 1).all() and (conf[20:] == 1).all()
+    # the narrow chart 1 (0.3 m to the right) does not see the left edge of chart 0's wall
+    out, _ = free_space_check(_prior(_chart(0.0), _chart(0.3)), [0, 1])
+    conf = out.charts[0].confidence
+    assert (conf[:, :2] == 0).any() and (conf[:, 8:] == 1).all()
+    # a single panorama has nobody to ask: nothing is dropped
+    _, alone = free_space_check(_prior(_chart(0.0), _chart(0.0)), [0, 0])
+    assert alone["dropped"] == 0
 
 
 def test_bad_input_names_it():
@@ -87,5 +105,7 @@ def test_bad_input_names_it():
         free_space_check(_prior(_chart(0.0)), [0, 1])
     with pytest.raises(ConfigError, match="rel_tol"):
         ConsistencyConfig(rel_tol=0.0)
+    with pytest.raises(ConfigError, match="min_support"):
+        ConsistencyConfig(min_support=-1)
     with pytest.raises(ConfigError, match="prior.consistency.conf_threshold"):
         make_config("fast", overrides=["prior.consistency.conf_threshold=2"])
