@@ -87,7 +87,8 @@ class GaussianModel:
 
     @classmethod
     def init_from_views(cls, views: Sequence[ViewLike], budget: int, seed: int = 0, opacity: float = 0.3,
-                        conf_threshold: float = 0.5, normal_ratio: float = 1.0) -> "GaussianModel":
+                        conf_threshold: float = 0.5, normal_ratio: float = 1.0,
+                        fill_holes: bool = False) -> "GaussianModel":
         """Back-project the confident depth of the captured views into at most `budget` Gaussians.
 
         Pixels with depth > 0 and confidence >= conf_threshold (all depth > 0 when a view has no
@@ -95,7 +96,10 @@ class GaussianModel:
         kept; colours are the pixels'; scales are the mean distance to the 3 nearest neighbours.
         With ``normal_ratio`` < 1 each Gaussian is a disc: its local z axis is the normal of its
         neighbourhood (:func:`surface_frames`) and its scale along it is ``normal_ratio`` times the
-        in-plane scale; 1 keeps isotropic spheres (3DGS).
+        in-plane scale; 1 keeps isotropic spheres (3DGS). With ``fill_holes`` the pixels without
+        confident depth are lifted too, at depth inpainted from the confident ones (views with at
+        least ``FILL_MIN_FRACTION`` confident pixels), so that regions the prior could not measure
+        start covered rather than empty (``init_info["n_filled"]`` candidates).
         Without any confident depth, Gaussians are put on a sphere (``init_info["init"] == "sphere"``).
         """
         if not 0.0 < normal_ratio <= 1.0:
@@ -104,7 +108,7 @@ class GaussianModel:
             raise InputError("budget", f"at least 1 Gaussian, got {budget}")
         rng = np.random.default_rng(seed)
         captured = [v for v in views if not getattr(v, "synthetic", False)] or list(views)
-        pts, cols = _lift_confident(captured, conf_threshold)
+        pts, cols, n_filled = _lift_confident(captured, conf_threshold, fill_holes)
         if len(pts) == 0:
             return cls._sphere_init(captured, budget, rng, opacity)
         n_candidates = len(pts)
@@ -113,7 +117,7 @@ class GaussianModel:
             pts, cols = pts[idx], cols[idx]
         scales = np.repeat(_knn_spacing(pts)[:, None], 3, axis=1)
         info = {"init": "depth", "n_candidates": int(n_candidates), "n_init": int(len(pts)),
-                "normal_ratio": float(normal_ratio)}
+                "n_filled": n_filled, "normal_ratio": float(normal_ratio)}
         quats = None
         if normal_ratio < 1.0:
             scales[:, 2] *= normal_ratio
@@ -197,9 +201,24 @@ def make_optimizer(model: GaussianModel, lrs: dict[str, float]) -> torch.optim.A
     return torch.optim.Adam(groups, lr=0.0, eps=1e-15)
 
 
-def _lift_confident(views: Sequence[ViewLike], conf_threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """World points (M, 3) and colours (M, 3) of the confident depth pixels of all views."""
-    pts, cols = [], []
+FILL_MIN_FRACTION = 0.25  # a view's holes are filled only when at least this fraction of it has confident depth
+
+
+def _fill_depth_holes(depth: np.ndarray, ok: np.ndarray) -> np.ndarray:  # (h, w), (h, w) bool -> (h, w)
+    """Depth inpainted (Telea) from the confident pixels into the others; 0 where that fails."""
+    import cv2
+
+    filled = cv2.inpaint(np.where(ok, depth, 0.0).astype(np.float32), (~ok).astype(np.uint8), 3, cv2.INPAINT_TELEA)
+    filled = np.where(ok, depth, filled.astype(np.float64))
+    return np.where(np.isfinite(filled) & (filled > 0), filled, 0.0)
+
+
+def _lift_confident(views: Sequence[ViewLike], conf_threshold: float,
+                    fill_holes: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
+    """World points (M, 3), colours (M, 3) of the confident depth pixels of all views, and how many
+    of them were filled. With fill_holes, a view with at least FILL_MIN_FRACTION confident pixels
+    also lifts its other pixels at depth inpainted from the confident ones."""
+    pts, cols, n_filled = [], [], 0
     for i, v in enumerate(views):
         if v.depth is None:
             continue
@@ -212,12 +231,16 @@ def _lift_confident(views: Sequence[ViewLike], conf_threshold: float) -> tuple[n
             ok &= np.asarray(v.depth_conf, np.float64) >= conf_threshold
         if not ok.any():
             continue
+        if fill_holes and not ok.all() and ok.mean() >= FILL_MIN_FRACTION:
+            depth = _fill_depth_holes(depth, ok)
+            n_filled += int(((depth > 0) & ~ok).sum())
+            ok = depth > 0
         cam_pts = backproject(np.where(ok, depth, 0.0), np.asarray(v.K, np.float64))[ok]
         pts.append(transform_points(invert_pose(np.asarray(v.cam_from_world, np.float64)), cam_pts))
         cols.append(image[ok])
     if not pts:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    return np.concatenate(pts), np.clip(np.concatenate(cols), 0.0, 1.0)
+        return np.zeros((0, 3)), np.zeros((0, 3)), 0
+    return np.concatenate(pts), np.clip(np.concatenate(cols), 0.0, 1.0), n_filled
 
 
 def surface_frames(pts: np.ndarray, k: int = 10) -> np.ndarray:  # pts (M, 3) -> (M, 3, 3)

@@ -345,7 +345,8 @@ def _initial_model(used: list[TrainView], cfg: SplatConfig, init: Optional[Gauss
         model = init.detached()
     else:
         model = GaussianModel.init_from_views(used, min(cfg.init_budget, cfg.max_gaussians), cfg.seed,
-                                              cfg.init_opacity, cfg.loss.depth_conf_threshold, cfg.init_normal_ratio)
+                                              cfg.init_opacity, cfg.loss.depth_conf_threshold, cfg.init_normal_ratio,
+                                              cfg.init_fill_holes)
     for name, p in model.named_params().items():
         setattr(model, name, p.detach().to(dev).requires_grad_(True))
     return model

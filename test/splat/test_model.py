@@ -219,3 +219,22 @@ def test_disc_init_lies_flat_on_the_depth_surface():
     assert torch.allclose(iso.quats_normalized, torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(iso.num_gaussians, 4))
     with pytest.raises(InputError, match="normal_ratio"):
         GaussianModel.init_from_views([v], budget=10, normal_ratio=0.0)
+
+
+def test_fill_holes_covers_unconfident_pixels_on_the_surface():
+    v = _plane_view()
+    conf = np.ones((12, 16), np.float32)
+    conf[4:8, 5:11] = 0.0  # a hole the prior could not measure
+    v.depth_conf = conf
+    plain = GaussianModel.init_from_views([v], budget=10_000, seed=0)
+    filled = GaussianModel.init_from_views([v], budget=10_000, seed=0, fill_holes=True)
+    assert plain.num_gaussians == 12 * 16 - 24 and plain.init_info["n_filled"] == 0
+    assert filled.num_gaussians == 12 * 16 and filled.init_info["n_filled"] == 24
+    cam_pts = filled.means.detach().double().numpy() @ v.cam_from_world[:3, :3].T + v.cam_from_world[:3, 3]
+    assert np.allclose(cam_pts[:, 2], 2.0, atol=1e-4)  # the filled ones lie on the plane too
+    # a view that is mostly unknown is not extrapolated from its few confident pixels
+    sparse = np.zeros((12, 16), np.float32)
+    sparse[:2, :4] = 1.0
+    v.depth_conf = sparse
+    few = GaussianModel.init_from_views([v], budget=10_000, seed=0, fill_holes=True)
+    assert few.num_gaussians == 8 and few.init_info["n_filled"] == 0
