@@ -97,9 +97,10 @@ class SplatConfig:
     init_normal_ratio: float = 0.5  # initial Gaussians are discs on the depth's surface: thickness along the local
     #   normal = this x their in-plane scale (1 = isotropic, as 3DGS). 0.5: +0.1 dB captured and held-out PSNR,
     #   +0.006 SSIM, a tenth as many Gaussians > 5 cm off the surfaces (fast preset, 3 seeds, BENCHMARKS.md)
-    init_fill_holes: bool = True  # also initialise pixels without confident depth, at depth inpainted from the
-    #   confident ones: unmeasured regions otherwise start empty and end as blurred blobs (classical prior,
-    #   line: about +1 dB captured PSNR, BENCHMARKS.md §4.3). The anchors (L_d, L_a, L_g) still use confident depth only
+    init_fill_holes: bool = False  # also initialise pixels without confident depth, at depth inpainted from the
+    #   confident ones. A trade-off, off by default (classical prior, line, BENCHMARKS.md §4.3): +1.1 dB on the
+    #   captured views but -0.7 dB held-out and a worse rendered depth, as the inpainted depth is wrong across
+    #   edges. The anchors (L_d, L_a, L_g) use confident depth only either way
     max_gaussians: int = 300_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
     image_downscale: int = 1  # integer factor the training images (and K, depth) are reduced by
     lr: LearningRates = field(default_factory=LearningRates)  # Adam learning rates
