@@ -42,10 +42,9 @@ def test_runs_every_stage_in_order(result) -> None:
     assert len(res.charts) == 3 * cfg.charts.num_charts and len(res.prior.pano_world_from_cam) == 3
     assert res.completion is not None and len(res.completion.targets) == 2
     assert res.fit.model.all_finite() and set(res.timings) == set(STAGES)
-    # the free-space check ran on the oracle's exact depth: nothing is contradicted, and only a few
-    # pixels (hidden from the other panoramas at this 24-px resolution) lack support
+    # the free-space check ran on the oracle's exact depth: nothing is contradicted
     stats = res.prior.diagnostics.extra["consistency"]
-    assert stats["checked"] > 0 and stats["dropped_frac"] < 0.001
+    assert stats["checked"] > 0 and stats["dropped"] == 0
 
 
 def test_outputs_contract(result, tmp_path) -> None:

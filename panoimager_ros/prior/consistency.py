@@ -9,8 +9,8 @@ sees X's direction either
   than ``rel_tol``), i.e. j looks through X at something farther, so X is free space;
 * or says nothing (X is occluded in j, outside j, or j has no confident depth there).
 
-A pixel loses its confidence (set to 0) when more panoramas contradict it than support it, or
-when fewer than ``min_support`` other panoramas support it: it is then neither used to
+A pixel loses its confidence (set to 0) when more panoramas contradict it than support it, and,
+with ``min_support`` > 0, when fewer other panoramas support it: it is then neither used to
 initialise Gaussians nor as a depth anchor (L_d, L_a) nor as an L_g source. With 360° inputs
 every point lies in some chart of every panorama, so a true surface is unsupported only where
 all the others are occluded (0.1 % of the oracle's pixels in the procedural orbit room), while a
@@ -40,7 +40,8 @@ class ConsistencyConfig:
     enabled: bool = True  # run the check after the prior (a no-op for exact depth, see BENCHMARKS.md)
     rel_tol: float = 0.05  # relative z agreement that counts as support; contradiction needs X this much in front
     conf_threshold: float = 0.5  # pixels below this confidence neither vote nor are checked
-    min_support: int = 1  # a pixel needs this many other panoramas that agree with it (0: only contradictions drop)
+    min_support: int = 0  # a pixel also needs this many other panoramas that agree with it (0: only contradictions
+    #   drop). 1 removed the classical line's wrong patches too, but then L_g hurt (BENCHMARKS.md §4.3)
 
     def __post_init__(self) -> None:  # config_tree.revalidate calls this after overrides
         self.validate()

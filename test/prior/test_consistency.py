@@ -15,7 +15,8 @@ K = np.array([[16.0, 0.0, 15.5], [0.0, 16.0, 15.5], [0.0, 0.0, 1.0]])
 WALL_Z = 3.0  # world plane z = 3, cameras on z = 0 looking along +z
 
 
-CONTRA_ONLY = ConsistencyConfig(min_support=0)  # only the contradiction rule
+CONTRA_ONLY = ConsistencyConfig(min_support=0)  # only the contradiction rule (the default)
+SUPPORT_1 = ConsistencyConfig(min_support=1)
 WIDE = np.array([[8.0, 0.0, 15.5], [0.0, 8.0, 15.5], [0.0, 0.0, 1.0]])  # FoV 127°: sees all of a K chart's wall
 
 
@@ -88,15 +89,16 @@ def test_unconfident_pixels_neither_vote_nor_get_checked():
 
 def test_min_support_drops_what_no_other_panorama_confirms():
     # chart 1 sees all of chart 0's wall: only the patch behind it (hidden from chart 1) is unsupported
-    out, stats = free_space_check(_prior(_chart(0.0, _patched(4.5)), _chart(0.3, k=WIDE)), [0, 1])
+    assert ConsistencyConfig().min_support == 0
+    out, stats = free_space_check(_prior(_chart(0.0, _patched(4.5)), _chart(0.3, k=WIDE)), [0, 1], SUPPORT_1)
     conf = out.charts[0].confidence
     assert (conf[12:20, 12:20] == 0).all() and (conf[:12] == 1).all() and (conf[20:] == 1).all()
     # the narrow chart 1 (0.3 m to the right) does not see the left edge of chart 0's wall
-    out, _ = free_space_check(_prior(_chart(0.0), _chart(0.3)), [0, 1])
+    out, _ = free_space_check(_prior(_chart(0.0), _chart(0.3)), [0, 1], SUPPORT_1)
     conf = out.charts[0].confidence
     assert (conf[:, :2] == 0).any() and (conf[:, 8:] == 1).all()
     # a single panorama has nobody to ask: nothing is dropped
-    _, alone = free_space_check(_prior(_chart(0.0), _chart(0.0)), [0, 0])
+    _, alone = free_space_check(_prior(_chart(0.0), _chart(0.0)), [0, 0], SUPPORT_1)
     assert alone["dropped"] == 0
 
 
