@@ -30,6 +30,8 @@ import numpy as np
 from scipy.ndimage import maximum_filter, minimum_filter
 
 from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.geometry.pinhole import backproject, project
+from panoimager_ros.geometry.se3 import invert_pose, transform_points
 from panoimager_ros.types import ChartGeometry, PriorResult
 
 
@@ -63,24 +65,17 @@ def _confident(g: ChartGeometry, thr: float) -> np.ndarray:  # -> (h, w) z-depth
 
 def _lift(g: ChartGeometry, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Confident pixels -> (flat pixel indices (M,), world points (M, 3))."""
-    vs, us = np.nonzero(depth > 0)
-    k = np.asarray(g.K, np.float64)
-    z = depth[vs, us]
-    cam = np.stack([(us - k[0, 2]) / k[0, 0] * z, (vs - k[1, 2]) / k[1, 1] * z, z], axis=1)
-    world_from_cam = np.linalg.inv(np.asarray(g.cam_from_world, np.float64))
-    return vs * depth.shape[1] + us, cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+    ok = depth > 0
+    cam = backproject(depth, np.asarray(g.K, np.float64))[ok]
+    return np.flatnonzero(ok), transform_points(invert_pose(np.asarray(g.cam_from_world, np.float64)), cam)
 
 
 def _votes(pts: np.ndarray, g: ChartGeometry, depth: np.ndarray, near: np.ndarray, far: np.ndarray,
            tol: float) -> tuple[np.ndarray, np.ndarray]:
     """(supports (M,) bool, contradicts (M,) bool) of chart g for world points pts (M, 3)."""
-    cam = pts @ np.asarray(g.cam_from_world, np.float64)[:3, :3].T + np.asarray(g.cam_from_world)[:3, 3]
-    z = cam[:, 2]
-    k = np.asarray(g.K, np.float64)
+    u, v, z = project(transform_points(np.asarray(g.cam_from_world, np.float64), pts), np.asarray(g.K, np.float64))
+    u, v = np.round(u), np.round(v)  # nan behind the camera: the comparisons below are then False
     h, w = depth.shape
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.round(k[0, 0] * cam[:, 0] / z + k[0, 2])
-        v = np.round(k[1, 1] * cam[:, 1] / z + k[1, 2])
     inside = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     sup, con = np.zeros(len(pts), bool), np.zeros(len(pts), bool)
     idx = np.nonzero(inside)[0]

@@ -28,9 +28,9 @@ from torch import Tensor
 
 from panoimager_ros.errors import BackendUnavailableError
 from panoimager_ros.splat import build_ext
-from panoimager_ros.splat.rasterize import DEPTH_EPS, RenderOutput
+from panoimager_ros.splat.rasterize import RenderOutput
 from panoimager_ros.splat.rasterize_ref import (ALPHA_MAX, ALPHA_MIN, SUBTILE, T_MIN, TILE, Binning, Projected,
-                                                project_gaussians)
+                                                render_projected)
 
 
 @functools.lru_cache(maxsize=1)
@@ -137,15 +137,5 @@ def render_cpp(
     if means.device.type != "cpu":
         raise BackendUnavailableError("cpp", f"the C++ rasterizer runs on CPU tensors, got {means.device}")
     _kernel()
-    proj = project_gaussians(means, quats_wxyz, scales, cam_from_world, K, width, height, near)
-    if proj.means2d.requires_grad:
-        proj.means2d.retain_grad()
-    feats = torch.cat([colors, proj.depths[:, None]], dim=-1)
-    acc, alpha = composite_cpp(proj, opacities, feats, width, height)
-    rgb, depth_accum = acc[..., :3], acc[..., 3]
-    if background is not None:
-        rgb = rgb + (1.0 - alpha)[..., None] * background
-    depth = depth_accum / alpha.clamp_min(DEPTH_EPS)
-    meta = {"means2d": proj.means2d, "radii": proj.radii, "visible": proj.visible, "depths": proj.depths,
-            "conics": proj.conics, "width": width, "height": height}
-    return RenderOutput(rgb=rgb, depth=depth, alpha=alpha, depth_accum=depth_accum, meta=meta)
+    return render_projected(composite_cpp, means, quats_wxyz, scales, opacities, colors, cam_from_world, K,
+                            width, height, background, near)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 from torch import Tensor
@@ -351,6 +351,39 @@ def composite(
     return img[..., :-1], img[..., -1]
 
 
+CompositeFn = Callable[[Projected, Tensor, Tensor, int, int], tuple[Tensor, Tensor]]  # composite's signature
+
+
+def render_projected(
+    composite_fn: CompositeFn,
+    means: Tensor,  # [N, 3]
+    quats_wxyz: Tensor,  # [N, 4]
+    scales: Tensor,  # [N, 3]
+    opacities: Tensor,  # [N]
+    colors: Tensor,  # [N, 3]
+    cam_from_world: Tensor,  # [4, 4]
+    K: Tensor,  # [3, 3]
+    width: int,
+    height: int,
+    background: Optional[Tensor] = None,  # [3]
+    near: float = 0.01,
+) -> RenderOutput:
+    """Project, composite colour and depth with ``composite_fn`` (this module's or the C++ one),
+    add the background and normalise the depth. Shared by the reference and the C++ backend."""
+    proj = project_gaussians(means, quats_wxyz, scales, cam_from_world, K, width, height, near)
+    if proj.means2d.requires_grad:
+        proj.means2d.retain_grad()
+    feats = torch.cat([colors, proj.depths[:, None]], dim=-1)
+    acc, alpha = composite_fn(proj, opacities, feats, width, height)
+    rgb, depth_accum = acc[..., :3], acc[..., 3]
+    if background is not None:
+        rgb = rgb + (1.0 - alpha)[..., None] * background
+    depth = depth_accum / alpha.clamp_min(DEPTH_EPS)
+    meta = {"means2d": proj.means2d, "radii": proj.radii, "visible": proj.visible, "depths": proj.depths,
+            "conics": proj.conics, "width": width, "height": height}
+    return RenderOutput(rgb=rgb, depth=depth, alpha=alpha, depth_accum=depth_accum, meta=meta)
+
+
 def render_reference(
     means: Tensor,  # [N, 3]
     quats_wxyz: Tensor,  # [N, 4]
@@ -365,15 +398,5 @@ def render_reference(
     near: float = 0.01,
 ) -> RenderOutput:
     """Render one view with the reference rasterizer (inputs already checked by rasterize.render)."""
-    proj = project_gaussians(means, quats_wxyz, scales, cam_from_world, K, width, height, near)
-    if proj.means2d.requires_grad:
-        proj.means2d.retain_grad()
-    feats = torch.cat([colors, proj.depths[:, None]], dim=-1)
-    acc, alpha = composite(proj, opacities, feats, width, height)
-    rgb, depth_accum = acc[..., :3], acc[..., 3]
-    if background is not None:
-        rgb = rgb + (1.0 - alpha)[..., None] * background
-    depth = depth_accum / alpha.clamp_min(DEPTH_EPS)
-    meta = {"means2d": proj.means2d, "radii": proj.radii, "visible": proj.visible, "depths": proj.depths,
-            "conics": proj.conics, "width": width, "height": height}
-    return RenderOutput(rgb=rgb, depth=depth, alpha=alpha, depth_accum=depth_accum, meta=meta)
+    return render_projected(composite, means, quats_wxyz, scales, opacities, colors, cam_from_world, K,
+                            width, height, background, near)
