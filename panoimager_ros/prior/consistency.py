@@ -13,8 +13,8 @@ A pixel loses its confidence (set to 0) when more panoramas contradict it than s
 with ``min_support`` > 0, when fewer other panoramas support it: it is then neither used to
 initialise Gaussians nor as a depth anchor (L_d, L_a) nor as an L_g source. With 360° inputs
 every point lies in some chart of every panorama, so a true surface is unsupported only where
-all the others are occluded (0.1 % of the oracle's pixels in the procedural orbit room), while a
-patch of wrong depth typically finds no other panorama that agrees (BENCHMARKS.md §4.3).
+all the others are occluded, while a patch of wrong depth often finds no other panorama that
+agrees (BENCHMARKS.md §4.3).
 This removes the patches of wrong-but-confident depth a prior can produce (a plane sweep locking
 onto the wrong depth, a feed-forward predictor's flying pixels) that otherwise become floaters.
 Panoramas are counted, not charts, since charts of one panorama overlap and share its errors.
