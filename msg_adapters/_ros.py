@@ -17,6 +17,7 @@ import enum
 import functools
 import importlib
 import math
+import re
 from typing import Any, Optional
 
 import numpy as np
@@ -54,14 +55,48 @@ def _jazzy_typestore() -> Any:
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def rclpy_class(type_name: str) -> type:
-    """rclpy class for ``"pkg/msg/Name"`` (importlib: ``pkg.msg.Name``)."""
-    parts = type_name.split("/")
-    if len(parts) != 3:
-        raise InputError(f"message type '{type_name}'", "a name of the form pkg/msg/Name")
+MSG_TYPE_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]*/msg/[A-Za-z][A-Za-z0-9_]*")  # pkg/msg/Name
+
+
+def _ament_interfaces(package: str) -> frozenset[str]:
+    """``msg/Name`` entries a sourced ROS install registers for ``package`` (empty without one)."""
+    import os
+
+    if not os.environ.get("AMENT_PREFIX_PATH"):
+        return frozenset()
     try:
-        module = importlib.import_module(f"{parts[0]}.{parts[1]}")
-        return getattr(module, parts[2])
+        from ament_index_python import get_resource
+
+        content, _prefix = get_resource("rosidl_interfaces", package)
+    except Exception:  # noqa: BLE001 - not installed, not registered, unreadable: not a known package
+        return frozenset()
+    return frozenset(line.rsplit(".", 1)[0] for line in content.splitlines() if line.startswith("msg/"))
+
+
+def known_message_type(type_name: str) -> bool:
+    """True for a ``pkg/msg/Name`` of the ROS 2 Jazzy typestore, or registered by the sourced ROS install.
+
+    Nothing is imported to decide: a bag's type name is untrusted input (``this/msg/Zen`` would
+    otherwise run ``this``'s import side effects)."""
+    if not MSG_TYPE_RE.fullmatch(type_name):
+        return False
+    if type_name in _jazzy_typestore().types:
+        return True
+    package, _, name = type_name.split("/")
+    return f"msg/{name}" in _ament_interfaces(package)
+
+
+def rclpy_class(type_name: str) -> type:
+    """rclpy class for ``"pkg/msg/Name"`` (importlib: ``pkg.msg.Name``), only for a :func:`known_message_type`."""
+    if not MSG_TYPE_RE.fullmatch(type_name):
+        raise InputError(f"message type '{type_name}'", "a name of the form pkg/msg/Name")
+    if not known_message_type(type_name):
+        raise InputError(f"message type '{type_name}'", "a known ROS 2 message type (ROS 2 Jazzy typestore or "
+                                                        "a message package of the sourced ROS install)")
+    package, sub, name = type_name.split("/")
+    try:
+        module = importlib.import_module(f"{package}.{sub}")
+        return getattr(module, name)
     except (ImportError, AttributeError) as exc:
         raise InputError(f"message type '{type_name}'",
                          f"a message type installed for rclpy ({exc})") from exc

@@ -7,12 +7,14 @@ and a non-zero exit code (2 for input/config errors, 3 for a cancelled job).
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
-from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
 
+from panoimager_ros.cli_checks import (EXIT_TERMINATED, OneLineParser, Terminated, install_termination_handler,
+                                        parse_pose, print_error)
 from panoimager_ros.errors import CancelledError, InputError, PanoImagerError
 
 EXIT_INPUT = 2
@@ -22,7 +24,10 @@ EXIT_CANCELLED = 3
 def _refine_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("refine", help="refine a recorded run: bag or ERP image folder -> map")
     p.add_argument("input", help="rosbag2 bag (directory, .mcap or .db3) or a folder of ERP jpg/png images")
-    p.add_argument("-o", "--output", required=True, help="output folder (created; replaced atomically)")
+    p.add_argument("-o", "--output", required=True,
+                   help="output folder: new, empty, or a previous panoimager output (replaced atomically)")
+    p.add_argument("--force", action="store_true",
+                   help="also replace an older/incomplete output (only output files, never other files)")
     p.add_argument("--preset", default="default", choices=["fast", "default", "quality"])
     p.add_argument("--config", help="YAML file of config keys (nested or dotted)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -43,15 +48,18 @@ def _render_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", default="1024x512", help="WxH of the ERP render (W = 2H)")
     p.add_argument("-o", "--output", required=True, help="PNG file (--pose) or folder (--poses)")
     p.add_argument("--depth", help="also write the ray depth as .npy (--pose only)")
+    p.add_argument("--force", action="store_true", help="replace existing output files (never folders)")
 
 
 def _bench_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="run the ground-truth benchmark scenes and write a metrics table")
     p.add_argument("-o", "--output", required=True, help="folder for metrics.md, metrics.json and plots")
     p.add_argument("--scenes", nargs="+", default=["rotation", "line", "orbit", "mesh"],
+                   choices=["rotation", "line", "orbit", "mesh"],
                    help="rotation line orbit mesh (mesh only when ../shared/data is present)")
     p.add_argument("--preset", default="fast", choices=["fast", "default", "quality"])
-    p.add_argument("--prior", nargs="+", default=["oracle", "classical"], help="prior backends to evaluate")
+    p.add_argument("--prior", nargs="+", default=["oracle", "classical"], choices=["classical", "da3", "vggt", "oracle"],
+                   help="prior backends to evaluate")
     p.add_argument("--height", type=int, default=512, help="panorama height of the generated scenes")
     p.add_argument("--ablation", action="store_true", help="also run the paper's ablation columns")
     p.add_argument("--colmap", action="store_true", help="also run the pycolmap SfM baseline")
@@ -59,7 +67,7 @@ def _bench_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="panoimager", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="panoimager", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _refine_parser(sub)
     _render_parser(sub)
@@ -74,6 +82,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     from panoimager_ros.inputs import read_frames
     from panoimager_ros.io_utils import ensure_writable_dir
     from panoimager_ros.keyframes import select_keyframes
+    from panoimager_ros.output_contract import check_refine_output
     from panoimager_ros.outputs import write_outputs
     from panoimager_ros.pipeline import run_pipeline
     from panoimager_ros.progress import ProgressPrinter
@@ -85,8 +94,8 @@ def cmd_refine(args: argparse.Namespace) -> int:
     if args.write_bag:
         overrides.append("output.write_bag=true")
     cfg = make_config(args.preset, args.config, overrides, args.prior, args.completion)
-    out = Path(args.output)
-    ensure_writable_dir(out.parent if str(out.parent) else Path("."), "output directory")
+    out = check_refine_output(args.output, [args.input], args.force)  # before any work: never lose a user's files
+    ensure_writable_dir(out.parent, "output directory")
     frames = read_frames(args.input, args.image_topic)
     if len(frames) < 2:
         raise InputError(args.input, f"need at least 2 usable 2:1 frames, found {len(frames)}")
@@ -94,7 +103,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     panos = [Panorama(frames[i].image, frames[i].stamp, k) for k, i in enumerate(picked)]
     print(f"panoimager: {len(frames)} frames, keyframes {picked}", file=sys.stderr)
     result = run_pipeline(panos, cfg, progress=ProgressPrinter())
-    paths = write_outputs(result, cfg, out, {"input": str(args.input), "keyframe_indices": picked})
+    paths = write_outputs(result, cfg, out, {"input": str(args.input), "keyframe_indices": picked}, force=args.force)
     if cfg.output.write_bag:
         from panoimager_ros.results_bag import write_results_bag
 
@@ -107,39 +116,20 @@ def cmd_refine(args: argparse.Namespace) -> int:
     return 0
 
 
-def parse_pose(text: str) -> np.ndarray:
-    """"tx ty tz qx qy qz qw" (quat xyzw) -> world_from_cam (4, 4)."""
-    from panoimager_ros.geometry.se3 import make_pose, quat_wxyz_to_matrix, quat_xyzw_to_wxyz
-
-    try:
-        vals = [float(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        vals = []
-    if len(vals) != 7:
-        raise InputError("--pose", f'expected 7 numbers "tx ty tz qx qy qz qw", got {text!r}')
-    return make_pose(quat_wxyz_to_matrix(quat_xyzw_to_wxyz(np.array(vals[3:]))), np.array(vals[:3]))
-
-
-def _parse_size(text: str) -> int:
-    try:
-        w, h = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise InputError("--size", f"expected WxH, got {text!r}") from None
-    if w != 2 * h or h < 8:
-        raise InputError("--size", f"expected a 2:1 size such as 1024x512, got {text}")
-    return h
-
-
 def cmd_render(args: argparse.Namespace) -> int:
+    from panoimager_ros.cli_checks import check_output_file, check_render_folder, load_model_checked, parse_render_size
     from panoimager_ros.io_utils import atomic_path, atomic_write_png
-    from panoimager_ros.splat.model_io import load_model
-
-    height = _parse_size(args.size)
-    model = load_model(Path(args.result) / "gaussians.ply")
     from panoimager_ros.outputs import render_panorama
+    from panoimager_ros.tum import read_tum
 
+    height = parse_render_size(args.size)  # every argument is checked before the model is read
     if args.pose:
-        rgb, depth = render_panorama(model, parse_pose(args.pose), height)
+        pose = parse_pose(args.pose)
+        check_output_file(args.output, "-o", args.force)
+        if args.depth:
+            check_output_file(args.depth, "--depth", args.force)
+        model = load_model_checked(args.result)
+        rgb, depth = render_panorama(model, pose, height)
         atomic_write_png(args.output, rgb)
         if args.depth:
             with atomic_path(args.depth) as tmp:
@@ -147,19 +137,26 @@ def cmd_render(args: argparse.Namespace) -> int:
                     np.save(fh, depth.astype(np.float32))
         print(f"wrote {args.output}")
         return 0
-    from panoimager_ros.tum import read_tum
-
-    stamps, poses = read_tum(args.poses)
+    if args.depth:
+        raise InputError("--depth", "is for --pose only; expected no --depth with --poses")
+    _stamps, poses = read_tum(args.poses)
+    folder = check_render_folder(args.output, args.force)
+    model = load_model_checked(args.result)
     for i, pose in enumerate(poses):
         rgb, _ = render_panorama(model, pose, height)
-        atomic_write_png(Path(args.output) / f"render_{i:03d}.png", rgb)
+        atomic_write_png(folder / f"render_{i:03d}.png", rgb)
     print(f"wrote {len(poses)} renders to {args.output}")
     return 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from panoimager_ros.bench.harness import run_bench
+    from panoimager_ros.cli_checks import check_bench_output
+    from panoimager_ros.inputs import MIN_PANO_HEIGHT, MIN_SIZE_REASON
 
+    if args.height < MIN_PANO_HEIGHT:
+        raise InputError("--height", f"expected at least {MIN_PANO_HEIGHT} ({MIN_SIZE_REASON}), got {args.height}")
+    check_bench_output(args.output)
     run_bench(args)
     return 0
 
@@ -172,17 +169,23 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return int(replay_main(argv[1:]) or 0)
     args = build_parser().parse_args(argv)
     handlers = {"refine": cmd_refine, "render": cmd_render, "bench": cmd_bench}
+    previous = install_termination_handler()
     try:
         return handlers[args.command](args)
     except CancelledError as exc:
         print(f"panoimager: cancelled: {exc}", file=sys.stderr)
         return EXIT_CANCELLED
     except PanoImagerError as exc:
-        print(f"panoimager: error: {exc}", file=sys.stderr)
+        print_error("panoimager", exc)
         return EXIT_INPUT
     except KeyboardInterrupt:
         print("panoimager: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("panoimager: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,9 @@ from panoimager_ros.errors import InputError
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+MIN_PANO_HEIGHT = 32  # px (width 64): smaller frames hold too little image to register or fit
+MIN_SIZE_REASON = ("smaller panoramas hold too little image for the perspective charts and feature matching "
+                   "that register them")
 
 
 @dataclass
@@ -42,6 +45,10 @@ def read_frames(path: str | Path, image_topic: Optional[str] = None) -> list[Fra
         h, w = f.image.shape[:2]
         if w != 2 * h:
             raise InputError(f"{f.source} frame at {f.stamp:.3f}s", f"expected a 2:1 equirectangular image, got {w}x{h}")
+        if h < MIN_PANO_HEIGHT:
+            raise InputError(f"{f.source} frame at {f.stamp:.3f}s",
+                             f"expected a panorama of at least {2 * MIN_PANO_HEIGHT}x{MIN_PANO_HEIGHT}, got {w}x{h} "
+                             f"({MIN_SIZE_REASON})")
     return frames
 
 

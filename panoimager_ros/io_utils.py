@@ -18,6 +18,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from panoimager_ros.errors import InputError
+from panoimager_ros.output_contract import PARTIAL_SUFFIX, check_partial, check_replaceable, write_marker
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -83,36 +84,59 @@ def atomic_write_png(path: str | os.PathLike[str], rgb: np.ndarray) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Build a folder as ``<path>.partial`` and rename it to ``path`` on success.
+def atomic_dir(path: str | os.PathLike[str], force: bool = False) -> Iterator[Path]:
+    """Build an output folder as ``<path>.partial`` and rename it to ``path`` on success.
 
-    On any exception (cancellation included) the partial folder is removed, so
-    that no half-written output folder is left behind. An existing ``path`` is
-    replaced only once the new folder is complete.
+    ``path`` must be absent, empty or a previous panoimager output (output_contract; ``force``
+    also accepts a contract-only folder lacking the marker); anything else is refused with an
+    InputError before any work. The marker file is written first. On any exception
+    (cancellation, SIGINT, SIGTERM included) the partial folder is removed, so that no
+    half-written output folder is left behind; an existing ``path`` is replaced only once the
+    new folder is complete.
     """
-    dst = Path(path)
-    partial = dst.with_name(dst.name + ".partial")
+    from panoimager_ros import __version__
+
+    dst = Path(os.path.abspath(path))
+    partial = dst.with_name(dst.name + PARTIAL_SUFFIX)
+    check_replaceable(dst, force)
+    check_partial(partial)
     if partial.exists():
         shutil.rmtree(partial)
     partial.mkdir(parents=True)
     try:
+        write_marker(partial, __version__)
         yield partial
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
+    try:
+        check_replaceable(dst, force)  # again: something may have been written there meanwhile
+    except InputError as exc:
+        raise InputError(exc.input_name, f"{exc.expected}; the new output was kept in {partial}") from exc
     move_into_place(partial, dst)
 
 
 def move_into_place(built: Path, dst: Path) -> None:
-    """os.replace ``built`` onto ``dst``: a file, or a complete directory replacing an older one."""
-    if built.is_dir() and dst.exists():
-        old = dst.with_name(f".{dst.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(dst, old)
+    """os.replace ``built`` onto ``dst``: a file onto a file, or a complete folder onto a folder.
+
+    An existing folder is first renamed to a fresh hidden name beside it (never a fixed name
+    that a user's file could hold), then removed once ``built`` is in place.
+    """
+    built, dst = Path(built), Path(dst)
+    if dst.exists() and built.is_dir() != dst.is_dir():
+        kind = "a folder" if built.is_dir() else "a file"
+        raise InputError(f"output {dst}", f"exists and is not {kind}; expected a new path or a previous {kind}")
+    if not (built.is_dir() and dst.exists()):
         os.replace(built, dst)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
+        return
+    old = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.old-"))
+    os.replace(dst, old)  # onto the new empty folder: atomic on POSIX
+    try:
         os.replace(built, dst)
+    except BaseException:
+        os.replace(old, dst)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def _json_default(o: Any) -> Any:

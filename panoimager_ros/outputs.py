@@ -10,7 +10,9 @@
   * ``report.json`` — config, timings, counts, reliability, degeneracy flags, warnings, versions.
 
 Everything is written into ``OUT.partial`` and renamed at the end (io_utils.atomic_dir), so a
-crash or a cancellation never leaves a half-written PLY, TUM or folder.
+crash or a cancellation never leaves a half-written PLY, TUM or folder. ``OUT`` also holds the
+marker ``.panoimager-output``; an existing ``OUT`` is replaced only when it is a previous output
+(output_contract.py), never a folder holding a user's files.
 """
 
 from __future__ import annotations
@@ -69,14 +71,16 @@ def _np(x: Any) -> np.ndarray:
 
 
 def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Path,
-                  extra_report: Optional[dict[str, Any]] = None) -> OutputPaths:
-    """Write the whole output folder atomically; returns where each part is."""
+                  extra_report: Optional[dict[str, Any]] = None, force: bool = False) -> OutputPaths:
+    """Write the whole output folder atomically; returns where each part is.
+
+    ``out_dir`` must be new, empty or a previous output (output_contract; ``force``: see there)."""
     from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
     from panoimager_ros.tum import write_tum
 
     out = Path(out_dir)
     arrays = model_arrays(result.fit.model)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, force) as tmp:
         write_tum(tmp / "poses.tum", [p.stamp for p in result.panoramas], result.prior.pano_world_from_cam)
         write_gaussians_ply(tmp / "gaussians.ply", arrays["means"], arrays["quats_wxyz"], arrays["log_scales"],
                             arrays["opacity_logits"], arrays["colors"])

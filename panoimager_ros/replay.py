@@ -23,7 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator, NamedTuple, Optional, Protocol, Sequence
 
+from panoimager_ros.cli_checks import OneLineParser
 from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.replay_checks import publishable_topics
 
 CLOCK_TOPIC = "/clock"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
@@ -316,7 +318,7 @@ def replay_to_ros(node: Any, replayer: BagReplayer, stop: Optional[threading.Eve
     """Publish an opened bag through ``node``; returns the number of messages published."""
     cfg = replayer.config
     stop = stop if stop is not None else threading.Event()
-    pubs = RosPublishers(node, replayer.topics, cfg)
+    pubs = RosPublishers(node, publishable_topics(replayer.topics)[0], cfg)  # valid names, known types only
     if cfg.wait_for_subscribers_s > 0 and not pubs.wait_for_subscribers(cfg.wait_for_subscribers_s, stop):
         log(f"[panoimager_replay] not every topic has a subscriber after {cfg.wait_for_subscribers_s:.1f} s; "
             "publishing anyway")
@@ -333,7 +335,7 @@ def replay_to_ros(node: Any, replayer: BagReplayer, stop: Optional[threading.Eve
 
 def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, ReplayConfig, bool]:
     """CLI arguments -> (bag path, config, list_only)."""
-    p = argparse.ArgumentParser(prog="panoimager_replay", description="Replay a rosbag2 bag (mcap / sqlite3).")
+    p = OneLineParser(prog="panoimager_replay", description="Replay a rosbag2 bag (mcap / sqlite3).")
     p.add_argument("bag", help="bag directory, .mcap or .db3 file")
     p.add_argument("--topics", nargs="+", default=[], help="topics to replay (default: all)")
     p.add_argument("--rate", type=float, default=1.0, help="speed factor; 0 = as fast as possible")
@@ -365,6 +367,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             for topic, msgtype in sorted(replayer.topics.items()):
                 print(f"{topic}\t{msgtype}")
             return 0
+        ok, skipped = publishable_topics(replayer.topics)
+        if not ok:
+            print(f"panoimager_replay: bag '{replayer.path}': no topic can be published ({'; '.join(skipped)})",
+                  file=sys.stderr)
+            return 2
+        for reason in skipped:
+            print(f"[panoimager_replay] skipping {reason}", flush=True)
         return _run_ros(replayer)
 
 

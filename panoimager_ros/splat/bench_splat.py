@@ -10,7 +10,9 @@ L_c+L_d, +L_g, +L_a, all and w/o completion. Held-out poses are in the ground-tr
 numbers mean something only for a prior whose world is the ground truth (``oracle``).
 
 Not the full harness (``panoimager bench``): no alignment, no LPIPS, no plots.
-``--reuse-stages`` caches charts / prior / completion on disk (tuning only: the fit is then called
+Captures, held-out ground truth and (``--reuse-stages``) stages are cached as ``.npz`` (no pickles,
+bench/npz_cache.py) in ``$XDG_CACHE_HOME/panoimager/bench_splat`` (or ``$BENCH_SPLAT_CACHE``), a
+folder created private (0700). ``--reuse-stages`` caches charts / prior / completion on disk (tuning only: the fit is then called
 directly, the stage timings are those recorded when the cache was written). On a shared, loaded
 machine use ``--threads 1``: two intra-op threads on oversubscribed cores ran ~7x slower per step
 than one, and "fit CPU ms/step" with one thread is then the best proxy for the idle cost.
@@ -24,7 +26,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import pickle  # noqa: E402
 import resource  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -33,6 +34,7 @@ from typing import Any, Optional, Sequence  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from panoimager_ros.bench import npz_cache  # noqa: E402
 from panoimager_ros.bench.metrics import psnr, ssim  # noqa: E402
 from panoimager_ros.bench.seed_stats import markdown_table, paired_summary  # noqa: E402
 from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations  # noqa: E402
@@ -46,19 +48,23 @@ ABLATION_COLUMNS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("w/o completion", ("completion.backend=none",)),
 )  # (column name, overrides on top of the user's --set)
 HELD_OUT_DIRECTIONS = (0, 2, 4, 6, 9, 14)  # RINGS chart indices: 4 equator, one up, one down (per pose)
-CACHE_DIR = Path(os.environ.get("BENCH_SPLAT_CACHE", "/tmp/bench_splat_cache"))  # GT captures
+CACHE_NAME = "bench_splat"  # folder under $XDG_CACHE_HOME/panoimager ($BENCH_SPLAT_CACHE overrides it)
+
+
+def cache_dir() -> Path:
+    """The private (0700) cache folder of captures, held-out ground truth and stages."""
+    return npz_cache.cache_dir(CACHE_NAME, "BENCH_SPLAT_CACHE")
 
 
 def _capture(scene: str, num_panos: int, height: int, seed: int) -> Any:
     """The SceneCapture (cached on disk: rendering 1024x512 panoramas takes a while)."""
     from panoimager_ros.bench.scenes import TrajectoryKind, make_capture
 
-    path = CACHE_DIR / f"{scene}_{num_panos}_{height}_{seed}.pkl"
+    path = cache_dir() / f"{scene}_{num_panos}_{height}_{seed}.npz"
     if path.exists():
-        return pickle.loads(path.read_bytes())
+        return npz_cache.load(path)
     cap = make_capture(TrajectoryKind[scene.upper()], num_panos, height, seed)
-    CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(pickle.dumps(cap))
+    npz_cache.save(path, cap)
     return cap
 
 
@@ -66,9 +72,9 @@ def _held_out_gt(capture: Any, size: int, key: str) -> list[tuple[np.ndarray, np
     """(cam_from_world, K, GT rgb uint8) per held-out pose x direction, cached like the capture."""
     from panoimager_ros.bench.scenes import render_scene_pinhole
 
-    path = CACHE_DIR / f"{key}_heldout_{size}.pkl"
+    path = cache_dir() / f"{key}_heldout_{size}.npz"
     if path.exists():
-        return pickle.loads(path.read_bytes())
+        return npz_cache.load(path)
     ccfg = ChartConfig(size=size)
     rots, k = chart_rotations(ccfg), chart_intrinsics(ccfg)
     out = []
@@ -77,7 +83,7 @@ def _held_out_gt(capture: Any, size: int, key: str) -> list[tuple[np.ndarray, np
             cam = invert_pose(np.asarray(pose, np.float64) @ make_pose(rots[d], np.zeros(3)))
             rgb, _ = render_scene_pinhole(capture.scene, cam, k, size, size, 2)
             out.append((cam, k, rgb))
-    path.write_bytes(pickle.dumps(out))
+    npz_cache.save(path, out)
     return out
 
 
@@ -132,10 +138,10 @@ def _stages_then_fit(capture: Any, cfg: Any, key: str, progress: Any) -> tuple[A
     stage_cfg = {k: v for k, v in flatten(cfg).items() if not k.startswith(("splat.", "output."))}
     stage_cfg["use_synthetic"] = cfg.splat.switches.use_synthetic
     digest = hashlib.sha1(repr(sorted(stage_cfg.items())).encode()).hexdigest()[:12]
-    path = CACHE_DIR / f"{key}_stages_{digest}.pkl"
+    path = cache_dir() / f"{key}_stages_{digest}.npz"
     progress = progress or P._noop_progress
     if path.exists():
-        panos, charts, prior, completion, timings, cpu = pickle.loads(path.read_bytes())
+        panos, charts, prior, completion, timings, cpu = npz_cache.load(path)
     else:
         c0 = time.process_time()
         panos = P.prepare_panoramas(capture.panoramas, cfg.max_pano_height)
@@ -144,7 +150,7 @@ def _stages_then_fit(capture: Any, cfg: Any, key: str, progress: Any) -> tuple[A
         panos, charts, prior = P.prior_stage(panos, charts, cfg, progress, timings, [])
         completion = P._run_completion(panos, charts, prior, cfg, progress, P.CancelToken(), timings)
         cpu = time.process_time() - c0
-        path.write_bytes(pickle.dumps((panos, charts, prior, completion, timings, cpu)))
+        npz_cache.save(path, (panos, charts, prior, completion, timings, cpu))
     t0, c0 = time.perf_counter(), time.process_time()
     fit = fit_gaussians(P._train_views(charts, prior, completion), cfg.splat,
                         progress=None if progress is P._noop_progress else progress)
