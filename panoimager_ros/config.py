@@ -111,6 +111,10 @@ def make_config(
     apply_overrides(cfg, list(overrides or []))
     _propagate_seed(cfg)
     revalidate(cfg)
+    try:  # SplatConfig checks by method, not __post_init__: check it here, before any work
+        cfg.splat.validate()
+    except ConfigError as exc:
+        raise ConfigError(f"splat.{exc.key}", exc.problem) from None
     return cfg
 
 
