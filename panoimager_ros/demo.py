@@ -22,7 +22,8 @@ def main(argv: list[str] | None = None) -> int:
     from panoimager_ros.cli import main as cli_main
 
     print(f"demo: panoimager refine {SAMPLE} -o {args.output} --preset {args.preset}", file=sys.stderr)
-    return cli_main(["refine", str(SAMPLE), "-o", args.output, "--preset", args.preset])
+    # --force: an older demo output (no marker yet) is replaced too; a folder with other files never is
+    return cli_main(["refine", str(SAMPLE), "-o", args.output, "--preset", args.preset, "--force"])
 
 
 if __name__ == "__main__":

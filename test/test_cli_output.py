@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from panoimager_ros.cli import EXIT_INPUT, main
-from panoimager_ros.output_contract import MARKER
+from panoimager_ros.output_contract import MARKER, foreign_entries, is_previous_output
 
 TINY = ["--preset", "fast"] + [x for kv in ("max_pano_height=64", "charts.size=32", "completion.num_targets=2",
                                             "completion.size=32", "completion.pano_height=16", "splat.iterations=5",
@@ -49,6 +49,7 @@ def made_output(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("made")
     _write_images(root / "in")
     assert main(["refine", str(root / "in"), "-o", str(root / "out"), *TINY]) == 0
+    assert foreign_entries(root / "out") == [] and is_previous_output(root / "out")  # the contract names all it writes
     return root / "out"
 
 
