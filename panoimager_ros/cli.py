@@ -125,10 +125,10 @@ def cmd_render(args: argparse.Namespace) -> int:
     height = parse_render_size(args.size)  # every argument is checked before the model is read
     if args.pose:
         pose = parse_pose(args.pose)
-        check_output_file(args.output, "-o", args.force)
+        model = load_model_checked(args.result)
+        check_output_file(args.output, "-o", args.force)  # last: it may create the parent folder
         if args.depth:
             check_output_file(args.depth, "--depth", args.force)
-        model = load_model_checked(args.result)
         rgb, depth = render_panorama(model, pose, height)
         atomic_write_png(args.output, rgb)
         if args.depth:
@@ -140,8 +140,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     if args.depth:
         raise InputError("--depth", "is for --pose only; expected no --depth with --poses")
     _stamps, poses = read_tum(args.poses)
-    folder = check_render_folder(args.output, args.force)
     model = load_model_checked(args.result)
+    folder = check_render_folder(args.output, args.force)  # last: it creates the folder
     for i, pose in enumerate(poses):
         rgb, _ = render_panorama(model, pose, height)
         atomic_write_png(folder / f"render_{i:03d}.png", rgb)

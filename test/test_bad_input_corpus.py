@@ -122,7 +122,7 @@ def _can_write(folder: Path) -> bool:
 
 
 def _cases(tmp: Path, make_bag, pano) -> list[Case]:  # noqa: ANN001
-    from panoimager_ros.splat.export import write_cloud_ply
+    from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
 
     good_bag = make_bag([pano(1), pano(2)])
     imgs = _png_folder(tmp / "imgs", pano)
@@ -173,20 +173,24 @@ def _cases(tmp: Path, make_bag, pano) -> list[Case]:  # noqa: ANN001
     add("refine_out_parent_is_file", ["refine", str(imgs), "-o", str(tmp / "blocker" / "sub")], "blocker",
         keep=(tmp / "blocker",))
     # ---- render
-    res = _folder(tmp / "res", {})
+    res = _folder(tmp / "res", {})  # no gaussians.ply: for the cases refused before the model is read
+    good = _folder(tmp / "good", {})  # a readable model: for the output cases
+    n = 4
+    write_gaussians_ply(good / "gaussians.ply", np.zeros((n, 3), np.float32), np.tile([1, 0, 0, 0], (n, 1)).astype(np.float32),
+                        np.full((n, 3), -2, np.float32), np.zeros(n, np.float32), np.full((n, 3), 0.5, np.float32))
     add("render_pose_nan", ["render", str(res), "--pose", "0 0 0 0 0 0 nan", "-o", str(tmp / "r.png")], "--pose", "finite")
     add("render_pose_inf", ["render", str(res), "--pose", "0 0 inf 0 0 0 1", "-o", str(tmp / "r.png")], "finite")
     add("render_pose_zero_quat", ["render", str(res), "--pose", "1 2 3 0 0 0 0", "-o", str(tmp / "r.png")], "quaternion")
     add("render_pose_count", ["render", str(res), "--pose", "1 2 3", "-o", str(tmp / "r.png")], "7 numbers")
     add("render_size_not_2to1", ["render", str(res), "--pose", POSE, "--size", "30x16", "-o", str(tmp / "r.png")], "2:1")
     add("render_size_tiny", ["render", str(res), "--pose", POSE, "--size", "4x2", "-o", str(tmp / "r.png")], "16x8")
-    add("render_out_is_folder", ["render", str(res), "--pose", POSE, "-o", str(res)], "is a folder", keep=(res,))
-    add("render_out_existing_file", ["render", str(res), "--pose", POSE, "-o", str(tmp / "f.txt")], "exists", "--force",
+    add("render_out_is_folder", ["render", str(good), "--pose", POSE, "-o", str(res)], "is a folder", keep=(res,))
+    add("render_out_existing_file", ["render", str(good), "--pose", POSE, "-o", str(tmp / "f.txt")], "exists", "--force",
         keep=(tmp / "f.txt",))
     ro = _folder(tmp / "ro", {})
     ro.chmod(0o555)
     if not _can_write(ro) or (Path("/sys").is_dir() and not _can_write(ro := Path("/sys"))):  # root ignores 0555
-        add("render_out_read_only", ["render", str(res), "--pose", POSE, "-o", str(ro / "panoimager_x.png")],
+        add("render_out_read_only", ["render", str(good), "--pose", POSE, "-o", str(ro / "panoimager_x.png")],
             "writable")
     add("render_missing_ply", ["render", str(res), "--pose", POSE, "-o", str(tmp / "r.png")], "gaussians.ply")
     add("render_result_missing", ["render", str(tmp / "nores"), "--pose", POSE, "-o", str(tmp / "r.png")], "nores")
@@ -196,11 +200,18 @@ def _cases(tmp: Path, make_bag, pano) -> list[Case]:  # noqa: ANN001
     wrong = _folder(tmp / "wrong", {})
     write_cloud_ply(wrong / "gaussians.ply", np.zeros((3, 3), np.float32), np.zeros((3, 3), np.uint8))
     add("render_ply_not_gaussians", ["render", str(wrong), "--pose", POSE, "-o", str(tmp / "r.png")], "missing properties")
+    nanply = _folder(tmp / "nanply", {})
+    (nanply / "gaussians.ply").write_bytes((good / "gaussians.ply").read_bytes())
+    raw = bytearray((nanply / "gaussians.ply").read_bytes())
+    start = raw.index(b"end_header\n") + len(b"end_header\n")
+    raw[start:start + 4] = np.array([np.nan], "<f4").tobytes()  # x of the first Gaussian
+    (nanply / "gaussians.ply").write_bytes(bytes(raw))
+    add("render_ply_non_finite", ["render", str(nanply), "--pose", POSE, "-o", str(tmp / "r.png")], "non-finite")
     add("render_poses_missing_tum", ["render", str(res), "--poses", str(tmp / "p.tum"), "-o", str(tmp / "many")], "p.tum")
     (tmp / "nan.tum").write_text("0 nan 0 0 0 0 0 1\n")
     add("render_poses_nan", ["render", str(res), "--poses", str(tmp / "nan.tum"), "-o", str(tmp / "many")], "finite")
     (tmp / "ok.tum").write_text("0 0 0 0 0 0 0 1\n")
-    add("render_poses_out_user_folder", ["render", str(res), "--poses", str(tmp / "ok.tum"), "-o", str(notes)],
+    add("render_poses_out_user_folder", ["render", str(good), "--poses", str(tmp / "ok.tum"), "-o", str(notes)],
         "notes.txt", keep=(notes,))
     # ---- bench
     add("bench_tiny_height", ["bench", "-o", str(tmp / "b"), "--height", "4"], "--height", "at least 32")
@@ -243,6 +254,7 @@ CASE_NAMES = [
     "render_pose_nan", "render_pose_inf", "render_pose_zero_quat", "render_pose_count", "render_size_not_2to1",
     "render_size_tiny", "render_out_is_folder", "render_out_existing_file", "render_out_read_only",
     "render_missing_ply", "render_result_missing", "render_corrupt_ply", "render_ply_not_gaussians",
+    "render_ply_non_finite",
     "render_poses_missing_tum", "render_poses_nan", "render_poses_out_user_folder",
     "bench_tiny_height", "bench_out_user_folder", "bench_unknown_scene",
     "replay_invalid_topic_name", "replay_unknown_type", "replay_missing_bag", "replay_negative_rate",

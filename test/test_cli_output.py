@@ -145,7 +145,7 @@ def test_interrupted_run_keeps_the_old_output(tmp_path, image_folder, made_outpu
     _out, rest = proc.communicate(timeout=120)
     watchdog.cancel()
     err = "".join(lines) + rest
-    assert proc.returncode == code, err
+    assert proc.returncode == code, f"rc {proc.returncode}:\n{err[-4000:]}"
     assert "Traceback" not in err and err.strip().splitlines()[-1] in ("panoimager: interrupted",
                                                                       "panoimager: terminated")
     assert _snapshot(out) == old and sorted(os.listdir(tmp_path)) == ["in", "out"]
