@@ -2,7 +2,7 @@
 panoimager:
   ros__parameters:
     image_topics: ["/camera/pano/image_raw"]   # ERP panorama topics (Image or CompressedImage)
-    compressed: "auto"                          # auto | true | false
+    compressed: "auto"                          # auto | true | false (ROS booleans accepted)
     slam_status_topic: "/slam/status"           # SLAM health topic
     slam_status_type: "string"                  # string | bool | odometry | diagnostics
     slam_failure_states: ["NOT_INITIALIZED", "INITIALIZING", "LOST"]
@@ -17,6 +17,10 @@ panoimager:
     preset: "fast"                              # fast | default | quality
     prior: "classical"                          # classical | da3 | vggt | oracle
     completion: "warp_inpaint"                  # warp_inpaint | diffusion | none
-    qos_image: 0                                # 0 system default (sensor data), 1 reliable, 2 best effort
+    qos_image: "auto"                           # auto (match the publishers) | reliable | best_effort | sensor_data
+    qos_depth: 10                               # history depth of the image subscriptions (1-100)
     pipeline_overrides: [""]                    # extra pipeline settings, "key=value" (as panoimager refine --set)
     render_height: 256                          # ERP render published on ~/rendered/image
+    arrival_height: 0                           # rows frames are downscaled to on arrival (0 = pipeline max_pano_height)
+    max_decoded_pixels: 33554432                # larger (or compressed images decoding larger) are refused: 8192x4096
+    decode_queue: 4                             # frames waiting for decoding; when full the oldest is dropped

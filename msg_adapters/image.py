@@ -60,13 +60,14 @@ def parse_encoding(encoding: ImageEncoding | str, source: str = "image") -> Imag
 
 # ------------------------------------------------------------------ raw Image
 
-def _rows(msg: Any, enc: ImageEncoding, source: str) -> np.ndarray:
-    """The (H, row_bytes) uint8 pixel rows of an Image, skipping the row padding of ``step``."""
+def _rows(msg: Any, enc: ImageEncoding, source: str, max_pixels: int = 0) -> np.ndarray:
+    """The (H, row_bytes) uint8 pixel rows of an Image, skipping the row padding of ``step`` (a view)."""
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     channels, depth = _LAYOUT[enc]
     row_bytes = w * channels * depth
     if h <= 0 or w <= 0:
         raise InputError(f"{source} size {w}x{h}", "a non-empty image (width, height > 0)")
+    check_pixels(w, h, max_pixels, source)
     if step < row_bytes:
         raise InputError(f"{source} step {step}",
                          f"step >= width * {channels * depth} bytes = {row_bytes} for {enc.value}")
@@ -75,7 +76,27 @@ def _rows(msg: Any, enc: ImageEncoding, source: str) -> np.ndarray:
     if buf.size < need:
         raise InputError(f"{source} data ({buf.size} bytes)",
                          f"at least {need} bytes for {w}x{h} {enc.value} with step {step}")
-    return np.ndarray(shape=(h, row_bytes), dtype=np.uint8, buffer=buf, strides=(step, 1)).copy()
+    return np.ndarray(shape=(h, row_bytes), dtype=np.uint8, buffer=buf, strides=(step, 1))
+
+
+def check_pixels(width: int, height: int, max_pixels: int, source: str) -> None:
+    """Refuse an image of more than ``max_pixels`` pixels (0 = no cap) before it is decoded or copied."""
+    if max_pixels > 0 and width * height > max_pixels:
+        raise ImageTooLargeError(f"{source} size {width}x{height} ({width * height} pixels)",
+                                 f"at most {max_pixels} pixels (node parameter max_decoded_pixels); refused unread")
+
+
+class ImageTooLargeError(InputError):
+    """An image (or a compressed image's header) larger than the decoded-pixel cap."""
+
+
+def downscale(rgb: np.ndarray, max_height: int) -> np.ndarray:
+    """Area-downscale an (H, W, C) image to ``max_height`` rows (width scaled alike); smaller ones unchanged."""
+    h, w = rgb.shape[:2]
+    if max_height <= 0 or h <= max_height:
+        return rgb
+    new_w = max(1, int(round(w * max_height / h)))
+    return cv2.resize(rgb, (new_w, max_height), interpolation=cv2.INTER_AREA)
 
 
 def _mono16_to_8(values: np.ndarray) -> np.ndarray:
@@ -83,28 +104,33 @@ def _mono16_to_8(values: np.ndarray) -> np.ndarray:
     return ((values.astype(np.uint32) + 128) // 257).astype(np.uint8)
 
 
-def image_to_numpy(msg: Any, source: str = "image") -> np.ndarray:
+def image_to_numpy(msg: Any, source: str = "image", max_height: int = 0, max_pixels: int = 0) -> np.ndarray:
     """sensor_msgs/Image -> (H, W, 3) uint8 RGB.
 
     Args:
         msg: an Image of either family (rgb8, bgr8, rgba8, bgra8, mono8, mono16).
         source: name used in errors (the topic).
+        max_height: downscale (area) to at most this many rows on the way (0 = full size).
+        max_pixels: refuse (ImageTooLargeError) an image of more pixels (0 = no cap).
     """
     enc = parse_encoding(msg.encoding, source)
-    rows = _rows(msg, enc, source)
+    rows = _rows(msg, enc, source, max_pixels)
     h, w = int(msg.height), int(msg.width)
     if enc is ImageEncoding.MONO16:
         order = ">" if int(msg.is_bigendian) else "<"
         gray = _mono16_to_8(rows.view(np.dtype(f"{order}u2")).reshape(h, w))
-        return np.repeat(gray[:, :, None], 3, axis=2)
+        return np.repeat(downscale(gray, max_height)[:, :, None], 3, axis=2)
     channels, _ = _LAYOUT[enc]
-    px = rows.reshape(h, w, channels)
+    px = rows.reshape(h, w, channels) if rows.flags.c_contiguous else rows.copy().reshape(h, w, channels)
     if enc is ImageEncoding.MONO8:
-        return np.repeat(px, 3, axis=2)
-    rgb = px[:, :, :3]
+        return np.repeat(downscale(px[:, :, 0], max_height)[:, :, None], 3, axis=2)
+    small = downscale(px, max_height)  # a new array when it shrank; else still a view of msg.data
+    if small is px:
+        small = px.copy()
+    small = small[:, :, :3]
     if enc in (ImageEncoding.BGR8, ImageEncoding.BGRA8):
-        rgb = rgb[:, :, ::-1]
-    return np.ascontiguousarray(rgb)
+        small = small[:, :, ::-1]
+    return np.ascontiguousarray(small)
 
 
 def _pixels_for(arr: np.ndarray, enc: ImageEncoding) -> np.ndarray:
@@ -159,15 +185,60 @@ def parse_codec(fmt: str, source: str = "compressed image") -> ImageCodec:
                      "a jpeg or png CompressedImage ('jpeg', 'png', '<enc>; jpeg compressed bgr8')")
 
 
-def compressed_to_numpy(msg: Any, source: str = "compressed image") -> np.ndarray:
-    """sensor_msgs/CompressedImage (jpeg or png) -> (H, W, 3) uint8 RGB."""
-    parse_codec(msg.format, source)
+def compressed_to_numpy(msg: Any, source: str = "compressed image", max_height: int = 0,
+                        max_pixels: int = 0) -> np.ndarray:
+    """sensor_msgs/CompressedImage (jpeg or png) -> (H, W, 3) uint8 RGB.
+
+    The size is read from the stream's header first: an image of more than ``max_pixels``
+    pixels (a decompression bomb) is refused unread. With ``max_height`` a JPEG is decoded at
+    the smallest DCT scale (1/2, 1/4, 1/8) that keeps at least ``max_height`` rows, then
+    area-downscaled to ``max_height`` rows.
+    """
+    codec = parse_codec(msg.format, source)
     buf = data_to_numpy(msg.data)
-    decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    size = header_size(buf.tobytes()[:65536], codec) if buf.size else None
+    if size is None:
+        raise InputError(f"{source} data ({buf.size} bytes, format '{msg.format}')",
+                         f"a decodable {codec.value} byte stream (no image size in its header)")
+    check_pixels(size[0], size[1], max_pixels, source)
+    flag = cv2.IMREAD_COLOR
+    if codec is ImageCodec.JPEG and max_height > 0:
+        for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
+                                (2, cv2.IMREAD_REDUCED_COLOR_2)):
+            if size[1] // factor >= max_height:
+                flag = reduced
+                break
+    decoded = cv2.imdecode(buf, flag)
     if decoded is None:
         raise InputError(f"{source} data ({buf.size} bytes, format '{msg.format}')",
                          "a decodable jpeg or png byte stream")
-    return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(downscale(decoded, max_height), cv2.COLOR_BGR2RGB)
+
+
+def header_size(head: bytes, codec: ImageCodec) -> Optional[tuple[int, int]]:
+    """(width, height) from the first bytes of a PNG (IHDR) or JPEG (SOFn marker); None if not found."""
+    if codec is ImageCodec.PNG:
+        if len(head) >= 24 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        return None
+    if head[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 <= len(head):
+        if head[i] != 0xFF:
+            return None
+        marker = head[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
+            i += 2
+            continue
+        length = int.from_bytes(head[i + 2:i + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # SOFn
+            return int.from_bytes(head[i + 7:i + 9], "big"), int.from_bytes(head[i + 5:i + 7], "big")
+        i += 2 + length
+    return None
 
 
 def numpy_to_compressed(arr: np.ndarray, stamp: float | Any = 0.0, frame_id: str = "",
@@ -194,11 +265,14 @@ def is_compressed(msg: Any) -> bool:
     return hasattr(msg, "format") and not hasattr(msg, "encoding")
 
 
-def msg_to_numpy(msg: Any, source: str = "image") -> np.ndarray:
-    """Image or CompressedImage (dispatch on fields) -> (H, W, 3) uint8 RGB."""
+def msg_to_numpy(msg: Any, source: str = "image", max_height: int = 0, max_pixels: int = 0) -> np.ndarray:
+    """Image or CompressedImage (dispatch on fields) -> (H, W, 3) uint8 RGB, capped and downscaled.
+
+    ``max_height`` (0 = full size) and ``max_pixels`` (0 = no cap) as in :func:`image_to_numpy`.
+    """
     if is_compressed(msg):
-        return compressed_to_numpy(msg, source)
+        return compressed_to_numpy(msg, source, max_height, max_pixels)
     if hasattr(msg, "encoding") and hasattr(msg, "step"):
-        return image_to_numpy(msg, source)
+        return image_to_numpy(msg, source, max_height, max_pixels)
     raise InputError(f"{source} message of type {type(msg).__name__}",
                      "a sensor_msgs/Image or sensor_msgs/CompressedImage")

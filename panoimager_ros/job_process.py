@@ -8,13 +8,24 @@ and a progress callback that puts ``(stage, fraction, message)`` on a queue. The
 parent thread polls the queue, forwards progress, forwards a cancellation, and
 re-raises the child's outcome: the return value, :class:`CancelledError`, or a
 ``RuntimeError`` carrying the child's error text.
+
+The child never outlives the node: on Linux it asks for SIGKILL when its parent dies
+(``prctl(PR_SET_PDEATHSIG)``), and everywhere a watchdog thread exits it once its parent
+process is gone. It ignores SIGINT: Ctrl-C to the process group reaches the node, which
+cancels the job through the token (state ``cancelled``), instead of a KeyboardInterrupt
+traceback in the child.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
 import queue
 import shutil
+import signal
+import sys
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -45,7 +56,32 @@ class ProcessCancelToken(CancelToken):
             raise CancelledError(f"cancelled{' at ' + where if where else ''}")
 
 
-def _child(fn: Callable[..., Any], args: tuple, event: Any, q: Any) -> None:
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+WATCHDOG_PERIOD_S = 0.5  # how often the child checks that its parent is alive
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """In the child: exit when ``parent_pid`` dies (parent-death signal + watchdog); ignore SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass  # the watchdog below still works
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(WATCHDOG_PERIOD_S)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _child(fn: Callable[..., Any], args: tuple, event: Any, q: Any, parent_pid: int) -> None:
+    die_with_parent(parent_pid)
     token = ProcessCancelToken(event)
 
     def progress(stage: str, fraction: float, message: str) -> None:
@@ -77,7 +113,7 @@ def run_in_process(
     """
     event = _CTX.Event()
     q = _CTX.Queue()
-    proc = _CTX.Process(target=_child, args=(fn, args, event, q), daemon=True)
+    proc = _CTX.Process(target=_child, args=(fn, args, event, q, os.getpid()), daemon=True)
     proc.start()
     outcome: Optional[tuple[str, Any]] = None
     deadline: Optional[float] = None

@@ -4,9 +4,12 @@ Run: ``panoimager_node --ros-args --params-file config/panoimager.yaml`` (or ``r
 panoimager_ros panoimager_node``). The logic lives in :mod:`panoimager_ros.node_core`
 (ROS-free); this module only wires it to topics, services and a MultiThreadedExecutor:
 
-* subscriptions (one callback group each) only convert messages and offer them to the buffer;
-* services (a reentrant group) answer at once — a job runs in a worker thread;
-* a 2 Hz timer publishes ``~/status`` and ``/diagnostics`` and checks the trigger/watchdog.
+* image subscriptions (one callback group each, :mod:`panoimager_ros.node_topics`) only hand
+  messages to a decoding thread (:mod:`panoimager_ros.node_intake`), off the executor;
+* services (a reentrant group) answer at once — a job runs in a spawned child process;
+* a 2 Hz timer publishes ``~/status`` and ``/diagnostics``, checks the trigger/watchdog and
+  re-reads the graph for each image topic's type and QoS;
+* parameters are typed and validated (:mod:`panoimager_ros.node_params`).
 """
 
 from __future__ import annotations
@@ -19,42 +22,30 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path as PathMsg
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-    qos_profile_sensor_data,
-)
-from sensor_msgs.msg import CompressedImage, Image, PointCloud2
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from msg_adapters.image import numpy_to_image
 from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
 from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
-from panoimager_ros.config_tree import coerce, flatten
-from panoimager_ros.errors import ConfigError, PanoImagerError
+from panoimager_ros.config_tree import flatten
+from panoimager_ros.errors import PanoImagerError
 from panoimager_ros.job_process import run_in_process
-from panoimager_ros.node_config import ImageQos, NodeConfig
+from panoimager_ros.node_config import NodeConfig, check_pipeline_settings, prepare_output_dir, working_height
 from panoimager_ros.node_core import JobOutcome, NodeCore
+from panoimager_ros.node_intake import FrameIntake
 from panoimager_ros.node_job import pipeline_job
+from panoimager_ros.node_params import declare, make_on_set
+from panoimager_ros.node_topics import ImageTopic
 from panoimager_ros.types import CancelToken, Panorama
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
-
-
-def image_qos(kind: ImageQos) -> QoSProfile:
-    if kind is ImageQos.RELIABLE:
-        return QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    if kind is ImageQos.BEST_EFFORT:
-        return QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
-    return qos_profile_sensor_data
 
 
 def run_job_in_child(cfg: NodeConfig, panos: list[Panorama], cancel: CancelToken, progress: Any,
@@ -67,9 +58,15 @@ def run_job_in_child(cfg: NodeConfig, panos: list[Panorama], cancel: CancelToken
 class PanoImagerNode(Node):
     def __init__(self, node_name: str = "panoimager", **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        self.cfg = self._read_parameters()
+        self.cfg = declare(self)  # ConfigError names a bad parameter
+        prepare_output_dir(self.cfg.output_dir)
+        for key, value in flatten(self.cfg).items():
+            self.get_logger().info(f"param {key} = {value!r}")
+        logger = self.get_logger()
         self.core = NodeCore(self.cfg, run_job=lambda p, c, pr, o: run_job_in_child(self.cfg, p, c, pr, o),
-                             on_done=self._publish_outcome, log=self.get_logger().info)
+                             on_done=self._publish_outcome, log=logger.info, warn=logger.warning,
+                             arrival_height=self._arrival_height(self.cfg))
+        self.add_on_set_parameters_callback(make_on_set(self, self._apply_config))
         self._make_publishers()
         self._make_subscriptions()
         services = ReentrantCallbackGroup()
@@ -80,24 +77,17 @@ class PanoImagerNode(Node):
         self._last_status = ""
 
     # ------------------------------------------------------------ parameters
-    def _read_parameters(self) -> NodeConfig:
-        defaults = NodeConfig()
-        values: dict[str, Any] = {}
-        # dynamic typing: "-p cooldown_s:=5" (an INTEGER) is fine for a float field; coerce() converts
-        loose = ParameterDescriptor(dynamic_typing=True)
-        for key, default in flatten(defaults).items():
-            values[key] = self.declare_parameter(key, _param_default(key, default), loose).value
-        hints = {k: t for k, _, t in _leaves(defaults)}
-        coerced: dict[str, Any] = {}
-        for key, value in values.items():
-            try:
-                coerced[key] = coerce(_clean(value), hints[key])
-            except (ValueError, TypeError) as exc:
-                raise ConfigError(key, f"cannot use {value!r}: {exc}") from exc
-        cfg = NodeConfig(**coerced)
-        for key, value in flatten(cfg).items():
-            self.get_logger().info(f"param {key} = {value!r}")
-        return cfg
+    @staticmethod
+    def _arrival_height(cfg: NodeConfig) -> int:
+        return working_height(cfg, check_pipeline_settings(cfg).max_pano_height)
+
+    def _apply_config(self, cfg: NodeConfig) -> None:
+        """A validated change of live parameters (node_params.LIVE): used from the next check / job on."""
+        self.cfg = cfg
+        self.core.cfg = cfg
+        self.core.buffer.min_rotation_deg = cfg.min_rotation_deg
+        self.core.arrival_height = self._arrival_height(cfg)
+        self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in flatten(cfg).items()))
 
     # ------------------------------------------------------------ wiring
     def _make_publishers(self) -> None:
@@ -111,46 +101,21 @@ class PanoImagerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
     def _make_subscriptions(self) -> None:
-        self._pending_image_topics: list[str] = []
-        for topic in self.cfg.image_topics:
-            if self.cfg.compressed == "auto":
-                self._pending_image_topics.append(topic)  # typed once a publisher shows up
-            else:
-                self._subscribe_image(topic, CompressedImage if self.cfg.compressed == "true" else Image)
-        if self._pending_image_topics:
-            self._discovery_timer = self.create_timer(0.2, self._resolve_image_types,
-                                                      callback_group=MutuallyExclusiveCallbackGroup())
+        self.intake = FrameIntake(self.core, self.cfg.decode_queue)
+        log = self.get_logger()
+        self.image_topics = [ImageTopic(self, t, self.cfg, self.intake, self.core.counters, log.info, log.warning)
+                             for t in self.cfg.image_topics]
+        self.create_timer(0.5, self._refresh_topics, callback_group=MutuallyExclusiveCallbackGroup())
         status_type = _status_class(self.cfg.slam_status_type)
         self.create_subscription(status_type, self.cfg.slam_status_topic, self._on_status, 10,
                                  callback_group=MutuallyExclusiveCallbackGroup())
 
-    def _subscribe_image(self, topic: str, msg_type: type) -> None:
-        self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_image(m, t), image_qos(self.cfg.qos_image),
-                                 callback_group=MutuallyExclusiveCallbackGroup())
-        self.get_logger().info(f"subscribed to {topic} as {msg_type.__name__}")
-
-    def _resolve_image_types(self) -> None:
-        """compressed=auto: subscribe to each image topic with the type its publishers use."""
-        graph = dict(self.get_topic_names_and_types())
-        for topic in list(self._pending_image_topics):
-            types = graph.get(self.resolve_topic_name(topic), [])
-            if "sensor_msgs/msg/CompressedImage" in types:
-                self._subscribe_image(topic, CompressedImage)
-            elif "sensor_msgs/msg/Image" in types:
-                self._subscribe_image(topic, Image)
-            elif types:
-                self.get_logger().error(f"{topic} has type {types}; expected sensor_msgs Image or CompressedImage")
-            else:
-                continue
-            self._pending_image_topics.remove(topic)
-        if not self._pending_image_topics:
-            self._discovery_timer.cancel()
-
-    def _on_image(self, msg: Any, topic: str) -> None:
-        try:
-            self.core.on_image_msg(msg, topic)
-        except Exception as exc:  # never die from one message
-            self.get_logger().error(f"{topic}: {exc}")
+    def _refresh_topics(self) -> None:
+        for topic in self.image_topics:
+            try:
+                topic.refresh()
+            except Exception as exc:  # a graph query failing must not stop the others
+                self.get_logger().error(f"{topic.topic}: cannot re-read the graph: {exc}")
 
     def _on_status(self, msg: Any) -> None:
         try:
@@ -206,26 +171,9 @@ class PanoImagerNode(Node):
         # through rosout any more, so they go to stderr
         name = self.get_name()
         self.core.log = lambda text: print(f"[{name}] {text}", file=sys.stderr, flush=True)
+        self.intake.stop()
         self.core.shutdown()
         super().destroy_node()
-
-
-def _leaves(cfg: NodeConfig) -> list[tuple[str, Any, Any]]:
-    from panoimager_ros.config_tree import iter_leaves
-
-    return list(iter_leaves(cfg))
-
-
-def _param_default(key: str, value: Any) -> Any:
-    if isinstance(value, list) and not value:
-        return [""]  # ROS parameters cannot infer the type of an empty array
-    return value
-
-
-def _clean(value: Any) -> Any:
-    if isinstance(value, (list, tuple)):
-        return [v for v in value if not (isinstance(v, str) and not v.strip())]
-    return value
 
 
 def _status_class(kind: str) -> type:
@@ -245,7 +193,7 @@ def _status_class(kind: str) -> type:
 def _diag_level(state: str) -> bytes:
     if state.startswith("failed"):
         return DiagnosticStatus.ERROR
-    if state.startswith(("cancelled", "waiting_for_slam")):
+    if state.startswith(("cancelled", "waiting_for_slam", "degraded")):
         return DiagnosticStatus.WARN
     return DiagnosticStatus.OK
 

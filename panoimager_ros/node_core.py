@@ -20,12 +20,13 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from msg_adapters.image import msg_to_numpy
+from msg_adapters.image import ImageTooLargeError, msg_to_numpy
 from msg_adapters.slam_status import SlamStatusType, SlamWatchdog, interpret_status
 from panoimager_ros.errors import CancelledError, InputError, PanoImagerError
 from panoimager_ros.geometry.erp import check_erp_shape
 from panoimager_ros.keyframes import KeyframeBuffer
 from panoimager_ros.node_config import NodeConfig, TriggerPolicy
+from panoimager_ros.node_counters import DropReason, InputCounters, RejectReason, truncate
 from panoimager_ros.types import CancelToken, Panorama
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -37,15 +38,20 @@ class CoreState(enum.Enum):
     WAITING_FOR_SLAM = "waiting_for_slam"  # buffer full, SLAM fine (on_failure policy)
     RUNNING = "running"  # a job is running (status adds :stage:fraction)
     DONE = "done"  # the last job finished
+    DEGRADED = "degraded"  # the last job finished with warnings (status adds :first warning)
     FAILED = "failed"  # the last job failed (status adds :reason)
     CANCELLED = "cancelled"  # the last job was cancelled
+
+
+# the outcome of the last job stays on ~/status until the next job starts
+TERMINAL_STATES = (CoreState.DONE, CoreState.DEGRADED, CoreState.FAILED, CoreState.CANCELLED)
 
 
 @dataclass
 class JobOutcome:
     job_id: int
     out_dir: Path
-    state: CoreState  # DONE, FAILED or CANCELLED
+    state: CoreState  # DONE, DEGRADED, FAILED or CANCELLED
     result: Any = None  # pipeline.PipelineResult when DONE
     error: str = ""
 
@@ -69,10 +75,12 @@ class NodeCore:
     on_done: Callable[[JobOutcome], None] = lambda outcome: None  # publish results (called in the worker)
     log: Callable[[str], None] = print
     clock: Callable[[], float] = time.monotonic
+    warn: Optional[Callable[[str], None]] = None  # throttled rejection warnings (default: log)
+    arrival_height: int = 0  # frames are downscaled to this many rows as they are decoded (0 = full size)
     buffer: KeyframeBuffer = field(init=False)
     watchdog: SlamWatchdog = field(init=False)
-    dropped: int = 0  # frames dropped while a job ran
-    rejected: int = 0  # malformed / unsupported messages
+    counters: InputCounters = field(init=False)  # rejected messages and dropped frames, per reason
+    received: int = 0  # valid ERP frames offered to the keyframe buffer (or dropped during a job)
     last_error: str = ""  # the latest error of any kind (rejected message or job failure)
     state: CoreState = CoreState.IDLE
     _job_error: str = ""  # why the last job failed (status "failed:<reason>")
@@ -85,6 +93,18 @@ class NodeCore:
     def __post_init__(self) -> None:
         self.buffer = KeyframeBuffer(capacity=self.cfg.num_panoramas, min_rotation_deg=self.cfg.min_rotation_deg)
         self.watchdog = SlamWatchdog(self.cfg.slam_init_timeout if self.cfg.slam_init_timeout > 0 else 1e12)
+        self.counters = InputCounters(warn=self.warn or self.log)
+        self._next_job_id = next_free_job_id(Path(self.cfg.output_dir))
+
+    @property
+    def dropped(self) -> int:
+        """Frames lost before the keyframe buffer (DDS losses, full decoding queue, during a job)."""
+        return self.counters.dropped
+
+    @property
+    def rejected(self) -> int:
+        """Messages received but unusable."""
+        return self.counters.rejected
 
     # ------------------------------------------------------------ inputs
     def on_image_msg(self, msg: Any, topic: str, t: Optional[float] = None) -> None:
@@ -93,8 +113,11 @@ class NodeCore:
         ``t`` (seconds on the trigger clock) defaults to ``clock()``, read under the lock.
         """
         try:
-            image = msg_to_numpy(msg, source=topic)
+            image = msg_to_numpy(msg, topic, self.arrival_height, self.cfg.max_decoded_pixels)
             stamp = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
+        except ImageTooLargeError as exc:
+            self._reject(str(exc), RejectReason.TOO_LARGE)
+            return
         except Exception as exc:  # any malformed message (TypeError from a None field too) is rejected
             self._reject(f"{topic}: {exc}")
             return
@@ -109,24 +132,25 @@ class NodeCore:
                 raise InputError(f"{source} at {stamp:.3f}s",
                                  f"expected (H, 2H, 3) uint8 RGB, got {image.dtype} {image.shape}")
         except PanoImagerError as exc:
-            self._reject(str(exc))  # the error names the source and the stamp
+            self._reject(str(exc), RejectReason.NOT_ERP)  # the error names the source and the stamp
             return
         with self._lock:
+            self.received += 1
             # read the clock under the lock: callbacks of other threads must reach the watchdog in
             # time order, or it takes an earlier time for a looping bag and resets
             t = self.clock() if t is None else t
             self.watchdog.on_panorama(t)
             if self._job is not None:
-                self.dropped += 1
+                self.counters.drop(DropReason.JOB_RUNNING)
                 return
             try:
                 kept = self.buffer.offer(stamp, image)
             except PanoImagerError as exc:
-                self._reject(f"panorama at {stamp:.3f}s: {exc}")
+                self._reject(f"panorama at {stamp:.3f}s: {exc}", RejectReason.BUFFER)
                 return
             if kept:
                 self._new_frames_since_job += 1
-            if self.state in (CoreState.IDLE, CoreState.DONE, CoreState.FAILED, CoreState.CANCELLED) and kept:
+            if self.state is CoreState.IDLE and kept:
                 self.state = CoreState.BUFFERING
         self.check_trigger(t)
 
@@ -136,7 +160,7 @@ class NodeCore:
             state = interpret_status(msg, SlamStatusType(self.cfg.slam_status_type), self.cfg.slam_failure_states,
                                      self.cfg.slam_diagnostic_name or None)
         except Exception as exc:  # PanoImagerError, or a TypeError from a malformed field
-            self._reject(f"{self.cfg.slam_status_topic}: {exc}")
+            self._reject(f"{self.cfg.slam_status_topic}: {exc}", RejectReason.STATUS)
             return
         with self._lock:
             t = self.clock() if t is None else t
@@ -150,11 +174,10 @@ class NodeCore:
         elif topic == self.cfg.slam_status_topic:
             self.on_status_msg(msg, stamp_s)
 
-    def _reject(self, reason: str) -> None:
+    def _reject(self, text: str, reason: RejectReason = RejectReason.MALFORMED) -> None:
+        self.counters.reject(reason, text)  # counts, truncates, warns with a throttle
         with self._lock:
-            self.rejected += 1
-            self.last_error = reason
-        self.log(f"rejected message: {reason}")
+            self.last_error = truncate(text)
 
     # ------------------------------------------------------------ triggering
     def slam_failed(self, t: Optional[float] = None) -> bool:
@@ -169,7 +192,8 @@ class NodeCore:
             if self.cfg.trigger_policy is not TriggerPolicy.ON_FAILURE:
                 return None
             if not self.slam_failed(t):
-                self.state = CoreState.WAITING_FOR_SLAM
+                if self.state in (CoreState.IDLE, CoreState.BUFFERING):
+                    self.state = CoreState.WAITING_FOR_SLAM
                 return None
             if self._new_frames_since_job == 0 or time.monotonic() - self._last_job_end < self.cfg.cooldown_s:
                 return None
@@ -199,7 +223,7 @@ class NodeCore:
             self.buffer.clear()
             self.watchdog.reset()
             self._new_frames_since_job = 0
-            if self._job is None:
+            if self._job is None and self.state not in TERMINAL_STATES:
                 self.state = CoreState.IDLE
         return True, f"cleared {n} buffered panoramas"
 
@@ -228,14 +252,16 @@ class NodeCore:
     def _worker(self, job_id: int, panos: list[Panorama], token: CancelToken, out_dir: Path) -> None:
         try:
             result = self.run_job(panos, token, self._progress, out_dir)
-            outcome = JobOutcome(job_id, out_dir, CoreState.DONE, result)
+            warnings = result.get("warnings") if isinstance(result, dict) else None
+            outcome = JobOutcome(job_id, out_dir, CoreState.DEGRADED if warnings else CoreState.DONE, result,
+                                 error=truncate(str(warnings[0])) if warnings else "")
         except CancelledError as exc:
             outcome = JobOutcome(job_id, out_dir, CoreState.CANCELLED, error=str(exc))
         except Exception as exc:  # a pipeline failure must never kill the node
-            outcome = JobOutcome(job_id, out_dir, CoreState.FAILED, error=f"{type(exc).__name__}: {exc}")
+            outcome = JobOutcome(job_id, out_dir, CoreState.FAILED, error=truncate(f"{type(exc).__name__}: {exc}"))
             self.log(f"job {job_id} failed: {outcome.error}\n{traceback.format_exc()}")
         try:
-            if outcome.state is CoreState.DONE:
+            if outcome.state in (CoreState.DONE, CoreState.DEGRADED):
                 self.on_done(outcome)
         except Exception as exc:
             outcome = JobOutcome(job_id, out_dir, CoreState.FAILED, error=f"publishing failed: {exc}")
@@ -266,8 +292,8 @@ class NodeCore:
             job = self._job
             if job is not None:
                 return f"running:{job.stage}:{job.fraction:.2f}"
-            if self.state is CoreState.FAILED:
-                return f"failed:{self._job_error}"
+            if self.state in (CoreState.FAILED, CoreState.DEGRADED):
+                return f"{self.state.value}:{self._job_error}"
             return self.state.value
 
     def status_dict(self) -> dict[str, Any]:
@@ -276,8 +302,10 @@ class NodeCore:
                 "state": self.status_text(),
                 "buffer_size": len(self.buffer),
                 "buffer_capacity": self.cfg.num_panoramas,
+                "received": self.received,
                 "dropped": self.dropped,
                 "rejected": self.rejected,
+                **self.counters.status(),
                 "last_job_id": self._next_job_id - 1,
                 "slam_failed": self.slam_failed(),
                 "last_error": self.last_error,
@@ -285,3 +313,14 @@ class NodeCore:
 
     def status_json(self) -> str:
         return json.dumps(self.status_dict(), sort_keys=True)
+
+
+def next_free_job_id(out_dir: Path) -> int:
+    """1 + the highest N of the ``job_N`` / ``job_N.partial`` folders already in ``out_dir``: never overwrite."""
+    ids = [0]
+    if out_dir.is_dir():
+        for p in out_dir.glob("job_*"):
+            digits = p.name[4:].split(".", 1)[0]
+            if digits.isdigit():
+                ids.append(int(digits))
+    return max(ids) + 1

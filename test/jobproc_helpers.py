@@ -27,3 +27,13 @@ def job_raises(cancel, progress) -> None:  # noqa: ANN001
 
 def job_ignores_cancel(cancel, progress) -> None:  # noqa: ANN001
     time.sleep(30)
+
+
+def job_writes_pid_then_marker(pid_path: str, marker_path: str, delay_s: float, cancel, progress) -> None:  # noqa: ANN001
+    """Write the child's pid, wait ``delay_s``, then a marker: the marker proves the child outlived its wait."""
+    import os
+    from pathlib import Path
+
+    Path(pid_path).write_text(str(os.getpid()))
+    time.sleep(delay_s)
+    Path(marker_path).write_text("written")

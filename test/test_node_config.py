@@ -8,9 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from panoimager_ros.config_tree import coerce, flatten
+from panoimager_ros.config_tree import flatten
 from panoimager_ros.errors import ConfigError
-from panoimager_ros.node_config import ImageQos, NodeConfig, TriggerPolicy, load_node_yaml
+from panoimager_ros.node_config import (CompressedMode, ImageQos, NodeConfig, TriggerPolicy, check_pipeline_settings,
+                                        field_comments, from_node_params, load_node_yaml, prepare_output_dir)
 
 REPO = Path(__file__).resolve().parents[1]
 YAML = REPO / "config" / "panoimager.yaml"
@@ -22,19 +23,13 @@ def field_names() -> set[str]:
 
 def from_params(params: dict[str, typing.Any]) -> NodeConfig:
     """What the node does with parameter values: drop blank list entries, coerce to the field type."""
-    hints = typing.get_type_hints(NodeConfig)
-    values = {}
-    for key, value in params.items():
-        if isinstance(value, list):
-            value = [v for v in value if not (isinstance(v, str) and not v.strip())]
-        values[key] = coerce(value, hints[key])
-    return NodeConfig(**values)
+    return from_node_params(params)
 
 
 def test_defaults_are_valid():
     cfg = NodeConfig()
     assert cfg.trigger_policy is TriggerPolicy.ON_FAILURE
-    assert cfg.qos_image is ImageQos.SYSTEM_DEFAULT
+    assert cfg.qos_image is ImageQos.AUTO and cfg.compressed is CompressedMode.AUTO
     assert 3 <= cfg.num_panoramas <= 6
 
 
@@ -49,6 +44,9 @@ def test_defaults_are_valid():
     (dict(slam_init_timeout=float("inf")), "slam_init_timeout"),
     (dict(image_topics=[]), "image_topics"),
     (dict(render_height=4), "render_height"),
+    (dict(qos_image="fastest"), "qos_image"),
+    (dict(qos_depth=0), "qos_depth"),
+    (dict(max_decoded_pixels=0), "max_decoded_pixels"),
 ])
 def test_validation_errors_name_the_key(kwargs, key):
     with pytest.raises(ConfigError) as info:
@@ -118,3 +116,55 @@ def test_load_node_yaml_forms_and_errors(tmp_path):
     with pytest.raises(ConfigError):
         load_node_yaml(empty)
     assert load_node_yaml(other, node_name="some_node") == {"x": 1}
+
+
+@pytest.mark.parametrize("value, expected", [
+    (False, CompressedMode.FALSE), (True, CompressedMode.TRUE), ("False", CompressedMode.FALSE),
+    ("auto", CompressedMode.AUTO), (" TRUE ", CompressedMode.TRUE),
+])
+def test_compressed_accepts_ros_booleans(value, expected):
+    assert from_params({"compressed": value}).compressed is expected
+
+
+@pytest.mark.parametrize("value, expected", [
+    (0, ImageQos.SENSOR_DATA), (1, ImageQos.RELIABLE), (2, ImageQos.BEST_EFFORT), ("2", ImageQos.BEST_EFFORT),
+    ("auto", ImageQos.AUTO), ("Reliable", ImageQos.RELIABLE), ("sensor_data", ImageQos.SENSOR_DATA),
+])
+def test_qos_image_names_and_legacy_numbers(value, expected):
+    assert from_params({"qos_image": value}).qos_image is expected
+
+
+@pytest.mark.parametrize("params, key, allowed", [
+    ({"preset": "fastest"}, "preset", "fast, default, quality"),
+    ({"prior": "colmap"}, "prior", "classical"),
+    ({"completion": "magic"}, "completion", "warp_inpaint"),
+    ({"pipeline_overrides": ["splat.iterationz=3"]}, "pipeline_overrides", "splat.iterations"),
+    ({"pipeline_overrides": ["splat.iterations"]}, "pipeline_overrides", "key=value"),
+    ({"pipeline_overrides": ["splat.iterations=many"]}, "pipeline_overrides", "splat.iterations"),
+])
+def test_pipeline_settings_are_checked_naming_the_parameter(params, key, allowed):
+    with pytest.raises(ConfigError) as info:
+        check_pipeline_settings(from_params(params))
+    assert info.value.key == key and allowed in str(info.value)
+
+
+def test_pipeline_settings_give_the_working_height():
+    assert check_pipeline_settings(NodeConfig()).max_pano_height == 256  # preset fast
+    cfg = from_params({"preset": "default", "pipeline_overrides": ["max_pano_height=128"]})
+    assert check_pipeline_settings(cfg).max_pano_height == 128
+
+
+def test_output_dir_is_created_and_checked(tmp_path):
+    assert prepare_output_dir(tmp_path / "a" / "b").is_dir()
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(ConfigError) as info:
+        prepare_output_dir(blocker / "sub")
+    assert info.value.key == "output_dir" and str(blocker) in str(info.value)
+
+
+def test_every_field_has_a_description():
+    comments = field_comments()
+    assert set(comments) == field_names()
+    assert all(len(text) > 8 for text in comments.values())
+    assert "3-6" in comments["num_panoramas"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+import types
 from pathlib import Path
 from typing import Any, Optional
 
@@ -371,7 +372,7 @@ def test_status_json_fields(tmp_path):
     status = json.loads(core.status_json())
     assert status == {
         "state": "buffering", "buffer_size": 2, "buffer_capacity": 5, "dropped": 0, "rejected": 0,
-        "last_job_id": 0, "slam_failed": False, "last_error": "",
+        "last_job_id": 0, "slam_failed": False, "last_error": "", "received": 2, "drops": {}, "rejects": {},
     }
 
 
@@ -443,3 +444,94 @@ def test_concurrent_callbacks_never_reset_the_watchdog(tmp_path, typestore):
         th.join(30)
     assert resets == []
     assert core.slam_failed() and core.rejected == 0
+
+
+# ------------------------------------------------------------------ lifecycle and loss accounting
+
+
+@pytest.mark.parametrize("error, warnings, state, text", [
+    (None, [], CoreState.DONE, "done"),
+    (None, ["prior: 1 of 4 panoramas unregistered"], CoreState.DEGRADED, "degraded:prior: 1 of 4 panoramas unregistered"),
+    (RuntimeError("the prior diverged"), [], CoreState.FAILED, "failed:RuntimeError: the prior diverged"),
+])
+def test_job_outcome_stays_on_status_until_the_next_job(tmp_path, error, warnings, state, text):
+    class Job(FakeJob):
+        def __call__(self, *args: Any) -> dict[str, Any]:
+            return {**super().__call__(*args), "warnings": warnings}
+
+    core, _ = make_core(tmp_path, Job(error=error), trigger_policy=TriggerPolicy.ON_FAILURE, slam_init_timeout=1.0,
+                        cooldown_s=1000.0)
+    feed(core, views(4))  # SLAM silent for 3 s > 1 s: failed; the buffer is full: a job runs
+    assert core.wait(WAIT_S) and core._next_job_id == 2
+    assert core.state is state and core.status_text() == text
+    feed(core, views(8)[1::2], t0=10.0)  # new frames, and the 2 Hz tick, keep the outcome visible
+    core.on_status_msg(types.SimpleNamespace(data="TRACKING"), t=14.0)
+    core.check_trigger(14.0)
+    core.reset()
+    assert core.status_text() == text
+    core.cfg.cooldown_s = 0.0
+    job_started = threading.Event()
+    core.log = lambda line: job_started.set() if line.startswith("job 2 started") else None
+    feed(core, views(4), t0=20.0)  # SLAM silent again: the next job starts and replaces the outcome
+    assert job_started.is_set() and core.wait(WAIT_S)
+    assert core.status_dict()["last_job_id"] == 2
+
+
+def test_rejections_are_counted_per_reason_throttled_and_truncated(tmp_path, typestore):
+    warned: list[str] = []
+    now = [0.0]
+    cfg = NodeConfig(output_dir=str(tmp_path / "out"), trigger_policy=TriggerPolicy.MANUAL)
+    core = NodeCore(cfg, run_job=FakeJob(), log=lambda s: None, warn=warned.append)
+    core.counters.clock = lambda: now[0]
+    topic = cfg.image_topics[0]
+    long_encoding = "x" * 10_000
+    for i in range(20):
+        now[0] = 0.1 * i  # 20 rejections in 2 s
+        core.on_image_msg(image_msg(typestore, views(4)[0], 1.0 + i, encoding=long_encoding), topic)
+    core.on_panorama(np.zeros((H, H, 3), np.uint8), 50.0, t=2.0)
+    core.on_status_msg(object(), t=2.0)
+    assert core.counters.status()["rejects"] == {"malformed": 20, "not_erp": 1, "status": 1}
+    assert core.rejected == 22
+    assert len(warned) == 3  # one per reason within the throttle window
+    assert all(len(w) < 500 for w in warned) and len(core.last_error) < 400
+    assert "more characters" in warned[0]
+    now[0] = 6.0
+    core.on_image_msg(image_msg(typestore, views(4)[0], 99.0, encoding=long_encoding), topic)
+    assert len(warned) == 4 and "19 more malformed rejections" in warned[-1]
+
+
+def test_too_large_images_are_refused_and_frames_downscaled_on_arrival(tmp_path, typestore):
+    cfg = NodeConfig(output_dir=str(tmp_path / "out"), trigger_policy=TriggerPolicy.MANUAL,
+                     max_decoded_pixels=2 * H * H - 1)
+    core = NodeCore(cfg, run_job=FakeJob(), log=lambda s: None, arrival_height=H // 2)
+    core.on_image_msg(image_msg(typestore, views(4)[0], 1.0), cfg.image_topics[0])
+    assert core.counters.status()["rejects"] == {"too_large": 1} and "max_decoded_pixels" in core.last_error
+    core.cfg.max_decoded_pixels = 2 * H * H
+    core.on_image_msg(image_msg(typestore, views(4)[0], 2.0), cfg.image_topics[0])
+    assert [img.shape for _, img in core.buffer.ordered()] == [(H // 2, H, 3)]
+    assert core.received == 1
+
+
+def test_drops_sum_reasons_counting_dds_losses_once():
+    from panoimager_ros.node_counters import DropReason, InputCounters
+
+    c = InputCounters(warn=lambda s: None)
+    c.drop(DropReason.DDS_SEQUENCE_GAP, 3)
+    c.drop(DropReason.DDS_SAMPLE_LOST, 2)  # the same losses, seen by the middleware's event
+    c.drop(DropReason.QUEUE_FULL)
+    c.drop(DropReason.JOB_RUNNING, 4)
+    c.drop(DropReason.QUEUE_FULL, 0)
+    assert c.dropped == 3 + 1 + 4
+    assert c.status()["drops"] == {"dds_sample_lost": 2, "dds_sequence_gap": 3, "job_running": 4, "queue_full": 1}
+
+
+def test_job_ids_continue_after_existing_folders(tmp_path):
+    out = tmp_path / "out"
+    (out / "job_3").mkdir(parents=True)
+    (out / "job_7.partial").mkdir()
+    (out / "job_x").mkdir()
+    core, _ = make_core(tmp_path, FakeJob(), trigger_policy=TriggerPolicy.MANUAL)
+    feed(core, views(4))
+    assert core.request_reconstruct() == (True, "job 8 started")
+    assert core.wait(WAIT_S)
+    assert (out / "job_8" / "frames.json").exists() and (out / "job_3").is_dir()

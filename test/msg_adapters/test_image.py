@@ -176,3 +176,87 @@ def test_no_rclpy_import_at_module_import():
     code = ("import sys, msg_adapters.image, msg_adapters.pointcloud, msg_adapters.poses, "
             "msg_adapters.slam_status; assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+# ------------------------------------------------------------------ caps and downscale on arrival
+
+def _erp(h: int) -> np.ndarray:
+    import cv2
+
+    small = np.random.default_rng(h).integers(0, 256, (8, 16, 3), dtype=np.uint8)
+    return cv2.resize(small, (2 * h, h), interpolation=cv2.INTER_LINEAR)
+
+
+@pytest.mark.parametrize("fmt", [ImageCodec.JPEG, ImageCodec.PNG])
+def test_header_size_reads_png_and_jpeg(fmt):
+    import cv2
+
+    from msg_adapters.image import header_size
+
+    for h in (8, 300, 1000):
+        data = bytes(numpy_to_compressed(_erp(h), fmt=fmt, msg_cls=None).data)
+        assert header_size(data, fmt) == (2 * h, h)
+    ok, prog = cv2.imencode(".jpg", _erp(200), [int(cv2.IMWRITE_JPEG_PROGRESSIVE), 1])
+    assert ok and header_size(prog.tobytes(), ImageCodec.JPEG) == (400, 200)
+    assert header_size(b"\xff\xd8" + b"\x00" * 20, ImageCodec.JPEG) is None
+    assert header_size(b"not a png at all, nope", ImageCodec.PNG) is None
+
+
+def test_decompression_bomb_is_refused_before_decoding(family):
+    import zlib
+
+    from msg_adapters._ros import byte_data, make_header
+    from msg_adapters.image import ImageTooLargeError
+
+    cls = family("sensor_msgs/msg/CompressedImage")
+    # a PNG header announcing 16384 x 8192 pixels (402 MB decoded), then a truncated stream:
+    # decoding it would fail, so "refused" proves the cap acted on the header alone
+    ihdr = (16384).to_bytes(4, "big") + (8192).to_bytes(4, "big") + bytes([8, 2, 0, 0, 0])
+    head = b"\x89PNG\r\n\x1a\n" + (13).to_bytes(4, "big") + b"IHDR" + ihdr + zlib.crc32(b"IHDR" + ihdr).to_bytes(4, "big")
+    bomb = cls(header=make_header(0.0, "", cls), format="png", data=byte_data(np.frombuffer(head, np.uint8), cls))
+    with pytest.raises(ImageTooLargeError, match="16384x8192.*max_decoded_pixels"):
+        compressed_to_numpy(bomb, "/cam/compressed", max_pixels=8192 * 4096)
+    raw = numpy_to_image(_erp(64), "rgb8", msg_cls=family("sensor_msgs/msg/Image"))
+    with pytest.raises(ImageTooLargeError, match="128x64"):
+        msg_to_numpy(raw, "/cam", max_pixels=128 * 64 - 1)
+    assert msg_to_numpy(raw, "/cam", max_pixels=128 * 64).shape == (64, 128, 3)
+
+
+@pytest.mark.parametrize("enc", ["rgb8", "bgr8", "rgba8", "mono8"])
+def test_raw_downscale_on_arrival_matches_area_resize(family, enc):
+    import cv2
+
+    full = _erp(512)
+    arr = full[:, :, 0] if enc == "mono8" else full
+    msg = numpy_to_image(arr, enc, msg_cls=family("sensor_msgs/msg/Image"))
+    got = image_to_numpy(msg, "/cam", max_height=128)
+    expected = cv2.resize(full, (256, 128), interpolation=cv2.INTER_AREA)
+    if enc == "mono8":
+        expected = np.repeat(cv2.resize(full[:, :, 0], (256, 128), interpolation=cv2.INTER_AREA)[:, :, None], 3, 2)
+    assert got.shape == (128, 256, 3) and got.dtype == np.uint8 and got.flags.c_contiguous
+    assert np.abs(got.astype(int) - expected.astype(int)).max() <= 1
+    assert image_to_numpy(msg, "/cam", max_height=1024).shape == (512, 1024, 3)  # never upscaled
+
+
+def test_padded_rows_downscale(family):
+    import cv2
+
+    full = _erp(64)
+    step = 128 * 3 + 16
+    padded = np.zeros((64, step), np.uint8)
+    padded[:, :128 * 3] = full.reshape(64, -1)
+    msg = _raw(family, 64, 128, "rgb8", step, padded.reshape(-1))
+    got = image_to_numpy(msg, "/cam", max_height=32)
+    assert np.abs(got.astype(int) - cv2.resize(full, (64, 32), interpolation=cv2.INTER_AREA).astype(int)).max() <= 1
+
+
+def test_jpeg_reduced_decode_is_close_to_full_decode_then_resize(family):
+    import cv2
+
+    full = _erp(1024)
+    msg = numpy_to_compressed(full, fmt=ImageCodec.JPEG, quality=95, msg_cls=family("sensor_msgs/msg/CompressedImage"))
+    got = compressed_to_numpy(msg, "/cam", max_height=256)
+    reference = cv2.resize(compressed_to_numpy(msg, "/cam"), (512, 256), interpolation=cv2.INTER_AREA)
+    assert got.shape == (256, 512, 3)
+    assert np.abs(got.astype(float) - reference.astype(float)).mean() < 2.0
+    assert compressed_to_numpy(msg, "/cam", max_height=200).shape == (200, 400, 3)
