@@ -125,10 +125,9 @@ class ImageTopic:
         self._retired.clear()
         infos = self.node.get_publishers_info_by_topic(self.node.resolve_topic_name(self.topic))
         wanted, foreign = choose(infos, initial or self.choice, self.cfg)
-        if foreign and time.monotonic() - self._last_foreign_warn > WRONG_TYPE_WARN_EVERY_S:
-            self._last_foreign_warn = time.monotonic()
-            self.warn(f"{self.topic} has publishers of type {foreign}; expected sensor_msgs/msg/Image or "
-                      f"CompressedImage (still subscribed as {self.choice.msg_type.__name__}, waiting for one)")
+        if foreign:
+            self._warn_foreign(f"{self.topic} has publishers of type {foreign}; expected sensor_msgs/msg/Image or "
+                               f"CompressedImage (subscribed as {self.choice.msg_type.__name__}, waiting for one)")
         if self.sub is not None and wanted == self.choice:
             return  # nothing to change
         if self.sub is not None and wanted.msg_type is not self.choice.msg_type:
@@ -140,7 +139,11 @@ class ImageTopic:
             self.log(f"{self.topic}: publishers use {wanted.msg_type.__name__}, not {self.choice.msg_type.__name__}")
             self.choice = wanted
             return
-        new_sub = self._subscribe(wanted)
+        try:
+            new_sub = self._subscribe(wanted)
+        except Exception as exc:  # e.g. this process publishes another type on the topic: retry later
+            self._warn_foreign(f"{self.topic}: cannot subscribe as {wanted.msg_type.__name__} yet ({exc})")
+            return
         why = f"publishers: {len(infos)}" if infos else "no publisher yet"
         if self.sub is not None:  # same type, new QoS: the old one goes at the next refresh
             self._retired.append(self.sub)
@@ -149,6 +152,11 @@ class ImageTopic:
         else:
             self.log(f"subscribed to {self.topic} as {wanted.text()} (qos_image {self.cfg.qos_image.value}; {why})")
         self.sub, self.choice = new_sub, wanted
+
+    def _warn_foreign(self, text: str) -> None:
+        if time.monotonic() - self._last_foreign_warn > WRONG_TYPE_WARN_EVERY_S:
+            self._last_foreign_warn = time.monotonic()
+            self.warn(text)
 
     def _on_message(self, msg: Any, info: Any) -> None:
         stamp = msg.header.stamp
