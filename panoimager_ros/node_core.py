@@ -80,7 +80,7 @@ class NodeCore:
     buffer: KeyframeBuffer = field(init=False)
     watchdog: SlamWatchdog = field(init=False)
     counters: InputCounters = field(init=False)  # rejected messages and dropped frames, per reason
-    received: int = 0  # valid ERP frames offered to the keyframe buffer (or dropped during a job)
+    received: int = 0  # image messages that reached the decoder (valid or not, during a job or not)
     last_error: str = ""  # the latest error of any kind (rejected message or job failure)
     state: CoreState = CoreState.IDLE
     _job_error: str = ""  # why the last job failed (status "failed:<reason>")
@@ -112,6 +112,13 @@ class NodeCore:
 
         ``t`` (seconds on the trigger clock) defaults to ``clock()``, read under the lock.
         """
+        with self._lock:
+            self.received += 1
+            if self._job is not None:  # not buffered anyway: spare the job the decoding work
+                t = self.clock() if t is None else t
+                self.watchdog.on_panorama(t)
+                self.counters.drop(DropReason.JOB_RUNNING)
+                return
         try:
             image = msg_to_numpy(msg, topic, self.arrival_height, self.cfg.max_decoded_pixels)
             stamp = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
@@ -135,7 +142,6 @@ class NodeCore:
             self._reject(str(exc), RejectReason.NOT_ERP)  # the error names the source and the stamp
             return
         with self._lock:
-            self.received += 1
             # read the clock under the lock: callbacks of other threads must reach the watchdog in
             # time order, or it takes an earlier time for a looping bag and resets
             t = self.clock() if t is None else t

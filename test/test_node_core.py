@@ -372,7 +372,7 @@ def test_status_json_fields(tmp_path):
     status = json.loads(core.status_json())
     assert status == {
         "state": "buffering", "buffer_size": 2, "buffer_capacity": 5, "dropped": 0, "rejected": 0,
-        "last_job_id": 0, "slam_failed": False, "last_error": "", "received": 2, "drops": {}, "rejects": {},
+        "last_job_id": 0, "slam_failed": False, "last_error": "", "received": 0, "drops": {}, "rejects": {},
     }
 
 
@@ -509,7 +509,7 @@ def test_too_large_images_are_refused_and_frames_downscaled_on_arrival(tmp_path,
     core.cfg.max_decoded_pixels = 2 * H * H
     core.on_image_msg(image_msg(typestore, views(4)[0], 2.0), cfg.image_topics[0])
     assert [img.shape for _, img in core.buffer.ordered()] == [(H // 2, H, 3)]
-    assert core.received == 1
+    assert core.received == 2  # both reached the decoder
 
 
 def test_drops_sum_reasons_counting_dds_losses_once():
