@@ -24,3 +24,5 @@ panoimager:
     arrival_height: 0                           # rows frames are downscaled to on arrival (0 = pipeline max_pano_height)
     max_decoded_pixels: 33554432                # larger (or compressed images decoding larger) are refused: 8192x4096
     decode_queue: 4                             # frames waiting for decoding; when full the oldest is dropped
+    decode_threads: 2                           # threads decoding frames off the executor (1-8)
+    max_frame_rate: 10.0                        # frames/s per topic decoded for keyframe selection (0 = all)

@@ -14,6 +14,7 @@ panoimager_ros panoimager_node``). The logic lives in :mod:`panoimager_ros.node_
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Any, Optional
@@ -85,6 +86,8 @@ class PanoImagerNode(Node):
         """A validated change of live parameters (node_params.LIVE): used from the next check / job on."""
         self.cfg = cfg
         self.core.cfg = cfg
+        for topic in self.image_topics:
+            topic.cfg = cfg
         self.core.buffer.min_rotation_deg = cfg.min_rotation_deg
         self.core.arrival_height = self._arrival_height(cfg)
         self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in flatten(cfg).items()))
@@ -101,7 +104,7 @@ class PanoImagerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
     def _make_subscriptions(self) -> None:
-        self.intake = FrameIntake(self.core, self.cfg.decode_queue)
+        self.intake = FrameIntake(self.core, self.cfg.decode_queue, self.cfg.decode_threads)
         log = self.get_logger()
         self.image_topics = [ImageTopic(self, t, self.cfg, self.intake, self.core.counters, log.info, log.warning)
                              for t in self.cfg.image_topics]
@@ -148,7 +151,9 @@ class PanoImagerNode(Node):
 
     def _publish_status(self) -> None:
         status = self.core.status_dict()
-        self.pub_status.publish(String(data=self.core.status_json()))
+        status["thinned"] = sum(t.thinner.thinned for t in self.image_topics)  # frames above max_frame_rate
+        status["subscriptions"] = {t.topic: t.choice.text() for t in self.image_topics}
+        self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
         diag = DiagnosticArray()
         diag.header.stamp = self.get_clock().now().to_msg()
         level = _diag_level(status["state"])

@@ -92,6 +92,8 @@ class NodeConfig:
     arrival_height: int = 0  # frames are downscaled to this many rows on arrival (0 = the pipeline's max_pano_height)
     max_decoded_pixels: int = 8192 * 4096  # larger images (or compressed images decoding larger) are refused
     decode_queue: int = 4  # frames waiting for decoding; when full the oldest is dropped (1-64)
+    decode_threads: int = 2  # threads decoding frames off the executor (1-8)
+    max_frame_rate: float = 10.0  # frames/s per topic decoded for keyframe selection; faster streams are thinned (0 = all)
 
     def __post_init__(self) -> None:
         if self.slam_status_type not in ("string", "bool", "odometry", "diagnostics"):
@@ -103,7 +105,7 @@ class NodeConfig:
             value = getattr(self, key)
             if not low <= value <= high:
                 raise ConfigError(key, f"must be {low}-{high}, got {value}")
-        for key in ("slam_init_timeout", "cooldown_s", "min_rotation_deg"):
+        for key in ("slam_init_timeout", "cooldown_s", "min_rotation_deg", "max_frame_rate"):
             value = getattr(self, key)
             if not (value >= 0 and math.isfinite(value)):
                 raise ConfigError(key, f"must be a finite number >= 0, got {value}")
@@ -153,6 +155,7 @@ def from_node_params(values: dict[str, Any]) -> NodeConfig:
 INT_RANGES: dict[str, tuple[int, int]] = {
     "num_panoramas": (3, 6), "render_height": (8, 4096), "qos_depth": (1, 100), "arrival_height": (0, 8192),
     "max_decoded_pixels": (1, 1 << 31), "decode_queue": (1, 64),
+    "decode_threads": (1, 8),
 }
 
 

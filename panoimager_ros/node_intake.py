@@ -1,7 +1,7 @@
 """From DDS callbacks to the keyframe buffer, off the executor (ROS-free).
 
 The node's image callbacks only hand each message to :class:`FrameIntake` (a few
-microseconds); one decoding thread converts it (decode, pixel cap, downscale on arrival)
+microseconds); decoding threads convert it (decode, pixel cap, downscale on arrival)
 and offers it to :class:`~panoimager_ros.node_core.NodeCore`. Decoding (OpenCV) releases
 the GIL, so the executor keeps answering services and publishing ``~/status`` while large
 frames stream in. The queue is bounded: when it is full the oldest waiting frame is dropped
@@ -22,17 +22,23 @@ from panoimager_ros.node_counters import DropReason
 
 
 class FrameIntake:
-    """A bounded hand-off queue with one decoding thread feeding ``core.on_image_msg``."""
+    """A bounded hand-off queue with ``workers`` decoding threads feeding ``core.on_image_msg``.
 
-    def __init__(self, core: Any, capacity: int, name: str = "panoimager-decode") -> None:
+    With several workers, frames decoded at the same time may reach the core out of order
+    (by a frame or so); the keyframe buffer keeps frames by stamp, so that does not matter.
+    """
+
+    def __init__(self, core: Any, capacity: int, workers: int = 1, name: str = "panoimager-decode") -> None:
         self.core = core  # a NodeCore (or anything with on_image_msg(msg, topic) and counters)
         self.capacity = max(1, capacity)  # frames waiting for decoding
         self._queue: collections.deque[tuple[Any, str]] = collections.deque()
         self._cond = threading.Condition()
-        self._busy = False  # a frame is being decoded
+        self._busy = 0  # frames being decoded
         self._stopped = False
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
+        self._threads = [threading.Thread(target=self._run, name=f"{name}-{i}", daemon=True)
+                         for i in range(max(1, workers))]
+        for t in self._threads:
+            t.start()
 
     def put(self, msg: Any, topic: str) -> None:
         """Queue one message (never blocks); a full queue drops its oldest frame."""
@@ -53,12 +59,12 @@ class FrameIntake:
                 if self._stopped:
                     return
                 msg, topic = self._queue.popleft()
-                self._busy = True
+                self._busy += 1
             try:
                 self.core.on_image_msg(msg, topic)  # never raises
             finally:
                 with self._cond:
-                    self._busy = False
+                    self._busy -= 1
                     self._cond.notify_all()
 
     def drain(self, timeout: float) -> bool:
@@ -68,14 +74,15 @@ class FrameIntake:
 
     def pending(self) -> int:
         with self._cond:
-            return len(self._queue) + int(self._busy)
+            return len(self._queue) + self._busy
 
     def stop(self, timeout: float = 5.0) -> None:
         with self._cond:
             self._stopped = True
             self._queue.clear()
             self._cond.notify_all()
-        self._thread.join(timeout)
+        for t in self._threads:
+            t.join(timeout)
 
 
 RESTART_GAP = 256  # a sequence number this far below the last one means the publisher restarted
@@ -127,4 +134,31 @@ class DuplicateWindow:
             self._seen[key] = None
             while len(self._seen) > self.size:
                 self._seen.popitem(last=False)
+            return True
+
+
+@dataclass
+class RateThinner:
+    """Lets through at most ``max_hz`` frames per second of one topic, by header stamp (0 = all).
+
+    Keyframe selection needs a frame every few degrees of motion, not every frame of a 30 Hz
+    camera: thinning before decoding bounds the decoding work by ``max_hz``, whatever the
+    camera rate. A frame passes when its stamp is at least 0.9 / ``max_hz`` after the last
+    one passed (the slack keeps a camera at exactly ``max_hz`` whole under stamp jitter); a
+    stamp going backwards (a looping bag) passes and restarts the count.
+    """
+
+    max_hz: float = 0.0  # frames per second let through (0 = every frame)
+    passed: int = 0  # frames let through
+    thinned: int = 0  # frames held back (not a loss: there was a fresher candidate)
+    _last: Optional[float] = None
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def admit(self, stamp_s: float) -> bool:
+        with self._lock:
+            if self.max_hz > 0 and self._last is not None and 0 <= stamp_s - self._last < 0.9 / self.max_hz:
+                self.thinned += 1
+                return False
+            self._last = stamp_s
+            self.passed += 1
             return True

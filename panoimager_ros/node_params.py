@@ -25,10 +25,11 @@ from panoimager_ros.node_config import (INT_RANGES, NodeConfig, check_pipeline_s
 # applied by the running node (at the next trigger check, or to the next job); all others are read-only
 LIVE = frozenset({
     "trigger_policy", "cooldown_s", "min_rotation_deg", "preset", "prior", "completion", "pipeline_overrides",
-    "render_height", "world_frame_id", "slam_failure_states", "slam_diagnostic_name",
+    "render_height", "world_frame_id", "slam_failure_states", "slam_diagnostic_name", "max_frame_rate",
 })
 FLOAT_RANGES: dict[str, tuple[float, float]] = {
     "slam_init_timeout": (0.0, 86400.0), "cooldown_s": (0.0, 86400.0), "min_rotation_deg": (0.0, 180.0),
+    "max_frame_rate": (0.0, 1000.0),
 }
 Apply = Callable[[NodeConfig], None]
 _TYPE_WORDS = {bool: "a boolean (true/false)", int: "an integer", float: "a number", list: "a list of strings",

@@ -14,8 +14,9 @@
   topic); it could not match the publishers of the other type, so nothing is lost. A publisher
   of another type is reported (throttled) and never makes the topic give up: once a
   right-typed publisher appears, the subscription follows it.
-* Each message is handed to the :class:`~panoimager_ros.node_intake.FrameIntake`; DDS losses
-  are counted from publication sequence gaps and from the sample-lost event.
+* Each message is thinned to ``max_frame_rate`` (by header stamp) and handed to the
+  :class:`~panoimager_ros.node_intake.FrameIntake`; DDS losses are counted from publication
+  sequence gaps and from the sample-lost event.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from sensor_msgs.msg import CompressedImage, Image
 
 from panoimager_ros.node_config import CompressedMode, ImageQos, NodeConfig
 from panoimager_ros.node_counters import DropReason, InputCounters
-from panoimager_ros.node_intake import DuplicateWindow, FrameIntake, SequenceTracker
+from panoimager_ros.node_intake import DuplicateWindow, FrameIntake, RateThinner, SequenceTracker
 
 TYPE_NAMES = {Image: "sensor_msgs/msg/Image", CompressedImage: "sensor_msgs/msg/CompressedImage"}
 WRONG_TYPE_WARN_EVERY_S = 30.0  # a topic of another type is reported at most this often
@@ -94,6 +95,7 @@ class ImageTopic:
         self.intake, self.counters, self.log, self.warn = intake, counters, log, warn
         self.sequence = SequenceTracker()
         self.dedup = DuplicateWindow()
+        self.thinner = RateThinner(cfg.max_frame_rate)
         self._dedup_until = 0.0
         self._retired: list[Any] = []  # old subscriptions, destroyed at the next refresh
         self._last_foreign_warn = -1e18
@@ -167,7 +169,9 @@ class ImageTopic:
         if seq is not None and self.sub is not None:
             gap = self.sequence.observe(seq, single_publisher=self.sub.get_publisher_count() == 1)
             self.counters.drop(DropReason.DDS_SEQUENCE_GAP, gap)
-        self.intake.put(msg, self.topic)
+        self.thinner.max_hz = self.cfg.max_frame_rate  # a live parameter
+        if self.thinner.admit(int(stamp.sec) + 1e-9 * int(stamp.nanosec)):
+            self.intake.put(msg, self.topic)
 
     def _on_lost(self, status: Any) -> None:
         self.counters.drop(DropReason.DDS_SAMPLE_LOST, int(getattr(status, "total_count_change", 0)))

@@ -6,6 +6,8 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
+
 from panoimager_ros.node_counters import DropReason, InputCounters
 from panoimager_ros.node_intake import DuplicateWindow, FrameIntake, SequenceTracker
 
@@ -52,7 +54,7 @@ def test_intake_stop_ends_the_thread():
     intake.put("x", "/a")
     assert intake.drain(5)
     intake.stop()
-    assert not intake._thread.is_alive()
+    assert not any(t.is_alive() for t in intake._threads)
     intake.put("y", "/a")  # ignored after stop
     assert [m for m, _ in core.seen] == ["x"]
 
@@ -80,3 +82,42 @@ def test_duplicate_window_remembers_recent_stamps():
     for k in range(2, 5):
         assert w.first_time((k, 0))
     assert w.first_time((1, 0))  # forgotten after 3 newer stamps
+
+
+def test_several_workers_decode_at_once():
+    core = SlowCore()
+    entered: list[int] = []
+    lock = threading.Lock()
+    both = threading.Barrier(2, timeout=5)
+
+    def on_image_msg(msg: Any, topic: str) -> None:
+        with lock:
+            entered.append(msg)
+        both.wait()  # only returns when two frames are in decoding together
+        core.seen.append((msg, topic))
+
+    core.on_image_msg = on_image_msg
+    intake = FrameIntake(core, capacity=4, workers=2)
+    try:
+        intake.put(1, "/a")
+        intake.put(2, "/a")
+        assert intake.drain(5)
+        assert sorted(m for m, _ in core.seen) == [1, 2]
+    finally:
+        intake.stop()
+
+
+def test_rate_thinner_bounds_the_frames_let_through():
+    from panoimager_ros.node_intake import RateThinner
+
+    thin = RateThinner(max_hz=10.0)
+    stamps = [100.0 + i / 30.0 for i in range(90)]  # 3 s of a 30 Hz camera
+    passed = [s for s in stamps if thin.admit(s)]
+    assert len(passed) == 30 and thin.thinned == 60
+    assert max(b - a for a, b in zip(passed, passed[1:])) < 0.11
+    exact = RateThinner(max_hz=10.0)
+    jitter = np.random.default_rng(0).uniform(-0.004, 0.004, 50)
+    assert all(exact.admit(200.0 + i / 10.0 + j) for i, j in enumerate(jitter))  # a 10 Hz camera: all pass
+    assert exact.admit(1.0)  # a looping bag: the stamp goes back, the frame passes
+    every = RateThinner(max_hz=0.0)
+    assert all(every.admit(5.0) for _ in range(3))
