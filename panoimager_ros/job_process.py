@@ -57,12 +57,21 @@ class ProcessCancelToken(CancelToken):
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+JOB_NICENESS = 10  # the job yields the CPU to the node's callbacks (services, status, frames)
 WATCHDOG_PERIOD_S = 0.5  # how often the child checks that its parent is alive
 
 
 def die_with_parent(parent_pid: int) -> None:
-    """In the child: exit when ``parent_pid`` dies (parent-death signal + watchdog); ignore SIGINT."""
+    """In the child: exit when ``parent_pid`` dies (parent-death signal + watchdog); ignore SIGINT.
+
+    Also lowers the child's CPU priority (``JOB_NICENESS``): on a loaded machine the node's
+    executor, not the job, gets the CPU first, so services keep answering in milliseconds.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        os.nice(JOB_NICENESS)
+    except OSError:
+        pass
     if sys.platform.startswith("linux"):
         try:
             ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)

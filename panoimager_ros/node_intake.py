@@ -14,11 +14,27 @@ topic into a count of frames DDS lost (``drops.dds_sequence_gap``).
 from __future__ import annotations
 
 import collections
+import os
+import sys
 import threading
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from panoimager_ros.node_counters import DropReason
+
+
+DECODE_NICENESS = 5  # decoding threads yield the CPU to the executor (services, ~/status)
+
+
+def lower_thread_priority(niceness: int) -> None:
+    """Raise the calling thread's niceness by ``niceness`` (Linux: threads are tasks); no-op elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + niceness)
+    except OSError:
+        pass
 
 
 class FrameIntake:
@@ -52,6 +68,7 @@ class FrameIntake:
             self._cond.notify()
 
     def _run(self) -> None:
+        lower_thread_priority(DECODE_NICENESS)
         while True:
             with self._cond:
                 while not self._queue and not self._stopped:

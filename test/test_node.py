@@ -66,9 +66,9 @@ class NodeProcess:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
     def sigint(self, timeout: float) -> tuple[Optional[int], float]:
-        """SIGINT; (exit code or None if still running after ``timeout``, seconds to exit)."""
+        """Ctrl-C (SIGINT to the process group: node and job child); (exit code or None, seconds to exit)."""
         t0 = time.monotonic()
-        self.proc.send_signal(signal.SIGINT)
+        os.killpg(self.proc.pid, signal.SIGINT)
         try:
             rc = self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
@@ -92,7 +92,8 @@ def start_node(name: str, tmp: Path, params: dict[str, str]) -> NodeProcess:
         cmd += ["-p", f"{key}:={value}"]
     log_path = tmp / f"{name}.log"
     with open(log_path, "w") as log:
-        proc = subprocess.Popen(cmd, env=ros_env(), cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, env=ros_env(), cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)  # its own process group, as in a terminal
     return NodeProcess(name, out_dir, log_path, proc)
 
 
@@ -171,6 +172,9 @@ def nodes(tmp_path_factory):
         "manual": start_node("pano_manual", tmp, {"trigger_policy": "manual", "slam_init_timeout": "0",  # an int
                                                   "image_topics": f"['{MANUAL_IMAGE_TOPIC}']",
                                                   "slam_status_topic": MANUAL_STATUS_TOPIC}),
+        # sees the manual node's frames too; SIGKILLed during a job
+        "kill": start_node("pano_kill", tmp, {"trigger_policy": "manual", "image_topics": f"['{MANUAL_IMAGE_TOPIC}']",
+                                              "slam_status_topic": "/test_kill/slam_status"}),
     }
     yield started
     for n in started.values():
@@ -320,6 +324,43 @@ def test_reconstruct_refuses_starts_then_busy_and_cancel(nodes, ros, capture):
     assert node.proc.poll() is None
 
 
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            continue
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1][0] not in "ZX"
+    except (OSError, IndexError):
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigkilled_node_takes_its_job_child_along(nodes, ros):
+    node, probe = nodes["kill"], ros[1]["kill"]
+    ready(node, probe)
+    assert probe.wait_status(lambda s: s["buffer_size"] >= 3, 20.0), f"{probe.status}\n{node.log()}"
+    ok, msg, _ = probe.call("reconstruct")
+    assert ok, msg
+    assert probe.wait_status(lambda s: s["state"].startswith("running:prior"), 30.0), f"{probe.states}\n{node.log()}"
+    children = _children(node.proc.pid)
+    assert children, "no job child"
+    node.proc.kill()
+    node.proc.wait(5)
+    deadline = time.monotonic() + 5.0
+    while any(_alive(c) for c in children) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(c) for c in children), "the job child outlived the SIGKILLed node"
+    time.sleep(2.0)
+    assert not (node.output_dir / "job_1").exists()
+
+
 def test_sigint_during_a_job_exits_cleanly(nodes, ros):
     node, probe = nodes["manual"], ros[1]["manual"]
     ready(node, probe)
@@ -327,11 +368,12 @@ def test_sigint_during_a_job_exits_cleanly(nodes, ros):
     assert ok, msg
     assert probe.wait_status(lambda s: s["state"].startswith("running"), 10.0)
     rc, dt = node.sigint(timeout=30.0)
-    print(f"manual node: SIGINT (job running) -> exit {rc} in {dt:.2f} s")
+    print(f"manual node: Ctrl-C (process group, job running) -> exit {rc} in {dt:.2f} s")
     assert rc == 0, node.log()
     assert dt < 20.0
     assert not any(name.endswith(".partial") for name in job_dirs(node.output_dir))
-    assert "Traceback" not in node.log()
+    assert "Traceback" not in node.log() and "KeyboardInterrupt" not in node.log()
+    assert "job 2 cancelled" in node.log(), node.log()
 
 
 def test_bad_parameter_exits_with_a_message(tmp_path):
