@@ -57,7 +57,7 @@ class ProcessCancelToken(CancelToken):
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
-JOB_NICENESS = 10  # the job yields the CPU to the node's callbacks (services, status, frames)
+JOB_NICENESS = 5  # the job yields CPU to the node's callbacks (services, status, frames), but not all of it
 WATCHDOG_PERIOD_S = 0.5  # how often the child checks that its parent is alive
 
 

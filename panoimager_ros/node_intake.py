@@ -23,7 +23,7 @@ from typing import Any, Optional
 from panoimager_ros.node_counters import DropReason
 
 
-DECODE_NICENESS = 5  # decoding threads yield the CPU to the executor (services, ~/status)
+DECODE_NICENESS = 2  # decoding threads yield the CPU to the executor (services, ~/status)
 
 
 def lower_thread_priority(niceness: int) -> None:

@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 DOMAIN = random.randint(100, 200)
 IMAGE_TOPIC = "/e2e_camera/pano/image_raw"
 STATUS_TOPIC = "/e2e_slam/state"
-JOB_TIMEOUT_S = 300.0
+JOB_TIMEOUT_S = 600.0  # a default job: ~1 min at load 2, several at load 10 (shared CI cores)
 
 
 def _env() -> dict[str, str]:
