@@ -117,7 +117,8 @@ def run_in_process(
 
     ``fn`` must be importable at module level (it is pickled by reference). When
     ``cancel`` fires, the child's token is set; a child that has not stopped
-    ``grace_s`` seconds later is terminated, and ``partial_dir`` (the half-built
+    ``grace_s`` seconds later (or ``cancel.grace_s``, when the token has one: the node
+    shutting down sets a short one) is terminated, and ``partial_dir`` (the half-built
     output folder, if any) is removed.
     """
     event = _CTX.Event()
@@ -129,7 +130,7 @@ def run_in_process(
     while outcome is None:
         if cancel.cancelled and deadline is None:
             event.set()
-            deadline = time.monotonic() + grace_s
+            deadline = time.monotonic() + float(getattr(cancel, "grace_s", grace_s))
         if deadline is not None and time.monotonic() > deadline:
             proc.terminate()
             outcome = ("cancelled", "job process terminated after cancellation")

@@ -30,6 +30,7 @@ from panoimager_ros.node_counters import DropReason, InputCounters, RejectReason
 from panoimager_ros.types import CancelToken, Panorama
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+SHUTDOWN_GRACE_S = 3.0  # at shutdown, a job process still running this long after the cancel is terminated
 
 
 class CoreState(enum.Enum):
@@ -287,8 +288,16 @@ class NodeCore:
             job.thread.join(timeout)
         return self._job is None
 
-    def shutdown(self, timeout: float = 30.0) -> None:
-        """Cancel a running job and wait for it (its partial output is removed by atomic_dir)."""
+    def shutdown(self, timeout: float = 30.0, grace_s: float = SHUTDOWN_GRACE_S) -> None:
+        """Cancel a running job and wait for it (its partial output is removed by atomic_dir).
+
+        A job process that has not stopped ``grace_s`` after the cancellation is terminated
+        (job_process reads the token's ``grace_s``): Ctrl-C ends the node within seconds even
+        when the job is starved of CPU between two cancellation checks.
+        """
+        with self._lock:
+            if self._job is not None:
+                self._job.cancel.grace_s = grace_s  # type: ignore[attr-defined]
         self.cancel()
         self.wait(timeout)
 

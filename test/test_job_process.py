@@ -130,3 +130,13 @@ def test_child_ignores_sigint_and_is_cancelled_through_the_token(tmp_path) -> No
     thread.join(30)
     assert "error" not in result, result
     assert marker.exists()  # the child finished its job despite the SIGINT
+
+
+def test_a_token_grace_overrides_the_default() -> None:
+    token = CancelToken()
+    token.grace_s = 0.3  # type: ignore[attr-defined]  (what NodeCore.shutdown sets)
+    token.cancel()
+    t0 = time.monotonic()
+    with pytest.raises(CancelledError, match="terminated"):
+        run_in_process(job_ignores_cancel, (), token, grace_s=60.0)
+    assert time.monotonic() - t0 < 15  # not the 60 s default grace
