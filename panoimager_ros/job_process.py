@@ -68,6 +68,8 @@ def die_with_parent(parent_pid: int) -> None:
     executor, not the job, gets the CPU first, so services keep answering in milliseconds.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the parent until now
     try:
         os.nice(JOB_NICENESS)
     except OSError:
@@ -87,6 +89,23 @@ def die_with_parent(parent_pid: int) -> None:
                 os._exit(1)
 
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _start_without_sigint(proc: Any) -> None:
+    """Start ``proc`` with SIGINT blocked: a Ctrl-C while it starts up stays pending, then ignored.
+
+    The blocked-signal mask is inherited through fork and exec; the child unblocks SIGINT only
+    after ignoring it (:func:`die_with_parent`). Without this, a Ctrl-C during the child's
+    imports kills it half-started, and the parent can hang handing it the job.
+    """
+    if not hasattr(signal, "pthread_sigmask"):
+        proc.start()
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        proc.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _child(fn: Callable[..., Any], args: tuple, event: Any, q: Any, parent_pid: int) -> None:
@@ -124,7 +143,7 @@ def run_in_process(
     event = _CTX.Event()
     q = _CTX.Queue()
     proc = _CTX.Process(target=_child, args=(fn, args, event, q, os.getpid()), daemon=True)
-    proc.start()
+    _start_without_sigint(proc)
     outcome: Optional[tuple[str, Any]] = None
     deadline: Optional[float] = None
     while outcome is None:
