@@ -8,13 +8,24 @@ and a progress callback that puts ``(stage, fraction, message)`` on a queue. The
 parent thread polls the queue, forwards progress, forwards a cancellation, and
 re-raises the child's outcome: the return value, :class:`CancelledError`, or a
 ``RuntimeError`` carrying the child's error text.
+
+The child never outlives the node: on Linux it asks for SIGKILL when its parent dies
+(``prctl(PR_SET_PDEATHSIG)``), and everywhere a watchdog thread exits it once its parent
+process is gone. It ignores SIGINT: Ctrl-C to the process group reaches the node, which
+cancels the job through the token (state ``cancelled``), instead of a KeyboardInterrupt
+traceback in the child.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
 import queue
 import shutil
+import signal
+import sys
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -45,7 +56,60 @@ class ProcessCancelToken(CancelToken):
             raise CancelledError(f"cancelled{' at ' + where if where else ''}")
 
 
-def _child(fn: Callable[..., Any], args: tuple, event: Any, q: Any) -> None:
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+JOB_NICENESS = 5  # the job yields CPU to the node's callbacks (services, status, frames), but not all of it
+WATCHDOG_PERIOD_S = 0.5  # how often the child checks that its parent is alive
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """In the child: exit when ``parent_pid`` dies (parent-death signal + watchdog); ignore SIGINT.
+
+    Also lowers the child's CPU priority (``JOB_NICENESS``): on a loaded machine the node's
+    executor, not the job, gets the CPU first, so services keep answering in milliseconds.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the parent until now
+    try:
+        os.nice(JOB_NICENESS)
+    except OSError:
+        pass
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass  # the watchdog below still works
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(WATCHDOG_PERIOD_S)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _start_without_sigint(proc: Any) -> None:
+    """Start ``proc`` with SIGINT blocked: a Ctrl-C while it starts up stays pending, then ignored.
+
+    The blocked-signal mask is inherited through fork and exec; the child unblocks SIGINT only
+    after ignoring it (:func:`die_with_parent`). Without this, a Ctrl-C during the child's
+    imports kills it half-started, and the parent can hang handing it the job.
+    """
+    if not hasattr(signal, "pthread_sigmask"):
+        proc.start()
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        proc.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _child(fn: Callable[..., Any], args: tuple, event: Any, q: Any, parent_pid: int) -> None:
+    die_with_parent(parent_pid)
     token = ProcessCancelToken(event)
 
     def progress(stage: str, fraction: float, message: str) -> None:
@@ -72,19 +136,20 @@ def run_in_process(
 
     ``fn`` must be importable at module level (it is pickled by reference). When
     ``cancel`` fires, the child's token is set; a child that has not stopped
-    ``grace_s`` seconds later is terminated, and ``partial_dir`` (the half-built
+    ``grace_s`` seconds later (or ``cancel.grace_s``, when the token has one: the node
+    shutting down sets a short one) is terminated, and ``partial_dir`` (the half-built
     output folder, if any) is removed.
     """
     event = _CTX.Event()
     q = _CTX.Queue()
-    proc = _CTX.Process(target=_child, args=(fn, args, event, q), daemon=True)
-    proc.start()
+    proc = _CTX.Process(target=_child, args=(fn, args, event, q, os.getpid()), daemon=True)
+    _start_without_sigint(proc)
     outcome: Optional[tuple[str, Any]] = None
     deadline: Optional[float] = None
     while outcome is None:
         if cancel.cancelled and deadline is None:
             event.set()
-            deadline = time.monotonic() + grace_s
+            deadline = time.monotonic() + float(getattr(cancel, "grace_s", grace_s))
         if deadline is not None and time.monotonic() > deadline:
             proc.terminate()
             outcome = ("cancelled", "job process terminated after cancellation")
