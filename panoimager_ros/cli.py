@@ -93,7 +93,14 @@ def cmd_refine(args: argparse.Namespace) -> int:
     picked = select_keyframes([f.image for f in frames], cfg.num_panoramas)
     panos = [Panorama(frames[i].image, frames[i].stamp, k) for k, i in enumerate(picked)]
     print(f"panoimager: {len(frames)} frames, keyframes {picked}", file=sys.stderr)
-    result = run_pipeline(panos, cfg, progress=ProgressPrinter())
+    from panoimager_ros.prior.failure_report import RegistrationError, write_failure_report
+
+    try:
+        result = run_pipeline(panos, cfg, progress=ProgressPrinter())
+    except RegistrationError as exc:  # the reasons go to report.json, then the one-line error
+        path = write_failure_report(out, exc, {"input": str(args.input), "keyframe_indices": picked})
+        print(f"panoimager: failure report in {path}", file=sys.stderr)
+        raise
     paths = write_outputs(result, cfg, out, {"input": str(args.input), "keyframe_indices": picked})
     if cfg.output.write_bag:
         from panoimager_ros.results_bag import write_results_bag

@@ -128,6 +128,7 @@ def build_report(result: PipelineResult, cfg: PipelineConfig, cloud_points: int)
             "residuals_deg": prior.diagnostics.residuals,
             "model_selection": prior.diagnostics.model_selection,
             "mean_confidence": float(np.mean([c.confidence.mean() for c in prior.charts])),
+            "registration": prior.diagnostics.extra.get("registration"),  # per panorama / pair, input positions
         },
         "completion": None if comp is None else {
             "mean_omega": float(np.mean([t.omega for t in comp.targets])) if comp.targets else 0.0,

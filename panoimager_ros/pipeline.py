@@ -71,7 +71,9 @@ def _downscale(p: Panorama, max_height: int, index: int) -> Panorama:
     def nearest(d: Optional[np.ndarray]) -> Optional[np.ndarray]:
         return None if d is None else cv2.resize(np.asarray(d, np.float32), size, interpolation=cv2.INTER_NEAREST)
 
+    full = p.image if p.feature_image is None else p.feature_image  # the classical prior's features use it
     return dataclasses.replace(p, image=cv2.resize(p.image, size, interpolation=cv2.INTER_AREA), index=index,
+                               feature_image=full,
                                depth_gt=nearest(p.depth_gt), depth=nearest(p.depth))
 
 
@@ -149,6 +151,12 @@ def drop_unregistered(panos: list[Panorama], charts: list[Chart], prior: PriorRe
         return panos, charts, prior
     keep = [i for i in range(len(panos)) if i not in bad]
     if len(keep) < 2:
+        report = prior.diagnostics.extra.get("registration")
+        if report is not None:  # the classical prior says which pairs failed and why
+            from panoimager_ros.prior.failure_report import RegistrationError
+            from panoimager_ros.prior.registration import failure_message
+
+            raise RegistrationError(failure_message(report, len(panos)) + "; need at least 2", report)
         raise InputError("panoramas", f"only {len(keep)} of {len(panos)} could be registered "
                                       f"({prior.diagnostics.degenerate}); need at least 2")
     warnings.append(f"pipeline: panoramas {sorted(bad)} could not be registered and were dropped")

@@ -32,6 +32,7 @@ class Panorama:
     world_from_cam_gt: Optional[np.ndarray] = None  # (4, 4), ground truth when known (benchmarks, oracle)
     depth_gt: Optional[np.ndarray] = None  # (H, W) float32 ray depth, ground truth when known
     depth: Optional[np.ndarray] = None  # (H, W) float32 metric ray depth from a supplied sensor, 0 = unknown
+    feature_image: Optional[np.ndarray] = None  # (H', W', 3) uint8 ERP at input resolution for features (None: image)
 
 
 @dataclass

@@ -30,7 +30,11 @@ from panoimager_ros.geometry.charts import Interp, erp_ray_depth_to_pinhole_z, r
 from panoimager_ros.geometry.erp import check_erp_shape, erp_directions
 from panoimager_ros.geometry.se3 import invert_pose, make_pose
 from panoimager_ros.prior import relpose as rp
-from panoimager_ros.prior.features import Detector, PanoFeatures, detect_pano_features, match_features
+from panoimager_ros.prior.feature_charts import FeatureParams, FeatureStats, detect_erp_features
+from panoimager_ros.prior.mask import MaskConfig, ignore_mask
+from panoimager_ros.prior.pairs import PairRecord, estimate_pairs
+from panoimager_ros.prior.registration import Registration, register, registration_report
+from panoimager_ros.prior.features import Detector, PanoFeatures
 from panoimager_ros.prior.planesweep import SweepParams, sweep_depths
 from panoimager_ros.prior.supplied_depth import scale_from_overlap, supplied_depths
 from panoimager_ros.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
@@ -41,14 +45,23 @@ class ClassicalConfig:
     """Settings of the classical (feature + plane-sweep) prior."""
 
     detector: Detector = Detector.SIFT  # keypoint detector / descriptor
-    max_features_per_chart: int = 800  # detector budget per chart (before deduplication)
+    feature_max_height: int = 512  # features come from the input panorama, area-downscaled to at most this height
+    feature_budget: int = 6000  # keypoints kept per panorama (the strongest: an adaptive contrast threshold)
+    feature_min_contrast: float = 0.004  # SIFT contrast threshold of the detection pass (floor of the adaptive one)
+    root_sift: bool = True  # RootSIFT descriptors (Hellinger distance), SIFT only
+    feature_fov_deg: float = 100.0  # field of view of the 6 cube-face feature charts (deg, > 90)
     ratio_test: float = 0.8  # Lowe ratio of nearest / second-nearest descriptor distance
     mutual_check: bool = True  # keep only mutual nearest-neighbour matches
+    guided_matching: bool = True  # re-match under each accepted pair model (epipolar / rotation constraint)
     min_matches: int = 20  # a pair with fewer matches is not used
     min_inliers: int = 15  # a pair whose selected model keeps fewer inliers is not used
-    max_pair_gap: int = 3  # pairs (i, j) with 0 < j - i <= gap are estimated
-    ransac_threshold_deg: float = 0.3  # angular inlier threshold on bearings (deg)
-    ransac_iterations: int = 1000  # RANSAC hypotheses per model and pair
+    max_pair_gap: int = 5  # pairs (i, j) with 0 < j - i <= gap are estimated (5: every pair of <= 6 panoramas)
+    inlier_threshold_px: float = 1.5  # inlier threshold in pixels of the feature charts' angular resolution
+    ransac_iterations: int = 100000  # most RANSAC hypotheses per model and pair (adaptive, usually far fewer)
+    ransac_confidence: float = 0.999  # adaptive RANSAC stops at this probability of an all-inlier sample
+    upright: bool = True  # also fit the level-camera model (yaw + translation); model selection picks one
+    upright_ratio: float = 0.95  # the upright model wins with >= this fraction of the general model's inliers
+    loop_tolerance_deg: float = 3.0  # rotation-loop error (triplets, averaging residual) above which a pair is dropped
     min_parallax_deg: float = 1.0  # median rotation-compensated parallax below which a pair is rotation-only
     rotation_inlier_ratio: float = 0.9  # rotation model wins with >= this fraction of the essential inliers
     min_baseline_ratio: float = 0.03  # largest baseline / median scene depth below which depth is unobservable
@@ -69,13 +82,19 @@ class ClassicalConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.detector, Detector):
             raise ConfigError("classical.detector", f"expected a Detector, got {self.detector!r}")
-        for key in ("max_features_per_chart", "ransac_iterations", "depth_height", "num_depth_planes", "min_matches"):
+        for key in ("feature_budget", "ransac_iterations", "depth_height", "num_depth_planes", "min_matches",
+                    "feature_max_height"):
             if int(getattr(self, key)) < (8 if key != "num_depth_planes" else 3):
                 raise ConfigError(f"classical.{key}", f"too small: {getattr(self, key)}")
         if not 0.0 < self.ratio_test <= 1.0:
             raise ConfigError("classical.ratio_test", f"must lie in (0, 1], got {self.ratio_test}")
-        if not self.ransac_threshold_deg > 0.0:
-            raise ConfigError("classical.ransac_threshold_deg", f"must be > 0, got {self.ransac_threshold_deg}")
+        for key in ("inlier_threshold_px", "loop_tolerance_deg", "feature_min_contrast"):
+            if not float(getattr(self, key)) > 0.0:
+                raise ConfigError(f"classical.{key}", f"must be > 0, got {getattr(self, key)}")
+        if not 0.0 < self.ransac_confidence < 1.0:
+            raise ConfigError("classical.ransac_confidence", f"must lie in (0, 1), got {self.ransac_confidence}")
+        if not 90.0 < self.feature_fov_deg < 150.0:
+            raise ConfigError("classical.feature_fov_deg", f"must lie in (90, 150), got {self.feature_fov_deg}")
         if self.zncc_window % 2 == 0 or self.aggregation_window % 2 == 0:
             raise ConfigError("classical.zncc_window", "zncc_window and aggregation_window must be odd")
         for key in ("metric_scale", "camera_height"):
@@ -85,9 +104,15 @@ class ClassicalConfig:
         if int(self.max_pair_gap) < 1:
             raise ConfigError("classical.max_pair_gap", f"must be >= 1, got {self.max_pair_gap}")
 
-    def ransac(self) -> rp.RansacParams:
-        return rp.RansacParams(self.ransac_threshold_deg, self.ransac_iterations, self.min_parallax_deg,
-                               self.rotation_inlier_ratio, self.seed)
+    def ransac(self, pixel_angle_rad: float) -> rp.RansacParams:
+        """RANSAC settings for features whose chart pixel subtends ``pixel_angle_rad``."""
+        thr = self.inlier_threshold_px * float(np.degrees(pixel_angle_rad))
+        return rp.RansacParams(thr, self.ransac_iterations, self.min_parallax_deg, self.rotation_inlier_ratio,
+                               self.seed, self.ransac_confidence, self.upright, self.upright_ratio)
+
+    def features(self) -> FeatureParams:
+        return FeatureParams(self.detector, self.feature_max_height, self.feature_budget, self.feature_min_contrast,
+                             self.root_sift, self.feature_fov_deg)
 
     def sweep(self) -> SweepParams:
         return SweepParams(height=self.depth_height, num_planes=self.num_depth_planes, zncc_window=self.zncc_window,
@@ -101,7 +126,10 @@ class _State:
     """Intermediate results of one :meth:`ClassicalPrior.estimate` call."""
 
     features: list[PanoFeatures] = field(default_factory=list)
-    edges: list[rp.PairEdge] = field(default_factory=list)
+    feature_stats: list[FeatureStats] = field(default_factory=list)  # per panorama, for report.json
+    records: list[PairRecord] = field(default_factory=list)  # per estimated pair, for report.json
+    reg: Optional[Registration] = None  # the registered component
+    ignore: Optional[np.ndarray] = None  # (H, W) bool ERP ignore mask at the panorama size, or None
     world_from_cam: list[np.ndarray] = field(default_factory=list)
     sparse_depths: np.ndarray = field(default_factory=lambda: np.zeros(0))
     diag: PriorDiagnostics = field(default_factory=PriorDiagnostics)
@@ -139,32 +167,78 @@ class ClassicalPrior:
 
     name = "classical"
 
-    def __init__(self, config: ClassicalConfig | None = None) -> None:
+    def __init__(self, config: ClassicalConfig | None = None, mask: MaskConfig | None = None) -> None:
         self.config = config or ClassicalConfig()
+        self.mask = mask or MaskConfig()
 
     def estimate(self, panoramas: list[Panorama], charts: list[Chart]) -> PriorResult:
         groups = check_inputs(panoramas, charts)
         cfg, st, n = self.config, _State(), len(panoramas)
-        st.world_from_cam = [np.eye(4) for _ in range(n)]
+        st.world_from_cam = [np.full((4, 4), np.nan) for _ in range(n)]
         t0 = time.perf_counter()
-        st.features = [detect_pano_features(g, cfg.detector, cfg.max_features_per_chart) for g in groups]
+        self._features(panoramas, st)
         st.times["features"] = time.perf_counter() - t0
-        few = [k for k, f in enumerate(st.features) if len(f) < cfg.min_matches]
-        if few:
-            st.diag.degenerate = (f"no features: panorama(s) {few} have fewer than {cfg.min_matches} keypoints "
-                                  "(constant, black or textureless image?)")
-            return self._result(panoramas, charts, groups, st, None, None)
+        usable = [len(f) >= cfg.min_matches for f in st.features]
         t0 = time.perf_counter()
-        self._pairs(st)
+        edges, st.records = estimate_pairs(st.features, cfg, usable)
+        notes = {(r.i, r.j): r.rejected for r in st.records if r.rejected}
+        st.reg = register(n, edges, cfg.loop_tolerance_deg, notes)
         st.times["relpose"] = time.perf_counter() - t0
-        if st.diag.degenerate is None:
-            self._poses(st, n)
+        self._registration_diagnostics(st, usable)
+        sub = st.reg.registered
         depth = conf = None
         if st.diag.degenerate is None:
+            self._poses(st, sub)
+        if st.diag.degenerate is None:
             t0 = time.perf_counter()
-            depth, conf = self._depth(panoramas, st)
+            depth, conf = self._depth([panoramas[k] for k in sub], st, sub)
             st.times["planesweep"] = time.perf_counter() - t0
         return self._result(panoramas, charts, groups, st, depth, conf)
+
+    def _features(self, panoramas: list[Panorama], st: _State) -> None:
+        """Features of every panorama from its input-resolution image (feature_charts.py)."""
+        params = self.config.features()
+        for p in panoramas:
+            img = p.image if getattr(p, "feature_image", None) is None else p.feature_image
+            ignore = ignore_mask(self.mask, *np.asarray(img).shape[:2])
+            f, stats = detect_erp_features(np.asarray(img), params, ignore)
+            st.features.append(f)
+            st.feature_stats.append(stats)
+        st.ignore = ignore_mask(self.mask, *np.asarray(panoramas[0].image).shape[:2])
+
+    def _registration_diagnostics(self, st: _State, usable: list[bool]) -> None:
+        """Legacy per-edge lists, the dropped panoramas with reasons, and the degeneracy flag."""
+        cfg, reg, n = self.config, st.reg, len(st.features)
+        for k, ok in enumerate(usable):
+            if not ok and k in reg.dropped:
+                reg.dropped[k] = (f"only {len(st.features[k])} features (< min_matches {cfg.min_matches}): "
+                                  "constant, black or textureless image, or masked out?")
+        for r in st.records:
+            if r.rejected is None and (r.i, r.j) in reg.rejected:
+                r.rejected = reg.rejected[(r.i, r.j)]
+            elif r.rejected is None and not any((e.i, e.j) == (r.i, r.j) for e in reg.edges):
+                r.rejected = "not in the registered component"
+        for e in reg.edges:
+            st.diag.inlier_counts.append(int(e.pose.inliers.sum()))
+            st.diag.residuals.append(float(e.pose.residual_deg))
+            st.diag.model_selection.append(e.pose.model.value)
+        st.diag.extra["pairs"] = [(e.i, e.j) for e in reg.edges]
+        st.diag.extra["parallax_deg"] = [e.pose.parallax_deg for e in reg.edges]
+        st.diag.extra["registration"] = registration_report(st)
+        if reg.dropped:
+            st.diag.extra["unregistered"] = sorted(reg.dropped)
+            for k, why in sorted(reg.dropped.items()):
+                st.diag.warnings.append(f"panorama {k} not registered: {why}")
+        if sum(usable) < 2:
+            st.diag.degenerate = (f"no features: panorama(s) {[k for k, ok in enumerate(usable) if not ok]} have "
+                                  f"fewer than {cfg.min_matches} keypoints (constant, black or textureless image?)")
+        elif len(reg.registered) < 2:
+            st.diag.degenerate = (f"no matches: no pair of panoramas has a usable, consistent model (>= "
+                                  f"{cfg.min_matches} matches, >= {cfg.min_inliers} inliers, loop check); "
+                                  "their poses are unknown")
+        if st.diag.degenerate is not None:
+            st.world_from_cam[reg.registered[0]] = np.eye(4)
+            st.diag.extra["unregistered"] = [k for k in range(n) if k != reg.registered[0]]
 
     def _use_supplied(self, panoramas: list[Panorama], st: _State, depth, conf):  # noqa: ANN001, ANN202
         """(depth in solver units, conf, metric factor) from Panorama.depth, or None (see supplied_depth.py)."""
@@ -184,50 +258,33 @@ class ClassicalPrior:
 
     # -------------------------------------------------------------- stages
 
-    def _pairs(self, st: _State) -> None:
-        cfg, n = self.config, len(st.features)
-        for i in range(n):
-            for j in range(i + 1, min(n, i + cfg.max_pair_gap + 1)):
-                m = match_features(st.features[i], st.features[j], cfg.ratio_test, cfg.mutual_check)
-                if len(m) < cfg.min_matches:
-                    st.diag.warnings.append(f"pair ({i}, {j}): only {len(m)} matches, not used")
-                    continue
-                pose = rp.estimate_pair(st.features[i].bearings[m[:, 0]], st.features[j].bearings[m[:, 1]],
-                                        cfg.ransac())
-                if int(pose.inliers.sum()) < cfg.min_inliers:
-                    st.diag.warnings.append(f"pair ({i}, {j}): only {int(pose.inliers.sum())} {pose.model.value} "
-                                            f"inliers of {len(m)} matches, not used")
-                    continue
-                st.edges.append(rp.PairEdge(i, j, pose, m))
-                st.diag.inlier_counts.append(int(pose.inliers.sum()))
-                st.diag.residuals.append(pose.residual_deg)
-                st.diag.model_selection.append(pose.model.value)
-        st.diag.extra["pairs"] = [(e.i, e.j) for e in st.edges]
-        st.diag.extra["parallax_deg"] = [e.pose.parallax_deg for e in st.edges]
-        linked = rp.connected_to_first(n, [(e.i, e.j) for e in st.edges])
-        if not linked.all():
-            st.diag.extra["unregistered"] = np.nonzero(~linked)[0].tolist()
-            st.diag.degenerate = (f"no matches: panorama(s) {np.nonzero(~linked)[0].tolist()} share no usable pair "
-                                  f"(>= {cfg.min_matches} matches and >= {cfg.min_inliers} model inliers) with "
-                                  "panorama 0; their poses are unknown")
+    def _poses(self, st: _State, sub: list[int]) -> None:
+        """Poses of the registered panoramas ``sub`` (sub[0] = world frame); the others stay NaN."""
+        pos = {a: k for k, a in enumerate(sub)}
+        edges = [rp.PairEdge(pos[e.i], pos[e.j], e.pose, e.matches) for e in st.reg.edges]
+        rots = [st.reg.rotations[a] for a in sub]
+        poses = self._solve_centres(st, edges, rots, [st.features[a].bearings for a in sub])
+        for a, m in zip(sub, poses):
+            st.world_from_cam[a] = m
 
-    def _poses(self, st: _State, n: int) -> None:
-        rots = rp.global_rotations(n, st.edges)
-        st.world_from_cam = [make_pose(r, np.zeros(3)) for r in rots]
-        if all(e.pose.model is rp.PairModel.ROTATION for e in st.edges):
-            par = max((e.pose.parallax_deg for e in st.edges), default=0.0)
+    def _solve_centres(self, st: _State, edges: list[rp.PairEdge], rots: list[np.ndarray],
+                       f: list[np.ndarray]) -> list[np.ndarray]:
+        """world_from_cam (4, 4) of one registered component (re-indexed 0..m-1), or rotations alone."""
+        n = len(rots)
+        rotation_only = [make_pose(r, np.zeros(3)) for r in rots]
+        if all(e.pose.model is rp.PairModel.ROTATION for e in edges):
+            par = max((e.pose.parallax_deg for e in edges), default=0.0)
             st.diag.degenerate = (f"pure rotation: every pair is explained by a rotation (max median parallax "
                                   f"{par:.2f} deg < {self.config.min_parallax_deg} deg); translation and depth "
                                   "are unobservable")
-            return
-        f = [x.bearings for x in st.features]
-        depths = [rp.edge_depths(e, f[e.i], f[e.j]) for e in st.edges]
-        scales = rp.relative_scales(st.edges, depths)
-        centres = rp.global_centres(n, st.edges, rots, scales)
+            return rotation_only
+        depths = [rp.edge_depths(e, f[e.i], f[e.j]) for e in edges]
+        scales = rp.relative_scales(edges, depths)
+        centres = rp.global_centres(n, edges, rots, scales)
         norm = next((float(np.linalg.norm(c)) for c in centres[1:] if np.linalg.norm(c) > 1e-9), 0.0)
         if norm <= 0.0:
             st.diag.degenerate = "pure rotation: all camera centres coincide after the centre solve"
-            return
+            return rotation_only
         centres = centres / norm
         sparse = [np.array(list(d[0].values()) + list(d[1].values())) * s / norm
                   for d, s in zip(depths, scales) if np.isfinite(s)]
@@ -241,27 +298,37 @@ class ClassicalPrior:
                 st.diag.degenerate = (f"pure rotation: largest baseline is {ratio:.3f} of the median scene depth "
                                       f"(< {self.config.min_baseline_ratio}); translation and depth are unobservable")
                 st.diag.warnings.append("measured translations discarded (rotation-only poses)")
-                return
-        st.world_from_cam = [make_pose(r, c) for r, c in zip(rots, centres)]
+                return rotation_only
+        return [make_pose(r, c) for r, c in zip(rots, centres)]
 
-    def _depth(self, panoramas: list[Panorama], st: _State) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def _depth(self, panoramas: list[Panorama], st: _State,
+               sub: list[int]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Plane-sweep depth of the registered panoramas, scattered to every position (0 elsewhere)."""
         cfg = self.config
+        poses = [st.world_from_cam[a] for a in sub]
         d = st.sparse_depths[np.isfinite(st.sparse_depths) & (st.sparse_depths > 0)]
         if len(d) < 10:
-            baseline = max(float(np.linalg.norm(m[:3, 3])) for m in st.world_from_cam)
+            baseline = max(float(np.linalg.norm(m[:3, 3])) for m in poses)
             lo, hi = 0.5 * baseline, 100.0 * baseline
             st.diag.warnings.append("few triangulated points: default depth range used")
         else:
             lo, hi = np.percentile(d, 2) / cfg.depth_range_margin, np.percentile(d, 98) * cfg.depth_range_margin
         st.diag.extra["depth_range"] = (float(lo), float(hi))
-        return sweep_depths([p.image for p in panoramas], st.world_from_cam, float(lo), float(hi), cfg.sweep())
+        dep, con = sweep_depths([p.image for p in panoramas], poses, float(lo), float(hi), cfg.sweep())
+        h = cfg.depth_height
+        depth = [np.zeros((h, 2 * h), np.float32) for _ in st.features]
+        conf = [np.zeros((h, 2 * h), np.float32) for _ in st.features]
+        for a, dd, cc in zip(sub, dep, con):
+            depth[a], conf[a] = dd, cc
+        return depth, conf
 
     def _metric_factor(self, st: _State, depth: Optional[list[np.ndarray]], conf) -> tuple[float, ScaleKind]:
         cfg = self.config
         if cfg.metric_scale is not None:
             return float(cfg.metric_scale), ScaleKind.METRIC
         if cfg.camera_height is not None and depth is not None:
-            h = _nadir_height(depth[0], conf[0])
+            a = st.reg.registered[0] if st.reg is not None else 0
+            h = _nadir_height(depth[a], conf[a])
             if h is not None:
                 return float(cfg.camera_height) / h, ScaleKind.METRIC
             st.diag.warnings.append("camera_height given but no confident floor depth below panorama 0")
@@ -284,6 +351,8 @@ class ClassicalPrior:
         out = [_chart_geometry(c, poses[pos[id(c)]], depth[pos[id(c)]], conf[pos[id(c)]]) for c in charts]
         st.diag.extra["times_s"] = st.times
         st.diag.extra["num_features"] = [len(f) for f in st.features]
+        if st.ignore is not None:
+            st.diag.extra["ignore_mask"] = st.ignore
         return PriorResult(out, poses, kind, st.diag, depth, conf)
 
 

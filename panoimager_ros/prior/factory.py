@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from panoimager_ros.errors import BackendUnavailableError, ConfigError
 from panoimager_ros.prior.consistency import ConsistencyConfig
 from panoimager_ros.prior.da3 import Da3Config
+from panoimager_ros.prior.mask import MaskConfig
 from panoimager_ros.prior.oracle import OracleConfig
 from panoimager_ros.prior.vggt import VggtConfig, vggt_unavailable_reason
 from panoimager_ros.types import PriorBackend
@@ -50,6 +51,7 @@ class PriorConfig:
     vggt: VggtConfig = field(default_factory=VggtConfig)  # options of the VGGT backend
     oracle: OracleConfig = field(default_factory=OracleConfig)  # options of the ground-truth backend
     consistency: ConsistencyConfig = field(default_factory=ConsistencyConfig)  # free-space check of the depth
+    mask: MaskConfig = field(default_factory=MaskConfig)  # pixels of the capture rig every panorama ignores
 
     def __post_init__(self) -> None:
         if not isinstance(self.kind, PriorKind):
@@ -63,7 +65,7 @@ def _make_classical(cfg: PriorConfig) -> PriorBackend:
         if exc.name != _CLASSICAL_MODULE:
             raise
         raise BackendUnavailableError("classical", f"module {_CLASSICAL_MODULE} is missing") from exc
-    return ClassicalPrior(cfg.classical)
+    return ClassicalPrior(cfg.classical, cfg.mask)
 
 
 def _make_da3(cfg: PriorConfig) -> PriorBackend:

@@ -39,6 +39,7 @@ class PanoFeatures:
     descriptors: np.ndarray  # (N, D) float32 (SIFT) or uint8 (ORB)
     chart_index: np.ndarray  # (N,) int, chart that owns each feature
     detector: Detector  # which detector made the descriptors
+    pixel_angle_rad: float = 0.0  # angle of one detection pixel at its chart centre (rad); 0 = unknown
 
     def __len__(self) -> int:
         return int(self.bearings.shape[0])

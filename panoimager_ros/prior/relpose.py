@@ -31,10 +31,14 @@ class PairModel(enum.Enum):
 @dataclass
 class RansacParams:
     threshold_deg: float = 0.3  # angular inlier threshold on bearings (deg)
-    iterations: int = 1000  # RANSAC hypotheses per model
+    iterations: int = 1000  # most RANSAC hypotheses per model (adaptive: fewer once the confidence is reached)
     min_parallax_deg: float = 1.0  # median rotation-compensated parallax below which motion is rotation
     rotation_inlier_ratio: float = 0.9  # rotation wins if its inliers >= ratio * essential inliers
     seed: int = 0  # RNG seed
+    confidence: float = 0.999  # adaptive RANSAC stops once an all-inlier sample was drawn with this probability
+    upright: bool = False  # also fit the upright (yaw + translation) model and select between the two
+    upright_ratio: float = 0.95  # the upright model wins with >= this fraction of the general inliers
+    general: bool = True  # fit the general (8-point) model; False with upright: the upright model alone
 
 
 @dataclass
@@ -49,6 +53,7 @@ class PairPose:
     parallax_deg: float  # median rotation-compensated parallax of the essential inliers (deg)
     num_rotation_inliers: int  # inliers of the rotation model
     num_essential_inliers: int  # inliers of the essential model
+    upright: bool = False  # the essential model is the upright one (yaw about the vertical + translation)
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -96,7 +101,7 @@ def ransac_rotation(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> tuple[
     thr = np.radians(p.threshold_deg)
     best_r, best_in = np.eye(3), np.zeros(n, bool)
     done, chunk = 0, 64
-    while done < _needed_iterations(best_in.mean(), 2, max(chunk, p.iterations // 4)):
+    while done < _needed_iterations(best_in.mean(), 2, max(chunk, p.iterations // 4), p.confidence):
         idx = rng.integers(0, n, (chunk, 2))
         hyp = _svd_rotation(np.einsum("bki,bkj->bij", f_j[idx], f_i[idx]))  # (B, 3, 3)
         pred = np.einsum("bij,nj->bni", hyp, f_i)
@@ -120,8 +125,21 @@ def eight_point(f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
     with the smallest eigenvalue (bearings are unit vectors, so no normalisation is needed).
     """
     a = np.einsum("...ka,...kb->...kab", f_j, f_i).reshape(*f_i.shape[:-2], f_i.shape[-2], 9)
-    _, vec = np.linalg.eigh(np.swapaxes(a, -1, -2) @ a)
-    return vec[..., :, 0].reshape(*f_i.shape[:-2], 3, 3)
+    return null_vectors(np.swapaxes(a, -1, -2) @ a).reshape(*f_i.shape[:-2], 3, 3)
+
+
+def null_vectors(m: np.ndarray) -> np.ndarray:
+    """Unit eigenvector of the smallest eigenvalue of PSD matrices (..., D, D) -> (..., D).
+
+    A batch (RANSAC's minimal samples, exact null spaces) takes one step of inverse iteration
+    (an LU solve, 3x faster than ``eigh``); a single matrix (a least-squares refit) uses ``eigh``.
+    """
+    if m.ndim == 2:
+        return np.linalg.eigh(m)[1][:, 0]
+    d = m.shape[-1]
+    shift = 1e-9 * np.trace(m, axis1=-2, axis2=-1)[..., None, None] + 1e-300
+    x = np.linalg.solve(m + shift * np.eye(d), np.ones(m.shape[:-1] + (1,)))[..., 0]
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-300)
 
 
 def epipolar_error(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
@@ -166,24 +184,50 @@ def decompose_essential(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> tupl
     return best
 
 
-def ransac_essential(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> tuple[np.ndarray, np.ndarray]:
-    """Robust E (3, 3) and inliers (N,) bool (adaptive number of hypotheses). Needs N >= 8."""
-    rng = np.random.default_rng(p.seed + 1)
+def epipolar_inliers(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray, thr_rad: float) -> np.ndarray:
+    """Fast RANSAC scoring: (B, N) bool, mean of the sines of the two epipolar angles < sin(thr).
+
+    ``e`` (B, 3, 3), bearings (N, 3). The sine and the angle agree to 1e-4 relative below 1 deg.
+    """
+    n_j = np.matmul(e, f_i.T)  # (B, 3, N) epipolar plane normals in j
+    n_i = np.matmul(np.swapaxes(e, -1, -2), f_j.T)  # (B, 3, N) in i
+    s_j = np.abs((n_j * f_j.T).sum(1)) / np.maximum(np.sqrt((n_j * n_j).sum(1)), 1e-12)
+    s_i = np.abs((n_i * f_i.T).sum(1)) / np.maximum(np.sqrt((n_i * n_i).sum(1)), 1e-12)
+    return s_j + s_i < 2.0 * np.sin(thr_rad)
+
+
+def ransac_essential(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, upright: bool = False,
+                     init: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Robust E (3, 3) and inliers (N,) bool: adaptive LO-RANSAC (a least-squares refit on the
+    inliers of every new best hypothesis). General 8-point model, or the upright 5-point one.
+
+    ``init`` (E, inliers), e.g. the upright model when fitting the general one: its inliers are a
+    lower bound on the general model's, so the adaptive stop counts from them.
+    """
+    from panoimager_ros.prior.upright import UPRIGHT_SAMPLE, upright_essential
+
+    solver, sample = (upright_essential, UPRIGHT_SAMPLE) if upright else (eight_point, 8)
+    rng = np.random.default_rng(p.seed + (2 if upright else 1))
     n = len(f_i)
     thr = np.radians(p.threshold_deg)
-    best_e, best_in = np.eye(3), np.zeros(n, bool)
-    done, chunk = 0, 32
-    while done < _needed_iterations(best_in.mean(), 8, p.iterations):
-        idx = rng.integers(0, n, (chunk, 8))
-        hyp = eight_point(f_i[idx], f_j[idx])  # (B, 3, 3)
-        inl = epipolar_error(hyp, f_i, f_j) < thr
+    best_e, best_in = (np.eye(3), np.zeros(n, bool)) if init is None else (init[0], init[1].copy())
+    done, chunk = 0, 128
+    while done < _needed_iterations(best_in.mean(), sample, p.iterations, p.confidence):
+        idx = rng.integers(0, n, (chunk, sample))
+        hyp = solver(f_i[idx], f_j[idx])  # (B, 3, 3)
+        inl = epipolar_inliers(hyp, f_i, f_j, thr)
         k = int(np.argmax(inl.sum(1)))
         if inl[k].sum() > best_in.sum():
             best_e, best_in = hyp[k], inl[k]
+            for _ in range(2):  # local optimisation: refit on the inliers while that gains inliers
+                if best_in.sum() < sample:
+                    break
+                e_lo = solver(f_i[best_in], f_j[best_in])
+                in_lo = epipolar_inliers(e_lo[None], f_i, f_j, thr)[0]
+                if in_lo.sum() <= best_in.sum():
+                    break
+                best_e, best_in = e_lo, in_lo
         done += chunk
-    if best_in.sum() >= 8:
-        best_e = eight_point(f_i[best_in], f_j[best_in])
-        best_in = epipolar_error(best_e, f_i, f_j) < thr
     return best_e, best_in
 
 
@@ -203,18 +247,44 @@ def _rotation_pose(r, inl, f_i, f_j, n_e: int, parallax: float) -> PairPose:
     return PairPose(PairModel.ROTATION, r, np.zeros(3), inl, res, parallax, int(inl.sum()), n_e)
 
 
-def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> PairPose:
+def _hint_init(hint: "PairPose | None", f_i, f_j, p: RansacParams):  # noqa: ANN001, ANN202
+    """(E, inliers) of a previous model on these bearings, its upright flag and tilt (deg), or Nones."""
+    if hint is None or hint.model is not PairModel.ESSENTIAL:
+        return None, False, 0.0
+    e = skew(hint.t) @ hint.R
+    inl = epipolar_inliers(e[None], f_i, f_j, np.radians(p.threshold_deg))[0]
+    tilt = float(angle_deg(hint.R @ np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0])))
+    return (e, inl), bool(hint.upright), tilt
+
+
+def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, hint: "PairPose | None" = None) -> PairPose:
     """Fit both models on matched bearings (M, 3) and select one (see module doc).
 
     The parallax is measured against a Kabsch rotation fitted on all essential inliers: over a
     full sphere of bearings the translation flow (curl-free) barely biases a rotation fit, so the
-    remaining angle is the translation-induced parallax, whichever model is true.
+    remaining angle is the translation-induced parallax, whichever model is true. ``hint``, a
+    model of the same pair (e.g. before guided matching), starts RANSAC from its inliers; a
+    general hint tilted by more than 2 thresholds skips the upright model (it cannot fit).
     """
     if len(f_i) < 8:
         r, inl = ransac_rotation(f_i, f_j, p) if len(f_i) >= 2 else (np.eye(3), np.zeros(len(f_i), bool))
         return _rotation_pose(r, inl, f_i, f_j, 0, 0.0)
     r_rot, in_rot = ransac_rotation(f_i, f_j, p)
-    e, in_e = ransac_essential(f_i, f_j, p)
+    h_init, h_up, tilt = _hint_init(hint, f_i, f_j, p)
+    upright, init = False, None
+    if p.upright and (h_init is None or h_up or tilt <= 2.0 * p.threshold_deg):
+        e_u, in_u = ransac_essential(f_i, f_j, p, upright=True, init=h_init if h_up else None)
+        init = (e_u, in_u) if in_u.sum() >= 8 else None
+    if h_init is not None and (init is None or h_init[1].sum() > init[1].sum()):
+        g_init = h_init
+    else:
+        g_init = init
+    if p.general or init is None:
+        e, in_e = ransac_essential(f_i, f_j, p, init=g_init)
+    else:
+        e, in_e = e_u, in_u
+    if init is not None and in_u.sum() >= p.upright_ratio * in_e.sum():
+        e, in_e, upright = e_u, in_u, True
     n_r, n_e = int(in_rot.sum()), int(in_e.sum())
     if n_e < 8:
         return _rotation_pose(r_rot, in_rot, f_i, f_j, n_e, 0.0)
@@ -224,14 +294,26 @@ def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> PairPose
         return _rotation_pose(r_rot, in_rot, f_i, f_j, n_e, parallax)
     if parallax < p.min_parallax_deg:
         return _rotation_pose(r_k, in_e, f_i, f_j, n_e, parallax)
+    return _essential_pose(e, in_e, f_i, f_j, p, upright, n_r, parallax)
+
+
+def _essential_pose(e, in_e, f_i, f_j, p: RansacParams, upright: bool, n_r: int, parallax: float) -> PairPose:
+    """Decompose E, refine (R, t) on the inlier bearings, re-threshold with cheirality."""
+    from panoimager_ros.prior.upright import refine_upright
+
     r_e, t_e = decompose_essential(e, f_i[in_e], f_j[in_e])
-    r_e, t_e = refine_relpose(r_e, t_e, f_i[in_e], f_j[in_e], p.threshold_deg)
+    refine = refine_upright if upright else refine_relpose
+    for _ in range(2):  # refine, re-collect the inliers of the refined model, refine again
+        r_e, t_e = refine(r_e, t_e, f_i[in_e], f_j[in_e], p.threshold_deg)
+        err = epipolar_error(skew(t_e) @ r_e, f_i, f_j)
+        d_i, d_j = triangulate_depths(f_i, f_j, r_e, t_e)
+        new_in = (err < np.radians(p.threshold_deg)) & (d_i > 0) & (d_j > 0)
+        if new_in.sum() < 8:
+            break
+        in_e = new_in
     err = epipolar_error(skew(t_e) @ r_e, f_i, f_j)
-    in_e = err < np.radians(p.threshold_deg)
-    d_i, d_j = triangulate_depths(f_i, f_j, r_e, t_e)
-    in_e &= (d_i > 0) & (d_j > 0)
     res = float(np.degrees(np.median(err[in_e]))) if in_e.any() else float("nan")
-    return PairPose(PairModel.ESSENTIAL, r_e, t_e, in_e, res, parallax, n_r, int(in_e.sum()))
+    return PairPose(PairModel.ESSENTIAL, r_e, t_e, in_e, res, parallax, n_r, int(in_e.sum()), upright)
 
 
 # ------------------------------------------------------------ global poses

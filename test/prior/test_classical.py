@@ -15,7 +15,7 @@ from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior, _nad
 from panoimager_ros.types import Panorama, ScaleKind
 
 CHARTS = ChartConfig(size=128)
-FAST = dict(depth_height=64, num_depth_planes=48, max_features_per_chart=500)
+FAST = dict(depth_height=64, num_depth_planes=48)
 
 
 def charts_of(panos: list[Panorama]):
@@ -124,7 +124,7 @@ def test_bad_inputs_raise_input_error() -> None:
 
 
 @pytest.mark.parametrize("bad", [dict(ratio_test=1.5), dict(zncc_window=4), dict(metric_scale=-1.0),
-                                 dict(ransac_threshold_deg=0.0), dict(detector="sift")])
+                                 dict(inlier_threshold_px=0.0), dict(ransac_confidence=1.0), dict(feature_fov_deg=80.0), dict(detector="sift")])
 def test_bad_config_raises(bad) -> None:
     with pytest.raises(ConfigError):
         ClassicalConfig(**bad)
