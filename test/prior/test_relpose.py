@@ -144,3 +144,59 @@ def test_rotation_edges_pin_centres_together() -> None:
     c = rp.global_centres(3, edges, rp.global_rotations(3, edges), np.full(len(edges), np.nan))
     np.testing.assert_allclose(c, 0.0, atol=1e-12)
     assert rp.connected_to_first(3, [(0, 1)]).tolist() == [True, True, False]
+
+
+# ------------------------------------------------------------ upright model, guided matching
+
+def level_pair(yaw: float, t: np.ndarray, tilt: float = 0.0, outliers: int = 0, seed: int = 0):
+    from panoimager_ros.prior.upright import yaw_matrix
+
+    x = room_points(400, seed)
+    r_world_j = yaw_matrix(yaw) @ axis_angle_to_matrix([tilt, 0.0, 0.0])
+    world_from_j = make_pose(r_world_j, t)
+    f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j, 0.02, seed)
+    if outliers:
+        f_j[:outliers] = _unit(np.random.default_rng(seed + 5).normal(size=(outliers, 3)))
+    j_from_i = np.linalg.inv(world_from_j)
+    return f_i, f_j, j_from_i[:3, :3], j_from_i[:3, 3]
+
+
+def test_upright_five_point_is_exact_on_level_cameras() -> None:
+    from panoimager_ros.prior.upright import upright_essential, yaw_of
+
+    f_i, f_j, r, t = level_pair(0.8, np.array([0.9, 0.1, -0.4]))
+    f_i, f_j = f_i[:5], bearings(room_points(400, 0)[:5], np.linalg.inv(make_pose(r, t)))
+    e = upright_essential(f_i, f_j)
+    truth = rp.skew(t) @ r
+    assert abs(np.sum(e * truth)) / (np.linalg.norm(e) * np.linalg.norm(truth)) == pytest.approx(1.0, abs=1e-6)
+    assert yaw_of(r) == pytest.approx(-0.8, abs=1e-9)
+
+
+@pytest.mark.parametrize("tilt, want_upright", [(0.0, True), (0.15, False)])
+def test_model_selection_between_upright_and_general(tilt: float, want_upright: bool) -> None:
+    f_i, f_j, r, t = level_pair(0.6, np.array([1.0, 0.05, 0.5]), tilt=tilt, outliers=200)
+    p = rp.RansacParams(threshold_deg=0.3, iterations=20000, seed=0, upright=True)
+    pose = rp.estimate_pair(f_i, f_j, p)
+    assert pose.model is rp.PairModel.ESSENTIAL and pose.upright is want_upright
+    assert rotation_error_deg(pose.R, r) < 0.2
+    assert rp.angle_deg(pose.t, t / np.linalg.norm(t)) < 1.0
+    assert pose.inliers[200:].mean() > 0.95 and pose.inliers[:200].mean() < 0.1
+
+
+def test_guided_matching_finds_what_the_ratio_test_rejects() -> None:
+    from panoimager_ros.prior.features import Detector, PanoFeatures
+    from panoimager_ros.prior.guided import guided_matches
+
+    f_i, f_j, r, t = pair_data(np.array([1.0, 0.2, 0.4]), noise_deg=0.02)
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(len(f_i) // 2, 16)).astype(np.float32)
+    desc = np.concatenate([base, base + 0.004 * rng.normal(size=base.shape).astype(np.float32)])  # twins
+    a = PanoFeatures(f_i, desc, np.zeros(len(f_i), np.int64), Detector.SIFT)
+    b = PanoFeatures(f_j, desc + 0.01 * rng.normal(size=desc.shape).astype(np.float32), np.zeros(len(f_j), np.int64),
+                     Detector.SIFT)
+    pose = rp.PairPose(rp.PairModel.ESSENTIAL, r, t / np.linalg.norm(t), np.ones(1, bool), 0.0, 5.0, 0, 1)
+    m = guided_matches(a, b, pose, np.radians(0.2), 0.8)
+    assert len(m) > 0.8 * len(f_i)
+    assert np.mean(m[:, 0] == m[:, 1]) > 0.99
+    from panoimager_ros.prior.features import match_features
+    assert len(match_features(a, b)) < 0.4 * len(f_i)  # unguided, the twins fail the ratio test
