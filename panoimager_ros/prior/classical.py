@@ -55,6 +55,8 @@ class ClassicalConfig:
     guided_matching: bool = True  # re-match under each accepted pair model (epipolar / rotation constraint)
     min_matches: int = 20  # a pair with fewer matches is not used
     min_inliers: int = 15  # a pair whose selected model keeps fewer inliers is not used
+    max_log10_nfa: float = 0.0  # a pair model is used only if fewer than 10^this chance models would have as many
+    #   unguided inliers over the whole search (a-contrario, pairs.log10_nfa); guided matches never count
     max_pair_gap: int = 5  # pairs (i, j) with 0 < j - i <= gap are estimated (5: every pair of <= 6 panoramas)
     inlier_threshold_px: float = 1.5  # inlier threshold in pixels of the feature charts' angular resolution
     ransac_iterations: int = 100000  # most RANSAC hypotheses per model and pair (adaptive, usually far fewer)

@@ -119,6 +119,7 @@ def match_features(a: PanoFeatures, b: PanoFeatures, ratio: float = 0.8, mutual:
         raise InputError("features", f"expected one detector, got {a.detector} and {b.detector}")
     if len(a) < 2 or len(b) < 2:
         return np.zeros((0, 2), dtype=np.int64)
+    cv2.setRNGSeed(0)  # FLANN's randomised kd-trees: the same matches on every run
     bf = _matcher(a.detector, min(len(a), len(b)))
     knn = bf.knnMatch(a.descriptors, b.descriptors, k=2)
     pairs = [(m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]

@@ -18,6 +18,8 @@ from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.features import PanoFeatures, match_features
 from panoimager_ros.prior.guided import guided_matches
 
+_MODELS = 3  # models tried per pair (rotation, upright, general): each is a test of the a-contrario count
+
 
 @dataclass
 class PairRecord:
@@ -32,6 +34,8 @@ class PairRecord:
     residual_deg: Optional[float]  # median angular residual of the inliers (deg)
     parallax_deg: Optional[float]  # median rotation-compensated parallax (deg)
     threshold_deg: float  # inlier threshold used (deg)
+    first_inliers: int = 0  # inliers among the descriptor matches, before guided matching
+    log10_nfa: Optional[float] = None  # significance of those (log10 of the chance models; see log10_nfa)
     rejected: Optional[str] = None  # why the pair model is not used (None: used)
 
     def to_json(self) -> dict[str, Any]:
@@ -43,8 +47,9 @@ def _fit(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacParams,
     return rp.estimate_pair(fa.bearings[m[:, 0]], fb.bearings[m[:, 1]], p, hint)
 
 
-def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg) -> tuple[Optional[rp.PairEdge], PairRecord]:  # noqa: ANN001
-    """One pair: (edge or None, record). ``cfg`` is a ClassicalConfig."""
+def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg,  # noqa: ANN001
+                 num_pairs: int = 1) -> tuple[Optional[rp.PairEdge], PairRecord]:
+    """One pair: (edge or None, record). ``cfg`` is a ClassicalConfig; ``num_pairs`` pairs are tested in all."""
     p = cfg.ransac(max(fa.pixel_angle_rad, fb.pixel_angle_rad) or np.radians(0.2))
     m = match_features(fa, fb, cfg.ratio_test, cfg.mutual_check)
     rec = PairRecord(i, j, len(m), 0, None, False, None, None, float(p.threshold_deg))
@@ -56,6 +61,16 @@ def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg) -> tup
         pose = _fit(fa, fb, m, replace(p, general=False))
     if pose is None or int(pose.inliers.sum()) < cfg.min_inliers:
         pose, general_done = _fit(fa, fb, m, p if pose is None else replace(p, upright=False)), True
+    rec.first_inliers = k = int(pose.inliers.sum())
+    sample = 2 if pose.model is rp.PairModel.ROTATION else (5 if pose.upright else 8)
+    tests = p.iterations * _MODELS * max(num_pairs, 1)  # every hypothesis of every model of every pair
+    rec.log10_nfa = log10_nfa(len(m), k, sample, np.radians(p.threshold_deg), tests,
+                              pose.model is rp.PairModel.ROTATION)
+    if k >= cfg.min_inliers and rec.log10_nfa > cfg.max_log10_nfa:
+        rec.matches, rec.inliers, rec.model = len(m), k, pose.model.value
+        rec.rejected = (f"not significant: {k} {pose.model.value} inliers of {len(m)} matches could be chance "
+                        f"(log10 NFA {rec.log10_nfa:.1f} > max_log10_nfa {cfg.max_log10_nfa:g})")
+        return None, rec
     if cfg.guided_matching and int(pose.inliers.sum()) >= cfg.min_inliers:
         m2 = guided_matches(fa, fb, pose, np.radians(p.threshold_deg), cfg.ratio_test)
         if len(m2) > int(pose.inliers.sum()):
@@ -69,19 +84,37 @@ def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg) -> tup
     if rec.inliers < cfg.min_inliers:
         rec.rejected = f"only {rec.inliers} {pose.model.value} inliers of {len(m)} matches (< min_inliers {cfg.min_inliers})"
         return None, rec
-    return rp.PairEdge(i, j, pose, m), rec
+    return rp.PairEdge(i, j, pose, m, float(rec.log10_nfa)), rec
 
 
 def estimate_pairs(features: list[PanoFeatures], cfg, usable: list[bool]) -> tuple[list[rp.PairEdge], list[PairRecord]]:  # noqa: ANN001
     """Every pair within ``cfg.max_pair_gap`` of panoramas that are ``usable`` (enough features)."""
     edges, records = [], []
     n = len(features)
-    for i in range(n):
-        for j in range(i + 1, min(n, i + cfg.max_pair_gap + 1)):
-            if not (usable[i] and usable[j]):
-                continue
-            e, rec = estimate_one(features[i], features[j], i, j, cfg)
-            records.append(rec)
-            if e is not None:
-                edges.append(e)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, min(n, i + cfg.max_pair_gap + 1))
+             if usable[i] and usable[j]]
+    for i, j in pairs:
+        e, rec = estimate_one(features[i], features[j], i, j, cfg, len(pairs))
+        records.append(rec)
+        if e is not None:
+            edges.append(e)
     return edges, records
+
+
+def log10_nfa(n: int, k: int, sample: int, threshold_rad: float, hypotheses: int, rotation: bool) -> float:
+    """log10 of the expected number of models with >= k inliers among n matches by chance (a-contrario).
+
+    A random bearing pair agrees with a given essential model with probability ``sin(thr)`` (the
+    band of a great circle), with a rotation model ``(1 - cos thr) / 2`` (a cap). The ``sample``
+    points of a minimal set are inliers by construction, so only the other ``k - sample`` count;
+    ``hypotheses`` models were tried (all hypotheses of all models of all pairs). Below 0 (fewer
+    than one chance model over the whole search), the pair is significant.
+    """
+    from math import comb, log10
+
+    if k <= sample:
+        return float("inf")
+    p = (1.0 - np.cos(threshold_rad)) / 2.0 if rotation else float(np.sin(threshold_rad))
+    m, j = n - sample, k - sample
+    tail = sum(comb(m, x) * p ** x * (1 - p) ** (m - x) for x in range(j, min(m, j + 60) + 1))
+    return log10(max(hypotheses, 1)) + log10(max(tail, 1e-300))

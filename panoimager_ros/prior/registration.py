@@ -5,13 +5,14 @@ it agrees with the others:
 
 * **Triplet loops.** For panoramas ``i < j < k`` with all three pairs estimated, the loop
   ``R_ik^T R_jk R_ij`` must be the identity to ``loop_tol_deg``. Each pair counts the loops it
-  closes and the loops it breaks; the pair with the largest surplus of broken loops (ties: the
-  fewest inliers) is dropped, and the count is repeated until no pair breaks more loops than it
-  closes.
+  closes and the loops it breaks; of the pairs that break more loops than they close, the one
+  with the weakest evidence (highest ``log10_nfa`` of its unguided inliers; ties: fewer inliers)
+  is dropped, and the count is repeated until no pair breaks more loops than it closes.
 * **Components.** The registered set is the largest connected component of the remaining pairs
   (ties: more inliers), whichever panorama anchors it: its lowest index becomes the world frame.
-* **Rotation averaging.** Robust (soft-L1) averaging over the component; a pair whose residual
-  then exceeds ``loop_tol_deg`` is dropped and the components are recomputed.
+* **Rotation averaging.** Robust (soft-L1) averaging over the component; of the pairs whose
+  residual then exceeds ``loop_tol_deg``, the weakest (as above) is dropped and the components
+  are recomputed.
 
 Every panorama outside the registered component is dropped with a reason, never given a
 placeholder pose: the prior outputs only poses it estimated.
@@ -75,7 +76,7 @@ def loop_filter(edges: list[PairEdge], tol_deg: float) -> tuple[list[PairEdge], 
         bad = [e for e in kept if score[(e.i, e.j)][1] > score[(e.i, e.j)][0]]
         if not bad:
             return kept, rejected, loops
-        worst = max(bad, key=lambda e: (score[(e.i, e.j)][1] - score[(e.i, e.j)][0], -_inliers(e)))
+        worst = max(bad, key=lambda e: (e.log10_nfa, -_inliers(e)))  # the weakest evidence goes first
         closed, broken = score[(worst.i, worst.j)]
         rejected[(worst.i, worst.j)] = (f"loop check: breaks {broken} rotation loop(s) by more than {tol_deg:g} deg "
                                         f"and closes {closed}")
@@ -144,9 +145,10 @@ def register(n: int, edges: list[PairEdge], tol_deg: float, pair_notes: dict[tup
         inside = [e for e in kept if e.i in comp and e.j in comp]
         rots = average_rotations(comp, inside)
         res = {(e.i, e.j): edge_residual_deg(e, rots) for e in inside}
-        worst = max(inside, key=lambda e: res[(e.i, e.j)], default=None)
-        if worst is None or res[(worst.i, worst.j)] <= tol_deg:
+        off = [e for e in inside if res[(e.i, e.j)] > tol_deg]
+        if not off:
             break
+        worst = max(off, key=lambda e: (e.log10_nfa, res[(e.i, e.j)]))  # the weakest evidence goes first
         rejected[(worst.i, worst.j)] = (f"rotation averaging: {res[(worst.i, worst.j)]:.1f} deg from the averaged "
                                         f"rotations (> {tol_deg:g} deg)")
         kept = [e for e in kept if e is not worst]

@@ -326,6 +326,7 @@ class PairEdge:
     j: int  # second panorama
     pose: PairPose  # cam_j_from_cam_i
     matches: np.ndarray  # (M, 2) feature indices (in pano i, in pano j)
+    log10_nfa: float = -np.inf  # evidence of the model before guided matching (lower = stronger; pairs.log10_nfa)
 
 
 def _edge_weight(e: PairEdge) -> float:
