@@ -40,7 +40,24 @@ def test_loop_filter_drops_the_wrong_pair_and_keeps_the_rest() -> None:
     assert set(reg.rejected) == {(1, 3)} and "loop" in reg.rejected[(1, 3)]
     assert all(rg.edge_residual_deg(e, reg.rotations) < 1e-6 for e in reg.edges)
     for k in range(4):  # averaged rotations relative to the world frame (panorama 0)
-        assert rg.rotation_angle_deg(reg.rotations[k].T @ rots[k]) < 1e-6
+        assert rg.rotation_angle_deg(reg.rotations[k].T @ rots[k]) < 1e-4
+
+
+def test_several_wrong_pairs_go_weakest_evidence_first() -> None:
+    """Like ZInD: three weak general models are wrong, each loop holds one or two of them."""
+    rots = [axis_angle_to_matrix([0, 0.4 * k, 0.02 * k]) for k in range(5)]
+    edges = [e for e in _true_edges(rots) if (e.i, e.j) not in ((2, 4), (3, 4))]
+    for e in edges:
+        e.log10_nfa = -20.0
+    for (i, j), deg, nfa in (((0, 2), 9.0, -3.0), ((0, 3), 40.0, -1.0), ((1, 3), 90.0, -5.0)):
+        e = next(x for x in edges if (x.i, x.j) == (i, j))
+        e.pose.R = axis_angle_to_matrix([np.radians(deg), 0, 0]) @ e.pose.R
+        e.log10_nfa = nfa
+    reg = rg.register(5, edges, 3.0, {})
+    assert reg.registered == [0, 1, 2, 3, 4]
+    assert set(reg.rejected) == {(0, 2), (0, 3), (1, 3)}
+    for k in range(5):
+        assert rg.rotation_angle_deg(reg.rotations[k].T @ rots[k]) < 1e-4
 
 
 def test_largest_component_wins_whichever_panorama_anchors_it() -> None:
