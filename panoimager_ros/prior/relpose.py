@@ -93,7 +93,7 @@ def _needed_iterations(inlier_frac: float, sample: int, cap: int, confidence: fl
 def ransac_rotation(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> tuple[np.ndarray, np.ndarray]:
     """Robust ``f_j ~= R f_i``: returns (R (3, 3), inliers (N,) bool). Needs N >= 2.
 
-    Adaptive RANSAC over 2-point Kabsch hypotheses, capped at a quarter of ``p.iterations``
+    Adaptive RANSAC over 2-point Kabsch hypotheses, capped at a twentieth of ``p.iterations``
     (2-point sets need far fewer draws than 8-point ones), then Kabsch refits on the inliers.
     """
     rng = np.random.default_rng(p.seed)
@@ -101,7 +101,7 @@ def ransac_rotation(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> tuple[
     thr = np.radians(p.threshold_deg)
     best_r, best_in = np.eye(3), np.zeros(n, bool)
     done, chunk = 0, 64
-    while done < _needed_iterations(best_in.mean(), 2, max(chunk, p.iterations // 4), p.confidence):
+    while done < _needed_iterations(best_in.mean(), 2, max(chunk, p.iterations // 20), p.confidence):
         idx = rng.integers(0, n, (chunk, 2))
         hyp = _svd_rotation(np.einsum("bki,bkj->bij", f_j[idx], f_i[idx]))  # (B, 3, 3)
         pred = np.einsum("bij,nj->bni", hyp, f_i)
