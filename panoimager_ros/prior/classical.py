@@ -1,16 +1,23 @@
 """The embedded ``classical`` geometry prior: no weights, CPU only.
 
-Pipeline: chart keypoints -> panorama bearings (:mod:`.features`) -> pairwise
-rotation / essential models with model selection (:mod:`.relpose`) -> rotation
-averaging, relative baseline scales from shared triangulated features, linear
-centre solve (:mod:`.relpose`) -> spherical plane sweep depth (:mod:`.planesweep`)
--> per-chart :class:`ChartGeometry`.
+Pipeline: keypoints on dedicated cube-face charts of the input-resolution panorama
+(:mod:`.feature_charts`) -> pairwise rotation / upright / general essential models with model
+selection, significance test and guided matching (:mod:`.pairs`, :mod:`.relpose`) -> triplet
+loop checks, the largest consistent component and robust rotation averaging
+(:mod:`.registration`) -> relative baseline scales from shared triangulated features, linear
+centre solve (:mod:`.relpose`) -> spherical plane sweep depth (:mod:`.planesweep`) -> per-chart
+:class:`ChartGeometry`.
 
-World frame = optical frame of the first panorama (identity pose). Scale: the
-first non-zero baseline (pano 0 to the nearest later panorama along the
-solve) is 1 (``ScaleKind.UP_TO_SCALE``) unless ``metric_scale`` (metres of that
-baseline) or ``camera_height`` (metres above the floor, measured on the nadir
-depth of panorama 0; the floor is assumed to lie along +y of panorama 0) is set.
+Only the registered component gets poses: every other panorama keeps a NaN pose, is listed in
+``diagnostics.extra["unregistered"]`` with its reason in the warnings, and the pipeline drops it
+(no placeholder pose is ever output). ``diagnostics.extra["registration"]`` holds the per
+panorama / per pair diagnostics of report.json.
+
+World frame = optical frame of the first registered panorama (identity pose). Scale: the
+first non-zero baseline (from it to the nearest later panorama along the solve) is 1
+(``ScaleKind.UP_TO_SCALE``) unless ``metric_scale`` (metres of that baseline) or
+``camera_height`` (metres above the floor, measured on the nadir depth of that panorama; the
+floor is assumed to lie along its +y) is set.
 
 Degenerate inputs never crash and never invent numbers: no features, no
 matches or pure rotation give ``diagnostics.degenerate`` with a reason, depth

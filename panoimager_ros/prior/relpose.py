@@ -333,31 +333,15 @@ def _edge_weight(e: PairEdge) -> float:
     return float(np.sqrt(max(int(e.pose.inliers.sum()), 1)))
 
 
-def _spanning_rotations(n: int, edges: list[PairEdge]) -> list[np.ndarray]:
-    """Initial world_from_cam rotations (pano 0 = identity) along a max-inlier spanning tree."""
-    rot: list[np.ndarray | None] = [np.eye(3)] + [None] * (n - 1)
-    for e in sorted(edges, key=lambda e: -int(e.pose.inliers.sum())) * n:  # repeated passes join the tree
-        if rot[e.i] is not None and rot[e.j] is None:
-            rot[e.j] = rot[e.i] @ e.pose.R.T
-        elif rot[e.j] is not None and rot[e.i] is None:
-            rot[e.i] = rot[e.j] @ e.pose.R
-    return [np.eye(3) if r is None else r for r in rot]
-
-
 def global_rotations(n: int, edges: list[PairEdge]) -> list[np.ndarray]:
-    """world_from_cam rotations (3, 3) of n panoramas from pairwise ``R = W_j^T W_i`` (W_0 = I)."""
-    init = _spanning_rotations(n, edges)
-    if n < 3 or len(edges) < n:
-        return init  # a tree: nothing to average
+    """world_from_cam rotations (3, 3) of n panoramas from pairwise ``R = W_j^T W_i`` (W_0 = I).
 
-    def res(x: np.ndarray) -> np.ndarray:
-        w = [np.eye(3)] + [axis_angle_to_matrix(x[3 * k:3 * k + 3]) for k in range(n - 1)]
-        return np.concatenate([
-            _edge_weight(e) * matrix_to_axis_angle(e.pose.R.T @ w[e.j].T @ w[e.i]) for e in edges])
+    Robust averaging over a max-inlier spanning tree start (:func:`.registration.average_rotations`).
+    """
+    from panoimager_ros.prior.registration import average_rotations
 
-    x0 = np.concatenate([matrix_to_axis_angle(r) for r in init[1:]])
-    sol = least_squares(res, x0, loss="soft_l1", f_scale=np.radians(1.0) * 10)
-    return [np.eye(3)] + [axis_angle_to_matrix(sol.x[3 * k:3 * k + 3]) for k in range(n - 1)]
+    rots = average_rotations(list(range(n)), edges)
+    return [rots[k] for k in range(n)]
 
 
 def edge_depths(e: PairEdge, f_i: np.ndarray, f_j: np.ndarray) -> tuple[dict[int, float], dict[int, float]]:
