@@ -257,12 +257,22 @@ def _hint_init(hint: "PairPose | None", f_i, f_j, p: RansacParams):  # noqa: ANN
     return (e, inl), bool(hint.upright), tilt
 
 
+def _tilt_deg(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> float:
+    """Angle (deg) by which the rotation of E tilts the vertical (optical y): 0 for level cameras."""
+    if len(f_i) < 8:
+        return 0.0
+    r, _ = decompose_essential(e, f_i, f_j)
+    return float(angle_deg(r @ np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0])))
+
+
 def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, hint: "PairPose | None" = None) -> PairPose:
     """Fit both models on matched bearings (M, 3) and select one (see module doc).
 
     The parallax is measured against a Kabsch rotation fitted on all essential inliers: over a
     full sphere of bearings the translation flow (curl-free) barely biases a rotation fit, so the
-    remaining angle is the translation-induced parallax, whichever model is true. ``hint``, a
+    remaining angle is the translation-induced parallax, whichever model is true. The upright
+    model wins when it keeps ``upright_ratio`` of the general inliers and the general model tilts
+    the vertical by at most 2 thresholds (tilted cameras: the general one). ``hint``, a
     model of the same pair (e.g. before guided matching), starts RANSAC from its inliers; a
     general hint tilted by more than 2 thresholds skips the upright model (it cannot fit).
     """
@@ -283,7 +293,8 @@ def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, hint: "Pair
         e, in_e = ransac_essential(f_i, f_j, p, init=g_init)
     else:
         e, in_e = e_u, in_u
-    if init is not None and in_u.sum() >= p.upright_ratio * in_e.sum():
+    if init is not None and in_u.sum() >= p.upright_ratio * in_e.sum() and (
+            e is e_u or _tilt_deg(e, f_i[in_e], f_j[in_e]) <= 2.0 * p.threshold_deg):
         e, in_e, upright = e_u, in_u, True
     n_r, n_e = int(in_rot.sum()), int(in_e.sum())
     if n_e < 8:
