@@ -98,14 +98,13 @@ def ransac_rotation(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams) -> tuple[
     """
     rng = np.random.default_rng(p.seed)
     n = len(f_i)
-    thr = np.radians(p.threshold_deg)
+    cos_thr = np.cos(np.radians(p.threshold_deg))
     best_r, best_in = np.eye(3), np.zeros(n, bool)
     done, chunk = 0, 64
     while done < _needed_iterations(best_in.mean(), 2, max(chunk, p.iterations // 20), p.confidence):
         idx = rng.integers(0, n, (chunk, 2))
         hyp = _svd_rotation(np.einsum("bki,bkj->bij", f_j[idx], f_i[idx]))  # (B, 3, 3)
-        pred = np.einsum("bij,nj->bni", hyp, f_i)
-        inl = np.linalg.norm(pred - f_j[None], axis=-1) < thr  # chord ~ angle for small angles
+        inl = (np.matmul(hyp, f_i.T) * f_j.T).sum(1) > cos_thr  # (B, N): angle(R f_i, f_j) < thr
         k = int(np.argmax(inl.sum(1)))
         if inl[k].sum() > best_in.sum():
             best_r, best_in = hyp[k], inl[k]
