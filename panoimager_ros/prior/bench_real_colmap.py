@@ -89,13 +89,33 @@ def row(name: str, method: str, est: list[Optional[np.ndarray]], panos: list[Pan
             max(tdir) if tdir else None, None if ref is None else agreement(est, ref), t]
 
 
+def timing(data: Path, height: int, chart_size: int) -> None:
+    """CPU (``time.process_time``) and wall time of the prior on the first 4 panoramas of each set."""
+    import os
+
+    for which, folder in (("zind", ZIND_DIR), ("chester", CHESTER_DIR)):
+        if not (data / folder).is_dir():
+            print(f"- {which}: skipped")
+            continue
+        panos = load_set(data / folder, which, height)[:4]
+        c0, w0 = time.process_time(), time.perf_counter()
+        run = run_prior(panos, chart_size, ClassicalConfig())
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        reg = run.result.diagnostics.extra["registration"]["registered"]
+        print(f"- {which}: 4 panoramas, registered {reg}, prior CPU {cpu:.1f} s, wall {wall:.1f} s, "
+              f"load {os.getloadavg()[0]:.1f}")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[3] / "shared" / "data")
     ap.add_argument("--height", type=int, default=512, help="panorama height (width = 2 height)")
     ap.add_argument("--chart-size", type=int, default=96, help="splat chart size given to our prior (fast: 96)")
     ap.add_argument("--no-colmap", action="store_true", help="run ours only")
+    ap.add_argument("--timing", action="store_true", help="CPU and wall time of ours on 4 panoramas per set, only")
     args = ap.parse_args(argv)
+    if args.timing:
+        return timing(args.data, args.height, args.chart_size)
     rows, notes = [], []
     for which, folder in (("zind", ZIND_DIR), ("chester", CHESTER_DIR)):
         root = args.data / folder
