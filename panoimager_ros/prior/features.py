@@ -39,6 +39,7 @@ class PanoFeatures:
     descriptors: np.ndarray  # (N, D) float32 (SIFT) or uint8 (ORB)
     chart_index: np.ndarray  # (N,) int, chart that owns each feature
     detector: Detector  # which detector made the descriptors
+    pixel_angle_rad: float = 0.0  # angle of one detection pixel at its chart centre (rad); 0 = unknown
 
     def __len__(self) -> int:
         return int(self.bearings.shape[0])
@@ -118,6 +119,7 @@ def match_features(a: PanoFeatures, b: PanoFeatures, ratio: float = 0.8, mutual:
         raise InputError("features", f"expected one detector, got {a.detector} and {b.detector}")
     if len(a) < 2 or len(b) < 2:
         return np.zeros((0, 2), dtype=np.int64)
+    cv2.setRNGSeed(0)  # FLANN's randomised kd-trees: the same matches on every run
     bf = _matcher(a.detector, min(len(a), len(b)))
     knn = bf.knnMatch(a.descriptors, b.descriptors, k=2)
     pairs = [(m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
