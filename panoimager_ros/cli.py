@@ -104,6 +104,9 @@ def cmd_refine(args: argparse.Namespace) -> int:
     print(f"outputs in {paths.root}")
     print(f"summary: {len(panos)} panoramas, {n} Gaussians, prior={cfg.prior.kind.value}, "
           f"{total:.1f}s, warnings={len(result.warnings)}")
+    for line in (result.regime, result.selfcheck):
+        if line is not None:
+            print(f"summary: {line.summary_line()}")
     return 0
 
 

@@ -22,6 +22,8 @@ from panoimager_ros.config_tree import apply_dict, apply_overrides, revalidate, 
 from panoimager_ros.errors import ConfigError
 from panoimager_ros.geometry.charts import ChartConfig
 from panoimager_ros.prior.factory import PriorConfig, PriorKind
+from panoimager_ros.prior.regime import RegimeConfig
+from panoimager_ros.selfcheck import SelfCheckConfig
 from panoimager_ros.splat.config import SplatConfig
 
 
@@ -53,6 +55,8 @@ class PipelineConfig:
     completion: CompletionConfig = field(default_factory=CompletionConfig)  # Ω2→Ω3 view completion
     splat: SplatConfig = field(default_factory=SplatConfig)  # Ω4 Gaussian optimisation
     output: OutputConfig = field(default_factory=OutputConfig)  # what is written
+    regime: RegimeConfig = field(default_factory=RegimeConfig)  # motion-regime label (prior/regime.py)
+    selfcheck: SelfCheckConfig = field(default_factory=SelfCheckConfig)  # re-render check after the fit (selfcheck.py)
 
     def __post_init__(self) -> None:
         if not 2 <= self.num_panoramas <= 6:

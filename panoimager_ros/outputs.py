@@ -135,6 +135,8 @@ def build_report(result: PipelineResult, cfg: PipelineConfig, cloud_points: int)
             "coverage": [float(t.coverage) for t in comp.targets],
         },
         "splat": fit_diag,
+        "regime": None if result.regime is None else result.regime.to_dict(),
+        "selfcheck": None if result.selfcheck is None else result.selfcheck.to_dict(),
         "stamps": [p.stamp for p in result.panoramas],
         "warnings": result.warnings,
         "versions": software_versions(),

@@ -41,6 +41,8 @@ class PipelineResult:
     fit: Any  # splat.train.FitResult (model + diagnostics)
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
     warnings: list[str] = field(default_factory=list)
+    regime: Any = None  # prior.regime.RegimeResult: the motion regime of the registered panoramas
+    selfcheck: Any = None  # selfcheck.SelfCheckResult of the fitted map at the input poses, or None when off
 
 
 def _noop_progress(stage: str, fraction: float, message: str) -> None:
@@ -99,6 +101,7 @@ def run_pipeline(
     if prior.diagnostics.degenerate:
         warnings.append(f"prior: {prior.diagnostics.degenerate}")
     warnings.extend(f"prior: {w}" for w in prior.diagnostics.warnings)
+    regime = _motion_regime(prior, cfg, warnings)
     cancel.raise_if_cancelled("prior")
 
     completion = _run_completion(panos, charts, prior, cfg, report, cancel, timings)
@@ -106,7 +109,29 @@ def run_pipeline(
 
     fit = _run_splat(charts, prior, completion, cfg, report, cancel, timings)
     warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
-    return PipelineResult(panos, charts, prior, completion, fit, timings, warnings)
+    result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime)
+    _self_check(result, cfg, report)
+    return result
+
+
+def _motion_regime(prior: PriorResult, cfg: PipelineConfig, warnings: list[str]) -> Any:
+    from panoimager_ros.prior.regime import MotionRegime, prior_regime
+
+    regime = prior_regime(prior, cfg.regime)
+    if regime.label is MotionRegime.WEAK_PARALLAX:
+        warnings.append(f"prior: {regime.implication}")
+    return regime
+
+
+def _self_check(result: PipelineResult, cfg: PipelineConfig, report: ProgressCallback) -> None:
+    from panoimager_ros.selfcheck import pipeline_self_check
+
+    check = pipeline_self_check(result, cfg)
+    if check is None:
+        return
+    result.selfcheck = check  # its time is check.time_s (timings keeps the four stages)
+    result.warnings.extend(check.warnings)
+    report("selfcheck", 1.0, check.summary_line())
 
 
 def _run_prior(panos, charts, cfg, report, timings) -> PriorResult:  # noqa: ANN001
@@ -184,6 +209,7 @@ def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[C
             image=chart.image.astype(np.float32) / 255.0, cam_from_world=geo.cam_from_world, K=geo.K,
             depth=geo.depth, depth_conf=geo.confidence, weight=1.0, synthetic=False,
             pixel_weight=None if chart.valid is None else chart.valid.astype(np.float32),
+            world_up=-np.asarray(prior.pano_world_from_cam[chart.pano_index], np.float64)[:3, 1],
         ))
     for t in completion.targets if completion is not None else []:
         if t.omega <= 0.0:

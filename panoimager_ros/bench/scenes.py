@@ -30,7 +30,7 @@ from panoimager_ros.errors import InputError
 from panoimager_ros.types import Panorama
 
 __all__ = [
-    "Box", "Room", "RayHits", "SceneCapture", "TrajectoryKind", "default_room", "cast_rays",
+    "Box", "Room", "RayHits", "outdoor_scene", "sky_color", "SKY_SURFACE", "SceneCapture", "TrajectoryKind", "default_room", "cast_rays",
     "room_tracer", "scene_tracer", "render_scene_erp", "render_scene_pinhole", "render_erp", "render_pinhole", "make_trajectory", "held_out_poses",
     "level_pose", "make_capture", "CAMERA_HEIGHT", "STAMP_START", "STAMP_STEP", "FRAME_ID",
 ]
@@ -70,6 +70,7 @@ class Room:
     shell: Box  # the room itself, rays hit its inner faces
     furniture: tuple[Box, ...]  # solid boxes inside the shell
     seed: int = 0  # texture seed
+    sky: bool = False  # True: the shell has no ceiling; rays leaving through its top see the sky (depth inf)
 
     def clearance(self, point: np.ndarray) -> float:
         """Distance from a point (3,) to the nearest wall or furniture (negative if not free)."""
@@ -99,6 +100,34 @@ def default_room(seed: int = 0) -> Room:
         Box((1.3, -2.2, 0.0), (1.9, -1.5, 0.5)),  # crate
     )
     return Room(shell=Box((-3.0, -2.5, 0.0), (3.0, 2.5, 2.8)), furniture=furniture, seed=seed)
+
+
+def outdoor_scene(seed: int = 0) -> Room:
+    """An open 24 x 18 m yard under the sky: walls 3.5 m high ("buildings"), a few blocks (cars, sheds).
+
+    From a camera at CAMERA_HEIGHT near the centre the sky fills most of the upper hemisphere.
+    """
+    blocks = (
+        Box((4.0, -2.5, 0.0), (8.5, -0.7, 1.5)),  # a van
+        Box((-6.0, 3.0, 0.0), (-3.0, 6.0, 2.6)),  # a shed
+        Box((-2.0, -6.5, 0.0), (2.5, -4.8, 1.2)),  # a car
+        Box((6.0, 4.0, 0.0), (7.0, 5.0, 3.0)),  # a kiosk
+    )
+    return Room(shell=Box((-12.0, -9.0, 0.0), (12.0, 9.0, 3.5)), furniture=blocks, seed=seed, sky=True)
+
+
+SKY_SURFACE = 5  # surface id of the shell's +z face (2 * axis 2 + side 1): the sky of an open Room
+
+
+def sky_color(dirs: np.ndarray) -> np.ndarray:  # dirs (N, 3) unit world -> (N, 3) float32 RGB in [0, 1]
+    """Sky radiance by direction only (it lies at infinity): a blue gradient with soft clouds."""
+    d = np.asarray(dirs, dtype=np.float64)
+    elev = np.clip(d[:, 2], 0.0, 1.0)[:, None]
+    base = (1.0 - elev) * np.array([0.78, 0.85, 0.93]) + elev * np.array([0.25, 0.45, 0.85])
+    cloud = (np.sin(7.0 * d[:, 0] + 2.0 * np.sin(5.0 * d[:, 1])) * np.sin(6.0 * d[:, 1] + 3.0 * d[:, 2])
+             + 0.5 * np.sin(17.0 * d[:, 0] - 13.0 * d[:, 1] + 5.0 * d[:, 2]))
+    cover = np.clip(cloud - 0.3, 0.0, 1.0)[:, None]
+    return np.clip(base * (1.0 - cover) + 0.95 * cover, 0.0, 1.0).astype(np.float32)
 
 
 @dataclass
@@ -177,7 +206,13 @@ def room_tracer(room: Room) -> Tracer:
     def trace(origin: np.ndarray, dirs: np.ndarray, pixel_angle: np.ndarray,
               shade: bool) -> tuple[np.ndarray, Optional[np.ndarray]]:
         hits = cast_rays(room, origin, dirs)
-        return hits.t, (shade_hits(room, hits, dirs, pixel_angle) if shade else None)
+        rgb = shade_hits(room, hits, dirs, pixel_angle) if shade else None
+        if room.sky:
+            sky = hits.surface == SKY_SURFACE
+            hits.t[sky] = np.inf
+            if rgb is not None:
+                rgb[sky] = sky_color(dirs[sky])
+        return hits.t, rgb
 
     return trace
 
@@ -241,14 +276,23 @@ def panoramas_from_poses(
     return out
 
 
-def make_capture(kind: TrajectoryKind, num_panos: int = 4, height: int = 256, seed: int = 0) -> SceneCapture:
-    """Render ``num_panos`` ERP panoramas (2H x H) of the default room along a trajectory."""
+def make_capture(kind: TrajectoryKind, num_panos: int = 4, height: int = 256, seed: int = 0,
+                 jitter: Optional[float] = None, outdoor: bool = False, radius: float = 0.5) -> SceneCapture:
+    """Render ``num_panos`` ERP panoramas (2H x H) of the default room along a trajectory.
+
+    ``jitter`` (metres) sets the centre wobble of a ROTATION scan (see make_trajectory);
+    ``outdoor`` renders :func:`outdoor_scene` (open sky) instead of the room; ``radius`` is the
+    trajectory's size (ORBIT radius; LINE spans 0.6 x radius).
+    """
     if height < 8:
         raise InputError("height", f"expected at least 8 rows, got {height}")
     if num_panos < 1:
         raise InputError("num_panos", f"expected at least one panorama, got {num_panos}")
-    room = default_room(seed)
-    poses = make_trajectory(kind, num=num_panos, seed=seed)
+    room = outdoor_scene(seed) if outdoor else default_room(seed)
+    poses = make_trajectory(kind, num=num_panos, seed=seed, radius=radius, jitter=jitter)
     panos = panoramas_from_poses(lambda p: render_erp(room, p, height, 2 * height), poses)
     held = held_out_poses(poses, num=4, seed=seed, is_free=lambda x: room.clearance(x) > 0.3)
-    return SceneCapture(name=f"room_{kind.name.lower()}", panoramas=panos, held_out=held, scene=room)
+    name = f"{'outdoor' if outdoor else 'room'}_{kind.name.lower()}"
+    if jitter is not None:
+        name += f"_j{round(jitter * 100):g}cm"
+    return SceneCapture(name=name, panoramas=panos, held_out=held, scene=room)

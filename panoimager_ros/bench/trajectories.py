@@ -44,10 +44,13 @@ def make_trajectory(
     seed: int = 0,
     center: tuple[float, float, float] = DEFAULT_CENTER,
     radius: float = 0.5,
+    jitter: Optional[float] = None,
 ) -> list[np.ndarray]:
     """``num`` world_from_cam (4, 4) poses of a trajectory kind around ``center`` (metres).
 
-    ``radius`` is the ORBIT circle radius; LINE spans 0.6 * radius in all.
+    ``radius`` is the ORBIT circle radius; LINE spans 0.6 * radius in all. ``jitter`` (metres,
+    ROTATION only) replaces the default centimetre wobble: each centre lies 0.4-1.0 x ``jitter``
+    from ``center`` in a random direction (vertical part x 0.3); 0 is an exact rotation.
     """
     if num < 1:
         raise InputError("num", f"expected at least one pose, got {num}")
@@ -58,7 +61,8 @@ def make_trajectory(
     i = np.arange(num)
     if kind is TrajectoryKind.ROTATION:
         yaws = rng.uniform(0, 2 * np.pi) + 2 * np.pi * i / num + rng.uniform(-0.1, 0.1, num)
-        pos = c + np.clip(rng.normal(0.0, 0.01, (num, 3)), -0.025, 0.025)
+        pos = c + (np.clip(rng.normal(0.0, 0.01, (num, 3)), -0.025, 0.025) if jitter is None
+                   else _wobble(rng, num, float(jitter)))
     elif kind is TrajectoryKind.LINE:
         heading = rng.uniform(0, 2 * np.pi)
         axis = np.array([np.cos(heading), np.sin(heading), 0.0])
@@ -70,6 +74,15 @@ def make_trajectory(
         pos = c + np.stack([radius * np.cos(ang), radius * np.sin(ang), rng.uniform(-0.08, 0.08, num)], -1)
         yaws = rng.uniform(0, 2 * np.pi, num)
     return [level_pose(p, float(y)) for p, y in zip(pos, yaws)]
+
+
+def _wobble(rng: np.random.Generator, num: int, jitter: float) -> np.ndarray:  # -> (num, 3) metres
+    """Centre offsets 0.4-1.0 x ``jitter`` long in random, mostly horizontal directions."""
+    if not (np.isfinite(jitter) and jitter >= 0.0):
+        raise InputError("jitter", f"expected a distance >= 0 in metres, got {jitter}")
+    d = rng.normal(size=(num, 3)) * np.array([1.0, 1.0, 0.3])
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    return d * (jitter * rng.uniform(0.4, 1.0, (num, 1)))
 
 
 def held_out_poses(

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, fields
 
 from panoimager_ros.errors import ConfigError
 from panoimager_ros.splat.densify import DensifyPolicy
+from panoimager_ros.splat.init_fallback import InitFallback
 from panoimager_ros.splat.rasterize import RasterBackend
 
 
@@ -101,6 +102,8 @@ class SplatConfig:
     #   confident ones. A trade-off, off by default (classical prior, line, BENCHMARKS.md §4.3): +1.1 dB on the
     #   captured views but -0.7 dB held-out and a worse rendered depth, as the inpainted depth is wrong across
     #   edges. The anchors (L_d, L_a, L_g) use confident depth only either way
+    fallback: InitFallback = field(default_factory=InitFallback)  # initial Gaussians for the directions without
+    #   confident depth (propagated / room layout / background sphere / median shell), splat/init_fallback.py
     max_gaussians: int = 300_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
     image_downscale: int = 1  # integer factor the training images (and K, depth) are reduced by
     lr: LearningRates = field(default_factory=LearningRates)  # Adam learning rates
@@ -138,4 +141,5 @@ class SplatConfig:
         self.lr.validate()
         self.loss.validate()
         self.densify.validate()
+        self.fallback.validate()
         return self

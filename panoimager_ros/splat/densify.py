@@ -130,7 +130,7 @@ class DensifyPolicy:
     def prune_mask(self, model: GaussianModel, state: "DensifyState") -> Tensor:  # [N] bool
         """Gaussians to remove: transparent ones, and (after the first reset) huge ones."""
         mask = model.opacities.detach() < self.prune_opacity
-        mask |= model.scales.detach().max(dim=1).values > self.max_world_scale * state.scene_extent
+        mask |= model.scales.detach().max(dim=1).values > self.max_world_scale * state.scene_extent * far_factor(model, state)
         if state.last_reset_step > 0 and state.max_radii.numel() == mask.numel():
             mask |= state.max_radii > self.max_screen_size
         return mask
@@ -145,6 +145,10 @@ class DensifyState:
     counts: Tensor = field(default_factory=lambda: torch.zeros(0))  # [N] how often each Gaussian was visible
     max_radii: Tensor = field(default_factory=lambda: torch.zeros(0))  # [N] largest screen radius seen (px)
     last_reset_step: int = 0  # step of the last opacity reset (0 = none yet)
+    scene_centre: Optional[Tensor] = None  # [3] mean camera centre; None: "huge" is judged without distance
+
+    # Gaussians farther than FAR_EXTENTS x scene_extent from the centre (a background sphere) are "huge"
+    # relative to their distance, so an initialised sky is not pruned for being large in world units.
 
     def reset(self, n: int, device: torch.device | str = "cpu") -> None:
         """Zero the accumulators for a set of n Gaussians."""
@@ -154,6 +158,17 @@ class DensifyState:
 
     def mean_grad(self) -> Tensor:  # [N]
         return self.grad_accum / self.counts.clamp(min=1.0)
+
+
+FAR_EXTENTS = 4.0  # beyond this many scene extents from the centre, max_world_scale grows with the distance
+
+
+def far_factor(model: GaussianModel, state: DensifyState) -> Tensor | float:  # -> [N] or 1.0
+    """1 within FAR_EXTENTS x scene_extent of the scene centre, distance / scene_extent beyond."""
+    if state.scene_centre is None:
+        return 1.0
+    dist = (model.means.detach() - state.scene_centre.to(model.means.device)).norm(dim=1) / state.scene_extent
+    return torch.where(dist > FAR_EXTENTS, dist, torch.ones_like(dist))
 
 
 def accumulate(state: DensifyState, meta: dict[str, Any], n: int, image_hw: Optional[tuple[int, int]]) -> None:

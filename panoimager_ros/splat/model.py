@@ -88,7 +88,7 @@ class GaussianModel:
     @classmethod
     def init_from_views(cls, views: Sequence[ViewLike], budget: int, seed: int = 0, opacity: float = 0.3,
                         conf_threshold: float = 0.5, normal_ratio: float = 1.0,
-                        fill_holes: bool = False) -> "GaussianModel":
+                        fill_holes: bool = False, fallback: Optional[Any] = None) -> "GaussianModel":
         """Back-project the confident depth of the captured views into at most `budget` Gaussians.
 
         Pixels with depth > 0 and confidence >= conf_threshold (all depth > 0 when a view has no
@@ -100,6 +100,9 @@ class GaussianModel:
         confident depth are lifted too, at depth inpainted from the confident ones (views with at
         least ``FILL_MIN_FRACTION`` confident pixels), so that regions the prior could not measure
         start covered rather than empty (``init_info["n_filled"]`` candidates).
+        With ``fallback`` (an enabled :class:`.init_fallback.InitFallback`) every other pixel gets a
+        Gaussian at a fallback depth (:func:`.init_fallback.fallback_points`); they receive at least
+        ``fallback.share`` of the budget when they need it (``init_info["fallback"]`` counts them by kind).
         Without any confident depth, Gaussians are put on a sphere (``init_info["init"] == "sphere"``).
         """
         if not 0.0 < normal_ratio <= 1.0:
@@ -112,12 +115,13 @@ class GaussianModel:
         if len(pts) == 0:
             return cls._sphere_init(captured, budget, rng, opacity)
         n_candidates = len(pts)
-        if n_candidates > budget:
-            idx = rng.choice(n_candidates, size=budget, replace=False)
+        pts, cols, fb_info = _with_fallback(captured, pts, cols, budget, conf_threshold, fallback, rng)
+        if len(pts) > budget:
+            idx = rng.choice(len(pts), size=budget, replace=False)
             pts, cols = pts[idx], cols[idx]
         scales = np.repeat(_knn_spacing(pts)[:, None], 3, axis=1)
         info = {"init": "depth", "n_candidates": int(n_candidates), "n_init": int(len(pts)),
-                "n_filled": n_filled, "normal_ratio": float(normal_ratio)}
+                "n_filled": n_filled, "normal_ratio": float(normal_ratio), **fb_info}
         quats = None
         if normal_ratio < 1.0:
             scales[:, 2] *= normal_ratio
@@ -199,6 +203,25 @@ def make_optimizer(model: GaussianModel, lrs: dict[str, float]) -> torch.optim.A
         raise InputError("lrs", f"a learning rate for each of {PARAM_NAMES}, missing {missing}")
     groups = [{"params": [getattr(model, n)], "lr": float(lrs[n]), "name": n} for n in PARAM_NAMES]
     return torch.optim.Adam(groups, lr=0.0, eps=1e-15)
+
+
+def _with_fallback(views: Sequence[ViewLike], pts: np.ndarray, cols: np.ndarray, budget: int, conf_threshold: float,
+                   fallback: Optional[Any], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """The confident candidates (M, 3) subsampled plus fallback points for every other direction, within budget.
+
+    Fallback points get ``fallback.share`` of the budget, or more when the confident ones are fewer.
+    """
+    if fallback is None or not fallback.enabled:
+        return pts, cols, {}
+    from panoimager_ros.splat.init_fallback import fallback_points, kind_counts
+
+    fpts, fcols, kinds = fallback_points(views, conf_threshold, fallback, rng)
+    n_fb = min(len(fpts), max(int(fallback.share * budget), budget - len(pts)))
+    n_conf = min(len(pts), budget - n_fb)
+    ci = rng.choice(len(pts), size=n_conf, replace=False) if n_conf < len(pts) else np.arange(len(pts))
+    fi = rng.choice(len(fpts), size=n_fb, replace=False) if n_fb < len(fpts) else np.arange(len(fpts))
+    info = {"fallback_candidates": kind_counts(kinds), "fallback": kind_counts(kinds[fi]), "n_confident": int(n_conf)}
+    return np.concatenate([pts[ci], fpts[fi]]), np.concatenate([cols[ci], fcols[fi]]), info
 
 
 FILL_MIN_FRACTION = 0.25  # a view's holes are filled only when at least this fraction of it has confident depth

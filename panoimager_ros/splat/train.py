@@ -45,6 +45,7 @@ class TrainView:
     weight: float = 1.0  # 1 for a captured view, omega_t for a synthesized one
     synthetic: bool = False  # True for a synthesized (completed) target
     pixel_weight: Any = None  # (h, w) per-pixel photometric weight (e.g. pixel reliability), or None
+    world_up: Any = None  # (3,) unit "up" of the panorama the view was cut from (world frame), for the layout prior
 
 
 @dataclass
@@ -157,6 +158,11 @@ def lg_sources(views: Sequence[_Prepared], k: int, samples: int = 400) -> list[l
                 scored.append((-score, float(np.linalg.norm(centres[i] - centres[j])), j))
         out.append([j for _, _, j in sorted(scored)[:k]])
     return out
+
+
+def scene_centre(views: Sequence[_Prepared]) -> Tensor:  # -> [3] float32
+    """The mean camera centre of the views."""
+    return torch.from_numpy(np.mean([camera_center(v.cam.double().cpu().numpy()) for v in views], axis=0)).float()
 
 
 def scene_extent(views: Sequence[_Prepared], model: GaussianModel) -> float:
@@ -319,7 +325,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[P
     policy = replace(cfg.densify, max_gaussians=min(cfg.densify.max_gaussians, cfg.max_gaussians))
     cfg = replace(cfg, densify=policy)
     opt = make_optimizer(model, _lrs(cfg, extent))
-    state = DensifyState(scene_extent=extent)
+    state = DensifyState(scene_extent=extent, scene_centre=scene_centre(prepared).to(dev))
     state.reset(model.num_gaussians, dev)
     loop = _Loop(history={k: [] for k in (*TERMS, "total")})
     t_init = time.perf_counter() - t0
@@ -346,7 +352,7 @@ def _initial_model(used: list[TrainView], cfg: SplatConfig, init: Optional[Gauss
     else:
         model = GaussianModel.init_from_views(used, min(cfg.init_budget, cfg.max_gaussians), cfg.seed,
                                               cfg.init_opacity, cfg.loss.depth_conf_threshold, cfg.init_normal_ratio,
-                                              cfg.init_fill_holes)
+                                              cfg.init_fill_holes, cfg.fallback)
     for name, p in model.named_params().items():
         setattr(model, name, p.detach().to(dev).requires_grad_(True))
     return model

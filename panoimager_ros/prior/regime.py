@@ -1,0 +1,166 @@
+"""The motion regime of a scan: how much of its depth the camera motion can observe.
+
+A pixel's depth is *observable* when the rays to its 3D point from its own panorama and from
+the best other panorama meet at an angle of at least ``min_triangulation_deg`` (the threshold
+the classical prior uses for confident depth). Per panorama we report the observable fraction of
+its directions; per pair the baseline, the median ray angle and the observable fraction. The
+scan gets one label:
+
+* ``pure_rotation`` — (almost) no direction is observable: depth and translation are unknown,
+  the map is a textured shell, views away from the capture centre are not trustworthy;
+* ``weak_parallax`` — some directions (near objects) are observable, most (walls, far things)
+  are not: the map is complete only thanks to the fallback initialisation, and novel views
+  more than a few centimetres from the capture centre show depth errors in the unobserved parts;
+* ``well_conditioned`` — most directions are observable: depth is measured, novel views within
+  the capture's extent are reliable.
+
+The point of a pixel is placed with the prior's depth where it is confident and with the median
+confident depth elsewhere (so an unmeasured wall is assumed at a typical distance rather than at
+a guessed one). World frame and units are the prior's; the angles do not depend on its scale.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Any, Optional, Sequence
+
+import cv2
+import numpy as np
+
+from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.geometry.erp import pixel_to_dir
+
+
+class MotionRegime(enum.Enum):
+    PURE_ROTATION = "pure_rotation"  # nothing observable: a shell
+    WEAK_PARALLAX = "weak_parallax"  # near things observable, the rest from the fallback init
+    WELL_CONDITIONED = "well_conditioned"  # most depth observable
+
+
+IMPLICATIONS = {
+    MotionRegime.PURE_ROTATION: "pure rotation: depth and translation are not observable; the map is a textured "
+                                "shell, faithful from the capture centre only",
+    MotionRegime.WEAK_PARALLAX: "weak parallax: only nearby surfaces have measured depth; the rest of the map is "
+                                "filled at assumed depth, so views away from the capture centre show errors there",
+    MotionRegime.WELL_CONDITIONED: "well conditioned: most depth is measured; novel views within the capture's "
+                                   "extent are reliable",
+}
+
+
+@dataclass
+class RegimeConfig:
+    """Thresholds of the motion-regime label (``regime.*`` keys)."""
+
+    min_triangulation_deg: float = 2.0  # a pixel's depth is observable when its best ray angle reaches this
+    rotation_fraction: float = 0.02  # observable fraction (mean over panoramas) below which: pure rotation
+    weak_fraction: float = 0.5  # ... below which: weak parallax; at or above: well conditioned
+    conf_threshold: float = 0.5  # prior confidence at which its depth places a pixel's point
+    grid_height: int = 32  # ERP height of the direction grid the angles are evaluated on
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.min_triangulation_deg) and 0.0 < self.min_triangulation_deg < 90.0):
+            raise ConfigError("regime.min_triangulation_deg", f"must lie in (0, 90), got {self.min_triangulation_deg}")
+        for key in ("rotation_fraction", "weak_fraction", "conf_threshold"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise ConfigError(f"regime.{key}", f"must lie in [0, 1], got {getattr(self, key)}")
+        if self.rotation_fraction > self.weak_fraction:
+            raise ConfigError("regime.rotation_fraction", f"must be <= regime.weak_fraction ({self.weak_fraction})")
+        if not isinstance(self.grid_height, int) or self.grid_height < 4:
+            raise ConfigError("regime.grid_height", f"must be an integer >= 4, got {self.grid_height!r}")
+
+
+@dataclass
+class RegimeResult:
+    """The label and the figures behind it."""
+
+    label: MotionRegime
+    observable_fraction: list[float]  # per panorama: fraction of directions with observable depth
+    mean_observable: float  # mean of observable_fraction
+    pairs: list[dict[str, Any]] = field(default_factory=list)  # i, j, baseline, median_angle_deg, observable
+    min_triangulation_deg: float = 2.0  # the threshold used
+
+    @property
+    def implication(self) -> str:
+        return IMPLICATIONS[self.label]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"label": self.label.value, "implication": self.implication,
+                "observable_fraction": self.observable_fraction, "mean_observable": self.mean_observable,
+                "min_triangulation_deg": self.min_triangulation_deg, "pairs": self.pairs}
+
+    def summary_line(self) -> str:
+        per = ", ".join(f"{f:.0%}" for f in self.observable_fraction)
+        return (f"motion regime {self.label.value}: depth observable (ray angle >= {self.min_triangulation_deg:g} deg) "
+                f"on {self.mean_observable:.0%} of directions (per panorama {per}). {self.implication[0].upper()}"
+                f"{self.implication[1:]}.")
+
+
+def _grid_depth(depth: Optional[np.ndarray], conf: Optional[np.ndarray], h: int, threshold: float) -> np.ndarray:
+    """(h, 2h) ray depth on the grid, 0 where not confidently known."""
+    if depth is None:
+        return np.zeros((h, 2 * h))
+    d = np.asarray(depth, np.float32)
+    ok = np.isfinite(d) & (d > 0)
+    if conf is not None:
+        ok &= np.asarray(conf, np.float32) >= threshold
+    d = np.where(ok, d, 0.0).astype(np.float32)
+    return cv2.resize(d, (2 * h, h), interpolation=cv2.INTER_NEAREST).astype(np.float64)
+
+
+def ray_angles(centre_i: np.ndarray, points: np.ndarray, centre_j: np.ndarray) -> np.ndarray:  # -> (N,) deg
+    """Angle (deg) at each point (N, 3) between the rays from centre_i (3,) and from centre_j (3,)."""
+    a, b = points - centre_i, points - centre_j
+    cos = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def motion_regime(world_from_cams: Sequence[np.ndarray], depths: Optional[Sequence[Optional[np.ndarray]]],
+                  confidences: Optional[Sequence[Optional[np.ndarray]]], cfg: RegimeConfig) -> RegimeResult:
+    """The regime of panoramas at world_from_cam (4, 4) with ERP ray depth (H, W) (0 unknown) and confidence."""
+    n = len(world_from_cams)
+    if n < 2:
+        raise InputError("world_from_cams", f"at least 2 panoramas, got {n}")
+    h = cfg.grid_height
+    v, u = np.meshgrid(np.arange(h, dtype=np.float64), np.arange(2 * h, dtype=np.float64), indexing="ij")
+    cam_dirs = pixel_to_dir(u, v, 2 * h, h).reshape(-1, 3)  # (M, 3) optical frame
+    grids = [_grid_depth(None if depths is None else depths[i], None if confidences is None else confidences[i], h,
+                         cfg.conf_threshold).reshape(-1) for i in range(n)]
+    known = np.concatenate([g[g > 0] for g in grids]) if any((g > 0).any() for g in grids) else np.zeros(0)
+    centres = [np.asarray(p, np.float64)[:3, 3] for p in world_from_cams]
+    fallback = float(np.median(known)) if known.size else _no_depth_radius(centres)
+    angles = np.zeros((n, n, cam_dirs.shape[0]))
+    for i, pose in enumerate(world_from_cams):
+        d = np.where(grids[i] > 0, grids[i], fallback)
+        pts = centres[i] + d[:, None] * (cam_dirs @ np.asarray(pose, np.float64)[:3, :3].T)
+        for j in range(n):
+            if j != i:
+                angles[i, j] = ray_angles(centres[i], pts, centres[j])
+    thr = cfg.min_triangulation_deg
+    per = [float(np.mean(angles[i].max(axis=0) >= thr)) for i in range(n)]
+    pairs = [{"i": i, "j": j, "baseline": float(np.linalg.norm(centres[i] - centres[j])),
+              "median_angle_deg": float(np.median(np.maximum(angles[i, j], angles[j, i]))),
+              "observable": float(np.mean(np.maximum(angles[i, j], angles[j, i]) >= thr))}
+             for i in range(n) for j in range(i + 1, n)]
+    mean = float(np.mean(per))
+    label = (MotionRegime.PURE_ROTATION if mean < cfg.rotation_fraction else
+             MotionRegime.WEAK_PARALLAX if mean < cfg.weak_fraction else MotionRegime.WELL_CONDITIONED)
+    return RegimeResult(label, per, mean, pairs, thr)
+
+
+def _no_depth_radius(centres: Sequence[np.ndarray]) -> float:
+    """Without any depth: assume points 20 baselines away (an unmeasurable scene is far compared to the motion)."""
+    c = np.asarray(centres)
+    spread = float(np.max(np.linalg.norm(c - c.mean(0), axis=1))) if len(c) else 0.0
+    return max(20.0 * spread, 1e-6)
+
+
+def prior_regime(prior: Any, cfg: RegimeConfig) -> RegimeResult:
+    """The regime of a PriorResult: its panorama poses with its panorama depth and confidence."""
+    return motion_regime(prior.pano_world_from_cam, prior.pano_depth, prior.pano_confidence, cfg)
+
+
+def ground_truth_regime(panoramas: Sequence[Any], cfg: RegimeConfig) -> RegimeResult:
+    """The regime of panoramas with ground-truth poses and depth (benchmarks: the label to expect)."""
+    return motion_regime([p.world_from_cam_gt for p in panoramas], [p.depth_gt for p in panoramas], None, cfg)

@@ -1,0 +1,91 @@
+"""Tests of panoimager_ros/prior/regime.py: ray angles, the label, and a jitter sweep."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from panoimager_ros.bench.scenes import make_capture
+from panoimager_ros.bench.trajectories import TrajectoryKind, level_pose
+from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.prior.regime import (
+    MotionRegime,
+    RegimeConfig,
+    ground_truth_regime,
+    motion_regime,
+    ray_angles,
+)
+
+
+def test_ray_angle_known_value() -> None:
+    # a point 2 m in front of camera i, camera j 0.1 m to the side: the angle is atan(0.1 / 2)
+    ang = ray_angles(np.zeros(3), np.array([[0.0, 0.0, 2.0]]), np.array([0.1, 0.0, 0.0]))
+    assert ang[0] == pytest.approx(math.degrees(math.atan2(0.1, 2.0)), abs=1e-9)
+    assert ray_angles(np.zeros(3), np.array([[0.0, 0.0, 2.0]]), np.zeros(3))[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def _constant_depth(n: int, d: float, h: int = 16) -> list[np.ndarray]:
+    return [np.full((h, 2 * h), d, np.float32) for _ in range(n)]
+
+
+def test_label_follows_the_baseline_over_the_depth() -> None:
+    cfg = RegimeConfig(grid_height=16)
+    same = [level_pose(np.zeros(3), y) for y in (0.0, 1.5, 3.0)]
+    r = motion_regime(same, _constant_depth(3, 2.0), None, cfg)
+    assert r.label is MotionRegime.PURE_ROTATION and r.mean_observable == 0.0
+    # 1 m baselines at 2 m depth: ~28 deg, everything observable
+    far = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 1.0, 2.0)]
+    r = motion_regime(far, _constant_depth(3, 2.0), None, cfg)
+    assert r.label is MotionRegime.WELL_CONDITIONED and min(r.observable_fraction) > 0.9
+    assert r.pairs[0]["baseline"] == pytest.approx(1.0) and r.pairs[0]["median_angle_deg"] > 10.0
+    # the same motion seen at 200 m: nothing observable any more
+    r = motion_regime(far, _constant_depth(3, 200.0), None, cfg)
+    assert r.label is MotionRegime.PURE_ROTATION
+
+
+def test_unconfident_depth_is_replaced_by_the_median() -> None:
+    cfg = RegimeConfig(grid_height=16)
+    poses = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 0.1)]
+    depth = _constant_depth(2, 2.0)
+    conf = [np.ones_like(d) for d in depth]
+    wild = [d.copy() for d in depth]
+    for d in wild:
+        d[:, : d.shape[1] // 4] = 0.05  # absurdly near, but unconfident
+    c2 = [c.copy() for c in conf]
+    for c in c2:
+        c[:, : c.shape[1] // 4] = 0.0
+    a = motion_regime(poses, depth, conf, cfg)
+    b = motion_regime(poses, wild, c2, cfg)
+    assert b.observable_fraction == pytest.approx(a.observable_fraction)
+
+
+def test_jitter_sweep_labels() -> None:
+    """Ground-truth geometry of the benchmark's scans: exact rotation, 5 cm wobble, orbit."""
+    cfg = RegimeConfig()
+    labels, fracs = {}, {}
+    for name, kind, jitter in (("j0", TrajectoryKind.ROTATION, 0.0), ("j2", TrajectoryKind.ROTATION, 0.02),
+                               ("j5", TrajectoryKind.ROTATION, 0.05), ("j10", TrajectoryKind.ROTATION, 0.10),
+                               ("orbit", TrajectoryKind.ORBIT, None)):
+        cap = make_capture(kind, num_panos=4, height=32, seed=0, jitter=jitter)
+        r = ground_truth_regime(cap.panoramas, cfg)
+        labels[name], fracs[name] = r.label, r.mean_observable
+    assert labels["j0"] is MotionRegime.PURE_ROTATION and fracs["j0"] == 0.0
+    assert labels["j5"] is MotionRegime.WEAK_PARALLAX
+    assert labels["orbit"] is MotionRegime.WELL_CONDITIONED
+    assert fracs["j0"] <= fracs["j2"] <= fracs["j5"] <= fracs["j10"] <= fracs["orbit"]
+
+
+def test_report_parts_and_validation() -> None:
+    poses = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 0.05)]
+    r = motion_regime(poses, _constant_depth(2, 2.0), None, RegimeConfig(grid_height=8))
+    d = r.to_dict()
+    assert d["label"] == r.label.value and d["implication"] and len(d["observable_fraction"]) == 2
+    assert r.label.value in r.summary_line()
+    with pytest.raises(InputError, match="at least 2"):
+        motion_regime(poses[:1], None, None, RegimeConfig())
+    with pytest.raises(ConfigError, match="regime.min_triangulation_deg"):
+        RegimeConfig(min_triangulation_deg=0.0)
+    with pytest.raises(ConfigError, match="regime.rotation_fraction"):
+        RegimeConfig(rotation_fraction=0.6, weak_fraction=0.5)
