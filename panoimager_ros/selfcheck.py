@@ -31,7 +31,8 @@ class SelfCheckConfig:
     enabled: bool = True  # re-render every input pose after the fit and compare it with its input
     min_psnr_db: float = 25.0  # a panorama re-rendering below this PSNR (dB) gets a warning
     min_coverage: float = 0.98  # ... or one whose covered fraction of directions is below this
-    covered_alpha: float = 0.95  # a direction counts as covered when the rendered alpha reaches this
+    covered_alpha: float = 0.5  # a direction counts as covered (not empty) when the rendered alpha reaches this;
+    #   fitted maps are semi-transparent at their own resolution (alpha 0.8-0.97 speckle on the fast preset)
     max_fit_height: int = 256  # cap on the "fit resolution" ERP height (keeps the check cheap)
 
     def __post_init__(self) -> None:
@@ -125,7 +126,10 @@ def fit_height(chart_size: int, chart_fov_deg: float, cap: int) -> int:
 def run_self_check(images: Sequence[np.ndarray], world_from_cams: Sequence[np.ndarray], model: Any,
                    heights: Sequence[int], cfg: SelfCheckConfig, background: Sequence[float] = (0.0, 0.0, 0.0),
                    masks: Optional[Sequence[Optional[np.ndarray]]] = None) -> SelfCheckResult:
-    """Re-render every input (uint8 ERP ``images[i]`` at ``world_from_cams[i]`` (4, 4)) at each height.
+    """Re-render every input (uint8 ERP ``images[i]`` at ``world_from_cams[i]`` (4, 4)) and compare at each height.
+
+    The map is rendered once per panorama, at the largest height; the smaller comparisons use
+    that render area-averaged (as the input is), which keeps the check to one render per input.
 
     ``masks[i]``: (H_i, W_i) bool of the input's directions to judge (None = all).
     """
@@ -133,9 +137,13 @@ def run_self_check(images: Sequence[np.ndarray], world_from_cams: Sequence[np.nd
     res = SelfCheckResult()
     if len(images) != len(world_from_cams):
         raise InputError("self-check", f"one pose per panorama, got {len(world_from_cams)} for {len(images)}")
+    sizes = sorted(set(int(x) for x in heights), reverse=True)
     for i, (img, pose) in enumerate(zip(images, world_from_cams)):
-        for h in sorted(set(int(x) for x in heights)):
-            rgb, alpha = _render(model, pose, h, background)
+        big_rgb, big_alpha = _render(model, pose, sizes[0], background)  # one render; smaller sizes are area-averaged
+        for h in sizes:
+            rgb, alpha = (big_rgb, big_alpha) if h == sizes[0] else (
+                cv2.resize(big_rgb, (2 * h, h), interpolation=cv2.INTER_AREA),
+                cv2.resize(big_alpha, (2 * h, h), interpolation=cv2.INTER_AREA))
             target = cv2.resize(img, (2 * h, h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
             m = None if masks is None or masks[i] is None else \
                 cv2.resize(masks[i].astype(np.uint8), (2 * h, h), interpolation=cv2.INTER_NEAREST) > 0

@@ -11,7 +11,7 @@ room's other trajectories; ``mesh`` = the Bitterli living room on an orbit (only
 Columns (all ERP renders 512 x 256, the model in its own frame, GT poses mapped in with the
 alignment of :func:`panoimager_ros.bench.evaluate.trajectory_metrics`):
 ``captured`` — PSNR at the estimated input poses against the inputs (min / mean over
-panoramas), ``cov`` — the least fraction of directions with alpha >= 0.95 at those poses;
+panoramas), ``cov`` — the least fraction of directions with alpha >= 0.5 at those poses (SelfCheckConfig.covered_alpha);
 ``yaw`` — novel yaws (input yaws + 45 deg) from the GT capture centre against GT renders;
 ``trans`` — 2 poses 20-30 cm from the nearest input centre against GT renders; ``ATE``;
 ``regime`` (estimated) and ``gt regime`` (the same rule on GT poses and depth); ``time`` — the

@@ -14,9 +14,12 @@ scan gets one label:
 * ``well_conditioned`` — most directions are observable: depth is measured, novel views within
   the capture's extent are reliable.
 
-The point of a pixel is placed with the prior's depth where it is confident and with the median
-confident depth elsewhere (so an unmeasured wall is assumed at a typical distance rather than at
-a guessed one). World frame and units are the prior's; the angles do not depend on its scale.
+Only pixels with confident depth can count as observable: a pixel the prior could not measure is
+not observable in practice, whatever its true distance (an estimated prior's unconfident depth is
+a guess, and placing it at a typical depth overstates the parallax: the near objects that are
+measured set that typical depth). Ground truth has depth everywhere but the sky, which lies at
+infinity and is never observable. World frame and units are the prior's; the angles do not
+depend on its scale. With no depth at all, points are assumed 20 camera spreads away.
 """
 
 from __future__ import annotations
@@ -127,16 +130,15 @@ def motion_regime(world_from_cams: Sequence[np.ndarray], depths: Optional[Sequen
     cam_dirs = pixel_to_dir(u, v, 2 * h, h).reshape(-1, 3)  # (M, 3) optical frame
     grids = [_grid_depth(None if depths is None else depths[i], None if confidences is None else confidences[i], h,
                          cfg.conf_threshold).reshape(-1) for i in range(n)]
-    known = np.concatenate([g[g > 0] for g in grids]) if any((g > 0).any() for g in grids) else np.zeros(0)
     centres = [np.asarray(p, np.float64)[:3, 3] for p in world_from_cams]
-    fallback = float(np.median(known)) if known.size else _no_depth_radius(centres)
+    if depths is None:  # nothing measured: assume a far scene everywhere
+        grids = [np.full(cam_dirs.shape[0], _no_depth_radius(centres)) for _ in range(n)]
     angles = np.zeros((n, n, cam_dirs.shape[0]))
     for i, pose in enumerate(world_from_cams):
-        d = np.where(grids[i] > 0, grids[i], fallback)
-        pts = centres[i] + d[:, None] * (cam_dirs @ np.asarray(pose, np.float64)[:3, :3].T)
+        pts = centres[i] + grids[i][:, None] * (cam_dirs @ np.asarray(pose, np.float64)[:3, :3].T)
         for j in range(n):
             if j != i:
-                angles[i, j] = ray_angles(centres[i], pts, centres[j])
+                angles[i, j] = np.where(grids[i] > 0, ray_angles(centres[i], pts, centres[j]), 0.0)
     thr = cfg.min_triangulation_deg
     per = [float(np.mean(angles[i].max(axis=0) >= thr)) for i in range(n)]
     pairs = [{"i": i, "j": j, "baseline": float(np.linalg.norm(centres[i] - centres[j])),

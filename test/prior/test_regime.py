@@ -45,20 +45,23 @@ def test_label_follows_the_baseline_over_the_depth() -> None:
     assert r.label is MotionRegime.PURE_ROTATION
 
 
-def test_unconfident_depth_is_replaced_by_the_median() -> None:
+def test_unconfident_and_missing_depth_is_not_observable() -> None:
     cfg = RegimeConfig(grid_height=16)
-    poses = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 0.1)]
+    poses = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 0.5)]
     depth = _constant_depth(2, 2.0)
+    full = motion_regime(poses, depth, None, cfg)
+    assert full.observable_fraction == pytest.approx([1.0, 1.0], abs=0.02)  # all but the epipoles
     conf = [np.ones_like(d) for d in depth]
-    wild = [d.copy() for d in depth]
-    for d in wild:
-        d[:, : d.shape[1] // 4] = 0.05  # absurdly near, but unconfident
-    c2 = [c.copy() for c in conf]
-    for c in c2:
-        c[:, : c.shape[1] // 4] = 0.0
-    a = motion_regime(poses, depth, conf, cfg)
-    b = motion_regime(poses, wild, c2, cfg)
-    assert b.observable_fraction == pytest.approx(a.observable_fraction)
+    for c in conf:
+        c[:, : c.shape[1] // 4] = 0.0  # a quarter unconfident (e.g. wrongly placed near)
+    part = motion_regime(poses, depth, conf, cfg)
+    assert part.observable_fraction == pytest.approx([0.75, 0.75], abs=0.02)
+    sky = [d.copy() for d in depth]
+    for d in sky:
+        d[: d.shape[0] // 2] = 0.0  # no depth: the sky at infinity
+    assert motion_regime(poses, sky, None, cfg).observable_fraction == pytest.approx([0.5, 0.5], abs=0.02)
+    # no depth at all: a scene 20 camera spreads away, ~3 deg apart -> observable at 2 deg
+    assert motion_regime(poses, None, None, cfg).mean_observable > 0.5
 
 
 def test_jitter_sweep_labels() -> None:
