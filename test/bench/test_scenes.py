@@ -21,6 +21,7 @@ from panoimager_ros.bench.scenes import (
     render_scene_erp,
     render_scene_pinhole,
 )
+from panoimager_ros.bench.trajectories import DEFAULT_CENTER
 from panoimager_ros.bench.textures import hash_u32, layer_weight, surface_texture
 from panoimager_ros.errors import InputError
 from panoimager_ros.geometry.erp import erp_directions, pixel_to_dir
@@ -209,3 +210,28 @@ def test_render_scene_dispatch() -> None:
                                   render_pinhole(ROOM, invert_pose(pose), k, 5, 5)[1])
     with pytest.raises(InputError):
         render_scene_erp("not a scene", pose, 8, 16)
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.02, 0.10])
+def test_rotation_jitter_sets_the_wobble(jitter: float) -> None:
+    poses = make_trajectory(TrajectoryKind.ROTATION, num=8, seed=3, jitter=jitter)
+    c = np.array([p[:3, 3] for p in poses])
+    r = np.linalg.norm(c - np.array(DEFAULT_CENTER), axis=1)
+    assert r.max() <= jitter + 1e-12 and r.min() >= 0.4 * jitter - 1e-12
+    with pytest.raises(InputError, match="jitter"):
+        make_trajectory(TrajectoryKind.ROTATION, jitter=-0.01)
+
+
+def test_open_scene_renders_sky_at_infinity() -> None:
+    from panoimager_ros.bench.scenes import make_capture, sky_color
+
+    cap = make_capture(TrajectoryKind.LINE, num_panos=2, height=32, seed=0, outdoor=True, radius=2.0)
+    assert cap.name == "outdoor_line" and cap.scene.sky
+    depth, rgb = cap.panoramas[0].depth_gt, cap.panoramas[0].image.astype(np.float64) / 255.0
+    sky = depth == 0
+    assert sky[:8].mean() > 0.9 and not sky[-8:].any()  # the zenith is sky, the ground is not
+    assert rgb[sky][:, 2].mean() > rgb[sky][:, 0].mean()  # bluish
+    up = sky_color(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
+    assert up.shape == (2, 3) and up[0, 2] > up[0, 0]
+    closed = make_capture(TrajectoryKind.LINE, num_panos=1, height=16, seed=0)
+    assert (closed.panoramas[0].depth_gt > 0).all()  # the room has a ceiling
