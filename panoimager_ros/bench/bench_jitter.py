@@ -11,7 +11,8 @@ room's other trajectories; ``mesh`` = the Bitterli living room on an orbit (only
 Columns (all ERP renders 512 x 256, the model in its own frame, GT poses mapped in with the
 alignment of :func:`panoimager_ros.bench.evaluate.trajectory_metrics`):
 ``captured`` — PSNR at the estimated input poses against the inputs (min / mean over
-panoramas), ``cov`` — the least fraction of directions with alpha >= 0.5 at those poses (SelfCheckConfig.covered_alpha);
+panoramas), ``cov`` — the least fraction of directions with alpha >= 0.5 at those poses
+(SelfCheckConfig.covered_alpha);
 ``yaw`` — novel yaws (input yaws + 45 deg) from the GT capture centre against GT renders;
 ``trans`` — 2 poses 20-30 cm from the nearest input centre against GT renders; ``ATE``;
 ``regime`` (estimated) and ``gt regime`` (the same rule on GT poses and depth); ``time`` — the
@@ -83,7 +84,8 @@ def _psnr(a: np.ndarray, b: np.ndarray, mask: Optional[np.ndarray] = None) -> Op
     return 99.0 if mse <= 1e-10 else min(99.0, -10.0 * math.log10(mse))
 
 
-def _novel_psnr(capture: Any, model: Any, align: Any, poses: list[np.ndarray], bg: Any) -> Optional[float]:
+def _novel_psnr(capture: Any, model: Any, align: Any, poses: list[np.ndarray], bg: Any,
+                eval_height: int) -> Optional[float]:
     from panoimager_ros.bench.eval_views import GaussianRenderer
     from panoimager_ros.bench.scenes import render_scene_erp
 
@@ -92,13 +94,13 @@ def _novel_psnr(capture: Any, model: Any, align: Any, poses: list[np.ndarray], b
     renderer = GaussianRenderer(model, bg)
     vals = []
     for pose in poses:
-        gt, _ = render_scene_erp(capture.scene, pose, EVAL_HEIGHT, 2 * EVAL_HEIGHT, 2)
-        rgb, _, _ = renderer.erp(align.est_pose(pose), EVAL_HEIGHT)
+        gt, _ = render_scene_erp(capture.scene, pose, eval_height, 2 * eval_height, 2)
+        rgb, _, _ = renderer.erp(align.est_pose(pose), eval_height)
         vals.append(_psnr(gt.astype(np.float64) / 255.0, np.clip(rgb, 0, 1)))
     return float(np.mean(vals))
 
 
-def _sky_metrics(capture: Any, result: Any, bg: Any) -> dict[str, Any]:
+def _sky_metrics(capture: Any, result: Any, bg: Any, h: int) -> dict[str, Any]:
     """PSNR on the GT sky pixels (depth 0) at the input poses, and the fraction of them rendered black."""
     import cv2
 
@@ -107,19 +109,19 @@ def _sky_metrics(capture: Any, result: Any, bg: Any) -> dict[str, Any]:
     renderer = GaussianRenderer(result.fit.model, bg)
     ps, black = [], []
     for pano, pose in zip(capture.panoramas, result.prior.pano_world_from_cam):
-        sky = cv2.resize((pano.depth_gt <= 0).astype(np.uint8), (2 * EVAL_HEIGHT, EVAL_HEIGHT),
-                         interpolation=cv2.INTER_NEAREST) > 0
+        sky = cv2.resize((pano.depth_gt <= 0).astype(np.uint8), (2 * h, h), interpolation=cv2.INTER_NEAREST) > 0
         if not sky.any():
             continue
-        src = cv2.resize(pano.image, (2 * EVAL_HEIGHT, EVAL_HEIGHT), interpolation=cv2.INTER_AREA) / 255.0
-        rgb, _, _ = renderer.erp(pose, EVAL_HEIGHT)
+        src = cv2.resize(pano.image, (2 * h, h), interpolation=cv2.INTER_AREA) / 255.0
+        rgb, _, _ = renderer.erp(pose, h)
         ps.append(_psnr(src, np.clip(rgb, 0, 1), sky))
         black.append(float(np.mean(np.clip(rgb, 0, 1)[sky].mean(axis=1) < 0.05)))
     return {"sky_psnr": float(np.mean(ps)) if ps else None, "sky_black": float(np.mean(black)) if black else None}
 
 
-def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str]) -> dict[str, Any]:
-    """One pipeline run and its figures (see the module docstring)."""
+def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str],
+            eval_height: int = EVAL_HEIGHT) -> dict[str, Any]:
+    """One pipeline run and its figures (see the module docstring); comparisons at ERP height ``eval_height``."""
     from panoimager_ros.bench.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
     from panoimager_ros.bench import eval_geometry as eg
     from panoimager_ros.config import make_config
@@ -143,7 +145,7 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
         if result.prior.scale is ScaleKind.UP_TO_SCALE else None
     traj, align = trajectory_metrics(est, gt, rot_only, scale)
     bg = cfg.splat.background
-    check = run_self_check([p.image for p in result.panoramas], est, result.fit.model, [EVAL_HEIGHT],
+    check = run_self_check([p.image for p in result.panoramas], est, result.fit.model, [eval_height],
                            SelfCheckConfig(), bg)
     per = check.per_panorama()
     yaw, trans = novel_poses(capture, seed)
@@ -151,9 +153,9 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     out = {"row": row, "scene": capture.name, "preset": preset, "prior": prior, "seed": seed,
            "captured_min": min(p["psnr_db"] for p in per), "captured_mean": float(np.mean([p["psnr_db"] for p in per])),
            "coverage_min": min(p["coverage"] for p in per),
-           "yaw_psnr": _novel_psnr(capture, result.fit.model, align, yaw, bg),
-           "trans_psnr": _novel_psnr(capture, result.fit.model, align, trans, bg),
-           "ate_m": traj.get("ate_rmse_m"), "regime": result.regime.label.value if result.regime else None,
+           "yaw_psnr": _novel_psnr(capture, result.fit.model, align, yaw, bg, eval_height),
+           "trans_psnr": _novel_psnr(capture, result.fit.model, align, trans, bg, eval_height),
+           "ate_m": traj.get("ate_rmse_m"), "rot_err_deg": traj.get("rot_err_deg"), "regime": result.regime.label.value if result.regime else None,
            "regime_observable": result.regime.mean_observable if result.regime else None,
            "gt_regime": gt_regime.label.value, "gt_observable": gt_regime.mean_observable,
            "t_pipeline_s": t_pipe, "selfcheck_s": result.selfcheck.time_s if result.selfcheck else None,
@@ -161,7 +163,7 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
            "fallback": result.fit.diagnostics.get("init_info", {}).get("fallback"),
            "warnings": list(result.warnings), "degenerate": result.prior.diagnostics.degenerate}
     if row == "outdoor":
-        out.update(_sky_metrics(capture, result, bg))
+        out.update(_sky_metrics(capture, result, bg, eval_height))
     return out
 
 

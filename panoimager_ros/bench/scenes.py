@@ -30,7 +30,8 @@ from panoimager_ros.errors import InputError
 from panoimager_ros.types import Panorama
 
 __all__ = [
-    "Box", "Room", "RayHits", "outdoor_scene", "sky_color", "SKY_SURFACE", "SceneCapture", "TrajectoryKind", "default_room", "cast_rays",
+    "outdoor_scene", "sky_color", "SKY_SURFACE",
+    "Box", "Room", "RayHits", "SceneCapture", "TrajectoryKind", "default_room", "cast_rays",
     "room_tracer", "scene_tracer", "render_scene_erp", "render_scene_pinhole", "render_erp", "render_pinhole", "make_trajectory", "held_out_poses",
     "level_pose", "make_capture", "CAMERA_HEIGHT", "STAMP_START", "STAMP_STEP", "FRAME_ID",
 ]

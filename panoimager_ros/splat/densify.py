@@ -130,7 +130,8 @@ class DensifyPolicy:
     def prune_mask(self, model: GaussianModel, state: "DensifyState") -> Tensor:  # [N] bool
         """Gaussians to remove: transparent ones, and (after the first reset) huge ones."""
         mask = model.opacities.detach() < self.prune_opacity
-        mask |= model.scales.detach().max(dim=1).values > self.max_world_scale * state.scene_extent * far_factor(model, state)
+        huge = self.max_world_scale * state.scene_extent * far_factor(model, state)
+        mask |= model.scales.detach().max(dim=1).values > huge
         if state.last_reset_step > 0 and state.max_radii.numel() == mask.numel():
             mask |= state.max_radii > self.max_screen_size
         return mask
