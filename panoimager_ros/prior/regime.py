@@ -158,8 +158,41 @@ def _no_depth_radius(centres: Sequence[np.ndarray]) -> float:
     return max(20.0 * spread, 1e-6)
 
 
+def pano_depth_from_charts(prior: Any, height: int, conf_threshold: float) -> list[np.ndarray]:
+    """Per panorama (height, 2 height) ray depth splatted from its charts' confident depth (0 elsewhere).
+
+    Charts are panorama-major, the same number per panorama (pipeline order).
+    """
+    from panoimager_ros.geometry.erp import dir_to_pixel
+    from panoimager_ros.geometry.pinhole import pixel_rays
+
+    n = len(prior.pano_world_from_cam)
+    per = max(1, len(prior.charts) // n)
+    out = [np.zeros((height, 2 * height)) for _ in range(n)]
+    for k, geo in enumerate(prior.charts):
+        i = min(k // per, n - 1)
+        ok = (geo.depth > 0) & (geo.confidence >= conf_threshold)
+        if not ok.any():
+            continue
+        rays = pixel_rays(np.asarray(geo.K, np.float64), *geo.depth.shape)[ok]  # (M, 3), z = 1
+        world_from_chart = np.linalg.inv(np.asarray(geo.cam_from_world, np.float64))
+        pano_from_chart = np.asarray(prior.pano_world_from_cam[i], np.float64)[:3, :3].T @ world_from_chart[:3, :3]
+        d = rays @ pano_from_chart.T
+        norm = np.linalg.norm(d, axis=1)
+        u, v = dir_to_pixel(d / norm[:, None], 2 * height, height)
+        cols, rows = np.clip(u.astype(int), 0, 2 * height - 1), np.clip(v.astype(int), 0, height - 1)
+        out[i][rows, cols] = geo.depth[ok] * norm
+    return out
+
+
 def prior_regime(prior: Any, cfg: RegimeConfig) -> RegimeResult:
-    """The regime of a PriorResult: its panorama poses with its panorama depth and confidence."""
+    """The regime of a PriorResult: its panorama poses with its panorama depth and confidence.
+
+    A prior without panorama depth (the learned backends) is judged on its charts' confident depth.
+    """
+    if prior.pano_depth is None:
+        depth = pano_depth_from_charts(prior, cfg.grid_height, cfg.conf_threshold)
+        return motion_regime(prior.pano_world_from_cam, depth, None, cfg)
     return motion_regime(prior.pano_world_from_cam, prior.pano_depth, prior.pano_confidence, cfg)
 
 

@@ -92,3 +92,23 @@ def test_report_parts_and_validation() -> None:
         RegimeConfig(min_triangulation_deg=0.0)
     with pytest.raises(ConfigError, match="regime.rotation_fraction"):
         RegimeConfig(rotation_fraction=0.6, weak_fraction=0.5)
+
+
+def test_a_prior_without_panorama_depth_is_judged_on_its_charts() -> None:
+    import dataclasses
+
+    from panoimager_ros.config import make_config
+    from panoimager_ros.geometry.charts import decompose
+    from panoimager_ros.pipeline import prepare_panoramas
+    from panoimager_ros.prior.oracle import OracleConfig, OraclePrior
+    from panoimager_ros.prior.regime import prior_regime
+
+    cap = make_capture(TrajectoryKind.ORBIT, num_panos=3, height=32, seed=0)
+    cfg = make_config("fast", overrides=["max_pano_height=32", "charts.size=48"], prior="oracle")
+    panos = prepare_panoramas(cap.panoramas, 32)
+    charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
+    prior = OraclePrior(OracleConfig()).estimate(panos, charts)
+    with_pano = prior_regime(prior, RegimeConfig())
+    charts_only = prior_regime(dataclasses.replace(prior, pano_depth=None, pano_confidence=None), RegimeConfig())
+    assert with_pano.label is charts_only.label is MotionRegime.WELL_CONDITIONED
+    assert charts_only.mean_observable == pytest.approx(with_pano.mean_observable, abs=0.1)
