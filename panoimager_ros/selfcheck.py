@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from typing import Any, Optional, Sequence
 
 import cv2
@@ -159,16 +160,61 @@ def run_self_check(images: Sequence[np.ndarray], world_from_cams: Sequence[np.nd
     return res
 
 
+@lru_cache(maxsize=4)
+def _erp_lookup(height: int) -> tuple[np.ndarray, np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """(K (3, 3), pano_from_chart (18, 3, 3), per chart cv2.remap maps (H, 2H) float32) of an ERP render.
+
+    Each ERP direction is read from the one chart (of default_chart_config(height)) that holds it
+    nearest its centre; the other charts' maps point outside (-1), so summing the remapped charts
+    assembles the panorama. Cheaper than the Gaussian-weighted blend of splat.erp_render, which
+    dominates the cost of an ERP render there; the difference is confined to chart seams.
+    """
+    from panoimager_ros.geometry.charts import chart_intrinsics, chart_rotations
+    from panoimager_ros.geometry.erp import erp_directions
+    from panoimager_ros.splat.erp_render import default_chart_config
+
+    cfg = default_chart_config(height)
+    k, rots = chart_intrinsics(cfg), chart_rotations(cfg)
+    dirs = erp_directions(height, 2 * height).reshape(-1, 3)
+    cam = np.einsum("mi,nij->nmj", dirs, rots)  # (N, M, 3): R^T d per chart
+    z = np.where(cam[..., 2] > 1e-9, cam[..., 2], 1e-9)
+    u, v = k[0, 0] * cam[..., 0] / z + k[0, 2], k[1, 1] * cam[..., 1] / z + k[1, 2]
+    lim = cfg.size - 0.5
+    inside = (cam[..., 2] > 1e-9) & (u >= -0.5) & (u <= lim) & (v >= -0.5) & (v <= lim)
+    best = np.argmax(np.where(inside, cam[..., 2], -2.0), axis=0)  # (M,)
+    maps = []
+    for i in range(len(rots)):
+        own = best == i
+        maps.append((np.where(own, u[i], -2.0).reshape(height, 2 * height).astype(np.float32),
+                     np.where(own, v[i], -2.0).reshape(height, 2 * height).astype(np.float32)))
+    return k, rots, maps
+
+
 def _render(model: Any, pose: np.ndarray, height: int, background: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """ERP (rgb (H, 2H, 3), alpha (H, 2H)) of the model at world_from_cam ``pose`` through nearest charts."""
     import torch
 
-    from panoimager_ros.splat.erp_render import render_erp
+    from panoimager_ros.splat.erp_render import chart_cam_from_world
+    from panoimager_ros.splat.model import frustum_candidates
+    from panoimager_ros.splat.rasterize import render
 
+    k, rots, maps = _erp_lookup(int(height))
+    size = int(round(2 * k[0, 2] + 1))
+    dt, dev = model.means.dtype, model.means.device
+    k_t = torch.as_tensor(k, dtype=dt, device=dev)
+    bg = torch.tensor(list(background), dtype=dt, device=dev)
+    params = (model.means, model.quats_normalized, model.scales, model.opacities, model.colors)
+    out = np.zeros((height, 2 * height, 4), np.float32)
     with torch.no_grad():
-        bg = torch.tensor(list(background), dtype=model.means.dtype, device=model.means.device)
-        rgb, _depth, alpha = render_erp(model.means, model.quats_normalized, model.scales, model.opacities,
-                                        model.colors, np.asarray(pose, np.float64), height, 2 * height, background=bg)
-    return np.asarray(rgb, np.float32), np.asarray(alpha, np.float32)
+        params = tuple(p.detach() for p in params)
+        for rot, (mx, my) in zip(rots, maps):
+            cam = torch.as_tensor(chart_cam_from_world(np.asarray(pose, np.float64), rot), dtype=dt, device=dev)
+            keep = frustum_candidates(params[0], params[2], cam, k_t, size, size)
+            sub = tuple(p[keep] for p in params) if 0 < int(keep.sum()) < keep.numel() else params
+            r = render(*sub, cam, k_t, size, size, background=bg)
+            chart = torch.cat([r.rgb, r.alpha[..., None]], dim=-1).cpu().numpy().astype(np.float32)
+            out += cv2.remap(chart, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out[..., :3], out[..., 3]
 
 
 def pipeline_self_check(result: Any, cfg: Any) -> Optional[SelfCheckResult]:
