@@ -167,6 +167,54 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     return out
 
 
+def init_accuracy(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str]) -> dict[str, Any]:
+    """Without fitting: where the fallback initialisation puts each kind of point, against the GT room.
+
+    Per FallbackKind: the number of candidate points and the median distance (m) to the nearest
+    GT surface (``Room.clearances``, GT metres via the alignment scale), and the same for the confident
+    points. Procedural rows only.
+    """
+    from panoimager_ros.bench.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
+    from panoimager_ros.bench import eval_geometry as eg
+    from panoimager_ros.config import make_config
+    from panoimager_ros.geometry.charts import decompose
+    from panoimager_ros.pipeline import _train_views, prepare_panoramas, prior_stage
+    from panoimager_ros.splat.init_fallback import FallbackKind, fallback_points
+    from panoimager_ros.splat.model import _lift_confident
+    from panoimager_ros.types import ScaleKind
+
+    capture, why = make_row_capture(row, height, seed)
+    if capture is None or not hasattr(capture.scene, "clearances"):
+        return {"row": row, "skipped": why or "not a procedural room"}
+    cfg = make_config(preset, None, [f"seed={seed}", *overrides], prior, None)
+    panos = prepare_panoramas(capture.panoramas, cfg.max_pano_height)
+    charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
+    panos, charts, pr = prior_stage(panos, charts, cfg, lambda *a: None, {}, [])
+    views = [v for v in _train_views(charts, pr, None)]
+    thr = cfg.splat.loss.depth_conf_threshold
+    gt = [np.asarray(p.world_from_cam_gt, np.float64) for p in panos]
+    rot_only = _spread(np.array([g[:3, 3] for g in gt])) < ROTATION_SPREAD_M
+    scale = _depth_ratio(pr, eg.chart_gt_depths(panos, charts, capture.scene), thr) \
+        if pr.scale is ScaleKind.UP_TO_SCALE else None
+    _, align = trajectory_metrics(list(pr.pano_world_from_cam), gt, rot_only, scale)
+    sim = align.gt_from_est
+
+    def off_surface(pts: np.ndarray) -> Optional[float]:
+        if not len(pts):
+            return None
+        world = sim.scale * pts @ np.asarray(sim.rotation).T + np.asarray(sim.translation)
+        return float(np.median(np.abs(capture.scene.clearances(world))))
+
+    conf_pts, _, _ = _lift_confident(views, thr)
+    pts, _, kinds = fallback_points(views, thr, cfg.splat.fallback, np.random.default_rng(seed))
+    out: dict[str, Any] = {"row": row, "preset": preset, "confident": (len(conf_pts), off_surface(conf_pts))}
+    for k in FallbackKind:
+        if k is not FallbackKind.CONFIDENT:
+            sel = pts[kinds == int(k)]
+            out[k.name.lower()] = (len(sel), off_surface(sel))
+    return out
+
+
 def _cell(v: Any, fmt: str) -> str:
     return "–" if v is None else format(v, fmt) if not isinstance(v, str) else v
 
@@ -197,7 +245,13 @@ def main(argv: Optional[list[str]] = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("-o", "--output", help="JSON file of the rows (rewritten after each row)")
+    ap.add_argument("--init-only", action="store_true", help="no fit: where the fallback init puts its points")
     args = ap.parse_args(argv)
+    if args.init_only:
+        for row in args.rows:
+            print(json.dumps(init_accuracy(row, args.presets[0], args.height, args.prior, args.seed,
+                                           list(args.overrides))))
+        return 0
     rows: list[dict[str, Any]] = []
     for preset in args.presets:
         for row in args.rows:

@@ -58,7 +58,10 @@ class RegimeConfig:
 
     min_triangulation_deg: float = 2.0  # a pixel's depth is observable when its best ray angle reaches this
     rotation_fraction: float = 0.02  # observable fraction (mean over panoramas) below which: pure rotation
-    weak_fraction: float = 0.5  # ... below which: weak parallax; at or above: well conditioned
+    weak_fraction: float = 0.45  # ... below which: weak parallax; at or above: well conditioned (GT of the jitter
+    #   sweep: 5 cm of wobble 0.35-0.37, 10 cm 0.75-0.81; the classical prior measures 0.50-0.74 at 10 cm)
+    feature_parallax_deg: float = 1.0  # a "pure rotation" whose matched features still show this much median
+    #   parallax on some pair (prior diagnostics extra["parallax_deg"]) is weak parallax (sweep: 2 cm <= 0.56, 5 cm >= 1.26)
     conf_threshold: float = 0.5  # prior confidence at which its depth places a pixel's point
     grid_height: int = 32  # ERP height of the direction grid the angles are evaluated on
 
@@ -68,6 +71,8 @@ class RegimeConfig:
         for key in ("rotation_fraction", "weak_fraction", "conf_threshold"):
             if not 0.0 <= getattr(self, key) <= 1.0:
                 raise ConfigError(f"regime.{key}", f"must lie in [0, 1], got {getattr(self, key)}")
+        if not (math.isfinite(self.feature_parallax_deg) and self.feature_parallax_deg > 0.0):
+            raise ConfigError("regime.feature_parallax_deg", f"must be > 0, got {self.feature_parallax_deg}")
         if self.rotation_fraction > self.weak_fraction:
             raise ConfigError("regime.rotation_fraction", f"must be <= regime.weak_fraction ({self.weak_fraction})")
         if not isinstance(self.grid_height, int) or self.grid_height < 4:
@@ -83,19 +88,21 @@ class RegimeResult:
     mean_observable: float  # mean of observable_fraction
     pairs: list[dict[str, Any]] = field(default_factory=list)  # i, j, baseline, median_angle_deg, observable
     min_triangulation_deg: float = 2.0  # the threshold used
+    note: Optional[str] = None  # why the label differs from the geometric rule, or None
 
     @property
     def implication(self) -> str:
         return IMPLICATIONS[self.label]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"label": self.label.value, "implication": self.implication,
+        return {"label": self.label.value, "implication": self.implication, "note": self.note,
                 "observable_fraction": self.observable_fraction, "mean_observable": self.mean_observable,
                 "min_triangulation_deg": self.min_triangulation_deg, "pairs": self.pairs}
 
     def summary_line(self) -> str:
         per = ", ".join(f"{f:.0%}" for f in self.observable_fraction)
-        return (f"motion regime {self.label.value}: depth observable (ray angle >= {self.min_triangulation_deg:g} deg) "
+        note = f" ({self.note})" if self.note else ""
+        return (f"motion regime {self.label.value}{note}: depth observable (ray angle >= {self.min_triangulation_deg:g} deg) "
                 f"on {self.mean_observable:.0%} of directions (per panorama {per}). {self.implication[0].upper()}"
                 f"{self.implication[1:]}.")
 
@@ -192,8 +199,24 @@ def prior_regime(prior: Any, cfg: RegimeConfig) -> RegimeResult:
     """
     if prior.pano_depth is None:
         depth = pano_depth_from_charts(prior, cfg.grid_height, cfg.conf_threshold)
-        return motion_regime(prior.pano_world_from_cam, depth, None, cfg)
-    return motion_regime(prior.pano_world_from_cam, prior.pano_depth, prior.pano_confidence, cfg)
+        res = motion_regime(prior.pano_world_from_cam, depth, None, cfg)
+    else:
+        res = motion_regime(prior.pano_world_from_cam, prior.pano_depth, prior.pano_confidence, cfg)
+    return with_feature_parallax(res, prior.diagnostics.extra.get("parallax_deg"), cfg)
+
+
+def with_feature_parallax(res: RegimeResult, parallax_deg: Optional[Sequence[float]], cfg: RegimeConfig
+                          ) -> RegimeResult:
+    """A pure rotation by the poses is weak parallax when the features show parallax the prior discarded.
+
+    ``parallax_deg``: per pair, the median rotation-compensated parallax of the matched features.
+    """
+    par = max((float(p) for p in parallax_deg or [] if np.isfinite(p)), default=0.0)
+    if res.label is MotionRegime.PURE_ROTATION and par >= cfg.feature_parallax_deg:
+        res.label = MotionRegime.WEAK_PARALLAX
+        res.note = (f"the poses carry no usable translation, but the matched features show up to {par:.2f} deg "
+                    f"of parallax (>= {cfg.feature_parallax_deg:g}): the camera moved, depth was not measured")
+    return res
 
 
 def ground_truth_regime(panoramas: Sequence[Any], cfg: RegimeConfig) -> RegimeResult:

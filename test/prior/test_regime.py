@@ -112,3 +112,20 @@ def test_a_prior_without_panorama_depth_is_judged_on_its_charts() -> None:
     charts_only = prior_regime(dataclasses.replace(prior, pano_depth=None, pano_confidence=None), RegimeConfig())
     assert with_pano.label is charts_only.label is MotionRegime.WELL_CONDITIONED
     assert charts_only.mean_observable == pytest.approx(with_pano.mean_observable, abs=0.1)
+
+
+def test_feature_parallax_turns_a_discarded_translation_into_weak_parallax() -> None:
+    from panoimager_ros.prior.regime import with_feature_parallax
+
+    cfg = RegimeConfig(grid_height=8)
+    same = [level_pose(np.zeros(3), y) for y in (0.0, 1.5)]
+
+    def rotation():  # noqa: ANN202
+        return motion_regime(same, _constant_depth(2, 2.0, 8), None, cfg)
+
+    assert with_feature_parallax(rotation(), [0.2, 0.5], cfg).label is MotionRegime.PURE_ROTATION
+    weak = with_feature_parallax(rotation(), [0.3, 1.3], cfg)
+    assert weak.label is MotionRegime.WEAK_PARALLAX and "1.30 deg" in weak.note and weak.to_dict()["note"]
+    far = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 1.0)]
+    well = motion_regime(far, _constant_depth(2, 2.0, 8), None, cfg)
+    assert with_feature_parallax(well, [5.0], cfg).label is MotionRegime.WELL_CONDITIONED
