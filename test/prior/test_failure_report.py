@@ -10,6 +10,7 @@ import pytest
 
 from panoimager_ros.bench.scenes import TrajectoryKind, make_capture
 from panoimager_ros.cli import EXIT_INPUT, main
+from panoimager_ros.output_contract import write_marker
 
 
 @pytest.fixture(scope="module")
@@ -40,13 +41,19 @@ def test_failure_writes_report_and_names_pairs(unrelated_folder, tmp_path, capsy
     pair = reg["pairs"][0]
     assert (pair["i"], pair["j"]) == (0, 1) and pair["rejected"] and "matches" in pair
     assert not (out / "poses.tum").exists()
+    assert (out / ".panoimager-output").is_file()  # ours: a rerun may replace it
+    rc, _ = _refine(unrelated_folder, out, capsys)
+    assert rc == EXIT_INPUT and json.loads((out / "report.json").read_text())["status"] == "failed"
 
 
 def test_failure_never_touches_existing_outputs(unrelated_folder, tmp_path, capsys) -> None:
     out = tmp_path / "out"
-    out.mkdir()
+    out.mkdir()  # a previous, complete output: the contract lets a run replace it, a failure must not
+    write_marker(out)
+    (out / "report.json").write_text('{"status": "done"}\n')
     (out / "poses.tum").write_text("keep me\n")
     rc, _ = _refine(unrelated_folder, out, capsys)
     assert rc == EXIT_INPUT
-    assert (out / "poses.tum").read_text() == "keep me\n" and not (out / "report.json").exists()
+    assert (out / "poses.tum").read_text() == "keep me\n"
+    assert json.loads((out / "report.json").read_text()) == {"status": "done"}
     assert json.loads((tmp_path / "out.failed_report.json").read_text())["status"] == "failed"
