@@ -96,3 +96,15 @@ def test_package_exports_are_lazy():
     assert prior.make_prior is make_prior
     with pytest.raises(AttributeError):
         prior.not_a_name  # noqa: B018
+
+
+def test_mask_config_reaches_the_classical_prior() -> None:
+    from panoimager_ros.config import make_config
+    from panoimager_ros.errors import ConfigError as _ConfigError
+    from panoimager_ros.prior.factory import make_prior as _make_prior
+
+    cfg = make_config("fast", overrides=["prior.mask.nadir_deg=30"])
+    assert cfg.prior.mask.nadir_deg == 30
+    assert _make_prior(cfg.prior).mask.nadir_deg == 30
+    with pytest.raises(_ConfigError, match="nadir_deg"):
+        make_config("fast", overrides=["prior.mask.nadir_deg=120"])
