@@ -118,7 +118,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     n = result.fit.model.num_gaussians
     total = sum(result.timings.values())
     print(f"outputs in {paths.root}")
-    print(f"summary: {len(panos)} panoramas, {n} Gaussians, prior={cfg.prior.kind.value}, "
+    print(f"summary: {len(result.panoramas)} of {len(panos)} panoramas registered, {n} Gaussians, prior={cfg.prior.kind.value}, "
           f"{total:.1f}s, warnings={len(result.warnings)}")
     for line in (result.regime, result.selfcheck):
         if line is not None:

@@ -100,7 +100,7 @@ def test_refine_then_render_end_to_end(tmp_path, capsys) -> None:
     args = ["refine", str(bag), "-o", str(out), "--preset", "fast", "--num-panoramas", "3"]
     assert main(args + [x for kv in tiny for x in ("--set", kv)]) == 0
     printed = capsys.readouterr().out
-    assert f"outputs in {out}" in printed and "summary: 3 panoramas" in printed
+    assert f"outputs in {out}" in printed and "summary: 3 of 3 panoramas registered" in printed
     stamps, poses = read_tum(out / "poses.tum")
     assert len(poses) == 3 and list(stamps) == sorted(stamps)
     png, depth = tmp_path / "r.png", tmp_path / "d.npy"
