@@ -57,7 +57,7 @@ class ProcessCancelToken(CancelToken):
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
-JOB_NICENESS = 5  # the job yields CPU to the node's callbacks (services, status, frames), but not all of it
+JOB_NICENESS = 2  # above the node's: the job yields CPU to its callbacks, but not so much it starves on a busy host
 WATCHDOG_PERIOD_S = 0.5  # how often the child checks that its parent is alive
 
 
@@ -70,8 +70,9 @@ def die_with_parent(parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the parent until now
-    try:
-        os.nice(JOB_NICENESS)
+    try:  # relative to the node process, not to the thread that happened to start the job
+        base = os.getpriority(os.PRIO_PROCESS, parent_pid)
+        os.setpriority(os.PRIO_PROCESS, 0, min(19, base + JOB_NICENESS))
     except OSError:
         pass
     if sys.platform.startswith("linux"):
