@@ -61,7 +61,8 @@ class InitFallback:
     far_sphere: bool = True  # upward directions, when no ceiling is seen, go on a background sphere
     far_factor: float = 30.0  # background-sphere radius = this x the median confident depth
     min_elevation_deg: float = 10.0  # floor / ceiling / sky only this far from the horizon (walls in between)
-    share: float = 0.5  # at most this fraction of the init budget is spent on fallback Gaussians
+    share: float = 0.5  # fallback Gaussians get the budget in proportion to their pixels, at most this fraction
+    #   (a fixed half took detail from well-measured scans: -0.3 dB captured on the orbit, fast)
 
     def validate(self) -> None:
         if not isinstance(self.propagate_px, int) or self.propagate_px < 0:

@@ -209,14 +209,16 @@ def _with_fallback(views: Sequence[ViewLike], pts: np.ndarray, cols: np.ndarray,
                    fallback: Optional[Any], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """The confident candidates (M, 3) subsampled plus fallback points for every other direction, within budget.
 
-    Fallback points get ``fallback.share`` of the budget, or more when the confident ones are fewer.
+    Fallback points get the budget in proportion to their pixels (the density of the confident ones),
+    at most ``fallback.share`` of it, or more when the confident ones are fewer than the rest.
     """
     if fallback is None or not fallback.enabled:
         return pts, cols, {}
     from panoimager_ros.splat.init_fallback import fallback_points, kind_counts
 
     fpts, fcols, kinds = fallback_points(views, conf_threshold, fallback, rng)
-    n_fb = min(len(fpts), max(int(fallback.share * budget), budget - len(pts)))
+    natural = len(fpts) / max(len(fpts) + len(pts), 1)  # their share of the pixels: uniform density
+    n_fb = min(len(fpts), max(int(min(fallback.share, natural) * budget), budget - len(pts)))
     n_conf = min(len(pts), budget - n_fb)
     ci = rng.choice(len(pts), size=n_conf, replace=False) if n_conf < len(pts) else np.arange(len(pts))
     fi = rng.choice(len(fpts), size=n_fb, replace=False) if n_fb < len(fpts) else np.arange(len(fpts))
