@@ -110,7 +110,7 @@ def run_pipeline(
     fit = _run_splat(charts, prior, completion, cfg, report, cancel, timings)
     warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
     result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime)
-    _self_check(result, cfg, report)
+    _self_check(result, cfg, report, cancel)
     return result
 
 
@@ -123,10 +123,10 @@ def _motion_regime(prior: PriorResult, cfg: PipelineConfig, warnings: list[str])
     return regime
 
 
-def _self_check(result: PipelineResult, cfg: PipelineConfig, report: ProgressCallback) -> None:
+def _self_check(result: PipelineResult, cfg: PipelineConfig, report: ProgressCallback, cancel: CancelToken) -> None:
     from panoimager_ros.selfcheck import pipeline_self_check
 
-    check = pipeline_self_check(result, cfg)
+    check = pipeline_self_check(result, cfg, cancel)
     if check is None:
         return
     result.selfcheck = check  # its time is check.time_s (timings keeps the four stages)

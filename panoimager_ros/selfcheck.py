@@ -126,13 +126,14 @@ def fit_height(chart_size: int, chart_fov_deg: float, cap: int) -> int:
 
 def run_self_check(images: Sequence[np.ndarray], world_from_cams: Sequence[np.ndarray], model: Any,
                    heights: Sequence[int], cfg: SelfCheckConfig, background: Sequence[float] = (0.0, 0.0, 0.0),
-                   masks: Optional[Sequence[Optional[np.ndarray]]] = None) -> SelfCheckResult:
+                   masks: Optional[Sequence[Optional[np.ndarray]]] = None, cancel: Any = None) -> SelfCheckResult:
     """Re-render every input (uint8 ERP ``images[i]`` at ``world_from_cams[i]`` (4, 4)) and compare at each height.
 
     The map is rendered once per panorama, at the largest height; the smaller comparisons use
     that render area-averaged (as the input is), which keeps the check to one render per input.
 
-    ``masks[i]``: (H_i, W_i) bool of the input's directions to judge (None = all).
+    ``masks[i]``: (H_i, W_i) bool of the input's directions to judge (None = all). ``cancel``: a
+    CancelToken checked before each render (CancelledError when it fires).
     """
     t0 = time.perf_counter()
     res = SelfCheckResult()
@@ -140,6 +141,8 @@ def run_self_check(images: Sequence[np.ndarray], world_from_cams: Sequence[np.nd
         raise InputError("self-check", f"one pose per panorama, got {len(world_from_cams)} for {len(images)}")
     sizes = sorted(set(int(x) for x in heights), reverse=True)
     for i, (img, pose) in enumerate(zip(images, world_from_cams)):
+        if cancel is not None:
+            cancel.raise_if_cancelled(f"self-check of panorama {i}")
         big_rgb, big_alpha = _render(model, pose, sizes[0], background)  # one render; smaller sizes are area-averaged
         for h in sizes:
             rgb, alpha = (big_rgb, big_alpha) if h == sizes[0] else (
@@ -217,11 +220,11 @@ def _render(model: Any, pose: np.ndarray, height: int, background: Sequence[floa
     return out[..., :3], out[..., 3]
 
 
-def pipeline_self_check(result: Any, cfg: Any) -> Optional[SelfCheckResult]:
+def pipeline_self_check(result: Any, cfg: Any, cancel: Any = None) -> Optional[SelfCheckResult]:
     """The self-check of a PipelineResult at the fit's resolution and the output render size (None when off)."""
     sc: SelfCheckConfig = cfg.selfcheck
     if not sc.enabled:
         return None
     heights = (fit_height(cfg.charts.size, cfg.charts.fov_deg, sc.max_fit_height), cfg.output.render_height)
     return run_self_check([p.image for p in result.panoramas], result.prior.pano_world_from_cam, result.fit.model,
-                          heights, sc, cfg.splat.background)
+                          heights, sc, cfg.splat.background, cancel=cancel)

@@ -98,3 +98,17 @@ def test_config_validation() -> None:
         SelfCheckConfig(min_coverage=1.5)
     with pytest.raises(ConfigError, match="selfcheck.max_fit_height"):
         SelfCheckConfig(max_fit_height=2)
+
+
+def test_a_cancelled_job_stops_in_the_self_check() -> None:
+    from panoimager_ros.errors import CancelledError
+    from panoimager_ros.types import CancelToken
+
+    cap = make_capture(TrajectoryKind.ORBIT, num_panos=2, height=16, seed=0)
+    token = CancelToken()
+    token.cancel()
+    dot = GaussianModel.from_activated(torch.zeros(1, 3), torch.full((1, 3), 0.01), torch.tensor([0.5]),
+                                       torch.tensor([[0.5, 0.5, 0.5]]))
+    with pytest.raises(CancelledError, match="self-check"):
+        run_self_check([p.image for p in cap.panoramas], [p.world_from_cam_gt for p in cap.panoramas], dot, [8],
+                       SelfCheckConfig(), cancel=token)
