@@ -168,7 +168,7 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
 
 
 def init_accuracy(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str]) -> dict[str, Any]:
-    """Without fitting: where the fallback initialisation puts each kind of point, against the GT room.
+    """Without fitting: the regime labels (estimated, GT) and where the fallback init puts each kind of point.
 
     Per FallbackKind: the number of candidate points and the median distance (m) to the nearest
     GT surface (``Room.clearances``, GT metres via the alignment scale), and the same for the confident
@@ -207,7 +207,12 @@ def init_accuracy(row: str, preset: str, height: int, prior: str, seed: int, ove
 
     conf_pts, _, _ = _lift_confident(views, thr)
     pts, _, kinds = fallback_points(views, thr, cfg.splat.fallback, np.random.default_rng(seed))
-    out: dict[str, Any] = {"row": row, "preset": preset, "confident": (len(conf_pts), off_surface(conf_pts))}
+    from panoimager_ros.prior.regime import ground_truth_regime, prior_regime
+
+    out: dict[str, Any] = {"row": row, "preset": preset, "seed": seed,
+                           "regime": prior_regime(pr, cfg.regime).label.value,
+                           "gt_regime": ground_truth_regime(capture.panoramas, cfg.regime).label.value,
+                           "confident": (len(conf_pts), off_surface(conf_pts))}
     for k in FallbackKind:
         if k is not FallbackKind.CONFIDENT:
             sel = pts[kinds == int(k)]
