@@ -84,6 +84,7 @@ class NodeCore:
     received: int = 0  # image messages that reached the decoder (valid or not, during a job or not)
     last_error: str = ""  # the latest error of any kind (rejected message or job failure)
     state: CoreState = CoreState.IDLE
+    last_regime: Optional[dict[str, str]] = None  # the last finished job's motion regime (label, implication)
     _job_error: str = ""  # why the last job failed (status "failed:<reason>")
     _job: Optional[_Job] = None
     _next_job_id: int = 1
@@ -259,9 +260,9 @@ class NodeCore:
     def _worker(self, job_id: int, panos: list[Panorama], token: CancelToken, out_dir: Path) -> None:
         try:
             result = self.run_job(panos, token, self._progress, out_dir)
-            warnings = result.get("warnings") if isinstance(result, dict) else None
-            outcome = JobOutcome(job_id, out_dir, CoreState.DEGRADED if warnings else CoreState.DONE, result,
-                                 error=truncate(str(warnings[0])) if warnings else "")
+            reasons = job_reasons(result)
+            outcome = JobOutcome(job_id, out_dir, CoreState.DEGRADED if reasons else CoreState.DONE, result,
+                                 error=truncate(str(reasons[0])) if reasons else "")
         except CancelledError as exc:
             outcome = JobOutcome(job_id, out_dir, CoreState.CANCELLED, error=str(exc))
         except Exception as exc:  # a pipeline failure must never kill the node
@@ -275,6 +276,7 @@ class NodeCore:
         with self._lock:
             self.state = outcome.state
             self._job_error = outcome.error
+            self.last_regime = outcome.result.get("regime") if isinstance(outcome.result, dict) else None
             if outcome.state is CoreState.FAILED:
                 self.last_error = outcome.error
             self._last_job_end = time.monotonic()
@@ -324,10 +326,19 @@ class NodeCore:
                 "last_job_id": self._next_job_id - 1,
                 "slam_failed": self.slam_failed(),
                 "last_error": self.last_error,
+                "regime": self.last_regime,  # the last job's motion regime: label + what it implies
             }
 
     def status_json(self) -> str:
         return json.dumps(self.status_dict(), sort_keys=True)
+
+
+def job_reasons(result: Any) -> list[str]:
+    """Why a finished job's map is degraded (node_job.job_verdict), or [] when it passed."""
+    if not isinstance(result, dict):
+        return []
+    reasons = result.get("degraded_reasons", result.get("warnings"))
+    return list(reasons or [])
 
 
 def next_free_job_id(out_dir: Path) -> int:

@@ -39,4 +39,24 @@ def pipeline_job(cfg: NodeConfig, panos: list[Panorama], out_dir: Path, *, cance
         "stamps": [p.stamp for p in result.panoramas],
         "render": (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8),
         "warnings": list(result.warnings),
+        **job_verdict(result),
+    }
+
+
+def job_verdict(result: Any) -> dict[str, Any]:
+    """What ~/status says of a finished job: the motion regime, and why the map is degraded.
+
+    The self-check's failures and every other pipeline warning make a job ``degraded``; the
+    weak-parallax note of the regime alone does not (it says what to expect, not that the map
+    failed its check), and it is shown as ``regime`` instead.
+    """
+    regime = getattr(result, "regime", None)
+    note = f"prior: {regime.implication}" if regime is not None else None
+    reasons = [w for w in result.warnings if w != note]
+    selfcheck = getattr(result, "selfcheck", None)
+    if selfcheck is not None:  # its warnings are in result.warnings already; keep them first
+        reasons = list(selfcheck.warnings) + [w for w in reasons if w not in selfcheck.warnings]
+    return {
+        "regime": None if regime is None else {"label": regime.label.value, "implication": regime.implication},
+        "degraded_reasons": reasons,
     }

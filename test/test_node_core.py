@@ -373,6 +373,7 @@ def test_status_json_fields(tmp_path):
     assert status == {
         "state": "buffering", "buffer_size": 2, "buffer_capacity": 5, "dropped": 0, "rejected": 0,
         "last_job_id": 0, "slam_failed": False, "last_error": "", "received": 0, "drops": {}, "rejects": {},
+        "regime": None,
     }
 
 
@@ -535,3 +536,39 @@ def test_job_ids_continue_after_existing_folders(tmp_path):
     assert core.request_reconstruct() == (True, "job 8 started")
     assert core.wait(WAIT_S)
     assert (out / "job_8" / "frames.json").exists() and (out / "job_3").is_dir()
+
+
+@pytest.mark.parametrize("result, state, text", [
+    ({"warnings": ["prior: weak parallax"], "degraded_reasons": [],
+      "regime": {"label": "weak_parallax", "implication": "weak parallax"}}, CoreState.DONE, "done"),
+    ({"warnings": ["prior: weak parallax", "self-check: panorama 2 re-renders at 18.0 dB"],
+      "degraded_reasons": ["self-check: panorama 2 re-renders at 18.0 dB"],
+      "regime": {"label": "weak_parallax", "implication": "weak parallax"}},
+     CoreState.DEGRADED, "degraded:self-check: panorama 2 re-renders at 18.0 dB"),
+])
+def test_regime_note_alone_is_not_degraded_and_shows_on_status(tmp_path, result, state, text):
+    class Job(FakeJob):
+        def __call__(self, *args: Any) -> dict[str, Any]:
+            return {**super().__call__(*args), **result}
+
+    core, _ = make_core(tmp_path, Job(), trigger_policy=TriggerPolicy.ON_FAILURE, slam_init_timeout=1.0)
+    feed(core, views(4))
+    assert core.wait(WAIT_S)
+    assert core.state is state and core.status_text() == text
+    assert core.status_dict()["regime"] == result["regime"]
+
+
+def test_job_verdict_separates_the_regime_note_from_failures():
+    from panoimager_ros.node_job import job_verdict
+    from panoimager_ros.prior.regime import MotionRegime, RegimeResult
+    from panoimager_ros.selfcheck import SelfCheckResult
+
+    regime = RegimeResult(MotionRegime.WEAK_PARALLAX, [0.1, 0.2], 0.15)
+    failed = "self-check: panorama 1 re-renders at 12.0 dB"
+    result = types.SimpleNamespace(regime=regime, selfcheck=SelfCheckResult(warnings=[failed], failing=[1]),
+                                   warnings=[f"prior: {regime.implication}", "pipeline: panoramas [3] dropped", failed])
+    verdict = job_verdict(result)
+    assert verdict["regime"] == {"label": "weak_parallax", "implication": regime.implication}
+    assert verdict["degraded_reasons"] == [failed, "pipeline: panoramas [3] dropped"]
+    clean = types.SimpleNamespace(regime=regime, selfcheck=SelfCheckResult(), warnings=[f"prior: {regime.implication}"])
+    assert job_verdict(clean)["degraded_reasons"] == []
