@@ -208,15 +208,39 @@ def _run_completion(panos, charts, prior, cfg, report, cancel, timings) -> Optio
     return result
 
 
-def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[CompletionResult]) -> list[Any]:
+MASK_ERP_HEIGHT = 512  # rows of the ERP ignore mask sampled into the charts (nearest)
+
+
+def _chart_keep(chart: Chart, ignore: Optional[np.ndarray]) -> Optional[np.ndarray]:
+    """(h, w) float32: 1 where the chart's pixel counts (from the panorama, not masked), or None for all."""
+    from panoimager_ros.geometry.charts import Interp, resample_erp_to_pinhole
+
+    keep = None if chart.valid is None else chart.valid.astype(np.float32)
+    if ignore is None:
+        return keep
+    h, w = chart.image.shape[:2]
+    masked = resample_erp_to_pinhole(ignore.astype(np.float32), chart.K, chart.pano_from_chart, h, w,
+                                     Interp.NEAREST) > 0.5
+    return (~masked).astype(np.float32) * (1.0 if keep is None else keep)
+
+
+def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[CompletionResult],
+                 mask: Any = None) -> list[Any]:
+    """Captured charts and synthesized targets as fit views. ``mask`` (prior.mask.MaskConfig): pixels
+    of the capture rig (nadir cap, mask image) are kept out of the colour loss and the depth
+    initialisation of the captured charts."""
+    from panoimager_ros.prior.mask import ignore_mask
     from panoimager_ros.splat.train import TrainView
 
+    ignore = None if mask is None else ignore_mask(mask, MASK_ERP_HEIGHT, 2 * MASK_ERP_HEIGHT)
     views = []
     for chart, geo in zip(charts, prior.charts):
+        keep = _chart_keep(chart, ignore)
+        conf = geo.confidence if keep is None or ignore is None else geo.confidence * keep
         views.append(TrainView(
             image=chart.image.astype(np.float32) / 255.0, cam_from_world=geo.cam_from_world, K=geo.K,
-            depth=geo.depth, depth_conf=geo.confidence, weight=1.0, synthetic=False,
-            pixel_weight=None if chart.valid is None else chart.valid.astype(np.float32),
+            depth=geo.depth, depth_conf=conf, weight=1.0, synthetic=False,
+            pixel_weight=keep,
             world_up=-np.asarray(prior.pano_world_from_cam[chart.pano_index], np.float64)[:3, 1],
         ))
     for t in completion.targets if completion is not None else []:
@@ -234,7 +258,7 @@ def _run_splat(charts, prior, completion, cfg, report, cancel, timings):  # noqa
     from panoimager_ros.splat.train import fit_gaussians
 
     t0 = time.perf_counter()
-    views = _train_views(charts, prior, completion)
+    views = _train_views(charts, prior, completion, cfg.prior.mask)
     report("splat", 0.0, f"fitting Gaussians to {len(views)} views")
     fit = fit_gaussians(views, cfg.splat, progress=report, cancel=cancel)
     timings["splat"] = time.perf_counter() - t0
