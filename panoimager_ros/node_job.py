@@ -50,8 +50,10 @@ def job_verdict(result: Any) -> dict[str, Any]:
     weak-parallax note of the regime alone does not (it says what to expect, not that the map
     failed its check), and it is shown as ``regime`` instead.
     """
+    from panoimager_ros.pipeline import regime_warning
+
     regime = getattr(result, "regime", None)
-    note = f"prior: {regime.implication}" if regime is not None else None
+    note = regime_warning(regime) if regime is not None else None
     reasons = [w for w in result.warnings if w != note]
     selfcheck = getattr(result, "selfcheck", None)
     if selfcheck is not None:  # its warnings are in result.warnings already; keep them first

@@ -121,8 +121,13 @@ def _motion_regime(prior: PriorResult, cfg: PipelineConfig, warnings: list[str])
 
     regime = prior_regime(prior, cfg.regime)
     if regime.label is MotionRegime.WEAK_PARALLAX:
-        warnings.append(f"prior: {regime.implication}")
+        warnings.append(regime_warning(regime))
     return regime
+
+
+def regime_warning(regime: Any) -> str:
+    """The warning line of a weak-parallax regime (a note of what to expect, not a failure)."""
+    return f"prior: {regime.implication}"
 
 
 def _self_check(result: PipelineResult, cfg: PipelineConfig, report: ProgressCallback, cancel: CancelToken) -> None:
@@ -236,7 +241,7 @@ def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[C
     views = []
     for chart, geo in zip(charts, prior.charts):
         keep = _chart_keep(chart, ignore)
-        conf = geo.confidence if keep is None or ignore is None else geo.confidence * keep
+        conf = geo.confidence if ignore is None else geo.confidence * keep
         views.append(TrainView(
             image=chart.image.astype(np.float32) / 255.0, cam_from_world=geo.cam_from_world, K=geo.K,
             depth=geo.depth, depth_conf=conf, weight=1.0, synthetic=False,

@@ -29,6 +29,8 @@ from typing import Any, Callable, Optional
 import numpy as np
 import pytest
 
+from panoimager_ros.bench.node_stream import child_pids
+
 rclpy = pytest.importorskip("rclpy")
 
 REPO = Path(__file__).resolve().parents[1]
@@ -324,16 +326,6 @@ def test_reconstruct_refuses_starts_then_busy_and_cancel(nodes, ros, capture):
     assert node.proc.poll() is None
 
 
-def _children(pid: int) -> list[int]:
-    out: list[int] = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            out += [int(c) for c in (task / "children").read_text().split()]
-        except OSError:
-            continue
-    return out
-
-
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1][0] not in "ZX"
@@ -349,7 +341,7 @@ def test_sigkilled_node_takes_its_job_child_along(nodes, ros):
     ok, msg, _ = probe.call("reconstruct")
     assert ok, msg
     assert probe.wait_status(lambda s: s["state"].startswith("running:prior"), 30.0), f"{probe.states}\n{node.log()}"
-    children = _children(node.proc.pid)
+    children = child_pids(node.proc.pid)
     assert children, "no job child"
     node.proc.kill()
     node.proc.wait(5)

@@ -83,7 +83,8 @@ def _rss_mb(pid: int) -> float:
     return 0.0
 
 
-def _children(pid: int) -> list[int]:
+def child_pids(pid: int) -> list[int]:
+    """PIDs of the direct children of ``pid`` (from /proc; [] when it is gone)."""
     out: list[int] = []
     for task in Path(f"/proc/{pid}/task").glob("*"):
         try:
@@ -189,7 +190,7 @@ def _stream(cfg: StreamConfig, probe: Probe, camera: subprocess.Popen, node_pid:
             _, msg, dt = probe.call("reconstruct" if phase == "job" else "cancel")
             samples["lat"].append((phase, dt, msg))
             samples["rss"].append(_rss_mb(node_pid))
-            samples["child_rss"].append(sum(_rss_mb(c) for c in _children(node_pid)))
+            samples["child_rss"].append(sum(_rss_mb(c) for c in child_pids(node_pid)))
 
     threading.Thread(target=sample, daemon=True).start()
     if cfg.job_after_s > 0:
