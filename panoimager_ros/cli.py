@@ -7,7 +7,6 @@ and a non-zero exit code (2 for input/config errors, 3 for a cancelled job).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from typing import Optional, Sequence
 
@@ -179,7 +178,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return int(replay_main(argv[1:]) or 0)
     args = build_parser().parse_args(argv)
     handlers = {"refine": cmd_refine, "render": cmd_render, "bench": cmd_bench}
-    previous = install_termination_handler()
+    restore_signals = install_termination_handler()
     try:
         return handlers[args.command](args)
     except CancelledError as exc:
@@ -195,7 +194,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print("panoimager: terminated", file=sys.stderr)
         return EXIT_TERMINATED
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        restore_signals()
 
 
 if __name__ == "__main__":

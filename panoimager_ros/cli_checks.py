@@ -13,7 +13,7 @@ import os
 import signal
 import sys
 from pathlib import Path
-from typing import Any, NoReturn, Optional
+from typing import Any, Callable, NoReturn, Optional
 
 import numpy as np
 
@@ -36,15 +36,36 @@ class Terminated(BaseException):
     """Raised in the main thread on SIGTERM; a BaseException, so no ``except Exception`` swallows it."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """Raised in the main thread on SIGINT instead of a plain KeyboardInterrupt.
+
+    A subclass, so every ``except KeyboardInterrupt`` cleanup still runs. It exists because CPython
+    marks a plain KeyboardInterrupt that escapes nested code (an import, an ``exec``) as unhandled,
+    even when the CLI catches it later, and then ends the process by SIGINT (rc -2) instead of 130:
+    a Ctrl-C that landed while torch imported ``torch._dynamo`` did exactly that."""
+
+
 def _raise_terminated(signum: int, _frame: Any) -> None:
     raise Terminated(f"signal {signum}")
 
 
-def install_termination_handler() -> Any:
-    """SIGTERM -> :class:`Terminated`, so atomic_dir removes ``OUT.partial`` and the old output stays.
+def _raise_interrupted(signum: int, _frame: Any) -> None:
+    raise Interrupted(f"signal {signum}")
 
-    Returns the previous handler (for ``signal.signal`` to restore)."""
-    return signal.signal(signal.SIGTERM, _raise_terminated)
+
+def install_termination_handler() -> Callable[[], None]:
+    """SIGTERM -> :class:`Terminated`, SIGINT -> :class:`Interrupted`, so atomic_dir removes
+    ``OUT.partial``, the old output stays, and the exit code is 143 or 130 every time.
+
+    Returns a function that restores the previous handlers."""
+    previous = {sig: signal.signal(sig, handler)
+                for sig, handler in ((signal.SIGTERM, _raise_terminated), (signal.SIGINT, _raise_interrupted))}
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    return restore
 
 
 def parse_pose(text: str) -> np.ndarray:

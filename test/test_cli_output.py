@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from panoimager_ros.cli import EXIT_INPUT, main
+from panoimager_ros.cli_checks import install_termination_handler
 from panoimager_ros.output_contract import MARKER, foreign_entries, is_previous_output
 
 TINY = ["--preset", "fast"] + [x for kv in ("max_pano_height=64", "charts.size=32", "completion.num_targets=2",
@@ -174,3 +175,22 @@ def test_signal_while_writing_removes_partial_and_keeps_old(tmp_path, sig) -> No
                           text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
     assert proc.returncode != 0 and "signal not delivered" not in proc.stderr
     assert (out / "report.json").read_text() == "old" and sorted(os.listdir(tmp_path)) == ["out"]
+
+
+def test_sigint_handler_raises_a_keyboardinterrupt_subclass_and_restores() -> None:
+    """A plain KeyboardInterrupt that escapes nested code (an import) makes CPython end the process by
+    SIGINT (rc -2) even after the CLI caught it; the handler raises a subclass, so rc stays 130."""
+    from panoimager_ros.cli_checks import Interrupted, Terminated
+
+    before = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
+    restore = install_termination_handler()
+    try:
+        for sig, kind in ((signal.SIGINT, Interrupted), (signal.SIGTERM, Terminated)):
+            with pytest.raises(kind) as caught:
+                os.kill(os.getpid(), sig)
+                time.sleep(5)  # the handler runs before this ends
+            assert type(caught.value) is not KeyboardInterrupt
+        assert issubclass(Interrupted, KeyboardInterrupt)  # every `except KeyboardInterrupt` cleanup still runs
+    finally:
+        restore()
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
