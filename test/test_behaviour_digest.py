@@ -1,0 +1,166 @@
+"""Behaviour digest: the same outputs, bit for bit, as the stored run made before a refactor.
+
+Two small deterministic runs, through the ``panoimager`` command in a fresh process with one
+thread (OMP_NUM_THREADS=1, torch.set_num_threads(1)):
+
+* ``refine`` of the bundled demo bag (sample/demo_bag) with tiny settings and ``--write-bag``;
+* ``bench`` of the ``orbit`` procedural scene with the oracle prior, tiny settings.
+
+Every deterministic output is hashed (sha256): poses.tum, both PLYs, the renders and completed
+panoramas, results.mcap, report.json and metrics.json less their timings, versions and paths. The
+stored digest (test/data/behaviour_digest.json) was written before issue 15's package move; a
+refactor that claims "nothing changes in behaviour" must leave it untouched.
+
+Floating point results depend on the platform (torch build, CPU kernels, which rasterizer
+backend ``auto`` picks), so the digest holds a platform key; on another platform the test
+skips and says how to write a digest for it:
+
+    PYTHONPATH=$PWD .venv/bin/python test/test_behaviour_digest.py --write
+
+A deliberate change of behaviour rewrites the digest the same way, in its own commit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+DIGEST_FILE = Path(__file__).resolve().parent / "data" / "behaviour_digest.json"
+# every preset key is set explicitly, so a change of preset or dataclass defaults alone is no behaviour change
+TINY = ["max_pano_height=64", "charts.size=32", "completion.num_targets=2", "completion.size=32",
+        "completion.pano_height=16", "splat.iterations=12", "splat.init_budget=600", "splat.max_gaussians=2000",
+        "splat.densify.start_iter=4", "output.render_height=16", "seed=0"]
+REFINE = ["prior.classical.feature_max_height=128", "prior.classical.feature_budget=1500",
+          "prior.classical.depth_height=32", "prior.classical.num_depth_planes=16"]  # the classical prior, small
+TIMING_KEYS = ("t_", "peak_rss_mib")  # bench row keys that measure time or memory, not behaviour
+VOLATILE = ("timings_s", "timings", "time_s", "versions", "input")  # report.json keys (any depth): not behaviour
+
+
+def _sets(pairs: list[str]) -> list[str]:
+    return [x for kv in pairs for x in ("--set", kv)]
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _json_sha(obj: Any) -> str:
+    return _sha(json.dumps(obj, sort_keys=True, allow_nan=True).encode())
+
+
+def _scrub(obj: Any) -> Any:
+    """``obj`` less the VOLATILE keys, at any depth."""
+    if isinstance(obj, dict):
+        return {k: _scrub(v) for k, v in obj.items() if k not in VOLATILE}
+    if isinstance(obj, list):
+        return [_scrub(v) for v in obj]
+    return obj
+
+
+def _sample_bag() -> Path:
+    import panoimager_ros
+
+    return Path(panoimager_ros.__file__).resolve().parent / "bench" / "sample" / "demo_bag"
+
+
+def _refine_digest(work: Path) -> dict[str, str]:
+    from panoimager_ros.cli import main
+
+    out = work / "refine"
+    rc = main(["refine", str(_sample_bag()), "-o", str(out), "--preset", "fast", "--num-panoramas", "3",
+               "--prior", "classical", "--completion", "warp_inpaint", "--write-bag", *_sets(TINY + REFINE)])
+    assert rc == 0, f"refine exited {rc}"
+    digest = {}
+    for path in sorted(p for p in out.rglob("*") if p.is_file() and p.name != "report.json"):
+        digest[str(path.relative_to(out))] = _sha(path.read_bytes())
+    report = _scrub(json.loads((out / "report.json").read_text()))
+    digest["report.json (less timings, versions, input path)"] = _json_sha(report)
+    return digest
+
+
+def _bench_digest(work: Path) -> dict[str, str]:
+    from panoimager_ros.cli import main
+
+    out = work / "bench"
+    rc = main(["bench", "-o", str(out), "--scenes", "orbit", "--prior", "oracle", "--preset", "fast",
+               "--height", "64", *_sets(TINY)])
+    assert rc == 0, f"bench exited {rc}"
+    metrics = json.loads((out / "metrics.json").read_text())
+    rows = [{k: v for k, v in row.items() if not k.startswith(TIMING_KEYS)} for row in metrics["rows"]]
+    return {"metrics.json rows (less timings)": _json_sha(rows),
+            "metrics.json notes": _json_sha(metrics["notes"])}
+
+
+def platform_key() -> dict[str, str]:
+    """What the floating point results depend on besides the code."""
+    import numpy as np
+    import torch
+
+    from panoimager_ros.splat.rasterize import RasterBackend, resolve_backend
+
+    return {"python": sys.version.split()[0], "numpy": np.__version__, "torch": torch.__version__,
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "raster_backend": resolve_backend(RasterBackend.AUTO, torch.device("cpu")).value}
+
+
+def compute() -> dict[str, Any]:
+    """Run both jobs (this process, one thread) and return {platform, digests}."""
+    import torch
+
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory(prefix="pano_digest_") as tmp:
+        work = Path(tmp)
+        digests = {"refine demo_bag": _refine_digest(work), "bench orbit oracle": _bench_digest(work)}
+    return {"platform": platform_key(), "digests": digests}
+
+
+def _compute_in_subprocess() -> dict[str, Any]:
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONHASHSEED="0")
+    proc = subprocess.run([sys.executable, __file__, "--print"], env=env, capture_output=True, text=True,
+                          timeout=240, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_outputs_match_the_stored_digest() -> None:
+    stored = json.loads(DIGEST_FILE.read_text())
+    here = _compute_in_subprocess()
+    if here["platform"] != stored["platform"]:
+        pytest.skip(f"digest stored for {stored['platform']}, this is {here['platform']}; write one for this "
+                    f"platform with: python test/test_behaviour_digest.py --write")
+    diff = {f"{job}/{name}": (want, here["digests"][job].get(name))
+            for job, files in stored["digests"].items() for name, want in files.items()
+            if here["digests"].get(job, {}).get(name) != want}
+    extra = {f"{job}/{name}" for job, files in here["digests"].items() for name in files
+             if name not in stored["digests"].get(job, {})}
+    assert not diff and not extra, f"behaviour changed: differing {sorted(diff)}, new outputs {sorted(extra)}"
+
+
+def _main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--write", action="store_true", help=f"(re)write {DIGEST_FILE}")
+    parser.add_argument("--print", action="store_true", help="print the digest as one JSON line")
+    args = parser.parse_args()
+    if args.write:
+        result = _compute_in_subprocess()
+        DIGEST_FILE.parent.mkdir(parents=True, exist_ok=True)
+        DIGEST_FILE.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {DIGEST_FILE}")
+        return 0
+    result = compute()
+    sys.stdout.flush()
+    print(json.dumps(result, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
