@@ -11,7 +11,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),  # panoimager_ros and msg_adapters
-    package_data={PACKAGE: ["bench/sample/*", "bench/sample/demo_bag/*", "splat/csrc/*", "bench/lpips_weights/*"]},
+    package_data={PACKAGE: ["synthetic/sample/*", "synthetic/sample/demo_bag/*", "splat/csrc/*", "eval/lpips_weights/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -36,8 +36,8 @@ setup(
     entry_points={
         "console_scripts": [
             "panoimager = panoimager_ros.cli:main",
-            "panoimager_node = panoimager_ros.node:main",
-            "panoimager_replay = panoimager_ros.replay:main",
+            "panoimager_node = panoimager_ros.ros.node:main",
+            "panoimager_replay = panoimager_ros.ros.replay_cli:main",
         ],
     },
 )

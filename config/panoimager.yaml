@@ -1,4 +1,4 @@
-# Parameters of the panoimager node (see panoimager_ros/node_config.py for each field).
+# Parameters of the panoimager node (see panoimager_ros/ros/config.py for each field).
 panoimager:
   ros__parameters:
     image_topics: ["/camera/pano/image_raw"]   # ERP panorama topics (Image or CompressedImage)

@@ -22,7 +22,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from panoimager_ros.errors import InputError
+from msg_adapters.errors import MessageError
 
 
 class MsgFamily(enum.Enum):
@@ -43,7 +43,7 @@ def msg_type_name(msg: Any) -> str:
     cls = msg if isinstance(msg, type) else type(msg)
     parts = cls.__module__.split(".")
     if len(parts) < 2 or parts[1] not in ("msg", "srv", "action"):
-        raise InputError(f"message class {cls.__module__}.{cls.__name__}",
+        raise MessageError(f"message class {cls.__module__}.{cls.__name__}",
                          "an rclpy message class (module pkg.msg._name) or a rosbags class with __msgtype__")
     return f"{parts[0]}/{parts[1]}/{cls.__name__}"
 
@@ -89,16 +89,16 @@ def known_message_type(type_name: str) -> bool:
 def rclpy_class(type_name: str) -> type:
     """rclpy class for ``"pkg/msg/Name"`` (importlib: ``pkg.msg.Name``), only for a :func:`known_message_type`."""
     if not MSG_TYPE_RE.fullmatch(type_name):
-        raise InputError(f"message type '{type_name}'", "a name of the form pkg/msg/Name")
+        raise MessageError(f"message type '{type_name}'", "a name of the form pkg/msg/Name")
     if not known_message_type(type_name):
-        raise InputError(f"message type '{type_name}'", "a known ROS 2 message type (ROS 2 Jazzy typestore or "
+        raise MessageError(f"message type '{type_name}'", "a known ROS 2 message type (ROS 2 Jazzy typestore or "
                                                         "a message package of the sourced ROS install)")
     package, sub, name = type_name.split("/")
     try:
         module = importlib.import_module(f"{package}.{sub}")
         return getattr(module, name)
     except (ImportError, AttributeError) as exc:
-        raise InputError(f"message type '{type_name}'",
+        raise MessageError(f"message type '{type_name}'",
                          f"a message type installed for rclpy ({exc})") from exc
 
 
@@ -107,7 +107,7 @@ def resolve_class(type_name: str, like: Optional[Any] = None) -> type:
     if like is not None and family_of(like) is MsgFamily.ROSBAGS:
         types = _jazzy_typestore().types
         if type_name not in types:
-            raise InputError(f"message type '{type_name}'", "a type known to the rosbags ROS2_JAZZY typestore")
+            raise MessageError(f"message type '{type_name}'", "a type known to the rosbags ROS2_JAZZY typestore")
         return types[type_name]
     return rclpy_class(type_name)
 
@@ -137,7 +137,7 @@ def data_to_numpy(data: Any) -> np.ndarray:
 def seconds_to_stamp(t: float, like: Optional[Any] = None) -> Any:
     """Seconds (float, >= 0) -> builtin_interfaces/Time of the family of ``like``."""
     if not math.isfinite(t) or t < 0:
-        raise InputError("stamp seconds", f"a finite time >= 0, got {t}")
+        raise MessageError("stamp seconds", f"a finite time >= 0, got {t}")
     sec = int(math.floor(t))
     nanosec = int(round((t - sec) * 1e9))
     if nanosec >= 1_000_000_000:
@@ -149,7 +149,7 @@ def ns_to_stamp(stamp_ns: int, like: Optional[Any] = None) -> Any:
     """Integer nanoseconds (>= 0) -> builtin_interfaces/Time, exact (floats lose ~100 ns at epoch times)."""
     ns = int(stamp_ns)
     if ns < 0:
-        raise InputError("stamp nanoseconds", f"an integer time >= 0, got {stamp_ns}")
+        raise MessageError("stamp nanoseconds", f"an integer time >= 0, got {stamp_ns}")
     sec, nanosec = divmod(ns, 1_000_000_000)
     return resolve_class("builtin_interfaces/msg/Time", like)(sec=sec, nanosec=nanosec)
 

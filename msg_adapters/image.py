@@ -1,7 +1,7 @@
 """sensor_msgs/Image and sensor_msgs/CompressedImage <-> numpy RGB (either message family).
 
 Reading is duck-typed (any object with the message's fields). Every reader returns an
-(H, W, 3) uint8 RGB array, the image convention of the core (:mod:`panoimager_ros.types`).
+(H, W, 3) uint8 RGB array, the image convention of the core (:mod:`panoimager_ros.core.types`).
 ``mono16`` is scaled to 8 bits with ``round(v / 257)`` (0 -> 0, 65535 -> 255).
 """
 
@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from msg_adapters._ros import byte_data, data_to_numpy, make_header, resolve_class
-from panoimager_ros.errors import InputError
+from msg_adapters.errors import MessageError
 
 
 class ImageEncoding(enum.Enum):
@@ -54,7 +54,7 @@ def parse_encoding(encoding: ImageEncoding | str, source: str = "image") -> Imag
     try:
         return ImageEncoding(str(encoding).strip().lower())
     except ValueError:
-        raise InputError(f"{source} encoding '{encoding}'",
+        raise MessageError(f"{source} encoding '{encoding}'",
                          f"one of the supported encodings {list(SUPPORTED_ENCODINGS)}") from None
 
 
@@ -66,15 +66,15 @@ def _rows(msg: Any, enc: ImageEncoding, source: str, max_pixels: int = 0) -> np.
     channels, depth = _LAYOUT[enc]
     row_bytes = w * channels * depth
     if h <= 0 or w <= 0:
-        raise InputError(f"{source} size {w}x{h}", "a non-empty image (width, height > 0)")
+        raise MessageError(f"{source} size {w}x{h}", "a non-empty image (width, height > 0)")
     check_pixels(w, h, max_pixels, source)
     if step < row_bytes:
-        raise InputError(f"{source} step {step}",
+        raise MessageError(f"{source} step {step}",
                          f"step >= width * {channels * depth} bytes = {row_bytes} for {enc.value}")
     buf = data_to_numpy(msg.data)
     need = step * (h - 1) + row_bytes
     if buf.size < need:
-        raise InputError(f"{source} data ({buf.size} bytes)",
+        raise MessageError(f"{source} data ({buf.size} bytes)",
                          f"at least {need} bytes for {w}x{h} {enc.value} with step {step}")
     return np.ndarray(shape=(h, row_bytes), dtype=np.uint8, buffer=buf, strides=(step, 1))
 
@@ -86,7 +86,7 @@ def check_pixels(width: int, height: int, max_pixels: int, source: str) -> None:
                                  f"at most {max_pixels} pixels (node parameter max_decoded_pixels); refused unread")
 
 
-class ImageTooLargeError(InputError):
+class ImageTooLargeError(MessageError):
     """An image (or a compressed image's header) larger than the decoded-pixel cap."""
 
 
@@ -148,10 +148,10 @@ def _pixels_for(arr: np.ndarray, enc: ImageEncoding) -> np.ndarray:
     a = np.asarray(arr)
     if enc in (ImageEncoding.MONO8, ImageEncoding.MONO16):
         if a.ndim != 2:
-            raise InputError(f"array {a.shape} for {enc.value}", "an (H, W) single-channel array")
+            raise MessageError(f"array {a.shape} for {enc.value}", "an (H, W) single-channel array")
         return a.astype(np.uint16 if enc is ImageEncoding.MONO16 else np.uint8)
     if a.ndim != 3 or a.shape[2] not in (3, 4) or a.dtype != np.uint8:
-        raise InputError(f"array {a.shape} {a.dtype} for {enc.value}", "an (H, W, 3) or (H, W, 4) uint8 RGB(A) array")
+        raise MessageError(f"array {a.shape} {a.dtype} for {enc.value}", "an (H, W, 3) or (H, W, 4) uint8 RGB(A) array")
     rgb = a[:, :, :3]
     if enc in (ImageEncoding.RGB8, ImageEncoding.BGR8):
         return rgb if enc is ImageEncoding.RGB8 else rgb[:, :, ::-1]
@@ -191,7 +191,7 @@ def parse_codec(fmt: str, source: str = "compressed image") -> ImageCodec:
         return ImageCodec.PNG
     if "jpeg" in text or "jpg" in text:
         return ImageCodec.JPEG
-    raise InputError(f"{source} format '{fmt}'",
+    raise MessageError(f"{source} format '{fmt}'",
                      "a jpeg or png CompressedImage ('jpeg', 'png', '<enc>; jpeg compressed bgr8')")
 
 
@@ -208,7 +208,7 @@ def compressed_to_numpy(msg: Any, source: str = "compressed image", max_height: 
     buf = data_to_numpy(msg.data)
     size = header_size(buf.tobytes()[:65536], codec) if buf.size else None
     if size is None:
-        raise InputError(f"{source} data ({buf.size} bytes, format '{msg.format}')",
+        raise MessageError(f"{source} data ({buf.size} bytes, format '{msg.format}')",
                          f"a decodable {codec.value} byte stream (no image size in its header)")
     check_pixels(size[0], size[1], max_pixels, source)
     flag = cv2.IMREAD_COLOR
@@ -220,7 +220,7 @@ def compressed_to_numpy(msg: Any, source: str = "compressed image", max_height: 
                 break
     decoded = cv2.imdecode(buf, flag)
     if decoded is None:
-        raise InputError(f"{source} data ({buf.size} bytes, format '{msg.format}')",
+        raise MessageError(f"{source} data ({buf.size} bytes, format '{msg.format}')",
                          "a decodable jpeg or png byte stream")
     return cv2.cvtColor(downscale(decoded, max_height), cv2.COLOR_BGR2RGB)
 
@@ -260,12 +260,12 @@ def numpy_to_compressed(arr: np.ndarray, stamp: float | Any = 0.0, frame_id: str
     """
     a = np.asarray(arr)
     if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
-        raise InputError(f"array {a.shape} {a.dtype}", "an (H, W, 3) uint8 RGB array to compress")
+        raise MessageError(f"array {a.shape} {a.dtype}", "an (H, W, 3) uint8 RGB array to compress")
     cls = msg_cls if msg_cls is not None else resolve_class("sensor_msgs/msg/CompressedImage")
     params = [int(cv2.IMWRITE_JPEG_QUALITY), int(quality)] if fmt is ImageCodec.JPEG else []
     ok, enc = cv2.imencode(f".{'jpg' if fmt is ImageCodec.JPEG else 'png'}", a[:, :, ::-1], params)
     if not ok:
-        raise InputError(f"array {a.shape}", f"an image OpenCV can encode as {fmt.value}")
+        raise MessageError(f"array {a.shape}", f"an image OpenCV can encode as {fmt.value}")
     return cls(header=make_header(stamp, frame_id, cls), format=f"rgb8; {fmt.value} compressed bgr8",
                data=byte_data(enc.reshape(-1), cls))
 
@@ -284,5 +284,5 @@ def msg_to_numpy(msg: Any, source: str = "image", max_height: int = 0, max_pixel
         return compressed_to_numpy(msg, source, max_height, max_pixels)
     if hasattr(msg, "encoding") and hasattr(msg, "step"):
         return image_to_numpy(msg, source, max_height, max_pixels)
-    raise InputError(f"{source} message of type {type(msg).__name__}",
+    raise MessageError(f"{source} message of type {type(msg).__name__}",
                      "a sensor_msgs/Image or sensor_msgs/CompressedImage")

@@ -14,7 +14,7 @@ from typing import Any, Optional
 import numpy as np
 
 from msg_adapters._ros import byte_data, data_to_numpy, make_header, resolve_class
-from panoimager_ros.errors import InputError
+from msg_adapters.errors import MessageError
 
 
 class PointFieldType(enum.IntEnum):
@@ -73,11 +73,11 @@ def xyz_rgb_to_pointcloud2(xyz: np.ndarray, rgb: Optional[np.ndarray], frame_id:
     """
     pts = np.asarray(xyz, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"point array {pts.shape}", "an (N, 3) array of xyz positions")
+        raise MessageError(f"point array {pts.shape}", "an (N, 3) array of xyz positions")
     n = pts.shape[0]
     cols = np.full((n, 3), 255, np.uint8) if rgb is None else np.asarray(rgb)
     if cols.shape != (n, 3) or cols.dtype != np.uint8:
-        raise InputError(f"colour array {cols.shape} {cols.dtype}", f"an ({n}, 3) uint8 RGB array")
+        raise MessageError(f"colour array {cols.shape} {cols.dtype}", f"an ({n}, 3) uint8 RGB array")
     cloud = np.zeros(n, dtype=XYZRGB_DTYPE)
     cloud["x"], cloud["y"], cloud["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     cloud["rgb"] = pack_rgb(cols)
@@ -97,7 +97,7 @@ def _field_dtype(msg: Any, names: tuple[str, ...], bits_field: str = "") -> np.d
         try:
             code = _NUMPY_CODE[PointFieldType(int(f.datatype))]
         except ValueError:
-            raise InputError(f"PointCloud2 field '{name}' datatype {f.datatype}",
+            raise MessageError(f"PointCloud2 field '{name}' datatype {f.datatype}",
                              "a PointField datatype in 1..8") from None
         if name == bits_field and code[1] == "4":
             code = "u4"  # packed colour: keep the 32 bits, never convert a float value
@@ -114,7 +114,7 @@ def _points_array(msg: Any, dtype: np.dtype) -> np.ndarray:
     buf = data_to_numpy(msg.data)
     need = row_step * (h - 1) + w * step if h > 0 else 0
     if buf.size < need or row_step < w * step:
-        raise InputError(f"PointCloud2 data ({buf.size} bytes)",
+        raise MessageError(f"PointCloud2 data ({buf.size} bytes)",
                          f"at least {need} bytes for {w}x{h} points, point_step {step}, row_step {row_step}")
     if h == 0 or w == 0:
         return np.zeros(0, dtype=dtype)
@@ -126,7 +126,7 @@ def pointcloud2_to_xyz_rgb(msg: Any) -> tuple[np.ndarray, Optional[np.ndarray]]:
     """sensor_msgs/PointCloud2 -> (xyz (N, 3) float32, rgb (N, 3) uint8 or None without colour)."""
     names = {f.name for f in msg.fields}
     if not {"x", "y", "z"} <= names:
-        raise InputError(f"PointCloud2 fields {sorted(names)}", "fields x, y and z")
+        raise MessageError(f"PointCloud2 fields {sorted(names)}", "fields x, y and z")
     colour = "rgb" if "rgb" in names else ("rgba" if "rgba" in names else None)
     picked = ("x", "y", "z") + ((colour,) if colour else ())
     pts = _points_array(msg, _field_dtype(msg, picked, bits_field=colour or ""))

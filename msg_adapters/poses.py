@@ -3,7 +3,7 @@
 Messages carry ``quat_xyzw`` (ROS order). The ``frame`` option says which camera frame the
 message pose describes: :attr:`PoseFrame.OPTICAL` (x right, y down, z forward, as in the core)
 or :attr:`PoseFrame.BODY_REP103` (x forward, y left, z up), converted with
-:func:`panoimager_ros.geometry.se3.optical_to_body_pose`.
+:func:`msg_adapters._rotation.optical_to_body_pose`.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
+from msg_adapters import _rotation as rot
 from msg_adapters._ros import (make_header, ns_to_stamp, resolve_class, seconds_to_stamp, stamp_to_ns,
                                stamp_to_seconds)
-from panoimager_ros.errors import InputError
-from panoimager_ros.geometry import se3
+from msg_adapters.errors import MessageError
 
 __all__ = [
     "PoseFrame", "matrix_to_pose", "matrix_to_pose_stamped", "matrices_to_pose_array", "matrices_to_path",
@@ -33,10 +33,10 @@ class PoseFrame(enum.Enum):
 def _check_pose(world_from_cam: np.ndarray, name: str = "world_from_cam") -> np.ndarray:
     m = np.asarray(world_from_cam, dtype=np.float64)
     if m.shape != (4, 4) or not np.isfinite(m).all():
-        raise InputError(f"{name} {m.shape}", "a finite (4, 4) rigid transform")
+        raise MessageError(f"{name} {m.shape}", "a finite (4, 4) rigid transform")
     r = m[:3, :3]
     if not np.allclose(r.T @ r, np.eye(3), atol=1e-4) or np.linalg.det(r) < 0:
-        raise InputError(f"{name} rotation", "an orthonormal (3, 3) rotation with det +1")
+        raise MessageError(f"{name} rotation", "an orthonormal (3, 3) rotation with det +1")
     return m
 
 
@@ -45,11 +45,11 @@ def matrix_to_pose(world_from_cam: np.ndarray, frame: PoseFrame = PoseFrame.OPTI
     """world_from_cam (4, 4) optical -> geometry_msgs/Pose in ``frame`` (quat_xyzw)."""
     m = _check_pose(world_from_cam)
     if frame is PoseFrame.BODY_REP103:
-        m = se3.optical_to_body_pose(m)
+        m = rot.optical_to_body_pose(m)
     cls = msg_cls if msg_cls is not None else resolve_class("geometry_msgs/msg/Pose")
     point_cls = resolve_class("geometry_msgs/msg/Point", cls)
     quat_cls = resolve_class("geometry_msgs/msg/Quaternion", cls)
-    x, y, z, w = (float(v) for v in se3.quat_wxyz_to_xyzw(se3.matrix_to_quat_wxyz(m[:3, :3])))
+    x, y, z, w = (float(v) for v in rot.matrix_to_quat_xyzw(m[:3, :3]))
     t = m[:3, 3]
     return cls(position=point_cls(x=float(t[0]), y=float(t[1]), z=float(t[2])),
                orientation=quat_cls(x=x, y=y, z=z, w=w))
@@ -77,7 +77,7 @@ def matrices_to_path(world_from_cams: Sequence[np.ndarray], frame_id: str, stamp
                      msg_cls: Optional[type] = None) -> Any:
     """List of world_from_cam (4, 4) -> nav_msgs/Path; ``stamps`` (seconds) per pose, else ``stamp``."""
     if stamps is not None and len(stamps) != len(world_from_cams):
-        raise InputError(f"path stamps ({len(stamps)})", f"one stamp per pose ({len(world_from_cams)})")
+        raise MessageError(f"path stamps ({len(stamps)})", f"one stamp per pose ({len(world_from_cams)})")
     cls = msg_cls if msg_cls is not None else resolve_class("nav_msgs/msg/Path")
     ps_cls = resolve_class("geometry_msgs/msg/PoseStamped", cls)
     per = list(stamps) if stamps is not None else [stamp] * len(world_from_cams)
@@ -93,10 +93,10 @@ def pose_msg_to_matrix(msg: Any, frame: PoseFrame = PoseFrame.OPTICAL) -> np.nda
     q = pose.orientation
     q_xyzw = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
     if not np.isfinite(q_xyzw).all() or np.linalg.norm(q_xyzw) < 1e-9:
-        raise InputError("pose orientation", f"a finite non-zero quaternion (x, y, z, w), got {q_xyzw.tolist()}")
+        raise MessageError("pose orientation", f"a finite non-zero quaternion (x, y, z, w), got {q_xyzw.tolist()}")
     p = pose.position
-    m = se3.make_pose(se3.quat_wxyz_to_matrix(se3.quat_xyzw_to_wxyz(q_xyzw)), np.array([p.x, p.y, p.z]))
-    return se3.body_to_optical_pose(m) if frame is PoseFrame.BODY_REP103 else m
+    m = rot.make_pose(rot.quat_xyzw_to_matrix(q_xyzw), np.array([p.x, p.y, p.z]))
+    return rot.body_to_optical_pose(m) if frame is PoseFrame.BODY_REP103 else m
 
 
 def pose_array_to_matrices(msg: Any, frame: PoseFrame = PoseFrame.OPTICAL) -> list[np.ndarray]:

@@ -22,7 +22,7 @@ import math
 from typing import Any, Optional, Sequence
 
 from msg_adapters._ros import msg_type_name
-from panoimager_ros.errors import ConfigError, InputError
+from msg_adapters.errors import AdapterConfigError, MessageError
 
 __all__ = ["SlamStatusType", "SlamState", "FailureReason", "interpret_status", "SlamWatchdog", "msg_type_name",
            "DEFAULT_FAILURE_STATES", "LOST_COVARIANCE"]
@@ -108,9 +108,9 @@ def interpret_status(msg: Any, kind: SlamStatusType, failure_states: Sequence[st
         if kind is SlamStatusType.DIAGNOSTICS:
             return _diagnostics_state(msg, diagnostic_name)
     except AttributeError as exc:
-        raise InputError(f"SLAM status message {type(msg).__name__}",
+        raise MessageError(f"SLAM status message {type(msg).__name__}",
                          f"a message matching status kind {kind.value} ({exc})") from exc
-    raise ConfigError("slam_status_type", f"unknown kind {kind!r}; expected one of {[k.value for k in SlamStatusType]}")
+    raise AdapterConfigError("slam_status_type", f"unknown kind {kind!r}; expected one of {[k.value for k in SlamStatusType]}")
 
 
 class SlamWatchdog:
@@ -124,7 +124,7 @@ class SlamWatchdog:
 
     def __init__(self, timeout_s: float) -> None:
         if not (timeout_s > 0 and math.isfinite(timeout_s)):
-            raise ConfigError("slam_timeout_s", f"must be a finite number > 0, got {timeout_s}")
+            raise AdapterConfigError("slam_timeout_s", f"must be a finite number > 0, got {timeout_s}")
         self.timeout_s = float(timeout_s)
         self.reset()
 

@@ -1,7 +1,10 @@
 """panoimager_ros: SfM-free panoramic mapping fallback (PanoImager pipeline) for ROS 2.
 
-The core (geometry, prior, completion, splat, pipeline) is ROS-free; only
-``node`` and ``replay`` import rclpy.
+Packages by layer (docs/DEVELOPING.md has the map): ``core`` (data, errors, config, the
+pipeline), ``io`` (files in and out), the stages ``geometry``, ``prior``, ``completion`` and
+``splat``, ``ros`` (the node and the replayer: the only product package that imports rclpy),
+``synthetic`` (ground-truth scenes) and ``eval`` (metrics and benchmarks). ``cli`` and ``demo``
+are the entry points of the ``panoimager`` command and ``make demo``.
 """
 
 import os as _os

@@ -14,7 +14,7 @@ import numpy as np
 
 from panoimager_ros.cli_checks import (EXIT_TERMINATED, OneLineParser, Terminated, install_termination_handler,
                                         parse_pose, print_error)
-from panoimager_ros.errors import CancelledError, InputError, PanoImagerError
+from panoimager_ros.core.errors import CancelledError, InputError, PanoImagerError
 
 EXIT_INPUT = 2
 EXIT_CANCELLED = 3
@@ -77,15 +77,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_refine(args: argparse.Namespace) -> int:
-    from panoimager_ros.config import make_config
-    from panoimager_ros.inputs import read_frames
-    from panoimager_ros.io_utils import ensure_writable_dir
-    from panoimager_ros.keyframes import select_keyframes
-    from panoimager_ros.output_contract import check_refine_output
-    from panoimager_ros.outputs import write_outputs
-    from panoimager_ros.pipeline import run_pipeline
-    from panoimager_ros.progress import ProgressPrinter
-    from panoimager_ros.types import Panorama
+    from panoimager_ros.core.config import make_config
+    from panoimager_ros.io.inputs import read_frames
+    from panoimager_ros.io.atomic import ensure_writable_dir
+    from panoimager_ros.core.keyframes import select_keyframes
+    from panoimager_ros.io.output_contract import check_refine_output
+    from panoimager_ros.io.outputs import write_outputs
+    from panoimager_ros.core.pipeline import run_pipeline
+    from panoimager_ros.core.progress import ProgressPrinter
+    from panoimager_ros.core.types import Panorama
 
     overrides = list(args.overrides)
     if args.num_panoramas is not None:
@@ -111,7 +111,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
         raise
     paths = write_outputs(result, cfg, out, {"input": str(args.input), "keyframe_indices": picked}, force=args.force)
     if cfg.output.write_bag:
-        from panoimager_ros.results_bag import write_results_bag
+        from panoimager_ros.io.results_bag import write_results_bag
 
         write_results_bag(result, cfg, out / "results.mcap")
     n = result.fit.model.num_gaussians
@@ -127,9 +127,9 @@ def cmd_refine(args: argparse.Namespace) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from panoimager_ros.cli_checks import check_output_file, check_render_folder, load_model_checked, parse_render_size
-    from panoimager_ros.io_utils import atomic_path, atomic_write_png
-    from panoimager_ros.outputs import render_panorama
-    from panoimager_ros.tum import read_tum
+    from panoimager_ros.io.atomic import atomic_path, atomic_write_png
+    from panoimager_ros.io.outputs import render_panorama
+    from panoimager_ros.io.tum import read_tum
 
     height = parse_render_size(args.size)  # every argument is checked before the model is read
     if args.pose:
@@ -159,9 +159,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from panoimager_ros.bench.harness import run_bench
+    from panoimager_ros.eval.harness import run_bench
     from panoimager_ros.cli_checks import check_bench_output
-    from panoimager_ros.inputs import MIN_PANO_HEIGHT, MIN_SIZE_REASON
+    from panoimager_ros.io.inputs import MIN_PANO_HEIGHT, MIN_SIZE_REASON
 
     if args.height < MIN_PANO_HEIGHT:
         raise InputError("--height", f"expected at least {MIN_PANO_HEIGHT} ({MIN_SIZE_REASON}), got {args.height}")
@@ -173,7 +173,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["replay"]:
-        from panoimager_ros.replay import main as replay_main
+        from panoimager_ros.ros.replay_cli import main as replay_main
 
         return int(replay_main(argv[1:]) or 0)
     args = build_parser().parse_args(argv)

@@ -17,7 +17,7 @@ from typing import Any, Callable, NoReturn, Optional
 
 import numpy as np
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 
 MIN_RENDER_HEIGHT = 8  # px: smallest ERP render height (--size 16x8)
 MIN_QUAT_NORM = 1e-6  # a quaternion shorter than this has no direction to normalise
@@ -101,7 +101,7 @@ def parse_render_size(text: str) -> int:
 
 def check_output_file(path: str | os.PathLike[str], arg: str, force: bool) -> Path:
     """A file the verb will write: not a folder, not an existing file (unless ``force``), in a writable folder."""
-    from panoimager_ros.io_utils import ensure_writable_dir
+    from panoimager_ros.io.atomic import ensure_writable_dir
 
     p = Path(path)
     if p.is_dir():
@@ -117,7 +117,7 @@ def check_output_file(path: str | os.PathLike[str], arg: str, force: bool) -> Pa
 
 def check_render_folder(path: str | os.PathLike[str], force: bool) -> Path:
     """``render --poses -o DIR``: new or empty, or (with ``force``) holding only earlier render_NNN.png."""
-    from panoimager_ros.io_utils import ensure_writable_dir
+    from panoimager_ros.io.atomic import ensure_writable_dir
 
     p = Path(path)
     if p.exists() and not p.is_dir():
@@ -157,7 +157,7 @@ def load_model_checked(result: str | os.PathLike[str]) -> Any:
 
 def check_bench_output(path: str | os.PathLike[str]) -> Path:
     """``bench -o DIR``: new, empty, or a previous bench folder (holding metrics.json)."""
-    from panoimager_ros.io_utils import ensure_writable_dir
+    from panoimager_ros.io.atomic import ensure_writable_dir
 
     p = Path(path)
     if p.exists() and not p.is_dir():

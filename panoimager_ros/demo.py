@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-SAMPLE = Path(__file__).resolve().parent / "bench" / "sample" / "demo_bag"
+SAMPLE = Path(__file__).resolve().parent / "synthetic" / "sample" / "demo_bag"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -15,7 +15,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", default="fast")
     args = parser.parse_args(argv)
     if not SAMPLE.exists():
-        from panoimager_ros.bench.make_sample import main as make_sample
+        from panoimager_ros.synthetic.make_sample import main as make_sample
 
         print(f"demo: bundled sample missing, regenerating it in {SAMPLE}", file=sys.stderr)
         make_sample([])

@@ -71,9 +71,9 @@ def run_cases(cases: list[dict]) -> list[dict]:
     return results
 
 
-PRELOAD = ("panoimager_ros.cli", "panoimager_ros.config", "panoimager_ros.inputs", "panoimager_ros.keyframes",
-           "panoimager_ros.outputs", "panoimager_ros.splat.model_io", "panoimager_ros.tum", "panoimager_ros.replay",
-           "panoimager_ros.bench.harness", "rosbags.highlevel")  # imported once, before the forks (no torch work)
+PRELOAD = ("panoimager_ros.cli", "panoimager_ros.core.config", "panoimager_ros.io.inputs", "panoimager_ros.core.keyframes",
+           "panoimager_ros.io.outputs", "panoimager_ros.splat.model_io", "panoimager_ros.io.tum", "panoimager_ros.ros.replay_cli",
+           "panoimager_ros.eval.harness", "rosbags.highlevel")  # imported once, before the forks (no torch work)
 
 if __name__ == "__main__":
     import importlib

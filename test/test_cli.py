@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from panoimager_ros.cli import EXIT_INPUT, main, parse_pose
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 
 
 def _run_refine(capsys, *args: str) -> tuple[int, str]:
@@ -88,10 +88,10 @@ def test_render_needs_a_result_folder(tmp_path, capsys) -> None:
 
 
 def test_refine_then_render_end_to_end(tmp_path, capsys) -> None:
-    from panoimager_ros.bench.scenes import make_capture
-    from panoimager_ros.bench.trajectories import TrajectoryKind
-    from panoimager_ros.bench.writer import write_bag
-    from panoimager_ros.tum import read_tum
+    from panoimager_ros.synthetic.scenes import make_capture
+    from panoimager_ros.synthetic.trajectories import TrajectoryKind
+    from panoimager_ros.synthetic.writer import write_bag
+    from panoimager_ros.io.tum import read_tum
 
     bag = write_bag(make_capture(TrajectoryKind.ORBIT, num_panos=3, height=64), tmp_path / "bag")
     out = tmp_path / "out"

@@ -22,7 +22,7 @@ import pytest
 
 from panoimager_ros.cli import EXIT_INPUT, main
 from panoimager_ros.cli_checks import install_termination_handler
-from panoimager_ros.output_contract import MARKER, foreign_entries, is_previous_output
+from panoimager_ros.io.output_contract import MARKER, foreign_entries, is_previous_output
 
 TINY = ["--preset", "fast"] + [x for kv in ("max_pano_height=64", "charts.size=32", "completion.num_targets=2",
                                             "completion.size=32", "completion.pano_height=16", "splat.iterations=5",
@@ -156,7 +156,7 @@ SIGNAL_IN_WRITE = """
 import os, signal, sys
 from pathlib import Path
 from panoimager_ros.cli_checks import install_termination_handler
-from panoimager_ros.io_utils import atomic_dir
+from panoimager_ros.io.atomic import atomic_dir
 install_termination_handler()
 with atomic_dir(Path(sys.argv[1])) as tmp:
     (tmp / "report.json").write_text("new")

@@ -43,13 +43,13 @@ import numpy as np
 
 from panoimager_ros.completion.config import CompletionConfig
 from panoimager_ros.completion.targets import TargetCamera
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import resample_erp_to_pinhole
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import camera_center, invert_pose, make_pose, transform_points
 from panoimager_ros.geometry.warp import WarpResult, depth_edge_mask, forward_warp_points
-from panoimager_ros.types import Chart, ChartGeometry, Panorama, PriorResult
+from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorResult
 
 _NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
 

@@ -1,7 +1,7 @@
 """Configuration of the view-completion stage (Ω2 → Ω3).
 
 Every field is validated at construction; a bad value raises
-:class:`~panoimager_ros.errors.ConfigError` naming the key and the allowed range.
+:class:`~panoimager_ros.core.errors.ConfigError` naming the key and the allowed range.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import Optional
 
-from panoimager_ros.errors import ConfigError
+from panoimager_ros.core.errors import ConfigError
 
 
 class CompletionKind(enum.Enum):

@@ -40,7 +40,7 @@ import numpy as np
 
 from panoimager_ros.completion.conditions import TargetConditions
 from panoimager_ros.completion.config import CompletionConfig
-from panoimager_ros.errors import BackendUnavailableError, InputError
+from panoimager_ros.core.errors import BackendUnavailableError, InputError
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import invert_pose
 

@@ -17,8 +17,8 @@ from panoimager_ros.completion.conditions import (
 from panoimager_ros.completion.config import CompletionConfig, CompletionKind
 from panoimager_ros.completion.targets import TargetCamera, position_frames, sample_targets
 from panoimager_ros.completion.warp_inpaint import PassThroughBackend, WarpInpaintBackend
-from panoimager_ros.errors import InputError
-from panoimager_ros.types import (
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import (
     CancelToken, Chart, CompletionBackend, CompletionResult, Panorama, PriorResult, ProgressCallback, TargetView,
 )
 

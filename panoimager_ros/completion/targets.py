@@ -48,7 +48,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from panoimager_ros.completion.config import CompletionConfig, TargetLayout
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import ChartConfig, ChartSampling, chart_rotations
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov
 from panoimager_ros.geometry.se3 import invert_pose, make_pose, project_to_so3, slerp_matrix

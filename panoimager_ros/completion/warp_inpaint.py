@@ -12,7 +12,7 @@ Hole fillers (:class:`~panoimager_ros.completion.config.InpaintMethod`):
   is within ``BACKGROUND_TOL`` of the farthest are kept and averaged with
   inverse-distance weights. Pixels with no candidate fall back to push-pull.
 
-Measured (``python -m panoimager_ros.completion.bench_completion --scene orbit``, oracle
+Measured (``python -m panoimager_ros.eval.bench_completion --scene orbit``, oracle
 prior, 16 x 256 px targets): hole-pixel PSNR NS 24.7 > Telea 24.2 > push-pull 23.7 >
 depth-guided 22.6 dB; the holes there are mostly splatting gaps and dropped depth-edge
 bands rather than wide disocclusions, so NS is the default.
@@ -29,7 +29,7 @@ import numpy as np
 
 from panoimager_ros.completion.conditions import TargetConditions
 from panoimager_ros.completion.config import CompletionConfig, InpaintMethod
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 
 BACKGROUND_TOL = 0.1  # candidates within this relative depth of the farthest one count as background
 

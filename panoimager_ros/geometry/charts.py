@@ -36,10 +36,10 @@ from typing import Optional
 
 import numpy as np
 
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.erp import check_erp_shape, dir_to_pixel, erp_directions, sample_erp
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov, pixel_rays
-from panoimager_ros.types import Chart
+from panoimager_ros.core.types import Chart
 
 _RINGS_COUNT = 18  # the RINGS layout is defined for exactly this many charts
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))

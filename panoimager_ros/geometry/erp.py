@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 
 FloatArray = NDArray[np.floating]
 

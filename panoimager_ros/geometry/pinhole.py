@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from panoimager_ros.errors import ConfigError
+from panoimager_ros.core.errors import ConfigError
 
 Mat = NDArray[np.float64]
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 
 Mat = NDArray[np.float64]
 

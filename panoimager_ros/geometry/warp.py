@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.erp import check_erp_shape, erp_directions
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import invert_pose, transform_points

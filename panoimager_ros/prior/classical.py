@@ -32,7 +32,7 @@ from typing import Optional
 
 import numpy as np
 
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.charts import Interp, erp_ray_depth_to_pinhole_z, resample_erp_to_pinhole
 from panoimager_ros.geometry.erp import check_erp_shape, erp_directions
 from panoimager_ros.geometry.se3 import invert_pose, make_pose
@@ -44,7 +44,7 @@ from panoimager_ros.prior.registration import Registration, register, registrati
 from panoimager_ros.prior.features import Detector, PanoFeatures
 from panoimager_ros.prior.planesweep import SweepParams, sweep_depths
 from panoimager_ros.prior.supplied_depth import scale_from_overlap, supplied_depths
-from panoimager_ros.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
+from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
 
 
 @dataclass

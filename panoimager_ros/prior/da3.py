@@ -39,9 +39,9 @@ from typing import Any, Optional
 
 import numpy as np
 
-from panoimager_ros.errors import BackendUnavailableError, ConfigError, InputError
+from panoimager_ros.core.errors import BackendUnavailableError, ConfigError, InputError
 from panoimager_ros.prior.rig import assemble_learned_result, check_pano_count
-from panoimager_ros.types import Chart, Panorama, PriorResult, ScaleKind
+from panoimager_ros.core.types import Chart, Panorama, PriorResult, ScaleKind
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"

@@ -2,7 +2,7 @@
 
 ``make_prior(PriorConfig(kind=PriorKind.DA3, da3=Da3Config(checkpoint_dir=...)))`` returns an
 object with ``name`` and ``estimate(panoramas, charts) -> PriorResult`` (the
-:class:`panoimager_ros.types.PriorBackend` protocol). Learned backends check their package and
+:class:`panoimager_ros.core.types.PriorBackend` protocol). Learned backends check their package and
 checkpoint files here, so a bad configuration fails before any work starts; weights load on the
 first ``estimate``. Importing this module imports no torch.
 """
@@ -13,13 +13,13 @@ import enum
 import importlib.util
 from dataclasses import dataclass, field
 
-from panoimager_ros.errors import BackendUnavailableError, ConfigError
+from panoimager_ros.core.errors import BackendUnavailableError, ConfigError
 from panoimager_ros.prior.consistency import ConsistencyConfig
 from panoimager_ros.prior.da3 import Da3Config
 from panoimager_ros.prior.mask import MaskConfig
 from panoimager_ros.prior.oracle import OracleConfig
 from panoimager_ros.prior.vggt import VggtConfig, vggt_unavailable_reason
-from panoimager_ros.types import PriorBackend
+from panoimager_ros.core.types import PriorBackend
 
 _CLASSICAL_MODULE = "panoimager_ros.prior.classical"
 

@@ -12,10 +12,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros import __version__
-from panoimager_ros.io_utils import atomic_write_json
-from panoimager_ros.output_contract import MARKER, REPORT, write_marker
+from panoimager_ros.io.atomic import atomic_write_json
+from panoimager_ros.io.output_contract import MARKER, REPORT, write_marker
 
 
 class RegistrationError(InputError):

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.erp import dir_to_pixel
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov, pixel_rays
 from panoimager_ros.prior.features import Detector, PanoFeatures, _empty, _to_gray, keypoints_to_bearings

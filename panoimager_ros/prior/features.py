@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from panoimager_ros.errors import InputError
-from panoimager_ros.types import Chart
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Chart
 
 
 _FLANN_MIN_SIZE = 2000  # SIFT sets larger than this are matched with FLANN kd-trees

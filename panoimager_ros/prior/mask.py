@@ -16,7 +16,7 @@ from typing import Optional
 
 import numpy as np
 
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.erp import erp_directions
 
 

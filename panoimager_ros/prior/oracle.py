@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import erp_ray_depth_to_pinhole_z
 from panoimager_ros.prior.rig import chart_cam_from_world, check_pano_count
-from panoimager_ros.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
+from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
 
 
 @dataclass

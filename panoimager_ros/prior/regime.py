@@ -32,7 +32,7 @@ from typing import Any, Optional, Sequence
 import cv2
 import numpy as np
 
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.erp import pixel_to_dir
 
 

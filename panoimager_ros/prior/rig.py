@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.se3 import (
     average_rotations,
     camera_center,
@@ -35,7 +35,7 @@ from panoimager_ros.geometry.se3 import (
     rotation_error_deg,
     umeyama,
 )
-from panoimager_ros.types import Chart, ChartGeometry, PriorDiagnostics, PriorResult, ScaleKind
+from panoimager_ros.core.types import Chart, ChartGeometry, PriorDiagnostics, PriorResult, ScaleKind
 
 _CAUCHY_DEG = 5.0  # Cauchy scale (deg) of the robust rotation re-weighting
 

@@ -16,8 +16,8 @@ from typing import Optional
 import cv2
 import numpy as np
 
-from panoimager_ros.errors import InputError
-from panoimager_ros.types import Panorama
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Panorama
 
 
 def supplied_depths(panoramas: list[Panorama], height: int) -> Optional[list[np.ndarray]]:

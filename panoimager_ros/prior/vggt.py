@@ -26,11 +26,11 @@ from typing import Any, Optional
 
 import numpy as np
 
-from panoimager_ros.errors import BackendUnavailableError, ConfigError, InputError
+from panoimager_ros.core.errors import BackendUnavailableError, ConfigError, InputError
 from panoimager_ros.geometry.se3 import matrix_to_quat_wxyz, quat_wxyz_to_matrix, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from panoimager_ros.prior.da3 import expp1_to_unit, network_side, resize_maps
 from panoimager_ros.prior.rig import assemble_learned_result, check_pano_count
-from panoimager_ros.types import Chart, Panorama, PriorResult, ScaleKind
+from panoimager_ros.core.types import Chart, Panorama, PriorResult, ScaleKind
 
 _INSTALL_HINT = "install it from https://github.com/facebookresearch/vggt (pip install --no-deps)"
 

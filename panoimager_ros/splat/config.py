@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-from panoimager_ros.errors import ConfigError
+from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.splat.densify import DensifyPolicy
 from panoimager_ros.splat.init_fallback import InitFallback
 from panoimager_ros.splat.rasterize import RasterBackend

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import ChartConfig, blend_to_erp, chart_intrinsics, chart_rotations
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.splat.rasterize import RasterBackend, render

@@ -28,8 +28,8 @@ from typing import Any, Optional, Union
 import numpy as np
 from plyfile import PlyData, PlyElement
 
-from panoimager_ros.errors import InputError, NumericalError
-from panoimager_ros.io_utils import atomic_path
+from panoimager_ros.core.errors import InputError, NumericalError
+from panoimager_ros.io.atomic import atomic_path
 
 SH_C0 = 0.28209479177387814  # degree-0 real spherical harmonic
 ArrayLike = Any  # numpy array or torch tensor (detached and copied to CPU)

@@ -33,7 +33,7 @@ from typing import Any, Optional, Sequence
 import cv2
 import numpy as np
 
-from panoimager_ros.errors import ConfigError
+from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import invert_pose
 

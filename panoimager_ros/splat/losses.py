@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 
 SSIM_C1 = 0.01 ** 2  # SSIM stabilisers for a dynamic range of 1
 SSIM_C2 = 0.03 ** 2

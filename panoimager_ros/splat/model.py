@@ -23,7 +23,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.pinhole import backproject
 from panoimager_ros.geometry.se3 import camera_center, invert_pose, transform_points
 

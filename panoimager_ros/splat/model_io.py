@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.splat.export import read_gaussians_ply
 from panoimager_ros.splat.model import GaussianModel
 

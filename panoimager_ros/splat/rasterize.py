@@ -24,7 +24,7 @@ from typing import Any, Optional
 import torch
 from torch import Tensor
 
-from panoimager_ros.errors import BackendUnavailableError, InputError
+from panoimager_ros.core.errors import BackendUnavailableError, InputError
 
 
 @dataclass

@@ -26,7 +26,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from panoimager_ros.errors import BackendUnavailableError
+from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.splat import build_ext
 from panoimager_ros.splat.rasterize import RenderOutput
 from panoimager_ros.splat.rasterize_ref import (ALPHA_MAX, ALPHA_MIN, SUBTILE, T_MIN, TILE, Binning, Projected,

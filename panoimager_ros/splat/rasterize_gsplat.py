@@ -20,7 +20,7 @@ from typing import Any, Optional
 import torch
 from torch import Tensor
 
-from panoimager_ros.errors import BackendUnavailableError
+from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.splat.rasterize import RenderOutput
 
 _IMPORT_ERROR: Optional[str] = None

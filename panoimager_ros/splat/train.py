@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from panoimager_ros.errors import InputError, NumericalError
+from panoimager_ros.core.errors import InputError, NumericalError
 from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
 from panoimager_ros.splat.config import SplatConfig
@@ -28,7 +28,7 @@ from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.model import GaussianModel, frustum_candidates, make_optimizer
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.scale import normalise_views, rescale_model
-from panoimager_ros.types import CancelToken, ProgressCallback
+from panoimager_ros.core.types import CancelToken, ProgressCallback
 
 TERMS = ("L_c", "L_d", "L_g", "L_a")
 

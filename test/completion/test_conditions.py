@@ -11,7 +11,7 @@ from panoimager_ros.completion.config import CompletionConfig
 from panoimager_ros.completion.targets import TargetCamera, sample_targets
 from panoimager_ros.geometry.se3 import invert_pose
 from panoimager_ros.geometry.warp import WarpResult
-from panoimager_ros.types import PriorResult
+from panoimager_ros.core.types import PriorResult
 
 
 def _target_like(cam_from_world, K, size):
@@ -149,8 +149,8 @@ def test_pure_rotation_targets_are_filled_by_rotation_without_depth():
     """No depth at all (pure rotation prior): a target at the common centre is an exact rotation."""
     import dataclasses
 
-    from panoimager_ros.bench.scenes import TrajectoryKind, make_capture, render_pinhole
-    from panoimager_ros.bench.metrics import psnr
+    from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture, render_pinhole
+    from panoimager_ros.eval.metrics import psnr
     from panoimager_ros.completion.conditions import (
         build_conditions, build_reference_clouds, fill_from_coincident_reference)
     from panoimager_ros.completion.config import CompletionConfig

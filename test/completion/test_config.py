@@ -1,7 +1,7 @@
 import pytest
 
 from panoimager_ros.completion.config import CompletionConfig, CompletionKind, DiffusionConfig, InpaintMethod
-from panoimager_ros.errors import ConfigError
+from panoimager_ros.core.errors import ConfigError
 
 
 def test_defaults_match_the_paper():

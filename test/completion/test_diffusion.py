@@ -8,7 +8,7 @@ from panoimager_ros.completion.conditions import GateSample, TargetConditions  #
 from panoimager_ros.completion.config import CompletionConfig, DiffusionConfig  # noqa: E402
 from panoimager_ros.completion.diffusion import EXTRA_CHANNELS, DiffusionBackend, plucker_rays  # noqa: E402
 from panoimager_ros.completion.targets import TargetCamera  # noqa: E402
-from panoimager_ros.errors import BackendUnavailableError  # noqa: E402
+from panoimager_ros.core.errors import BackendUnavailableError  # noqa: E402
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov  # noqa: E402
 from panoimager_ros.geometry.se3 import make_pose  # noqa: E402
 

@@ -3,8 +3,8 @@ import pytest
 
 from panoimager_ros.completion.config import CompletionConfig, CompletionKind
 from panoimager_ros.completion.stage import run_completion
-from panoimager_ros.errors import CancelledError, InputError
-from panoimager_ros.types import CancelToken
+from panoimager_ros.core.errors import CancelledError, InputError
+from panoimager_ros.core.types import CancelToken
 
 
 def test_run_completion_shapes_progress_and_diagnostics(small_capture):

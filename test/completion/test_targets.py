@@ -3,7 +3,7 @@ import pytest
 
 from panoimager_ros.completion.config import CompletionConfig, TargetLayout
 from panoimager_ros.completion.targets import COINCIDENT_TOL, position_frames, sample_targets
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, camera_center, invert_pose, make_pose, rotation_error_deg
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry import charts as ch
 from panoimager_ros.geometry.erp import dir_to_lonlat, erp_directions, sample_erp
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov, pixel_rays

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry import se3
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry import warp
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov, pixel_rays

@@ -10,7 +10,7 @@ import pytest
 
 from msg_adapters.image import (SUPPORTED_ENCODINGS, ImageCodec, ImageEncoding, compressed_to_numpy,
                                 image_to_numpy, msg_to_numpy, numpy_to_compressed, numpy_to_image, parse_codec)
-from panoimager_ros.errors import InputError
+from msg_adapters.errors import MessageError
 
 RNG = np.random.default_rng(0)
 RGB = RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8)
@@ -88,7 +88,7 @@ def test_mono16_endianness_and_scaling(family, bigendian):
 
 def test_bad_encoding_names_topic_and_supported_list(family):
     msg = _raw(family, 1, 1, "32FC1", 4, [0, 0, 0, 0])
-    with pytest.raises(InputError) as err:
+    with pytest.raises(MessageError) as err:
         image_to_numpy(msg, source="/camera/image")
     text = str(err.value)
     assert "/camera/image" in text and "32FC1" in text
@@ -96,13 +96,13 @@ def test_bad_encoding_names_topic_and_supported_list(family):
 
 
 def test_bad_sizes_raise(family):
-    with pytest.raises(InputError, match="step"):
+    with pytest.raises(MessageError, match="step"):
         image_to_numpy(_raw(family, 2, 2, "rgb8", 5, np.zeros(12)))
-    with pytest.raises(InputError, match="bytes"):
+    with pytest.raises(MessageError, match="bytes"):
         image_to_numpy(_raw(family, 2, 2, "rgb8", 6, np.zeros(7)))
-    with pytest.raises(InputError):
+    with pytest.raises(MessageError):
         numpy_to_image(np.zeros((2, 2), np.uint8), "rgb8", msg_cls=family("sensor_msgs/msg/Image"))
-    with pytest.raises(InputError):
+    with pytest.raises(MessageError):
         numpy_to_image(np.zeros((2, 2, 3), np.uint8), "mono8", msg_cls=family("sensor_msgs/msg/Image"))
 
 
@@ -142,10 +142,10 @@ def test_bad_compressed_raises(family, typestore):
     from msg_adapters._ros import byte_data, make_header
 
     cls = family("sensor_msgs/msg/CompressedImage")
-    with pytest.raises(InputError, match="tiff"):
+    with pytest.raises(MessageError, match="tiff"):
         parse_codec("tiff", "/cam/compressed")
     junk = cls(header=make_header(0.0, "", cls), format="jpeg", data=byte_data(np.arange(20, dtype=np.uint8), cls))
-    with pytest.raises(InputError, match="decodable"):
+    with pytest.raises(MessageError, match="decodable"):
         compressed_to_numpy(junk)
 
 
@@ -155,7 +155,7 @@ def test_msg_to_numpy_dispatch_and_duck_typing():
         data = RGB.tobytes()
 
     np.testing.assert_array_equal(msg_to_numpy(Duck()), RGB)
-    with pytest.raises(InputError, match="Image or sensor_msgs/CompressedImage"):
+    with pytest.raises(MessageError, match="Image or sensor_msgs/CompressedImage"):
         msg_to_numpy(object())
 
 

@@ -10,7 +10,7 @@ import pytest
 from msg_adapters._ros import byte_data, data_to_numpy, make_header
 from msg_adapters.pointcloud import (POINT_STEP, PointFieldType, pack_rgb, pointcloud2_to_xyz_rgb, unpack_rgb,
                                      xyz_rgb_to_pointcloud2)
-from panoimager_ros.errors import InputError
+from msg_adapters.errors import MessageError
 
 RNG = np.random.default_rng(1)
 
@@ -99,13 +99,13 @@ def test_empty_cloud(family):
 
 def test_bad_inputs_raise(family):
     cls = family("sensor_msgs/msg/PointCloud2")
-    with pytest.raises(InputError, match=r"\(N, 3\)"):
+    with pytest.raises(MessageError, match=r"\(N, 3\)"):
         xyz_rgb_to_pointcloud2(np.zeros((4, 2)), None, "map", msg_cls=cls)
-    with pytest.raises(InputError, match="uint8"):
+    with pytest.raises(MessageError, match="uint8"):
         xyz_rgb_to_pointcloud2(np.zeros((4, 3)), np.zeros((4, 3)), "map", msg_cls=cls)
     msg, _, _ = _custom_cloud(family, False, PointFieldType.FLOAT32, with_rgb=False)
     msg.fields = [f for f in msg.fields if f.name != "z"]
-    with pytest.raises(InputError, match="x, y and z"):
+    with pytest.raises(MessageError, match="x, y and z"):
         pointcloud2_to_xyz_rgb(msg)
 
 

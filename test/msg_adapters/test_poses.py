@@ -8,7 +8,7 @@ import pytest
 from msg_adapters.poses import (PoseFrame, matrices_to_path, matrices_to_pose_array, matrix_to_pose,
                                 matrix_to_pose_stamped, path_to_matrices, pose_array_to_matrices, pose_msg_to_matrix,
                                 ns_to_stamp, seconds_to_stamp, stamp_to_ns, stamp_to_seconds)
-from panoimager_ros.errors import InputError
+from msg_adapters.errors import MessageError
 from panoimager_ros.geometry import se3
 
 RNG = np.random.default_rng(2)
@@ -69,7 +69,7 @@ def test_pose_array_and_path(family):
     assert back_stamps == stamps and stamp_to_seconds(path.header.stamp) == 3.0
     for a, b in zip(back, mats):
         np.testing.assert_allclose(a, b, atol=1e-12)
-    with pytest.raises(InputError, match="one stamp per pose"):
+    with pytest.raises(MessageError, match="one stamp per pose"):
         matrices_to_path(mats, "map", stamps=[0.0], msg_cls=family("nav_msgs/msg/Path"))
 
 
@@ -81,10 +81,10 @@ def test_rosbags_path_serializes(typestore):
 
 
 def test_bad_poses_raise():
-    with pytest.raises(InputError, match="4, 4"):
+    with pytest.raises(MessageError, match="4, 4"):
         matrix_to_pose(np.eye(3))
     flipped = np.diag([1.0, 1.0, -1.0, 1.0])
-    with pytest.raises(InputError, match="det"):
+    with pytest.raises(MessageError, match="det"):
         matrix_to_pose(flipped)
 
     class Zero:
@@ -94,7 +94,7 @@ def test_bad_poses_raise():
         class position:  # noqa: N801
             x = y = z = 0.0
 
-    with pytest.raises(InputError, match="quaternion"):
+    with pytest.raises(MessageError, match="quaternion"):
         pose_msg_to_matrix(Zero())
 
 
@@ -109,8 +109,34 @@ def test_stamps(family):
     assert abs(stamp_to_seconds(seconds_to_stamp(big, like)) - big) < 1e-6
     exact = 1_700_000_000_123_456_789
     assert stamp_to_ns(ns_to_stamp(exact, like)) == exact
-    with pytest.raises(InputError, match="nanoseconds"):
+    with pytest.raises(MessageError, match="nanoseconds"):
         ns_to_stamp(-1, like)
     for bad in (-1.0, float("nan"), float("inf")):
-        with pytest.raises(InputError, match="stamp"):
+        with pytest.raises(MessageError, match="stamp"):
             seconds_to_stamp(bad, like)
+
+
+def test_rotation_arithmetic_agrees_with_geometry_se3_bit_for_bit() -> None:
+    """msg_adapters keeps its own copy of the quaternion formulas (it imports nothing of panoimager_ros)."""
+    from msg_adapters import _rotation as rot
+
+    rng = np.random.default_rng(3)
+    quats = [rng.normal(size=4) for _ in range(200)] + [np.array(q, float) for q in
+                                                        ([0, 0, 0, 1], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0])]
+    for q_xyzw in quats:
+        r = rot.quat_xyzw_to_matrix(q_xyzw)
+        assert np.array_equal(r, se3.quat_wxyz_to_matrix(se3.quat_xyzw_to_wxyz(q_xyzw)))
+        assert np.array_equal(rot.matrix_to_quat_xyzw(r), se3.quat_wxyz_to_xyzw(se3.matrix_to_quat_wxyz(r)))
+        m = se3.make_pose(r, rng.normal(size=3))
+        assert np.array_equal(rot.optical_to_body_pose(m), se3.optical_to_body_pose(m))
+        assert np.array_equal(rot.body_to_optical_pose(m), se3.body_to_optical_pose(m))
+
+
+def test_msg_adapters_import_nothing_of_panoimager_ros() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, msg_adapters.image, msg_adapters.pointcloud, msg_adapters.poses, msg_adapters.slam_status; "
+            "print(sorted(m for m in sys.modules if m.startswith('panoimager_ros')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

@@ -7,7 +7,7 @@ import pytest
 
 from msg_adapters.slam_status import (DEFAULT_FAILURE_STATES, LOST_COVARIANCE, FailureReason, SlamState,
                                       SlamStatusType, SlamWatchdog, interpret_status, msg_type_name)
-from panoimager_ros.errors import ConfigError, InputError
+from msg_adapters.errors import AdapterConfigError, MessageError
 
 # ------------------------------------------------------------------ builders (both families)
 
@@ -92,7 +92,7 @@ def test_diagnostics(family):
 
 
 def test_wrong_message_for_kind_raises(family):
-    with pytest.raises(InputError, match="odometry"):
+    with pytest.raises(MessageError, match="odometry"):
         interpret_status(_string(family, "OK"), SlamStatusType.ODOMETRY)
 
 
@@ -101,7 +101,7 @@ def test_msg_type_name(family, typestore):
         cls = family(name)
         assert msg_type_name(cls) == name
     assert msg_type_name(_string(family, "x")) == "std_msgs/msg/String"
-    with pytest.raises(InputError, match="message class"):
+    with pytest.raises(MessageError, match="message class"):
         msg_type_name(np.zeros(1))
 
 
@@ -178,5 +178,5 @@ def test_watchdog_time_going_back_resets():
 
 def test_watchdog_bad_timeout():
     for bad in (0.0, -1.0, float("inf")):
-        with pytest.raises(ConfigError):
+        with pytest.raises(AdapterConfigError):
             SlamWatchdog(bad)

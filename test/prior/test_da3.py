@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("depth_anything_3")
 
-from panoimager_ros.errors import BackendUnavailableError, ConfigError  # noqa: E402
+from panoimager_ros.core.errors import BackendUnavailableError, ConfigError  # noqa: E402
 from panoimager_ros.geometry.charts import ChartConfig, ChartSampling, decompose  # noqa: E402
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, invert_pose, make_pose  # noqa: E402
 from panoimager_ros.prior.da3 import (  # noqa: E402
@@ -26,7 +26,7 @@ from panoimager_ros.prior.da3 import (  # noqa: E402
     save_da3_checkpoint,
 )
 from panoimager_ros.prior.rig import chart_cam_from_world  # noqa: E402
-from panoimager_ros.types import Panorama, ScaleKind  # noqa: E402
+from panoimager_ros.core.types import Panorama, ScaleKind  # noqa: E402
 
 SIZE = 16  # chart side
 CFG = Da3Config(input_size=42, ref_view=Da3RefView.FIRST)  # 3 x 3 patches per view: fast on CPU

@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from panoimager_ros.config_tree import flatten, set_value
-from panoimager_ros.errors import BackendUnavailableError, ConfigError
+from panoimager_ros.core.config_tree import flatten, set_value
+from panoimager_ros.core.errors import BackendUnavailableError, ConfigError
 from panoimager_ros.prior.da3 import Da3Config, Da3Prior, Da3RefView
 from panoimager_ros.prior.factory import PriorConfig, PriorKind, make_prior
 from panoimager_ros.prior.oracle import OraclePrior
@@ -99,8 +99,8 @@ def test_package_exports_are_lazy():
 
 
 def test_mask_config_reaches_the_classical_prior() -> None:
-    from panoimager_ros.config import make_config
-    from panoimager_ros.errors import ConfigError as _ConfigError
+    from panoimager_ros.core.config import make_config
+    from panoimager_ros.core.errors import ConfigError as _ConfigError
     from panoimager_ros.prior.factory import make_prior as _make_prior
 
     cfg = make_config("fast", overrides=["prior.mask.nadir_deg=30"])

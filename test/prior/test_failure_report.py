@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from panoimager_ros.bench.scenes import TrajectoryKind, make_capture
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.cli import EXIT_INPUT, main
-from panoimager_ros.output_contract import write_marker
+from panoimager_ros.io.output_contract import write_marker
 
 
 @pytest.fixture(scope="module")

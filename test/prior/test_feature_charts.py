@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.bench.scenes import TrajectoryKind, make_capture
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.prior.feature_charts import FeatureParams, detect_erp_features, face_rotations, face_size, root_sift
 from panoimager_ros.prior.features import match_features

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations, decompose
 from panoimager_ros.prior.features import (
     Detector,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.bench.scenes import TrajectoryKind, make_capture
-from panoimager_ros.errors import InputError
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.geometry.se3 import make_pose
 from panoimager_ros.prior import planesweep as ps

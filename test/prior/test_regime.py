@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from panoimager_ros.bench.scenes import make_capture
-from panoimager_ros.bench.trajectories import TrajectoryKind, level_pose
-from panoimager_ros.errors import ConfigError, InputError
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind, level_pose
+from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.prior.regime import (
     MotionRegime,
     RegimeConfig,
@@ -97,9 +97,9 @@ def test_report_parts_and_validation() -> None:
 def test_a_prior_without_panorama_depth_is_judged_on_its_charts() -> None:
     import dataclasses
 
-    from panoimager_ros.config import make_config
+    from panoimager_ros.core.config import make_config
     from panoimager_ros.geometry.charts import decompose
-    from panoimager_ros.pipeline import prepare_panoramas
+    from panoimager_ros.core.pipeline import prepare_panoramas
     from panoimager_ros.prior.oracle import OracleConfig, OraclePrior
     from panoimager_ros.prior.regime import prior_regime
 

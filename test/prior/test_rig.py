@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations
 from panoimager_ros.geometry.se3 import (
     axis_angle_to_matrix,
@@ -26,7 +26,7 @@ from panoimager_ros.prior.rig import (
     gauge_first_pano,
     snap_to_rig,
 )
-from panoimager_ros.types import Chart, ScaleKind
+from panoimager_ros.core.types import Chart, ScaleKind
 
 SIZE = 8
 

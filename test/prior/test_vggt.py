@@ -7,7 +7,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from panoimager_ros.errors import BackendUnavailableError, InputError
+from panoimager_ros.core.errors import BackendUnavailableError, InputError
 from panoimager_ros.geometry.charts import ChartConfig, ChartSampling, decompose
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, invert_pose, make_pose
 from panoimager_ros.prior import vggt as vggt_mod
@@ -20,7 +20,7 @@ from panoimager_ros.prior.vggt import (
     pose_encoding_to_cam_from_world_and_K,
     vggt_unavailable_reason,
 )
-from panoimager_ros.types import Panorama, ScaleKind
+from panoimager_ros.core.types import Panorama, ScaleKind
 
 HAVE_VGGT = importlib.util.find_spec("vggt") is not None
 HW = (28, 42)

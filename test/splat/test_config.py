@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from panoimager_ros.errors import ConfigError
+from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.splat.config import LearningRates, LossSwitches, LossWeights, SplatConfig
 from panoimager_ros.splat.densify import DensifyPolicy
 from panoimager_ros.splat.rasterize import RasterBackend

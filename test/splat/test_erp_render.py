@@ -8,7 +8,7 @@ import torch
 
 import dataclasses
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import ChartConfig
 from panoimager_ros.geometry.erp import pixel_to_dir
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose

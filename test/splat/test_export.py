@@ -7,7 +7,7 @@ import pytest
 import torch
 from plyfile import PlyData
 
-from panoimager_ros.errors import InputError, NumericalError
+from panoimager_ros.core.errors import InputError, NumericalError
 from panoimager_ros.splat.export import (SH_C0, ColorKind, read_cloud_ply, read_gaussians_ply, write_cloud_ply,
                                          write_gaussians_ply)
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from panoimager_ros.bench.scenes import make_capture
-from panoimager_ros.bench.trajectories import TrajectoryKind
-from panoimager_ros.config import make_config
-from panoimager_ros.errors import ConfigError
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
+from panoimager_ros.core.config import make_config
+from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.geometry.charts import decompose
-from panoimager_ros.pipeline import _train_views, prepare_panoramas, prior_stage
+from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyPolicy, DensifyState
 from panoimager_ros.splat.erp_render import render_erp

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
 from panoimager_ros.splat import losses as L

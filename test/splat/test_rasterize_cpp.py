@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from panoimager_ros.errors import BackendUnavailableError
+from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.splat import build_ext, rasterize, rasterize_cpp, rasterize_ref
 from panoimager_ros.splat.rasterize import RasterBackend, means2d_grad, render, resolve_backend
 

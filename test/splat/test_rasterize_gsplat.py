@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from panoimager_ros.errors import BackendUnavailableError
+from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.splat import rasterize_gsplat
 from panoimager_ros.splat.rasterize import RasterBackend, means2d_grad, render, render_batch, resolve_backend
 

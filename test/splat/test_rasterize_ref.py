@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from panoimager_ros.errors import InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.splat import rasterize_ref
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, means2d_grad, render, render_batch
 

@@ -1,1 +1,0 @@
-"""Ground-truth scenes for tests and benchmarks: procedural rooms, mesh renderer, bag writer."""

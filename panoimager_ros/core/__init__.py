@@ -1,0 +1,1 @@
+"""The ROS-free core: the data passed between stages, typed errors, configuration, the pipeline."""

@@ -1,0 +1,185 @@
+"""Generic tools for dataclass configuration trees.
+
+A config is a tree of dataclasses. Leaves are addressed by dotted keys
+(``splat.iterations``, ``prior.kind``), the same names the ROS node declares as
+parameters and ``--set key=value`` accepts. Values given as strings are coerced
+to the field's declared type (bool, int, float, str, enums, optional values,
+tuples and lists of those).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import types
+import typing
+from typing import Any, Iterator
+
+from panoimager_ros.core.errors import ConfigError
+
+_NONE_WORDS = ("none", "null", "~", "")
+
+
+def _hints(obj: Any) -> dict[str, Any]:
+    return typing.get_type_hints(type(obj))
+
+
+def iter_leaves(cfg: Any, prefix: str = "") -> Iterator[tuple[str, Any, Any]]:
+    """Yield (dotted_key, value, declared_type) for every leaf of a dataclass tree."""
+    hints = _hints(cfg)
+    for f in dataclasses.fields(cfg):
+        if not f.init or f.name.startswith("_"):
+            continue
+        value = getattr(cfg, f.name)
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            yield from iter_leaves(value, key + ".")
+        else:
+            yield key, value, hints.get(f.name, Any)
+
+
+def flatten(cfg: Any) -> dict[str, Any]:
+    """{dotted_key: plain value} with enums as their values and tuples as lists."""
+    return {k: plain(v) for k, v, _ in iter_leaves(cfg)}
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Nested plain dict of a dataclass tree (for report.json / YAML)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        if not f.init or f.name.startswith("_"):
+            continue
+        v = getattr(cfg, f.name)
+        out[f.name] = to_dict(v) if dataclasses.is_dataclass(v) else plain(v)
+    return out
+
+
+def plain(v: Any) -> Any:
+    if isinstance(v, enum.Enum):
+        return v.value
+    if isinstance(v, (tuple, list)):
+        return [plain(x) for x in v]
+    return v
+
+
+def set_value(cfg: Any, key: str, value: Any) -> None:
+    """Set a leaf by dotted key, coercing ``value`` to the field type; unknown keys list the valid ones."""
+    parts = key.split(".")
+    node = cfg
+    for part in parts[:-1]:
+        child = getattr(node, part, None) if _has_field(node, part) else None
+        if not dataclasses.is_dataclass(child):
+            raise _unknown(cfg, key)
+        node = child
+    leaf = parts[-1]
+    if not _has_field(node, leaf) or dataclasses.is_dataclass(getattr(node, leaf)):
+        raise _unknown(cfg, key)
+    typ = _hints(node)[leaf]
+    try:
+        setattr(node, leaf, coerce(value, typ))
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(key, f"cannot use {value!r}: {exc}") from exc
+
+
+def revalidate(cfg: Any) -> None:
+    """Re-run ``__post_init__`` validation on every node of the tree (after overrides)."""
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            revalidate(v)
+    post = getattr(cfg, "__post_init__", None)
+    if post is not None:
+        post()
+
+
+def apply_dict(cfg: Any, values: dict[str, Any], prefix: str = "") -> None:
+    """Apply a nested (or dotted-key) dict of overrides to a config tree."""
+    for k, v in values.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            apply_dict(cfg, v, key + ".")
+        else:
+            set_value(cfg, key, v)
+
+
+def apply_overrides(cfg: Any, assignments: list[str]) -> None:
+    """Apply ``key=value`` strings (the CLI's ``--set``)."""
+    for a in assignments:
+        if "=" not in a:
+            raise ConfigError(a, "expected key=value")
+        k, v = a.split("=", 1)
+        set_value(cfg, k.strip(), v.strip())
+    revalidate(cfg)
+
+
+def _has_field(node: Any, name: str) -> bool:
+    return dataclasses.is_dataclass(node) and any(f.name == name for f in dataclasses.fields(node))
+
+
+def _unknown(cfg: Any, key: str) -> ConfigError:
+    valid = ", ".join(k for k, _, _ in iter_leaves(cfg))
+    return ConfigError(key, f"unknown key; valid keys: {valid}")
+
+
+def coerce(value: Any, typ: Any) -> Any:
+    """Coerce ``value`` (often a string) to the declared type ``typ``."""
+    origin = typing.get_origin(typ)
+    args = typing.get_args(typ)
+    if origin in (typing.Union, types.UnionType):
+        if value is None or (isinstance(value, str) and value.strip().lower() in _NONE_WORDS and type(None) in args):
+            if type(None) in args:
+                return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return coerce(value, a)
+            except (ValueError, TypeError) as exc:
+                errors.append(str(exc))
+        raise ValueError("; ".join(errors))
+    if origin in (list, tuple):
+        items = value
+        if isinstance(value, str):
+            items = [s for s in (x.strip() for x in value.strip("[]()").split(",")) if s]
+        inner = args[0] if args else Any
+        conv = [coerce(x, inner) for x in items]
+        return tuple(conv) if origin is tuple else conv
+    if typ is Any:
+        return value
+    if isinstance(typ, type) and issubclass(typ, enum.Enum):
+        return _coerce_enum(value, typ)
+    if typ is bool:
+        return _coerce_bool(value)
+    if typ is int:
+        if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+            raise ValueError(f"expected an integer, got {value!r}")
+        return int(value)
+    if typ is float:
+        if isinstance(value, bool):
+            raise ValueError(f"expected a number, got {value!r}")
+        return float(value)
+    if typ is str:
+        return str(value)
+    return value
+
+
+def _coerce_enum(value: Any, typ: type[enum.Enum]) -> enum.Enum:
+    if isinstance(value, typ):
+        return value
+    s = str(value).strip()
+    for m in typ:
+        if s == m.value or s.lower() == str(m.value).lower() or s.upper() == m.name:
+            return m
+    raise ValueError(f"expected one of {', '.join(str(m.value) for m in typ)}")
+
+
+def _coerce_bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return value
+    s = str(value).strip().lower()
+    if s in ("1", "true", "yes", "on"):
+        return True
+    if s in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"expected a boolean (true/false), got {value!r}")

@@ -1,0 +1,270 @@
+"""The offline refinement pipeline: Ω1 panoramas → Ω2 charts → prior → completion → Gaussians.
+
+:func:`run_pipeline` is ROS-free and used by the CLI, the node, the tests and
+the benchmarks alike. It reports progress through a callback
+``(stage, fraction, message)`` and checks a :class:`CancelToken` between steps.
+For a fixed ``seed`` it is deterministic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import cv2
+import numpy as np
+
+from panoimager_ros.core.config import PipelineConfig
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.geometry.erp import check_erp_shape
+from panoimager_ros.core.types import (
+    CancelToken,
+    Chart,
+    CompletionResult,
+    Panorama,
+    PriorResult,
+    ProgressCallback,
+)
+
+STAGES = ("charts", "prior", "completion", "splat")
+
+
+@dataclass
+class PipelineResult:
+    panoramas: list[Panorama]  # the (downscaled) inputs, in keyframe order
+    charts: list[Chart]  # Ω2 charts, panorama-major
+    prior: PriorResult
+    completion: Optional[CompletionResult]  # None when completion is switched off
+    fit: Any  # splat.train.FitResult (model + diagnostics)
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+    warnings: list[str] = field(default_factory=list)
+    regime: Any = None  # prior.regime.RegimeResult: the motion regime of the registered panoramas
+    selfcheck: Any = None  # selfcheck.SelfCheckResult of the fitted map at the input poses, or None when off
+
+
+def _noop_progress(stage: str, fraction: float, message: str) -> None:
+    return None
+
+
+def prepare_panoramas(panoramas: list[Panorama], max_height: int) -> list[Panorama]:
+    """Check sizes (typed errors name the panorama) and downscale to ``max_height``."""
+    if len(panoramas) < 2:
+        raise InputError("panoramas", f"need at least 2 panoramas, got {len(panoramas)}")
+    for i, p in enumerate(panoramas):
+        check_erp_shape(p.image, f"panorama {i}")
+        if p.image.dtype != np.uint8 or p.image.ndim != 3 or p.image.shape[2] != 3:
+            raise InputError(f"panorama {i}", f"expected (H, W, 3) uint8 RGB, got {p.image.dtype} {p.image.shape}")
+        if p.image.shape != panoramas[0].image.shape:
+            raise InputError(f"panorama {i}", f"all panoramas must share one size: {p.image.shape[1]}x"
+                                              f"{p.image.shape[0]} vs {panoramas[0].image.shape[1]}x"
+                                              f"{panoramas[0].image.shape[0]} for panorama 0")
+    out = [_downscale(p, max_height, i) for i, p in enumerate(panoramas)]
+    return out
+
+
+def _downscale(p: Panorama, max_height: int, index: int) -> Panorama:
+    if p.image.shape[0] <= max_height:
+        return dataclasses.replace(p, index=index)
+    size = (2 * max_height, max_height)
+
+    def nearest(d: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        return None if d is None else cv2.resize(np.asarray(d, np.float32), size, interpolation=cv2.INTER_NEAREST)
+
+    full = p.image if p.feature_image is None else p.feature_image  # the classical prior's features use it
+    return dataclasses.replace(p, image=cv2.resize(p.image, size, interpolation=cv2.INTER_AREA), index=index,
+                               feature_image=full,
+                               depth_gt=nearest(p.depth_gt), depth=nearest(p.depth))
+
+
+def run_pipeline(
+    panoramas: list[Panorama],
+    cfg: PipelineConfig,
+    progress: Optional[ProgressCallback] = None,
+    cancel: Optional[CancelToken] = None,
+) -> PipelineResult:
+    """Run every stage; raises CancelledError when ``cancel`` fires, typed errors on bad input."""
+    report = progress or _noop_progress
+    cancel = cancel or CancelToken()
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+
+    t0 = time.perf_counter()
+    report("charts", 0.0, f"decomposing {len(panoramas)} panoramas")
+    panos = prepare_panoramas(panoramas, cfg.max_pano_height)
+    charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
+    timings["charts"] = time.perf_counter() - t0
+    report("charts", 1.0, f"{len(charts)} charts")
+    cancel.raise_if_cancelled("charts")
+
+    panos, charts, prior = prior_stage(panos, charts, cfg, report, timings, warnings)
+    if prior.diagnostics.degenerate:
+        warnings.append(f"prior: {prior.diagnostics.degenerate}")
+    warnings.extend(f"prior: {w}" for w in prior.diagnostics.warnings)
+    regime = _motion_regime(prior, cfg, warnings)
+    cancel.raise_if_cancelled("prior")
+
+    completion = _run_completion(panos, charts, prior, cfg, report, cancel, timings)
+    cancel.raise_if_cancelled("completion")
+
+    fit = _run_splat(charts, prior, completion, cfg, report, cancel, timings)
+    warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
+    result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime)
+    _self_check(result, cfg, report, cancel)
+    return result
+
+
+def _motion_regime(prior: PriorResult, cfg: PipelineConfig, warnings: list[str]) -> Any:
+    from panoimager_ros.prior.regime import MotionRegime, prior_regime
+
+    regime = prior_regime(prior, cfg.regime)
+    if regime.label is MotionRegime.WEAK_PARALLAX:
+        warnings.append(regime_warning(regime))
+    return regime
+
+
+def regime_warning(regime: Any) -> str:
+    """The warning line of a weak-parallax regime (a note of what to expect, not a failure)."""
+    return f"prior: {regime.implication}"
+
+
+def _self_check(result: PipelineResult, cfg: PipelineConfig, report: ProgressCallback, cancel: CancelToken) -> None:
+    from panoimager_ros.core.selfcheck import pipeline_self_check
+
+    check = pipeline_self_check(result, cfg, cancel)
+    if check is None:
+        return
+    result.selfcheck = check  # its time is check.time_s (timings keeps the four stages)
+    result.warnings.extend(check.warnings)
+    report("selfcheck", 1.0, check.summary_line())
+
+
+def _run_prior(panos, charts, cfg, report, timings) -> PriorResult:  # noqa: ANN001
+    from panoimager_ros.prior.factory import make_prior
+
+    t0 = time.perf_counter()
+    backend = make_prior(cfg.prior)
+    report("prior", 0.0, f"{backend.name} prior")
+    prior = backend.estimate(panos, charts)
+    timings["prior"] = time.perf_counter() - t0
+    report("prior", 1.0, f"{backend.name} prior done")
+    return prior
+
+
+def prior_stage(panos: list[Panorama], charts: list[Chart], cfg: PipelineConfig, report: ProgressCallback,
+                timings: dict[str, float], warnings: list[str]) -> tuple[list[Panorama], list[Chart], PriorResult]:
+    """The prior, minus the panoramas it could not register, with its depth free-space checked."""
+    prior = _run_prior(panos, charts, cfg, report, timings)
+    panos, charts, prior = drop_unregistered(panos, charts, prior, warnings)
+    if cfg.prior.consistency.enabled:
+        from panoimager_ros.prior.consistency import free_space_check
+
+        t0 = time.perf_counter()
+        prior, stats = free_space_check(prior, [c.pano_index for c in charts], cfg.prior.consistency)
+        prior.diagnostics.extra["consistency"] = stats
+        timings["prior"] = timings.get("prior", 0.0) + time.perf_counter() - t0
+        report("prior", 1.0, f"free-space check: {stats['dropped_frac']:.1%} of "
+                             f"{int(stats['checked'])} depth pixels contradicted by the other panoramas")
+    return panos, charts, prior
+
+
+def drop_unregistered(panos: list[Panorama], charts: list[Chart], prior: PriorResult,
+                      warnings: list[str]) -> tuple[list[Panorama], list[Chart], PriorResult]:
+    """Remove the panoramas the prior could not register (``diagnostics.extra["unregistered"]``).
+
+    Their poses are unknown, so fitting them would corrupt the map. At least 2 must remain.
+    """
+    bad = set(prior.diagnostics.extra.get("unregistered", []))
+    if not bad:
+        return panos, charts, prior
+    keep = [i for i in range(len(panos)) if i not in bad]
+    if len(keep) < 2:
+        report = prior.diagnostics.extra.get("registration")
+        if report is not None:  # the classical prior says which pairs failed and why
+            from panoimager_ros.prior.failure_report import RegistrationError
+            from panoimager_ros.prior.registration import failure_message
+
+            raise RegistrationError(failure_message(report, len(panos)) + "; need at least 2", report)
+        raise InputError("panoramas", f"only {len(keep)} of {len(panos)} could be registered "
+                                      f"({prior.diagnostics.degenerate}); need at least 2")
+    warnings.append(f"pipeline: panoramas {sorted(bad)} could not be registered and were dropped")
+    new_index = {old: new for new, old in enumerate(keep)}
+    idx = [k for k, c in enumerate(charts) if c.pano_index in new_index]
+    new_charts = [dataclasses.replace(charts[k], pano_index=new_index[charts[k].pano_index]) for k in idx]
+    pick = (lambda xs: None if xs is None else [xs[i] for i in keep])
+    new_prior = dataclasses.replace(
+        prior, charts=[prior.charts[k] for k in idx], pano_world_from_cam=pick(prior.pano_world_from_cam),
+        pano_depth=pick(prior.pano_depth), pano_confidence=pick(prior.pano_confidence))
+    return [dataclasses.replace(panos[i], index=new_index[i]) for i in keep], new_charts, new_prior
+
+
+def _run_completion(panos, charts, prior, cfg, report, cancel, timings) -> Optional[CompletionResult]:  # noqa: ANN001
+    from panoimager_ros.completion.config import CompletionKind
+
+    if cfg.completion.backend == CompletionKind.NONE or not cfg.splat.switches.use_synthetic:
+        return None
+    from panoimager_ros.completion.stage import run_completion
+
+    t0 = time.perf_counter()
+    result = run_completion(panos, charts, prior, cfg.completion, progress=report, cancel=cancel)
+    timings["completion"] = time.perf_counter() - t0
+    return result
+
+
+MASK_ERP_HEIGHT = 512  # rows of the ERP ignore mask sampled into the charts (nearest)
+
+
+def _chart_keep(chart: Chart, ignore: Optional[np.ndarray]) -> Optional[np.ndarray]:
+    """(h, w) float32: 1 where the chart's pixel counts (from the panorama, not masked), or None for all."""
+    from panoimager_ros.geometry.charts import Interp, resample_erp_to_pinhole
+
+    keep = None if chart.valid is None else chart.valid.astype(np.float32)
+    if ignore is None:
+        return keep
+    h, w = chart.image.shape[:2]
+    masked = resample_erp_to_pinhole(ignore.astype(np.float32), chart.K, chart.pano_from_chart, h, w,
+                                     Interp.NEAREST) > 0.5
+    return (~masked).astype(np.float32) * (1.0 if keep is None else keep)
+
+
+def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[CompletionResult],
+                 mask: Any = None) -> list[Any]:
+    """Captured charts and synthesized targets as fit views. ``mask`` (prior.mask.MaskConfig): pixels
+    of the capture rig (nadir cap, mask image) are kept out of the colour loss and the depth
+    initialisation of the captured charts."""
+    from panoimager_ros.prior.mask import ignore_mask
+    from panoimager_ros.splat.train import TrainView
+
+    ignore = None if mask is None else ignore_mask(mask, MASK_ERP_HEIGHT, 2 * MASK_ERP_HEIGHT)
+    views = []
+    for chart, geo in zip(charts, prior.charts):
+        keep = _chart_keep(chart, ignore)
+        conf = geo.confidence if ignore is None else geo.confidence * keep
+        views.append(TrainView(
+            image=chart.image.astype(np.float32) / 255.0, cam_from_world=geo.cam_from_world, K=geo.K,
+            depth=geo.depth, depth_conf=conf, weight=1.0, synthetic=False,
+            pixel_weight=keep,
+            world_up=-np.asarray(prior.pano_world_from_cam[chart.pano_index], np.float64)[:3, 1],
+        ))
+    for t in completion.targets if completion is not None else []:
+        if t.omega <= 0.0:
+            continue
+        views.append(TrainView(
+            image=t.image.astype(np.float32) / 255.0, cam_from_world=t.cam_from_world, K=t.K,
+            depth=t.proxy_depth, depth_conf=(t.proxy_depth > 0).astype(np.float32), weight=float(t.omega),
+            synthetic=True, pixel_weight=t.pixel_reliability,
+        ))
+    return views
+
+
+def _run_splat(charts, prior, completion, cfg, report, cancel, timings):  # noqa: ANN001, ANN202
+    from panoimager_ros.splat.train import fit_gaussians
+
+    t0 = time.perf_counter()
+    views = _train_views(charts, prior, completion, cfg.prior.mask)
+    report("splat", 0.0, f"fitting Gaussians to {len(views)} views")
+    fit = fit_gaussians(views, cfg.splat, progress=report, cancel=cancel)
+    timings["splat"] = time.perf_counter() - t0
+    return fit

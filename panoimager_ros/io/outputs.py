@@ -1,0 +1,156 @@
+"""The output contract of a refinement job (the CLI's ``OUT`` and the node's ``job_N/``).
+
+``OUT`` holds:
+  * ``poses.tum`` — one line per selected panorama, ``timestamp tx ty tz qx qy qz qw``: the
+    world_from_camera pose of the panorama's optical frame (ERP convention of geometry/erp.py),
+    in the reconstruction's world frame (the first panorama, unless the prior says otherwise);
+  * ``gaussians.ply`` (INRIA 3DGS layout) and ``cloud.ply`` (xyz + uint8 rgb);
+  * ``renders/`` — an ERP render at each selected pose beside its input (``render_NNN.png``);
+  * ``completed/`` — the completion stage's panoramas, for inspection;
+  * ``report.json`` — config, timings, counts, reliability, degeneracy flags, warnings, versions.
+
+Everything is written into ``OUT.partial`` and renamed at the end (io_utils.atomic_dir), so a
+crash or a cancellation never leaves a half-written PLY, TUM or folder. ``OUT`` also holds the
+marker ``.panoimager-output``; an existing ``OUT`` is replaced only when it is a previous output
+(output_contract.py), never a folder holding a user's files.
+"""
+
+from __future__ import annotations
+
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+
+from panoimager_ros import __version__
+from panoimager_ros.core.config import PipelineConfig
+from panoimager_ros.core.config_tree import to_dict
+from panoimager_ros.io.atomic import atomic_dir, atomic_write_json, atomic_write_png
+from panoimager_ros.core.pipeline import PipelineResult
+
+
+@dataclass
+class OutputPaths:
+    root: Path
+    poses_tum: Path
+    gaussians_ply: Path
+    cloud_ply: Path
+    renders: Path
+    report_json: Path
+
+
+def model_arrays(model: Any) -> dict[str, np.ndarray]:
+    """Detached numpy copies of a GaussianModel's parameters."""
+    with torch.no_grad():
+        return {
+            "means": model.means.detach().cpu().numpy(),
+            "quats_wxyz": model.quats_normalized.detach().cpu().numpy(),
+            "log_scales": model.log_scales.detach().cpu().numpy(),
+            "opacity_logits": model.opacity_logits.detach().cpu().numpy(),
+            "colors": model.colors.detach().cpu().numpy(),
+        }
+
+
+def render_panorama(model: Any, world_from_cam: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """ERP render (rgb (H, 2H, 3) float in [0, 1], ray depth (H, 2H)) of a model at a world_from_cam pose."""
+    from panoimager_ros.splat.erp_render import render_erp
+
+    with torch.no_grad():
+        rgb, depth, _alpha = render_erp(
+            model.means, model.quats_normalized, model.scales, model.opacities, model.colors,
+            np.asarray(world_from_cam, dtype=np.float64), height, 2 * height,
+        )
+    return _np(rgb), _np(depth)
+
+
+def _np(x: Any) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Path,
+                  extra_report: Optional[dict[str, Any]] = None, force: bool = False) -> OutputPaths:
+    """Write the whole output folder atomically; returns where each part is.
+
+    ``out_dir`` must be new, empty or a previous output (output_contract; ``force``: see there)."""
+    from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
+    from panoimager_ros.io.tum import write_tum
+
+    out = Path(out_dir)
+    arrays = model_arrays(result.fit.model)
+    with atomic_dir(out, force) as tmp:
+        write_tum(tmp / "poses.tum", [p.stamp for p in result.panoramas], result.prior.pano_world_from_cam)
+        write_gaussians_ply(tmp / "gaussians.ply", arrays["means"], arrays["quats_wxyz"], arrays["log_scales"],
+                            arrays["opacity_logits"], arrays["colors"])
+        keep = 1.0 / (1.0 + np.exp(-arrays["opacity_logits"])) >= cfg.output.cloud_min_opacity
+        rgb8 = (np.clip(arrays["colors"][keep], 0, 1) * 255 + 0.5).astype(np.uint8)
+        write_cloud_ply(tmp / "cloud.ply", arrays["means"][keep], rgb8)
+        _write_renders(result, cfg, tmp / "renders")
+        if cfg.output.write_completed and result.completion is not None:
+            for i, pano in enumerate(result.completion.completed_panoramas):
+                atomic_write_png(tmp / "completed" / f"completed_{i:03d}.png", pano)
+        report = build_report(result, cfg, int(keep.sum()))
+        report.update(extra_report or {})
+        atomic_write_json(tmp / "report.json", report)
+    return OutputPaths(out, out / "poses.tum", out / "gaussians.ply", out / "cloud.ply", out / "renders",
+                       out / "report.json")
+
+
+def _write_renders(result: PipelineResult, cfg: PipelineConfig, folder: Path) -> None:
+    import cv2
+
+    h = cfg.output.render_height
+    for i, (pano, pose) in enumerate(zip(result.panoramas, result.prior.pano_world_from_cam)):
+        rgb, _ = render_panorama(result.fit.model, pose, h)
+        src = cv2.resize(pano.image, (2 * h, h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+        atomic_write_png(folder / f"render_{i:03d}.png", np.concatenate([src, np.clip(rgb, 0, 1)], axis=1))
+
+
+def build_report(result: PipelineResult, cfg: PipelineConfig, cloud_points: int) -> dict[str, Any]:
+    """The report.json dictionary."""
+    prior = result.prior
+    comp = result.completion
+    fit_diag = {k: v for k, v in result.fit.diagnostics.items() if k not in ("loss_history", "logged_steps")}
+    history = result.fit.diagnostics.get("loss_history", {})
+    fit_diag["final_losses"] = {k: float(v[-1]) for k, v in history.items() if len(v)}
+    return {
+        "config": to_dict(cfg),
+        "timings_s": result.timings,
+        "counts": {
+            "panoramas": len(result.panoramas),
+            "charts": len(result.charts),
+            "targets": 0 if comp is None else len(comp.targets),
+            "gaussians": int(result.fit.model.num_gaussians),
+            "cloud_points": cloud_points,
+        },
+        "prior": {
+            "scale": prior.scale.value,
+            "degenerate": prior.diagnostics.degenerate,
+            "inlier_counts": prior.diagnostics.inlier_counts,
+            "residuals_deg": prior.diagnostics.residuals,
+            "model_selection": prior.diagnostics.model_selection,
+            "mean_confidence": float(np.mean([c.confidence.mean() for c in prior.charts])),
+            "registration": prior.diagnostics.extra.get("registration"),  # per panorama / pair, input positions
+        },
+        "completion": None if comp is None else {
+            "mean_omega": float(np.mean([t.omega for t in comp.targets])) if comp.targets else 0.0,
+            "omega": [float(t.omega) for t in comp.targets],
+            "coverage": [float(t.coverage) for t in comp.targets],
+        },
+        "splat": fit_diag,
+        "regime": None if result.regime is None else result.regime.to_dict(),
+        "selfcheck": None if result.selfcheck is None else result.selfcheck.to_dict(),
+        "stamps": [p.stamp for p in result.panoramas],
+        "warnings": result.warnings,
+        "versions": software_versions(),
+    }
+
+
+def software_versions() -> dict[str, str]:
+    import cv2
+    import scipy
+
+    return {"panoimager_ros": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "torch": torch.__version__, "opencv": cv2.__version__, "scipy": scipy.__version__}

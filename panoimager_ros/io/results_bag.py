@@ -1,0 +1,157 @@
+"""A job's results as an mcap rosbag2 bag, so that Foxglove (or ``ros2 bag play``) opens them.
+
+Topics (ROS 2 Jazzy types, CDR, written with ``rosbags`` and the ``ROS2_JAZZY`` typestore),
+all in the world frame ``frame_id`` of the reconstruction:
+
+* ``/panoimager/cloud`` — ``sensor_msgs/msg/PointCloud2`` (x, y, z, packed rgb) of the Gaussians
+  at least ``cfg.output.cloud_min_opacity`` opaque (the same points as ``cloud.ply``);
+* ``/panoimager/poses`` — ``geometry_msgs/msg/PoseArray``, world_from_cam of each panorama's
+  optical frame (``quat_xyzw``);
+* ``/panoimager/path`` — ``nav_msgs/msg/Path``, the same poses stamped with the panorama stamps;
+* ``/panoimager/rendered/image`` — ``sensor_msgs/msg/Image`` (``rgb8``), the ERP render of the
+  model at each pose (height ``cfg.output.render_height``), stamped with that panorama's stamp.
+
+The map messages (cloud, poses, path) are logged at the first panorama stamp so that they are
+visible for the whole playback; renders follow at their own stamps. Stamps below 0 are clamped.
+
+``path`` ending in ``.mcap`` gives a single mcap file (what Foxglove opens; rosbags and
+``ros2 bag`` read it too); any other ``path`` gives a rosbag2 directory (metadata.yaml + mcap).
+Either way the bag is built in a temporary folder beside ``path`` and moved into place with
+:func:`os.replace`, so a crash never leaves a half-written bag.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from msg_adapters.image import numpy_to_image
+from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
+from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.io.atomic import move_into_place
+
+if TYPE_CHECKING:  # heavy imports (torch) only where the results are really built
+    from panoimager_ros.core.config import PipelineConfig
+    from panoimager_ros.core.pipeline import PipelineResult
+
+WORLD_FRAME_ID = "panoimager_map"  # default world frame (the node's world_frame_id default)
+TOPIC_CLOUD = "/panoimager/cloud"
+TOPIC_POSES = "/panoimager/poses"
+TOPIC_PATH = "/panoimager/path"
+TOPIC_RENDER = "/panoimager/rendered/image"
+
+
+@dataclass
+class BagMessage:
+    topic: str  # e.g. "/panoimager/cloud"
+    msgtype: str  # e.g. "sensor_msgs/msg/PointCloud2"
+    stamp_ns: int  # log time (= header stamp), ns
+    msg: Any  # rosbags message instance
+
+
+def _typestore() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _stamps_s(result: "PipelineResult") -> list[float]:
+    """Per-pose stamps (seconds, >= 0): the panoramas' stamps."""
+    poses = result.prior.pano_world_from_cam
+    stamps = [max(0.0, float(p.stamp)) for p in result.panoramas]
+    if len(stamps) != len(poses):
+        raise InputError(f"result with {len(stamps)} panoramas", f"one panorama per pose ({len(poses)} poses)")
+    return stamps
+
+
+def _cloud_arrays(result: "PipelineResult", min_opacity: float) -> tuple[np.ndarray, np.ndarray]:
+    """(xyz (N, 3) float, rgb (N, 3) uint8) of the Gaussians at least ``min_opacity`` opaque."""
+    from panoimager_ros.io.outputs import model_arrays
+
+    arrays = model_arrays(result.fit.model)
+    keep = 1.0 / (1.0 + np.exp(-arrays["opacity_logits"])) >= min_opacity
+    rgb8 = (np.clip(arrays["colors"][keep], 0, 1) * 255 + 0.5).astype(np.uint8)
+    return arrays["means"][keep], rgb8
+
+
+def results_messages(result: "PipelineResult", cfg: "PipelineConfig", frame_id: str = WORLD_FRAME_ID) -> list[BagMessage]:
+    """The bag's messages (rosbags classes) for a PipelineResult, in log-time order."""
+    from panoimager_ros.io.outputs import render_panorama
+
+    ts = _typestore()
+    types = ts.types
+    poses = [np.asarray(p, dtype=np.float64) for p in result.prior.pano_world_from_cam]
+    if not poses:
+        raise InputError("result poses", "at least one panorama pose")
+    stamps = _stamps_s(result)
+    t0 = min(stamps)
+    t0_ns = int(round(t0 * 1e9))
+    xyz, rgb = _cloud_arrays(result, cfg.output.cloud_min_opacity)
+    out = [
+        BagMessage(TOPIC_CLOUD, "sensor_msgs/msg/PointCloud2", t0_ns,
+                   xyz_rgb_to_pointcloud2(xyz, rgb, frame_id, t0, msg_cls=types["sensor_msgs/msg/PointCloud2"])),
+        BagMessage(TOPIC_POSES, "geometry_msgs/msg/PoseArray", t0_ns,
+                   matrices_to_pose_array(poses, frame_id, t0, msg_cls=types["geometry_msgs/msg/PoseArray"])),
+        BagMessage(TOPIC_PATH, "nav_msgs/msg/Path", t0_ns,
+                   matrices_to_path(poses, frame_id, t0, stamps=stamps, msg_cls=types["nav_msgs/msg/Path"])),
+    ]
+    height = int(cfg.output.render_height)
+    for pose, stamp in zip(poses, stamps):
+        render, _depth = render_panorama(result.fit.model, pose, height)
+        img8 = (np.clip(np.nan_to_num(render), 0, 1) * 255 + 0.5).astype(np.uint8)
+        out.append(BagMessage(TOPIC_RENDER, "sensor_msgs/msg/Image", int(round(stamp * 1e9)),
+                              numpy_to_image(img8, "rgb8", stamp, frame_id, msg_cls=types["sensor_msgs/msg/Image"])))
+    out.sort(key=lambda m: m.stamp_ns)  # stable: the map messages stay first at equal times
+    return out
+
+
+def _write_bag_dir(bag_dir: Path, messages: list[BagMessage]) -> None:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = _typestore()
+    with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns: dict[str, Any] = {}
+        for m in messages:
+            if m.topic not in conns:
+                conns[m.topic] = writer.add_connection(m.topic, m.msgtype, typestore=ts)
+            writer.write(conns[m.topic], m.stamp_ns, ts.serialize_cdr(m.msg, m.msgtype))
+
+
+def write_results_bag(result: "PipelineResult", cfg: "PipelineConfig", path: str | os.PathLike[str], frame_id: str = WORLD_FRAME_ID) -> Path:
+    """Write a job's results (a PipelineResult under a PipelineConfig) as an mcap bag at ``path``.
+
+    Args:
+        result: pipeline.PipelineResult (uses ``fit.model``, ``prior.pano_world_from_cam``,
+            ``panoramas[i].stamp``).
+        cfg: config.PipelineConfig (uses ``output.cloud_min_opacity``, ``output.render_height``).
+        path: ``*.mcap`` for a single mcap file, anything else for a rosbag2 directory.
+        frame_id: world frame of every message.
+    Returns:
+        ``path``.
+    """
+    dst = Path(path)
+    if dst.exists() and dst.is_dir() != (dst.suffix != ".mcap"):
+        raise InputError(f"results bag path {dst}", "a new path, or an existing bag of the same form (file/dir)")
+    messages = results_messages(result, cfg, frame_id)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp"))
+    try:
+        bag_dir = tmp / dst.stem
+        _write_bag_dir(bag_dir, messages)
+        if dst.suffix == ".mcap":
+            files = sorted(bag_dir.glob("*.mcap"))
+            if len(files) != 1:
+                raise InputError(f"bag written in {bag_dir}", f"exactly one .mcap file, found {len(files)}")
+            move_into_place(files[0], dst)
+        else:
+            move_into_place(bag_dir, dst)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return dst

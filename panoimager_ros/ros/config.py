@@ -1,0 +1,207 @@
+"""Configuration of the ROS 2 node (ROS-free, so it is tested without rclpy).
+
+The node declares one ROS parameter per field below, reads
+``config/panoimager.yaml`` (``panoimager: ros__parameters:``), accepts ``-p``
+overrides, and logs every resolved value at start. Pipeline settings beyond
+these go through ``pipeline_overrides`` as ``key=value`` strings, exactly like
+the CLI's ``--set``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from panoimager_ros.core.errors import ConfigError
+
+
+class TriggerPolicy(enum.Enum):
+    ON_FAILURE = "on_failure"  # run a job when SLAM reports failure / stays silent
+    MANUAL = "manual"  # run only when ~/reconstruct is called
+
+
+class ImageQos(enum.Enum):
+    """QoS of the image subscriptions; the integers 0/1/2 of earlier versions are still accepted."""
+
+    AUTO = "auto"  # match the publishers' reliability and durability (re-evaluated as they change)
+    SENSOR_DATA = "sensor_data"  # rclpy's sensor-data profile (best effort, depth 5); was 0
+    RELIABLE = "reliable"  # reliable, volatile; was 1
+    BEST_EFFORT = "best_effort"  # best effort, volatile; was 2
+
+    @classmethod
+    def parse(cls, value: object) -> "ImageQos":
+        if isinstance(value, cls):
+            return value
+        legacy = {"0": cls.SENSOR_DATA, "system_default": cls.SENSOR_DATA, "1": cls.RELIABLE, "2": cls.BEST_EFFORT}
+        text = str(value).strip().lower()
+        if text in legacy:
+            return legacy[text]
+        for member in cls:
+            if text == member.value:
+                return member
+        raise ConfigError("qos_image", f"expected one of {QOS_CHOICES}, got {value!r}")
+
+
+QOS_CHOICES = "auto | reliable | best_effort | sensor_data (or 0 sensor_data, 1 reliable, 2 best_effort)"
+
+
+class CompressedMode(enum.Enum):
+    """Message type of the image topics; ROS booleans true/false are accepted."""
+
+    AUTO = "auto"  # by the type the topic's publishers use (subscribing at once with a guess)
+    TRUE = "true"  # sensor_msgs/CompressedImage
+    FALSE = "false"  # sensor_msgs/Image
+
+    @classmethod
+    def parse(cls, value: object) -> "CompressedMode":
+        if isinstance(value, cls):
+            return value
+        text = str(value).strip().lower()
+        for member in cls:
+            if text == member.value:
+                return member
+        raise ConfigError("compressed", f"expected auto, true or false, got {value!r}")
+
+
+@dataclass
+class NodeConfig:
+    image_topics: list[str] = field(default_factory=lambda: ["/camera/pano/image_raw"])  # ERP panorama topics
+    compressed: CompressedMode = CompressedMode.AUTO  # auto (by the topic's type), true (CompressedImage), false (Image)
+    slam_status_topic: str = "/slam/status"  # SLAM health topic
+    slam_status_type: str = "string"  # string | bool | odometry | diagnostics
+    slam_failure_states: list[str] = field(default_factory=lambda: ["NOT_INITIALIZED", "INITIALIZING", "LOST"])  # states that count as failure (string)
+    slam_diagnostic_name: str = ""  # status name to watch for "diagnostics" ("" = any)
+    slam_init_timeout: float = 10.0  # s without an OK status while panoramas arrive counts as failure (0 = off)
+    num_panoramas: int = 4  # keyframes buffered and used per job (3-6)
+    min_rotation_deg: float = 20.0  # minimum yaw between kept frames (unless parallax shows a new viewpoint)
+    trigger_policy: TriggerPolicy = TriggerPolicy.ON_FAILURE  # on_failure | manual
+    cooldown_s: float = 30.0  # minimum time between automatic jobs
+    output_dir: str = "panoimager_out"  # jobs are written to output_dir/job_N/
+    world_frame_id: str = "panoimager_map"  # frame of the published map
+    preset: str = "fast"  # fast | default | quality
+    prior: str = "classical"  # classical | da3 | vggt | oracle
+    completion: str = "warp_inpaint"  # warp_inpaint | diffusion | none
+    qos_image: ImageQos = ImageQos.AUTO  # auto (match the publishers) | reliable | best_effort | sensor_data
+    qos_depth: int = 10  # history depth of the image subscriptions (1-100)
+    pipeline_overrides: list[str] = field(default_factory=list)  # extra "key=value" pipeline settings
+    render_height: int = 256  # height of the ERP render published on ~/rendered/image
+    arrival_height: int = 0  # frames are downscaled to this many rows on arrival (0 = the pipeline's max_pano_height)
+    max_decoded_pixels: int = 8192 * 4096  # larger images (or compressed images decoding larger) are refused
+    decode_queue: int = 4  # frames waiting for decoding; when full the oldest is dropped (1-64)
+    decode_threads: int = 2  # threads decoding frames off the executor (1-8)
+    max_frame_rate: float = 10.0  # frames/s per topic decoded for keyframe selection; faster streams are thinned (0 = all)
+
+    def __post_init__(self) -> None:
+        if self.slam_status_type not in ("string", "bool", "odometry", "diagnostics"):
+            raise ConfigError("slam_status_type", f"expected string|bool|odometry|diagnostics, got {self.slam_status_type!r}")
+        self.compressed = CompressedMode.parse(self.compressed)
+        self.qos_image = ImageQos.parse(self.qos_image)
+        self.preset, self.prior, self.completion = (str(v).strip() for v in (self.preset, self.prior, self.completion))
+        for key, (low, high) in INT_RANGES.items():
+            value = getattr(self, key)
+            if not low <= value <= high:
+                raise ConfigError(key, f"must be {low}-{high}, got {value}")
+        for key in ("slam_init_timeout", "cooldown_s", "min_rotation_deg", "max_frame_rate"):
+            value = getattr(self, key)
+            if not (value >= 0 and math.isfinite(value)):
+                raise ConfigError(key, f"must be a finite number >= 0, got {value}")
+        if not self.image_topics:
+            raise ConfigError("image_topics", "needs at least one topic")
+        if any(not t.strip() for t in self.image_topics):
+            raise ConfigError("image_topics", f"expected topic names, got {self.image_topics}")
+
+
+def field_comments(cls: Optional[type] = None) -> dict[str, str]:
+    """{field name: its trailing ``#`` comment} of a dataclass (NodeConfig by default): parameter descriptions."""
+    import inspect
+    import io
+    import tokenize
+
+    source = inspect.getsource(cls or NodeConfig)
+    comments: dict[str, str] = {}
+    line_field: dict[int, str] = {}
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.NAME and tok.start[1] == 4 and tok.start[0] not in line_field:
+            line_field[tok.start[0]] = tok.string
+        elif tok.type == tokenize.COMMENT and tok.start[0] in line_field:
+            comments[line_field[tok.start[0]]] = tok.string.lstrip("#").strip()
+    return comments
+
+
+def from_node_params(values: dict[str, Any]) -> NodeConfig:
+    """NodeConfig from ROS parameter values: blank list entries dropped, each value coerced to its field."""
+    import typing
+
+    from panoimager_ros.core.config_tree import coerce
+
+    hints = typing.get_type_hints(NodeConfig)
+    coerced: dict[str, Any] = {}
+    for key, value in values.items():
+        if isinstance(value, (list, tuple)):
+            value = [v for v in value if not (isinstance(v, str) and not v.strip())]
+        parse = getattr(hints[key], "parse", None)
+        try:
+            coerced[key] = parse(value) if parse is not None else coerce(value, hints[key])
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(key, f"cannot use {value!r}: {exc}") from None
+    return NodeConfig(**coerced)
+
+
+# inclusive ranges of the integer fields (also declared as ROS IntegerRange)
+INT_RANGES: dict[str, tuple[int, int]] = {
+    "num_panoramas": (3, 6), "render_height": (8, 4096), "qos_depth": (1, 100), "arrival_height": (0, 8192),
+    "max_decoded_pixels": (1, 1 << 31), "decode_queue": (1, 64),
+    "decode_threads": (1, 8),
+}
+
+
+def check_pipeline_settings(cfg: NodeConfig) -> Any:
+    """The pipeline config the node's jobs will use; a ConfigError names the node parameter at fault."""
+    from panoimager_ros.completion.config import CompletionKind
+    from panoimager_ros.core.config import Preset, make_config
+    from panoimager_ros.prior.factory import PriorKind
+
+    for key, kind in (("preset", Preset), ("prior", PriorKind), ("completion", CompletionKind)):
+        allowed = [m.value for m in kind]
+        if getattr(cfg, key) not in allowed:
+            raise ConfigError(key, f"expected one of {', '.join(allowed)}, got {getattr(cfg, key)!r}")
+    for item in cfg.pipeline_overrides:
+        if "=" not in item:
+            raise ConfigError("pipeline_overrides", f"expected 'key=value' entries, got {item!r}")
+    try:
+        return make_config(cfg.preset, None, list(cfg.pipeline_overrides), cfg.prior, cfg.completion)
+    except ConfigError as exc:
+        raise ConfigError("pipeline_overrides", str(exc)) from None
+
+
+def working_height(cfg: NodeConfig, pipeline_max_height: int) -> int:
+    """Rows frames are downscaled to on arrival: ``arrival_height``, or the pipeline's working height."""
+    return cfg.arrival_height if cfg.arrival_height > 0 else pipeline_max_height
+
+
+def prepare_output_dir(path: str | Path) -> Path:
+    """Create ``output_dir`` and check that the node can write there (ConfigError otherwise)."""
+    out = Path(path).expanduser()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".panoimager_write_check_{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError("output_dir", f"cannot create or write {str(out)!r}: {exc.strerror or exc}") from None
+    return out
+
+
+def load_node_yaml(path: str | Path, node_name: str = "panoimager") -> dict[str, Any]:
+    """The ``ros__parameters`` dict of ``node_name`` in a ROS 2 parameter file."""
+    import yaml
+
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    for key in (node_name, f"/{node_name}", "/**"):
+        if key in data and "ros__parameters" in (data[key] or {}):
+            return dict(data[key]["ros__parameters"])
+    raise ConfigError(str(path), f"no '{node_name}: ros__parameters:' section")

@@ -1,0 +1,227 @@
+"""The ``panoimager`` ROS 2 node: buffers panoramas beside a SLAM stack, refines a map on failure.
+
+Run: ``panoimager_node --ros-args --params-file config/panoimager.yaml`` (or ``ros2 run
+panoimager_ros panoimager_node``). The logic lives in :mod:`panoimager_ros.ros.logic`
+(ROS-free); this module only wires it to topics, services and a MultiThreadedExecutor:
+
+* image subscriptions (one callback group each, :mod:`panoimager_ros.ros.topics`) only hand
+  messages to a decoding thread (:mod:`panoimager_ros.ros.intake`), off the executor;
+* services (a reentrant group) answer at once — a job runs in a spawned child process;
+* a 2 Hz timer publishes ``~/status`` and ``/diagnostics``, checks the trigger/watchdog and
+  re-reads the graph for each image topic's type and QoS;
+* parameters are typed and validated (:mod:`panoimager_ros.ros.params`).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Path as PathMsg
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from msg_adapters.image import numpy_to_image
+from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
+from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
+from panoimager_ros.core.config_tree import flatten
+from panoimager_ros.core.errors import PanoImagerError
+from panoimager_ros.ros.job_process import run_in_process
+from panoimager_ros.ros.config import NodeConfig, check_pipeline_settings, prepare_output_dir, working_height
+from panoimager_ros.ros.logic import JobOutcome, NodeCore
+from panoimager_ros.ros.intake import FrameIntake
+from panoimager_ros.ros.job import pipeline_job
+from panoimager_ros.ros.params import declare, make_on_set
+from panoimager_ros.ros.topics import ImageTopic
+from panoimager_ros.core.types import CancelToken, Panorama
+
+MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+
+
+def run_job_in_child(cfg: NodeConfig, panos: list[Panorama], cancel: CancelToken, progress: Any,
+                     out_dir: Path) -> dict[str, Any]:
+    """The node's job, in a spawned child process so the node's GIL stays free for callbacks."""
+    partial = out_dir.with_name(out_dir.name + ".partial")
+    return run_in_process(pipeline_job, (cfg, panos, out_dir), cancel, progress, partial_dir=partial)
+
+
+class PanoImagerNode(Node):
+    def __init__(self, node_name: str = "panoimager", **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.cfg = declare(self)  # ConfigError names a bad parameter
+        prepare_output_dir(self.cfg.output_dir)
+        for key, value in flatten(self.cfg).items():
+            self.get_logger().info(f"param {key} = {value!r}")
+        logger = self.get_logger()
+        self.core = NodeCore(self.cfg, run_job=lambda p, c, pr, o: run_job_in_child(self.cfg, p, c, pr, o),
+                             on_done=self._publish_outcome, log=logger.info, warn=logger.warning,
+                             arrival_height=self._arrival_height(self.cfg))
+        self.add_on_set_parameters_callback(make_on_set(self, self._apply_config))
+        self._make_publishers()
+        self._make_subscriptions()
+        services = ReentrantCallbackGroup()
+        self.create_service(Trigger, "~/reconstruct", self._srv_reconstruct, callback_group=services)
+        self.create_service(Trigger, "~/cancel", self._srv_cancel, callback_group=services)
+        self.create_service(Trigger, "~/reset", self._srv_reset, callback_group=services)
+        self.create_timer(0.5, self._tick, callback_group=MutuallyExclusiveCallbackGroup())
+        self._last_status = ""
+
+    # ------------------------------------------------------------ parameters
+    @staticmethod
+    def _arrival_height(cfg: NodeConfig) -> int:
+        return working_height(cfg, check_pipeline_settings(cfg).max_pano_height)
+
+    def _apply_config(self, cfg: NodeConfig) -> None:
+        """A validated change of live parameters (node_params.LIVE): used from the next check / job on."""
+        self.cfg = cfg
+        self.core.cfg = cfg
+        for topic in self.image_topics:
+            topic.cfg = cfg
+        self.core.buffer.min_rotation_deg = cfg.min_rotation_deg
+        self.core.arrival_height = self._arrival_height(cfg)
+        self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in flatten(cfg).items()))
+
+    # ------------------------------------------------------------ wiring
+    def _make_publishers(self) -> None:
+        self.pub_cloud = self.create_publisher(PointCloud2, "~/cloud", MAP_QOS)
+        self.pub_poses = self.create_publisher(PoseArray, "~/poses", MAP_QOS)
+        self.pub_path = self.create_publisher(PathMsg, "~/path", MAP_QOS)
+        self.pub_render = self.create_publisher(Image, "~/rendered/image", MAP_QOS)
+        status_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_status = self.create_publisher(String, "~/status", status_qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+    def _make_subscriptions(self) -> None:
+        self.intake = FrameIntake(self.core, self.cfg.decode_queue, self.cfg.decode_threads)
+        log = self.get_logger()
+        self.image_topics = [ImageTopic(self, t, self.cfg, self.intake, self.core.counters, log.info, log.warning)
+                             for t in self.cfg.image_topics]
+        self.create_timer(0.5, self._refresh_topics, callback_group=MutuallyExclusiveCallbackGroup())
+        status_type = _status_class(self.cfg.slam_status_type)
+        self.create_subscription(status_type, self.cfg.slam_status_topic, self._on_status, 10,
+                                 callback_group=MutuallyExclusiveCallbackGroup())
+
+    def _refresh_topics(self) -> None:
+        for topic in self.image_topics:
+            try:
+                topic.refresh()
+            except Exception as exc:  # a graph query failing must not stop the others
+                self.get_logger().error(f"{topic.topic}: cannot re-read the graph: {exc}")
+
+    def _on_status(self, msg: Any) -> None:
+        try:
+            self.core.on_status_msg(msg)
+        except Exception as exc:
+            self.get_logger().error(f"{self.cfg.slam_status_topic}: {exc}")
+
+    # ------------------------------------------------------------ services
+    def _srv_reconstruct(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success, resp.message = self.core.request_reconstruct()
+        self._publish_status()
+        return resp
+
+    def _srv_cancel(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success, resp.message = self.core.cancel()
+        return resp
+
+    def _srv_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success, resp.message = self.core.reset()
+        self._publish_status()
+        return resp
+
+    # ------------------------------------------------------------ outputs
+    def _tick(self) -> None:
+        try:
+            self.core.check_trigger()
+        except Exception as exc:
+            self.get_logger().error(f"trigger check failed: {exc}")
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        status = self.core.status_dict()
+        status["thinned"] = sum(t.thinner.thinned for t in self.image_topics)  # frames above max_frame_rate
+        status["subscriptions"] = {t.topic: t.choice.text() for t in self.image_topics}
+        self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
+        diag = DiagnosticArray()
+        diag.header.stamp = self.get_clock().now().to_msg()
+        level = _diag_level(status["state"])
+        diag.status = [DiagnosticStatus(level=level, name="panoimager", message=status["state"], hardware_id="panoimager",
+                                        values=[KeyValue(key=k, value=str(v)) for k, v in sorted(status.items())])]
+        self.pub_diag.publish(diag)
+
+    def _publish_outcome(self, outcome: JobOutcome) -> None:
+        out = outcome.result  # node_job.pipeline_job's dict
+        frame = self.cfg.world_frame_id
+        stamp = self.get_clock().now().nanoseconds * 1e-9
+        self.pub_cloud.publish(xyz_rgb_to_pointcloud2(out["xyz"], out["rgb"], frame, stamp))
+        self.pub_poses.publish(matrices_to_pose_array(out["poses"], frame, stamp))
+        self.pub_path.publish(matrices_to_path(out["poses"], frame, stamp))
+        self.pub_render.publish(numpy_to_image(out["render"], "rgb8", stamp, frame))
+        self.get_logger().info(f"job {outcome.job_id}: published {len(out['xyz'])} points, {len(out['poses'])} poses")
+
+    def destroy_node(self) -> None:
+        # after SIGINT the context is already shut down: the worker's last log lines cannot go
+        # through rosout any more, so they go to stderr
+        name = self.get_name()
+        self.core.log = lambda text: print(f"[{name}] {text}", file=sys.stderr, flush=True)
+        self.intake.stop()
+        self.core.shutdown()
+        super().destroy_node()
+
+
+def _status_class(kind: str) -> type:
+    if kind == "bool":
+        from std_msgs.msg import Bool
+
+        return Bool
+    if kind == "odometry":
+        from nav_msgs.msg import Odometry
+
+        return Odometry
+    if kind == "diagnostics":
+        return DiagnosticArray
+    return String
+
+
+def _diag_level(state: str) -> bytes:
+    if state.startswith("failed"):
+        return DiagnosticStatus.ERROR
+    if state.startswith(("cancelled", "waiting_for_slam", "degraded")):
+        return DiagnosticStatus.WARN
+    return DiagnosticStatus.OK
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node: Optional[PanoImagerNode] = None
+    try:
+        node = PanoImagerNode()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except PanoImagerError as exc:  # a bad parameter: one line naming it, no traceback
+        print(f"panoimager_node: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

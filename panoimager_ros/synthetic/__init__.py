@@ -1,0 +1,1 @@
+"""Ground-truth scenes for tests, the demo and benchmarks: procedural rooms, mesh renderer, writer."""

@@ -1,0 +1,121 @@
+"""Tests of panoimager_ros/core/pipeline.py and outputs.py on a tiny ground-truth scene."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
+from panoimager_ros.core.config import make_config
+from panoimager_ros.core.errors import CancelledError, InputError
+from panoimager_ros.io.outputs import write_outputs
+from panoimager_ros.core.pipeline import STAGES, prepare_panoramas, run_pipeline
+from panoimager_ros.core.types import CancelToken, Panorama
+
+TINY = ["max_pano_height=32", "charts.size=24", "completion.num_targets=2", "completion.size=24",
+        "completion.pano_height=16", "splat.iterations=6", "splat.init_budget=400", "splat.max_gaussians=800",
+        "output.render_height=16"]
+
+
+@pytest.fixture(scope="module")
+def capture():
+    return make_capture(TrajectoryKind.ORBIT, num_panos=3, height=32, seed=0)
+
+
+@pytest.fixture(scope="module")
+def result(capture):
+    cfg = make_config("fast", overrides=TINY, prior="oracle")
+    events: list[tuple[str, float]] = []
+    res = run_pipeline(capture.panoramas, cfg, progress=lambda s, f, m: events.append((s, f)))
+    return cfg, res, events
+
+
+def test_runs_every_stage_in_order(result) -> None:
+    cfg, res, events = result
+    stages = [s for s, _ in events]
+    assert [s for s in STAGES if s in stages] == list(STAGES)
+    first = {s: stages.index(s) for s in STAGES}
+    assert first["charts"] < first["prior"] < first["completion"] < first["splat"]
+    assert len(res.charts) == 3 * cfg.charts.num_charts and len(res.prior.pano_world_from_cam) == 3
+    assert res.completion is not None and len(res.completion.targets) == 2
+    assert res.fit.model.all_finite() and set(res.timings) == set(STAGES)
+    # the free-space check ran on the oracle's exact depth: nothing is contradicted
+    stats = res.prior.diagnostics.extra["consistency"]
+    assert stats["checked"] > 0 and stats["dropped"] == 0
+
+
+def test_outputs_contract(result, tmp_path) -> None:
+    from panoimager_ros.splat.export import read_cloud_ply, read_gaussians_ply
+    from panoimager_ros.io.tum import read_tum
+
+    cfg, res, _ = result
+    paths = write_outputs(res, cfg, tmp_path / "out")
+    stamps, poses = read_tum(paths.poses_tum)
+    assert stamps == pytest.approx([p.stamp for p in res.panoramas]) and len(poses) == 3
+    np.testing.assert_allclose(poses[1], res.prior.pano_world_from_cam[1], atol=1e-6)
+    g = read_gaussians_ply(paths.gaussians_ply)
+    assert g.means.shape == (res.fit.model.num_gaussians, 3)
+    xyz, rgb = read_cloud_ply(paths.cloud_ply)
+    assert xyz.shape[0] == rgb.shape[0] <= g.means.shape[0]
+    assert sorted(p.name for p in paths.renders.iterdir()) == [f"render_{i:03d}.png" for i in range(3)]
+    report = json.loads(paths.report_json.read_text())
+    assert report["counts"]["panoramas"] == 3 and report["config"]["splat"]["iterations"] == 6
+    assert set(report["timings_s"]) == set(STAGES) and "torch" in report["versions"]
+    assert not (tmp_path / "out.partial").exists()
+
+
+def test_deterministic_for_a_seed(capture, result) -> None:
+    cfg, res, _ = result
+    again = run_pipeline(capture.panoramas, make_config("fast", overrides=TINY, prior="oracle"))
+    for name in ("means", "log_scales", "opacity_logits", "color_logits"):
+        np.testing.assert_array_equal(getattr(res.fit.model, name).detach().numpy(),
+                                      getattr(again.fit.model, name).detach().numpy())
+
+
+def test_cancel_between_steps(capture) -> None:
+    token = CancelToken()
+
+    def progress(stage: str, fraction: float, message: str) -> None:
+        if stage == "prior" and fraction >= 1.0:
+            token.cancel()
+
+    with pytest.raises(CancelledError):
+        run_pipeline(capture.panoramas, make_config("fast", overrides=TINY, prior="oracle"), progress, token)
+
+
+def test_without_completion_skips_the_stage(capture) -> None:
+    cfg = make_config("fast", overrides=TINY, prior="oracle", completion="none")
+    res = run_pipeline(capture.panoramas, cfg)
+    assert res.completion is None and "completion" not in res.timings
+
+
+def test_prepare_rejects_bad_panoramas(capture) -> None:
+    img = capture.panoramas[0].image
+    with pytest.raises(InputError, match="at least 2"):
+        prepare_panoramas([Panorama(img)], 32)
+    with pytest.raises(InputError, match="panorama 1"):
+        prepare_panoramas([Panorama(img), Panorama(np.zeros((10, 30, 3), np.uint8))], 32)
+    small = prepare_panoramas([Panorama(img), Panorama(img)], 16)
+    assert small[0].image.shape == (16, 32, 3) and small[1].index == 1
+
+
+def test_unregistered_panoramas_are_dropped(capture, result) -> None:
+    import dataclasses
+
+    from panoimager_ros.core.pipeline import drop_unregistered
+
+    cfg, res, _ = result
+    prior = dataclasses.replace(res.prior, diagnostics=dataclasses.replace(
+        res.prior.diagnostics, extra={"unregistered": [1]}, degenerate="no matches: panorama(s) [1]"))
+    warnings: list[str] = []
+    panos, charts, new = drop_unregistered(res.panoramas, res.charts, prior, warnings)
+    assert [p.index for p in panos] == [0, 1] and panos[1].stamp == res.panoramas[2].stamp
+    assert len(charts) == len(new.charts) == 2 * cfg.charts.num_charts and {c.pano_index for c in charts} == {0, 1}
+    np.testing.assert_array_equal(new.pano_world_from_cam[1], res.prior.pano_world_from_cam[2])
+    assert "dropped" in warnings[0]
+    both = dataclasses.replace(prior, diagnostics=dataclasses.replace(prior.diagnostics, extra={"unregistered": [1, 2]}))
+    with pytest.raises(InputError, match="only 1 of 3"):
+        drop_unregistered(res.panoramas, res.charts, both, [])

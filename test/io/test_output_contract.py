@@ -1,0 +1,81 @@
+"""Tests of panoimager_ros/io/output_contract.py: which folders a refinement may replace."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.io.output_contract import (MARKER, REPORT, check_partial, check_refine_output, check_replaceable,
+                                            foreign_entries, is_previous_output)
+
+
+def _previous_output(folder):
+    (folder / "renders").mkdir(parents=True)
+    (folder / "renders" / "render_000.png").write_bytes(b"png")
+    for name in ("poses.tum", "gaussians.ply", "cloud.ply", REPORT, MARKER):
+        (folder / name).write_text("x")
+    return folder
+
+
+def test_previous_output_is_recognised_only_whole(tmp_path) -> None:
+    out = _previous_output(tmp_path / "out")
+    assert is_previous_output(out) and foreign_entries(out) == []
+    check_replaceable(out)
+    (out / "renders" / "notes.txt").write_text("mine")
+    assert foreign_entries(out) == ["renders/notes.txt"] and not is_previous_output(out)
+    with pytest.raises(InputError, match="renders/notes.txt"):
+        check_replaceable(out)
+    with pytest.raises(InputError, match="--force never"):
+        check_replaceable(out, force=True)
+
+
+@pytest.mark.parametrize("missing", [MARKER, REPORT])
+def test_output_without_marker_or_report_needs_force(tmp_path, missing) -> None:
+    out = _previous_output(tmp_path / "out")
+    (out / missing).unlink()
+    with pytest.raises(InputError, match="--force"):
+        check_replaceable(out)
+    check_replaceable(out, force=True)  # only contract names: --force may replace it
+
+
+def test_absent_and_empty_folders_are_fine_files_and_links_are_not(tmp_path) -> None:
+    check_replaceable(tmp_path / "new")
+    (tmp_path / "empty").mkdir()
+    check_replaceable(tmp_path / "empty")
+    (tmp_path / "f.txt").write_text("data")
+    with pytest.raises(InputError, match="existing file"):
+        check_replaceable(tmp_path / "f.txt", force=True)
+    os.symlink(tmp_path / "empty", tmp_path / "link")
+    with pytest.raises(InputError, match="symbolic link"):
+        check_replaceable(tmp_path / "link", force=True)
+
+
+def test_partial_folder_must_be_ours(tmp_path) -> None:
+    check_partial(tmp_path / "out.partial")
+    (tmp_path / "out.partial").mkdir()
+    (tmp_path / "out.partial" / "thesis.tex").write_text("mine")
+    with pytest.raises(InputError, match="not a panoimager work folder"):
+        check_partial(tmp_path / "out.partial")
+    (tmp_path / "out.partial" / MARKER).write_text("{}")
+    check_partial(tmp_path / "out.partial")
+
+
+def test_output_may_not_overlap_the_input_or_the_current_folder(tmp_path) -> None:
+    inp = tmp_path / "in"
+    inp.mkdir()
+    bag = tmp_path / "run.mcap"
+    bag.write_bytes(b"")
+    elsewhere = tmp_path.parent
+    for out, inputs, cwd, why in [(inp, [inp], elsewhere, "is or contains the input"),
+                                  (tmp_path, [inp], elsewhere, "is or contains the input"),
+                                  (inp / "out", [inp], elsewhere, "lies inside the input"),
+                                  (tmp_path, [bag], elsewhere, "is or contains the input"),
+                                  (tmp_path / "a" / "..", [tmp_path.parent / "x"], tmp_path, "current folder"),
+                                  (tmp_path, [tmp_path.parent / "x"], tmp_path / "in", "current folder")]:
+        with pytest.raises(InputError, match=why):
+            check_refine_output(out, inputs, force=True, cwd=cwd)
+    assert check_refine_output(tmp_path / "out", [inp], cwd=inp) == tmp_path / "out"
+    with pytest.raises(InputError, match="root folder"):
+        check_refine_output("/", [inp])

@@ -1,0 +1,170 @@
+"""panoimager_ros.ros.config: validation, the ROS parameter file, and its agreement with NodeConfig."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+
+import pytest
+
+from panoimager_ros.core.config_tree import flatten
+from panoimager_ros.core.errors import ConfigError
+from panoimager_ros.ros.config import (CompressedMode, ImageQos, NodeConfig, TriggerPolicy, check_pipeline_settings,
+                                        field_comments, from_node_params, load_node_yaml, prepare_output_dir)
+
+REPO = Path(__file__).resolve().parents[2]
+YAML = REPO / "config" / "panoimager.yaml"
+
+
+def field_names() -> set[str]:
+    return {f.name for f in dataclasses.fields(NodeConfig) if f.init and not f.name.startswith("_")}
+
+
+def from_params(params: dict[str, typing.Any]) -> NodeConfig:
+    """What the node does with parameter values: drop blank list entries, coerce to the field type."""
+    return from_node_params(params)
+
+
+def test_defaults_are_valid():
+    cfg = NodeConfig()
+    assert cfg.trigger_policy is TriggerPolicy.ON_FAILURE
+    assert cfg.qos_image is ImageQos.AUTO and cfg.compressed is CompressedMode.AUTO
+    assert 3 <= cfg.num_panoramas <= 6
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    (dict(num_panoramas=2), "num_panoramas"),
+    (dict(num_panoramas=7), "num_panoramas"),
+    (dict(slam_status_type="twist"), "slam_status_type"),
+    (dict(compressed="maybe"), "compressed"),
+    (dict(slam_init_timeout=-1.0), "slam_init_timeout"),
+    (dict(cooldown_s=-0.5), "cooldown_s"),
+    (dict(min_rotation_deg=-5.0), "min_rotation_deg"),
+    (dict(slam_init_timeout=float("inf")), "slam_init_timeout"),
+    (dict(image_topics=[]), "image_topics"),
+    (dict(render_height=4), "render_height"),
+    (dict(qos_image="fastest"), "qos_image"),
+    (dict(qos_depth=0), "qos_depth"),
+    (dict(max_decoded_pixels=0), "max_decoded_pixels"),
+])
+def test_validation_errors_name_the_key(kwargs, key):
+    with pytest.raises(ConfigError) as info:
+        NodeConfig(**kwargs)
+    assert info.value.key == key
+    bad = next(iter(kwargs.values()))
+    if not isinstance(bad, list):
+        assert str(bad) in str(info.value)  # the message shows the offending value
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 6])
+def test_num_panoramas_range_accepted(n):
+    assert NodeConfig(num_panoramas=n).num_panoramas == n
+
+
+def test_load_node_yaml_reads_the_shipped_file():
+    params = load_node_yaml(YAML)
+    assert params["num_panoramas"] == NodeConfig().num_panoramas
+    assert params["trigger_policy"] == "on_failure"
+    assert isinstance(params["image_topics"], list)
+
+
+def test_yaml_keys_match_config_fields():
+    keys = set(load_node_yaml(YAML))
+    fields = field_names()
+    assert keys - fields == set(), "yaml keys that are not NodeConfig fields"
+    assert fields - keys == set(), "NodeConfig fields missing from config/panoimager.yaml"
+
+
+def test_yaml_values_equal_the_defaults():
+    """The shipped file documents the defaults: loading it gives NodeConfig()."""
+    cfg = from_params(load_node_yaml(YAML))
+    assert flatten(cfg) == flatten(NodeConfig())
+
+
+def test_flatten_gives_ros_parameter_types():
+    """Every value the node declares is a ROS parameter type (no enums, no None, no empty list issue)."""
+    for key, value in flatten(NodeConfig()).items():
+        assert isinstance(value, (bool, int, float, str, list)), key
+        if isinstance(value, list):
+            assert all(isinstance(v, str) for v in value), key
+
+
+def test_parameter_strings_coerce(tmp_path):
+    cfg = from_params({"trigger_policy": "manual", "qos_image": 1, "num_panoramas": 3,
+                       "pipeline_overrides": ["", "splat.iterations=30"], "slam_init_timeout": 0})
+    assert cfg.trigger_policy is TriggerPolicy.MANUAL
+    assert cfg.qos_image is ImageQos.RELIABLE
+    assert cfg.pipeline_overrides == ["splat.iterations=30"]
+    assert isinstance(cfg.slam_init_timeout, float)
+
+
+def test_load_node_yaml_forms_and_errors(tmp_path):
+    wild = tmp_path / "wild.yaml"
+    wild.write_text("/**:\n  ros__parameters:\n    num_panoramas: 5\n")
+    assert load_node_yaml(wild) == {"num_panoramas": 5}
+    slash = tmp_path / "slash.yaml"
+    slash.write_text("/panoimager:\n  ros__parameters:\n    cooldown_s: 1.0\n")
+    assert load_node_yaml(slash) == {"cooldown_s": 1.0}
+    other = tmp_path / "other.yaml"
+    other.write_text("some_node:\n  ros__parameters:\n    x: 1\n")
+    with pytest.raises(ConfigError) as info:
+        load_node_yaml(other)
+    assert "panoimager" in str(info.value)
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("")
+    with pytest.raises(ConfigError):
+        load_node_yaml(empty)
+    assert load_node_yaml(other, node_name="some_node") == {"x": 1}
+
+
+@pytest.mark.parametrize("value, expected", [
+    (False, CompressedMode.FALSE), (True, CompressedMode.TRUE), ("False", CompressedMode.FALSE),
+    ("auto", CompressedMode.AUTO), (" TRUE ", CompressedMode.TRUE),
+])
+def test_compressed_accepts_ros_booleans(value, expected):
+    assert from_params({"compressed": value}).compressed is expected
+
+
+@pytest.mark.parametrize("value, expected", [
+    (0, ImageQos.SENSOR_DATA), (1, ImageQos.RELIABLE), (2, ImageQos.BEST_EFFORT), ("2", ImageQos.BEST_EFFORT),
+    ("auto", ImageQos.AUTO), ("Reliable", ImageQos.RELIABLE), ("sensor_data", ImageQos.SENSOR_DATA),
+])
+def test_qos_image_names_and_legacy_numbers(value, expected):
+    assert from_params({"qos_image": value}).qos_image is expected
+
+
+@pytest.mark.parametrize("params, key, allowed", [
+    ({"preset": "fastest"}, "preset", "fast, default, quality"),
+    ({"prior": "colmap"}, "prior", "classical"),
+    ({"completion": "magic"}, "completion", "warp_inpaint"),
+    ({"pipeline_overrides": ["splat.iterationz=3"]}, "pipeline_overrides", "splat.iterations"),
+    ({"pipeline_overrides": ["splat.iterations"]}, "pipeline_overrides", "key=value"),
+    ({"pipeline_overrides": ["splat.iterations=many"]}, "pipeline_overrides", "splat.iterations"),
+])
+def test_pipeline_settings_are_checked_naming_the_parameter(params, key, allowed):
+    with pytest.raises(ConfigError) as info:
+        check_pipeline_settings(from_params(params))
+    assert info.value.key == key and allowed in str(info.value)
+
+
+def test_pipeline_settings_give_the_working_height():
+    assert check_pipeline_settings(NodeConfig()).max_pano_height == 256  # preset fast
+    cfg = from_params({"preset": "default", "pipeline_overrides": ["max_pano_height=128"]})
+    assert check_pipeline_settings(cfg).max_pano_height == 128
+
+
+def test_output_dir_is_created_and_checked(tmp_path):
+    assert prepare_output_dir(tmp_path / "a" / "b").is_dir()
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(ConfigError) as info:
+        prepare_output_dir(blocker / "sub")
+    assert info.value.key == "output_dir" and str(blocker) in str(info.value)
+
+
+def test_every_field_has_a_description():
+    comments = field_comments()
+    assert set(comments) == field_names()
+    assert all(len(text) > 8 for text in comments.values())
+    assert "3-6" in comments["num_panoramas"]
