@@ -29,10 +29,11 @@ MOVES: dict[str, str] = {
     # core/: the data, errors, configuration and the pipeline that runs the stages
     "types": "core/types", "errors": "core/errors", "config": "core/config", "config_tree": "core/config_tree",
     "pipeline": "core/pipeline", "keyframes": "core/keyframes", "progress": "core/progress",
-    "selfcheck": "core/selfcheck",
+    "selfcheck": "core/selfcheck", "presets": "core/presets", "map_product": "core/map_product",
     # io/: files in and out
     "inputs": "io/inputs", "outputs": "io/outputs", "output_contract": "io/output_contract", "tum": "io/tum",
     "io_utils": "io/atomic", "results_bag": "io/results_bag",
+    "bag_io": "io/bag_io",
     # ros/: the node, its ROS-free parts, the job process and the replayer
     "node": "ros/node", "node_config": "ros/config", "node_core": "ros/logic", "node_counters": "ros/counters",
     "node_intake": "ros/intake", "node_job": "ros/job", "node_params": "ros/params", "node_topics": "ros/topics",
@@ -66,10 +67,11 @@ SPLIT_DOTTED_DEFAULT = {"replay": "ros/replay_cli"}  # ``-m panoimager_ros.repla
 # old test path (below test/) -> new one; the test tree mirrors the source tree
 TEST_MOVES: dict[str, str] = {
     **{f"test_{m}.py": f"core/test_{m}.py" for m in ("config", "config_tree", "keyframes", "pipeline",
-                                                     "pipeline_checks", "pipeline_mask", "selfcheck")},
+                                                     "pipeline_checks", "pipeline_mask", "selfcheck",
+                                                     "presets", "map_product", "config_docs")},
     "test_inputs.py": "io/test_inputs.py", "test_io_utils.py": "io/test_atomic.py",
     "test_output_contract.py": "io/test_output_contract.py", "test_results_bag.py": "io/test_results_bag.py",
-    "test_tum.py": "io/test_tum.py",
+    "test_tum.py": "io/test_tum.py", "test_bag_io.py": "io/test_bag_io.py",
     "test_job_process.py": "ros/test_job_process.py", "jobproc_helpers.py": "ros/jobproc_helpers.py",
     "test_node.py": "ros/test_node.py", "test_node_config.py": "ros/test_config.py",
     "test_node_core.py": "ros/test_logic.py", "test_node_e2e.py": "ros/test_node_e2e.py",
