@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import pytest
 
 from panoimager_ros.completion.config import CompletionKind
@@ -42,3 +45,16 @@ def test_config_errors_are_named(tmp_path) -> None:
         make_config("fast", tmp_path / "missing.yaml")
     with pytest.raises(ConfigError, match="sigma|blend_sigma"):
         make_config("fast", overrides=["completion.blend_sigma=0"])
+
+
+PRESETS_FIXTURE = Path(__file__).parent / "data" / "config_presets.json"
+
+
+@pytest.mark.parametrize("preset", list(Preset))
+def test_each_preset_resolves_as_before_the_defaults_moved(preset) -> None:
+    """Every leaf of each preset's resolved config equals the snapshot taken before the dataclass
+    defaults became the ``default`` preset (issue 15): the CLI and the node behave exactly as before."""
+    expected = json.loads(PRESETS_FIXTURE.read_text())[preset.value]
+    got = flatten(make_config(preset))
+    assert sorted(got) == sorted(expected)
+    assert {k: v for k, v in got.items() if expected[k] != v} == {}
