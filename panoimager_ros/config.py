@@ -4,33 +4,29 @@
 dotted key (``splat.iterations``) usable with ``panoimager refine --set``,
 a YAML ``--config`` file, and the node's ``pipeline_overrides``.
 
-Presets:
-  * ``fast``    — the demo and CI: small charts, few iterations (minutes on 2 cores);
-  * ``default`` — balanced quality for offline refinement;
-  * ``quality`` — larger charts and longer optimisation.
+Presets (panoimager_ros/presets.py): the dataclass defaults ARE the ``default`` preset
+(balanced quality for offline refinement); ``fast`` (the demo, the node and CI: small charts,
+few iterations) and ``quality`` (larger charts, longer optimisation) are named dotted-key
+overrides on top of them. Validation runs on construction and after every layer of overrides
+(preset, ``--config`` file, ``--prior``/``--completion``, ``--set``); an error names the full
+dotted key (``config 'splat.iterations': must be >= 1, got 0``).
 """
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
 from panoimager_ros.completion.config import CompletionConfig, CompletionKind
-from panoimager_ros.config_tree import apply_dict, apply_overrides, revalidate, set_value
+from panoimager_ros.config_tree import apply_dict, apply_overrides, revalidate
 from panoimager_ros.errors import ConfigError
 from panoimager_ros.geometry.charts import ChartConfig
 from panoimager_ros.prior.factory import PriorConfig, PriorKind
+from panoimager_ros.presets import PRESET_OVERRIDES, Preset, parse_preset
 from panoimager_ros.prior.regime import RegimeConfig
 from panoimager_ros.selfcheck import SelfCheckConfig
 from panoimager_ros.splat.config import SplatConfig
-
-
-class Preset(enum.Enum):
-    FAST = "fast"
-    DEFAULT = "default"
-    QUALITY = "quality"
 
 
 @dataclass
@@ -59,39 +55,19 @@ class PipelineConfig:
     selfcheck: SelfCheckConfig = field(default_factory=SelfCheckConfig)  # re-render check after the fit (selfcheck.py)
 
     def __post_init__(self) -> None:
+        revalidate(self)  # the whole tree, errors keyed by full dotted paths
+
+    def validate(self) -> None:
+        """The checks of this node's own fields (``revalidate`` runs the children's first)."""
         if not 2 <= self.num_panoramas <= 6:
             raise ConfigError("num_panoramas", f"must be 2-6, got {self.num_panoramas}")
         if self.max_pano_height < 32:
             raise ConfigError("max_pano_height", f"must be >= 32, got {self.max_pano_height}")
 
 
-_PRESETS: dict[Preset, dict[str, Any]] = {
-    Preset.FAST: {
-        "max_pano_height": 256, "charts.size": 96,
-        "completion.num_targets": 8, "completion.size": 96,
-        "splat.iterations": 900, "splat.init_budget": 12000, "splat.max_gaussians": 25000,
-        "splat.densify.start_iter": 300,
-        "output.render_height": 128,
-    },
-    Preset.DEFAULT: {
-        "max_pano_height": 512, "charts.size": 160,
-        "completion.num_targets": 16, "completion.size": 160,
-        "splat.iterations": 1500, "splat.init_budget": 40000, "splat.max_gaussians": 80000,
-        "splat.densify.start_iter": 100,
-        "output.render_height": 256,
-    },
-    Preset.QUALITY: {
-        "max_pano_height": 1024, "charts.size": 256,
-        "completion.num_targets": 16, "completion.size": 256,
-        "splat.iterations": 5000, "splat.init_budget": 100000, "splat.max_gaussians": 300000,
-        "output.render_height": 512,
-    },
-}
-
-
-def preset_values(preset: Preset) -> dict[str, Any]:
-    """The dotted-key values a preset sets (on top of the dataclass defaults)."""
-    return dict(_PRESETS[preset])
+def preset_values(preset: Preset | str) -> dict[str, Any]:
+    """The dotted-key values a preset sets on top of the dataclass defaults (none for ``default``)."""
+    return dict(PRESET_OVERRIDES[parse_preset(preset)])
 
 
 def make_config(
@@ -102,31 +78,20 @@ def make_config(
     completion: Optional[str] = None,
 ) -> PipelineConfig:
     """Build a config: defaults < preset < YAML file < --prior/--completion < --set overrides."""
-    preset = preset if isinstance(preset, Preset) else _parse_preset(preset)
+    preset = parse_preset(preset)
     cfg = PipelineConfig()
-    for key, value in _PRESETS[preset].items():
-        set_value(cfg, key, value)
+    layers: list[dict[str, Any]] = [dict(PRESET_OVERRIDES[preset])]
     if config_file is not None:
-        apply_dict(cfg, _load_yaml(Path(config_file)))
-    if prior is not None:
-        set_value(cfg, "prior.kind", prior)
-    if completion is not None:
-        set_value(cfg, "completion.backend", completion)
-    apply_overrides(cfg, list(overrides or []))
+        layers.append(_load_yaml(Path(config_file)))
+    flags = {"prior.kind": prior, "completion.backend": completion}
+    layers.append({k: v for k, v in flags.items() if v is not None})
+    for values in layers:  # each layer is validated before the next is applied
+        apply_dict(cfg, values)
+        revalidate(cfg)
+    apply_overrides(cfg, list(overrides or []))  # validates after the --set values
     _propagate_seed(cfg)
     revalidate(cfg)
-    try:  # SplatConfig checks by method, not __post_init__: check it here, before any work
-        cfg.splat.validate()
-    except ConfigError as exc:
-        raise ConfigError(f"splat.{exc.key}", exc.problem) from None
     return cfg
-
-
-def _parse_preset(name: str) -> Preset:
-    try:
-        return Preset(name)
-    except ValueError:
-        raise ConfigError("preset", f"expected one of {', '.join(p.value for p in Preset)}, got {name!r}") from None
 
 
 def _propagate_seed(cfg: PipelineConfig) -> None:

@@ -81,15 +81,44 @@ def set_value(cfg: Any, key: str, value: Any) -> None:
         raise ConfigError(key, f"cannot use {value!r}: {exc}") from exc
 
 
-def revalidate(cfg: Any) -> None:
-    """Re-run ``__post_init__`` validation on every node of the tree (after overrides)."""
+def revalidate(cfg: Any, prefix: str = "") -> None:
+    """Validate every node of the tree, children first; a ConfigError names the full dotted key.
+
+    A node is checked by its ``validate()`` method when it has one, else by ``__post_init__``
+    (the check a dataclass runs on construction), so values set by :func:`set_value` after
+    construction are checked the same way. A node's error key is made a full dotted path from the
+    root (``splat.iterations``, ``prior.classical.ratio_test``), whatever prefix the node gave it.
+    """
     for f in dataclasses.fields(cfg):
         v = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(v):
-            revalidate(v)
-    post = getattr(cfg, "__post_init__", None)
-    if post is not None:
-        post()
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            revalidate(v, f"{prefix}{f.name}.")
+    check = getattr(cfg, "validate", None) or getattr(cfg, "__post_init__", None)
+    if check is None:
+        return
+    try:
+        check()
+    except ConfigError as exc:
+        key = full_key(prefix.rstrip("."), exc.key)
+        if key == exc.key:
+            raise
+        raise ConfigError(key, exc.problem) from None
+
+
+def full_key(path: str, key: str) -> str:
+    """The dotted key from the root of an error ``key`` raised by the node at ``path``.
+
+    ``key`` may already be full (``charts.size`` at ``charts``), start at some ancestor
+    (``classical.ratio_test`` at ``prior.classical``) or be relative (``iterations`` at ``splat``).
+    """
+    if not path:
+        return key
+    parts = path.split(".")
+    for i in range(len(parts)):  # the longest tail of the path that the key starts with
+        tail = ".".join(parts[i:])
+        if key == tail or key.startswith(tail + "."):
+            return ".".join(parts[:i] + [key])
+    return f"{path}.{key}"
 
 
 def apply_dict(cfg: Any, values: dict[str, Any], prefix: str = "") -> None:

@@ -78,7 +78,7 @@ def _gt_cam_from_world(prior, cap, kind: str):  # noqa: ANN001, ANN202
 def evaluate(scene: str, cfg: CompletionConfig, depth_noise: float = 0.0, chart_depth: bool = False,
              prior_kind: str = "oracle") -> list[str]:
     cap = make_capture(TrajectoryKind[scene.upper()], num_panos=4, height=256)
-    charts = [c for p in cap.panoramas for c in decompose(p.image, p.index, ChartConfig())]
+    charts = [c for p in cap.panoramas for c in decompose(p.image, p.index, ChartConfig(size=256))]  # as measured in BENCHMARKS.md
     prior = _prior(cap, charts, depth_noise, chart_depth, kind=prior_kind)
     targets = sample_targets(prior.pano_world_from_cam, cfg)
     clouds = build_reference_clouds(cap.panoramas, charts, prior, cfg)

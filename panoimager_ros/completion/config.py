@@ -60,7 +60,7 @@ class CompletionConfig:
     layout: TargetLayout = TargetLayout.FIBONACCI  # how viewing directions are assigned
     include_endpoints: bool = False  # positions at s = L k/(P-1) (True) or at mid-cells s = L (k+.5)/P
     fov_deg: float = 90.0  # horizontal = vertical FoV of every target (paper: 90)
-    size: int = 256  # target width = height, pixels
+    size: int = 160  # target width = height, pixels (the default preset; fast 96, quality 256)
     backend: CompletionKind = CompletionKind.WARP_INPAINT  # which completion backend fills the targets
     inpaint: InpaintMethod = InpaintMethod.NS  # hole filler of the embedded backend (best hole PSNR on the bench)
     inpaint_radius: float = 3.0  # neighbourhood radius (px) of the OpenCV inpainting methods

@@ -62,7 +62,7 @@ class ChartConfig:
     num_charts: int = 18  # N_v viewing directions (RINGS requires 18)
     sampling: ChartSampling = ChartSampling.RINGS  # layout of the viewing directions
     fov_deg: float = 90.0  # square chart FoV (deg); RINGS needs >= ~71.8 for full coverage
-    size: int = 256  # chart width = height, pixels
+    size: int = 160  # chart width = height, pixels (the default preset; fast 96, quality 256)
     blend_sigma: float = 0.25  # Gaussian blending sigma in normalised chart coords [-1, 1]
 
     def __post_init__(self) -> None:

@@ -31,6 +31,9 @@ class LearningRates:
     colors: float = 1e-2  # colour-logit lr (the colour is sigmoid(logit)); 4x 3DGS's 2.5e-3, which is tuned
     #   for 30k steps: here a view is drawn every ~1/80 steps and a Gaussian is seen in ~1/4 of them
 
+    def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
+        self.validate()
+
     def validate(self) -> None:
         for f in fields(self):
             val = getattr(self, f.name)
@@ -63,6 +66,9 @@ class LossWeights:
     depth_conf_threshold: float = 0.5  # confidence a prior-depth pixel needs for L_a, L_g sources and init
     reference_depth: float = 2.0  # the fit's world is scaled so the median confident depth is this (0 = no scaling)
 
+    def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
+        self.validate()
+
     def validate(self) -> None:
         for f in fields(self):
             val = getattr(self, f.name)
@@ -90,9 +96,9 @@ class LossSwitches:
 class SplatConfig:
     """Everything `fit_gaussians` needs besides the views."""
 
-    iterations: int = 7000  # optimisation steps (one view per step)
+    iterations: int = 1500  # optimisation steps (one view per step); the default preset (fast 900, quality 5000)
     seed: int = 0  # seeds torch and the numpy Generator (init sampling, view order)
-    init_budget: int = 100_000  # at most this many Gaussians from the back-projected depth
+    init_budget: int = 40_000  # at most this many Gaussians from the back-projected depth
     init_opacity: float = 0.5  # opacity of the initial Gaussians (paper range 0.1-0.5; the top end covers the
     #   surfaces at once; with lr.colors 1e-2 it gave +0.6 dB captured PSNR on the fast preset, BENCHMARKS.md)
     init_normal_ratio: float = 0.5  # initial Gaussians are discs on the depth's surface: thickness along the local
@@ -104,7 +110,7 @@ class SplatConfig:
     #   edges. The anchors (L_d, L_a, L_g) use confident depth only either way
     fallback: InitFallback = field(default_factory=InitFallback)  # initial Gaussians for the directions without
     #   confident depth (propagated / room layout / background sphere / median shell), splat/init_fallback.py
-    max_gaussians: int = 300_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
+    max_gaussians: int = 80_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
     image_downscale: int = 1  # integer factor the training images (and K, depth) are reduced by
     lr: LearningRates = field(default_factory=LearningRates)  # Adam learning rates
     loss: LossWeights = field(default_factory=LossWeights)  # loss weights / thresholds
@@ -116,6 +122,9 @@ class SplatConfig:
     backend: RasterBackend = RasterBackend.AUTO  # rasterizer backend
     device: str = "cpu"  # torch device ("cpu", "cuda", "cuda:0")
     log_every: int = 1  # record the per-term loss history every this many steps
+
+    def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
+        self.validate()
 
     def validate(self) -> "SplatConfig":
         """Raise ConfigError naming the first bad field; returns self for chaining."""

@@ -37,7 +37,7 @@ class DensifyPolicy:
     """When and how the Gaussian set grows and shrinks."""
 
     enabled: bool = True  # master switch; False leaves the set unchanged
-    start_iter: int = 500  # first step at which clone / split / prune may fire
+    start_iter: int = 100  # first step at which clone / split / prune may fire (the default preset; quality 500)
     stop_iter: int = 15_000  # no clone / split after this step (pruning by opacity also stops)
     interval: int = 100  # densify every `interval` steps inside [start_iter, stop_iter]
     grad_threshold: float = 0.0002  # mean NDC-space |d loss / d means2d| that triggers clone / split
@@ -49,6 +49,9 @@ class DensifyPolicy:
     opacity_reset_interval: int = 3000  # every this many steps (> 0) set opacity = min(opacity, reset_value); 0 = never
     reset_value: float = 0.01  # opacity after a reset (as a cap)
     max_gaussians: int = 300_000  # hard cap on the set size; growth beyond it is cut (largest gradients kept)
+
+    def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
+        self.validate()
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field."""

@@ -64,6 +64,9 @@ class InitFallback:
     share: float = 0.5  # fallback Gaussians get the budget in proportion to their pixels, at most this fraction
     #   (a fixed half took detail from well-measured scans: -0.3 dB captured on the orbit, fast)
 
+    def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
+        self.validate()
+
     def validate(self) -> None:
         if not isinstance(self.propagate_px, int) or self.propagate_px < 0:
             raise ConfigError("fallback.propagate_px", f"must be an integer >= 0, got {self.propagate_px!r}")

@@ -43,7 +43,7 @@ def test_config_validation(kwargs: dict) -> None:
 
 def test_default_config() -> None:
     cfg = ch.ChartConfig()
-    assert cfg.num_charts == 18 and cfg.sampling is ch.ChartSampling.RINGS and cfg.size == 256
+    assert cfg.num_charts == 18 and cfg.sampling is ch.ChartSampling.RINGS and cfg.size == 160  # the default preset
     assert cfg.blend_sigma == 0.25
 
 
@@ -250,7 +250,7 @@ def test_blend_bad_inputs() -> None:
 
 
 def test_decompose_full_size_shapes() -> None:
-    # Smoke at the full default size (18 x 256^2 from 1024 x 512); its speed is in BENCHMARKS.md.
+    # Smoke at the quality preset's size (18 x 256^2 from 1024 x 512); its speed is in BENCHMARKS.md.
     pano = np.zeros((512, 1024, 3), dtype=np.uint8)
-    out = ch.decompose(pano, 0, ch.ChartConfig())
+    out = ch.decompose(pano, 0, ch.ChartConfig(size=256))
     assert len(out) == 18 and out[0].image.shape == (256, 256, 3)
