@@ -113,3 +113,27 @@ def test_refine_then_render_end_to_end(tmp_path, capsys) -> None:
                  str(tmp_path / "many")]) == 0
     assert len(list((tmp_path / "many").glob("render_*.png"))) == 3
     assert main(["render", str(out), "--pose", "0 0 0 0 0 0 1", "--size", "30x16", "-o", str(png)]) == EXIT_INPUT
+
+
+@pytest.mark.parametrize("how, key", [
+    (["--set", "splat.iterations=0"], "splat.iterations"),
+    (["--set", "splat.densify.interval=0"], "splat.densify.interval"),
+    (["--set", "prior.classical.ratio_test=2"], "prior.classical.ratio_test"),
+    ("config:splat:\n  lr:\n    colors: -1\n", "splat.lr.colors"),
+    ("config:charts.size: 4\n", "charts.size"),
+])
+def test_bad_config_value_is_one_line_before_any_work(how, key, tmp_path, monkeypatch, capsys) -> None:
+    """Every path (--set, --config) validates the whole tree before the input is read; the key is full."""
+    import panoimager_ros.inputs as inputs
+
+    def _no_read(*_a: object, **_k: object) -> None:
+        raise AssertionError("the input was read before the config was checked")
+
+    monkeypatch.setattr(inputs, "read_frames", _no_read)
+    if isinstance(how, str):
+        f = tmp_path / "c.yaml"
+        f.write_text(how.removeprefix("config:"))
+        how = ["--config", str(f)]
+    rc, line = _run_refine(capsys, str(tmp_path / "in.mcap"), "-o", str(tmp_path / "o"), *how)
+    assert rc == EXIT_INPUT and line.startswith(f"panoimager: error: config '{key}': ")
+    assert not (tmp_path / "o").exists()

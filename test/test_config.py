@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from panoimager_ros.completion.config import CompletionKind
-from panoimager_ros.config import Preset, make_config, preset_values
+from panoimager_ros.config import PipelineConfig, Preset, make_config, preset_values
 from panoimager_ros.config_tree import flatten
 from panoimager_ros.errors import ConfigError
 from panoimager_ros.prior.factory import PriorKind
@@ -58,3 +58,49 @@ def test_each_preset_resolves_as_before_the_defaults_moved(preset) -> None:
     got = flatten(make_config(preset))
     assert sorted(got) == sorted(expected)
     assert {k: v for k, v in got.items() if expected[k] != v} == {}
+
+
+def test_dataclass_defaults_are_the_default_preset() -> None:
+    assert flatten(PipelineConfig()) == flatten(make_config(Preset.DEFAULT))
+    assert preset_values(Preset.DEFAULT) == {}
+    assert preset_values("fast") and preset_values(Preset.QUALITY)  # named overrides on top of the defaults
+
+
+@pytest.mark.parametrize("preset", [Preset.FAST, Preset.QUALITY])
+def test_named_overrides_are_all_a_preset_changes(preset) -> None:
+    base, cfg = flatten(PipelineConfig()), flatten(make_config(preset))
+    changed = {k for k in cfg if cfg[k] != base[k]}
+    assert changed == {k for k, v in preset_values(preset).items() if base[k] != v}
+
+
+@pytest.mark.parametrize("override, key", [
+    ("splat.iterations=0", "splat.iterations"),
+    ("splat.lr.colors=-1", "splat.lr.colors"),
+    ("splat.fallback.share=1", "splat.fallback.share"),
+    ("prior.classical.ratio_test=2", "prior.classical.ratio_test"),
+    ("charts.size=4", "charts.size"),
+    ("regime.grid_height=1", "regime.grid_height"),
+])
+def test_every_override_is_validated_with_its_full_key(override, key, tmp_path) -> None:
+    with pytest.raises(ConfigError) as info:
+        make_config("fast", overrides=[override])
+    assert info.value.key == key
+    name, value = override.split("=")
+    f = tmp_path / "c.yaml"
+    f.write_text(f"{name}: {value}\n")
+    with pytest.raises(ConfigError) as info:  # the --config path
+        make_config("default", f)
+    assert info.value.key == key
+
+
+def test_construction_validates_the_tree() -> None:
+    from panoimager_ros.splat.config import SplatConfig
+
+    cfg = PipelineConfig()
+    cfg.splat.iterations = 0
+    with pytest.raises(ConfigError) as info:
+        PipelineConfig(splat=cfg.splat)  # a node built earlier and changed since is checked again
+    assert info.value.key == "splat.iterations"
+    with pytest.raises(ConfigError) as info:
+        SplatConfig(iterations=0)
+    assert info.value.key == "iterations"

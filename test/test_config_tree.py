@@ -8,7 +8,8 @@ from typing import Optional
 
 import pytest
 
-from panoimager_ros.config_tree import apply_dict, apply_overrides, coerce, flatten, set_value, to_dict
+from panoimager_ros.config_tree import (apply_dict, apply_overrides, coerce, flatten, full_key, revalidate, set_value,
+                                        to_dict)
 from panoimager_ros.errors import ConfigError
 
 
@@ -81,3 +82,47 @@ def test_coerce_rejects_lossy_ints() -> None:
     with pytest.raises(ValueError):
         coerce(1.5, int)
     assert coerce("7", int) == 7 and coerce(True, bool) is True
+
+
+@dataclass
+class Leaf:
+    steps: int = 1  # checked by a validate() method with a key relative to this node
+
+    def validate(self) -> None:
+        if self.steps < 1:
+            raise ConfigError("steps", f"must be >= 1, got {self.steps}")
+
+
+@dataclass
+class Mid:
+    leaf: Leaf = field(default_factory=Leaf)  # a nested node
+
+
+@dataclass
+class Root:
+    mid: Mid = field(default_factory=Mid)  # two levels down
+    inner: Inner = field(default_factory=Inner)  # raises "inner.sigma" (already full)
+
+
+def test_revalidate_runs_validate_methods_and_names_the_full_key() -> None:
+    cfg = Root()
+    set_value(cfg, "mid.leaf.steps", 0)  # no check on set
+    with pytest.raises(ConfigError) as info:
+        revalidate(cfg)
+    assert info.value.key == "mid.leaf.steps" and "got 0" in info.value.problem
+    cfg = Root()
+    with pytest.raises(ConfigError) as info:
+        apply_overrides(cfg, ["inner.sigma=-1"])
+    assert info.value.key == "inner.sigma"
+
+
+@pytest.mark.parametrize("path, key, full", [
+    ("", "n", "n"),
+    ("splat", "iterations", "splat.iterations"),
+    ("splat.lr", "lr.colors", "splat.lr.colors"),
+    ("prior.classical", "classical.ratio_test", "prior.classical.ratio_test"),
+    ("charts", "charts.size", "charts.size"),
+    ("completion.diffusion", "completion.diffusion.steps", "completion.diffusion.steps"),
+])
+def test_full_key_known_values(path, key, full) -> None:
+    assert full_key(path, key) == full
