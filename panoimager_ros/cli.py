@@ -14,10 +14,16 @@ import numpy as np
 
 from panoimager_ros.cli_checks import (EXIT_TERMINATED, OneLineParser, Terminated, install_termination_handler,
                                         parse_pose, print_error)
+from panoimager_ros.completion.config import CompletionKind
 from panoimager_ros.errors import CancelledError, InputError, PanoImagerError
+from panoimager_ros.presets import Preset
+from panoimager_ros.prior.kinds import PriorKind
 
 EXIT_INPUT = 2
 EXIT_CANCELLED = 3
+PRESETS = [p.value for p in Preset]  # the choices derive from the enums
+PRIORS = [k.value for k in PriorKind]
+COMPLETIONS = [k.value for k in CompletionKind]
 
 
 def _refine_parser(sub: argparse._SubParsersAction) -> None:
@@ -27,13 +33,13 @@ def _refine_parser(sub: argparse._SubParsersAction) -> None:
                    help="output folder: new, empty, or a previous panoimager output (replaced atomically)")
     p.add_argument("--force", action="store_true",
                    help="also replace an older/incomplete output (only output files, never other files)")
-    p.add_argument("--preset", default="default", choices=["fast", "default", "quality"])
+    p.add_argument("--preset", default=Preset.DEFAULT.value, choices=PRESETS)
     p.add_argument("--config", help="YAML file of config keys (nested or dotted)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config key (repeatable), e.g. --set splat.iterations=500")
     p.add_argument("--image-topic", help="bag topic of the panoramas (default: the first 2:1 image topic)")
-    p.add_argument("--prior", choices=["classical", "da3", "vggt", "oracle"])
-    p.add_argument("--completion", choices=["warp_inpaint", "diffusion", "none"])
+    p.add_argument("--prior", choices=PRIORS)
+    p.add_argument("--completion", choices=COMPLETIONS)
     p.add_argument("--num-panoramas", type=int, help="keyframes to select (3-6, default 4)")
     p.add_argument("--write-bag", action="store_true", help="also write results.mcap (cloud, poses, renders)")
 
@@ -56,8 +62,8 @@ def _bench_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenes", nargs="+", default=["rotation", "line", "orbit", "mesh"],
                    choices=["rotation", "line", "orbit", "mesh"],
                    help="rotation line orbit mesh (mesh only when ../shared/data is present)")
-    p.add_argument("--preset", default="fast", choices=["fast", "default", "quality"])
-    p.add_argument("--prior", nargs="+", default=["oracle", "classical"], choices=["classical", "da3", "vggt", "oracle"],
+    p.add_argument("--preset", default=Preset.FAST.value, choices=PRESETS)
+    p.add_argument("--prior", nargs="+", default=[PriorKind.ORACLE.value, PriorKind.CLASSICAL.value], choices=PRIORS,
                    help="prior backends to evaluate")
     p.add_argument("--height", type=int, default=512, help="panorama height of the generated scenes")
     p.add_argument("--ablation", action="store_true", help="also run the paper's ablation columns")

@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 from msg_adapters.image import numpy_to_image
 from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
 from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
+from msg_adapters.slam_status import SlamStatusType
 from panoimager_ros.config_tree import flatten
 from panoimager_ros.errors import PanoImagerError
 from panoimager_ros.job_process import run_in_process
@@ -181,16 +182,16 @@ class PanoImagerNode(Node):
         super().destroy_node()
 
 
-def _status_class(kind: str) -> type:
-    if kind == "bool":
+def _status_class(kind: SlamStatusType) -> type:
+    if kind is SlamStatusType.BOOL:
         from std_msgs.msg import Bool
 
         return Bool
-    if kind == "odometry":
+    if kind is SlamStatusType.ODOMETRY:
         from nav_msgs.msg import Odometry
 
         return Odometry
-    if kind == "diagnostics":
+    if kind is SlamStatusType.DIAGNOSTICS:
         return DiagnosticArray
     return String
 

@@ -12,11 +12,16 @@ from __future__ import annotations
 import enum
 import math
 import os
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
+from msg_adapters.slam_status import SlamStatusType
+from panoimager_ros.completion.config import CompletionKind
 from panoimager_ros.errors import ConfigError
+from panoimager_ros.presets import Preset
+from panoimager_ros.prior.kinds import PriorKind
 
 
 class TriggerPolicy(enum.Enum):
@@ -72,7 +77,7 @@ class NodeConfig:
     image_topics: list[str] = field(default_factory=lambda: ["/camera/pano/image_raw"])  # ERP panorama topics
     compressed: CompressedMode = CompressedMode.AUTO  # auto (by the topic's type), true (CompressedImage), false (Image)
     slam_status_topic: str = "/slam/status"  # SLAM health topic
-    slam_status_type: str = "string"  # string | bool | odometry | diagnostics
+    slam_status_type: SlamStatusType = SlamStatusType.STRING  # string | bool | odometry | diagnostics
     slam_failure_states: list[str] = field(default_factory=lambda: ["NOT_INITIALIZED", "INITIALIZING", "LOST"])  # states that count as failure (string)
     slam_diagnostic_name: str = ""  # status name to watch for "diagnostics" ("" = any)
     slam_init_timeout: float = 10.0  # s without an OK status while panoramas arrive counts as failure (0 = off)
@@ -82,9 +87,9 @@ class NodeConfig:
     cooldown_s: float = 30.0  # minimum time between automatic jobs
     output_dir: str = "panoimager_out"  # jobs are written to output_dir/job_N/
     world_frame_id: str = "panoimager_map"  # frame of the published map
-    preset: str = "fast"  # fast | default | quality
-    prior: str = "classical"  # classical | da3 | vggt | oracle
-    completion: str = "warp_inpaint"  # warp_inpaint | diffusion | none
+    preset: Preset = Preset.FAST  # fast | default | quality (the pipeline preset of the jobs)
+    prior: PriorKind = PriorKind.CLASSICAL  # classical | da3 | vggt | oracle
+    completion: CompletionKind = CompletionKind.WARP_INPAINT  # warp_inpaint | diffusion | none
     qos_image: ImageQos = ImageQos.AUTO  # auto (match the publishers) | reliable | best_effort | sensor_data
     qos_depth: int = 10  # history depth of the image subscriptions (1-100)
     pipeline_overrides: list[str] = field(default_factory=list)  # extra "key=value" pipeline settings
@@ -96,11 +101,13 @@ class NodeConfig:
     max_frame_rate: float = 10.0  # frames/s per topic decoded for keyframe selection; faster streams are thinned (0 = all)
 
     def __post_init__(self) -> None:
-        if self.slam_status_type not in ("string", "bool", "odometry", "diagnostics"):
-            raise ConfigError("slam_status_type", f"expected string|bool|odometry|diagnostics, got {self.slam_status_type!r}")
+        self.slam_status_type = parse_enum("slam_status_type", self.slam_status_type, SlamStatusType)
+        self.preset = parse_enum("preset", self.preset, Preset)
+        self.prior = parse_enum("prior", self.prior, PriorKind)
+        self.completion = parse_enum("completion", self.completion, CompletionKind)
+        self.trigger_policy = parse_enum("trigger_policy", self.trigger_policy, TriggerPolicy)
         self.compressed = CompressedMode.parse(self.compressed)
         self.qos_image = ImageQos.parse(self.qos_image)
-        self.preset, self.prior, self.completion = (str(v).strip() for v in (self.preset, self.prior, self.completion))
         for key, (low, high) in INT_RANGES.items():
             value = getattr(self, key)
             if not low <= value <= high:
@@ -113,6 +120,20 @@ class NodeConfig:
             raise ConfigError("image_topics", "needs at least one topic")
         if any(not t.strip() for t in self.image_topics):
             raise ConfigError("image_topics", f"expected topic names, got {self.image_topics}")
+
+
+E = typing.TypeVar("E", bound=enum.Enum)
+
+
+def parse_enum(key: str, value: object, kind: type[E]) -> E:
+    """``value`` (a member, or its value as text) as a member of ``kind``; a ConfigError lists the values."""
+    if isinstance(value, kind):
+        return value
+    text = str(value).strip()
+    for member in kind:
+        if text == member.value:
+            return member
+    raise ConfigError(key, f"expected one of {', '.join(str(m.value) for m in kind)}, got {value!r}")
 
 
 def field_comments(cls: Optional[type] = None) -> dict[str, str]:
@@ -134,8 +155,6 @@ def field_comments(cls: Optional[type] = None) -> dict[str, str]:
 
 def from_node_params(values: dict[str, Any]) -> NodeConfig:
     """NodeConfig from ROS parameter values: blank list entries dropped, each value coerced to its field."""
-    import typing
-
     from panoimager_ros.config_tree import coerce
 
     hints = typing.get_type_hints(NodeConfig)
@@ -159,21 +178,25 @@ INT_RANGES: dict[str, tuple[int, int]] = {
 }
 
 
-def check_pipeline_settings(cfg: NodeConfig) -> Any:
-    """The pipeline config the node's jobs will use; a ConfigError names the node parameter at fault."""
-    from panoimager_ros.completion.config import CompletionKind
-    from panoimager_ros.config import Preset, make_config
-    from panoimager_ros.prior.factory import PriorKind
+def pipeline_config(cfg: NodeConfig, num_panoramas: Optional[int] = None) -> Any:
+    """The validated PipelineConfig of the node's jobs: ``preset`` < ``prior``/``completion`` <
+    ``pipeline_overrides`` (< ``num_panoramas``, a job's panorama count). Blank overrides are ignored."""
+    from panoimager_ros.config import make_config
 
-    for key, kind in (("preset", Preset), ("prior", PriorKind), ("completion", CompletionKind)):
-        allowed = [m.value for m in kind]
-        if getattr(cfg, key) not in allowed:
-            raise ConfigError(key, f"expected one of {', '.join(allowed)}, got {getattr(cfg, key)!r}")
+    overrides = [o for o in cfg.pipeline_overrides if o.strip()]
+    if num_panoramas is not None:
+        overrides.append(f"num_panoramas={num_panoramas}")
+    return make_config(cfg.preset, None, overrides, cfg.prior.value, cfg.completion.value)
+
+
+def check_pipeline_settings(cfg: NodeConfig) -> Any:
+    """Build and validate the pipeline config at start (and on a parameter change); a ConfigError
+    names the node parameter at fault (``preset``, ``prior`` and ``completion`` are enums already)."""
     for item in cfg.pipeline_overrides:
-        if "=" not in item:
+        if item.strip() and "=" not in item:
             raise ConfigError("pipeline_overrides", f"expected 'key=value' entries, got {item!r}")
     try:
-        return make_config(cfg.preset, None, list(cfg.pipeline_overrides), cfg.prior, cfg.completion)
+        return pipeline_config(cfg)
     except ConfigError as exc:
         raise ConfigError("pipeline_overrides", str(exc)) from None
 

@@ -21,7 +21,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from msg_adapters.image import ImageTooLargeError, msg_to_numpy
-from msg_adapters.slam_status import SlamStatusType, SlamWatchdog, interpret_status
+from msg_adapters.slam_status import SlamWatchdog, interpret_status
 from panoimager_ros.errors import CancelledError, InputError, PanoImagerError
 from panoimager_ros.geometry.erp import check_erp_shape
 from panoimager_ros.keyframes import KeyframeBuffer
@@ -165,7 +165,7 @@ class NodeCore:
     def on_status_msg(self, msg: Any, t: Optional[float] = None) -> None:
         """SLAM status callback; never raises. ``t`` defaults to ``clock()``, read under the lock."""
         try:
-            state = interpret_status(msg, SlamStatusType(self.cfg.slam_status_type), self.cfg.slam_failure_states,
+            state = interpret_status(msg, self.cfg.slam_status_type, self.cfg.slam_failure_states,
                                      self.cfg.slam_diagnostic_name or None)
         except Exception as exc:  # PanoImagerError, or a TypeError from a malformed field
             self._reject(f"{self.cfg.slam_status_topic}: {exc}", RejectReason.STATUS)

@@ -12,19 +12,17 @@ from typing import Any
 
 import numpy as np
 
-from panoimager_ros.node_config import NodeConfig
+from panoimager_ros.node_config import NodeConfig, pipeline_config
 from panoimager_ros.types import CancelToken, Panorama, ProgressCallback
 
 
 def pipeline_job(cfg: NodeConfig, panos: list[Panorama], out_dir: Path, *, cancel: CancelToken,
                  progress: ProgressCallback) -> dict[str, Any]:
     """Run the pipeline, write ``out_dir`` atomically, return the map to publish."""
-    from panoimager_ros.config import make_config
     from panoimager_ros.outputs import model_arrays, render_panorama, write_outputs
     from panoimager_ros.pipeline import run_pipeline
 
-    overrides = [o for o in cfg.pipeline_overrides if o.strip()] + [f"num_panoramas={len(panos)}"]
-    pcfg = make_config(cfg.preset, None, overrides, cfg.prior, cfg.completion)
+    pcfg = pipeline_config(cfg, num_panoramas=len(panos))
     result = run_pipeline(panos, pcfg, progress=progress, cancel=cancel)
     cancel.raise_if_cancelled("writing outputs")
     write_outputs(result, pcfg, out_dir)

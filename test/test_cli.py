@@ -137,3 +137,21 @@ def test_bad_config_value_is_one_line_before_any_work(how, key, tmp_path, monkey
     rc, line = _run_refine(capsys, str(tmp_path / "in.mcap"), "-o", str(tmp_path / "o"), *how)
     assert rc == EXIT_INPUT and line.startswith(f"panoimager: error: config '{key}': ")
     assert not (tmp_path / "o").exists()
+
+
+def test_choices_derive_from_the_enums() -> None:
+    import argparse
+
+    from panoimager_ros.cli import build_parser
+    from panoimager_ros.completion.config import CompletionKind
+    from panoimager_ros.presets import Preset
+    from panoimager_ros.prior.kinds import PriorKind
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for command in ("refine", "bench"):
+        actions = {a.dest: a for a in sub.choices[command]._actions}
+        assert actions["preset"].choices == [p.value for p in Preset]
+        assert actions["prior"].choices == [k.value for k in PriorKind]
+    refine = {a.dest: a for a in sub.choices["refine"]._actions}
+    assert refine["completion"].choices == [k.value for k in CompletionKind]
+    assert refine["preset"].default == Preset.DEFAULT.value

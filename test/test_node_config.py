@@ -168,3 +168,41 @@ def test_every_field_has_a_description():
     assert set(comments) == field_names()
     assert all(len(text) > 8 for text in comments.values())
     assert "3-6" in comments["num_panoramas"]
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    (dict(preset="turbo"), "preset"), (dict(prior="nonsense"), "prior"), (dict(completion="magic"), "completion"),
+    (dict(trigger_policy="sometimes"), "trigger_policy"), (dict(prior="nonsense", preset="turbo"), "preset"),
+])
+def test_enum_fields_refuse_unknown_names_on_construction(kwargs, key):
+    with pytest.raises(ConfigError) as info:
+        NodeConfig(**kwargs)
+    assert info.value.key == key and repr(kwargs[key]) in str(info.value)
+
+
+def test_enum_fields_hold_members():
+    from msg_adapters.slam_status import SlamStatusType
+    from panoimager_ros.completion.config import CompletionKind
+    from panoimager_ros.presets import Preset
+    from panoimager_ros.prior.kinds import PriorKind
+
+    cfg = NodeConfig(preset="default", prior="oracle", completion="none", slam_status_type="bool")
+    assert (cfg.preset, cfg.prior, cfg.completion) == (Preset.DEFAULT, PriorKind.ORACLE, CompletionKind.NONE)
+    assert cfg.slam_status_type is SlamStatusType.BOOL
+    hints = typing.get_type_hints(NodeConfig)
+    for key in ("preset", "prior", "completion", "slam_status_type", "trigger_policy", "qos_image", "compressed"):
+        assert isinstance(getattr(NodeConfig(), key), hints[key])
+    assert flatten(cfg)["preset"] == "default"  # the ROS parameter value stays the string
+
+
+def test_pipeline_config_is_the_preset_with_the_node_settings():
+    from panoimager_ros.config import make_config
+    from panoimager_ros.node_config import pipeline_config
+
+    cfg = from_params({"preset": "quality", "prior": "oracle", "pipeline_overrides": ["splat.iterations=7", " "]})
+    pcfg = pipeline_config(cfg, num_panoramas=3)
+    expected = make_config("quality", None, ["splat.iterations=7", "num_panoramas=3"], "oracle", "warp_inpaint")
+    assert flatten(pcfg) == flatten(expected)
+    with pytest.raises(ConfigError) as info:  # validated at start, naming the parameter and the full key
+        check_pipeline_settings(from_params({"pipeline_overrides": ["splat.iterations=0"]}))
+    assert info.value.key == "pipeline_overrides" and "splat.iterations" in str(info.value)

@@ -9,13 +9,13 @@ first ``estimate``. Importing this module imports no torch.
 
 from __future__ import annotations
 
-import enum
 import importlib.util
 from dataclasses import dataclass, field
 
 from panoimager_ros.errors import BackendUnavailableError, ConfigError
 from panoimager_ros.prior.consistency import ConsistencyConfig
 from panoimager_ros.prior.da3 import Da3Config
+from panoimager_ros.prior.kinds import PriorKind
 from panoimager_ros.prior.mask import MaskConfig
 from panoimager_ros.prior.oracle import OracleConfig
 from panoimager_ros.prior.vggt import VggtConfig, vggt_unavailable_reason
@@ -32,13 +32,6 @@ except ModuleNotFoundError as _exc:  # the classical backend module is not writt
     @dataclass
     class ClassicalConfig:  # type: ignore[no-redef]
         """Placeholder until panoimager_ros.prior.classical exists (make_prior(CLASSICAL) then fails clearly)."""
-
-
-class PriorKind(enum.Enum):
-    CLASSICAL = "classical"  # embedded feature matching + pose averaging + plane sweep (no SfM, no weights)
-    DA3 = "da3"  # Depth Anything 3 multi-view model (local checkpoint)
-    VGGT = "vggt"  # VGGT multi-view model (optional package + local checkpoint)
-    ORACLE = "oracle"  # ground-truth poses and depth (benchmarks only)
 
 
 @dataclass

@@ -39,6 +39,7 @@ from panoimager_ros.bench.metrics import psnr, ssim  # noqa: E402
 from panoimager_ros.bench.seed_stats import markdown_table, paired_summary  # noqa: E402
 from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations  # noqa: E402
 from panoimager_ros.geometry.se3 import invert_pose, make_pose  # noqa: E402
+from panoimager_ros.presets import Preset  # noqa: E402
 
 ABLATION_COLUMNS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Lc+Ld", ("splat.switches.use_l_g=false", "splat.switches.use_l_a=false")),
@@ -238,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="orbit", choices=["orbit", "line", "rotation"])
     ap.add_argument("--prior", default="oracle")
-    ap.add_argument("--preset", default="default", choices=["fast", "default", "quality"])
+    ap.add_argument("--preset", default=Preset.DEFAULT.value, choices=[p.value for p in Preset])
     ap.add_argument("--set", dest="sets", action="append", default=[], help="dotted config override k=v")
     ap.add_argument("--ablation", action="store_true", help="run the ablation columns")
     ap.add_argument("--column", dest="columns", action="append", default=[], metavar="NAME:KEY=V[ KEY=V...]",
