@@ -35,6 +35,10 @@ class ImageCodec(enum.Enum):
     PNG = "png"
 
 
+IMAGE_MSGTYPE = "sensor_msgs/msg/Image"  # raw image
+COMPRESSED_IMAGE_MSGTYPE = "sensor_msgs/msg/CompressedImage"  # jpeg / png image
+IMAGE_TYPES: tuple[str, ...] = (IMAGE_MSGTYPE, COMPRESSED_IMAGE_MSGTYPE)  # the message types msg_to_numpy reads
+
 # encoding -> (channels, bytes per channel)
 _LAYOUT: dict[ImageEncoding, tuple[int, int]] = {
     ImageEncoding.RGB8: (3, 1),
@@ -172,7 +176,7 @@ def numpy_to_image(arr: np.ndarray, encoding: ImageEncoding | str = ImageEncodin
         msg_cls: Image class (rclpy by default, or a rosbags typestore class).
     """
     enc = parse_encoding(encoding, "numpy_to_image")
-    cls = msg_cls if msg_cls is not None else resolve_class("sensor_msgs/msg/Image")
+    cls = msg_cls if msg_cls is not None else resolve_class(IMAGE_MSGTYPE)
     px = np.ascontiguousarray(_pixels_for(arr, enc))
     if enc is ImageEncoding.MONO16:
         px = px.astype("<u2")
@@ -261,7 +265,7 @@ def numpy_to_compressed(arr: np.ndarray, stamp: float | Any = 0.0, frame_id: str
     a = np.asarray(arr)
     if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
         raise InputError(f"array {a.shape} {a.dtype}", "an (H, W, 3) uint8 RGB array to compress")
-    cls = msg_cls if msg_cls is not None else resolve_class("sensor_msgs/msg/CompressedImage")
+    cls = msg_cls if msg_cls is not None else resolve_class(COMPRESSED_IMAGE_MSGTYPE)
     params = [int(cv2.IMWRITE_JPEG_QUALITY), int(quality)] if fmt is ImageCodec.JPEG else []
     ok, enc = cv2.imencode(f".{'jpg' if fmt is ImageCodec.JPEG else 'png'}", a[:, :, ::-1], params)
     if not ok:

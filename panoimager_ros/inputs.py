@@ -13,9 +13,10 @@ from typing import Iterator, Optional
 import cv2
 import numpy as np
 
+from msg_adapters.image import IMAGE_TYPES
+from panoimager_ros.bag_io import open_bag
 from panoimager_ros.errors import InputError
 
-IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 MIN_PANO_HEIGHT = 32  # px (width 64): smaller frames hold too little image to register or fit
 MIN_SIZE_REASON = ("smaller panoramas hold too little image for the perspective charts and feature matching "
@@ -67,20 +68,9 @@ def _folder_frames(p: Path) -> list[Frame]:
     return frames
 
 
-def _open_reader(p: Path):  # noqa: ANN202 - rosbags reader
-    from rosbags.highlevel import AnyReader
-
-    try:
-        reader = AnyReader([p])
-        reader.open()
-    except Exception as exc:  # rosbags raises several unrelated types for broken bags
-        raise InputError(str(p), f"could not open as a rosbag2 bag (empty or truncated?): {exc}") from exc
-    return reader
-
-
 def list_image_topics(path: str | Path) -> dict[str, str]:
     """{topic: msgtype} of the image topics in a bag."""
-    reader = _open_reader(Path(path))
+    reader = open_bag(Path(path))
     try:
         return {c.topic: c.msgtype for c in reader.connections if c.msgtype in IMAGE_TYPES}
     finally:
@@ -90,7 +80,7 @@ def list_image_topics(path: str | Path) -> dict[str, str]:
 def _bag_frames(p: Path, image_topic: Optional[str]) -> Iterator[Frame]:
     from msg_adapters.image import msg_to_numpy
 
-    reader = _open_reader(p)
+    reader = open_bag(p)
     try:
         conns = _select_connections(reader, p, image_topic)
         try:

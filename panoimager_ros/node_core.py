@@ -20,7 +20,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from msg_adapters.image import ImageTooLargeError, msg_to_numpy
+from msg_adapters.image import IMAGE_TYPES, ImageTooLargeError, msg_to_numpy
 from msg_adapters.slam_status import SlamWatchdog, interpret_status
 from panoimager_ros.errors import CancelledError, InputError, PanoImagerError
 from panoimager_ros.geometry.erp import check_erp_shape
@@ -29,7 +29,6 @@ from panoimager_ros.node_config import NodeConfig, TriggerPolicy
 from panoimager_ros.node_counters import DropReason, InputCounters, RejectReason, truncate
 from panoimager_ros.types import CancelToken, Panorama
 
-IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 SHUTDOWN_GRACE_S = 3.0  # at shutdown, a job process still running this long after the cancel is terminated
 
 

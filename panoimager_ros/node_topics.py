@@ -30,11 +30,12 @@ from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
+from msg_adapters.image import COMPRESSED_IMAGE_MSGTYPE, IMAGE_MSGTYPE
 from panoimager_ros.node_config import CompressedMode, ImageQos, NodeConfig
 from panoimager_ros.node_counters import DropReason, InputCounters
 from panoimager_ros.node_intake import DuplicateWindow, FrameIntake, RateThinner, SequenceTracker
 
-TYPE_NAMES = {Image: "sensor_msgs/msg/Image", CompressedImage: "sensor_msgs/msg/CompressedImage"}
+TYPE_NAMES = {Image: IMAGE_MSGTYPE, CompressedImage: COMPRESSED_IMAGE_MSGTYPE}
 WRONG_TYPE_WARN_EVERY_S = 30.0  # a topic of another type is reported at most this often
 DEDUP_AFTER_SWITCH_S = 3.0  # copies from the old subscription are dropped this long after a switch
 

@@ -129,14 +129,9 @@ class BagReplayer:
 
     # ------------------------------------------------------------- open / close
     def open(self) -> "BagReplayer":
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
+        from panoimager_ros.bag_io import open_bag
 
-        reader = AnyReader([self.path], default_typestore=get_typestore(Stores.ROS2_JAZZY))
-        try:
-            reader.open()
-        except Exception as exc:  # rosbags raises several reader error types
-            raise InputError(f"bag '{self.path}'", f"a readable rosbag2 bag ({exc})") from exc
+        reader = open_bag(self.path, f"bag '{self.path}'")
         self._reader = reader
         available = sorted(self.all_topics)
         unknown = [t for t in self.config.topics if t not in available]

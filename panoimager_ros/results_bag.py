@@ -34,6 +34,7 @@ import numpy as np
 from msg_adapters.image import numpy_to_image
 from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
 from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
+from panoimager_ros.bag_io import typestore
 from panoimager_ros.errors import InputError
 from panoimager_ros.io_utils import move_into_place
 
@@ -54,12 +55,6 @@ class BagMessage:
     msgtype: str  # e.g. "sensor_msgs/msg/PointCloud2"
     stamp_ns: int  # log time (= header stamp), ns
     msg: Any  # rosbags message instance
-
-
-def _typestore() -> Any:
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS2_JAZZY)
 
 
 def _stamps_s(result: "PipelineResult") -> list[float]:
@@ -85,7 +80,7 @@ def results_messages(result: "PipelineResult", cfg: "PipelineConfig", frame_id: 
     """The bag's messages (rosbags classes) for a PipelineResult, in log-time order."""
     from panoimager_ros.outputs import render_panorama
 
-    ts = _typestore()
+    ts = typestore()
     types = ts.types
     poses = [np.asarray(p, dtype=np.float64) for p in result.prior.pano_world_from_cam]
     if not poses:
@@ -115,7 +110,7 @@ def results_messages(result: "PipelineResult", cfg: "PipelineConfig", frame_id: 
 def _write_bag_dir(bag_dir: Path, messages: list[BagMessage]) -> None:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    ts = _typestore()
+    ts = typestore()
     with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         conns: dict[str, Any] = {}
         for m in messages:

@@ -60,3 +60,12 @@ def test_bad_inputs_name_the_input(case, tmp_path, make_bag, pano) -> None:
     with pytest.raises(InputError) as err:
         read_frames(path, topic)
     assert str(err.value).strip() and "\n" not in str(err.value)
+
+
+def test_one_list_of_image_message_types() -> None:
+    """inputs.py (the CLI's bag reader) and node_core.py (direct replay) accept the same image types."""
+    from msg_adapters import image
+    from panoimager_ros import inputs, node_core
+
+    assert image.IMAGE_TYPES == ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+    assert inputs.IMAGE_TYPES is image.IMAGE_TYPES and node_core.IMAGE_TYPES is image.IMAGE_TYPES

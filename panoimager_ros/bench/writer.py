@@ -24,6 +24,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
+from panoimager_ros.bag_io import typestore
 from panoimager_ros.bench.scenes import SceneCapture
 from panoimager_ros.errors import InputError
 from panoimager_ros.geometry.se3 import matrix_to_quat_wxyz, project_to_so3, quat_wxyz_to_xyzw
@@ -57,12 +58,6 @@ class _Record:
 def stamp_to_ns(stamp: float) -> int:
     """Seconds (float) -> integer nanoseconds, rounded."""
     return int(round(float(stamp) * 1e9))
-
-
-def _typestore() -> Any:
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS2_JAZZY)
 
 
 def _header(ts: Any, stamp_ns: int, frame_id: str) -> Any:
@@ -162,7 +157,7 @@ def write_bag(
             raise InputError(f"bag path {out}", "expected a path that does not exist yet (or overwrite=True)")
         shutil.rmtree(out) if out.is_dir() else out.unlink()
     topic = image_topic or (RAW_IMAGE_TOPIC if image_format is ImageFormat.RAW else JPEG_IMAGE_TOPIC)
-    ts = _typestore()
+    ts = typestore()
     recs = _records(capture, ts, image_format, topic, status_topic, status_sequence, gt_pose_topic,
                     frame_id, world_frame_id, jpeg_quality)
     plugin = StoragePlugin.MCAP if storage is BagStorage.MCAP else StoragePlugin.SQLITE3
