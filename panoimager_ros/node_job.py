@@ -10,8 +10,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from panoimager_ros.node_config import NodeConfig, pipeline_config
 from panoimager_ros.types import CancelToken, Panorama, ProgressCallback
 
@@ -19,23 +17,21 @@ from panoimager_ros.types import CancelToken, Panorama, ProgressCallback
 def pipeline_job(cfg: NodeConfig, panos: list[Panorama], out_dir: Path, *, cancel: CancelToken,
                  progress: ProgressCallback) -> dict[str, Any]:
     """Run the pipeline, write ``out_dir`` atomically, return the map to publish."""
-    from panoimager_ros.outputs import model_arrays, render_panorama, write_outputs
+    from panoimager_ros.map_product import MapProduct
+    from panoimager_ros.outputs import write_outputs
     from panoimager_ros.pipeline import run_pipeline
 
     pcfg = pipeline_config(cfg, num_panoramas=len(panos))
     result = run_pipeline(panos, pcfg, progress=progress, cancel=cancel)
     cancel.raise_if_cancelled("writing outputs")
     write_outputs(result, pcfg, out_dir)
-    arrays = model_arrays(result.fit.model)
-    keep = 1.0 / (1.0 + np.exp(-arrays["opacity_logits"])) >= pcfg.output.cloud_min_opacity
-    poses = [np.asarray(p) for p in result.prior.pano_world_from_cam]
-    rgb, _ = render_panorama(result.fit.model, poses[-1], cfg.render_height)
+    product = MapProduct.from_result(result, pcfg.output.cloud_min_opacity, cfg.render_height, render_poses=[-1])
     return {
-        "xyz": arrays["means"][keep].astype(np.float32),
-        "rgb": (np.clip(arrays["colors"][keep], 0, 1) * 255 + 0.5).astype(np.uint8),
-        "poses": poses,
-        "stamps": [p.stamp for p in result.panoramas],
-        "render": (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8),
+        "xyz": product.xyz,
+        "rgb": product.rgb,
+        "poses": product.world_from_cam,
+        "stamps": product.stamps,
+        "render": product.renders[len(product.world_from_cam) - 1],  # at the latest pose
         "warnings": list(result.warnings),
         **job_verdict(result),
     }

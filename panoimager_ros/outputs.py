@@ -29,6 +29,7 @@ from panoimager_ros import __version__
 from panoimager_ros.config import PipelineConfig
 from panoimager_ros.config_tree import to_dict
 from panoimager_ros.io_utils import atomic_dir, atomic_write_json, atomic_write_png
+from panoimager_ros.map_product import MapProduct
 from panoimager_ros.pipeline import PipelineResult
 
 
@@ -80,32 +81,32 @@ def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Pa
 
     out = Path(out_dir)
     arrays = model_arrays(result.fit.model)
+    product = MapProduct.from_result(result, cfg.output.cloud_min_opacity, cfg.output.render_height)
     with atomic_dir(out, force) as tmp:
-        write_tum(tmp / "poses.tum", [p.stamp for p in result.panoramas], result.prior.pano_world_from_cam)
+        write_tum(tmp / "poses.tum", product.stamps, product.world_from_cam)
         write_gaussians_ply(tmp / "gaussians.ply", arrays["means"], arrays["quats_wxyz"], arrays["log_scales"],
                             arrays["opacity_logits"], arrays["colors"])
-        keep = 1.0 / (1.0 + np.exp(-arrays["opacity_logits"])) >= cfg.output.cloud_min_opacity
-        rgb8 = (np.clip(arrays["colors"][keep], 0, 1) * 255 + 0.5).astype(np.uint8)
-        write_cloud_ply(tmp / "cloud.ply", arrays["means"][keep], rgb8)
-        _write_renders(result, cfg, tmp / "renders")
+        write_cloud_ply(tmp / "cloud.ply", product.xyz, product.rgb)
+        _write_renders(result, product, tmp / "renders")
         if cfg.output.write_completed and result.completion is not None:
             for i, pano in enumerate(result.completion.completed_panoramas):
                 atomic_write_png(tmp / "completed" / f"completed_{i:03d}.png", pano)
-        report = build_report(result, cfg, int(keep.sum()))
+        report = build_report(result, cfg, product.num_points)
         report.update(extra_report or {})
         atomic_write_json(tmp / "report.json", report)
     return OutputPaths(out, out / "poses.tum", out / "gaussians.ply", out / "cloud.ply", out / "renders",
                        out / "report.json")
 
 
-def _write_renders(result: PipelineResult, cfg: PipelineConfig, folder: Path) -> None:
+def _write_renders(result: PipelineResult, product: MapProduct, folder: Path) -> None:
+    """``render_NNN.png``: each input (resized) beside the render at its pose."""
     import cv2
 
-    h = cfg.output.render_height
-    for i, (pano, pose) in enumerate(zip(result.panoramas, result.prior.pano_world_from_cam)):
-        rgb, _ = render_panorama(result.fit.model, pose, h)
-        src = cv2.resize(pano.image, (2 * h, h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-        atomic_write_png(folder / f"render_{i:03d}.png", np.concatenate([src, np.clip(rgb, 0, 1)], axis=1))
+    for i, pano in enumerate(result.panoramas):
+        render = product.renders[i]  # (h, 2h, 3) uint8
+        h = render.shape[0]
+        src = cv2.resize(pano.image, (2 * h, h), interpolation=cv2.INTER_AREA)
+        atomic_write_png(folder / f"render_{i:03d}.png", np.concatenate([src, render], axis=1))
 
 
 def build_report(result: PipelineResult, cfg: PipelineConfig, cloud_points: int) -> dict[str, Any]:

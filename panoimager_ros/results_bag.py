@@ -37,6 +37,7 @@ from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
 from panoimager_ros.bag_io import typestore
 from panoimager_ros.errors import InputError
 from panoimager_ros.io_utils import move_into_place
+from panoimager_ros.map_product import MapProduct
 
 if TYPE_CHECKING:  # heavy imports (torch) only where the results are really built
     from panoimager_ros.config import PipelineConfig
@@ -57,38 +58,20 @@ class BagMessage:
     msg: Any  # rosbags message instance
 
 
-def _stamps_s(result: "PipelineResult") -> list[float]:
-    """Per-pose stamps (seconds, >= 0): the panoramas' stamps."""
-    poses = result.prior.pano_world_from_cam
-    stamps = [max(0.0, float(p.stamp)) for p in result.panoramas]
-    if len(stamps) != len(poses):
-        raise InputError(f"result with {len(stamps)} panoramas", f"one panorama per pose ({len(poses)} poses)")
-    return stamps
-
-
-def _cloud_arrays(result: "PipelineResult", min_opacity: float) -> tuple[np.ndarray, np.ndarray]:
-    """(xyz (N, 3) float, rgb (N, 3) uint8) of the Gaussians at least ``min_opacity`` opaque."""
-    from panoimager_ros.outputs import model_arrays
-
-    arrays = model_arrays(result.fit.model)
-    keep = 1.0 / (1.0 + np.exp(-arrays["opacity_logits"])) >= min_opacity
-    rgb8 = (np.clip(arrays["colors"][keep], 0, 1) * 255 + 0.5).astype(np.uint8)
-    return arrays["means"][keep], rgb8
+def _bag_stamps(product: MapProduct) -> list[float]:
+    """Per-pose log stamps (seconds): the panoramas' stamps, clamped at 0."""
+    return [max(0.0, s) for s in product.stamps]
 
 
 def results_messages(result: "PipelineResult", cfg: "PipelineConfig", frame_id: str = WORLD_FRAME_ID) -> list[BagMessage]:
     """The bag's messages (rosbags classes) for a PipelineResult, in log-time order."""
-    from panoimager_ros.outputs import render_panorama
-
+    product = MapProduct.from_result(result, cfg.output.cloud_min_opacity, cfg.output.render_height)
     ts = typestore()
     types = ts.types
-    poses = [np.asarray(p, dtype=np.float64) for p in result.prior.pano_world_from_cam]
-    if not poses:
-        raise InputError("result poses", "at least one panorama pose")
-    stamps = _stamps_s(result)
+    poses, xyz, rgb = product.world_from_cam, product.xyz, product.rgb
+    stamps = _bag_stamps(product)
     t0 = min(stamps)
     t0_ns = int(round(t0 * 1e9))
-    xyz, rgb = _cloud_arrays(result, cfg.output.cloud_min_opacity)
     out = [
         BagMessage(TOPIC_CLOUD, "sensor_msgs/msg/PointCloud2", t0_ns,
                    xyz_rgb_to_pointcloud2(xyz, rgb, frame_id, t0, msg_cls=types["sensor_msgs/msg/PointCloud2"])),
@@ -97,10 +80,8 @@ def results_messages(result: "PipelineResult", cfg: "PipelineConfig", frame_id: 
         BagMessage(TOPIC_PATH, "nav_msgs/msg/Path", t0_ns,
                    matrices_to_path(poses, frame_id, t0, stamps=stamps, msg_cls=types["nav_msgs/msg/Path"])),
     ]
-    height = int(cfg.output.render_height)
-    for pose, stamp in zip(poses, stamps):
-        render, _depth = render_panorama(result.fit.model, pose, height)
-        img8 = (np.clip(np.nan_to_num(render), 0, 1) * 255 + 0.5).astype(np.uint8)
+    for i, stamp in enumerate(stamps):
+        img8 = product.renders[i]
         out.append(BagMessage(TOPIC_RENDER, "sensor_msgs/msg/Image", int(round(stamp * 1e9)),
                               numpy_to_image(img8, "rgb8", stamp, frame_id, msg_cls=types["sensor_msgs/msg/Image"])))
     out.sort(key=lambda m: m.stamp_ns)  # stable: the map messages stay first at equal times

@@ -67,6 +67,27 @@ def test_outputs_contract(result, tmp_path) -> None:
     assert not (tmp_path / "out.partial").exists()
 
 
+def test_outputs_write_the_map_product(result, tmp_path) -> None:
+    """cloud.ply, the render PNGs and the report's point count are the MapProduct's."""
+    import cv2
+
+    from panoimager_ros.map_product import MapProduct
+    from panoimager_ros.splat.export import read_cloud_ply
+
+    cfg, res, _ = result
+    product = MapProduct.from_result(res, cfg.output.cloud_min_opacity, cfg.output.render_height)
+    paths = write_outputs(res, cfg, tmp_path / "out")
+    xyz, rgb = read_cloud_ply(paths.cloud_ply)
+    np.testing.assert_array_equal(xyz, product.xyz)
+    np.testing.assert_array_equal(rgb, product.rgb)
+    h = cfg.output.render_height
+    for i in range(len(res.panoramas)):
+        png = cv2.cvtColor(cv2.imread(str(paths.renders / f"render_{i:03d}.png")), cv2.COLOR_BGR2RGB)
+        assert png.shape == (h, 4 * h, 3)  # the input, then the render
+        np.testing.assert_array_equal(png[:, 2 * h:], product.renders[i])
+    assert json.loads(paths.report_json.read_text())["counts"]["cloud_points"] == product.num_points
+
+
 def test_deterministic_for_a_seed(capture, result) -> None:
     cfg, res, _ = result
     again = run_pipeline(capture.panoramas, make_config("fast", overrides=TINY, prior="oracle"))
