@@ -32,6 +32,7 @@ from typing import Callable, Optional
 import torch
 from torch import Tensor
 
+from panoimager_ros.splat.model import quat_wxyz_to_rotmat
 from panoimager_ros.splat.rasterize import DEPTH_EPS, RenderOutput
 
 TILE = 16  # tile edge in pixels (binning)
@@ -56,21 +57,9 @@ class Projected:
     visible: Tensor  # [N] bool
 
 
-def quat_to_rotmat(quats_wxyz: Tensor) -> Tensor:  # [N, 4] -> [N, 3, 3]
-    """Rotation matrices of (normalised inside) wxyz quaternions."""
-    q = quats_wxyz / quats_wxyz.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    w, x, y, z = q.unbind(-1)
-    rows = [
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ]
-    return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
-
-
 def covariance_3d(quats_wxyz: Tensor, scales: Tensor) -> Tensor:  # [N, 4], [N, 3] -> [N, 3, 3]
     """Sigma = R diag(s)^2 R^T."""
-    m = quat_to_rotmat(quats_wxyz) * scales[:, None, :]
+    m = quat_wxyz_to_rotmat(quats_wxyz) * scales[:, None, :]
     return m @ m.transpose(-1, -2)
 
 

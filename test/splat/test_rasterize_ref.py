@@ -237,3 +237,15 @@ def test_numpy_pose_and_float64_K_accepted():
     a = render(*scene, np.eye(4), _K(20.0, w, h, dtype=torch.float64).numpy(), w, h, backend=REF)
     b = render(*scene, torch.eye(4), _K(20.0, w, h), w, h, backend=REF)
     assert a.rgb.dtype == torch.float32 and torch.allclose(a.rgb, b.rgb)
+
+
+def test_covariance_uses_the_models_rotation() -> None:
+    """One quaternion-to-matrix function (splat/model.py): Sigma = R diag(s)^2 R^T with it."""
+    from panoimager_ros.splat.model import quat_wxyz_to_rotmat
+
+    assert not hasattr(rasterize_ref, "quat_to_rotmat")
+    g = torch.Generator().manual_seed(3)
+    q, s = torch.randn(5, 4, generator=g, dtype=torch.float64), torch.rand(5, 3, generator=g, dtype=torch.float64)
+    r = quat_wxyz_to_rotmat(q)
+    expected = r @ torch.diag_embed(s * s) @ r.transpose(-1, -2)
+    assert torch.allclose(rasterize_ref.covariance_3d(q, s), expected, atol=1e-12)
