@@ -38,22 +38,10 @@ _CTX = mp.get_context("spawn")  # never fork a process that holds DDS threads
 
 
 class ProcessCancelToken(CancelToken):
-    """A CancelToken whose flag lives in a multiprocessing Event (shared with the parent)."""
+    """A CancelToken whose flag is a multiprocessing Event (shared with the parent process)."""
 
     def __init__(self, event: Any) -> None:
-        super().__init__()
-        self._mp_event = event
-
-    def cancel(self) -> None:
-        self._mp_event.set()
-
-    @property
-    def cancelled(self) -> bool:
-        return self._mp_event.is_set()
-
-    def raise_if_cancelled(self, where: str = "") -> None:
-        if self._mp_event.is_set():
-            raise CancelledError(f"cancelled{' at ' + where if where else ''}")
+        super().__init__(event)
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h

@@ -111,10 +111,14 @@ ProgressCallback = Callable[[str, float, str], None]  # (stage, fraction in [0, 
 
 
 class CancelToken:
-    """Thread-safe cancellation flag, checked by the pipeline between steps."""
+    """Thread-safe cancellation flag, checked by the pipeline between steps.
 
-    def __init__(self) -> None:
-        self._event = threading.Event()
+    The flag is ``event`` (anything with ``set()`` and ``is_set()``: a ``multiprocessing.Event``
+    shares it with another process), a new ``threading.Event`` by default.
+    """
+
+    def __init__(self, event: Optional[Any] = None) -> None:
+        self._event = event if event is not None else threading.Event()
 
     def cancel(self) -> None:
         self._event.set()

@@ -57,6 +57,11 @@ def test_process_token_shares_its_flag() -> None:
     assert tok.cancelled
     with pytest.raises(CancelledError):
         tok.raise_if_cancelled("x")
+    other = mp.get_context("spawn").Event()
+    ProcessCancelToken(other).cancel()  # cancelling through the token sets the shared event
+    assert other.is_set()
+    # the token is a CancelToken over that event: it inherits the interface, re-implements none of it
+    assert [k for k in vars(ProcessCancelToken) if not k.startswith("__")] == []
 
 
 PARENT = """
