@@ -74,7 +74,7 @@ class NodeCore:
     run_job: RunJob  # (panoramas, cancel, progress, out_dir) -> result; writes out_dir atomically
     on_done: Callable[[JobOutcome], None] = lambda outcome: None  # publish results (called in the worker)
     log: Callable[[str], None] = print
-    clock: Callable[[], float] = time.monotonic
+    clock: Callable[[], float] = time.monotonic  # the trigger clock (s): watchdog times and the cooldown
     warn: Optional[Callable[[str], None]] = None  # throttled rejection warnings (default: log)
     arrival_height: int = 0  # frames are downscaled to this many rows as they are decoded (0 = full size)
     buffer: KeyframeBuffer = field(init=False)
@@ -202,7 +202,7 @@ class NodeCore:
                 if self.state in (CoreState.IDLE, CoreState.BUFFERING):
                     self.state = CoreState.WAITING_FOR_SLAM
                 return None
-            if self._new_frames_since_job == 0 or time.monotonic() - self._last_job_end < self.cfg.cooldown_s:
+            if self._new_frames_since_job == 0 or self.clock() - self._last_job_end < self.cfg.cooldown_s:
                 return None
             return self._start_job()
 
@@ -278,7 +278,7 @@ class NodeCore:
             self.last_regime = outcome.result.get("regime") if isinstance(outcome.result, dict) else None
             if outcome.state is CoreState.FAILED:
                 self.last_error = outcome.error
-            self._last_job_end = time.monotonic()
+            self._last_job_end = self.clock()  # the cooldown runs on the injected clock
             self._job = None
         self.log(f"job {job_id} {outcome.state.value}{': ' + outcome.error if outcome.error else ''}")
 

@@ -185,6 +185,23 @@ def test_cooldown_blocks_a_second_automatic_job(tmp_path, typestore):
     assert len(job.calls) == 1
 
 
+
+def test_cooldown_runs_on_the_injected_clock(tmp_path, typestore):
+    """The time since the last job is read from ``core.clock`` (not the process's monotonic clock)."""
+    now = [100.0]
+    job = FakeJob()
+    core, _ = make_core(tmp_path, job, slam_init_timeout=0.0, cooldown_s=30.0)
+    core.clock = lambda: now[0]
+    core.on_status_msg(status_msg(typestore, "LOST"), t=0.0)
+    feed(core, views(4), t0=0.1)
+    assert wait_for(lambda: core.state is CoreState.DONE)  # the job ended at clock 100
+    core.on_panorama(yawed(YAW_STEP_PX // 2), 200.0, t=10.0)  # a new diverse frame
+    now[0] = 129.0
+    assert core.check_trigger(11.0) is None  # 29 s of the 30 s cooldown
+    now[0] = 130.5
+    assert core.check_trigger(12.0) == 2 and core.wait(WAIT_S)
+    assert len(job.calls) == 2
+
 def test_watchdog_silence_trigger_with_explicit_times(tmp_path):
     job = FakeJob()
     core, _ = make_core(tmp_path, job, slam_init_timeout=5.0)
