@@ -20,8 +20,8 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from msg_adapters.image import ImageTooLargeError, msg_to_numpy
-from msg_adapters.slam_status import SlamStatusType, SlamWatchdog, interpret_status
+from msg_adapters.image import IMAGE_TYPES, ImageTooLargeError, msg_to_numpy
+from msg_adapters.slam_status import SlamWatchdog, interpret_status
 from panoimager_ros.core.errors import CancelledError, InputError, PanoImagerError
 from panoimager_ros.geometry.erp import check_erp_shape
 from panoimager_ros.core.keyframes import KeyframeBuffer
@@ -29,7 +29,6 @@ from panoimager_ros.ros.config import NodeConfig, TriggerPolicy
 from panoimager_ros.ros.counters import DropReason, InputCounters, RejectReason, truncate
 from panoimager_ros.core.types import CancelToken, Panorama
 
-IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 SHUTDOWN_GRACE_S = 3.0  # at shutdown, a job process still running this long after the cancel is terminated
 
 
@@ -75,7 +74,7 @@ class NodeCore:
     run_job: RunJob  # (panoramas, cancel, progress, out_dir) -> result; writes out_dir atomically
     on_done: Callable[[JobOutcome], None] = lambda outcome: None  # publish results (called in the worker)
     log: Callable[[str], None] = print
-    clock: Callable[[], float] = time.monotonic
+    clock: Callable[[], float] = time.monotonic  # the trigger clock (s): watchdog times and the cooldown
     warn: Optional[Callable[[str], None]] = None  # throttled rejection warnings (default: log)
     arrival_height: int = 0  # frames are downscaled to this many rows as they are decoded (0 = full size)
     buffer: KeyframeBuffer = field(init=False)
@@ -165,7 +164,7 @@ class NodeCore:
     def on_status_msg(self, msg: Any, t: Optional[float] = None) -> None:
         """SLAM status callback; never raises. ``t`` defaults to ``clock()``, read under the lock."""
         try:
-            state = interpret_status(msg, SlamStatusType(self.cfg.slam_status_type), self.cfg.slam_failure_states,
+            state = interpret_status(msg, self.cfg.slam_status_type, self.cfg.slam_failure_states,
                                      self.cfg.slam_diagnostic_name or None)
         except Exception as exc:  # PanoImagerError, or a TypeError from a malformed field
             self._reject(f"{self.cfg.slam_status_topic}: {exc}", RejectReason.STATUS)
@@ -203,7 +202,7 @@ class NodeCore:
                 if self.state in (CoreState.IDLE, CoreState.BUFFERING):
                     self.state = CoreState.WAITING_FOR_SLAM
                 return None
-            if self._new_frames_since_job == 0 or time.monotonic() - self._last_job_end < self.cfg.cooldown_s:
+            if self._new_frames_since_job == 0 or self.clock() - self._last_job_end < self.cfg.cooldown_s:
                 return None
             return self._start_job()
 
@@ -279,7 +278,7 @@ class NodeCore:
             self.last_regime = outcome.result.get("regime") if isinstance(outcome.result, dict) else None
             if outcome.state is CoreState.FAILED:
                 self.last_error = outcome.error
-            self._last_job_end = time.monotonic()
+            self._last_job_end = self.clock()  # the cooldown runs on the injected clock
             self._job = None
         self.log(f"job {job_id} {outcome.state.value}{': ' + outcome.error if outcome.error else ''}")
 
