@@ -1,5 +1,6 @@
 """ament_python package: builds with `colcon build` in a ROS 2 Jazzy workspace, and
-installs with pip into a virtual environment (see README)."""
+installs with pip into a virtual environment (see README).
+"""
 
 from glob import glob
 
@@ -11,7 +12,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),  # panoimager_ros and msg_adapters
-    package_data={PACKAGE: ["synthetic/sample/*", "synthetic/sample/demo_bag/*", "splat/csrc/*", "eval/lpips_weights/*"]},
+    package_data={PACKAGE: ["synthetic/sample/*", "synthetic/sample/demo_bag/*", "splat/csrc/*",
+                            "eval/lpips_weights/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -18,7 +18,7 @@ import functools
 import importlib
 import math
 import re
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +77,8 @@ def known_message_type(type_name: str) -> bool:
     """True for a ``pkg/msg/Name`` of the ROS 2 Jazzy typestore, or registered by the sourced ROS install.
 
     Nothing is imported to decide: a bag's type name is untrusted input (``this/msg/Zen`` would
-    otherwise run ``this``'s import side effects)."""
+    otherwise run ``this``'s import side effects).
+    """
     if not MSG_TYPE_RE.fullmatch(type_name):
         return False
     if type_name in _jazzy_typestore().types:
@@ -87,7 +88,7 @@ def known_message_type(type_name: str) -> bool:
 
 
 def rclpy_class(type_name: str) -> type:
-    """rclpy class for ``"pkg/msg/Name"`` (importlib: ``pkg.msg.Name``), only for a :func:`known_message_type`."""
+    """Rclpy class for ``"pkg/msg/Name"`` (importlib: ``pkg.msg.Name``), only for a :func:`known_message_type`."""
     if not MSG_TYPE_RE.fullmatch(type_name):
         raise MessageError(f"message type '{type_name}'", "a name of the form pkg/msg/Name")
     if not known_message_type(type_name):
@@ -102,7 +103,7 @@ def rclpy_class(type_name: str) -> type:
                          f"a message type installed for rclpy ({exc})") from exc
 
 
-def resolve_class(type_name: str, like: Optional[Any] = None) -> type:
+def resolve_class(type_name: str, like: Any | None = None) -> type:
     """Class for ``type_name`` in the family of ``like`` (None -> rclpy)."""
     if like is not None and family_of(like) is MsgFamily.ROSBAGS:
         types = _jazzy_typestore().types
@@ -134,7 +135,7 @@ def data_to_numpy(data: Any) -> np.ndarray:
 
 # ----------------------------------------------------------------- stamps
 
-def seconds_to_stamp(t: float, like: Optional[Any] = None) -> Any:
+def seconds_to_stamp(t: float, like: Any | None = None) -> Any:
     """Seconds (float, >= 0) -> builtin_interfaces/Time of the family of ``like``."""
     if not math.isfinite(t) or t < 0:
         raise MessageError("stamp seconds", f"a finite time >= 0, got {t}")
@@ -145,7 +146,7 @@ def seconds_to_stamp(t: float, like: Optional[Any] = None) -> Any:
     return resolve_class("builtin_interfaces/msg/Time", like)(sec=sec, nanosec=nanosec)
 
 
-def ns_to_stamp(stamp_ns: int, like: Optional[Any] = None) -> Any:
+def ns_to_stamp(stamp_ns: int, like: Any | None = None) -> Any:
     """Integer nanoseconds (>= 0) -> builtin_interfaces/Time, exact (floats lose ~100 ns at epoch times)."""
     ns = int(stamp_ns)
     if ns < 0:
@@ -164,7 +165,7 @@ def stamp_to_ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def make_header(stamp: float | Any, frame_id: str, like: Optional[Any] = None) -> Any:
+def make_header(stamp: float | Any, frame_id: str, like: Any | None = None) -> Any:
     """std_msgs/Header from seconds (float) or an existing Time, in the family of ``like``."""
     if isinstance(stamp, (int, float)):
         stamp_msg = seconds_to_stamp(float(stamp), like)

@@ -8,7 +8,7 @@ Reading is duck-typed (any object with the message's fields). Every reader retur
 from __future__ import annotations
 
 import enum
-from typing import Any, Optional
+from typing import Any
 
 import cv2
 import numpy as np
@@ -165,7 +165,7 @@ def _pixels_for(arr: np.ndarray, enc: ImageEncoding) -> np.ndarray:
 
 
 def numpy_to_image(arr: np.ndarray, encoding: ImageEncoding | str = ImageEncoding.RGB8, stamp: float | Any = 0.0,
-                   frame_id: str = "", msg_cls: Optional[type] = None) -> Any:
+                   frame_id: str = "", msg_cls: type | None = None) -> Any:
     """Numpy image -> sensor_msgs/Image (little-endian, unpadded rows).
 
     Args:
@@ -229,7 +229,7 @@ def compressed_to_numpy(msg: Any, source: str = "compressed image", max_height: 
     return cv2.cvtColor(downscale(decoded, max_height), cv2.COLOR_BGR2RGB)
 
 
-def header_size(head: bytes, codec: ImageCodec) -> Optional[tuple[int, int]]:
+def header_size(head: bytes, codec: ImageCodec) -> tuple[int, int] | None:
     """(width, height) from the first bytes of a PNG (IHDR) or JPEG (SOFn marker); None if not found."""
     if codec is ImageCodec.PNG:
         if len(head) >= 24 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
@@ -257,7 +257,7 @@ def header_size(head: bytes, codec: ImageCodec) -> Optional[tuple[int, int]]:
 
 def numpy_to_compressed(arr: np.ndarray, stamp: float | Any = 0.0, frame_id: str = "",
                         fmt: ImageCodec = ImageCodec.JPEG, quality: int = 90,
-                        msg_cls: Optional[type] = None) -> Any:
+                        msg_cls: type | None = None) -> Any:
     """(H, W, 3) uint8 RGB -> sensor_msgs/CompressedImage, format 'rgb8; <codec> compressed bgr8'.
 
     ``quality`` is the JPEG quality (0-100); PNG is lossless.

@@ -9,7 +9,7 @@ Reading handles any field offsets / point_step / row_step, either endianness, an
 from __future__ import annotations
 
 import enum
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -60,8 +60,8 @@ def _point_fields(cls: type) -> list[Any]:
             for i, n in enumerate(names)]
 
 
-def xyz_rgb_to_pointcloud2(xyz: np.ndarray, rgb: Optional[np.ndarray], frame_id: str, stamp: float | Any = 0.0,
-                           msg_cls: Optional[type] = None) -> Any:
+def xyz_rgb_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None, frame_id: str, stamp: float | Any = 0.0,
+                           msg_cls: type | None = None) -> Any:
     """Points -> sensor_msgs/PointCloud2 (height 1, point_step 16, rgb as packed FLOAT32).
 
     Args:
@@ -122,7 +122,7 @@ def _points_array(msg: Any, dtype: np.dtype) -> np.ndarray:
     return np.ascontiguousarray(rows).view(dtype).reshape(-1)
 
 
-def pointcloud2_to_xyz_rgb(msg: Any) -> tuple[np.ndarray, Optional[np.ndarray]]:
+def pointcloud2_to_xyz_rgb(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
     """sensor_msgs/PointCloud2 -> (xyz (N, 3) float32, rgb (N, 3) uint8 or None without colour)."""
     names = {f.name for f in msg.fields}
     if not {"x", "y", "z"} <= names:

@@ -9,13 +9,13 @@ or :attr:`PoseFrame.BODY_REP103` (x forward, y left, z up), converted with
 from __future__ import annotations
 
 import enum
-from typing import Any, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from msg_adapters import _rotation as rot
-from msg_adapters._ros import (make_header, ns_to_stamp, resolve_class, seconds_to_stamp, stamp_to_ns,
-                               stamp_to_seconds)
+from msg_adapters._ros import make_header, ns_to_stamp, resolve_class, seconds_to_stamp, stamp_to_ns, stamp_to_seconds
 from msg_adapters.errors import MessageError
 
 __all__ = [
@@ -41,7 +41,7 @@ def _check_pose(world_from_cam: np.ndarray, name: str = "world_from_cam") -> np.
 
 
 def matrix_to_pose(world_from_cam: np.ndarray, frame: PoseFrame = PoseFrame.OPTICAL,
-                   msg_cls: Optional[type] = None) -> Any:
+                   msg_cls: type | None = None) -> Any:
     """world_from_cam (4, 4) optical -> geometry_msgs/Pose in ``frame`` (quat_xyzw)."""
     m = _check_pose(world_from_cam)
     if frame is PoseFrame.BODY_REP103:
@@ -56,7 +56,7 @@ def matrix_to_pose(world_from_cam: np.ndarray, frame: PoseFrame = PoseFrame.OPTI
 
 
 def matrix_to_pose_stamped(world_from_cam: np.ndarray, frame_id: str, stamp: float | Any = 0.0,
-                           frame: PoseFrame = PoseFrame.OPTICAL, msg_cls: Optional[type] = None) -> Any:
+                           frame: PoseFrame = PoseFrame.OPTICAL, msg_cls: type | None = None) -> Any:
     """world_from_cam (4, 4) -> geometry_msgs/PoseStamped with header (frame_id = world frame)."""
     cls = msg_cls if msg_cls is not None else resolve_class("geometry_msgs/msg/PoseStamped")
     pose = matrix_to_pose(world_from_cam, frame, resolve_class("geometry_msgs/msg/Pose", cls))
@@ -64,7 +64,7 @@ def matrix_to_pose_stamped(world_from_cam: np.ndarray, frame_id: str, stamp: flo
 
 
 def matrices_to_pose_array(world_from_cams: Sequence[np.ndarray], frame_id: str, stamp: float | Any = 0.0,
-                           frame: PoseFrame = PoseFrame.OPTICAL, msg_cls: Optional[type] = None) -> Any:
+                           frame: PoseFrame = PoseFrame.OPTICAL, msg_cls: type | None = None) -> Any:
     """List of world_from_cam (4, 4) -> geometry_msgs/PoseArray."""
     cls = msg_cls if msg_cls is not None else resolve_class("geometry_msgs/msg/PoseArray")
     pose_cls = resolve_class("geometry_msgs/msg/Pose", cls)
@@ -73,8 +73,8 @@ def matrices_to_pose_array(world_from_cams: Sequence[np.ndarray], frame_id: str,
 
 
 def matrices_to_path(world_from_cams: Sequence[np.ndarray], frame_id: str, stamp: float | Any = 0.0,
-                     stamps: Optional[Sequence[float]] = None, frame: PoseFrame = PoseFrame.OPTICAL,
-                     msg_cls: Optional[type] = None) -> Any:
+                     stamps: Sequence[float] | None = None, frame: PoseFrame = PoseFrame.OPTICAL,
+                     msg_cls: type | None = None) -> Any:
     """List of world_from_cam (4, 4) -> nav_msgs/Path; ``stamps`` (seconds) per pose, else ``stamp``."""
     if stamps is not None and len(stamps) != len(world_from_cams):
         raise MessageError(f"path stamps ({len(stamps)})", f"one stamp per pose ({len(world_from_cams)})")

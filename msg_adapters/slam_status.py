@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import Any, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from msg_adapters._ros import msg_type_name
 from msg_adapters.errors import AdapterConfigError, MessageError
@@ -79,7 +80,7 @@ def _level(raw: Any) -> int:
     return int(raw)
 
 
-def _diagnostics_state(msg: Any, name: Optional[str]) -> SlamState:
+def _diagnostics_state(msg: Any, name: str | None) -> SlamState:
     statuses = [s for s in msg.status if name is None or s.name == name or name in s.name]
     if not statuses:
         return SlamState.UNKNOWN
@@ -88,7 +89,7 @@ def _diagnostics_state(msg: Any, name: Optional[str]) -> SlamState:
 
 
 def interpret_status(msg: Any, kind: SlamStatusType, failure_states: Sequence[str] = DEFAULT_FAILURE_STATES,
-                     diagnostic_name: Optional[str] = None) -> SlamState:
+                     diagnostic_name: str | None = None) -> SlamState:
     """SLAM status message of ``kind`` (rclpy or rosbags class) -> :class:`SlamState`.
 
     Args:
@@ -110,7 +111,8 @@ def interpret_status(msg: Any, kind: SlamStatusType, failure_states: Sequence[st
     except AttributeError as exc:
         raise MessageError(f"SLAM status message {type(msg).__name__}",
                          f"a message matching status kind {kind.value} ({exc})") from exc
-    raise AdapterConfigError("slam_status_type", f"unknown kind {kind!r}; expected one of {[k.value for k in SlamStatusType]}")
+    raise AdapterConfigError("slam_status_type",
+                             f"unknown kind {kind!r}; expected one of {[k.value for k in SlamStatusType]}")
 
 
 class SlamWatchdog:
@@ -130,11 +132,11 @@ class SlamWatchdog:
 
     def reset(self) -> None:
         """Forget every event."""
-        self.last_state: Optional[SlamState] = None  # latest state received
-        self.last_status_t: Optional[float] = None  # time of the latest status of any state
-        self.last_ok_t: Optional[float] = None  # time of the latest OK status
-        self.first_panorama_t: Optional[float] = None  # first panorama since the last reset
-        self.last_panorama_t: Optional[float] = None  # latest panorama
+        self.last_state: SlamState | None = None  # latest state received
+        self.last_status_t: float | None = None  # time of the latest status of any state
+        self.last_ok_t: float | None = None  # time of the latest OK status
+        self.first_panorama_t: float | None = None  # first panorama since the last reset
+        self.last_panorama_t: float | None = None  # latest panorama
         self._latest_t = -math.inf
 
     def _advance(self, t: float) -> None:

@@ -8,12 +8,18 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from panoimager_ros.cli_checks import (EXIT_TERMINATED, OneLineParser, Terminated, install_termination_handler,
-                                        parse_pose, print_error)
+from panoimager_ros.cli_checks import (
+    EXIT_TERMINATED,
+    OneLineParser,
+    Terminated,
+    install_termination_handler,
+    parse_pose,
+    print_error,
+)
 from panoimager_ros.completion.config import CompletionKind
 from panoimager_ros.core.errors import CancelledError, InputError, PanoImagerError
 from panoimager_ros.core.presets import Preset
@@ -84,14 +90,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_refine(args: argparse.Namespace) -> int:
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.io.inputs import read_frames
-    from panoimager_ros.io.atomic import ensure_writable_dir
     from panoimager_ros.core.keyframes import select_keyframes
-    from panoimager_ros.io.output_contract import check_refine_output
-    from panoimager_ros.io.outputs import write_outputs
     from panoimager_ros.core.pipeline import run_pipeline
     from panoimager_ros.core.progress import ProgressPrinter
     from panoimager_ros.core.types import Panorama
+    from panoimager_ros.io.atomic import ensure_writable_dir
+    from panoimager_ros.io.inputs import read_frames
+    from panoimager_ros.io.output_contract import check_refine_output
+    from panoimager_ros.io.outputs import write_outputs
 
     overrides = list(args.overrides)
     if args.num_panoramas is not None:
@@ -123,7 +129,8 @@ def cmd_refine(args: argparse.Namespace) -> int:
     n = result.fit.model.num_gaussians
     total = sum(result.timings.values())
     print(f"outputs in {paths.root}")
-    print(f"summary: {len(result.panoramas)} of {len(panos)} panoramas registered, {n} Gaussians, prior={cfg.prior.kind.value}, "
+    print(f"summary: {len(result.panoramas)} of {len(panos)} panoramas registered, {n} Gaussians, "
+          f"prior={cfg.prior.kind.value}, "
           f"{total:.1f}s, warnings={len(result.warnings)}")
     for line in (result.regime, result.selfcheck):
         if line is not None:
@@ -165,8 +172,8 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from panoimager_ros.eval.harness import run_bench
     from panoimager_ros.cli_checks import check_bench_output
+    from panoimager_ros.eval.harness import run_bench
     from panoimager_ros.io.inputs import MIN_PANO_HEIGHT, MIN_SIZE_REASON
 
     if args.height < MIN_PANO_HEIGHT:
@@ -176,7 +183,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["replay"]:
         from panoimager_ros.ros.replay_cli import main as replay_main

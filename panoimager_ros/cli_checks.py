@@ -12,8 +12,9 @@ import math
 import os
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, NoReturn, Optional
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -42,7 +43,8 @@ class Interrupted(KeyboardInterrupt):
     A subclass, so every ``except KeyboardInterrupt`` cleanup still runs. It exists because CPython
     marks a plain KeyboardInterrupt that escapes nested code (an import, an ``exec``) as unhandled,
     even when the CLI catches it later, and then ends the process by SIGINT (rc -2) instead of 130:
-    a Ctrl-C that landed while torch imported ``torch._dynamo`` did exactly that."""
+    a Ctrl-C that landed while torch imported ``torch._dynamo`` did exactly that.
+    """
 
 
 def _raise_terminated(signum: int, _frame: Any) -> None:
@@ -57,7 +59,8 @@ def install_termination_handler() -> Callable[[], None]:
     """SIGTERM -> :class:`Terminated`, SIGINT -> :class:`Interrupted`, so atomic_dir removes
     ``OUT.partial``, the old output stays, and the exit code is 143 or 130 every time.
 
-    Returns a function that restores the previous handlers."""
+    Returns a function that restores the previous handlers.
+    """
     previous = {sig: signal.signal(sig, handler)
                 for sig, handler in ((signal.SIGTERM, _raise_terminated), (signal.SIGINT, _raise_interrupted))}
 
@@ -128,7 +131,8 @@ def check_render_folder(path: str | os.PathLike[str], force: bool) -> Path:
         if foreign:
             raise InputError(f"-o {p}", f"holds other files ({', '.join(foreign[:3])}); expected a new or empty folder")
         if names and not force:
-            raise InputError(f"-o {p}", "holds earlier renders; expected a new or empty folder (pass --force to replace them)")
+            raise InputError(f"-o {p}",
+                             "holds earlier renders; expected a new or empty folder (pass --force to replace them)")
     return ensure_writable_dir(p, "-o folder")
 
 
@@ -168,7 +172,7 @@ def check_bench_output(path: str | os.PathLike[str]) -> Path:
     return ensure_writable_dir(p, "bench output directory")
 
 
-def print_error(prog: str, exc: BaseException, stream: Optional[Any] = None) -> None:
+def print_error(prog: str, exc: BaseException, stream: Any | None = None) -> None:
     """The one error line: ``prog: error: <message on one line>``."""
     text = " ".join(str(exc).split())
     print(f"{prog}: error: {text}", file=stream or sys.stderr)

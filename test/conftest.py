@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, Optional
 
 import numpy as np
 import pytest
 
 
-def _image_msg(ts, arr: np.ndarray, stamp_s: float, encoding: str = "rgb8"):  # noqa: ANN001, ANN202
+def _image_msg(ts, arr: np.ndarray, stamp_s: float, encoding: str = "rgb8"):
     h, w = arr.shape[:2]
     ch = 1 if arr.ndim == 2 else arr.shape[2]
     Header = ts.types["std_msgs/msg/Header"]
@@ -29,9 +29,9 @@ def make_bag(tmp_path: Path) -> Callable[..., Path]:
 
     counter = {"n": 0}
 
-    def _make(images: Optional[list[np.ndarray]] = None, topic: str = "/camera/pano/image_raw",
-              encoding: str = "rgb8", strings: Optional[list[str]] = None,
-              extra_topics: Optional[dict[str, list[np.ndarray]]] = None) -> Path:
+    def _make(images: list[np.ndarray] | None = None, topic: str = "/camera/pano/image_raw",
+              encoding: str = "rgb8", strings: list[str] | None = None,
+              extra_topics: dict[str, list[np.ndarray]] | None = None) -> Path:
         ts = get_typestore(Stores.ROS2_JAZZY)
         counter["n"] += 1
         path = tmp_path / f"bag{counter['n']}"

@@ -53,7 +53,7 @@ def _folder(path: Path, files: dict[str, bytes]) -> Path:
     return path
 
 
-def _png_folder(path: Path, pano, n: int = 4) -> Path:  # noqa: ANN001
+def _png_folder(path: Path, pano, n: int = 4) -> Path:
     import cv2
 
     path.mkdir(parents=True)
@@ -62,7 +62,7 @@ def _png_folder(path: Path, pano, n: int = 4) -> Path:  # noqa: ANN001
     return path
 
 
-def _load_conftest():  # noqa: ANN202 - test/conftest.py as a module (its helpers, not its fixtures)
+def _load_conftest():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("_corpus_conftest", TEST_DIR / "conftest.py")
@@ -71,7 +71,7 @@ def _load_conftest():  # noqa: ANN202 - test/conftest.py as a module (its helper
     return module
 
 
-def _bag_maker(root: Path):  # noqa: ANN202 - like conftest's make_bag, for a module-scoped fixture
+def _bag_maker(root: Path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -79,7 +79,7 @@ def _bag_maker(root: Path):  # noqa: ANN202 - like conftest's make_bag, for a mo
     ts = get_typestore(Stores.ROS2_JAZZY)
     count = [0]
 
-    def make(images=None, encoding="rgb8", strings=None) -> Path:  # noqa: ANN001
+    def make(images=None, encoding="rgb8", strings=None) -> Path:
         count[0] += 1
         path = root / f"bag{count[0]}"
         with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
@@ -101,7 +101,7 @@ def _bag_maker(root: Path):  # noqa: ANN202 - like conftest's make_bag, for a mo
 def _raw_bag(path: Path, topic: str, msgtype: str) -> Path:
     """A one-message bag whose topic name / type is whatever the case needs (rosbags checks neither)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     if msgtype not in ts.types:
@@ -121,7 +121,7 @@ def _can_write(folder: Path) -> bool:
     return True
 
 
-def _cases(tmp: Path, make_bag, pano) -> list[Case]:  # noqa: ANN001
+def _cases(tmp: Path, make_bag, pano) -> list[Case]:
     from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
 
     good_bag = make_bag([pano(1), pano(2)])

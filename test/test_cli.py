@@ -88,10 +88,10 @@ def test_render_needs_a_result_folder(tmp_path, capsys) -> None:
 
 
 def test_refine_then_render_end_to_end(tmp_path, capsys) -> None:
+    from panoimager_ros.io.tum import read_tum
     from panoimager_ros.synthetic.scenes import make_capture
     from panoimager_ros.synthetic.trajectories import TrajectoryKind
     from panoimager_ros.synthetic.writer import write_bag
-    from panoimager_ros.io.tum import read_tum
 
     bag = write_bag(make_capture(TrajectoryKind.ORBIT, num_panos=3, height=64), tmp_path / "bag")
     out = tmp_path / "out"
@@ -124,7 +124,7 @@ def test_refine_then_render_end_to_end(tmp_path, capsys) -> None:
 ])
 def test_bad_config_value_is_one_line_before_any_work(how, key, tmp_path, monkeypatch, capsys) -> None:
     """Every path (--set, --config) validates the whole tree before the input is read; the key is full."""
-    import panoimager_ros.io.inputs as inputs
+    from panoimager_ros.io import inputs
 
     def _no_read(*_a: object, **_k: object) -> None:
         raise AssertionError("the input was read before the config was checked")

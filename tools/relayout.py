@@ -116,7 +116,7 @@ def _git(*args: str) -> None:
 
 
 def move_files() -> None:
-    """git mv every module, data folder and test still at its old place; create the new packages."""
+    """Git mv every module, data folder and test still at its old place; create the new packages."""
     for name, doc in NEW_PACKAGES.items():
         init = REPO / PKG / name / "__init__.py"
         if not init.exists():
@@ -185,7 +185,8 @@ def _rewrite_from(m: re.Match[str]) -> str:
         sub = _new_dotted(f"{mod}.{name}")
         if f"{mod}.{name}" in MODULES and sub is not None:  # ``from pkg import module``
             parent, base = sub.rsplit(".", 1)
-            targets.setdefault(parent, []).append((item, base if (alias or name) == base else f"{base} as {alias or name}"))
+            targets.setdefault(parent, []).append((item,
+                                                   base if (alias or name) == base else f"{base} as {alias or name}"))
         elif mod in SPLIT:
             targets.setdefault(SPLIT[mod].get(name, MODULES[mod]), []).append((item, item))
         else:

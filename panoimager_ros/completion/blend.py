@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
-from panoimager_ros.io.atomic import atomic_write_png
+from panoimager_ros.core.types import CompletionResult, TargetView
 from panoimager_ros.geometry.charts import blend_to_erp
 from panoimager_ros.geometry.se3 import invert_pose
-from panoimager_ros.core.types import CompletionResult, TargetView
+from panoimager_ros.io.atomic import atomic_write_png
 
 
 def blend_position(

@@ -37,19 +37,19 @@ The proxy depth ``D̃_t`` is the pooled warped depth only (0 = unknown).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+
 import cv2
 import numpy as np
 
 from panoimager_ros.completion.config import CompletionConfig
 from panoimager_ros.completion.targets import TargetCamera
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorResult
 from panoimager_ros.geometry.charts import resample_erp_to_pinhole
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import camera_center, invert_pose, make_pose, transform_points
 from panoimager_ros.geometry.warp import WarpResult, depth_edge_mask, forward_warp_points
-from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorResult
 
 _NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
 
@@ -95,8 +95,8 @@ class TargetConditions:
     reference_index: int = -1  # pano index of the best-covering reference (-1 if none)
     per_reference_coverage: dict[int, float] = field(default_factory=dict)
     diagnostics: list[str] = field(default_factory=list)
-    reference_rgb: Optional[np.ndarray] = None  # (h, w, 3) float32 [0, 1], best reference at the target rotation
-    reference_cam_from_world: Optional[np.ndarray] = None  # (4, 4) of that reference view
+    reference_rgb: np.ndarray | None = None  # (h, w, 3) float32 [0, 1], best reference at the target rotation
+    reference_cam_from_world: np.ndarray | None = None  # (4, 4) of that reference view
 
     def gated_rgb(self) -> np.ndarray:
         """(h, w, 3) float32 warped RGB, or the mean-RGB image when the rgb gate is closed."""
@@ -124,6 +124,7 @@ def _probe(points_cam: np.ndarray, keep: np.ndarray, q: int) -> np.ndarray:
 
 
 def _erp_cloud(p: int, pano: Panorama, prior: PriorResult, cfg: CompletionConfig) -> ReferenceCloud:
+    assert prior.pano_depth is not None  # build_reference_clouds takes this path only with ERP depth
     depth = np.asarray(prior.pano_depth[p], dtype=np.float64)
     h, w = depth.shape
     if depth.ndim != 2 or w != 2 * h:
@@ -152,7 +153,8 @@ def _owned(chart: Chart, axes: np.ndarray, K: np.ndarray, hw: tuple[int, int]) -
     return rays @ own >= (rays @ axes.T).max(axis=-1) - 1e-12
 
 
-def _chart_source(chart: Chart, geo: ChartGeometry, axes: np.ndarray, cfg: CompletionConfig):
+def _chart_source(chart: Chart, geo: ChartGeometry, axes: np.ndarray,
+                  cfg: CompletionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     depth = np.asarray(geo.depth, dtype=np.float64)
     if depth.shape != chart.image.shape[:2]:
         raise InputError(f"chart ({chart.pano_index}, {chart.chart_index}) depth",
@@ -181,14 +183,16 @@ def build_reference_clouds(
     if prior.pano_depth is not None:
         return [_erp_cloud(p, pano, prior, cfg) for p, pano in enumerate(panoramas)]
     if len(prior.charts) != len(charts):
-        raise InputError("prior.charts", f"expected {len(charts)} ChartGeometry (one per chart), got {len(prior.charts)}")
+        raise InputError("prior.charts",
+                         f"expected {len(charts)} ChartGeometry (one per chart), got {len(prior.charts)}")
     clouds = [ReferenceCloud(p, np.asarray(w, np.float64)[:3, 3].copy(), [], [], [])
               for p, w in enumerate(prior.pano_world_from_cam)]
     axes = {p: np.asarray([np.asarray(c.pano_from_chart, np.float64)[:, 2] for c in charts if c.pano_index == p])
             for p in range(len(clouds))}
     for chart, geo in zip(charts, prior.charts):
         if not 0 <= chart.pano_index < len(clouds):
-            raise InputError(f"chart {chart.chart_index}", f"expected pano_index in [0, {len(clouds)}), got {chart.pano_index}")
+            raise InputError(f"chart {chart.chart_index}",
+                             f"expected pano_index in [0, {len(clouds)}), got {chart.pano_index}")
         pts, col, probe = _chart_source(chart, geo, axes[chart.pano_index], cfg)
         c = clouds[chart.pano_index]
         c.points.append(pts)
@@ -339,9 +343,10 @@ def build_conditions(
     omega_i = coverage * float(np.exp(-r_bar / (cfg.tau_R + cfg.eps)))
     rel = np.where(mask, conf * np.exp(-resid / cfg.tau_R) * np.exp(-cfg.beta * delta), 0.0).astype(np.float32)
     fallback = rgb[mask].mean(axis=0) if mask.any() else np.full(3, 0.5, np.float32)
-    best = max(per_ref, key=per_ref.get) if per_ref and max(per_ref.values()) > 0 else -1
+    best = max(per_ref, key=lambda k: per_ref[k]) if per_ref and max(per_ref.values()) > 0 else -1
     return TargetConditions(
-        target=target, index=index, warp_rgb=rgb * mask[..., None], warp_depth=np.where(mask, depth, 0.0).astype(np.float32),
+        target=target, index=index, warp_rgb=rgb * mask[..., None],
+        warp_depth=np.where(mask, depth, 0.0).astype(np.float32),
         mask=mask, pixel_reliability=np.clip(rel, 0.0, 1.0), coverage=coverage, omega_t=omega_t,
         omega_i=float(np.clip(omega_i, 0.0, 1.0)), residual_px=r_bar, disagreement=d_bar,
         gate=sample_gate(omega_i, index, cfg), fallback_rgb=np.asarray(fallback, np.float32),
@@ -359,7 +364,8 @@ def attach_reference(cond: TargetConditions, panoramas: list[Panorama], prior: P
     pano_from_cam = world_from_pano[:3, :3].T @ invert_pose(t.cam_from_world)[:3, :3]
     img = resample_erp_to_pinhole(panoramas[r].image, t.K, pano_from_cam, t.height, t.width)
     cond.reference_rgb = np.clip(img / 255.0, 0.0, 1.0).astype(np.float32)
-    cond.reference_cam_from_world = invert_pose(make_pose(world_from_pano[:3, :3] @ pano_from_cam, world_from_pano[:3, 3]))
+    world_from_ref = make_pose(world_from_pano[:3, :3] @ pano_from_cam, world_from_pano[:3, 3])
+    cond.reference_cam_from_world = invert_pose(world_from_ref)
 
 
 def fill_from_coincident_reference(cond: TargetConditions, panoramas: list[Panorama], prior: PriorResult,
@@ -399,7 +405,7 @@ def fill_from_coincident_reference(cond: TargetConditions, panoramas: list[Panor
     return int(hole.sum())
 
 
-__all__ = ["attach_reference", "fill_from_coincident_reference", 
+__all__ = ["attach_reference", "fill_from_coincident_reference",
     "ReferenceCloud", "GateSample", "TargetConditions", "build_reference_clouds", "warp_reference",
     "see_through_mask", "pool_warps", "consistency_maps", "sample_gate", "build_conditions",
 ]

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Optional
 
 from panoimager_ros.core.errors import ConfigError
 
@@ -35,7 +34,7 @@ class TargetLayout(enum.Enum):
 class DiffusionConfig:
     """The optional diffusion backend; the checkpoint layout is documented in diffusion.py."""
 
-    checkpoint_dir: Optional[str] = None  # local diffusers-format folder (unet/, vae/, scheduler/); None = unavailable
+    checkpoint_dir: str | None = None  # local diffusers-format folder (unet/, vae/, scheduler/); None = unavailable
     steps: int = 25  # DDIM denoising steps
     guidance_scale: float = 1.0  # classifier-free guidance on the geometric conditions; 1 = off
     device: str = "cpu"  # torch device string ("cpu", "cuda", "cuda:0")
@@ -107,7 +106,8 @@ class CompletionConfig:
             if not 0.0 <= float(getattr(self, key)) <= 1.0:
                 raise ConfigError(f"completion.{key}", f"must lie in [0, 1], got {getattr(self, key)}")
         if not isinstance(self.diffusion, DiffusionConfig):
-            raise ConfigError("completion.diffusion", f"expected a DiffusionConfig, got {type(self.diffusion).__name__}")
+            raise ConfigError("completion.diffusion",
+                              f"expected a DiffusionConfig, got {type(self.diffusion).__name__}")
 
     def _check_enums(self) -> None:
         for key, kind in (("backend", CompletionKind), ("inpaint", InpaintMethod), ("layout", TargetLayout)):

@@ -59,10 +59,11 @@ def _check_layout(root: Path) -> None:
 def _import_diffusers() -> Any:
     os.environ["HF_HUB_OFFLINE"] = "1"
     try:
-        import diffusers  # noqa: PLC0415 - optional extra, imported lazily
-        import torch  # noqa: PLC0415
+        import diffusers
+        import torch
     except ImportError as exc:
-        raise BackendUnavailableError("diffusion", f"python package missing: {exc.name} (pip install diffusers)") from exc
+        raise BackendUnavailableError("diffusion",
+                                      f"python package missing: {exc.name} (pip install diffusers)") from exc
     return diffusers, torch
 
 
@@ -122,7 +123,8 @@ class DiffusionBackend:
         cls_name = json.loads((root / "unet" / "config.json").read_text()).get("_class_name", "UNet2DModel")
         unet_cls = getattr(diffusers, cls_name, None)
         if unet_cls is None or cls_name not in ("UNet2DModel", "UNet2DConditionModel"):
-            raise BackendUnavailableError("diffusion", f"unet/_class_name {cls_name!r}: expected UNet2DModel or UNet2DConditionModel")
+            raise BackendUnavailableError(
+                "diffusion", f"unet/_class_name {cls_name!r}: expected UNet2DModel or UNet2DConditionModel")
         return {
             "unet": unet_cls.from_pretrained(root / "unet", local_files_only=True),
             "vae": diffusers.AutoencoderKL.from_pretrained(root / "vae", local_files_only=True),
@@ -147,7 +149,8 @@ class DiffusionBackend:
         t = c.target
         hw = (t.height, t.width)
         if hw[0] % self.vae_factor or hw[1] % self.vae_factor:
-            raise InputError(f"target {c.index}", f"expected a size divisible by the VAE factor {self.vae_factor}, got {hw}")
+            raise InputError(f"target {c.index}",
+                             f"expected a size divisible by the VAE factor {self.vae_factor}, got {hw}")
         ref = c.reference_rgb if c.reference_rgb is not None else c.warp_rgb
         gate_rgb, gate_depth, gate_pose = (c.gate.rgb, c.gate.depth, c.gate.pose) if use_conditions else (False,) * 3
         warp = c.warp_rgb if gate_rgb else np.broadcast_to(c.fallback_rgb, c.warp_rgb.shape).astype(np.float32)
@@ -158,7 +161,8 @@ class DiffusionBackend:
         ref_pose = c.reference_cam_from_world if gate_pose else None
         pl = plucker_rays(t.K, t.cam_from_world, ref_pose, hw, scale)
         torch = self._torch
-        return torch.cat([self._encode(ref), self._encode(warp), self._small(np.stack([disp, mask])), self._small(pl)], 1)
+        parts = [self._encode(ref), self._encode(warp), self._small(np.stack([disp, mask])), self._small(pl)]
+        return torch.cat(parts, 1)
 
     # ------------------------------------------------------------ sampling
 

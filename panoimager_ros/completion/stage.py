@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from typing import Optional
 
 import numpy as np
 
@@ -19,7 +18,14 @@ from panoimager_ros.completion.targets import TargetCamera, position_frames, sam
 from panoimager_ros.completion.warp_inpaint import PassThroughBackend, WarpInpaintBackend
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.core.types import (
-    CancelToken, Chart, CompletionBackend, CompletionResult, Panorama, PriorResult, ProgressCallback, TargetView,
+    CancelToken,
+    Chart,
+    CompletionBackend,
+    CompletionResult,
+    Panorama,
+    PriorResult,
+    ProgressCallback,
+    TargetView,
 )
 
 STAGE = "completion"
@@ -31,7 +37,7 @@ def make_backend(cfg: CompletionConfig) -> CompletionBackend:
         return WarpInpaintBackend(cfg)
     if cfg.backend is CompletionKind.NONE:
         return PassThroughBackend()
-    from panoimager_ros.completion.diffusion import DiffusionBackend  # noqa: PLC0415 - optional extra
+    from panoimager_ros.completion.diffusion import DiffusionBackend
 
     return DiffusionBackend(cfg)
 
@@ -40,7 +46,8 @@ def _check_inputs(panoramas: list[Panorama], prior: PriorResult) -> None:
     if not panoramas:
         raise InputError("panoramas", "expected at least one panorama")
     if len(prior.pano_world_from_cam) != len(panoramas):
-        raise InputError("prior.pano_world_from_cam", f"expected {len(panoramas)} poses, got {len(prior.pano_world_from_cam)}")
+        raise InputError("prior.pano_world_from_cam",
+                         f"expected {len(panoramas)} poses, got {len(prior.pano_world_from_cam)}")
 
 
 def _frames_of(targets: list[TargetCamera]) -> list[np.ndarray]:
@@ -55,10 +62,10 @@ def run_completion(
     charts: list[Chart],
     prior: PriorResult,
     cfg: CompletionConfig | None = None,
-    progress: Optional[ProgressCallback] = None,
-    cancel: Optional[CancelToken] = None,
-    backend: Optional[CompletionBackend] = None,
-    targets: Optional[list[TargetCamera]] = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelToken | None = None,
+    backend: CompletionBackend | None = None,
+    targets: list[TargetCamera] | None = None,
 ) -> CompletionResult:
     """Synthesize ``cfg.num_targets`` views along the input path and blend them into panoramas.
 

@@ -132,7 +132,8 @@ def _arc_positions(length: float, count: int, include_endpoints: bool) -> np.nda
     return (np.arange(count) + 0.5) / count * length
 
 
-def position_frames(pano_world_from_cam: list[np.ndarray], cfg: CompletionConfig) -> tuple[list[np.ndarray], list[float]]:
+def position_frames(pano_world_from_cam: list[np.ndarray],
+                    cfg: CompletionConfig) -> tuple[list[np.ndarray], list[float]]:
     """(P world_from_position (4, 4) frames at equal arc length, their arc lengths); P = 1 if coincident."""
     centres, rots = _check_poses(pano_world_from_cam)
     if np.max(np.linalg.norm(centres - centres.mean(0), axis=1)) <= COINCIDENT_TOL:
@@ -157,6 +158,7 @@ def sample_targets(pano_world_from_cam: list[np.ndarray], cfg: CompletionConfig)
     Args:
         pano_world_from_cam: per input panorama, (4, 4) world_from_cam of its optical frame.
         cfg: completion config (num_targets, views_per_position, layout, fov_deg, size).
+
     Returns:
         ``cfg.num_targets`` targets ordered by spline position, then by view.
     """

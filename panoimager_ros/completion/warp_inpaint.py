@@ -82,7 +82,7 @@ def _scan(mask: np.ndarray, reverse: bool) -> np.ndarray:
     return np.minimum.accumulate(np.where(mask, cols, w)[:, ::-1], axis=1)[:, ::-1]
 
 
-def _candidates(rgb: np.ndarray, mask: np.ndarray, depth: np.ndarray):
+def _candidates(rgb: np.ndarray, mask: np.ndarray, depth: np.ndarray) -> list[tuple[np.ndarray, ...]]:
     """Per direction (left, right, up, down): (colour (h, w, 3), depth, distance, valid)."""
     out = []
     for transpose in (False, True):

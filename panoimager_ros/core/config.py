@@ -16,16 +16,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 from panoimager_ros.completion.config import CompletionConfig, CompletionKind
 from panoimager_ros.core.config_tree import apply_dict, apply_overrides, revalidate
 from panoimager_ros.core.errors import ConfigError
+from panoimager_ros.core.presets import PRESET_OVERRIDES, Preset, parse_preset
+from panoimager_ros.core.selfcheck import SelfCheckConfig
 from panoimager_ros.geometry.charts import ChartConfig
 from panoimager_ros.prior.factory import PriorConfig, PriorKind
-from panoimager_ros.core.presets import PRESET_OVERRIDES, Preset, parse_preset
 from panoimager_ros.prior.regime import RegimeConfig
-from panoimager_ros.core.selfcheck import SelfCheckConfig
 from panoimager_ros.splat.config import SplatConfig
 
 
@@ -72,10 +72,10 @@ def preset_values(preset: Preset | str) -> dict[str, Any]:
 
 def make_config(
     preset: Preset | str = Preset.DEFAULT,
-    config_file: Optional[str | Path] = None,
-    overrides: Optional[list[str]] = None,
-    prior: Optional[str] = None,
-    completion: Optional[str] = None,
+    config_file: str | Path | None = None,
+    overrides: list[str] | None = None,
+    prior: str | None = None,
+    completion: str | None = None,
 ) -> PipelineConfig:
     """Build a config: defaults < preset < YAML file < --prior/--completion < --set overrides."""
     preset = parse_preset(preset)

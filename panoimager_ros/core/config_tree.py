@@ -13,7 +13,8 @@ import dataclasses
 import enum
 import types
 import typing
-from typing import Any, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 from panoimager_ros.core.errors import ConfigError
 
@@ -153,44 +154,53 @@ def _unknown(cfg: Any, key: str) -> ConfigError:
 def coerce(value: Any, typ: Any) -> Any:
     """Coerce ``value`` (often a string) to the declared type ``typ``."""
     origin = typing.get_origin(typ)
-    args = typing.get_args(typ)
     if origin in (typing.Union, types.UnionType):
-        if value is None or (isinstance(value, str) and value.strip().lower() in _NONE_WORDS and type(None) in args):
-            if type(None) in args:
-                return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return coerce(value, a)
-            except (ValueError, TypeError) as exc:
-                errors.append(str(exc))
-        raise ValueError("; ".join(errors))
+        return _coerce_union(value, typing.get_args(typ))
     if origin in (list, tuple):
-        items = value
-        if isinstance(value, str):
-            items = [s for s in (x.strip() for x in value.strip("[]()").split(",")) if s]
-        inner = args[0] if args else Any
-        conv = [coerce(x, inner) for x in items]
-        return tuple(conv) if origin is tuple else conv
+        return _coerce_sequence(value, origin, typing.get_args(typ))
     if typ is Any:
         return value
     if isinstance(typ, type) and issubclass(typ, enum.Enum):
         return _coerce_enum(value, typ)
-    if typ is bool:
-        return _coerce_bool(value)
-    if typ is int:
-        if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
-            raise ValueError(f"expected an integer, got {value!r}")
-        return int(value)
-    if typ is float:
-        if isinstance(value, bool):
-            raise ValueError(f"expected a number, got {value!r}")
-        return float(value)
-    if typ is str:
-        return str(value)
+    if typ in _SCALARS:
+        return _SCALARS[typ](value)
     return value
+
+
+def _coerce_union(value: Any, args: tuple[Any, ...]) -> Any:
+    if value is None or (isinstance(value, str) and value.strip().lower() in _NONE_WORDS and type(None) in args):
+        if type(None) in args:
+            return None
+    errors = []
+    for a in args:
+        if a is type(None):
+            continue
+        try:
+            return coerce(value, a)
+        except (ValueError, TypeError) as exc:
+            errors.append(str(exc))
+    raise ValueError("; ".join(errors))
+
+
+def _coerce_sequence(value: Any, origin: Any, args: tuple[Any, ...]) -> list[Any] | tuple[Any, ...]:
+    items = value
+    if isinstance(value, str):
+        items = [s for s in (x.strip() for x in value.strip("[]()").split(",")) if s]
+    inner = args[0] if args else Any
+    conv = [coerce(x, inner) for x in items]
+    return tuple(conv) if origin is tuple else conv
+
+
+def _coerce_int(value: Any) -> int:
+    if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+        raise ValueError(f"expected an integer, got {value!r}")
+    return int(value)
+
+
+def _coerce_float(value: Any) -> float:
+    if isinstance(value, bool):
+        raise ValueError(f"expected a number, got {value!r}")
+    return float(value)
 
 
 def _coerce_enum(value: Any, typ: type[enum.Enum]) -> enum.Enum:
@@ -212,3 +222,6 @@ def _coerce_bool(value: Any) -> bool:
     if s in ("0", "false", "no", "off"):
         return False
     raise ValueError(f"expected a boolean (true/false), got {value!r}")
+
+
+_SCALARS: dict[Any, Callable[[Any], Any]] = {bool: _coerce_bool, int: _coerce_int, float: _coerce_float, str: str}

@@ -12,8 +12,9 @@ written cloud, the bag's cloud and the published cloud are the same points.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -47,9 +48,10 @@ class MapProduct:
 
     @classmethod
     def from_result(cls, result: Any, min_opacity: float, render_height: int,
-                    render_poses: Optional[Sequence[int]] = None) -> "MapProduct":
+                    render_poses: Sequence[int] | None = None) -> MapProduct:
         """The map of a PipelineResult; renders at ``render_poses`` (pose indices, negative from the
-        end; None = every pose). ``min_opacity``/``render_height`` are usually ``cfg.output``'s."""
+        end; None = every pose). ``min_opacity``/``render_height`` are usually ``cfg.output``'s.
+        """
         from panoimager_ros.io.outputs import model_arrays, render_panorama
 
         poses = [np.asarray(p, dtype=np.float64) for p in result.prior.pano_world_from_cam]

@@ -11,15 +11,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
 from panoimager_ros.core.config import PipelineConfig
 from panoimager_ros.core.errors import InputError
-from panoimager_ros.geometry.charts import decompose
-from panoimager_ros.geometry.erp import check_erp_shape
 from panoimager_ros.core.types import (
     CancelToken,
     Chart,
@@ -28,6 +26,11 @@ from panoimager_ros.core.types import (
     PriorResult,
     ProgressCallback,
 )
+from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.geometry.erp import check_erp_shape
+
+if TYPE_CHECKING:
+    from panoimager_ros.splat.train import FitResult
 
 STAGES = ("charts", "prior", "completion", "splat")
 
@@ -37,7 +40,7 @@ class PipelineResult:
     panoramas: list[Panorama]  # the (downscaled) inputs, in keyframe order
     charts: list[Chart]  # Ω2 charts, panorama-major
     prior: PriorResult
-    completion: Optional[CompletionResult]  # None when completion is switched off
+    completion: CompletionResult | None  # None when completion is switched off
     fit: Any  # splat.train.FitResult (model + diagnostics)
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
     warnings: list[str] = field(default_factory=list)
@@ -70,7 +73,7 @@ def _downscale(p: Panorama, max_height: int, index: int) -> Panorama:
         return dataclasses.replace(p, index=index)
     size = (2 * max_height, max_height)
 
-    def nearest(d: Optional[np.ndarray]) -> Optional[np.ndarray]:
+    def nearest(d: np.ndarray | None) -> np.ndarray | None:
         return None if d is None else cv2.resize(np.asarray(d, np.float32), size, interpolation=cv2.INTER_NEAREST)
 
     full = p.image if p.feature_image is None else p.feature_image  # the classical prior's features use it
@@ -82,8 +85,8 @@ def _downscale(p: Panorama, max_height: int, index: int) -> Panorama:
 def run_pipeline(
     panoramas: list[Panorama],
     cfg: PipelineConfig,
-    progress: Optional[ProgressCallback] = None,
-    cancel: Optional[CancelToken] = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelToken | None = None,
 ) -> PipelineResult:
     """Run every stage; raises CancelledError when ``cancel`` fires, typed errors on bad input."""
     report = progress or _noop_progress
@@ -141,7 +144,8 @@ def _self_check(result: PipelineResult, cfg: PipelineConfig, report: ProgressCal
     report("selfcheck", 1.0, check.summary_line())
 
 
-def _run_prior(panos, charts, cfg, report, timings) -> PriorResult:  # noqa: ANN001
+def _run_prior(panos: list[Panorama], charts: list[Chart], cfg: PipelineConfig, report: ProgressCallback,
+               timings: dict[str, float]) -> PriorResult:
     from panoimager_ros.prior.factory import make_prior
 
     t0 = time.perf_counter()
@@ -193,14 +197,19 @@ def drop_unregistered(panos: list[Panorama], charts: list[Chart], prior: PriorRe
     new_index = {old: new for new, old in enumerate(keep)}
     idx = [k for k, c in enumerate(charts) if c.pano_index in new_index]
     new_charts = [dataclasses.replace(charts[k], pano_index=new_index[charts[k].pano_index]) for k in idx]
-    pick = (lambda xs: None if xs is None else [xs[i] for i in keep])
+
+    def pick(xs: list[np.ndarray] | None) -> list[np.ndarray] | None:
+        return None if xs is None else [xs[i] for i in keep]
+
     new_prior = dataclasses.replace(
-        prior, charts=[prior.charts[k] for k in idx], pano_world_from_cam=pick(prior.pano_world_from_cam),
+        prior, charts=[prior.charts[k] for k in idx], pano_world_from_cam=[prior.pano_world_from_cam[i] for i in keep],
         pano_depth=pick(prior.pano_depth), pano_confidence=pick(prior.pano_confidence))
     return [dataclasses.replace(panos[i], index=new_index[i]) for i in keep], new_charts, new_prior
 
 
-def _run_completion(panos, charts, prior, cfg, report, cancel, timings) -> Optional[CompletionResult]:  # noqa: ANN001
+def _run_completion(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,
+                    report: ProgressCallback, cancel: CancelToken | None,
+                    timings: dict[str, float]) -> CompletionResult | None:
     from panoimager_ros.completion.config import CompletionKind
 
     if cfg.completion.backend == CompletionKind.NONE or not cfg.splat.switches.use_synthetic:
@@ -216,7 +225,7 @@ def _run_completion(panos, charts, prior, cfg, report, cancel, timings) -> Optio
 MASK_ERP_HEIGHT = 512  # rows of the ERP ignore mask sampled into the charts (nearest)
 
 
-def _chart_keep(chart: Chart, ignore: Optional[np.ndarray]) -> Optional[np.ndarray]:
+def _chart_keep(chart: Chart, ignore: np.ndarray | None) -> np.ndarray | None:
     """(h, w) float32: 1 where the chart's pixel counts (from the panorama, not masked), or None for all."""
     from panoimager_ros.geometry.charts import Interp, resample_erp_to_pinhole
 
@@ -229,11 +238,12 @@ def _chart_keep(chart: Chart, ignore: Optional[np.ndarray]) -> Optional[np.ndarr
     return (~masked).astype(np.float32) * (1.0 if keep is None else keep)
 
 
-def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[CompletionResult],
+def _train_views(charts: list[Chart], prior: PriorResult, completion: CompletionResult | None,
                  mask: Any = None) -> list[Any]:
     """Captured charts and synthesized targets as fit views. ``mask`` (prior.mask.MaskConfig): pixels
     of the capture rig (nadir cap, mask image) are kept out of the colour loss and the depth
-    initialisation of the captured charts."""
+    initialisation of the captured charts.
+    """
     from panoimager_ros.prior.mask import ignore_mask
     from panoimager_ros.splat.train import TrainView
 
@@ -259,7 +269,8 @@ def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[C
     return views
 
 
-def _run_splat(charts, prior, completion, cfg, report, cancel, timings):  # noqa: ANN001, ANN202
+def _run_splat(charts: list[Chart], prior: PriorResult, completion: CompletionResult | None, cfg: PipelineConfig,
+               report: ProgressCallback, cancel: CancelToken | None, timings: dict[str, float]) -> FitResult:
     from panoimager_ros.splat.train import fit_gaussians
 
     t0 = time.perf_counter()

@@ -8,8 +8,9 @@ preset. ``fast`` and ``quality`` are named overrides on top of them: dotted keys
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 
 class Preset(enum.Enum):
@@ -37,7 +38,7 @@ PRESET_OVERRIDES: Mapping[Preset, Mapping[str, Any]] = MappingProxyType({
 })
 
 
-def parse_preset(name: "Preset | str") -> Preset:
+def parse_preset(name: Preset | str) -> Preset:
     """The preset named ``name``; a ConfigError lists the valid names."""
     from panoimager_ros.core.errors import ConfigError
 

@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -95,10 +96,13 @@ class SelfCheckResult:
         return f"self-check {verdict} ({cells})"
 
 
-def ssim_map_mean(a: np.ndarray, b: np.ndarray, mask: Optional[np.ndarray] = None) -> float:
+def ssim_map_mean(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
     """Mean SSIM of float images (h, w, 3) in [0, 1] (Gaussian window sigma 1.5), over ``mask`` (h, w) bool."""
     c1, c2 = 0.01 ** 2, 0.03 ** 2
-    g = lambda im: cv2.GaussianBlur(im, (11, 11), 1.5, borderType=cv2.BORDER_REFLECT)  # noqa: E731
+
+    def g(im: np.ndarray) -> np.ndarray:
+        return cv2.GaussianBlur(im, (11, 11), 1.5, borderType=cv2.BORDER_REFLECT)
+
     x, y = a.astype(np.float32), b.astype(np.float32)
     mx, my = g(x), g(y)
     vx, vy, cxy = g(x * x) - mx * mx, g(y * y) - my * my, g(x * y) - mx * my
@@ -107,7 +111,7 @@ def ssim_map_mean(a: np.ndarray, b: np.ndarray, mask: Optional[np.ndarray] = Non
 
 
 def compare_view(render: np.ndarray, alpha: np.ndarray, target: np.ndarray, covered_alpha: float,
-                 mask: Optional[np.ndarray] = None) -> tuple[float, float, float]:
+                 mask: np.ndarray | None = None) -> tuple[float, float, float]:
     """(PSNR dB, SSIM, coverage) of a render (h, w, 3) float [0, 1] with alpha (h, w) against target (h, w, 3) float."""
     if render.shape != target.shape or alpha.shape != target.shape[:2]:
         raise InputError("self-check render", f"shape {target.shape} like its input, got {render.shape}")
@@ -126,7 +130,7 @@ def fit_height(chart_size: int, chart_fov_deg: float, cap: int) -> int:
 
 def run_self_check(images: Sequence[np.ndarray], world_from_cams: Sequence[np.ndarray], model: Any,
                    heights: Sequence[int], cfg: SelfCheckConfig, background: Sequence[float] = (0.0, 0.0, 0.0),
-                   masks: Optional[Sequence[Optional[np.ndarray]]] = None, cancel: Any = None) -> SelfCheckResult:
+                   masks: Sequence[np.ndarray | None] | None = None, cancel: Any = None) -> SelfCheckResult:
     """Re-render every input (uint8 ERP ``images[i]`` at ``world_from_cams[i]`` (4, 4)) and compare at each height.
 
     The map is rendered once per panorama, at the largest height; the smaller comparisons use
@@ -149,8 +153,9 @@ def run_self_check(images: Sequence[np.ndarray], world_from_cams: Sequence[np.nd
                 cv2.resize(big_rgb, (2 * h, h), interpolation=cv2.INTER_AREA),
                 cv2.resize(big_alpha, (2 * h, h), interpolation=cv2.INTER_AREA))
             target = cv2.resize(img, (2 * h, h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-            m = None if masks is None or masks[i] is None else \
-                cv2.resize(masks[i].astype(np.uint8), (2 * h, h), interpolation=cv2.INTER_NEAREST) > 0
+            mask_i = None if masks is None else masks[i]
+            m = None if mask_i is None else \
+                cv2.resize(mask_i.astype(np.uint8), (2 * h, h), interpolation=cv2.INTER_NEAREST) > 0
             res.views.append(ViewCheck(i, h, *compare_view(rgb, alpha, target, cfg.covered_alpha, m)))
     for p in res.per_panorama():
         if p["psnr_db"] < cfg.min_psnr_db or p["coverage"] < cfg.min_coverage:
@@ -214,13 +219,14 @@ def _render(model: Any, pose: np.ndarray, height: int, background: Sequence[floa
             cam = torch.as_tensor(chart_cam_from_world(np.asarray(pose, np.float64), rot), dtype=dt, device=dev)
             keep = frustum_candidates(params[0], params[2], cam, k_t, size, size)
             sub = tuple(p[keep] for p in params) if 0 < int(keep.sum()) < keep.numel() else params
-            r = render(*sub, cam, k_t, size, size, background=bg)
+            means, quats, scales, opacities, colors = sub
+            r = render(means, quats, scales, opacities, colors, cam, k_t, size, size, background=bg)
             chart = torch.cat([r.rgb, r.alpha[..., None]], dim=-1).cpu().numpy().astype(np.float32)
             out += cv2.remap(chart, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return out[..., :3], out[..., 3]
 
 
-def pipeline_self_check(result: Any, cfg: Any, cancel: Any = None) -> Optional[SelfCheckResult]:
+def pipeline_self_check(result: Any, cfg: Any, cancel: Any = None) -> SelfCheckResult | None:
     """The self-check of a PipelineResult at the fit's resolution and the output render size (None when off)."""
     sc: SelfCheckConfig = cfg.selfcheck
     if not sc.enabled:

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import enum
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Optional, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -29,10 +30,10 @@ class Panorama:
     stamp: float = 0.0  # seconds (message stamp, or the image index for folders)
     index: int = 0  # position in the selected keyframe list
     frame_id: str = "camera_optical"  # optical frame of the panorama camera
-    world_from_cam_gt: Optional[np.ndarray] = None  # (4, 4), ground truth when known (benchmarks, oracle)
-    depth_gt: Optional[np.ndarray] = None  # (H, W) float32 ray depth, ground truth when known
-    depth: Optional[np.ndarray] = None  # (H, W) float32 metric ray depth from a supplied sensor, 0 = unknown
-    feature_image: Optional[np.ndarray] = None  # (H', W', 3) uint8 ERP at input resolution for features (None: image)
+    world_from_cam_gt: np.ndarray | None = None  # (4, 4), ground truth when known (benchmarks, oracle)
+    depth_gt: np.ndarray | None = None  # (H, W) float32 ray depth, ground truth when known
+    depth: np.ndarray | None = None  # (H, W) float32 metric ray depth from a supplied sensor, 0 = unknown
+    feature_image: np.ndarray | None = None  # (H', W', 3) uint8 ERP at input resolution for features (None: image)
 
 
 @dataclass
@@ -44,7 +45,7 @@ class Chart:
     image: np.ndarray  # (h, w, 3) uint8 RGB
     K: np.ndarray  # (3, 3) pinhole intrinsics
     pano_from_chart: np.ndarray  # (3, 3) rotation: X_pano_optical = R @ X_chart_optical (same centre)
-    valid: Optional[np.ndarray] = None  # (h, w) bool, pixels that came from the panorama
+    valid: np.ndarray | None = None  # (h, w) bool, pixels that came from the panorama
 
 
 class ScaleKind(enum.Enum):
@@ -66,7 +67,7 @@ class ChartGeometry:
 class PriorDiagnostics:
     inlier_counts: list[int] = field(default_factory=list)  # per panorama pair used
     residuals: list[float] = field(default_factory=list)  # per pair, robust angular residual (deg)
-    degenerate: Optional[str] = None  # why depth / translation is unobservable, or None
+    degenerate: str | None = None  # why depth / translation is unobservable, or None
     warnings: list[str] = field(default_factory=list)
     model_selection: list[str] = field(default_factory=list)  # per pair: "rotation" | "essential"
     extra: dict[str, Any] = field(default_factory=dict)
@@ -80,8 +81,8 @@ class PriorResult:
     pano_world_from_cam: list[np.ndarray]  # per panorama (4, 4), world_from_cam of its optical frame
     scale: ScaleKind
     diagnostics: PriorDiagnostics
-    pano_depth: Optional[list[np.ndarray]] = None  # per panorama (H', W') float32 ray depth, 0 = unknown
-    pano_confidence: Optional[list[np.ndarray]] = None  # per panorama (H', W') float32 in [0, 1]
+    pano_depth: list[np.ndarray] | None = None  # per panorama (H', W') float32 ray depth, 0 = unknown
+    pano_confidence: list[np.ndarray] | None = None  # per panorama (H', W') float32 in [0, 1]
 
 
 @dataclass
@@ -117,7 +118,7 @@ class CancelToken:
     shares it with another process), a new ``threading.Event`` by default.
     """
 
-    def __init__(self, event: Optional[Any] = None) -> None:
+    def __init__(self, event: Any | None = None) -> None:
         self._event = event if event is not None else threading.Event()
 
     def cancel(self) -> None:

@@ -26,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=256)
     ap.add_argument("--num-panos", type=int, default=4)
     args = ap.parse_args(argv)
-    print("| trajectory | mode | rig | registered | images | points | models | ATE (m) | max rel. rot (deg) | time (s) |")
+    print("| trajectory | mode | rig | registered | images | points | models | ATE (m) | max rel. rot (deg) "
+          "| time (s) |")
     print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for kind in TrajectoryKind:
         panos = make_capture(kind, num_panos=args.num_panos, height=args.height).panoramas

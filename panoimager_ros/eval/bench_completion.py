@@ -18,30 +18,33 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # (N, 3) @ (3, 3) products crawl when BLAS oversubscribes
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import dataclasses  # noqa: E402
-import time  # noqa: E402
+import argparse
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from panoimager_ros.eval.metrics import psnr, ssim  # noqa: E402
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture, render_pinhole  # noqa: E402
-from panoimager_ros.completion.conditions import (  # noqa: E402
+from panoimager_ros.completion.conditions import (
     build_conditions,
     build_reference_clouds,
     fill_from_coincident_reference,
 )
-from panoimager_ros.completion.config import CompletionConfig, InpaintMethod  # noqa: E402
-from panoimager_ros.completion.stage import run_completion  # noqa: E402
-from panoimager_ros.completion.targets import sample_targets  # noqa: E402
-from panoimager_ros.completion.warp_inpaint import WarpInpaintBackend  # noqa: E402
-from panoimager_ros.geometry.charts import ChartConfig, decompose  # noqa: E402
-from panoimager_ros.prior.oracle import OraclePrior  # noqa: E402
+from panoimager_ros.completion.config import CompletionConfig, InpaintMethod
+from panoimager_ros.completion.stage import run_completion
+from panoimager_ros.completion.targets import sample_targets
+from panoimager_ros.completion.warp_inpaint import WarpInpaintBackend
+from panoimager_ros.core.types import Chart, PriorResult
+from panoimager_ros.eval.metrics import psnr, ssim
+from panoimager_ros.geometry.charts import ChartConfig, decompose
+from panoimager_ros.prior.oracle import OraclePrior
+from panoimager_ros.synthetic.scenes import SceneCapture, TrajectoryKind, make_capture, render_pinhole
 
 NON_VISIBLE_COVERAGE = 0.35  # the paper's non-visible protocol threshold
 
 
-def _prior(cap, charts, depth_noise: float, chart_depth: bool, seed: int = 0, kind: str = "oracle"):
+def _prior(cap: SceneCapture, charts: list[Chart], depth_noise: float, chart_depth: bool, seed: int = 0,
+           kind: str = "oracle") -> PriorResult:
     if kind == "classical":
         from panoimager_ros.prior.classical import ClassicalPrior
 
@@ -56,13 +59,14 @@ def _prior(cap, charts, depth_noise: float, chart_depth: bool, seed: int = 0, ki
     return prior
 
 
-def _score(images, gts, masks=None) -> tuple[float, float]:
+def _score(images: Sequence[np.ndarray], gts: Sequence[np.ndarray],
+           masks: Sequence[np.ndarray | None] | None = None) -> tuple[float, float]:
     ps = [psnr(i, g, m) for i, g, m in zip(images, gts, masks or [None] * len(images)) if m is None or m.any()]
     ss = [ssim(i, g) for i, g in zip(images, gts)] if masks is None else []
     return (float(np.mean(ps)) if ps else float("nan")), (float(np.mean(ss)) if ss else float("nan"))
 
 
-def _gt_cam_from_world(prior, cap, kind: str):  # noqa: ANN001, ANN202
+def _gt_cam_from_world(prior: PriorResult, cap: SceneCapture, kind: str) -> Callable[[np.ndarray], np.ndarray]:
     """Map est-frame target poses to the GT frame (identity for the oracle; Sim(3) for classical)."""
     if kind == "oracle":
         return lambda cam_from_world: cam_from_world
@@ -78,7 +82,8 @@ def _gt_cam_from_world(prior, cap, kind: str):  # noqa: ANN001, ANN202
 def evaluate(scene: str, cfg: CompletionConfig, depth_noise: float = 0.0, chart_depth: bool = False,
              prior_kind: str = "oracle") -> list[str]:
     cap = make_capture(TrajectoryKind[scene.upper()], num_panos=4, height=256)
-    charts = [c for p in cap.panoramas for c in decompose(p.image, p.index, ChartConfig(size=256))]  # as measured in BENCHMARKS.md
+    charts = [c for p in cap.panoramas for c in decompose(p.image, p.index,
+                                                          ChartConfig(size=256))]  # as measured in BENCHMARKS.md
     prior = _prior(cap, charts, depth_noise, chart_depth, kind=prior_kind)
     targets = sample_targets(prior.pano_world_from_cam, cfg)
     clouds = build_reference_clouds(cap.panoramas, charts, prior, cfg)
@@ -87,7 +92,8 @@ def evaluate(scene: str, cfg: CompletionConfig, depth_noise: float = 0.0, chart_
         fill_from_coincident_reference(c, cap.panoramas, prior, cfg)
     to_gt = _gt_cam_from_world(prior, cap, prior_kind)
     gts = [render_pinhole(cap.scene, to_gt(t.cam_from_world), t.K, t.height, t.width)[0] for t in targets]
-    nonvis = [i for i, c in enumerate(conds) if max(c.per_reference_coverage.values(), default=0.0) < NON_VISIBLE_COVERAGE]
+    nonvis = [i for i, c in enumerate(conds)
+              if max(c.per_reference_coverage.values(), default=0.0) < NON_VISIBLE_COVERAGE]
     t0 = time.perf_counter()
     res = run_completion(cap.panoramas, charts, prior, cfg)
     per_target = (time.perf_counter() - t0) / len(targets)
@@ -116,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--views-per-position", type=int, default=4)
     ap.add_argument("--depth-noise", type=float, default=0.0, help="log-normal sigma on the oracle ERP depth")
     ap.add_argument("--chart-depth", action="store_true", help="warp per-chart depth instead of the ERP depth")
-    ap.add_argument("--prior", default="oracle", choices=["oracle", "classical"], help="geometry prior feeding the stage")
+    ap.add_argument("--prior", default="oracle", choices=["oracle", "classical"],
+                    help="geometry prior feeding the stage")
     args = ap.parse_args(argv)
     cfg = CompletionConfig(num_targets=args.num_targets, size=args.size, views_per_position=args.views_per_position)
     print("\n".join(evaluate(args.scene, cfg, args.depth_noise, args.chart_depth, args.prior)))

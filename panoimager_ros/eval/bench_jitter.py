@@ -28,7 +28,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -36,11 +36,11 @@ ROWS = ("j0", "j1", "j2", "j5", "j10", "line", "orbit", "mesh", "outdoor")
 EVAL_HEIGHT = 256  # ERP height of every comparison (512 x 256)
 
 
-def make_row_capture(row: str, height: int, seed: int) -> tuple[Optional[Any], Optional[str]]:
+def make_row_capture(row: str, height: int, seed: int) -> tuple[Any | None, str | None]:
     """(SceneCapture, None) for a row name, or (None, why) when its data is absent."""
+    from panoimager_ros.core.errors import InputError
     from panoimager_ros.synthetic.scenes import make_capture
     from panoimager_ros.synthetic.trajectories import TrajectoryKind
-    from panoimager_ros.core.errors import InputError
 
     if row.startswith("j") and row[1:].isdigit():
         return make_capture(TrajectoryKind.ROTATION, 4, height, seed, jitter=int(row[1:]) / 100.0), None
@@ -70,13 +70,13 @@ def novel_poses(capture: Any, seed: int) -> tuple[list[np.ndarray], list[np.ndar
         pose[:3, 3] = centre
         yaw_poses.append(pose)
     is_free = getattr(capture.scene, "clearance", None)
-    free = (lambda x: is_free(x) > 0.3) if is_free is not None else None  # noqa: E731
+    free = (lambda x: is_free(x) > 0.3) if is_free is not None else None
     trans = held_out_poses(gt, num=2, seed=seed, min_dist=0.2, max_dist=0.3, is_free=free) if free else \
         list(capture.held_out[:2])
     return yaw_poses, trans
 
 
-def _psnr(a: np.ndarray, b: np.ndarray, mask: Optional[np.ndarray] = None) -> Optional[float]:
+def _psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float | None:
     m = np.ones(a.shape[:2], bool) if mask is None else mask
     if not m.any():
         return None
@@ -85,7 +85,7 @@ def _psnr(a: np.ndarray, b: np.ndarray, mask: Optional[np.ndarray] = None) -> Op
 
 
 def _novel_psnr(capture: Any, model: Any, align: Any, poses: list[np.ndarray], bg: Any,
-                eval_height: int) -> Optional[float]:
+                eval_height: int) -> float | None:
     from panoimager_ros.eval.eval_views import GaussianRenderer
     from panoimager_ros.synthetic.scenes import render_scene_erp
 
@@ -122,13 +122,13 @@ def _sky_metrics(capture: Any, result: Any, bg: Any, h: int) -> dict[str, Any]:
 def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str],
             eval_height: int = EVAL_HEIGHT) -> dict[str, Any]:
     """One pipeline run and its figures (see the module docstring); comparisons at ERP height ``eval_height``."""
-    from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
-    from panoimager_ros.eval import eval_geometry as eg
     from panoimager_ros.core.config import make_config
     from panoimager_ros.core.pipeline import run_pipeline
-    from panoimager_ros.prior.regime import ground_truth_regime
     from panoimager_ros.core.selfcheck import SelfCheckConfig, run_self_check
     from panoimager_ros.core.types import ScaleKind
+    from panoimager_ros.eval import eval_geometry as eg
+    from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
+    from panoimager_ros.prior.regime import ground_truth_regime
 
     capture, why = make_row_capture(row, height, seed)
     if capture is None:
@@ -155,7 +155,8 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
            "coverage_min": min(p["coverage"] for p in per),
            "yaw_psnr": _novel_psnr(capture, result.fit.model, align, yaw, bg, eval_height),
            "trans_psnr": _novel_psnr(capture, result.fit.model, align, trans, bg, eval_height),
-           "ate_m": traj.get("ate_rmse_m"), "rot_err_deg": traj.get("rot_err_deg"), "regime": result.regime.label.value if result.regime else None,
+           "ate_m": traj.get("ate_rmse_m"), "rot_err_deg": traj.get("rot_err_deg"),
+           "regime": result.regime.label.value if result.regime else None,
            "regime_observable": result.regime.mean_observable if result.regime else None,
            "gt_regime": gt_regime.label.value, "gt_observable": gt_regime.mean_observable,
            "t_pipeline_s": t_pipe, "selfcheck_s": result.selfcheck.time_s if result.selfcheck else None,
@@ -174,14 +175,14 @@ def init_accuracy(row: str, preset: str, height: int, prior: str, seed: int, ove
     GT surface (``Room.clearances``, GT metres via the alignment scale), and the same for the confident
     points. Procedural rows only.
     """
-    from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
-    from panoimager_ros.eval import eval_geometry as eg
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.geometry.charts import decompose
     from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
+    from panoimager_ros.core.types import ScaleKind
+    from panoimager_ros.eval import eval_geometry as eg
+    from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
+    from panoimager_ros.geometry.charts import decompose
     from panoimager_ros.splat.init_fallback import FallbackKind, fallback_points
     from panoimager_ros.splat.model import _lift_confident
-    from panoimager_ros.core.types import ScaleKind
 
     capture, why = make_row_capture(row, height, seed)
     if capture is None or not hasattr(capture.scene, "clearances"):
@@ -199,7 +200,7 @@ def init_accuracy(row: str, preset: str, height: int, prior: str, seed: int, ove
     _, align = trajectory_metrics(list(pr.pano_world_from_cam), gt, rot_only, scale)
     sim = align.gt_from_est
 
-    def off_surface(pts: np.ndarray) -> Optional[float]:
+    def off_surface(pts: np.ndarray) -> float | None:
         if not len(pts):
             return None
         world = sim.scale * pts @ np.asarray(sim.rotation).T + np.asarray(sim.translation)
@@ -241,7 +242,7 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Optional[list[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presets", nargs="+", default=["fast"])
     ap.add_argument("--rows", nargs="+", default=list(ROWS))

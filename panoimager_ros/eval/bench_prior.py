@@ -11,15 +11,16 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Sequence
 
 import numpy as np
 
+from panoimager_ros.core.types import Panorama, PriorResult
 from panoimager_ros.eval.metrics import ate, depth_metrics, rotation_error_deg
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.geometry.charts import ChartConfig, decompose
 from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior
 from panoimager_ros.prior.features import Detector
-from panoimager_ros.core.types import PriorResult
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 
 
 def downsample_depth(depth_gt: np.ndarray, height: int) -> np.ndarray:
@@ -30,7 +31,7 @@ def downsample_depth(depth_gt: np.ndarray, height: int) -> np.ndarray:
     return depth_gt[np.ix_(rows, cols)]
 
 
-def evaluate(result: PriorResult, panoramas) -> dict[str, float | str | None]:
+def evaluate(result: PriorResult, panoramas: Sequence[Panorama]) -> dict[str, float | str | None]:
     """Metrics of a PriorResult against the ground truth carried by ``panoramas``."""
     gt = [p.world_from_cam_gt for p in panoramas]
     rot = rotation_error_deg(result.pano_world_from_cam, gt)
@@ -45,7 +46,9 @@ def evaluate(result: PriorResult, panoramas) -> dict[str, float | str | None]:
         for p, d, c in zip(panoramas, result.pano_depth, result.pano_confidence):
             g = downsample_depth(p.depth_gt, d.shape[0])
             m = depth_metrics(d * a.scale, g, c >= 0.5)
-            abs_rel.append(m.abs_rel), d1.append(m.delta_1), frac.append(float(np.mean(c >= 0.5)))
+            abs_rel.append(m.abs_rel)
+            d1.append(m.delta_1)
+            frac.append(float(np.mean(c >= 0.5)))
         out.update(depth_absrel=float(np.mean(abs_rel)), depth_delta1=float(np.mean(d1)),
                    confident_frac=float(np.mean(frac)))
         m_all = [depth_metrics(d * a.scale, downsample_depth(p.depth_gt, d.shape[0]))

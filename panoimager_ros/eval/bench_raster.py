@@ -22,7 +22,7 @@ from panoimager_ros.splat.rasterize import RasterBackend, render
 
 
 def random_scene(n: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    """n Gaussians with means in [-2, 2]^2 x [2, 6] (camera frame = world), scales 1-5 cm."""
+    """N Gaussians with means in [-2, 2]^2 x [2, 6] (camera frame = world), scales 1-5 cm."""
     g = torch.Generator().manual_seed(seed)
     means = torch.rand(n, 3, generator=g) * torch.tensor([4.0, 4.0, 4.0]) + torch.tensor([-2.0, -2.0, 2.0])
     quats = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1)

@@ -20,19 +20,19 @@ import argparse
 import csv
 import enum
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
 
 import numpy as np
 
-from panoimager_ros.eval.metrics import ate, rotation_error_deg
-from panoimager_ros.synthetic.trajectories import TrajectoryKind, level_pose
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Panorama, PriorResult
+from panoimager_ros.eval.metrics import ate, rotation_error_deg
 from panoimager_ros.geometry.charts import ChartConfig, decompose
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior
-from panoimager_ros.core.types import Panorama, PriorResult
+from panoimager_ros.synthetic.trajectories import TrajectoryKind, level_pose
 
 ZIND_DIR = "zind_living"  # folder of the ZInD living room under --data
 CHESTER_DIR = "chester"  # folder of the React360 Chester photos under --data
@@ -83,7 +83,8 @@ def parse_zind_csv(text: str) -> list[ZindPano]:
             out.append(ZindPano(r["pano"], float(r["x_m"]), float(r["y_m"]), float(r["yaw_deg"]),
                                 float(r["cam_height_m"]), r["image"]))
         except ValueError as e:
-            raise InputError(f"poses_metric.csv row {k + 1}", f"expected numbers in x_m/y_m/yaw_deg/cam_height_m: {e}")
+            raise InputError(f"poses_metric.csv row {k + 1}",
+                             f"expected numbers in x_m/y_m/yaw_deg/cam_height_m: {e}") from e
     return out
 
 
@@ -113,7 +114,7 @@ def pair_index(n: int, i: int, j: int) -> int:
 
 
 def translation_direction_error_deg(est_i: np.ndarray, est_j: np.ndarray, gt_i: np.ndarray,
-                                    gt_j: np.ndarray) -> Optional[float]:
+                                    gt_j: np.ndarray) -> float | None:
     """Angle (deg) between the estimated and true direction of centre j seen from camera i (world_from_cam (4, 4)).
 
     Gauge-free (rotation, translation and scale of the world drop out); None when either baseline is zero.
@@ -126,7 +127,7 @@ def translation_direction_error_deg(est_i: np.ndarray, est_j: np.ndarray, gt_i: 
     return float(np.degrees(np.arccos(np.clip(e @ g / (ne * ng), -1.0, 1.0))))
 
 
-def confident_fraction(result: PriorResult, threshold: float = 0.5) -> Optional[float]:
+def confident_fraction(result: PriorResult, threshold: float = 0.5) -> float | None:
     """Mean fraction of panorama depth pixels with confidence >= threshold (None without depth)."""
     if not result.pano_confidence:
         return None
@@ -177,8 +178,8 @@ def pair_rows(run: Run, names: Sequence[str]) -> list[list[object]]:
     return rows
 
 
-def scale_to_gt(run: Run) -> Optional[float]:
-    """s with GT centres ~= s * estimated centres: Sim(3) ATE scale, or the baseline ratio for 2 panoramas."""
+def scale_to_gt(run: Run) -> float | None:
+    """S with GT centres ~= s * estimated centres: Sim(3) ATE scale, or the baseline ratio for 2 panoramas."""
     est = [m[:3, 3] for m in run.result.pano_world_from_cam]
     gt = [p.world_from_cam_gt for p in run.panoramas]
     if any(g is None for g in gt):
@@ -241,9 +242,9 @@ def bench_zind(root: Path, height: int, chart_size: int, cfg: dict) -> str:
 
 
 def bench_mesh(root: Path, height: int, chart_size: int, cfg: dict) -> str:
-    """rotation / line / orbit renders of the Bitterli living room with GT poses and depth."""
-    from panoimager_ros.synthetic.mesh_scene import make_mesh_capture, mesh_scene_available
+    """Rotation / line / orbit renders of the Bitterli living room with GT poses and depth."""
     from panoimager_ros.eval.bench_prior import evaluate
+    from panoimager_ros.synthetic.mesh_scene import make_mesh_capture, mesh_scene_available
 
     if not mesh_scene_available(root):
         return f"### Bitterli mesh: skipped ({root} absent or trimesh/embreex missing)"
@@ -288,7 +289,7 @@ def _diag_lines(run: Run) -> str:
             f"times_s: {', '.join(f'{k}={v:.1f}' for k, v in run.times.items())}")
 
 
-def nadir_height(res: PriorResult, cone_deg: float = 25.0) -> Optional[float]:
+def nadir_height(res: PriorResult, cone_deg: float = 25.0) -> float | None:
     """Median vertical (+y) distance of pano 0's confident depth within ``cone_deg`` of the nadir (result units)."""
     if not res.pano_depth:
         return None

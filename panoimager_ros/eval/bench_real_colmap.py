@@ -17,15 +17,22 @@ import argparse
 import itertools
 import time
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
-from panoimager_ros.eval.metrics import rotation_error_deg
-from panoimager_ros.eval.bench_real import (CHESTER_DIR, ZIND_DIR, load_erp, md_table, parse_zind_csv, run_prior,
-                                            translation_direction_error_deg, zind_world_from_cam)
-from panoimager_ros.prior.classical import ClassicalConfig
 from panoimager_ros.core.types import Panorama
+from panoimager_ros.eval.bench_real import (
+    CHESTER_DIR,
+    ZIND_DIR,
+    load_erp,
+    md_table,
+    parse_zind_csv,
+    run_prior,
+    translation_direction_error_deg,
+    zind_world_from_cam,
+)
+from panoimager_ros.eval.metrics import rotation_error_deg
+from panoimager_ros.prior.classical import ClassicalConfig
 
 HEADER = ["set", "method", "registered", "rot err max (deg)", "rot err median (deg)", "t dir err max (deg)",
           "vs colmap rot (deg)", "time (s)"]
@@ -41,7 +48,7 @@ def load_set(root: Path, which: str, height: int) -> list[Panorama]:
     return [Panorama(load_erp(f, height), index=k) for k, f in enumerate(sorted(root.glob("*.jpg")))]
 
 
-def pair_errors(est: list[Optional[np.ndarray]], panos: list[Panorama]) -> tuple[list[float], list[float]]:
+def pair_errors(est: list[np.ndarray | None], panos: list[Panorama]) -> tuple[list[float], list[float]]:
     """(relative rotation errors, translation-direction errors) over the registered pairs (deg)."""
     rot, tdir = [], []
     for i, j in itertools.combinations(range(len(panos)), 2):
@@ -55,7 +62,7 @@ def pair_errors(est: list[Optional[np.ndarray]], panos: list[Panorama]) -> tuple
     return rot, tdir
 
 
-def agreement(a: list[Optional[np.ndarray]], b: list[Optional[np.ndarray]]) -> Optional[float]:
+def agreement(a: list[np.ndarray | None], b: list[np.ndarray | None]) -> float | None:
     """Largest angle (deg) between the relative rotations of two estimates over pairs both register."""
     errs = [float(rotation_error_deg([a[i], a[j]], [b[i], b[j]])[0])
             for i, j in itertools.combinations(range(len(a)), 2)
@@ -63,7 +70,7 @@ def agreement(a: list[Optional[np.ndarray]], b: list[Optional[np.ndarray]]) -> O
     return max(errs) if errs else None
 
 
-def ours(panos: list[Panorama], chart_size: int) -> tuple[list[Optional[np.ndarray]], float]:
+def ours(panos: list[Panorama], chart_size: int) -> tuple[list[np.ndarray | None], float]:
     t0 = time.perf_counter()
     run = run_prior(panos, chart_size, ClassicalConfig())
     poses = [m if np.all(np.isfinite(m)) else None for m in run.result.pano_world_from_cam]
@@ -72,7 +79,7 @@ def ours(panos: list[Panorama], chart_size: int) -> tuple[list[Optional[np.ndarr
     return poses, time.perf_counter() - t0
 
 
-def colmap(panos: list[Panorama], mode_name: str) -> tuple[Optional[list[Optional[np.ndarray]]], float, str]:
+def colmap(panos: list[Panorama], mode_name: str) -> tuple[list[np.ndarray | None] | None, float, str]:
     try:
         from panoimager_ros.eval.colmap_baseline import ColmapMode, run_colmap_baseline
     except ImportError as exc:  # pycolmap missing
@@ -81,8 +88,8 @@ def colmap(panos: list[Panorama], mode_name: str) -> tuple[Optional[list[Optiona
     return r.world_from_cam, r.time_s, r.error or ""
 
 
-def row(name: str, method: str, est: list[Optional[np.ndarray]], panos: list[Panorama], t: float,
-        ref: Optional[list[Optional[np.ndarray]]]) -> list[object]:
+def row(name: str, method: str, est: list[np.ndarray | None], panos: list[Panorama], t: float,
+        ref: list[np.ndarray | None] | None) -> list[object]:
     rot, tdir = pair_errors(est, panos)
     reg = sum(e is not None for e in est)
     return [name, method, f"{reg}/{len(panos)}", max(rot) if rot else None, float(np.median(rot)) if rot else None,

@@ -22,11 +22,11 @@ from pathlib import Path
 
 def run_one(preset: str, num_panos: int, height: int, prior: str, overrides: list[str]) -> dict:
     """Time one pipeline run in this process; returns timings (s) and peak RSS (MB)."""
+    from panoimager_ros.core.config import make_config
+    from panoimager_ros.core.pipeline import run_pipeline
+    from panoimager_ros.io.outputs import write_outputs
     from panoimager_ros.synthetic.scenes import make_capture
     from panoimager_ros.synthetic.trajectories import TrajectoryKind
-    from panoimager_ros.core.config import make_config
-    from panoimager_ros.io.outputs import write_outputs
-    from panoimager_ros.core.pipeline import run_pipeline
 
     capture = make_capture(TrajectoryKind.ORBIT, num_panos=num_panos, height=height, seed=0)
     cfg = make_config(preset, overrides=[f"num_panoramas={num_panos}", *overrides], prior=prior)
@@ -55,7 +55,8 @@ def _row(r: dict) -> str:
     st = r["stages_s"]
     extra = " ".join(r["overrides"]) or "-"
     return (f"| {r['preset']} | {r['num_panos']} | {extra} | {r['total_s']:.1f} | {st.get('prior', 0):.1f} | "
-            f"{st.get('completion', 0):.1f} | {st.get('splat', 0):.1f} | {st.get('outputs', 0):.1f} | {r['gaussians']} | "
+            f"{st.get('completion', 0):.1f} | {st.get('splat', 0):.1f} | {st.get('outputs', 0):.1f} | "
+            f"{r['gaussians']} | "
             f"{r['peak_rss_mb']:.0f} |")
 
 

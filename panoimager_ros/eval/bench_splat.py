@@ -3,17 +3,17 @@
 ``python -m panoimager_ros.eval.bench_splat --scene orbit --prior oracle --preset default [--set k=v ...]``
 
 Prints, per configuration (and per seed with ``--seeds``): captured-view PSNR / SSIM (every input
-chart rendered at its prior pose vs the chart image), held-out PSNR / SSIM (pinhole FoV-90 views at ``capture.held_out`` poses,
-several directions each, vs ground-truth renders), iterations/s (wall and per CPU second), the
-pipeline's wall and CPU time, peak RSS and the Gaussian count. ``--ablation`` runs the columns
+chart rendered at its prior pose vs the chart image), held-out PSNR / SSIM (pinhole FoV-90 views at
+``capture.held_out`` poses, several directions each, vs ground-truth renders), iterations/s (wall and
+per CPU second), the pipeline's wall and CPU time, peak RSS and the Gaussian count. ``--ablation`` runs the columns
 L_c+L_d, +L_g, +L_a, all and w/o completion. Held-out poses are in the ground-truth world, so the
 numbers mean something only for a prior whose world is the ground truth (``oracle``).
 
 Not the full harness (``panoimager bench``): no alignment, no LPIPS, no plots.
 Captures, held-out ground truth and (``--reuse-stages``) stages are cached as ``.npz`` (no pickles,
 eval/npz_cache.py) in ``$XDG_CACHE_HOME/panoimager/bench_splat`` (or ``$BENCH_SPLAT_CACHE``), a
-folder created private (0700). ``--reuse-stages`` caches charts / prior / completion on disk (tuning only: the fit is then called
-directly, the stage timings are those recorded when the cache was written). On a shared, loaded
+folder created private (0700). ``--reuse-stages`` caches charts / prior / completion on disk (tuning only: the
+fit is then called directly, the stage timings are those recorded when the cache was written). On a shared, loaded
 machine use ``--threads 1``: two intra-op threads on oversubscribed cores ran ~7x slower per step
 than one, and "fit CPU ms/step" with one thread is then the best proxy for the idle cost.
 """
@@ -24,22 +24,23 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import resource  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any, Optional, Sequence  # noqa: E402
+import argparse
+import json
+import resource
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+import torch
 
-from panoimager_ros.eval import npz_cache  # noqa: E402
-from panoimager_ros.eval.metrics import psnr, ssim  # noqa: E402
-from panoimager_ros.eval.seed_stats import markdown_table, paired_summary  # noqa: E402
-from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations  # noqa: E402
-from panoimager_ros.geometry.se3 import invert_pose, make_pose  # noqa: E402
-from panoimager_ros.core.presets import Preset  # noqa: E402
+from panoimager_ros.core.presets import Preset
+from panoimager_ros.eval import npz_cache
+from panoimager_ros.eval.metrics import psnr, ssim
+from panoimager_ros.eval.seed_stats import markdown_table, paired_summary
+from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations
+from panoimager_ros.geometry.se3 import invert_pose, make_pose
 
 ABLATION_COLUMNS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Lc+Ld", ("splat.switches.use_l_g=false", "splat.switches.use_l_a=false")),
@@ -119,9 +120,10 @@ def evaluate(capture: Any, result: Any, cfg: Any, key: str, heldout_size: int) -
             "off_surface_5cm": off_surface_fraction(capture.scene, model.means.detach().cpu().numpy())}
 
 
-def off_surface_fraction(scene: Any, means: np.ndarray, tol_m: float = 0.05) -> Optional[float]:
+def off_surface_fraction(scene: Any, means: np.ndarray, tol_m: float = 0.05) -> float | None:
     """Fraction of Gaussian centres (N, 3) farther than tol_m from every surface of a procedural room
-    (None for scenes without ``clearances``, e.g. meshes). Only meaningful in the ground-truth world."""
+    (None for scenes without ``clearances``, e.g. meshes). Only meaningful in the ground-truth world.
+    """
     if not hasattr(scene, "clearances") or len(means) == 0:
         return None
     return float((np.abs(scene.clearances(means)) > tol_m).mean())
@@ -129,11 +131,14 @@ def off_surface_fraction(scene: Any, means: np.ndarray, tol_m: float = 0.05) -> 
 
 def _stages_then_fit(capture: Any, cfg: Any, key: str, progress: Any) -> tuple[Any, float, float]:
     """Tuning shortcut: charts, prior and completion from a disk cache (keyed by their config), then
-    ``fit_gaussians``; returns (PipelineResult, CPU seconds of the stages when they were computed, of the fit)."""
+    ``fit_gaussians``; returns (PipelineResult, CPU seconds of the stages when they were computed, of the fit).
+    """
     import hashlib
 
     from panoimager_ros.core import pipeline as P
     from panoimager_ros.core.config_tree import flatten
+    from panoimager_ros.core.types import CancelToken
+    from panoimager_ros.geometry.charts import decompose
     from panoimager_ros.splat.train import fit_gaussians
 
     stage_cfg = {k: v for k, v in flatten(cfg).items() if not k.startswith(("splat.", "output."))}
@@ -146,10 +151,10 @@ def _stages_then_fit(capture: Any, cfg: Any, key: str, progress: Any) -> tuple[A
     else:
         c0 = time.process_time()
         panos = P.prepare_panoramas(capture.panoramas, cfg.max_pano_height)
-        charts = [c for p in panos for c in P.decompose(p.image, p.index, cfg.charts)]
-        timings: dict[str, float] = {}
+        charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
+        timings = {}
         panos, charts, prior = P.prior_stage(panos, charts, cfg, progress, timings, [])
-        completion = P._run_completion(panos, charts, prior, cfg, progress, P.CancelToken(), timings)
+        completion = P._run_completion(panos, charts, prior, cfg, progress, CancelToken(), timings)
         cpu = time.process_time() - c0
         npz_cache.save(path, (panos, charts, prior, completion, timings, cpu))
     t0, c0 = time.perf_counter(), time.process_time()
@@ -204,7 +209,7 @@ def parse_columns(specs: Sequence[str]) -> tuple[tuple[str, tuple[str, ...]], ..
     return tuple(out)
 
 
-def _fmt(x: Optional[float]) -> str:
+def _fmt(x: float | None) -> str:
     return "–" if x is None else f"{x:.3f}"
 
 
@@ -213,7 +218,8 @@ def _print_row(name: str, row: dict[str, Any]) -> None:
           f"{row['heldout_psnr']:.2f} dB SSIM {row['heldout_ssim']:.4f} | off-surface "
           f"{_fmt(row.get('off_surface_5cm'))} | {row['it_per_s']:.2f} it/s "
           f"({row['steps']} steps) | pipeline {row['pipeline_wall_s']:.0f} s wall, {row['pipeline_cpu_s']:.0f} s CPU "
-          f"| fit CPU {row['cpu_ms_per_step']:.0f} ms/step | stages {row['stage_wall_s']} | {row['n_gaussians']} Gaussians, {row['n_views']} views | "
+          f"| fit CPU {row['cpu_ms_per_step']:.0f} ms/step | stages {row['stage_wall_s']} | "
+          f"{row['n_gaussians']} Gaussians, {row['n_views']} views | "
           f"peak RSS {row['peak_rss_mib']:.0f} MiB | densify {row['densify']}", flush=True)
 
 

@@ -33,18 +33,19 @@ import enum
 import shutil
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Any
 
 import cv2
 import numpy as np
 
-from panoimager_ros.eval.metrics import AteResult, ate
 from panoimager_ros.core.errors import BackendUnavailableError, ConfigError, InputError
+from panoimager_ros.core.types import Panorama
+from panoimager_ros.eval.metrics import AteResult, ate
 from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations, decompose
 from panoimager_ros.geometry.se3 import average_rotations, invert_pose, make_pose
-from panoimager_ros.core.types import Panorama
 
 
 class ColmapMode(enum.Enum):
@@ -57,7 +58,7 @@ class ColmapMode(enum.Enum):
 class ColmapConfig:
     """Options of the COLMAP baseline (COLMAP defaults unless named here)."""
 
-    chart_size: Optional[int] = None  # CHARTS: chart side in px; None = panorama width / 4 (native at 90 deg)
+    chart_size: int | None = None  # CHARTS: chart side in px; None = panorama width / 4 (native at 90 deg)
     chart_fov_deg: float = 90.0  # CHARTS: square chart field of view (deg)
     use_rig: bool = True  # CHARTS: charts of one panorama share a rig frame (known rotations, one centre)
     max_num_features: int = 8192  # SIFT features per image (COLMAP default 8192)
@@ -87,13 +88,13 @@ class ColmapResult:
 
     mode: ColmapMode  # which pipeline ran
     registered_fraction: float  # registered panoramas / all panoramas, in [0, 1]
-    world_from_cam: list[Optional[np.ndarray]]  # per panorama (4, 4) world_from_cam (ERP optical), None if not registered
+    world_from_cam: list[np.ndarray | None]  # per panorama (4, 4) world_from_cam (ERP optical), None if not registered
     num_points3d: int  # 3D points of the largest reconstruction
     time_s: float  # wall time of the whole run (writing images included)
     num_models: int = 0  # reconstructions COLMAP produced
     num_registered_images: int = 0  # registered images (charts / virtual cameras) of the largest model
     num_images: int = 0  # images given to COLMAP
-    error: Optional[str] = None  # why nothing was reconstructed, or None
+    error: str | None = None  # why nothing was reconstructed, or None
     notes: list[str] = field(default_factory=list)  # non-fatal remarks
 
     @property
@@ -111,7 +112,7 @@ class RegisteredImage:
     cam_from_pano: np.ndarray  # (3, 3) rotation of the image frame w.r.t. the panorama optical frame
 
 
-def _pycolmap():  # noqa: ANN202
+def _pycolmap() -> Any:
     try:
         import pycolmap
     except ImportError as exc:  # pragma: no cover - pycolmap is a dependency of the bench
@@ -132,7 +133,7 @@ def _quiet_logging(quiet: bool) -> Iterator[None]:
         pycolmap.logging.minloglevel = old
 
 
-def _pose_from_rigid(rigid) -> np.ndarray:  # noqa: ANN001
+def _pose_from_rigid(rigid: Any) -> np.ndarray:
     """pycolmap.Rigid3d -> (4, 4); read through matrix() (3, 4), never through the xyzw quaternion."""
     m = np.asarray(rigid.matrix(), dtype=np.float64)
     return make_pose(m[:, :3], m[:, 3])
@@ -181,7 +182,7 @@ def _write_charts(panoramas: list[Panorama], chart_cfg: ChartConfig, image_dir: 
     return count
 
 
-def _chart_rig_config(chart_cfg: ChartConfig):  # noqa: ANN202
+def _chart_rig_config(chart_cfg: ChartConfig) -> Any:
     """RigConfig: sensor j has cam_from_rig = chart_j_from_pano @ pano_from_chart_0, zero translation."""
     pycolmap = _pycolmap()
     pano_from_chart = chart_rotations(chart_cfg)  # (N, 3, 3)
@@ -214,7 +215,7 @@ def _extract_and_match(db: Path, image_dir: Path, chart_cfg: ChartConfig, cfg: C
     pycolmap.match_exhaustive(db, matching_options=matching)
 
 
-def _mapping_options(cfg: ColmapConfig, fixed_intrinsics: bool):  # noqa: ANN202
+def _mapping_options(cfg: ColmapConfig, fixed_intrinsics: bool) -> Any:
     pycolmap = _pycolmap()
     opts = pycolmap.IncrementalPipelineOptions(num_threads=cfg.num_threads, random_seed=cfg.seed,
                                                min_model_size=cfg.min_model_size)
@@ -285,7 +286,7 @@ def _pano_index(file_name: str) -> int:
     return int(Path(file_name).stem.split("_")[-1])
 
 
-def _largest(recs: dict):  # noqa: ANN202
+def _largest(recs: dict[Any, Any]) -> Any:
     return max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
 
 
@@ -298,13 +299,13 @@ def _registered_images(recs: dict) -> list[tuple[str, np.ndarray]]:
 
 
 def pano_poses_from_images(regs: list[RegisteredImage], num_panos: int,
-                           min_images: int = 1) -> list[Optional[np.ndarray]]:
+                           min_images: int = 1) -> list[np.ndarray | None]:
     """world_from_pano (4, 4) per panorama from its registered images, None below ``min_images``.
 
     ``world_from_pano = inv(cam_from_world) @ [cam_from_pano | 0]``: centre = mean image centre,
     rotation = chordal mean of ``R_world_from_cam @ R_cam_from_pano``.
     """
-    out: list[Optional[np.ndarray]] = [None] * num_panos
+    out: list[np.ndarray | None] = [None] * num_panos
     for p in range(num_panos):
         mine = [r for r in regs if r.pano_index == p]
         if len(mine) < min_images:
@@ -319,7 +320,7 @@ def pano_poses_from_images(regs: list[RegisteredImage], num_panos: int,
 # -------------------------------------------------------------------- API
 
 def run_colmap_baseline(panoramas: list[Panorama], mode: ColmapMode = ColmapMode.CHARTS,
-                        workdir: Optional[Path] = None, cfg: Optional[ColmapConfig] = None) -> ColmapResult:
+                        workdir: Path | None = None, cfg: ColmapConfig | None = None) -> ColmapResult:
     """Run COLMAP on ``panoramas`` and return per-panorama world_from_cam (ERP optical frame) or None.
 
     ``workdir``: where images, database and models go (kept); None = a temporary folder, removed.
@@ -353,7 +354,7 @@ def run_colmap_baseline(panoramas: list[Panorama], mode: ColmapMode = ColmapMode
     return _result(mode, recs, regs, poses, num_images, time.perf_counter() - t0)
 
 
-def _result(mode: ColmapMode, recs: dict, regs: list[RegisteredImage], poses: list[Optional[np.ndarray]],
+def _result(mode: ColmapMode, recs: dict, regs: list[RegisteredImage], poses: list[np.ndarray | None],
             num_images: int, time_s: float) -> ColmapResult:
     rec = _largest(recs)
     n_reg = sum(p is not None for p in poses)
@@ -372,7 +373,7 @@ def _result(mode: ColmapMode, recs: dict, regs: list[RegisteredImage], poses: li
                         error=error, notes=notes)
 
 
-def result_ate(result: ColmapResult, panoramas: list[Panorama], with_scale: bool = True) -> Optional[AteResult]:
+def result_ate(result: ColmapResult, panoramas: list[Panorama], with_scale: bool = True) -> AteResult | None:
     """ATE (Sim(3) aligned) over the registered panoramas with ground truth; None if fewer than 3.
 
     Two centres cannot fix a similarity (metrics.ate would fall back to a rotation-only alignment

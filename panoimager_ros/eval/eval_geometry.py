@@ -29,18 +29,19 @@ Definitions (the lead copies these into BENCHMARKS.md):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import numpy as np
 
-from panoimager_ros.eval.metrics import depth_metrics
-from panoimager_ros.synthetic.scenes import render_scene_pinhole
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Chart, Panorama, PriorResult
+from panoimager_ros.eval.metrics import depth_metrics
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import invert_pose, transform_points
 from panoimager_ros.prior.rig import chart_cam_from_world
-from panoimager_ros.core.types import Chart, Panorama, PriorResult
+from panoimager_ros.synthetic.scenes import render_scene_pinhole
 
 MIN_ALPHA = 0.5  # rendered pixels below this accumulated opacity carry no depth
 
@@ -59,7 +60,7 @@ def chart_gt_depths(panoramas: Sequence[Panorama], charts: Sequence[Chart], scen
 
 
 def prior_depth_metrics(prior: PriorResult, gt_depths: Sequence[np.ndarray], scale: float,
-                        conf_threshold: float) -> dict[str, Optional[float]]:
+                        conf_threshold: float) -> dict[str, float | None]:
     """AbsRel / delta<1.25 on confident prior pixels (depth x ``scale``) and the confident fraction."""
     preds, gts, conf_n, gt_n = [], [], 0, 0
     for geo, gt in zip(prior.charts, gt_depths):
@@ -77,7 +78,7 @@ def prior_depth_metrics(prior: PriorResult, gt_depths: Sequence[np.ndarray], sca
 
 
 def rendered_depth_metrics(depths: Sequence[np.ndarray], alphas: Sequence[np.ndarray],
-                           gt_depths: Sequence[np.ndarray]) -> dict[str, Optional[float]]:
+                           gt_depths: Sequence[np.ndarray]) -> dict[str, float | None]:
     """AbsRel / delta<1.25 of rendered depths (GT metres) where alpha >= MIN_ALPHA, pooled over views."""
     p = np.concatenate([np.where(a >= MIN_ALPHA, d, 0.0).ravel() for d, a in zip(depths, alphas)])
     g = np.concatenate([np.asarray(x).ravel() for x in gt_depths])
@@ -154,7 +155,7 @@ def pair_reprojection_errors(vi: DepthView, vj: DepthView, rel_tol: float = 0.05
     return np.abs(z[ok] - dj[ok])
 
 
-def overlapping_pairs(views: Sequence[DepthView], subset: Optional[Sequence[int]] = None, max_pairs: int = 48,
+def overlapping_pairs(views: Sequence[DepthView], subset: Sequence[int] | None = None, max_pairs: int = 48,
                       min_overlap: float = 0.05, seed: int = 0, probe: int = 200) -> list[tuple[int, int]]:
     """Ordered pairs (i, j), i in ``subset`` (default all), whose GT mutual visibility exceeds ``min_overlap``.
 
@@ -179,7 +180,7 @@ def overlapping_pairs(views: Sequence[DepthView], subset: Optional[Sequence[int]
 
 
 def reprojection_error(views: Sequence[DepthView], pairs: Sequence[tuple[int, int]],
-                       rel_tol: float = 0.05) -> tuple[Optional[float], int]:
+                       rel_tol: float = 0.05) -> tuple[float | None, int]:
     """(E_reproj in metres or None when no pixel counts, number of pixels counted) over ``pairs``."""
     errs = [pair_reprojection_errors(views[i], views[j], rel_tol) for i, j in pairs]
     allerr = np.concatenate(errs) if errs else np.zeros(0)
@@ -195,14 +196,14 @@ class VoxelGrid:
     shape: tuple[int, int, int]  # voxels along x, y, z
 
     @staticmethod
-    def around(points: np.ndarray, voxel: float) -> "VoxelGrid":
+    def around(points: np.ndarray, voxel: float) -> VoxelGrid:
         """A grid covering points (M, 3) with one voxel of padding."""
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not voxel > 0:
             raise InputError("points/voxel", f"expected (M>0, 3) points and voxel > 0, got {pts.shape}, {voxel}")
         lo, hi = pts.min(0) - voxel, pts.max(0) + voxel
         shape = tuple(int(x) for x in np.ceil((hi - lo) / voxel).astype(int) + 1)
-        return VoxelGrid(lo, float(voxel), shape)  # type: ignore[arg-type]
+        return VoxelGrid(lo, float(voxel), shape)
 
     @property
     def diagonal(self) -> float:
@@ -236,7 +237,7 @@ def free_voxels(grid: VoxelGrid, origin: np.ndarray, dirs: np.ndarray, depth: np
 
 
 def free_space_iou(origins: Sequence[np.ndarray], dirs: Sequence[np.ndarray], gt_depths: Sequence[np.ndarray],
-                   pred_depths: Sequence[np.ndarray], voxel: float = 0.1) -> Optional[float]:
+                   pred_depths: Sequence[np.ndarray], voxel: float = 0.1) -> float | None:
     """Free-space IoU (see module doc) of viewpoints (3,) with unit world rays (N, 3) and ray depths (N,).
 
     ``pred_depths`` use 0 for rays without a rendered surface. None when the GT free space is empty.

@@ -16,20 +16,21 @@ model (:class:`GaussianRenderer`), or the ground-truth scene seen through a simi
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Optional, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
-from panoimager_ros.eval.metrics import ate
-from panoimager_ros.synthetic.scenes import render_scene_erp, render_scene_pinhole
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Panorama
+from panoimager_ros.eval.metrics import ate
 from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations
 from panoimager_ros.geometry.se3 import average_rotations, invert_pose, make_pose
 from panoimager_ros.geometry.warp import warp_erp_to_pinhole
 from panoimager_ros.prior.rig import Sim3, apply_world_sim3_to_world_from_cam
-from panoimager_ros.core.types import Panorama
+from panoimager_ros.synthetic.scenes import render_scene_erp, render_scene_pinhole
 
 NONVISIBLE_COVERAGE = 0.35  # the paper's non-visible protocol: max warp coverage from any input below this
 
@@ -53,7 +54,7 @@ class Alignment:
 
     gt_from_est: Sim3  # x_gt = s R x_est + t
     rotation_only: bool  # True: rotation + centroid (+ depth scale), centres not used for R
-    note: Optional[str] = None  # why the alignment was reduced, or None
+    note: str | None = None  # why the alignment was reduced, or None
 
     def est_pose(self, world_from_cam_gt: np.ndarray) -> np.ndarray:
         """A ground-truth world_from_cam (4, 4) in the est frame."""
@@ -65,7 +66,7 @@ class Alignment:
 
 
 def align_trajectory(est: Sequence[np.ndarray], gt: Sequence[np.ndarray], rotation_only: bool = False,
-                     depth_scale: Optional[float] = None) -> Alignment:
+                     depth_scale: float | None = None) -> Alignment:
     """Sim(3) gt_from_est of world_from_cam (4, 4) lists; see the module docstring.
 
     ``depth_scale`` (GT metres per est unit, e.g. a median depth ratio) is the scale used by the
@@ -148,7 +149,7 @@ class GaussianRenderer:
 class SceneRenderer:
     """The ground-truth scene seen from the est frame ``x_gt = s R x_est + t`` (a perfect reconstruction)."""
 
-    def __init__(self, scene: object, gt_from_est: Optional[Sim3] = None, supersample: int = 2) -> None:
+    def __init__(self, scene: object, gt_from_est: Sim3 | None = None, supersample: int = 2) -> None:
         self.scene = scene
         self.sim = gt_from_est or Sim3.identity()
         self.supersample = supersample
@@ -198,8 +199,8 @@ def warp_coverage(panoramas: Sequence[Panorama], cam_from_world: np.ndarray, fov
     return best
 
 
-def held_out_views(capture: Any, chart_cfg: ChartConfig, coverage_size: Optional[int] = None,
-                   directions: Optional[Sequence[int]] = None) -> list[EvalView]:
+def held_out_views(capture: Any, chart_cfg: ChartConfig, coverage_size: int | None = None,
+                   directions: Sequence[int] | None = None) -> list[EvalView]:
     """Pinhole views at every SceneCapture.held_out pose, one per chart direction of ``chart_cfg``.
 
     ``directions`` picks chart indices (default: all). GT renders are supersampled 2x.
@@ -242,15 +243,14 @@ def render_eval_views(renderer: ViewRenderer, views: Sequence[EvalView], align: 
 LpipsFn = Callable[[np.ndarray, np.ndarray], float]
 
 
-def lpips_function() -> tuple[Optional[LpipsFn], Optional[str]]:
+def lpips_function() -> tuple[LpipsFn | None, str | None]:
     """(lpips(a, b) on (h, w, 3) float [0, 1] images, None) when eval/lpips.py can run, else (None, why)."""
     try:
         from panoimager_ros.eval import lpips as mod  # optional: AlexNet weights may be missing
     except ImportError as exc:
         return None, f"LPIPS skipped: panoimager_ros.eval.lpips not importable ({exc})"
     try:
-        available = getattr(mod, "available", None) or mod.LpipsAlex.available
-        if not available():
+        if not mod.available():
             return None, "LPIPS skipped: no AlexNet backbone weights here (see eval/lpips.py find_weights)"
         model = mod.LpipsAlex.load()
     except Exception as exc:  # noqa: BLE001 - an optional metric must not stop the benchmark

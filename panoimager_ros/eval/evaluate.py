@@ -19,12 +19,14 @@ Metric keys of the returned row (None = not applicable / not computable here):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import numpy as np
 
+from panoimager_ros.core.types import ScaleKind
 from panoimager_ros.eval import eval_geometry as eg
 from panoimager_ros.eval.eval_views import (
     Alignment,
@@ -38,7 +40,6 @@ from panoimager_ros.eval.eval_views import (
 )
 from panoimager_ros.eval.metrics import psnr, rotation_error_deg, rpe, ssim
 from panoimager_ros.synthetic.scenes import render_scene_erp
-from panoimager_ros.core.types import ScaleKind
 
 PSNR_CAP_DB = 100.0  # a (near-)perfect view scores this instead of inf
 ROTATION_SPREAD_M = 0.05  # GT centres with an RMS spread below this count as a pure rotation
@@ -51,7 +52,7 @@ class EvalOptions:
     free_space_height: int = 32  # ERP height of the free-space rays at each held-out viewpoint
     voxel: float = 0.1  # free-space voxel edge, metres
     reproj_pairs: int = 48  # at most this many view pairs for E_reproj
-    held_out_directions: Optional[tuple[int, ...]] = None  # chart directions per held-out pose (None: all)
+    held_out_directions: tuple[int, ...] | None = None  # chart directions per held-out pose (None: all)
     plots: bool = True  # write the trajectory / error-map PNGs
 
 
@@ -59,7 +60,7 @@ def _spread(points: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((points - points.mean(0)) ** 2, axis=1))))
 
 
-def _depth_ratio(prior: Any, gt_depths: Sequence[np.ndarray], conf_threshold: float) -> Optional[float]:
+def _depth_ratio(prior: Any, gt_depths: Sequence[np.ndarray], conf_threshold: float) -> float | None:
     """Median GT / prior depth on confident pixels (the scale of an up-to-scale prior), or None."""
     ratios = [gt[m] / geo.depth[m] for geo, gt in zip(prior.charts, gt_depths)
               for m in [(gt > 0) & (geo.depth > 0) & (geo.confidence >= conf_threshold)] if m.any()]
@@ -67,7 +68,7 @@ def _depth_ratio(prior: Any, gt_depths: Sequence[np.ndarray], conf_threshold: fl
 
 
 def trajectory_metrics(est: Sequence[np.ndarray], gt: Sequence[np.ndarray], rotation_only: bool,
-                       depth_scale: Optional[float] = None) -> tuple[dict[str, Any], Alignment]:
+                       depth_scale: float | None = None) -> tuple[dict[str, Any], Alignment]:
     """Rotation error, ATE and RPE of world_from_cam lists (see module doc) and the alignment."""
     al = align_trajectory(est, gt, rotation_only, depth_scale)
     s, r, t = al.gt_from_est.scale, al.gt_from_est.rotation, al.gt_from_est.translation
@@ -85,8 +86,8 @@ def trajectory_metrics(est: Sequence[np.ndarray], gt: Sequence[np.ndarray], rota
     return row, al
 
 
-def image_scores(gts: Sequence[np.ndarray], renders: Sequence[np.ndarray], masks: Sequence[Optional[np.ndarray]],
-                 lpips_fn: Optional[LpipsFn], prefix: str) -> dict[str, Optional[float]]:
+def image_scores(gts: Sequence[np.ndarray], renders: Sequence[np.ndarray], masks: Sequence[np.ndarray | None],
+                 lpips_fn: LpipsFn | None, prefix: str) -> dict[str, float | None]:
     """Mean PSNR (capped) / SSIM / LPIPS of GT uint8 (h, w, 3) vs renders float [0, 1] (h, w, 3)."""
     if not gts:
         return {f"{prefix}_psnr": None, f"{prefix}_ssim": None, f"{prefix}_lpips": None}
@@ -106,7 +107,7 @@ def image_scores(gts: Sequence[np.ndarray], renders: Sequence[np.ndarray], masks
 
 
 def visible_metrics(result: Any, renderer: ViewRenderer, align: Alignment, gt_depths: Sequence[np.ndarray],
-                    lpips_fn: Optional[LpipsFn]) -> tuple[dict[str, Any], list[tuple[np.ndarray, ...]]]:
+                    lpips_fn: LpipsFn | None) -> tuple[dict[str, Any], list[tuple[Any, ...]]]:
     """Renders at the captured chart views (est frame) vs the input charts, and their depth vs GT."""
     renders = []
     for chart, geo in zip(result.charts, result.prior.charts):
@@ -119,7 +120,7 @@ def visible_metrics(result: Any, renderer: ViewRenderer, align: Alignment, gt_de
     return row, renders
 
 
-def held_out_metrics(rendered: Sequence[RenderedView], opts: EvalOptions, lpips_fn: Optional[LpipsFn],
+def held_out_metrics(rendered: Sequence[RenderedView], opts: EvalOptions, lpips_fn: LpipsFn | None,
                      seed: int = 0) -> dict[str, Any]:
     """ho_* over all held-out views, nv_* over the non-visible ones, E_reproj on both."""
     nv = [i for i, r in enumerate(rendered) if r.view.nonvisible]
@@ -141,7 +142,7 @@ def held_out_metrics(rendered: Sequence[RenderedView], opts: EvalOptions, lpips_
     return row
 
 
-def free_space_metric(capture: Any, renderer: ViewRenderer, align: Alignment, opts: EvalOptions) -> Optional[float]:
+def free_space_metric(capture: Any, renderer: ViewRenderer, align: Alignment, opts: EvalOptions) -> float | None:
     """Free-space IoU at the held-out viewpoints (ERP rays, height ``opts.free_space_height``)."""
     h = opts.free_space_height
     origins, dirs, gts, preds = [], [], [], []
@@ -156,8 +157,8 @@ def free_space_metric(capture: Any, renderer: ViewRenderer, align: Alignment, op
 
 
 def evaluate_result(capture: Any, result: Any, cfg: Any, renderer: ViewRenderer,
-                    views: Optional[Sequence[EvalView]] = None, opts: Optional[EvalOptions] = None,
-                    lpips_fn: Optional[LpipsFn] = None, out_dir: Optional[Path] = None,
+                    views: Sequence[EvalView] | None = None, opts: EvalOptions | None = None,
+                    lpips_fn: LpipsFn | None = None, out_dir: Path | None = None,
                     tag: str = "run") -> dict[str, Any]:
     """Every metric of one reconstruction (``result``: its panoramas, charts, prior) seen by ``renderer``.
 
@@ -218,7 +219,10 @@ def write_run_files(out: Path, tag: str, result: Any, align: Alignment, est: Seq
 
 def _stack(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w = max(a.shape[1], b.shape[1])
-    pad = lambda x: np.pad(x, ((0, 0), (0, w - x.shape[1]), (0, 0)), constant_values=255)  # noqa: E731
+
+    def pad(x: np.ndarray) -> np.ndarray:
+        return np.pad(x, ((0, 0), (0, w - x.shape[1]), (0, 0)), constant_values=255)
+
     return np.concatenate([pad(a), pad(b)], axis=0)
 
 

@@ -22,15 +22,16 @@ import resource
 import sys
 import time
 import traceback
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any
 
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import ProgressCallback
 from panoimager_ros.eval.eval_views import GaussianRenderer, LpipsFn, held_out_views, lpips_function
 from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, EvalOptions, evaluate_result, trajectory_metrics
 from panoimager_ros.eval.metrics import rotation_error_deg
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
-from panoimager_ros.core.errors import InputError
-from panoimager_ros.core.types import ProgressCallback
 
 ABLATIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Lc+Ld", ("splat.switches.use_l_g=false", "splat.switches.use_l_a=false")),
@@ -49,9 +50,9 @@ def peak_rss_mib() -> float:
     return float(kib) / (1024.0 * 1024.0 if sys.platform == "darwin" else 1024.0)
 
 
-def evaluate_capture(capture: Any, cfg: Any, progress: Optional[ProgressCallback] = None,
-                     out_dir: Optional[Path] = None, tag: Optional[str] = None, views: Optional[Sequence[Any]] = None,
-                     opts: Optional[EvalOptions] = None, lpips_fn: Optional[LpipsFn] = None) -> dict[str, Any]:
+def evaluate_capture(capture: Any, cfg: Any, progress: ProgressCallback | None = None,
+                     out_dir: Path | None = None, tag: str | None = None, views: Sequence[Any] | None = None,
+                     opts: EvalOptions | None = None, lpips_fn: LpipsFn | None = None) -> dict[str, Any]:
     """One pipeline run on a SceneCapture plus every metric; returns the row (see evaluate.py)."""
     from panoimager_ros.core.pipeline import run_pipeline
 
@@ -73,7 +74,7 @@ def evaluate_capture(capture: Any, cfg: Any, progress: Optional[ProgressCallback
     return row
 
 
-def make_scene(name: str, num_panos: int, height: int, seed: int) -> tuple[Optional[Any], Optional[str]]:
+def make_scene(name: str, num_panos: int, height: int, seed: int) -> tuple[Any | None, str | None]:
     """(SceneCapture, None), or (None, why) for a mesh scene that is not present here."""
     from panoimager_ros.synthetic.scenes import make_capture
 
@@ -97,7 +98,7 @@ def _slug(text: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in text).strip("_").lower()
 
 
-def colmap_row(capture: Any, out_dir: Path, progress: Optional[ProgressCallback]) -> tuple[Optional[dict], str]:
+def colmap_row(capture: Any, out_dir: Path, progress: ProgressCallback | None) -> tuple[dict | None, str]:
     """The pycolmap baseline row of a scene (trajectory metrics over its registered panoramas), or (None, why)."""
     try:
         from panoimager_ros.eval.colmap_baseline import run_colmap_baseline
@@ -131,7 +132,7 @@ def _centre_spread(poses: Sequence[Any]) -> float:
 
 
 def _run_one(capture: Any, args: argparse.Namespace, prior: str, variant: tuple[str, tuple[str, ...]],
-             views: Any, lpips_fn: Optional[LpipsFn], progress: ProgressCallback) -> dict[str, Any]:
+             views: Any, lpips_fn: LpipsFn | None, progress: ProgressCallback) -> dict[str, Any]:
     from panoimager_ros.core.config import make_config
 
     name, extra = variant
@@ -145,11 +146,11 @@ def _run_one(capture: Any, args: argparse.Namespace, prior: str, variant: tuple[
         return {**base, "error": f"{type(exc).__name__}: {exc}"}
 
 
-def run_bench(args: argparse.Namespace, progress: Optional[ProgressCallback] = None) -> list[dict[str, Any]]:
+def run_bench(args: argparse.Namespace, progress: ProgressCallback | None = None) -> list[dict[str, Any]]:
     """The ``bench`` subcommand (arguments of cli._bench_parser); returns the metric rows."""
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.io.atomic import atomic_write_json, atomic_write_text, ensure_writable_dir
     from panoimager_ros.core.progress import ProgressPrinter
+    from panoimager_ros.io.atomic import atomic_write_json, atomic_write_text, ensure_writable_dir
 
     out = ensure_writable_dir(Path(args.output), "bench output directory")
     report = progress or ProgressPrinter()

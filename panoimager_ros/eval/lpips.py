@@ -28,7 +28,7 @@ import sys
 import tarfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -82,7 +82,7 @@ class _NumpyOnlyUnpickler(pickle.Unpickler):
     _ALLOWED = {("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
                 ("numpy", "ndarray"), ("numpy", "dtype")}
 
-    def find_class(self, module: str, name: str):  # noqa: ANN201
+    def find_class(self, module: str, name: str) -> Any:
         if (module, name) not in self._ALLOWED:
             raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a weights pickle")
         return getattr(np, name) if module == "numpy" else _RECONSTRUCT
@@ -143,7 +143,7 @@ def _from_npz(path: Path) -> LpipsWeights:
     return LpipsWeights(w, b, lin)
 
 
-def read_weights(path: Union[str, Path]) -> LpipsWeights:
+def read_weights(path: str | Path) -> LpipsWeights:
     """Read AlexNet-LPIPS weights from one file (.npz, .ckpt, .tar.gz sdist, torchvision .pth)."""
     p = Path(path)
     if not p.is_file():
@@ -163,7 +163,7 @@ def read_weights(path: Union[str, Path]) -> LpipsWeights:
     return weights
 
 
-def save_weights(weights: LpipsWeights, path: Union[str, Path], with_heads: bool = False) -> Path:
+def save_weights(weights: LpipsWeights, path: str | Path, with_heads: bool = False) -> Path:
     """Write the backbone (and optionally the heads) as our .npz; returns the path."""
     weights.check("weights")
     arrays = {f"conv{i}_weight": w for i, w in enumerate(weights.conv_weights)}
@@ -187,7 +187,7 @@ def _torch_hub_alexnet() -> Path:
     return base / "hub" / "checkpoints" / TORCH_HUB_ALEXNET
 
 
-def find_weights(path: Optional[Union[str, Path]] = None) -> Optional[Path]:
+def find_weights(path: str | Path | None = None) -> Path | None:
     """First existing weights file: ``path``, $PANOIMAGER_LPIPS_WEIGHTS, vendored, user cache, torch hub."""
     if path is not None:
         return Path(path) if Path(path).is_file() else None
@@ -206,7 +206,7 @@ def find_weights(path: Optional[Union[str, Path]] = None) -> Optional[Path]:
 class LpipsAlex(nn.Module):
     """AlexNet-LPIPS v0.1: ``forward(a, b)`` -> per-image distance (B,), inputs in [0, 1]."""
 
-    def __init__(self, weights: Optional[LpipsWeights] = None) -> None:
+    def __init__(self, weights: LpipsWeights | None = None) -> None:
         super().__init__()
         self.convs = nn.ModuleList(nn.Conv2d(c, o, k, stride=s, padding=p) for o, c, k, s, p in ALEX_CONVS)
         self.lins = nn.ParameterList(nn.Parameter(torch.zeros(o), requires_grad=False) for o, *_ in ALEX_CONVS)
@@ -227,7 +227,7 @@ class LpipsAlex(nn.Module):
                 lin.copy_(torch.from_numpy(w))
 
     @classmethod
-    def load(cls, path: Optional[Union[str, Path]] = None) -> "LpipsAlex":
+    def load(cls, path: str | Path | None = None) -> LpipsAlex:
         """Model with weights from :func:`find_weights` (``path`` first); BackendUnavailableError if none."""
         found = find_weights(path)
         if found is None:
@@ -258,7 +258,7 @@ class LpipsAlex(nn.Module):
         return total
 
     def upper_bound(self) -> float:
-        """sup of the distance: unit features differ by at most 2, so each layer adds <= 4 * max(w)."""
+        """Sup of the distance: unit features differ by at most 2, so each layer adds <= 4 * max(w)."""
         return float(sum(4.0 * w.max() for w in self.lins))
 
 
@@ -270,7 +270,7 @@ def _check_pair(a: Tensor, b: Tensor) -> None:
         raise InputError("images", f"expected H, W >= {MIN_SIZE} for AlexNet-LPIPS, got {tuple(a.shape[2:])}")
 
 
-def to_tensor(image: Union[np.ndarray, Tensor]) -> Tensor:
+def to_tensor(image: np.ndarray | Tensor) -> Tensor:
     """(H, W, 3) uint8 / float in [0, 1] array, or [B, 3, H, W] / [3, H, W] tensor -> [B, 3, H, W] float32."""
     if isinstance(image, Tensor):
         t = image.float()
@@ -287,10 +287,10 @@ def to_tensor(image: Union[np.ndarray, Tensor]) -> Tensor:
     return torch.from_numpy(np.ascontiguousarray(f.transpose(2, 0, 1))).unsqueeze(0)
 
 
-_DEFAULT_MODEL: Optional[LpipsAlex] = None
+_DEFAULT_MODEL: LpipsAlex | None = None
 
 
-def available(path: Optional[Union[str, Path]] = None) -> bool:
+def available(path: str | Path | None = None) -> bool:
     """True when AlexNet-LPIPS weights can be found (and the heads are present)."""
     try:
         return find_weights(path) is not None and HEADS_FILE.is_file()
@@ -298,7 +298,7 @@ def available(path: Optional[Union[str, Path]] = None) -> bool:
         return False
 
 
-def lpips(a: Union[np.ndarray, Tensor], b: Union[np.ndarray, Tensor], model: Optional[LpipsAlex] = None) -> float:
+def lpips(a: np.ndarray | Tensor, b: np.ndarray | Tensor, model: LpipsAlex | None = None) -> float:
     """AlexNet-LPIPS distance of two RGB images in [0, 1] (uint8 arrays are divided by 255); mean over a batch."""
     global _DEFAULT_MODEL
     if model is None:

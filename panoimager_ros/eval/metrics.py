@@ -8,8 +8,8 @@ errors need no alignment.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Optional, Sequence
 
 import numpy as np
 from scipy.ndimage import gaussian_filter
@@ -25,7 +25,7 @@ from panoimager_ros.geometry.se3 import (
 COINCIDENT_EPS = 1e-6  # metres (RMS spread): centres closer than this count as coincident
 
 
-def _as_float_images(a: np.ndarray, b: np.ndarray, data_range: Optional[float]) -> tuple[np.ndarray, np.ndarray, float]:
+def _as_float_images(a: np.ndarray, b: np.ndarray, data_range: float | None) -> tuple[np.ndarray, np.ndarray, float]:
     a = np.asarray(a)
     b = np.asarray(b)
     if a.shape != b.shape:
@@ -35,7 +35,7 @@ def _as_float_images(a: np.ndarray, b: np.ndarray, data_range: Optional[float]) 
     return a.astype(np.float64), b.astype(np.float64), float(data_range)
 
 
-def psnr(a: np.ndarray, b: np.ndarray, mask: Optional[np.ndarray] = None, data_range: Optional[float] = None) -> float:
+def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None, data_range: float | None = None) -> float:
     """Peak signal-to-noise ratio in dB; ``inf`` for identical images.
 
     a, b: (H, W) or (H, W, C), uint8 (range 255) or float (range 1 unless ``data_range``);
@@ -54,8 +54,8 @@ def psnr(a: np.ndarray, b: np.ndarray, mask: Optional[np.ndarray] = None, data_r
     return float("inf") if mse == 0.0 else float(10.0 * np.log10(rng * rng / mse))
 
 
-def ssim(a: np.ndarray, b: np.ndarray, data_range: Optional[float] = None, sigma: float = 1.5,
-         mask: Optional[np.ndarray] = None) -> float:
+def ssim(a: np.ndarray, b: np.ndarray, data_range: float | None = None, sigma: float = 1.5,
+         mask: np.ndarray | None = None) -> float:
     """Mean structural similarity with a Gaussian window (sigma 1.5, 11 taps), averaged over channels.
 
     a, b: (H, W) or (H, W, C); mask: (H, W) bool restricts the averaging of the SSIM map.
@@ -65,9 +65,12 @@ def ssim(a: np.ndarray, b: np.ndarray, data_range: Optional[float] = None, sigma
         fa, fb = fa[..., None], fb[..., None]
     c1, c2 = (0.01 * rng) ** 2, (0.03 * rng) ** 2
     maps = []
+
+    def g(im: np.ndarray) -> np.ndarray:
+        return gaussian_filter(im, sigma, truncate=3.5, mode="reflect")
+
     for ch in range(fa.shape[2]):
         x, y = fa[..., ch], fb[..., ch]
-        g = lambda im: gaussian_filter(im, sigma, truncate=3.5, mode="reflect")  # noqa: E731
         mx, my = g(x), g(y)
         vx, vy, cxy = g(x * x) - mx * mx, g(y * y) - my * my, g(x * y) - mx * my
         maps.append(((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2)))
@@ -88,7 +91,7 @@ class DepthMetrics:
     count: int  # number of pixels evaluated
 
 
-def depth_metrics(pred: np.ndarray, gt: np.ndarray, mask: Optional[np.ndarray] = None) -> DepthMetrics:
+def depth_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> DepthMetrics:
     """AbsRel, RMSE and delta<1.25 over pixels where both depths are finite and > 0 (and ``mask``)."""
     p = np.asarray(pred, dtype=np.float64)
     g = np.asarray(gt, dtype=np.float64)
@@ -114,7 +117,7 @@ class AteResult:
     scale: float  # s of the alignment x_gt ~= s R x_est + t
     rotation: np.ndarray  # (3, 3) R of the alignment
     translation: np.ndarray  # (3,) t of the alignment
-    degenerate: Optional[str] = None  # why the alignment was reduced (coincident centres), or None
+    degenerate: str | None = None  # why the alignment was reduced (coincident centres), or None
 
 
 def _check_trajectories(est: Sequence[np.ndarray], gt: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

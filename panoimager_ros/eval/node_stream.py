@@ -12,9 +12,9 @@ seconds in, and probes a service every 0.25 s (``~/cancel`` before the job, ``~/
 
 Reported per run: frames published, frames the node decoded for keyframe selection
 (``received`` in ``~/status``) and their rate before the job against the rate it needs
-(the publishing rate, capped by ``max_frame_rate``), the frames thinned above that rate, the drops by reason (DDS sequence gaps / sample-lost,
-full decoding queue, during the job), the frames lost and not counted anywhere, the node's
-peak RSS (and the job child's), service latency (max, median, calls over 100 ms) before and
+(the publishing rate, capped by ``max_frame_rate``), the frames thinned above that rate, the drops by
+reason (DDS sequence gaps / sample-lost, full decoding queue, during the job), the frames lost and not
+counted anywhere, the node's peak RSS (and the job child's), service latency (max, median, calls over 100 ms) before and
 during the job, the largest gap between ``~/status`` messages (published at 2 Hz), and the
 ``uptime`` load.
 """
@@ -32,7 +32,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import cv2
 import numpy as np
@@ -58,10 +58,9 @@ class StreamConfig:
 
 def frame_pool(cfg: StreamConfig, steps: int = 36) -> list[Any]:
     """``steps`` messages of one panorama at yaw 0, 10, 20... deg (re-stamped as they are sent)."""
+    from msg_adapters.image import ImageCodec, numpy_to_compressed, numpy_to_image
     from panoimager_ros.synthetic.scenes import make_capture
     from panoimager_ros.synthetic.trajectories import TrajectoryKind
-
-    from msg_adapters.image import ImageCodec, numpy_to_compressed, numpy_to_image
 
     small = make_capture(TrajectoryKind.ORBIT, num_panos=1, height=256).panoramas[0].image
     base = cv2.resize(small, (cfg.width, cfg.width // 2), interpolation=cv2.INTER_CUBIC)
@@ -106,10 +105,13 @@ class Probe:
 
         rclpy.init(domain_id=cfg.domain)
         self.node = rclpy.create_node("pano_bench_probe")
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.statuses: list[tuple[float, dict[str, Any]]] = []
-        self.node.create_subscription(String, f"/{NODE}/status",
-                                      lambda m: self.statuses.append((time.monotonic(), json.loads(m.data))), latched)
+        def on_status(m: Any) -> None:
+            self.statuses.append((time.monotonic(), json.loads(m.data)))
+
+        self.node.create_subscription(String, f"/{NODE}/status", on_status, latched)
         self.clients = {s: self.node.create_client(Trigger, f"/{NODE}/{s}") for s in ("reconstruct", "cancel")}
         self.request = Trigger.Request
         self.executor = MultiThreadedExecutor(num_threads=2)
@@ -254,7 +256,7 @@ def run(cfg: StreamConfig) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="node_stream_"))
     node = start_node(cfg, tmp / "out", env, tmp / "node.log")
     probe = Probe(cfg)
-    camera: Optional[subprocess.Popen] = None
+    camera: subprocess.Popen | None = None
     try:
         if not all(c.wait_for_service(timeout_sec=60) for c in probe.clients.values()):
             raise RuntimeError(f"node services not up:\n{(tmp / 'node.log').read_text()}")
@@ -305,7 +307,7 @@ def row(r: dict[str, Any]) -> str:
             f"{r['status_max_gap_s']} | {r['load_start']} |")
 
 
-def main(argv: Optional[list[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--width", type=int, default=1920)
     p.add_argument("--codec", choices=["raw", "jpeg"], default="raw")

@@ -18,7 +18,7 @@ import json
 import os
 import stat
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -29,7 +29,7 @@ STRUCTURE_KEY = "__structure__"  # npz entry holding the JSON structure
 TRUSTED_PREFIX = "panoimager_ros."  # only classes of these modules are rebuilt
 
 
-def cache_dir(name: str, env_var: Optional[str] = None) -> Path:
+def cache_dir(name: str, env_var: str | None = None) -> Path:
     """The private cache folder ``name`` (created 0700); ``env_var`` may name another folder."""
     override = os.environ.get(env_var) if env_var else None
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "panoimager"

@@ -10,8 +10,8 @@ does the same for depth maps. Colours are RGB tuples of uint8.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
 
 import cv2
 import numpy as np
@@ -91,7 +91,7 @@ class Axes:
             cv2.putText(self.canvas, ylabel, (2, top - 6 if top > 10 else 10), FONT, 0.4, TEXT_COLOR, 1, cv2.LINE_AA)
 
     def points(self, x: Sequence[float], y: Sequence[float], color: Color, radius: int = 3,
-               label: Optional[str] = None) -> None:
+               label: str | None = None) -> None:
         """Filled circles at data points (centre pixel = :meth:`to_pixel` rounded)."""
         for c, r in self._ipix(x, y):
             cv2.circle(self.canvas, (int(c), int(r)), radius, color, -1, cv2.LINE_AA if radius > 1 else cv2.LINE_8)
@@ -99,7 +99,7 @@ class Axes:
             self.legend.append((label, color))
 
     def line(self, x: Sequence[float], y: Sequence[float], color: Color, thickness: int = 1,
-             label: Optional[str] = None) -> None:
+             label: str | None = None) -> None:
         """Polyline through data points."""
         pts = self._ipix(x, y)
         if len(pts) > 1:
@@ -131,7 +131,7 @@ def _padded_limits(values: np.ndarray, pad: float = 0.1, min_span: float = 0.2) 
     return mid - span / 2, mid + span / 2
 
 
-def trajectory_plot(est_xy: np.ndarray, gt_xy: np.ndarray, held_out_xy: Optional[np.ndarray] = None,
+def trajectory_plot(est_xy: np.ndarray, gt_xy: np.ndarray, held_out_xy: np.ndarray | None = None,
                     title: str = "", size: int = 480) -> np.ndarray:
     """Top view (world x right, y up, metres) of an aligned estimate (N, 2) vs ground truth (N, 2).
 
@@ -162,7 +162,7 @@ def trajectory_plot(est_xy: np.ndarray, gt_xy: np.ndarray, held_out_xy: Optional
     return ax.canvas
 
 
-def heat_map(values: np.ndarray, vmax: Optional[float] = None, valid: Optional[np.ndarray] = None) -> np.ndarray:
+def heat_map(values: np.ndarray, vmax: float | None = None, valid: np.ndarray | None = None) -> np.ndarray:
     """(H, W) non-negative values -> (H, W, 3) uint8 RGB inferno colours, 0 .. vmax (default: 99th pct).
 
     Pixels outside ``valid`` are drawn black.

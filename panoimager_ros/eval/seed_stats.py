@@ -10,7 +10,8 @@ folders; ``bench_splat --seeds`` uses it directly.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

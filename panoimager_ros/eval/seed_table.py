@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
-from panoimager_ros.eval.seed_stats import markdown_table, paired_summary
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.eval.seed_stats import markdown_table, paired_summary
 
 METRICS = ("vis_psnr", "vis_ssim", "vis_lpips", "ho_psnr", "ho_ssim", "ho_lpips")
 DELTAS = ("vis_psnr", "ho_psnr")

@@ -31,15 +31,15 @@ normalised chart coordinates).
 from __future__ import annotations
 
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 
 from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.core.types import Chart
 from panoimager_ros.geometry.erp import check_erp_shape, dir_to_pixel, erp_directions, sample_erp
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov, pixel_rays
-from panoimager_ros.core.types import Chart
 
 _RINGS_COUNT = 18  # the RINGS layout is defined for exactly this many charts
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
@@ -202,7 +202,8 @@ def decompose(image: np.ndarray, pano_index: int, cfg: ChartConfig) -> list[Char
 
 # --------------------------------------------------------- pinhole -> ERP
 
-def _normalised_coords(u: np.ndarray, v: np.ndarray, K: np.ndarray, height: int, width: int):
+def _normalised_coords(u: np.ndarray, v: np.ndarray, K: np.ndarray, height: int,
+                       width: int) -> tuple[np.ndarray, np.ndarray]:
     """Pixel (u, v) -> chart coords in [-1, 1] (image borders at +-1, principal point at 0)."""
     return (u - K[0, 2]) / (0.5 * width), (v - K[1, 2]) / (0.5 * height)
 
@@ -216,7 +217,8 @@ def blend_weights(K: np.ndarray, height: int, width: int, sigma: float = 0.25) -
     return np.exp(-(un**2 + vn**2) / (2.0 * sigma**2))
 
 
-def _project_dirs(dirs: np.ndarray, K: np.ndarray, pano_from_cam: np.ndarray, height: int, width: int):
+def _project_dirs(dirs: np.ndarray, K: np.ndarray, pano_from_cam: np.ndarray, height: int,
+                  width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pano-frame directions (M, 3) -> chart pixel (u, v) and an inside mask, each (M,)."""
     cam = dirs @ _rotation_of(pano_from_cam)  # R^T d for every row
     z = cam[:, 2]
@@ -244,7 +246,8 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return top * (1 - fv) + bottom * fv
 
 
-def _check_blend_inputs(images, Ks, pano_from_cams, masks) -> None:
+def _check_blend_inputs(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], pano_from_cams: Sequence[np.ndarray],
+                        masks: Sequence[np.ndarray] | None) -> None:
     n = len(images)
     if n == 0 or len(Ks) != n or len(pano_from_cams) != n or (masks is not None and len(masks) != n):
         raise InputError("blend_to_erp", f"expected equal non-empty lists, got {n} images, {len(Ks)} Ks, "
@@ -263,7 +266,7 @@ def blend_to_erp(
     pano_from_cams: list[np.ndarray],  # each (3, 3) rotation (or (4, 4); rotation used)
     height: int,
     width: int,
-    masks: Optional[list[np.ndarray]] = None,  # each (h_i, w_i) bool / [0, 1] validity
+    masks: list[np.ndarray] | None = None,  # each (h_i, w_i) bool / [0, 1] validity
     sigma: float = 0.25,
     eps: float = 1e-8,
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -81,7 +81,7 @@ def dir_to_pixel(d: FloatArray, width: int, height: int) -> tuple[FloatArray, Fl
 def erp_directions(height: int, width: int) -> FloatArray:
     """Unit ray direction of every pixel centre: array of shape (H, W, 3), optical frame."""
     v, u = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
-    return pixel_to_dir(u, v, width, height)
+    return pixel_to_dir(u.astype(np.float64), v.astype(np.float64), width, height)
 
 
 def sample_erp(image: np.ndarray, u: FloatArray, v: FloatArray) -> np.ndarray:
@@ -95,6 +95,7 @@ def sample_erp(image: np.ndarray, u: FloatArray, v: FloatArray) -> np.ndarray:
     Args:
         image: (H, W) or (H, W, C) array.
         u, v: fractional pixel coordinates, any shape S.
+
     Returns:
         float64 array of shape S or S x C.
     """
@@ -106,14 +107,14 @@ def sample_erp(image: np.ndarray, u: FloatArray, v: FloatArray) -> np.ndarray:
     v0 = np.floor(v)
     fu = u - u0
     fv = v - v0
-    out = 0.0
+    out: FloatArray | float = 0.0
     for dv, wv in ((0, 1.0 - fv), (1, fv)):
         for du, wu in ((0, 1.0 - fu), (1, fu)):
             rows, cols = _wrap_rows_cols(v0 + dv, u0 + du, h, w)
             wgt = wu * wv
             px = img[rows, cols]
             out = out + (px * wgt[..., None] if img.ndim == 3 else px * wgt)
-    return out
+    return np.asarray(out)
 
 
 def _wrap_rows_cols(rows: FloatArray, cols: FloatArray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:

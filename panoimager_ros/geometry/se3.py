@@ -134,9 +134,9 @@ def matrix_to_quat_wxyz(r: Mat) -> Mat:
     else:
         s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
         q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
+    q_wxyz = np.array(q)
+    q_wxyz /= np.linalg.norm(q_wxyz)
+    return -q_wxyz if q_wxyz[0] < 0 else q_wxyz
 
 
 def quat_wxyz_to_xyzw(q_wxyz: Mat) -> Mat:
@@ -185,6 +185,7 @@ def umeyama(src: Mat, dst: Mat, with_scale: bool = True) -> tuple[float, Mat, Ma
     Args:
         src, dst: (N, 3) corresponding points, N >= 3 (N >= 2 pins down scale only).
         with_scale: estimate s; otherwise s = 1.
+
     Returns:
         (s, R (3, 3), t (3,)).
     """

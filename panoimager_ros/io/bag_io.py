@@ -9,7 +9,7 @@ the others with the same one-line error.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 from panoimager_ros.core.errors import InputError
 
@@ -21,10 +21,11 @@ def typestore() -> Any:
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def open_bag(path: str | Path, input_name: Optional[str] = None) -> Any:
+def open_bag(path: str | Path, input_name: str | None = None) -> Any:
     """An opened ``rosbags.highlevel.AnyReader`` of the bag at ``path`` (close it when done).
 
-    An unreadable bag raises InputError naming ``input_name`` (default: the path)."""
+    An unreadable bag raises InputError naming ``input_name`` (default: the path).
+    """
     from rosbags.highlevel import AnyReader
 
     p = Path(path)

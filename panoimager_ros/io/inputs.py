@@ -6,17 +6,18 @@ Every failure is an :class:`InputError` naming the input and what was expected.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Any
 
 import cv2
 import numpy as np
 
 from msg_adapters.errors import MessageError
 from msg_adapters.image import IMAGE_TYPES
-from panoimager_ros.io.bag_io import open_bag
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.io.bag_io import open_bag
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 MIN_PANO_HEIGHT = 32  # px (width 64): smaller frames hold too little image to register or fit
@@ -37,16 +38,18 @@ def is_bag(path: Path) -> bool:
     return path.is_dir() and (path / "metadata.yaml").exists()
 
 
-def read_frames(path: str | Path, image_topic: Optional[str] = None) -> list[Frame]:
+def read_frames(path: str | Path, image_topic: str | None = None) -> list[Frame]:
     """All ERP frames of ``path`` (bag or folder), in time order; errors name the input."""
     p = Path(path)
     if not p.exists():
-        raise InputError(str(p), "path does not exist; expected a rosbag2 bag (directory, .mcap or .db3) or an image folder")
+        raise InputError(str(p),
+                         "path does not exist; expected a rosbag2 bag (directory, .mcap or .db3) or an image folder")
     frames = list(_bag_frames(p, image_topic)) if is_bag(p) else _folder_frames(p)
     for f in frames:
         h, w = f.image.shape[:2]
         if w != 2 * h:
-            raise InputError(f"{f.source} frame at {f.stamp:.3f}s", f"expected a 2:1 equirectangular image, got {w}x{h}")
+            raise InputError(f"{f.source} frame at {f.stamp:.3f}s",
+                             f"expected a 2:1 equirectangular image, got {w}x{h}")
         if h < MIN_PANO_HEIGHT:
             raise InputError(f"{f.source} frame at {f.stamp:.3f}s",
                              f"expected a panorama of at least {2 * MIN_PANO_HEIGHT}x{MIN_PANO_HEIGHT}, got {w}x{h} "
@@ -56,7 +59,8 @@ def read_frames(path: str | Path, image_topic: Optional[str] = None) -> list[Fra
 
 def _folder_frames(p: Path) -> list[Frame]:
     if not p.is_dir():
-        raise InputError(str(p), "expected a rosbag2 bag (directory with metadata.yaml, .mcap or .db3) or a folder of jpg/png")
+        raise InputError(str(p),
+                         "expected a rosbag2 bag (directory with metadata.yaml, .mcap or .db3) or a folder of jpg/png")
     files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
     if not files:
         raise InputError(str(p), "folder holds no .jpg/.jpeg/.png images")
@@ -78,7 +82,7 @@ def list_image_topics(path: str | Path) -> dict[str, str]:
         reader.close()
 
 
-def _bag_frames(p: Path, image_topic: Optional[str]) -> Iterator[Frame]:
+def _bag_frames(p: Path, image_topic: str | None) -> Iterator[Frame]:
     from msg_adapters.image import msg_to_numpy
 
     reader = open_bag(p)
@@ -99,7 +103,7 @@ def _bag_frames(p: Path, image_topic: Optional[str]) -> Iterator[Frame]:
         reader.close()
 
 
-def _select_connections(reader, p: Path, image_topic: Optional[str]) -> list:  # noqa: ANN001
+def _select_connections(reader: Any, p: Path, image_topic: str | None) -> list[Any]:  # reader: rosbags AnyReader
     images = [c for c in reader.connections if c.msgtype in IMAGE_TYPES]
     if image_topic is not None:
         named = [c for c in reader.connections if c.topic == image_topic]
@@ -107,7 +111,8 @@ def _select_connections(reader, p: Path, image_topic: Optional[str]) -> list:  #
             have = sorted({c.topic for c in images}) or ["none"]
             raise InputError(f"topic {image_topic}", f"not in bag {p}; image topics there: {', '.join(have)}")
         if named[0].msgtype not in IMAGE_TYPES:
-            raise InputError(f"topic {image_topic}", f"has type {named[0].msgtype}; expected one of {', '.join(IMAGE_TYPES)}")
+            raise InputError(f"topic {image_topic}",
+                             f"has type {named[0].msgtype}; expected one of {', '.join(IMAGE_TYPES)}")
         return named
     if not images:
         raise InputError(str(p), f"bag has no image topic ({' or '.join(IMAGE_TYPES)})")
@@ -122,7 +127,7 @@ def _select_connections(reader, p: Path, image_topic: Optional[str]) -> list:  #
                              "pass --image-topic")
 
 
-def _first_frame_problem(reader, conns: list) -> Optional[str]:  # noqa: ANN001
+def _first_frame_problem(reader: Any, conns: list[Any]) -> str | None:
     """None if the topic's first frame is a decodable 2:1 ERP image, else why not."""
     from msg_adapters.image import msg_to_numpy
 

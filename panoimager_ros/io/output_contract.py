@@ -17,7 +17,6 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import Optional
 
 from panoimager_ros.core.errors import InputError
 
@@ -95,7 +94,7 @@ def _within(inner: Path, outer: Path) -> bool:
 
 
 def check_refine_output(out: str | os.PathLike[str], inputs: list[str | os.PathLike[str]],
-                        force: bool = False, cwd: Optional[Path] = None) -> Path:
+                        force: bool = False, cwd: Path | None = None) -> Path:
     """Validate ``refine -o OUT`` before any work; returns OUT as an absolute path.
 
     Refuses OUT when it is, contains or lies inside an input, is the current folder or one above

@@ -20,7 +20,7 @@ from __future__ import annotations
 import platform
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,9 +28,9 @@ import torch
 from panoimager_ros import __version__
 from panoimager_ros.core.config import PipelineConfig
 from panoimager_ros.core.config_tree import to_dict
-from panoimager_ros.io.atomic import atomic_dir, atomic_write_json, atomic_write_png
 from panoimager_ros.core.map_product import MapProduct
 from panoimager_ros.core.pipeline import PipelineResult
+from panoimager_ros.io.atomic import atomic_dir, atomic_write_json, atomic_write_png
 
 
 @dataclass
@@ -72,12 +72,13 @@ def _np(x: Any) -> np.ndarray:
 
 
 def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Path,
-                  extra_report: Optional[dict[str, Any]] = None, force: bool = False) -> OutputPaths:
+                  extra_report: dict[str, Any] | None = None, force: bool = False) -> OutputPaths:
     """Write the whole output folder atomically; returns where each part is.
 
-    ``out_dir`` must be new, empty or a previous output (output_contract; ``force``: see there)."""
-    from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
+    ``out_dir`` must be new, empty or a previous output (output_contract; ``force``: see there).
+    """
     from panoimager_ros.io.tum import write_tum
+    from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
 
     out = Path(out_dir)
     arrays = model_arrays(result.fit.model)

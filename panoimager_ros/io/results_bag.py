@@ -29,15 +29,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from msg_adapters.image import numpy_to_image
 from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
 from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
-from panoimager_ros.io.bag_io import typestore
 from panoimager_ros.core.errors import InputError
-from panoimager_ros.io.atomic import move_into_place
 from panoimager_ros.core.map_product import MapProduct
+from panoimager_ros.io.atomic import move_into_place
+from panoimager_ros.io.bag_io import typestore
 
 if TYPE_CHECKING:  # heavy imports (torch) only where the results are really built
     from panoimager_ros.core.config import PipelineConfig
@@ -63,7 +61,7 @@ def _bag_stamps(product: MapProduct) -> list[float]:
     return [max(0.0, s) for s in product.stamps]
 
 
-def results_messages(result: "PipelineResult", cfg: "PipelineConfig", frame_id: str = WORLD_FRAME_ID) -> list[BagMessage]:
+def results_messages(result: PipelineResult, cfg: PipelineConfig, frame_id: str = WORLD_FRAME_ID) -> list[BagMessage]:
     """The bag's messages (rosbags classes) for a PipelineResult, in log-time order."""
     product = MapProduct.from_result(result, cfg.output.cloud_min_opacity, cfg.output.render_height)
     ts = typestore()
@@ -100,7 +98,8 @@ def _write_bag_dir(bag_dir: Path, messages: list[BagMessage]) -> None:
             writer.write(conns[m.topic], m.stamp_ns, ts.serialize_cdr(m.msg, m.msgtype))
 
 
-def write_results_bag(result: "PipelineResult", cfg: "PipelineConfig", path: str | os.PathLike[str], frame_id: str = WORLD_FRAME_ID) -> Path:
+def write_results_bag(result: PipelineResult, cfg: PipelineConfig, path: str | os.PathLike[str],
+                      frame_id: str = WORLD_FRAME_ID) -> Path:
     """Write a job's results (a PipelineResult under a PipelineConfig) as an mcap bag at ``path``.
 
     Args:
@@ -109,6 +108,7 @@ def write_results_bag(result: "PipelineResult", cfg: "PipelineConfig", path: str
         cfg: config.PipelineConfig (uses ``output.cloud_min_opacity``, ``output.render_height``).
         path: ``*.mcap`` for a single mcap file, anything else for a rosbag2 directory.
         frame_id: world frame of every message.
+
     Returns:
         ``path``.
     """

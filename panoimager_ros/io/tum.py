@@ -8,8 +8,8 @@ and ROS use. Lines starting with ``#`` and blank lines are comments.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 

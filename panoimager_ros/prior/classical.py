@@ -27,24 +27,24 @@ matches or pure rotation give ``diagnostics.degenerate`` with a reason, depth
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Optional
 
 import numpy as np
 
 from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
 from panoimager_ros.geometry.charts import Interp, erp_ray_depth_to_pinhole_z, resample_erp_to_pinhole
 from panoimager_ros.geometry.erp import check_erp_shape, erp_directions
 from panoimager_ros.geometry.se3 import invert_pose, make_pose
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.feature_charts import FeatureParams, FeatureStats, detect_erp_features
+from panoimager_ros.prior.features import Detector, PanoFeatures
 from panoimager_ros.prior.mask import MaskConfig, ignore_mask
 from panoimager_ros.prior.pairs import PairRecord, estimate_pairs
-from panoimager_ros.prior.registration import Registration, register, registration_report
-from panoimager_ros.prior.features import Detector, PanoFeatures
 from panoimager_ros.prior.planesweep import SweepParams, sweep_depths
+from panoimager_ros.prior.registration import Registration, register, registration_report
 from panoimager_ros.prior.supplied_depth import scale_from_overlap, supplied_depths
-from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
 
 
 @dataclass
@@ -83,8 +83,8 @@ class ClassicalConfig:
     min_triangulation_deg: float = 2.0  # ray angle at the point below which depth is not confident
     fill_confidence: float = 0.1  # confidence of depth filled in from confident neighbours
     depth_range_margin: float = 1.5  # sweep range = sparse-depth percentiles widened by this factor
-    metric_scale: Optional[float] = None  # known first baseline (m) -> METRIC; else first baseline = 1
-    camera_height: Optional[float] = None  # camera height above the floor (m), alternative metric scale
+    metric_scale: float | None = None  # known first baseline (m) -> METRIC; else first baseline = 1
+    camera_height: float | None = None  # camera height above the floor (m), alternative metric scale
     use_supplied_depth: bool = True  # use Panorama.depth (metric ERP ray depth) when every panorama has one
     seed: int = 0  # RANSAC seed
 
@@ -100,6 +100,9 @@ class ClassicalConfig:
         for key in ("inlier_threshold_px", "loop_tolerance_deg", "feature_min_contrast"):
             if not float(getattr(self, key)) > 0.0:
                 raise ConfigError(f"classical.{key}", f"must be > 0, got {getattr(self, key)}")
+        self._check_ranges()
+
+    def _check_ranges(self) -> None:
         if not 0.0 < self.ransac_confidence < 1.0:
             raise ConfigError("classical.ransac_confidence", f"must lie in (0, 1), got {self.ransac_confidence}")
         if not 90.0 < self.feature_fov_deg < 150.0:
@@ -137,8 +140,8 @@ class _State:
     features: list[PanoFeatures] = field(default_factory=list)
     feature_stats: list[FeatureStats] = field(default_factory=list)  # per panorama, for report.json
     records: list[PairRecord] = field(default_factory=list)  # per estimated pair, for report.json
-    reg: Optional[Registration] = None  # the registered component
-    ignore: Optional[np.ndarray] = None  # (H, W) bool ERP ignore mask at the panorama size, or None
+    reg: Registration | None = None  # the registered component
+    ignore: np.ndarray | None = None  # (H, W) bool ERP ignore mask at the panorama size, or None
     world_from_cam: list[np.ndarray] = field(default_factory=list)
     sparse_depths: np.ndarray = field(default_factory=lambda: np.zeros(0))
     diag: PriorDiagnostics = field(default_factory=PriorDiagnostics)
@@ -218,6 +221,7 @@ class ClassicalPrior:
     def _registration_diagnostics(self, st: _State, usable: list[bool]) -> None:
         """Legacy per-edge lists, the dropped panoramas with reasons, and the degeneracy flag."""
         cfg, reg, n = self.config, st.reg, len(st.features)
+        assert reg is not None  # set by register() before the diagnostics
         for k, ok in enumerate(usable):
             if not ok and k in reg.dropped:
                 reg.dropped[k] = (f"only {len(st.features[k])} features (< min_matches {cfg.min_matches}): "
@@ -249,13 +253,14 @@ class ClassicalPrior:
             st.world_from_cam[reg.registered[0]] = np.eye(4)
             st.diag.extra["unregistered"] = [k for k in range(n) if k != reg.registered[0]]
 
-    def _use_supplied(self, panoramas: list[Panorama], st: _State, depth, conf):  # noqa: ANN001, ANN202
+    def _use_supplied(self, panoramas: Sequence[Panorama], st: _State, depth: list[np.ndarray] | None,
+                      conf: list[np.ndarray] | None) -> tuple[list[np.ndarray], list[np.ndarray], float] | None:
         """(depth in solver units, conf, metric factor) from Panorama.depth, or None (see supplied_depth.py)."""
         sup = supplied_depths(panoramas, self.config.depth_height) if self.config.use_supplied_depth else None
         if sup is None:
             return None
         moving = any(np.linalg.norm(m[:3, 3]) > 0 for m in st.world_from_cam)
-        s = scale_from_overlap(sup, depth, conf) if (moving and depth is not None) else None
+        s = scale_from_overlap(sup, depth, conf) if (moving and depth is not None and conf is not None) else None
         if moving and s is None:
             st.diag.warnings.append("supplied depth: too little overlap with the swept depth to fix the pose scale")
             s = 1.0
@@ -270,6 +275,7 @@ class ClassicalPrior:
     def _poses(self, st: _State, sub: list[int]) -> None:
         """Poses of the registered panoramas ``sub`` (sub[0] = world frame); the others stay NaN."""
         pos = {a: k for k, a in enumerate(sub)}
+        assert st.reg is not None  # poses are solved after register()
         edges = [rp.PairEdge(pos[e.i], pos[e.j], e.pose, e.matches) for e in st.reg.edges]
         rots = [st.reg.rotations[a] for a in sub]
         poses = self._solve_centres(st, edges, rots, [st.features[a].bearings for a in sub])
@@ -331,11 +337,12 @@ class ClassicalPrior:
             depth[a], conf[a] = dd, cc
         return depth, conf
 
-    def _metric_factor(self, st: _State, depth: Optional[list[np.ndarray]], conf) -> tuple[float, ScaleKind]:
+    def _metric_factor(self, st: _State, depth: list[np.ndarray] | None,
+                       conf: list[np.ndarray] | None) -> tuple[float, ScaleKind]:
         cfg = self.config
         if cfg.metric_scale is not None:
             return float(cfg.metric_scale), ScaleKind.METRIC
-        if cfg.camera_height is not None and depth is not None:
+        if cfg.camera_height is not None and depth is not None and conf is not None:
             a = st.reg.registered[0] if st.reg is not None else 0
             h = _nadir_height(depth[a], conf[a])
             if h is not None:
@@ -343,7 +350,8 @@ class ClassicalPrior:
             st.diag.warnings.append("camera_height given but no confident floor depth below panorama 0")
         return 1.0, ScaleKind.UP_TO_SCALE
 
-    def _result(self, panoramas, charts, groups, st: _State, depth, conf) -> PriorResult:
+    def _result(self, panoramas: Sequence[Panorama], charts: Sequence[Chart], groups: list[list[Chart]], st: _State,
+                depth: list[np.ndarray] | None, conf: list[np.ndarray] | None) -> PriorResult:
         supplied = self._use_supplied(panoramas, st, depth, conf)
         if supplied is not None:
             depth, conf, s = supplied
@@ -355,6 +363,7 @@ class ClassicalPrior:
         if depth is None:
             depth = [np.zeros((h, 2 * h), np.float32) for _ in panoramas]
             conf = [np.zeros((h, 2 * h), np.float32) for _ in panoramas]
+        assert conf is not None  # depth and conf are None together
         depth = [(d * s).astype(np.float32) for d in depth]
         pos = {id(c): k for k, g in enumerate(groups) for c in g}
         out = [_chart_geometry(c, poses[pos[id(c)]], depth[pos[id(c)]], conf[pos[id(c)]]) for c in charts]
@@ -365,7 +374,7 @@ class ClassicalPrior:
         return PriorResult(out, poses, kind, st.diag, depth, conf)
 
 
-def _nadir_height(depth: np.ndarray, conf: np.ndarray, cone_deg: float = 25.0) -> Optional[float]:
+def _nadir_height(depth: np.ndarray, conf: np.ndarray, cone_deg: float = 25.0) -> float | None:
     """Median vertical distance (+y of the panorama) of confident points within ``cone_deg`` of the nadir."""
     dirs = erp_directions(*depth.shape)
     near = (dirs[..., 1] > np.cos(np.radians(cone_deg))) & (conf >= 0.5) & (depth > 0)

@@ -23,16 +23,16 @@ Poses are OpenCV ``cam_from_world``; depth is z-depth.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
 
 import numpy as np
 from scipy.ndimage import maximum_filter, minimum_filter
 
 from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.core.types import ChartGeometry, PriorResult
 from panoimager_ros.geometry.pinhole import backproject, project
 from panoimager_ros.geometry.se3 import invert_pose, transform_points
-from panoimager_ros.core.types import ChartGeometry, PriorResult
 
 
 @dataclass

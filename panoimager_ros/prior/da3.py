@@ -35,13 +35,13 @@ import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
 from panoimager_ros.core.errors import BackendUnavailableError, ConfigError, InputError
-from panoimager_ros.prior.rig import assemble_learned_result, check_pano_count
 from panoimager_ros.core.types import Chart, Panorama, PriorResult, ScaleKind
+from panoimager_ros.prior.rig import assemble_learned_result, check_pano_count
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
@@ -64,7 +64,7 @@ class Da3RefView(enum.Enum):
 class Da3Config:
     """Depth Anything 3 backend options."""
 
-    checkpoint_dir: Optional[str] = None  # local dir with config.json + model.safetensors; None = unavailable
+    checkpoint_dir: str | None = None  # local dir with config.json + model.safetensors; None = unavailable
     model_name: str = "da3-small"  # config preset, used when config.json names none
     input_size: int = 504  # network input side (px), rounded to a multiple of 14; charts are resized to it
     device: str = "cpu"  # torch device, e.g. "cpu", "cuda", "cuda:1"
@@ -122,7 +122,7 @@ def _package_dir() -> str:
     return str(Path(da3_cfg.__file__).resolve().parent)
 
 
-def check_checkpoint_dir(checkpoint_dir: Optional[str]) -> tuple[Path, Path]:
+def check_checkpoint_dir(checkpoint_dir: str | None) -> tuple[Path, Path]:
     if checkpoint_dir is None:
         raise BackendUnavailableError("da3", "no checkpoint configured (prior.da3.checkpoint_dir); "
                                              "weights are never downloaded")

@@ -13,13 +13,13 @@ import importlib.util
 from dataclasses import dataclass, field
 
 from panoimager_ros.core.errors import BackendUnavailableError, ConfigError
+from panoimager_ros.core.types import PriorBackend
 from panoimager_ros.prior.consistency import ConsistencyConfig
 from panoimager_ros.prior.da3 import Da3Config
 from panoimager_ros.prior.kinds import PriorKind
 from panoimager_ros.prior.mask import MaskConfig
 from panoimager_ros.prior.oracle import OracleConfig
 from panoimager_ros.prior.vggt import VggtConfig, vggt_unavailable_reason
-from panoimager_ros.core.types import PriorBackend
 
 _CLASSICAL_MODULE = "panoimager_ros.prior.classical"
 

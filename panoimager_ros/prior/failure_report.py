@@ -12,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from panoimager_ros.core.errors import InputError
 from panoimager_ros import __version__
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.io.atomic import atomic_write_json
 from panoimager_ros.io.output_contract import MARKER, REPORT, write_marker
 

@@ -18,6 +18,7 @@ RootSIFT (L1-normalised, square-rooted SIFT: Euclidean distance = Hellinger kern
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -90,7 +91,7 @@ def _prepare(image: np.ndarray, ignore: np.ndarray | None, p: FeatureParams) -> 
     return gray, keep
 
 
-def _detector(p: FeatureParams):  # noqa: ANN202
+def _detector(p: FeatureParams) -> Any:
     if p.detector is Detector.SIFT:
         return cv2.SIFT_create(nfeatures=0, contrastThreshold=float(p.min_contrast))
     return cv2.ORB_create(nfeatures=int(p.budget), edgeThreshold=15, patchSize=15)
@@ -112,7 +113,8 @@ def detect_erp_features(image: np.ndarray, p: FeatureParams,
     rots = face_rotations()
     axes = rots[:, :, 2]
     det = _detector(p)
-    faces, found = [], []  # per face: (gray face, keypoints, bearings)
+    faces: list[tuple[np.ndarray, Any, np.ndarray]] = []  # per face: (gray face, keypoints, bearings)
+    found: list[tuple[float, int, int]] = []
     for ci, rot in enumerate(rots):
         mu, mv = _face_maps(K, rot, size, w, h)
         face = cv2.remap(gray, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
@@ -133,7 +135,7 @@ def detect_erp_features(image: np.ndarray, p: FeatureParams,
     chosen = found[:int(p.budget)]
     stats.kept, stats.response_cut = len(chosen), float(chosen[-1][0])
     bearings, descs, owners = [], [], []
-    for ci, (face, kps, b) in enumerate(faces):
+    for ci, (face, kps, _b) in enumerate(faces):
         sel = sorted(n for _, c, n in chosen if c == ci)
         if not sel:
             continue

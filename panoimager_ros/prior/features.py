@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.core.types import Chart
-
 
 _FLANN_MIN_SIZE = 2000  # SIFT sets larger than this are matched with FLANN kd-trees
 
@@ -45,7 +45,7 @@ class PanoFeatures:
         return int(self.bearings.shape[0])
 
 
-def _make_detector(detector: Detector, max_features: int):
+def _make_detector(detector: Detector, max_features: int) -> Any:
     if detector is Detector.SIFT:
         return cv2.SIFT_create(nfeatures=int(max_features))
     if detector is Detector.ORB:
@@ -102,7 +102,7 @@ def detect_pano_features(charts: list[Chart], detector: Detector, max_features_p
     return PanoFeatures(np.concatenate(bearings), np.concatenate(descs), np.concatenate(owners), detector)
 
 
-def _matcher(detector: Detector, size: int):
+def _matcher(detector: Detector, size: int) -> Any:
     """Brute force for ORB or small sets; randomised kd-trees (FLANN) for large SIFT sets."""
     if detector is Detector.SIFT and size > _FLANN_MIN_SIZE:
         return cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})

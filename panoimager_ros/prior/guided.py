@@ -23,7 +23,7 @@ from panoimager_ros.prior.relpose import PairModel, PairPose, skew, triangulate_
 _ROWS = 1024  # features of panorama i handled per block (bounds the (rows, N_j) temporaries)
 
 
-def _candidates(pose: PairPose, f_i: np.ndarray, f_j: np.ndarray, thr: float) -> tuple[np.ndarray, np.ndarray]:
+def _candidates(pose: PairPose, f_i: np.ndarray, f_j: np.ndarray, thr: float) -> tuple[np.ndarray, ...]:
     """(rows, cols) of the bearing pairs that agree with the model to ``thr`` rad (float32 sines)."""
     f_i, f_j = np.asarray(f_i, np.float32), np.asarray(f_j, np.float32)
     r = np.asarray(pose.R, np.float32)
@@ -45,7 +45,8 @@ def _in_front(pose: PairPose, f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
     return (d_i > 0) & (d_j > 0)
 
 
-def _best_two(key: np.ndarray, other: np.ndarray, dist: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _best_two(key: np.ndarray, other: np.ndarray, dist: np.ndarray,
+              size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per key (0..size-1): (best partner or -1, best distance, second-best distance) over candidate pairs."""
     order = np.lexsort((dist, key))
     key, other, dist = key[order], other[order], dist[order]

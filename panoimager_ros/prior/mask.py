@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
@@ -49,7 +48,7 @@ def _load_mask_image(path: str) -> np.ndarray:
     return img
 
 
-def ignore_mask(cfg: MaskConfig, height: int, width: int) -> Optional[np.ndarray]:
+def ignore_mask(cfg: MaskConfig, height: int, width: int) -> np.ndarray | None:
     """(height, width) bool ERP mask, True = ignore; None when the config masks nothing."""
     if not cfg.enabled:
         return None

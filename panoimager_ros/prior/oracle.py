@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
 from panoimager_ros.geometry.charts import erp_ray_depth_to_pinhole_z
 from panoimager_ros.prior.rig import chart_cam_from_world, check_pano_count
-from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
 
 
 @dataclass
@@ -67,7 +67,8 @@ class OraclePrior:
         erp_depths = [_gt_depth(pano, p, self.config.require_depth) for p, pano in enumerate(panoramas)]
         geoms = [self._chart(c, poses[c.pano_index], erp_depths[c.pano_index]) for c in charts]
         diag = PriorDiagnostics(extra={"backend": self.name})
-        have_depth = all(d is not None for d in erp_depths)
+        known = [d for d in erp_depths if d is not None]
+        have_depth = len(known) == len(erp_depths)
         if not have_depth:
             diag.warnings.append("oracle: some panoramas have no depth_gt; their chart depth is 0")
         return PriorResult(
@@ -75,8 +76,8 @@ class OraclePrior:
             pano_world_from_cam=[p.copy() for p in poses],
             scale=ScaleKind.METRIC,
             diagnostics=diag,
-            pano_depth=[np.where(d > 0, d, 0).astype(np.float32) for d in erp_depths] if have_depth else None,
-            pano_confidence=[(d > 0).astype(np.float32) for d in erp_depths] if have_depth else None,
+            pano_depth=[np.where(d > 0, d, 0).astype(np.float32) for d in known] if have_depth else None,
+            pano_confidence=[(d > 0).astype(np.float32) for d in known] if have_depth else None,
         )
 
     @staticmethod

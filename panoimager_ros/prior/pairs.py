@@ -10,13 +10,16 @@ under that model and a refit when it keeps more inliers. Each pair leaves a :cla
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.features import PanoFeatures, match_features
 from panoimager_ros.prior.guided import guided_matches
+
+if TYPE_CHECKING:
+    from panoimager_ros.prior.classical import ClassicalConfig
 
 _MODELS = 3  # models tried per pair (rotation, upright, general): each is a test of the a-contrario count
 
@@ -29,26 +32,26 @@ class PairRecord:
     j: int  # second panorama
     matches: int  # descriptor matches (after guided matching when it ran)
     inliers: int  # inliers of the selected model (0 when none was fitted)
-    model: Optional[str]  # "rotation" | "essential" | None
+    model: str | None  # "rotation" | "essential" | None
     upright: bool  # the essential model is the upright one
-    residual_deg: Optional[float]  # median angular residual of the inliers (deg)
-    parallax_deg: Optional[float]  # median rotation-compensated parallax (deg)
+    residual_deg: float | None  # median angular residual of the inliers (deg)
+    parallax_deg: float | None  # median rotation-compensated parallax (deg)
     threshold_deg: float  # inlier threshold used (deg)
     first_inliers: int = 0  # inliers among the descriptor matches, before guided matching
-    log10_nfa: Optional[float] = None  # significance of those (log10 of the chance models; see log10_nfa)
-    rejected: Optional[str] = None  # why the pair model is not used (None: used)
+    log10_nfa: float | None = None  # significance of those (log10 of the chance models; see log10_nfa)
+    rejected: str | None = None  # why the pair model is not used (None: used)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
 
 def _fit(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacParams,
-         hint: Optional[rp.PairPose] = None) -> rp.PairPose:
+         hint: rp.PairPose | None = None) -> rp.PairPose:
     return rp.estimate_pair(fa.bearings[m[:, 0]], fb.bearings[m[:, 1]], p, hint)
 
 
-def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg,  # noqa: ANN001
-                 num_pairs: int = 1) -> tuple[Optional[rp.PairEdge], PairRecord]:
+def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg: ClassicalConfig,
+                 num_pairs: int = 1) -> tuple[rp.PairEdge | None, PairRecord]:
     """One pair: (edge or None, record). ``cfg`` is a ClassicalConfig; ``num_pairs`` pairs are tested in all."""
     p = cfg.ransac(max(fa.pixel_angle_rad, fb.pixel_angle_rad) or np.radians(0.2))
     m = match_features(fa, fb, cfg.ratio_test, cfg.mutual_check)
@@ -80,14 +83,17 @@ def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg,  # noq
     if not general_done:  # model selection against the general model on the final matches
         pose = _fit(fa, fb, m, p, pose)
     rec.matches, rec.inliers, rec.model = len(m), int(pose.inliers.sum()), pose.model.value
-    rec.upright, rec.residual_deg, rec.parallax_deg = bool(pose.upright), float(pose.residual_deg), float(pose.parallax_deg)
+    rec.upright = bool(pose.upright)
+    rec.residual_deg, rec.parallax_deg = float(pose.residual_deg), float(pose.parallax_deg)
     if rec.inliers < cfg.min_inliers:
-        rec.rejected = f"only {rec.inliers} {pose.model.value} inliers of {len(m)} matches (< min_inliers {cfg.min_inliers})"
+        rec.rejected = (f"only {rec.inliers} {pose.model.value} inliers of {len(m)} matches "
+                        f"(< min_inliers {cfg.min_inliers})")
         return None, rec
     return rp.PairEdge(i, j, pose, m, float(rec.log10_nfa)), rec
 
 
-def estimate_pairs(features: list[PanoFeatures], cfg, usable: list[bool]) -> tuple[list[rp.PairEdge], list[PairRecord]]:  # noqa: ANN001
+def estimate_pairs(features: list[PanoFeatures], cfg: ClassicalConfig,
+                   usable: list[bool]) -> tuple[list[rp.PairEdge], list[PairRecord]]:
     """Every pair within ``cfg.max_pair_gap`` of panoramas that are ``usable`` (enough features)."""
     edges, records = [], []
     n = len(features)

@@ -16,6 +16,7 @@ Poses are ``world_from_cam`` (4, 4) of each panorama optical frame.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -82,7 +83,8 @@ def warp_to_reference(
     padded: np.ndarray | None = None,  # _pad_erp(gray_n, 2), to reuse across depths
 ) -> np.ndarray:
     """Neighbour image resampled onto the reference ERP for one sphere of radius ``depth``:
-    the reference point ``depth * dir`` is ``depth * R_nr dir + t_n`` in the neighbour."""
+    the reference point ``depth * dir`` is ``depth * R_nr dir + t_n`` in the neighbour.
+    """
     h, w = gray_n.shape
     pts = dirs_n.astype(np.float32, copy=False) * np.float32(depth) + np.asarray(t_n, np.float32)
     u, v = _erp_pixel(pts, w, h)
@@ -104,7 +106,8 @@ def zncc(a: np.ndarray, b: np.ndarray, k: int, eps: float = 1.0) -> np.ndarray:
     return cov / np.sqrt(np.maximum(va, 0) * np.maximum(vb, 0) + eps)
 
 
-def cost_volume(gray_r, grays_n, n_from_r, depths, p: SweepParams) -> np.ndarray:
+def cost_volume(gray_r: np.ndarray, grays_n: Sequence[np.ndarray], n_from_r: Sequence[np.ndarray], depths: np.ndarray,
+                p: SweepParams) -> np.ndarray:
     """(D, h, w) float32 cost ``1 - ZNCC``, mean of the best half of the neighbours."""
     dirs = erp_directions(*gray_r.shape)
     rotated = [(dirs @ t[:3, :3].T).astype(np.float32) for t in n_from_r]  # rotate once per neighbour
@@ -124,7 +127,10 @@ def winner_take_all(vol: np.ndarray, depths: np.ndarray) -> tuple[np.ndarray, np
     """Argmin with parabolic sub-sample refinement in inverse depth: (depth (h, w), min cost (h, w))."""
     k = np.argmin(vol, axis=0)
     kk = np.clip(k, 1, len(depths) - 2)
-    take = lambda o: np.take_along_axis(vol, (kk + o)[None], 0)[0]  # noqa: E731
+
+    def take(o: int) -> np.ndarray:
+        return np.take_along_axis(vol, (kk + o)[None], 0)[0]
+
     cm, c0, cp = take(-1), take(0), take(1)
     den = cm - 2.0 * c0 + cp
     off = np.where(den > 1e-9, 0.5 * (cm - cp) / np.maximum(den, 1e-9), 0.0)
@@ -169,10 +175,12 @@ def cross_check(depths: list[np.ndarray], world_from_cams: list[np.ndarray], ref
     return ok
 
 
-def edge_aware_fill(depth, conf, gray, p: SweepParams) -> tuple[np.ndarray, np.ndarray]:
+def edge_aware_fill(depth: np.ndarray, conf: np.ndarray, gray: np.ndarray,
+                    p: SweepParams) -> tuple[np.ndarray, np.ndarray]:
     """Fill pixels with conf < 0.5 from confident ones: intensity-weighted front propagation of
     inverse depth, then a coarse normalised convolution for what is left. Filled pixels get
-    ``fill_confidence``; nothing is filled when no pixel is confident."""
+    ``fill_confidence``; nothing is filled when no pixel is confident.
+    """
     known = conf >= 0.5
     if not known.any():
         return np.zeros_like(depth, dtype=np.float32), np.zeros_like(conf, dtype=np.float32)
@@ -224,7 +232,9 @@ def sweep_depths(
         others = _neighbours(world_from_cams, r, p.max_neighbours)
         n_from_r = [np.linalg.inv(world_from_cams[n]) @ world_from_cams[r] for n in others]
         d, c = winner_take_all(cost_volume(grays[r], [grays[n] for n in others], n_from_r, planes, p), planes)
-        raw.append(d), zn.append(1.0 - c), nbrs.append(others)
+        raw.append(d)
+        zn.append(1.0 - c)
+        nbrs.append(others)
     depths, confs = [], []
     for r in range(len(images)):
         g = grays[r]
@@ -235,7 +245,8 @@ def sweep_depths(
         score = np.clip((zn[r] - p.min_zncc) / max(1.0 - p.min_zncc, 1e-6), 0, 1)
         conf = np.where(ok, 0.5 + 0.5 * score, 0.0).astype(np.float32)
         d, cf = edge_aware_fill(raw[r], conf, g, p)
-        depths.append(d), confs.append(cf)
+        depths.append(d)
+        confs.append(cf)
     return depths, confs
 
 

@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -61,7 +62,8 @@ class RegimeConfig:
     weak_fraction: float = 0.45  # ... below which: weak parallax; at or above: well conditioned (GT of the jitter
     #   sweep: 5 cm of wobble 0.35-0.37, 10 cm 0.75-0.81; the classical prior measures 0.50-0.74 at 10 cm)
     feature_parallax_deg: float = 1.0  # a "pure rotation" whose matched features still show this much median
-    #   parallax on some pair (prior diagnostics extra["parallax_deg"]) is weak parallax (sweep: 2 cm <= 0.56, 5 cm >= 1.26)
+    #   parallax on some pair (prior diagnostics extra["parallax_deg"]) is weak parallax
+    #   (sweep: 2 cm <= 0.56, 5 cm >= 1.26)
     conf_threshold: float = 0.5  # prior confidence at which its depth places a pixel's point
     grid_height: int = 32  # ERP height of the direction grid the angles are evaluated on
 
@@ -88,7 +90,7 @@ class RegimeResult:
     mean_observable: float  # mean of observable_fraction
     pairs: list[dict[str, Any]] = field(default_factory=list)  # i, j, baseline, median_angle_deg, observable
     min_triangulation_deg: float = 2.0  # the threshold used
-    note: Optional[str] = None  # why the label differs from the geometric rule, or None
+    note: str | None = None  # why the label differs from the geometric rule, or None
 
     @property
     def implication(self) -> str:
@@ -102,12 +104,13 @@ class RegimeResult:
     def summary_line(self) -> str:
         per = ", ".join(f"{f:.0%}" for f in self.observable_fraction)
         note = f" ({self.note})" if self.note else ""
-        return (f"motion regime {self.label.value}{note}: depth observable (ray angle >= {self.min_triangulation_deg:g} deg) "
+        return (f"motion regime {self.label.value}{note}: depth observable "
+                f"(ray angle >= {self.min_triangulation_deg:g} deg) "
                 f"on {self.mean_observable:.0%} of directions (per panorama {per}). {self.implication[0].upper()}"
                 f"{self.implication[1:]}.")
 
 
-def _grid_depth(depth: Optional[np.ndarray], conf: Optional[np.ndarray], h: int, threshold: float) -> np.ndarray:
+def _grid_depth(depth: np.ndarray | None, conf: np.ndarray | None, h: int, threshold: float) -> np.ndarray:
     """(h, 2h) ray depth on the grid, 0 where not confidently known."""
     if depth is None:
         return np.zeros((h, 2 * h))
@@ -126,8 +129,8 @@ def ray_angles(centre_i: np.ndarray, points: np.ndarray, centre_j: np.ndarray) -
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def motion_regime(world_from_cams: Sequence[np.ndarray], depths: Optional[Sequence[Optional[np.ndarray]]],
-                  confidences: Optional[Sequence[Optional[np.ndarray]]], cfg: RegimeConfig) -> RegimeResult:
+def motion_regime(world_from_cams: Sequence[np.ndarray], depths: Sequence[np.ndarray | None] | None,
+                  confidences: Sequence[np.ndarray | None] | None, cfg: RegimeConfig) -> RegimeResult:
     """The regime of panoramas at world_from_cam (4, 4) with ERP ray depth (H, W) (0 unknown) and confidence."""
     n = len(world_from_cams)
     if n < 2:
@@ -205,7 +208,7 @@ def prior_regime(prior: Any, cfg: RegimeConfig) -> RegimeResult:
     return with_feature_parallax(res, prior.diagnostics.extra.get("parallax_deg"), cfg)
 
 
-def with_feature_parallax(res: RegimeResult, parallax_deg: Optional[Sequence[float]], cfg: RegimeConfig
+def with_feature_parallax(res: RegimeResult, parallax_deg: Sequence[float] | None, cfg: RegimeConfig
                           ) -> RegimeResult:
     """A pure rotation by the poses is weak parallax when the features show parallax the prior discarded.
 

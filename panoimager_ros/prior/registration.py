@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -65,7 +66,8 @@ def loop_errors(edges: list[PairEdge]) -> list[tuple[tuple[int, int, int], float
 
 def loop_filter(edges: list[PairEdge], tol_deg: float) -> tuple[list[PairEdge], dict, list[dict]]:
     """Drop the pair models that break more triplet loops than they close (see module doc)."""
-    kept, rejected = list(edges), {}
+    kept = list(edges)
+    rejected: dict[tuple[int, int], str] = {}
     first = loop_errors(kept)
     loops = [{"panoramas": list(t), "error_deg": err, "ok": bool(err <= tol_deg)} for t, err in first]
     while True:
@@ -171,7 +173,7 @@ def _drop_reason(a: int, comp: list[int], kept: list[PairEdge], rejected: dict, 
 
 # ------------------------------------------------------------ diagnostics
 
-def registration_report(st) -> dict:  # noqa: ANN001  (classical._State)
+def registration_report(st: Any) -> dict[str, Any]:  # st: classical._State (registration, pairs, features)
     """JSON-ready registration diagnostics: per panorama features, per pair what happened, loops."""
     reg = st.reg
     pans = []

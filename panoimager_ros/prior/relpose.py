@@ -154,7 +154,7 @@ def epipolar_error(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> np.ndarra
     return 0.5 * (np.arcsin(np.clip(s_j, 0, 1)) + np.arcsin(np.clip(s_i, 0, 1)))
 
 
-def triangulate_depths(f_i, f_j, R, t) -> tuple[np.ndarray, np.ndarray]:
+def triangulate_depths(f_i: np.ndarray, f_j: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Midpoint ray depths (d_i, d_j), each (N,), with ``d_j f_j ~= R d_i f_i + t``."""
     a = f_i @ R.T
     c = np.sum(a * f_j, -1)
@@ -230,7 +230,8 @@ def ransac_essential(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, upright:
     return best_e, best_in
 
 
-def refine_relpose(R, t, f_i, f_j, threshold_deg: float) -> tuple[np.ndarray, np.ndarray]:
+def refine_relpose(R: np.ndarray, t: np.ndarray, f_i: np.ndarray, f_j: np.ndarray,
+                   threshold_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """Nonlinear (rotation vector, unit t) refinement of the epipolar angular error (robust loss)."""
     def res(x: np.ndarray) -> np.ndarray:
         e = skew(x[3:] / np.linalg.norm(x[3:])) @ axis_angle_to_matrix(x[:3])
@@ -241,12 +242,14 @@ def refine_relpose(R, t, f_i, f_j, threshold_deg: float) -> tuple[np.ndarray, np
     return axis_angle_to_matrix(sol.x[:3]), sol.x[3:] / np.linalg.norm(sol.x[3:])
 
 
-def _rotation_pose(r, inl, f_i, f_j, n_e: int, parallax: float) -> PairPose:
+def _rotation_pose(r: np.ndarray, inl: np.ndarray, f_i: np.ndarray, f_j: np.ndarray, n_e: int,
+                   parallax: float) -> PairPose:
     res = float(np.median(angle_deg(f_i[inl] @ r.T, f_j[inl]))) if inl.any() else float("nan")
     return PairPose(PairModel.ROTATION, r, np.zeros(3), inl, res, parallax, int(inl.sum()), n_e)
 
 
-def _hint_init(hint: "PairPose | None", f_i, f_j, p: RansacParams):  # noqa: ANN001, ANN202
+def _hint_init(hint: PairPose | None, f_i: np.ndarray, f_j: np.ndarray,
+               p: RansacParams) -> tuple[tuple[np.ndarray, np.ndarray] | None, bool, float]:
     """(E, inliers) of a previous model on these bearings, its upright flag and tilt (deg), or Nones."""
     if hint is None or hint.model is not PairModel.ESSENTIAL:
         return None, False, 0.0
@@ -264,7 +267,7 @@ def _tilt_deg(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> float:
     return float(angle_deg(r @ np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0])))
 
 
-def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, hint: "PairPose | None" = None) -> PairPose:
+def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, hint: PairPose | None = None) -> PairPose:
     """Fit both models on matched bearings (M, 3) and select one (see module doc).
 
     The parallax is measured against a Kabsch rotation fitted on all essential inliers: over a
@@ -284,6 +287,7 @@ def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, hint: "Pair
     if p.upright and (h_init is None or h_up or tilt <= 2.0 * p.threshold_deg):
         e_u, in_u = ransac_essential(f_i, f_j, p, upright=True, init=h_init if h_up else None)
         init = (e_u, in_u) if in_u.sum() >= 8 else None
+    g_init: tuple[np.ndarray, np.ndarray] | None
     if h_init is not None and (init is None or h_init[1].sum() > init[1].sum()):
         g_init = h_init
     else:
@@ -307,7 +311,8 @@ def estimate_pair(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, hint: "Pair
     return _essential_pose(e, in_e, f_i, f_j, p, upright, n_r, parallax)
 
 
-def _essential_pose(e, in_e, f_i, f_j, p: RansacParams, upright: bool, n_r: int, parallax: float) -> PairPose:
+def _essential_pose(e: np.ndarray, in_e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, upright: bool,
+                    n_r: int, parallax: float) -> PairPose:
     """Decompose E, refine (R, t) on the inlier bearings, re-threshold with cheirality."""
     from panoimager_ros.prior.upright import refine_upright
 
@@ -372,7 +377,10 @@ def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_
     if not ess:
         return scales
     rows, rhs = [], []
-    per_pano = lambda k, p: depths[k][0] if edges[k].i == p else depths[k][1]  # noqa: E731
+
+    def per_pano(k: int, p: int) -> dict[int, float]:
+        return depths[k][0] if edges[k].i == p else depths[k][1]
+
     for ia, a in enumerate(ess):
         for b in ess[ia + 1:]:
             for p in {edges[a].i, edges[a].j} & {edges[b].i, edges[b].j}:
@@ -406,18 +414,22 @@ def connected_to_first(n: int, links: list[tuple[int, int]]) -> np.ndarray:
 
 def global_centres(n: int, edges: list[PairEdge], rotations: list[np.ndarray], scales: np.ndarray) -> np.ndarray:
     """Camera centres (n, 3), c_0 = 0, from ``c_i - c_j = s W_j t`` (known scale), the direction
-    alone (unknown scale) or ``c_i = c_j`` (rotation pairs). Not normalised."""
+    alone (unknown scale) or ``c_i = c_j`` (rotation pairs). Not normalised.
+    """
     rows, rhs = [], []
     for e, s in zip(edges, scales):
         sel = np.zeros((3, 3 * n))
         sel[:, 3 * e.i:3 * e.i + 3], sel[:, 3 * e.j:3 * e.j + 3] = np.eye(3), -np.eye(3)
         w = _edge_weight(e)
         if e.pose.model is PairModel.ROTATION:
-            rows.append(w * sel), rhs.append(np.zeros(3))
+            rows.append(w * sel)
+            rhs.append(np.zeros(3))
         elif np.isfinite(s):
-            rows.append(w * sel), rhs.append(w * s * rotations[e.j] @ e.pose.t)
+            rows.append(w * sel)
+            rhs.append(w * s * rotations[e.j] @ e.pose.t)
         else:
-            rows.append(w * skew(rotations[e.j] @ e.pose.t) @ sel), rhs.append(np.zeros(3))
+            rows.append(w * skew(rotations[e.j] @ e.pose.t) @ sel)
+            rhs.append(np.zeros(3))
     a_mat = np.concatenate(rows)[:, 3:]  # c_0 = 0 is fixed
     sol = np.linalg.lstsq(a_mat, np.concatenate(rhs), rcond=None)[0]
     return np.concatenate([np.zeros(3), sol]).reshape(n, 3)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Chart, ChartGeometry, PriorDiagnostics, PriorResult, ScaleKind
 from panoimager_ros.geometry.se3 import (
     average_rotations,
     camera_center,
@@ -35,7 +36,6 @@ from panoimager_ros.geometry.se3 import (
     rotation_error_deg,
     umeyama,
 )
-from panoimager_ros.core.types import Chart, ChartGeometry, PriorDiagnostics, PriorResult, ScaleKind
 
 _CAUCHY_DEG = 5.0  # Cauchy scale (deg) of the robust rotation re-weighting
 
@@ -66,7 +66,7 @@ class Sim3:
     translation: np.ndarray  # (3,)
 
     @staticmethod
-    def identity() -> "Sim3":
+    def identity() -> Sim3:
         return Sim3(1.0, np.eye(3), np.zeros(3))
 
 

@@ -11,7 +11,7 @@ valid. The supplied depth is metric, so it also fixes the scale of the poses:
 
 from __future__ import annotations
 
-from typing import Optional
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -20,7 +20,7 @@ from panoimager_ros.core.errors import InputError
 from panoimager_ros.core.types import Panorama
 
 
-def supplied_depths(panoramas: list[Panorama], height: int) -> Optional[list[np.ndarray]]:
+def supplied_depths(panoramas: Sequence[Panorama], height: int) -> list[np.ndarray] | None:
     """Every panorama's supplied depth resampled (nearest) to (height, 2 height), or None if any lacks one."""
     if not panoramas or any(p.depth is None for p in panoramas):
         return None
@@ -35,7 +35,7 @@ def supplied_depths(panoramas: list[Panorama], height: int) -> Optional[list[np.
 
 
 def scale_from_overlap(supplied: list[np.ndarray], swept: list[np.ndarray], conf: list[np.ndarray],
-                       min_conf: float = 0.5, min_pixels: int = 50) -> Optional[float]:
+                       min_conf: float = 0.5, min_pixels: int = 50) -> float | None:
     """Median supplied / swept depth over pixels valid in both; None if too few such pixels."""
     ratios = [s[(c >= min_conf) & (w > 0) & (s > 0)] / w[(c >= min_conf) & (w > 0) & (s > 0)]
               for s, w, c in zip(supplied, swept, conf)]

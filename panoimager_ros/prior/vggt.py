@@ -22,15 +22,15 @@ import importlib.util
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
 from panoimager_ros.core.errors import BackendUnavailableError, ConfigError, InputError
+from panoimager_ros.core.types import Chart, Panorama, PriorResult, ScaleKind
 from panoimager_ros.geometry.se3 import matrix_to_quat_wxyz, quat_wxyz_to_matrix, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from panoimager_ros.prior.da3 import expp1_to_unit, network_side, resize_maps
 from panoimager_ros.prior.rig import assemble_learned_result, check_pano_count
-from panoimager_ros.core.types import Chart, Panorama, PriorResult, ScaleKind
 
 _INSTALL_HINT = "install it from https://github.com/facebookresearch/vggt (pip install --no-deps)"
 
@@ -39,7 +39,7 @@ _INSTALL_HINT = "install it from https://github.com/facebookresearch/vggt (pip i
 class VggtConfig:
     """VGGT backend options."""
 
-    checkpoint: Optional[str] = None  # model.pt state-dict file, or a from_pretrained dir; None = unavailable
+    checkpoint: str | None = None  # model.pt state-dict file, or a from_pretrained dir; None = unavailable
     input_size: int = 518  # network input side (px), rounded to a multiple of 14; charts are resized to it
     device: str = "cpu"  # torch device, e.g. "cpu", "cuda"
     autocast: bool = True  # bf16/fp16 autocast on CUDA (ignored on CPU)
@@ -114,7 +114,7 @@ def vggt_installed() -> bool:
     return importlib.util.find_spec("vggt") is not None
 
 
-def vggt_unavailable_reason(config: VggtConfig) -> Optional[str]:
+def vggt_unavailable_reason(config: VggtConfig) -> str | None:
     """Why the VGGT backend cannot run here, or None when it can (package importable, checkpoint present)."""
     if not vggt_installed():
         return f"package vggt is not installed; {_INSTALL_HINT}"
@@ -138,7 +138,7 @@ def load_vggt_model(config: VggtConfig) -> Any:
         raise BackendUnavailableError("vggt", reason)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import torch
-    from vggt.models.vggt import VGGT  # type: ignore[import-not-found]
+    from vggt.models.vggt import VGGT
 
     path = Path(str(config.checkpoint))
     if path.is_dir():
@@ -148,8 +148,9 @@ def load_vggt_model(config: VggtConfig) -> Any:
         model = VGGT()
         missing, unexpected = model.load_state_dict(state, strict=False)
         if missing or unexpected:
-            raise BackendUnavailableError("vggt", f"{path} does not match VGGT: {len(missing)} missing, "
-                                                  f"{len(unexpected)} unexpected keys (e.g. {(missing + unexpected)[:2]})")
+            raise BackendUnavailableError(
+                "vggt", f"{path} does not match VGGT: {len(missing)} missing, "
+                        f"{len(unexpected)} unexpected keys (e.g. {(missing + unexpected)[:2]})")
     return model.eval().to(config.device)
 
 

@@ -15,7 +15,7 @@ import os
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 from msg_adapters.slam_status import SlamStatusType
 from panoimager_ros.completion.config import CompletionKind
@@ -38,7 +38,7 @@ class ImageQos(enum.Enum):
     BEST_EFFORT = "best_effort"  # best effort, volatile; was 2
 
     @classmethod
-    def parse(cls, value: object) -> "ImageQos":
+    def parse(cls, value: object) -> ImageQos:
         if isinstance(value, cls):
             return value
         legacy = {"0": cls.SENSOR_DATA, "system_default": cls.SENSOR_DATA, "1": cls.RELIABLE, "2": cls.BEST_EFFORT}
@@ -62,7 +62,7 @@ class CompressedMode(enum.Enum):
     FALSE = "false"  # sensor_msgs/Image
 
     @classmethod
-    def parse(cls, value: object) -> "CompressedMode":
+    def parse(cls, value: object) -> CompressedMode:
         if isinstance(value, cls):
             return value
         text = str(value).strip().lower()
@@ -78,7 +78,8 @@ class NodeConfig:
     compressed: CompressedMode = CompressedMode.AUTO  # auto (by the topic's type), true (CompressedImage), false (Image)
     slam_status_topic: str = "/slam/status"  # SLAM health topic
     slam_status_type: SlamStatusType = SlamStatusType.STRING  # string | bool | odometry | diagnostics
-    slam_failure_states: list[str] = field(default_factory=lambda: ["NOT_INITIALIZED", "INITIALIZING", "LOST"])  # states that count as failure (string)
+    slam_failure_states: list[str] = field(default_factory=lambda: ["NOT_INITIALIZED", "INITIALIZING",
+                                                                    "LOST"])  # states that count as failure (string)
     slam_diagnostic_name: str = ""  # status name to watch for "diagnostics" ("" = any)
     slam_init_timeout: float = 10.0  # s without an OK status while panoramas arrive counts as failure (0 = off)
     num_panoramas: int = 4  # keyframes buffered and used per job (3-6)
@@ -136,7 +137,7 @@ def parse_enum(key: str, value: object, kind: type[E]) -> E:
     raise ConfigError(key, f"expected one of {', '.join(str(m.value) for m in kind)}, got {value!r}")
 
 
-def field_comments(cls: Optional[type] = None) -> dict[str, str]:
+def field_comments(cls: type | None = None) -> dict[str, str]:
     """{field name: its trailing ``#`` comment} of a dataclass (NodeConfig by default): parameter descriptions."""
     import inspect
     import io
@@ -178,9 +179,10 @@ INT_RANGES: dict[str, tuple[int, int]] = {
 }
 
 
-def pipeline_config(cfg: NodeConfig, num_panoramas: Optional[int] = None) -> Any:
+def pipeline_config(cfg: NodeConfig, num_panoramas: int | None = None) -> Any:
     """The validated PipelineConfig of the node's jobs: ``preset`` < ``prior``/``completion`` <
-    ``pipeline_overrides`` (< ``num_panoramas``, a job's panorama count). Blank overrides are ignored."""
+    ``pipeline_overrides`` (< ``num_panoramas``, a job's panorama count). Blank overrides are ignored.
+    """
     from panoimager_ros.core.config import make_config
 
     overrides = [o for o in cfg.pipeline_overrides if o.strip()]
@@ -191,7 +193,8 @@ def pipeline_config(cfg: NodeConfig, num_panoramas: Optional[int] = None) -> Any
 
 def check_pipeline_settings(cfg: NodeConfig) -> Any:
     """Build and validate the pipeline config at start (and on a parameter change); a ConfigError
-    names the node parameter at fault (``preset``, ``prior`` and ``completion`` are enums already)."""
+    names the node parameter at fault (``preset``, ``prior`` and ``completion`` are enums already).
+    """
     for item in cfg.pipeline_overrides:
         if item.strip() and "=" not in item:
             raise ConfigError("pipeline_overrides", f"expected 'key=value' entries, got {item!r}")

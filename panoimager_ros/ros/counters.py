@@ -16,8 +16,8 @@ from __future__ import annotations
 import enum
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 MAX_ECHO = 300  # characters of a rejected message's error text kept in logs and last_error
 

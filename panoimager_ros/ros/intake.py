@@ -18,10 +18,9 @@ import os
 import sys
 import threading
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 from panoimager_ros.ros.counters import DropReason
-
 
 DECODE_NICENESS = 2  # decoding threads yield the CPU to the executor (services, ~/status)
 
@@ -113,7 +112,7 @@ class SequenceTracker:
     not a loss; one far below it (a restarted publisher) starts the count again from there.
     """
 
-    last: Optional[int] = None  # the highest sequence number seen since the last restart
+    last: int | None = None  # the highest sequence number seen since the last restart
     lost: int = 0  # numbers skipped so far
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -168,7 +167,7 @@ class RateThinner:
     max_hz: float = 0.0  # frames per second let through (0 = every frame)
     passed: int = 0  # frames let through
     thinned: int = 0  # frames held back (not a loss: there was a fresher candidate)
-    _last: Optional[float] = None
+    _last: float | None = None
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def admit(self, stamp_s: float) -> bool:

@@ -10,16 +10,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from panoimager_ros.ros.config import NodeConfig, pipeline_config
 from panoimager_ros.core.types import CancelToken, Panorama, ProgressCallback
+from panoimager_ros.ros.config import NodeConfig, pipeline_config
 
 
 def pipeline_job(cfg: NodeConfig, panos: list[Panorama], out_dir: Path, *, cancel: CancelToken,
                  progress: ProgressCallback) -> dict[str, Any]:
     """Run the pipeline, write ``out_dir`` atomically, return the map to publish."""
     from panoimager_ros.core.map_product import MapProduct
-    from panoimager_ros.io.outputs import write_outputs
     from panoimager_ros.core.pipeline import run_pipeline
+    from panoimager_ros.io.outputs import write_outputs
 
     pcfg = pipeline_config(cfg, num_panoramas=len(panos))
     result = run_pipeline(panos, pcfg, progress=progress, cancel=cancel)

@@ -28,8 +28,9 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any
 
 from panoimager_ros.core.errors import CancelledError
 from panoimager_ros.core.types import CancelToken, ProgressCallback
@@ -108,7 +109,7 @@ def _child(fn: Callable[..., Any], args: tuple, event: Any, q: Any, parent_pid: 
         q.put(("done", fn(*args, cancel=token, progress=progress)))
     except CancelledError as exc:
         q.put(("cancelled", str(exc)))
-    except BaseException as exc:  # report everything to the parent, then exit non-zero
+    except BaseException as exc:  # noqa: BLE001 - report everything to the parent, then exit non-zero
         q.put(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
 
 
@@ -116,8 +117,8 @@ def run_in_process(
     fn: Callable[..., Any],
     args: tuple,
     cancel: CancelToken,
-    progress: Optional[ProgressCallback] = None,
-    partial_dir: Optional[Path] = None,
+    progress: ProgressCallback | None = None,
+    partial_dir: Path | None = None,
     poll_s: float = 0.1,
     grace_s: float = 20.0,
 ) -> Any:
@@ -133,8 +134,8 @@ def run_in_process(
     q = _CTX.Queue()
     proc = _CTX.Process(target=_child, args=(fn, args, event, q, os.getpid()), daemon=True)
     _start_without_sigint(proc)
-    outcome: Optional[tuple[str, Any]] = None
-    deadline: Optional[float] = None
+    outcome: tuple[str, Any] | None = None
+    deadline: float | None = None
     while outcome is None:
         if cancel.cancelled and deadline is None:
             event.set()

@@ -14,20 +14,21 @@ import json
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any
 
 import numpy as np
 
 from msg_adapters.image import IMAGE_TYPES, ImageTooLargeError, msg_to_numpy
 from msg_adapters.slam_status import SlamWatchdog, interpret_status
 from panoimager_ros.core.errors import CancelledError, InputError, PanoImagerError
-from panoimager_ros.geometry.erp import check_erp_shape
 from panoimager_ros.core.keyframes import KeyframeBuffer
+from panoimager_ros.core.types import CancelToken, Panorama
+from panoimager_ros.geometry.erp import check_erp_shape
 from panoimager_ros.ros.config import NodeConfig, TriggerPolicy
 from panoimager_ros.ros.counters import DropReason, InputCounters, RejectReason, truncate
-from panoimager_ros.core.types import CancelToken, Panorama
 
 SHUTDOWN_GRACE_S = 3.0  # at shutdown, a job process still running this long after the cancel is terminated
 
@@ -75,7 +76,7 @@ class NodeCore:
     on_done: Callable[[JobOutcome], None] = lambda outcome: None  # publish results (called in the worker)
     log: Callable[[str], None] = print
     clock: Callable[[], float] = time.monotonic  # the trigger clock (s): watchdog times and the cooldown
-    warn: Optional[Callable[[str], None]] = None  # throttled rejection warnings (default: log)
+    warn: Callable[[str], None] | None = None  # throttled rejection warnings (default: log)
     arrival_height: int = 0  # frames are downscaled to this many rows as they are decoded (0 = full size)
     buffer: KeyframeBuffer = field(init=False)
     watchdog: SlamWatchdog = field(init=False)
@@ -83,9 +84,9 @@ class NodeCore:
     received: int = 0  # image messages that reached the decoder (valid or not, during a job or not)
     last_error: str = ""  # the latest error of any kind (rejected message or job failure)
     state: CoreState = CoreState.IDLE
-    last_regime: Optional[dict[str, str]] = None  # the last finished job's motion regime (label, implication)
+    last_regime: dict[str, str] | None = None  # the last finished job's motion regime (label, implication)
     _job_error: str = ""  # why the last job failed (status "failed:<reason>")
-    _job: Optional[_Job] = None
+    _job: _Job | None = None
     _next_job_id: int = 1
     _last_job_end: float = -1e18
     _new_frames_since_job: int = 0
@@ -108,7 +109,7 @@ class NodeCore:
         return self.counters.rejected
 
     # ------------------------------------------------------------ inputs
-    def on_image_msg(self, msg: Any, topic: str, t: Optional[float] = None) -> None:
+    def on_image_msg(self, msg: Any, topic: str, t: float | None = None) -> None:
         """Image / CompressedImage callback: convert and buffer; never raises.
 
         ``t`` (seconds on the trigger clock) defaults to ``clock()``, read under the lock.
@@ -126,12 +127,12 @@ class NodeCore:
         except ImageTooLargeError as exc:
             self._reject(str(exc), RejectReason.TOO_LARGE)
             return
-        except Exception as exc:  # any malformed message (TypeError from a None field too) is rejected
+        except Exception as exc:  # noqa: BLE001 - any malformed message (a TypeError from a None field too) is rejected
             self._reject(f"{topic}: {exc}")
             return
         self.on_panorama(image, stamp, t, source=topic)
 
-    def on_panorama(self, image: np.ndarray, stamp: float, t: Optional[float] = None,
+    def on_panorama(self, image: np.ndarray, stamp: float, t: float | None = None,
                     source: str = "panorama") -> None:
         """Offer one ERP frame ((H, 2H, 3) uint8 RGB); a malformed one is counted in ``rejected``."""
         try:
@@ -161,12 +162,12 @@ class NodeCore:
                 self.state = CoreState.BUFFERING
         self.check_trigger(t)
 
-    def on_status_msg(self, msg: Any, t: Optional[float] = None) -> None:
+    def on_status_msg(self, msg: Any, t: float | None = None) -> None:
         """SLAM status callback; never raises. ``t`` defaults to ``clock()``, read under the lock."""
         try:
             state = interpret_status(msg, self.cfg.slam_status_type, self.cfg.slam_failure_states,
                                      self.cfg.slam_diagnostic_name or None)
-        except Exception as exc:  # PanoImagerError, or a TypeError from a malformed field
+        except Exception as exc:  # noqa: BLE001 - PanoImagerError, or a TypeError from a malformed field
             self._reject(f"{self.cfg.slam_status_topic}: {exc}", RejectReason.STATUS)
             return
         with self._lock:
@@ -187,10 +188,10 @@ class NodeCore:
             self.last_error = truncate(text)
 
     # ------------------------------------------------------------ triggering
-    def slam_failed(self, t: Optional[float] = None) -> bool:
+    def slam_failed(self, t: float | None = None) -> bool:
         return self.watchdog.failed(self.clock() if t is None else t)
 
-    def check_trigger(self, t: Optional[float] = None) -> Optional[int]:
+    def check_trigger(self, t: float | None = None) -> int | None:
         """Start a job if the on_failure policy says so; returns the job id if one started."""
         with self._lock:
             t = self.clock() if t is None else t
@@ -264,13 +265,13 @@ class NodeCore:
                                  error=truncate(str(reasons[0])) if reasons else "")
         except CancelledError as exc:
             outcome = JobOutcome(job_id, out_dir, CoreState.CANCELLED, error=str(exc))
-        except Exception as exc:  # a pipeline failure must never kill the node
+        except Exception as exc:  # noqa: BLE001 - a pipeline failure must never kill the node
             outcome = JobOutcome(job_id, out_dir, CoreState.FAILED, error=truncate(f"{type(exc).__name__}: {exc}"))
             self.log(f"job {job_id} failed: {outcome.error}\n{traceback.format_exc()}")
         try:
             if outcome.state in (CoreState.DONE, CoreState.DEGRADED):
                 self.on_done(outcome)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - nor a failure to publish its result
             outcome = JobOutcome(job_id, out_dir, CoreState.FAILED, error=f"publishing failed: {exc}")
         with self._lock:
             self.state = outcome.state
@@ -282,7 +283,7 @@ class NodeCore:
             self._job = None
         self.log(f"job {job_id} {outcome.state.value}{': ' + outcome.error if outcome.error else ''}")
 
-    def wait(self, timeout: Optional[float] = None) -> bool:
+    def wait(self, timeout: float | None = None) -> bool:
         """Block until the running job (if any) ends; True if none is running afterwards."""
         job = self._job
         if job is not None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -37,14 +37,14 @@ from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
 from msg_adapters.slam_status import SlamStatusType
 from panoimager_ros.core.config_tree import flatten
 from panoimager_ros.core.errors import PanoImagerError
-from panoimager_ros.ros.job_process import run_in_process
+from panoimager_ros.core.types import CancelToken, Panorama
 from panoimager_ros.ros.config import NodeConfig, check_pipeline_settings, prepare_output_dir, working_height
-from panoimager_ros.ros.logic import JobOutcome, NodeCore
 from panoimager_ros.ros.intake import FrameIntake
 from panoimager_ros.ros.job import pipeline_job
+from panoimager_ros.ros.job_process import run_in_process
+from panoimager_ros.ros.logic import JobOutcome, NodeCore
 from panoimager_ros.ros.params import declare, make_on_set
 from panoimager_ros.ros.topics import ImageTopic
-from panoimager_ros.core.types import CancelToken, Panorama
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
@@ -118,13 +118,13 @@ class PanoImagerNode(Node):
         for topic in self.image_topics:
             try:
                 topic.refresh()
-            except Exception as exc:  # a graph query failing must not stop the others
+            except Exception as exc:  # noqa: BLE001 - a graph query failing must not stop the others
                 self.get_logger().error(f"{topic.topic}: cannot re-read the graph: {exc}")
 
     def _on_status(self, msg: Any) -> None:
         try:
             self.core.on_status_msg(msg)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - a callback must never kill the node
             self.get_logger().error(f"{self.cfg.slam_status_topic}: {exc}")
 
     # ------------------------------------------------------------ services
@@ -146,7 +146,7 @@ class PanoImagerNode(Node):
     def _tick(self) -> None:
         try:
             self.core.check_trigger()
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - nor the timer
             self.get_logger().error(f"trigger check failed: {exc}")
         self._publish_status()
 
@@ -158,7 +158,8 @@ class PanoImagerNode(Node):
         diag = DiagnosticArray()
         diag.header.stamp = self.get_clock().now().to_msg()
         level = _diag_level(status["state"])
-        diag.status = [DiagnosticStatus(level=level, name="panoimager", message=status["state"], hardware_id="panoimager",
+        diag.status = [DiagnosticStatus(level=level, name="panoimager", message=status["state"],
+                                        hardware_id="panoimager",
                                         values=[KeyValue(key=k, value=str(v)) for k, v in sorted(status.items())])]
         self.pub_diag.publish(diag)
 
@@ -204,9 +205,9 @@ def _diag_level(state: str) -> bytes:
     return DiagnosticStatus.OK
 
 
-def main(argv: Optional[list[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv if argv is not None else sys.argv)
-    node: Optional[PanoImagerNode] = None
+    node: PanoImagerNode | None = None
     try:
         node = PanoImagerNode()
         executor = MultiThreadedExecutor(num_threads=4)

@@ -12,15 +12,15 @@ from __future__ import annotations
 
 import enum
 import typing
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
 from panoimager_ros.core.config_tree import flatten
 from panoimager_ros.core.errors import ConfigError
-from panoimager_ros.ros.config import (INT_RANGES, NodeConfig, check_pipeline_settings, field_comments,
-                                        from_node_params)
+from panoimager_ros.ros.config import INT_RANGES, NodeConfig, check_pipeline_settings, field_comments, from_node_params
 
 # applied by the running node (at the next trigger check, or to the next job); all others are read-only
 LIVE = frozenset({

@@ -8,13 +8,12 @@ one-line message, never an rclpy exception, and a type name is never imported to
 from __future__ import annotations
 
 import re
-from typing import Optional
 
 MAX_TOPIC_LENGTH = 247  # rmw's limit for a fully qualified topic name (255 minus the DDS "rt" prefix)
 _TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # one path token of a topic name
 
 
-def topic_name_problem(topic: str) -> Optional[str]:
+def topic_name_problem(topic: str) -> str | None:
     """None for a valid fully qualified ROS 2 topic name (as bags record them), else why not."""
     if not topic.startswith("/"):
         return "must start with '/'"
@@ -32,7 +31,7 @@ def topic_name_problem(topic: str) -> Optional[str]:
     return None
 
 
-def message_type_problem(msgtype: str) -> Optional[str]:
+def message_type_problem(msgtype: str) -> str | None:
     """None for a known ROS 2 message type (nothing imported), else why not."""
     from msg_adapters._ros import MSG_TYPE_RE, known_message_type
 

@@ -1,13 +1,13 @@
 """``panoimager_replay``: replay a rosbag2 bag (mcap or sqlite3) onto ROS 2 topics.
 
-    panoimager_replay BAG [--topics ...] [--rate R] [--loop] [--start-offset S] [--clock] [--list]
+panoimager_replay BAG [--topics ...] [--rate R] [--loop] [--start-offset S] [--clock] [--list]
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Optional, Sequence
 
 from msg_adapters.errors import MessageError
 from panoimager_ros.cli_checks import OneLineParser
@@ -17,7 +17,7 @@ from panoimager_ros.ros.replay_publish import replay_to_ros
 from panoimager_ros.ros.replay_reader import BagReplayer, ReplayConfig
 
 
-def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, ReplayConfig, bool]:
+def parse_args(argv: Sequence[str] | None = None) -> tuple[Path, ReplayConfig, bool]:
     """CLI arguments -> (bag path, config, list_only)."""
     p = OneLineParser(prog="panoimager_replay", description="Replay a rosbag2 bag (mcap / sqlite3).")
     p.add_argument("bag", help="bag directory, .mcap or .db3 file")
@@ -38,7 +38,7 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, ReplayConfig
     return Path(a.bag), cfg, a.list
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """``panoimager_replay BAG [--topics ...] [--rate R] [--loop] [--start-offset S] [--clock]``."""
     bag, cfg, list_only = parse_args(argv)
     try:

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Any, Callable, Optional
+from collections.abc import Callable
+from typing import Any
 
 from msg_adapters.errors import MessageError
 from panoimager_ros.core.errors import InputError
@@ -91,7 +92,7 @@ def _progress(rec: BagRecord, count: int, total: int, start_ns: int, end_ns: int
             f"{(rec.stamp_ns - start_ns) * 1e-9:.2f}/{(end_ns - start_ns) * 1e-9:.2f} s ({rec.topic})")
 
 
-def replay_to_ros(node: Any, replayer: BagReplayer, stop: Optional[threading.Event] = None,
+def replay_to_ros(node: Any, replayer: BagReplayer, stop: threading.Event | None = None,
                   log: Callable[[str], None] = print) -> int:
     """Publish an opened bag through ``node``; returns the number of messages published."""
     cfg = replayer.config

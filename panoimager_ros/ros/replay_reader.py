@@ -15,9 +15,10 @@ from __future__ import annotations
 import itertools
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, NamedTuple, Optional, Protocol, Sequence
+from typing import Any, NamedTuple, Protocol
 
 from panoimager_ros.core.errors import ConfigError, InputError
 
@@ -79,12 +80,12 @@ def resolve_bag_path(bag: str | Path) -> Path:
 class Pacer:
     """Sleeps so that bag time advances ``rate`` times faster than wall time (rate 0: no waiting)."""
 
-    def __init__(self, rate: float, stop: Optional[threading.Event] = None,
+    def __init__(self, rate: float, stop: threading.Event | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.rate = rate  # playback speed factor
         self.stop = stop if stop is not None else threading.Event()  # set to interrupt waiting
         self.clock = clock  # wall clock (seconds)
-        self._origin: Optional[tuple[float, int]] = None  # (wall s, bag ns) of the first record
+        self._origin: tuple[float, int] | None = None  # (wall s, bag ns) of the first record
 
     def reset(self) -> None:
         """Forget the time origin (the next record plays at once)."""
@@ -112,14 +113,14 @@ class BagReplayer:
     Use as a context manager: ``with BagReplayer(path, cfg) as bag: for rec in bag: ...``.
     """
 
-    def __init__(self, bag: str | Path, config: Optional[ReplayConfig] = None) -> None:
+    def __init__(self, bag: str | Path, config: ReplayConfig | None = None) -> None:
         self.config = config if config is not None else ReplayConfig()
         self.config.validate()
         self.path = resolve_bag_path(bag)
         self._reader: Any = None
 
     # ------------------------------------------------------------- open / close
-    def open(self) -> "BagReplayer":
+    def open(self) -> BagReplayer:
         from panoimager_ros.io.bag_io import open_bag
 
         reader = open_bag(self.path, f"bag '{self.path}'")
@@ -136,7 +137,7 @@ class BagReplayer:
             self._reader.close()
             self._reader = None
 
-    def __enter__(self) -> "BagReplayer":
+    def __enter__(self) -> BagReplayer:
         return self.open() if self._reader is None else self
 
     def __exit__(self, *exc: Any) -> None:
@@ -192,11 +193,11 @@ class BagReplayer:
             if not self.config.loop or n == 0:
                 return
 
-    def play(self, stop: Optional[threading.Event] = None,
+    def play(self, stop: threading.Event | None = None,
              clock: Callable[[], float] = time.monotonic) -> Iterator[BagRecord]:
         """Like ``iter(self)`` but paced at ``config.rate``; ends early when ``stop`` is set."""
         pacer = Pacer(self.config.rate, stop, clock)
-        last_ns: Optional[int] = None
+        last_ns: int | None = None
         for rec in self:
             if last_ns is not None and rec.stamp_ns < last_ns:
                 pacer.reset()  # a new loop pass
@@ -210,8 +211,8 @@ class BagReplayer:
         return self.reader.deserialize(rec.rawdata, rec.msgtype)
 
 
-def replay_direct(bag: str | Path, sink: ReplaySink, config: Optional[ReplayConfig] = None,
-                  stop: Optional[threading.Event] = None) -> int:
+def replay_direct(bag: str | Path, sink: ReplaySink, config: ReplayConfig | None = None,
+                  stop: threading.Event | None = None) -> int:
     """Deliver the bag's messages (rosbags classes) to ``sink`` in time order; returns the count.
 
     Without ``config`` it runs as fast as possible (rate 0), one pass.

@@ -22,8 +22,9 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable, Optional
+from typing import Any
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
@@ -58,7 +59,7 @@ def guess_type(topic: str, mode: CompressedMode) -> type:
     return CompressedImage if topic.rstrip("/").rsplit("/", 1)[-1] == "compressed" else Image
 
 
-def explicit_qos(kind: ImageQos) -> Optional[tuple[ReliabilityPolicy, DurabilityPolicy]]:
+def explicit_qos(kind: ImageQos) -> tuple[ReliabilityPolicy, DurabilityPolicy] | None:
     if kind is ImageQos.RELIABLE:
         return ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
     if kind in (ImageQos.BEST_EFFORT, ImageQos.SENSOR_DATA):
@@ -121,7 +122,7 @@ class ImageTopic:
             return self.node.create_subscription(choice.msg_type, self.topic, self._on_message, self.qos(choice),
                                                  callback_group=group)
 
-    def refresh(self, initial: Optional[Choice] = None) -> None:
+    def refresh(self, initial: Choice | None = None) -> None:
         """Follow the graph: switch type / QoS without a gap; report foreign publishers."""
         for old in self._retired:
             self.node.destroy_subscription(old)
@@ -144,7 +145,7 @@ class ImageTopic:
             return
         try:
             new_sub = self._subscribe(wanted)
-        except Exception as exc:  # e.g. this process publishes another type on the topic: retry later
+        except Exception as exc:  # noqa: BLE001 - e.g. this process publishes another type on the topic: retry later
             self._warn_foreign(f"{self.topic}: cannot subscribe as {wanted.msg_type.__name__} yet ({exc})")
             return
         why = f"publishers: {len(infos)}" if infos else "no publisher yet"
@@ -185,7 +186,7 @@ class ImageTopic:
         self.sub = None
 
 
-def _info_value(info: Any, key: str) -> Optional[int]:
+def _info_value(info: Any, key: str) -> int | None:
     try:
         value = info[key] if isinstance(info, dict) else getattr(info, key)
     except (KeyError, AttributeError, TypeError):

@@ -126,7 +126,7 @@ class SplatConfig:
     def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
         self.validate()
 
-    def validate(self) -> "SplatConfig":
+    def validate(self) -> SplatConfig:
         """Raise ConfigError naming the first bad field; returns self for chaining."""
         ints = {"iterations": self.iterations, "init_budget": self.init_budget, "max_gaussians": self.max_gaussians,
                 "image_downscale": self.image_downscale, "lg_neighbors": self.lg_neighbors,

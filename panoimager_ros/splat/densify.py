@@ -22,8 +22,9 @@ Adam moments (``exp_avg``, ``exp_avg_sq``) are extended / pruned with the rows.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -80,14 +81,15 @@ class DensifyPolicy:
         if self.enabled and isinstance(m2d, Tensor) and m2d.requires_grad:
             m2d.retain_grad()
 
-    def step_post_backward(self, model: GaussianModel, optimizer: torch.optim.Optimizer, state: "DensifyState",
+    def step_post_backward(self, model: GaussianModel, optimizer: torch.optim.Optimizer, state: DensifyState,
                            render_meta: dict[str, Any], step: int,
-                           image_hw: Optional[tuple[int, int]] = None) -> dict[str, int]:
+                           image_hw: tuple[int, int] | None = None) -> dict[str, int]:
         """Accumulate statistics, then clone / split / prune / reset when the schedule says so.
 
         Args:
             image_hw: (H, W) of the render, to convert pixel gradients to NDC; read from
                 ``render_meta["height"]`` / ``["width"]`` when omitted.
+
         Returns:
             counts of what fired this step: {"cloned", "split", "pruned", "reset"}.
         """
@@ -105,7 +107,7 @@ class DensifyPolicy:
             fired["reset"] = 1
         return fired
 
-    def densify_and_prune(self, model: GaussianModel, optimizer: torch.optim.Optimizer, state: "DensifyState",
+    def densify_and_prune(self, model: GaussianModel, optimizer: torch.optim.Optimizer, state: DensifyState,
                           step: int) -> dict[str, int]:
         """One densification event: clone small / split large high-gradient Gaussians, then prune."""
         grads = state.mean_grad()
@@ -130,7 +132,7 @@ class DensifyPolicy:
         state.reset(model.num_gaussians, model.means.device)
         return {"cloned": n_clone, "split": n_split, "pruned": n_prune}
 
-    def prune_mask(self, model: GaussianModel, state: "DensifyState") -> Tensor:  # [N] bool
+    def prune_mask(self, model: GaussianModel, state: DensifyState) -> Tensor:  # [N] bool
         """Gaussians to remove: transparent ones, and (after the first reset) huge ones."""
         mask = model.opacities.detach() < self.prune_opacity
         huge = self.max_world_scale * state.scene_extent * far_factor(model, state)
@@ -149,7 +151,7 @@ class DensifyState:
     counts: Tensor = field(default_factory=lambda: torch.zeros(0))  # [N] how often each Gaussian was visible
     max_radii: Tensor = field(default_factory=lambda: torch.zeros(0))  # [N] largest screen radius seen (px)
     last_reset_step: int = 0  # step of the last opacity reset (0 = none yet)
-    scene_centre: Optional[Tensor] = None  # [3] mean camera centre; None: "huge" is judged without distance
+    scene_centre: Tensor | None = None  # [3] mean camera centre; None: "huge" is judged without distance
 
     # Gaussians farther than FAR_EXTENTS x scene_extent from the centre (a background sphere) are "huge"
     # relative to their distance, so an initialised sky is not pruned for being large in world units.
@@ -175,7 +177,7 @@ def far_factor(model: GaussianModel, state: DensifyState) -> Tensor | float:  # 
     return torch.where(dist > FAR_EXTENTS, dist, torch.ones_like(dist))
 
 
-def accumulate(state: DensifyState, meta: dict[str, Any], n: int, image_hw: Optional[tuple[int, int]]) -> None:
+def accumulate(state: DensifyState, meta: dict[str, Any], n: int, image_hw: tuple[int, int] | None) -> None:
     """Add this step's screen-space gradient norms and radii of visible Gaussians to the state."""
     m2d = meta.get("means2d")
     if state.grad_accum.numel() != n:
@@ -234,7 +236,7 @@ def _cap_growth(clone_mask: Tensor, split_mask: Tensor, grads: Tensor, room: int
 
 # ---------------------------------------------------- optimizer surgery
 def _replace_param(optimizer: torch.optim.Optimizer, name: str, new: Tensor,
-                   rows_fn_state: "callable") -> Tensor:
+                   rows_fn_state: Callable[[Tensor], Tensor]) -> Tensor:
     """Swap the parameter `name` in its group for `new`, mapping Adam moments through rows_fn_state."""
     for group in optimizer.param_groups:
         if group.get("name") != name:
@@ -254,7 +256,7 @@ def _replace_param(optimizer: torch.optim.Optimizer, name: str, new: Tensor,
 
 
 def _apply(model: GaussianModel, optimizer: torch.optim.Optimizer, new_values: dict[str, Tensor],
-           state_fn: "callable") -> None:
+           state_fn: Callable[[Tensor], Tensor]) -> None:
     for name, value in new_values.items():
         setattr(model, name, _replace_param(optimizer, name, value, state_fn))
 
@@ -299,7 +301,7 @@ def prune(model: GaussianModel, optimizer: torch.optim.Optimizer, keep: Tensor) 
 
 
 def reset_opacity(model: GaussianModel, optimizer: torch.optim.Optimizer, value: float = 0.01) -> None:
-    """opacity <- min(opacity, value); the opacity's Adam moments are zeroed."""
+    """Opacity <- min(opacity, value); the opacity's Adam moments are zeroed."""
     cap = math.log(value / (1.0 - value))
     new = torch.minimum(model.opacity_logits.detach(), torch.full_like(model.opacity_logits.detach(), cap))
     _apply(model, optimizer, {"opacity_logits": new}, torch.zeros_like)

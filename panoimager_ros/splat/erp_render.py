@@ -12,7 +12,6 @@ transparent chart borders do not pull it to 0. Not differentiable (export / prev
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import numpy as np
 import torch
@@ -47,8 +46,8 @@ def render_erp(
     world_from_cam: np.ndarray,  # (4, 4) world_from_cam of the panorama optical frame
     height: int,
     width: int,
-    chart_cfg: Optional[ChartConfig] = None,  # default: default_chart_config(height)
-    background: Optional[Tensor] = None,  # [3]
+    chart_cfg: ChartConfig | None = None,  # default: default_chart_config(height)
+    background: Tensor | None = None,  # [3]
     backend: RasterBackend = RasterBackend.AUTO,
     near: float = 0.01,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -23,7 +23,7 @@ import enum
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any
 
 import numpy as np
 from plyfile import PlyData, PlyElement
@@ -49,7 +49,7 @@ class GaussianPly:
     log_scales: np.ndarray  # (N, 3)
     opacity_logits: np.ndarray  # (N,)
     sh_dc: np.ndarray  # (N, 3)
-    sh_rest: Optional[np.ndarray]  # (N, M, 3) coefficient-major like INRIA's _features_rest, None if absent
+    sh_rest: np.ndarray | None  # (N, M, 3) coefficient-major like INRIA's _features_rest, None if absent
 
     @property
     def colors(self) -> np.ndarray:  # (N, 3)
@@ -75,7 +75,7 @@ def _check_finite(arrays: dict[str, np.ndarray], path: Path) -> None:
                                  f"{int(bad.sum())} non-finite values in '{name}'")
 
 
-def _atomic_write_ply(path: Union[str, Path], element: PlyElement) -> Path:
+def _atomic_write_ply(path: str | Path, element: PlyElement) -> Path:
     """Write one element as binary little-endian PLY through a temp file + os.replace."""
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -86,7 +86,7 @@ def _atomic_write_ply(path: Union[str, Path], element: PlyElement) -> Path:
     return path
 
 
-def _sh_rest_columns(sh_rest: Optional[ArrayLike], n: int, pad_sh_degree: int) -> np.ndarray:
+def _sh_rest_columns(sh_rest: ArrayLike | None, n: int, pad_sh_degree: int) -> np.ndarray:
     """(N, 3 M) channel-major f_rest columns."""
     if sh_rest is None:
         if pad_sh_degree < 0:
@@ -97,13 +97,13 @@ def _sh_rest_columns(sh_rest: Optional[ArrayLike], n: int, pad_sh_degree: int) -
 
 
 def write_gaussians_ply(
-    path: Union[str, Path],
+    path: str | Path,
     means: ArrayLike,  # (N, 3) world
     quats_wxyz: ArrayLike,  # (N, 4)
     log_scales: ArrayLike,  # (N, 3) natural log of the scales
     opacity_logits: ArrayLike,  # (N,) logit of the opacity
     colors_or_sh_dc: ArrayLike,  # (N, 3) RGB in [0, 1] or SH DC, see color_kind
-    sh_rest: Optional[ArrayLike] = None,  # (N, M, 3) higher SH coefficients (coefficient, channel)
+    sh_rest: ArrayLike | None = None,  # (N, M, 3) higher SH coefficients (coefficient, channel)
     color_kind: ColorKind = ColorKind.RGB,
     pad_sh_degree: int = 3,  # zeros written for f_rest when sh_rest is None (0 = no f_rest)
 ) -> Path:
@@ -132,7 +132,7 @@ def write_gaussians_ply(
     return _atomic_write_ply(path, PlyElement.describe(data, "vertex"))
 
 
-def read_gaussians_ply(path: Union[str, Path]) -> GaussianPly:
+def read_gaussians_ply(path: str | Path) -> GaussianPly:
     """Read an INRIA-layout Gaussian PLY (ours or another tool's)."""
     v = PlyData.read(str(path))["vertex"]
     props = [p.name for p in v.properties]
@@ -159,7 +159,7 @@ def read_gaussians_ply(path: Union[str, Path]) -> GaussianPly:
     )
 
 
-def write_cloud_ply(path: Union[str, Path], xyz: ArrayLike, rgb: ArrayLike) -> Path:  # (N, 3), (N, 3) uint8
+def write_cloud_ply(path: str | Path, xyz: ArrayLike, rgb: ArrayLike) -> Path:  # (N, 3), (N, 3) uint8
     """Coloured point cloud: float32 x y z + uint8 red green blue, binary little endian, atomic."""
     path = Path(path)
     pts = _as_numpy(xyz, "xyz", (-1, 3))
@@ -179,7 +179,7 @@ def write_cloud_ply(path: Union[str, Path], xyz: ArrayLike, rgb: ArrayLike) -> P
     return _atomic_write_ply(path, PlyElement.describe(data, "vertex"))
 
 
-def read_cloud_ply(path: Union[str, Path]) -> tuple[np.ndarray, np.ndarray]:
+def read_cloud_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(xyz (N, 3) float32, rgb (N, 3) uint8) of a coloured point-cloud PLY."""
     v = PlyData.read(str(path))["vertex"]
     xyz = np.stack([np.asarray(v[c], dtype=np.float32) for c in ("x", "y", "z")], axis=1)

@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -82,9 +83,9 @@ class InitFallback:
 class _Layout:
     """Room layout in the fit's world."""
 
-    up: Optional[np.ndarray]  # (3,) unit, or None (no layout)
-    floor: Optional[float]  # floor height along up, or None
-    ceiling: Optional[float]  # ceiling height along up, or None
+    up: np.ndarray | None  # (3,) unit, or None (no layout)
+    floor: float | None  # floor height along up, or None
+    ceiling: float | None  # ceiling height along up, or None
     median_depth: float  # median confident ray depth
     points: np.ndarray  # (M, 3) confident world points (a subsample)
 
@@ -150,7 +151,7 @@ def _sector(horiz: np.ndarray, a1: np.ndarray, a2: np.ndarray) -> np.ndarray:  #
     return (((np.arctan2(horiz @ a2, horiz @ a1) + math.pi) / (2 * math.pi)) * SECTORS).astype(int) % SECTORS
 
 
-def _wall_radii(layout: _Layout, centre: np.ndarray) -> Optional[Walls]:
+def _wall_radii(layout: _Layout, centre: np.ndarray) -> Walls | None:
     """Wall distance per azimuth sector around ``centre``: a high quantile of the points' horizontal distances."""
     if layout.up is None or len(layout.points) < MIN_PLANE_POINTS:
         return None
@@ -171,7 +172,7 @@ def _wall_radii(layout: _Layout, centre: np.ndarray) -> Optional[Walls]:
 
 
 def _layout_depth(layout: _Layout, centre: np.ndarray, dirs: np.ndarray, cfg: InitFallback,
-                  walls: Optional[Walls]) -> tuple[np.ndarray, np.ndarray]:
+                  walls: Walls | None) -> tuple[np.ndarray, np.ndarray]:
     """(ray depth (K,), kind (K,)) of unit world dirs (K, 3) from ``centre`` by the layout / far / shell rules."""
     t = np.full(len(dirs), layout.median_depth)
     kind = np.full(len(dirs), int(FallbackKind.SHELL))
@@ -222,7 +223,7 @@ def fallback_points(views: Sequence[Any], conf_threshold: float, cfg: InitFallba
     if layout.median_depth <= 0:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
     pts, cols, kinds = [], [], []
-    walls_cache: dict[tuple[float, ...], Optional[Walls]] = {}
+    walls_cache: dict[tuple[float, ...], Walls | None] = {}
     for v in views:
         ok = _confident(v, conf_threshold)
         todo = ~ok

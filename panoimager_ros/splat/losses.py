@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -27,7 +27,7 @@ def _check_same(a: Tensor, b: Tensor, name_a: str, name_b: str) -> None:
         raise InputError(name_b, f"the shape of {name_a} {tuple(a.shape)}, got {tuple(b.shape)}")
 
 
-def _weight(w: Optional[Tensor], like: Tensor, name: str) -> Tensor:  # -> [H, W]
+def _weight(w: Tensor | None, like: Tensor, name: str) -> Tensor:  # -> [H, W]
     if w is None:
         return torch.ones(like.shape[:2], dtype=like.dtype, device=like.device)
     if tuple(w.shape) != tuple(like.shape[:2]):
@@ -36,7 +36,7 @@ def _weight(w: Optional[Tensor], like: Tensor, name: str) -> Tensor:  # -> [H, W
 
 
 # ------------------------------------------------------------ photometric
-def l1(pred: Tensor, gt: Tensor, weight_map: Optional[Tensor] = None) -> Tensor:
+def l1(pred: Tensor, gt: Tensor, weight_map: Tensor | None = None) -> Tensor:
     """Mean of ``w * |pred - gt|`` over pixels and channels (w = 1 by default; not renormalised).
 
     pred, gt: [H, W, C]; weight_map: [H, W] in [0, 1].
@@ -76,14 +76,14 @@ def ssim_map(pred: Tensor, gt: Tensor, window: int = 11, sigma: float = 1.5) -> 
     return (num / den)[0].mean(0)
 
 
-def dssim(pred: Tensor, gt: Tensor, weight_map: Optional[Tensor] = None) -> Tensor:
+def dssim(pred: Tensor, gt: Tensor, weight_map: Tensor | None = None) -> Tensor:
     """Structural dissimilarity ``mean(w * (1 - SSIM))`` (= 1 - mean SSIM when w = 1). pred, gt: [H, W, C]."""
     s = ssim_map(pred, gt)
     return (_weight(weight_map, pred, "weight_map") * (1.0 - s)).mean()
 
 
 def photometric_loss(pred: Tensor, gt: Tensor, lambda_dssim: float = 0.2,
-                     weight_map: Optional[Tensor] = None) -> Tensor:
+                     weight_map: Tensor | None = None) -> Tensor:
     """``l_pho = (1 - lambda_dssim) L1 + lambda_dssim (1 - SSIM)``. pred, gt: [H, W, 3]."""
     out = (1.0 - lambda_dssim) * l1(pred, gt, weight_map)
     if lambda_dssim > 0:
@@ -92,7 +92,7 @@ def photometric_loss(pred: Tensor, gt: Tensor, lambda_dssim: float = 0.2,
 
 
 def color_term(pred: Tensor, gt: Tensor, synthetic: bool, omega: float, lambda_syn: float,
-               lambda_dssim: float = 0.2, pixel_weight: Optional[Tensor] = None) -> Tensor:
+               lambda_dssim: float = 0.2, pixel_weight: Tensor | None = None) -> Tensor:
     """One view's share of L_c: l_pho for a captured view, ``lambda_syn * omega_t * l_pho`` for a synthesized one.
 
     pred, gt: [H, W, 3]; pixel_weight: [H, W] (e.g. the completion's pixel reliability).
@@ -102,7 +102,7 @@ def color_term(pred: Tensor, gt: Tensor, synthetic: bool, omega: float, lambda_s
 
 
 # ------------------------------------------------------------ depth anchoring
-def depth_l1(pred_depth: Tensor, target_depth: Tensor, conf: Optional[Tensor] = None) -> Tensor:
+def depth_l1(pred_depth: Tensor, target_depth: Tensor, conf: Tensor | None = None) -> Tensor:
     """Confidence-weighted mean ``sum c |D_hat - D| / sum c`` over pixels with D > 0 (0 if none).
 
     pred_depth, target_depth, conf: [H, W].
@@ -115,10 +115,11 @@ def depth_l1(pred_depth: Tensor, target_depth: Tensor, conf: Optional[Tensor] = 
     return (c * diff).sum() / c.sum().clamp(min=1e-8)
 
 
-def depth_term(pred_depth: Tensor, target_depth: Optional[Tensor], synthetic: bool, omega: float,
-               lambda_d_syn: float, conf: Optional[Tensor] = None) -> Tensor:
+def depth_term(pred_depth: Tensor, target_depth: Tensor | None, synthetic: bool, omega: float,
+               lambda_d_syn: float, conf: Tensor | None = None) -> Tensor:
     """One view's share of L_d: depth_l1 on a captured view; ``lambda_d_syn * omega_t * depth_l1``
-    against the proxy depth D~_t on a synthesized one. No depth -> 0 (still connected to the graph)."""
+    against the proxy depth D~_t on a synthesized one. No depth -> 0 (still connected to the graph).
+    """
     if target_depth is None:
         return pred_depth.sum() * 0.0
     d = depth_l1(pred_depth, target_depth, conf)
@@ -135,7 +136,7 @@ class Reprojection:
     landed: Tensor  # [h, w] bool, a source point landed here
 
 
-def _as64(x, device) -> Tensor:
+def _as64(x: Any, device: torch.device) -> Tensor:
     return torch.as_tensor(x, dtype=torch.float64, device=device)
 
 
@@ -158,7 +159,7 @@ def _project(pts: Tensor, k: Tensor, cam_from_world: Tensor) -> tuple[Tensor, Te
 
 @torch.no_grad()
 def reprojected_depth(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, K_dst: Tensor,
-                      cam_from_world_dst: Tensor, dst_hw: tuple[int, int], dst_depth: Optional[Tensor] = None,
+                      cam_from_world_dst: Tensor, dst_hw: tuple[int, int], dst_depth: Tensor | None = None,
                       near: float = 1e-3) -> Reprojection:
     """Forward-warp a source z-depth [H, W] into a destination view with a z-buffer, and check it backward.
 
@@ -224,7 +225,7 @@ def geometric_consistency_loss(rendered_depth: Tensor, d_proj: Tensor, phi: Tens
 
 # ------------------------------------------------------------ anti-floater
 def suspicious_mask(rendered_depth: Tensor, rendered_alpha: Tensor, prior_depth: Tensor, tau_d: float,
-                    a0: float, valid: Optional[Tensor] = None) -> Tensor:  # -> [H, W] bool
+                    a0: float, valid: Tensor | None = None) -> Tensor:  # -> [H, W] bool
     """``m = [D > 0] [|D_hat - D| > tau_d] [alpha_hat > a0]`` (and `valid`, e.g. confident prior)."""
     d = prior_depth.to(rendered_depth)
     m = (d > 0) & ((rendered_depth - d).abs() > tau_d) & (rendered_alpha > a0)
@@ -232,7 +233,7 @@ def suspicious_mask(rendered_depth: Tensor, rendered_alpha: Tensor, prior_depth:
 
 
 def anti_floater_loss(rendered_depth: Tensor, rendered_alpha: Tensor, prior_depth: Tensor, tau_d: float,
-                      a0: float, lambda_alpha: float, lambda_D: float, valid: Optional[Tensor] = None) -> Tensor:
+                      a0: float, lambda_alpha: float, lambda_D: float, valid: Tensor | None = None) -> Tensor:
     """One view's L_a: mean over ALL pixels of ``m (lambda_alpha alpha_hat + lambda_D |D_hat - D|)``.
 
     rendered_depth, rendered_alpha (with grad), prior_depth, valid: [H, W].

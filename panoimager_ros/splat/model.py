@@ -16,7 +16,8 @@ render; they are differentiable.
 from __future__ import annotations
 
 import math
-from typing import Any, Optional, Protocol, Sequence
+from collections.abc import Sequence
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -59,7 +60,7 @@ class GaussianModel:
     """A set of N anisotropic 3D Gaussians with colour (no view dependence)."""
 
     def __init__(self, means: Tensor, quats_wxyz: Tensor, log_scales: Tensor, opacity_logits: Tensor,
-                 color_logits: Tensor, init_info: Optional[dict[str, Any]] = None) -> None:
+                 color_logits: Tensor, init_info: dict[str, Any] | None = None) -> None:
         n = means.shape[0]
         shapes = {"means": (means, (n, 3)), "quats_wxyz": (quats_wxyz, (n, 4)), "log_scales": (log_scales, (n, 3)),
                   "opacity_logits": (opacity_logits, (n,)), "color_logits": (color_logits, (n, 3))}
@@ -76,8 +77,8 @@ class GaussianModel:
     # ------------------------------------------------------------ constructors
     @classmethod
     def from_activated(cls, means: Tensor, scales: Tensor, opacities: Tensor, colors: Tensor,
-                       quats_wxyz: Optional[Tensor] = None, init_info: Optional[dict[str, Any]] = None
-                       ) -> "GaussianModel":
+                       quats_wxyz: Tensor | None = None, init_info: dict[str, Any] | None = None
+                       ) -> GaussianModel:
         """Build from activated values: scales [N,3] > 0, opacities [N] and colors [N,3] in (0, 1)."""
         n = means.shape[0]
         q = quats_wxyz if quats_wxyz is not None else torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(n, 4)
@@ -88,7 +89,7 @@ class GaussianModel:
     @classmethod
     def init_from_views(cls, views: Sequence[ViewLike], budget: int, seed: int = 0, opacity: float = 0.3,
                         conf_threshold: float = 0.5, normal_ratio: float = 1.0,
-                        fill_holes: bool = False, fallback: Optional[Any] = None) -> "GaussianModel":
+                        fill_holes: bool = False, fallback: Any | None = None) -> GaussianModel:
         """Back-project the confident depth of the captured views into at most `budget` Gaussians.
 
         Pixels with depth > 0 and confidence >= conf_threshold (all depth > 0 when a view has no
@@ -132,7 +133,7 @@ class GaussianModel:
 
     @classmethod
     def _sphere_init(cls, views: Sequence[ViewLike], budget: int, rng: np.random.Generator,
-                     opacity: float) -> "GaussianModel":
+                     opacity: float) -> GaussianModel:
         """Gaussians on a Fibonacci sphere around the mean camera centre at the median known depth."""
         depths = [np.asarray(v.depth, np.float64) for v in views if v.depth is not None]
         known = np.concatenate([d[d > 0].ravel() for d in depths]) if depths else np.zeros(0)
@@ -190,7 +191,7 @@ class GaussianModel:
             for n, p in self.named_params().items():
                 p.copy_(snap[n])
 
-    def detached(self) -> "GaussianModel":
+    def detached(self) -> GaussianModel:
         """An independent copy (new leaf tensors)."""
         return GaussianModel(self.means, self.quats_wxyz, self.log_scales, self.opacity_logits, self.color_logits,
                              self.init_info)
@@ -206,7 +207,7 @@ def make_optimizer(model: GaussianModel, lrs: dict[str, float]) -> torch.optim.A
 
 
 def _with_fallback(views: Sequence[ViewLike], pts: np.ndarray, cols: np.ndarray, budget: int, conf_threshold: float,
-                   fallback: Optional[Any], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+                   fallback: Any | None, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """The confident candidates (M, 3) subsampled plus fallback points for every other direction, within budget.
 
     Fallback points get the budget in proportion to their pixels (the density of the confident ones),
@@ -242,7 +243,8 @@ def _lift_confident(views: Sequence[ViewLike], conf_threshold: float,
                     fill_holes: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
     """World points (M, 3), colours (M, 3) of the confident depth pixels of all views, and how many
     of them were filled. With fill_holes, a view with at least FILL_MIN_FRACTION confident pixels
-    also lifts its other pixels at depth inpainted from the confident ones."""
+    also lifts its other pixels at depth inpainted from the confident ones.
+    """
     pts, cols, n_filled = [], [], 0
     for i, v in enumerate(views):
         if v.depth is None:
@@ -295,7 +297,8 @@ def rotmat_to_quat_wxyz(r: Tensor) -> Tensor:  # r [..., 3, 3] rotations -> [...
     m = r.to(torch.float64)
     tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
     cand = torch.stack([
-        torch.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+        torch.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
+                     m[..., 1, 0] - m[..., 0, 1]], -1),
         torch.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0],
                      m[..., 0, 2] + m[..., 2, 0]], -1),
         torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - tr,

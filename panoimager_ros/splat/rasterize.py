@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -84,7 +84,7 @@ def check_inputs(
         raise InputError("width/height", f"expected positive image size, got {width}x{height}")
 
 
-def means2d_grad(meta: dict[str, Any]) -> Optional[Tensor]:  # -> [N, 2] or None
+def means2d_grad(meta: dict[str, Any]) -> Tensor | None:  # -> [N, 2] or None
     """This view's d loss / d means2d (pixels) after backward, whatever the backend; None before."""
     m2d = meta.get("means2d")
     if not isinstance(m2d, Tensor) or m2d.grad is None:
@@ -132,7 +132,7 @@ def render(
     K: Tensor,  # [3, 3]
     width: int,
     height: int,
-    background: Optional[Tensor] = None,  # [3], default black
+    background: Tensor | None = None,  # [3], default black
     backend: RasterBackend = RasterBackend.AUTO,
     near: float = 0.01,
 ) -> RenderOutput:
@@ -176,7 +176,7 @@ def render_batch(
     K: Tensor,  # [V, 3, 3]
     width: int,
     height: int,
-    background: Optional[Tensor] = None,  # [3]
+    background: Tensor | None = None,  # [3]
     backend: RasterBackend = RasterBackend.AUTO,
     near: float = 0.01,
 ) -> list[RenderOutput]:

@@ -21,7 +21,7 @@ import functools
 import importlib.util
 import math
 from types import ModuleType
-from typing import Optional
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -29,12 +29,20 @@ from torch import Tensor
 from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.splat import build_ext
 from panoimager_ros.splat.rasterize import RenderOutput
-from panoimager_ros.splat.rasterize_ref import (ALPHA_MAX, ALPHA_MIN, SUBTILE, T_MIN, TILE, Binning, Projected,
-                                                render_projected)
+from panoimager_ros.splat.rasterize_ref import (
+    ALPHA_MAX,
+    ALPHA_MIN,
+    SUBTILE,
+    T_MIN,
+    TILE,
+    Binning,
+    Projected,
+    render_projected,
+)
 
 
 @functools.lru_cache(maxsize=1)
-def load_extension() -> Optional[ModuleType]:
+def load_extension() -> ModuleType | None:
     """The built kernel of the current sources, or None (never compiles: see build_ext)."""
     path = build_ext.library_path()
     if not path.is_file():
@@ -67,7 +75,8 @@ class _CompositeCpp(torch.autograd.Function):
     """Compositing of all blocks: (features [H, W, F], alpha [H, W]); backward in C++."""
 
     @staticmethod
-    def forward(ctx, means2d, conics, opac, feats, offsets, ids, geom):  # type: ignore[override]
+    def forward(ctx: Any, means2d: Tensor, conics: Tensor, opac: Tensor, feats: Tensor,
+                offsets: Tensor, ids: Tensor, geom: tuple[int, int, int]) -> tuple[Tensor, Tensor]:
         width, height, blocks_x = geom
         args = [t.detach().contiguous() for t in (means2d, conics, opac, feats)]
         out, alpha, t_final, last = _kernel().composite_forward(
@@ -77,7 +86,7 @@ class _CompositeCpp(torch.autograd.Function):
         return out, alpha
 
     @staticmethod
-    def backward(ctx, g_out, g_alpha):  # type: ignore[override]
+    def backward(ctx: Any, g_out: Tensor | None, g_alpha: Tensor | None) -> tuple[Tensor | None, ...]:
         m2d, con, opac, feats, offsets, ids, t_final, last = ctx.saved_tensors
         width, height, blocks_x = ctx.geom
         g_out = torch.zeros_like(t_final)[..., None].expand(-1, -1, feats.shape[1]) if g_out is None else g_out
@@ -130,7 +139,7 @@ def render_cpp(
     K: Tensor,  # [3, 3]
     width: int,
     height: int,
-    background: Optional[Tensor] = None,  # [3]
+    background: Tensor | None = None,  # [3]
     near: float = 0.01,
 ) -> RenderOutput:
     """Render one view with the C++ kernel (inputs already checked by rasterize.render)."""

@@ -15,7 +15,7 @@ Convention conversions to gsplat's ``rasterization``:
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -23,7 +23,7 @@ from torch import Tensor
 from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.splat.rasterize import RenderOutput
 
-_IMPORT_ERROR: Optional[str] = None
+_IMPORT_ERROR: str | None = None
 
 
 def _import_gsplat() -> Any:
@@ -32,7 +32,7 @@ def _import_gsplat() -> Any:
     if not torch.cuda.is_available():
         raise BackendUnavailableError("gsplat", "CUDA is not available (gsplat needs a CUDA device)")
     try:
-        import gsplat  # noqa: PLC0415 (lazy: optional dependency)
+        import gsplat
     except Exception as exc:  # ImportError, or a CUDA-extension build/load failure
         _IMPORT_ERROR = f"cannot import gsplat: {type(exc).__name__}: {exc}"
         raise BackendUnavailableError("gsplat", _IMPORT_ERROR) from exc
@@ -64,7 +64,7 @@ def render_gsplat(
     K: Tensor,  # [C, 3, 3] our convention (pixel centres at integers)
     width: int,
     height: int,
-    background: Optional[Tensor] = None,  # [3]
+    background: Tensor | None = None,  # [3]
     near: float = 0.01,
 ) -> list[RenderOutput]:
     """Render C views with one gsplat call; one RenderOutput per view."""

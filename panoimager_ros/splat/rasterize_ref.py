@@ -15,8 +15,8 @@ Follows the classic 3DGS forward model (Kerbl et al. 2023):
 Binning follows 3DGS (16x16 tiles hit by the 3-sigma rectangle); each tile is then split
 into SUBTILE x SUBTILE blocks and a (block, Gaussian) pair is dropped when the Gaussian's
 alpha is below 1/255 at every pixel of the block (an exact test), which changes nothing in
-the image but cuts the work about in half (20k-Gaussian benchmark). Compositing is vectorised per chunk of blocks: per-block
-lists are padded to the longest list in the chunk (blocks are grouped by list length to
+the image but cuts the work about in half (20k-Gaussian benchmark). Compositing is vectorised per chunk of
+blocks: per-block lists are padded to the longest list in the chunk (blocks are grouped by list length to
 keep padding small), the transmittance is ``exp(cumsum(log(1 - a)))`` and the backward is
 written by hand (:class:`_CompositeFn`, checked against plain autograd in the tests). Chunks
 hold at most ``CHUNK_ELEMS`` (block, pixel, Gaussian) triples, which bounds memory.
@@ -26,8 +26,9 @@ Pixel centres are at integer coordinates (same K convention as geometry/pinhole.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -242,7 +243,7 @@ class _CompositeFn(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, basis, coef, opac, feats):  # type: ignore[override]
+    def forward(ctx: Any, basis: Tensor, coef: Tensor, opac: Tensor, feats: Tensor) -> tuple[Tensor, Tensor]:
         power = torch.matmul(basis, coef).clamp_(max=0.0)  # [T, P, K]; > 0 only by rounding
         alpha = power.exp_().mul_(opac[:, None, :]).clamp_(max=ALPHA_MAX)
         alpha.masked_fill_(alpha < ALPHA_MIN, 0.0)
@@ -256,7 +257,7 @@ class _CompositeFn(torch.autograd.Function):
         return torch.bmm(w, feats), w.sum(-1)
 
     @staticmethod
-    def backward(ctx, g_out, g_acc):  # type: ignore[override]
+    def backward(ctx: Any, g_out: Tensor, g_acc: Tensor) -> tuple[Tensor | None, ...]:
         basis, opac, feats, alpha, t = ctx.saved_tensors
         w = alpha * t
         g = torch.bmm(g_out, feats.transpose(1, 2)).add_(g_acc[..., None])  # dL/dw [T, P, K]
@@ -354,11 +355,12 @@ def render_projected(
     K: Tensor,  # [3, 3]
     width: int,
     height: int,
-    background: Optional[Tensor] = None,  # [3]
+    background: Tensor | None = None,  # [3]
     near: float = 0.01,
 ) -> RenderOutput:
     """Project, composite colour and depth with ``composite_fn`` (this module's or the C++ one),
-    add the background and normalise the depth. Shared by the reference and the C++ backend."""
+    add the background and normalise the depth. Shared by the reference and the C++ backend.
+    """
     proj = project_gaussians(means, quats_wxyz, scales, cam_from_world, K, width, height, near)
     if proj.means2d.requires_grad:
         proj.means2d.retain_grad()
@@ -383,7 +385,7 @@ def render_reference(
     K: Tensor,  # [3, 3]
     width: int,
     height: int,
-    background: Optional[Tensor] = None,  # [3]
+    background: Tensor | None = None,  # [3]
     near: float = 0.01,
 ) -> RenderOutput:
     """Render one view with the reference rasterizer (inputs already checked by rasterize.render)."""

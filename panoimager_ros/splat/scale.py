@@ -10,8 +10,9 @@ model is scaled back by ``1 / s`` at the end. For a metric indoor prior ``s`` is
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -21,6 +22,7 @@ import torch
 from torch import Tensor
 
 from panoimager_ros.core.errors import InputError, NumericalError
+from panoimager_ros.core.types import CancelToken, ProgressCallback
 from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
 from panoimager_ros.splat.config import SplatConfig
@@ -28,7 +30,6 @@ from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.model import GaussianModel, frustum_candidates, make_optimizer
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.scale import normalise_views, rescale_model
-from panoimager_ros.core.types import CancelToken, ProgressCallback
 
 TERMS = ("L_c", "L_d", "L_g", "L_a")
 
@@ -61,10 +62,10 @@ class _Prepared:
     image: Tensor  # [h, w, 3]
     cam: Tensor  # [4, 4] float32 cam_from_world
     K: Tensor  # [3, 3] float32
-    depth: Optional[Tensor]  # [h, w] or None
-    conf: Optional[Tensor]  # [h, w] or None
-    pixel_weight: Optional[Tensor]  # [h, w] or None
-    confident_depth: Optional[Tensor]  # [h, w] depth where conf >= threshold, else 0 (captured only)
+    depth: Tensor | None  # [h, w] or None
+    conf: Tensor | None  # [h, w] or None
+    pixel_weight: Tensor | None  # [h, w] or None
+    confident_depth: Tensor | None  # [h, w] depth where conf >= threshold, else 0 (captured only)
     weight: float
     synthetic: bool
     hw: tuple[int, int]
@@ -116,8 +117,11 @@ def downscale_view(v: TrainView, factor: int) -> TrainView:
 
 
 def _prepare(v: TrainView, cfg: SplatConfig, dev: torch.device) -> _Prepared:
-    def t(x: Any) -> Optional[Tensor]:
-        return None if x is None else torch.as_tensor(np.asarray(_arr(x), np.float32), device=dev)
+    def req(x: Any) -> Tensor:
+        return torch.as_tensor(np.asarray(_arr(x), np.float32), device=dev)
+
+    def t(x: Any) -> Tensor | None:
+        return None if x is None else req(x)
 
     depth, conf = t(v.depth), t(v.depth_conf)
     confident = None
@@ -126,8 +130,8 @@ def _prepare(v: TrainView, cfg: SplatConfig, dev: torch.device) -> _Prepared:
         if conf is not None:
             ok &= conf >= cfg.loss.depth_conf_threshold
         confident = torch.where(ok, depth, torch.zeros_like(depth))
-    img = t(v.image)
-    return _Prepared(img, t(v.cam_from_world), t(v.K), depth, conf, t(v.pixel_weight), confident,
+    img = req(v.image)
+    return _Prepared(img, req(v.cam_from_world), req(v.K), depth, conf, t(v.pixel_weight), confident,
                      float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])))
 
 
@@ -187,6 +191,7 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Se
         parts = []
         for j in pv.sources:
             src = views[j]
+            assert src.confident_depth is not None  # lg_sources picks only views with confident depth
             rep = L.reprojected_depth(src.confident_depth, src.K, src.cam, pv.K, pv.cam, pv.hw,
                                       dst_depth=out.depth.detach())
             parts.append(L.geometric_consistency_loss(out.depth, rep.depth, rep.phi, lw.tau, lw.huber_delta))
@@ -203,7 +208,7 @@ def total_loss(terms: dict[str, Tensor], cfg: SplatConfig) -> Tensor:
     return sum(weights[k] * v for k, v in terms.items())  # type: ignore[return-value]
 
 
-def first_non_finite(terms: dict[str, Tensor], model: GaussianModel, check_grads: bool) -> Optional[str]:
+def first_non_finite(terms: dict[str, Tensor], model: GaussianModel, check_grads: bool) -> str | None:
     """Name of the first loss term / gradient holding NaN or Inf, or None."""
     for name, val in terms.items():
         if not bool(torch.isfinite(val).all()):
@@ -247,14 +252,15 @@ def _lrs(cfg: SplatConfig, extent: float) -> dict[str, float]:
 
 def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -> RenderOutput:
     """Render pv; on the CPU backends only the frustum candidates are drawn (same image, far
-    less projection work). ``meta["subset"]`` then holds their indices, see :func:`.densify.full_render_meta`."""
+    less projection work). ``meta["subset"]`` then holds their indices, see :func:`.densify.full_render_meta`.
+    """
     params = (model.means, model.quats_normalized, model.scales, model.opacities, model.colors)
     idx = None
     if resolve_backend(cfg.backend, model.means.device) in (RasterBackend.REFERENCE, RasterBackend.CPP):
         keep = frustum_candidates(model.means.detach(), model.scales.detach(), pv.cam, pv.K, pv.hw[1], pv.hw[0])
         if 0 < int(keep.sum()) < keep.numel():
             idx = torch.nonzero(keep, as_tuple=True)[0]
-            params = tuple(p[idx] for p in params)
+            params = (params[0][idx], params[1][idx], params[2][idx], params[3][idx], params[4][idx])
     out = render(*params, pv.cam, pv.K, pv.hw[1], pv.hw[0], background=bg, backend=cfg.backend)
     out.meta["subset"] = idx
     out.meta["num_gaussians"] = model.num_gaussians
@@ -275,7 +281,7 @@ def _bad_step(loop: _Loop, step: int, what: str, cfg: SplatConfig) -> bool:
 
 
 def _one_step(model: GaussianModel, opt: torch.optim.Optimizer, pv: _Prepared, views: Sequence[_Prepared],
-              cfg: SplatConfig, bg: Tensor) -> tuple[Optional[str], dict[str, float], dict[str, Any]]:
+              cfg: SplatConfig, bg: Tensor) -> tuple[str | None, dict[str, float], dict[str, Any]]:
     """Render, loss, backward, Adam step. Returns (what was non-finite or None, term values, render meta)."""
     opt.zero_grad(set_to_none=True)
     out = _render(model, pv, cfg, bg)
@@ -300,8 +306,8 @@ def _one_step(model: GaussianModel, opt: torch.optim.Optimizer, pv: _Prepared, v
     return None, values, full_render_meta(out.meta)
 
 
-def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[ProgressCallback] = None,
-                  cancel: Optional[CancelToken] = None, init: Optional[GaussianModel] = None) -> FitResult:
+def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCallback | None = None,
+                  cancel: CancelToken | None = None, init: GaussianModel | None = None) -> FitResult:
     """Optimise Gaussians to the views; see the module docstring. Raises CancelledError when cancelled."""
     t0 = time.perf_counter()
     cfg.validate()
@@ -343,7 +349,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[P
     return FitResult(model=rescale_model(model, 1.0 / world_scale), diagnostics=diag)
 
 
-def _initial_model(used: list[TrainView], cfg: SplatConfig, init: Optional[GaussianModel],
+def _initial_model(used: list[TrainView], cfg: SplatConfig, init: GaussianModel | None,
                    dev: torch.device) -> GaussianModel:
     if init is not None:
         if not init.all_finite():
@@ -360,7 +366,7 @@ def _initial_model(used: list[TrainView], cfg: SplatConfig, init: Optional[Gauss
 
 def _run(model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState, views: list[_Prepared],
          cfg: SplatConfig, extent: float, rng: np.random.Generator, loop: _Loop,
-         progress: Optional[ProgressCallback], cancel: Optional[CancelToken], dev: torch.device) -> None:
+         progress: ProgressCallback | None, cancel: CancelToken | None, dev: torch.device) -> None:
     bg = torch.tensor(cfg.background, dtype=torch.float32, device=dev)
     every = max(1, cfg.iterations // 20)
     order: list[int] = []

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import argparse
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
 
+from panoimager_ros.io.tum import write_tum
 from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.synthetic.writer import BagStorage, ImageFormat, write_bag
-from panoimager_ros.io.tum import write_tum
 
 DEFAULT_DIR = Path(__file__).resolve().parent / "sample"
 
@@ -48,7 +48,7 @@ def make_sample(out_dir: Path = DEFAULT_DIR, config: SampleConfig = SampleConfig
     return bag
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("-o", "--out", type=Path, default=DEFAULT_DIR, help="output folder")
     parser.add_argument("--height", type=int, default=SampleConfig.height, help="ERP rows (width = 2 x rows)")

@@ -20,15 +20,15 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
+from panoimager_ros.core.errors import BackendUnavailableError, InputError
 from panoimager_ros.synthetic.render import Tracer, erp_render, pinhole_render
 from panoimager_ros.synthetic.scenes import SceneCapture, panoramas_from_poses
 from panoimager_ros.synthetic.textures import RectLayer, layers_delta
 from panoimager_ros.synthetic.trajectories import CAMERA_HEIGHT, TrajectoryKind, held_out_poses, make_trajectory
-from panoimager_ros.core.errors import BackendUnavailableError, InputError
 
 # z-up world (x fwd, y left, z up) from the scene's y-up frame: x_w = x_s, y_w = -z_s, z_w = y_s
 WORLD_FROM_SCENE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -45,7 +45,7 @@ DETAIL_LAYERS = (RectLayer(0.3, 0.08), RectLayer(0.1, 0.1, grey=True), RectLayer
 class MeshMaterial:
     name: str  # material name in materials_derived.json
     albedo_srgb: np.ndarray  # (3,) float display colour in [0, 1]
-    texture: Optional[int] = None  # index into MeshScene.textures, or None
+    texture: int | None = None  # index into MeshScene.textures, or None
 
 
 @dataclass
@@ -78,7 +78,7 @@ def mesh_scene_available(root: Path | str = DEFAULT_ROOT) -> bool:
     return True
 
 
-def _parse_instances(root: Path) -> list[tuple[str, np.ndarray, Optional[str]]]:
+def _parse_instances(root: Path) -> list[tuple[str, np.ndarray, str | None]]:
     """(mesh file, scene_from_mesh (4, 4), texture file or None) per distinct mesh instance."""
     tree = ET.parse(root / "scene.xml")
     seen: set[tuple[str, bytes]] = set()
@@ -230,7 +230,7 @@ def mesh_tracer(scene: MeshScene) -> Tracer:
     """Tracer (see :mod:`panoimager_ros.synthetic.render`) of the mesh scene."""
 
     def trace(origin: np.ndarray, dirs: np.ndarray, pixel_angle: np.ndarray,
-              shade: bool) -> tuple[np.ndarray, Optional[np.ndarray]]:
+              shade: bool) -> tuple[np.ndarray, np.ndarray | None]:
         o = np.asarray(origin, dtype=np.float64).reshape(3)
         n = len(dirs)
         res = scene.embree.run(np.broadcast_to(o - scene.shift, (n, 3)).astype(np.float32),

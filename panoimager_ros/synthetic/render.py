@@ -10,7 +10,7 @@ edges); colour is the mean of ``s x s`` sub-pixel rays.
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from panoimager_ros.geometry.erp import pixel_to_dir
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import invert_pose
 
-Tracer = Callable[[np.ndarray, np.ndarray, np.ndarray, bool], tuple[np.ndarray, Optional[np.ndarray]]]
+Tracer = Callable[[np.ndarray, np.ndarray, np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 DirsFn = Callable[[float, float], np.ndarray]  # sub-pixel offset (du, dv) -> (H, W, 3) world unit dirs
 
 
@@ -53,7 +53,7 @@ def render_rays(trace: Tracer, origin: np.ndarray, dirs_fn: DirsFn, pixel_angle:
         for dv in offs:
             for du in offs:
                 _, sub_rgb = trace(origin, dirs_fn(float(du), float(dv)).reshape(-1, 3), ang / supersample, True)
-                acc += sub_rgb  # type: ignore[operator]
+                acc += sub_rgb
         rgb = acc / (supersample * supersample)
     img = (np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).reshape(h, w, 3)  # type: ignore[arg-type]
     depth = np.where(np.isfinite(t), t, 0.0).reshape(h, w).astype(np.float32)

@@ -12,11 +12,14 @@ exactly and ERP depth is ray depth; pinhole depth is z-depth.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Optional
 
 import numpy as np
 
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Panorama
+from panoimager_ros.synthetic.render import Tracer, erp_render, pinhole_render
 from panoimager_ros.synthetic.textures import surface_texture
 from panoimager_ros.synthetic.trajectories import (
     CAMERA_HEIGHT,
@@ -25,14 +28,12 @@ from panoimager_ros.synthetic.trajectories import (
     level_pose,
     make_trajectory,
 )
-from panoimager_ros.synthetic.render import Tracer, erp_render, pinhole_render
-from panoimager_ros.core.errors import InputError
-from panoimager_ros.core.types import Panorama
 
 __all__ = [
     "outdoor_scene", "sky_color", "SKY_SURFACE",
     "Box", "Room", "RayHits", "SceneCapture", "TrajectoryKind", "default_room", "cast_rays",
-    "room_tracer", "scene_tracer", "render_scene_erp", "render_scene_pinhole", "render_erp", "render_pinhole", "make_trajectory", "held_out_poses",
+    "room_tracer", "scene_tracer", "render_scene_erp", "render_scene_pinhole", "render_erp", "render_pinhole",
+           "make_trajectory", "held_out_poses",
     "level_pose", "make_capture", "CAMERA_HEIGHT", "STAMP_START", "STAMP_STEP", "FRAME_ID",
 ]
 
@@ -205,7 +206,7 @@ def room_tracer(room: Room) -> Tracer:
     """Tracer (see :mod:`panoimager_ros.synthetic.render`) of a room."""
 
     def trace(origin: np.ndarray, dirs: np.ndarray, pixel_angle: np.ndarray,
-              shade: bool) -> tuple[np.ndarray, Optional[np.ndarray]]:
+              shade: bool) -> tuple[np.ndarray, np.ndarray | None]:
         hits = cast_rays(room, origin, dirs)
         rgb = shade_hits(room, hits, dirs, pixel_angle) if shade else None
         if room.sky:
@@ -278,7 +279,7 @@ def panoramas_from_poses(
 
 
 def make_capture(kind: TrajectoryKind, num_panos: int = 4, height: int = 256, seed: int = 0,
-                 jitter: Optional[float] = None, outdoor: bool = False, radius: float = 0.5) -> SceneCapture:
+                 jitter: float | None = None, outdoor: bool = False, radius: float = 0.5) -> SceneCapture:
     """Render ``num_panos`` ERP panoramas (2H x H) of the default room along a trajectory.
 
     ``jitter`` (metres) sets the centre wobble of a ROTATION scan (see make_trajectory);

@@ -10,7 +10,7 @@
 from __future__ import annotations
 
 import enum
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import numpy as np
 
@@ -44,7 +44,7 @@ def make_trajectory(
     seed: int = 0,
     center: tuple[float, float, float] = DEFAULT_CENTER,
     radius: float = 0.5,
-    jitter: Optional[float] = None,
+    jitter: float | None = None,
 ) -> list[np.ndarray]:
     """``num`` world_from_cam (4, 4) poses of a trajectory kind around ``center`` (metres).
 
@@ -91,7 +91,7 @@ def held_out_poses(
     seed: int = 0,
     min_dist: float = 0.2,
     max_dist: float = 0.4,
-    is_free: Optional[Callable[[np.ndarray], bool]] = None,
+    is_free: Callable[[np.ndarray], bool] | None = None,
     max_tries: int = 20000,
 ) -> list[np.ndarray]:
     """Novel-view targets: level world_from_cam poses whose centre lies ``min_dist``..``max_dist``
@@ -107,7 +107,7 @@ def held_out_poses(
         from panoimager_ros.synthetic.scenes import default_room
 
         room = default_room()
-        is_free = lambda p: room.clearance(p) > 0.3  # noqa: E731
+        is_free = lambda p: room.clearance(p) > 0.3  # noqa: E731 - rebinds the optional parameter
     centres = np.array([np.asarray(p)[:3, 3] for p in poses])
     rng = np.random.default_rng(seed + 7919)
     out: list[np.ndarray] = []

@@ -18,18 +18,19 @@ from __future__ import annotations
 import enum
 import os
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import numpy as np
 
-from panoimager_ros.io.bag_io import typestore
-from panoimager_ros.synthetic.scenes import SceneCapture
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.se3 import matrix_to_quat_wxyz, project_to_so3, quat_wxyz_to_xyzw
 from panoimager_ros.io.atomic import atomic_write_png
+from panoimager_ros.io.bag_io import typestore
 from panoimager_ros.io.tum import write_tum
+from panoimager_ros.synthetic.scenes import SceneCapture
 
 RAW_IMAGE_TOPIC = "/camera/pano/image_raw"  # default topic of raw panoramas
 JPEG_IMAGE_TOPIC = "/camera/pano/image_raw/compressed"  # default topic of JPEG panoramas
@@ -107,7 +108,7 @@ def status_times_ns(stamps: Sequence[float], count: int) -> list[int]:
 
 
 def _records(capture: SceneCapture, ts: Any, image_format: ImageFormat, image_topic: str,
-             status_topic: Optional[str], status_sequence: Sequence[str], gt_pose_topic: Optional[str],
+             status_topic: str | None, status_sequence: Sequence[str], gt_pose_topic: str | None,
              frame_id: str, world_frame_id: str, jpeg_quality: int) -> list[_Record]:
     recs: list[_Record] = []
     stamps = [p.stamp for p in capture.panoramas]
@@ -133,10 +134,10 @@ def write_bag(
     path: str | os.PathLike[str],
     storage: BagStorage = BagStorage.MCAP,
     image_format: ImageFormat = ImageFormat.RAW,
-    image_topic: Optional[str] = None,
-    status_topic: Optional[str] = "/slam/status",
+    image_topic: str | None = None,
+    status_topic: str | None = "/slam/status",
     status_sequence: Sequence[str] = ("INITIALIZING", "LOST"),
-    gt_pose_topic: Optional[str] = "/ground_truth/pose",
+    gt_pose_topic: str | None = "/ground_truth/pose",
     frame_id: str = "pano_camera_optical",
     world_frame_id: str = "world",
     jpeg_quality: int = 90,

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.geometry.charts import ChartConfig, decompose
 from panoimager_ros.prior.oracle import OraclePrior
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 
 
 @pytest.fixture(scope="session")

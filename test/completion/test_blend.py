@@ -1,10 +1,10 @@
-import numpy as np
 import cv2
+import numpy as np
 
 from panoimager_ros.completion.blend import blend_position, write_completed_panoramas
+from panoimager_ros.core.types import CompletionResult, TargetView
 from panoimager_ros.geometry.charts import ChartConfig, ChartSampling, decompose
 from panoimager_ros.geometry.se3 import invert_pose, make_pose
-from panoimager_ros.core.types import CompletionResult, TargetView
 
 
 def _smooth_pano(h=32):

@@ -4,14 +4,19 @@ import numpy as np
 import pytest
 
 from panoimager_ros.completion.conditions import (
-    GateSample, TargetConditions, build_conditions, build_reference_clouds, pool_warps, sample_gate,
+    GateSample,
+    TargetConditions,
+    build_conditions,
+    build_reference_clouds,
+    pool_warps,
+    sample_gate,
     see_through_mask,
 )
 from panoimager_ros.completion.config import CompletionConfig
 from panoimager_ros.completion.targets import TargetCamera, sample_targets
+from panoimager_ros.core.types import PriorResult
 from panoimager_ros.geometry.se3 import invert_pose
 from panoimager_ros.geometry.warp import WarpResult
-from panoimager_ros.core.types import PriorResult
 
 
 def _target_like(cam_from_world, K, size):
@@ -149,14 +154,17 @@ def test_pure_rotation_targets_are_filled_by_rotation_without_depth():
     """No depth at all (pure rotation prior): a target at the common centre is an exact rotation."""
     import dataclasses
 
-    from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture, render_pinhole
-    from panoimager_ros.eval.metrics import psnr
     from panoimager_ros.completion.conditions import (
-        build_conditions, build_reference_clouds, fill_from_coincident_reference)
+        build_conditions,
+        build_reference_clouds,
+        fill_from_coincident_reference,
+    )
     from panoimager_ros.completion.config import CompletionConfig
     from panoimager_ros.completion.targets import sample_targets
+    from panoimager_ros.eval.metrics import psnr
     from panoimager_ros.geometry.charts import ChartConfig, decompose
     from panoimager_ros.prior.oracle import OraclePrior
+    from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture, render_pinhole
 
     cap = make_capture(TrajectoryKind.ROTATION, num_panos=2, height=64)
     centre = cap.panoramas[0].world_from_cam_gt[:3, 3]

@@ -33,7 +33,8 @@ def checkpoint(tmp_path_factory):
     return root
 
 
-def _conditions(gate=GateSample()):
+def _conditions(gate: GateSample | None = None):
+    gate = GateSample() if gate is None else gate
     K = intrinsics_from_fov(90.0, SIZE, SIZE)
     cam = make_pose(np.eye(3), [0.0, 0.0, 0.0])
     t = TargetCamera(cam_from_world=cam, K=K, spline_index=0, height=SIZE, width=SIZE, world_from_position=np.eye(4))

@@ -4,7 +4,11 @@ import pytest
 from panoimager_ros.completion.conditions import GateSample, TargetConditions
 from panoimager_ros.completion.config import CompletionConfig, InpaintMethod
 from panoimager_ros.completion.warp_inpaint import (
-    PassThroughBackend, WarpInpaintBackend, fill_holes, filled_reliability, push_pull,
+    PassThroughBackend,
+    WarpInpaintBackend,
+    fill_holes,
+    filled_reliability,
+    push_pull,
 )
 
 

@@ -14,9 +14,9 @@ import pytest
 from panoimager_ros.completion.config import CompletionKind
 from panoimager_ros.core.config import PipelineConfig
 from panoimager_ros.core.config_tree import flatten
-from panoimager_ros.ros.config import NodeConfig, from_node_params, load_node_yaml
 from panoimager_ros.core.presets import PRESET_OVERRIDES, Preset
 from panoimager_ros.prior.kinds import PriorKind
+from panoimager_ros.ros.config import NodeConfig, from_node_params, load_node_yaml
 
 REPO = Path(__file__).resolve().parents[2]
 README = (REPO / "README.md").read_text()

@@ -4,12 +4,19 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Optional
 
 import pytest
 
-from panoimager_ros.core.config_tree import (apply_dict, apply_overrides, coerce, flatten, full_key, revalidate, set_value,
-                                        to_dict)
+from panoimager_ros.core.config_tree import (
+    apply_dict,
+    apply_overrides,
+    coerce,
+    flatten,
+    full_key,
+    revalidate,
+    set_value,
+    to_dict,
+)
 from panoimager_ros.core.errors import ConfigError
 
 
@@ -22,7 +29,7 @@ class Color(enum.Enum):
 class Inner:
     sigma: float = 0.25  # a float
     kind: Color = Color.RED  # an enum
-    scale: Optional[float] = None  # optional
+    scale: float | None = None  # optional
 
     def __post_init__(self) -> None:
         if self.sigma <= 0:

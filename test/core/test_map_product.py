@@ -81,12 +81,12 @@ def test_a_result_without_matching_poses_is_refused(fake_result) -> None:
 
 
 def test_the_bag_and_the_node_publish_the_product(fake_result, tmp_path, monkeypatch) -> None:
-    import panoimager_ros.io.outputs as outputs
-    import panoimager_ros.core.pipeline as pipeline
+    from panoimager_ros.core import pipeline
+    from panoimager_ros.core.types import CancelToken
+    from panoimager_ros.io import outputs
+    from panoimager_ros.io.results_bag import TOPIC_CLOUD, TOPIC_RENDER, results_messages
     from panoimager_ros.ros.config import NodeConfig
     from panoimager_ros.ros.job import pipeline_job
-    from panoimager_ros.io.results_bag import TOPIC_CLOUD, TOPIC_RENDER, results_messages
-    from panoimager_ros.core.types import CancelToken
 
     product = MapProduct.from_result(fake_result, MIN_OPACITY, RENDER_H)
     cfg = PipelineConfig(output=OutputConfig(render_height=RENDER_H, cloud_min_opacity=MIN_OPACITY))

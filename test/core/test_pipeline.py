@@ -7,13 +7,13 @@ import json
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic.scenes import make_capture
-from panoimager_ros.synthetic.trajectories import TrajectoryKind
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.errors import CancelledError, InputError
-from panoimager_ros.io.outputs import write_outputs
 from panoimager_ros.core.pipeline import STAGES, prepare_panoramas, run_pipeline
 from panoimager_ros.core.types import CancelToken, Panorama
+from panoimager_ros.io.outputs import write_outputs
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
 TINY = ["max_pano_height=32", "charts.size=24", "completion.num_targets=2", "completion.size=24",
         "completion.pano_height=16", "splat.iterations=6", "splat.init_budget=400", "splat.max_gaussians=800",
@@ -48,8 +48,8 @@ def test_runs_every_stage_in_order(result) -> None:
 
 
 def test_outputs_contract(result, tmp_path) -> None:
-    from panoimager_ros.splat.export import read_cloud_ply, read_gaussians_ply
     from panoimager_ros.io.tum import read_tum
+    from panoimager_ros.splat.export import read_cloud_ply, read_gaussians_ply
 
     cfg, res, _ = result
     paths = write_outputs(res, cfg, tmp_path / "out")

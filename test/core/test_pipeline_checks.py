@@ -6,13 +6,13 @@ import json
 
 import pytest
 
-from panoimager_ros.synthetic.scenes import make_capture
-from panoimager_ros.synthetic.trajectories import TrajectoryKind
 from panoimager_ros.cli import main
 from panoimager_ros.core.config import make_config
-from panoimager_ros.io.outputs import write_outputs
 from panoimager_ros.core.pipeline import run_pipeline
+from panoimager_ros.io.outputs import write_outputs
 from panoimager_ros.prior.regime import MotionRegime
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
 TINY = ["max_pano_height=32", "charts.size=24", "completion.num_targets=2", "completion.size=24",
         "completion.pano_height=16", "splat.iterations=30", "splat.init_budget=1500", "splat.max_gaussians=3000",

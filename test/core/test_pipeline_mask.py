@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from panoimager_ros.core.config import make_config
+from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
+from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.prior.mask import MaskConfig
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
-from panoimager_ros.core.config import make_config
-from panoimager_ros.geometry.charts import decompose
-from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
-from panoimager_ros.prior.mask import MaskConfig
 
 TINY = ["max_pano_height=32", "charts.size=24", "prior.consistency.enabled=false"]
 NADIR_DEG = 40.0  # a tripod cap: the chart looking straight down lies inside it
@@ -25,7 +25,7 @@ def stage():
     return prior_stage(panos, charts, cfg, lambda *a: None, {}, [])
 
 
-def _down_cosine(chart) -> float:  # noqa: ANN001
+def _down_cosine(chart) -> float:
     """cos of the angle between the chart's optical axis and the panorama's nadir (optical +y)."""
     return float(np.asarray(chart.pano_from_chart)[:, 2] @ np.array([0.0, 1.0, 0.0]))
 
@@ -63,7 +63,7 @@ def test_prior_mask_reaches_the_fit(monkeypatch):
     class Stop(Exception):
         pass
 
-    def fake_fit(views, cfg, progress=None, cancel=None):  # noqa: ANN001, ANN202
+    def fake_fit(views, cfg, progress=None, cancel=None):
         seen.extend(views)
         raise Stop
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+from panoimager_ros.core.errors import ConfigError
+from panoimager_ros.core.selfcheck import SelfCheckConfig, compare_view, fit_height, run_self_check
+from panoimager_ros.geometry.erp import pixel_to_dir
+from panoimager_ros.splat.model import GaussianModel, _knn_spacing
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
-from panoimager_ros.core.errors import ConfigError
-from panoimager_ros.geometry.erp import pixel_to_dir
-from panoimager_ros.core.selfcheck import SelfCheckConfig, compare_view, fit_height, run_self_check
-from panoimager_ros.splat.model import GaussianModel, _knn_spacing
 
 
 @pytest.fixture(autouse=True)
@@ -45,7 +45,7 @@ def test_fit_height_matches_the_chart_pixel_angle() -> None:
     assert fit_height(256, 90.0, 256) == 256
 
 
-def _map_from_ground_truth(capture) -> GaussianModel:  # noqa: ANN001
+def _map_from_ground_truth(capture) -> GaussianModel:
     """A map of Gaussians on every pixel of every GT panorama (what a perfect fit would hold)."""
     pts, cols = [], []
     for p in capture.panoramas:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.eval.bench_jitter import make_row_capture, novel_poses, run_row, table
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.eval.bench_jitter import make_row_capture, novel_poses, run_row, table
 
 TINY = ["max_pano_height=32", "charts.size=24", "completion.num_targets=2", "completion.size=24",
         "completion.pano_height=16", "splat.iterations=10", "splat.init_budget=800", "splat.max_gaussians=1600",

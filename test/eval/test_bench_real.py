@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from panoimager_ros.eval.metrics import rotation_error_deg
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import PriorDiagnostics, PriorResult, ScaleKind
+from panoimager_ros.eval import bench_real as br
+from panoimager_ros.eval.metrics import rotation_error_deg
 from panoimager_ros.geometry.erp import dir_to_lonlat, erp_directions
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, invert_pose, make_pose, transform_points
-from panoimager_ros.eval import bench_real as br
-from panoimager_ros.core.types import PriorDiagnostics, PriorResult, ScaleKind
 
 CSV = """complete_room,pano,x_m,y_m,yaw_deg,cam_height_m,image
 r6,pano_2,-0.0041,0.1195,-359.4647,1.435,panos/a.jpg

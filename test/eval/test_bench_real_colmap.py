@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
-from panoimager_ros.eval.bench_real_colmap import agreement, main, pair_errors
 from panoimager_ros.core.types import Panorama
+from panoimager_ros.eval.bench_real_colmap import agreement, main, pair_errors
+from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
 
 
 def _panos(gt: list[np.ndarray]) -> list[Panorama]:

@@ -1,13 +1,13 @@
 """bench_splat's seed table (the statistics are tested in test/eval/test_seed_stats.py; the fits
 themselves by test_train and the pipeline tests)."""
 
-from panoimager_ros.eval.seed_stats import paired_summary
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic.scenes import default_room
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.eval.bench_splat import METRICS, _seed_table, off_surface_fraction, parse_columns
+from panoimager_ros.eval.seed_stats import paired_summary
+from panoimager_ros.synthetic.scenes import default_room
 
 
 def _row(cp: float, hp: float) -> dict[str, float]:

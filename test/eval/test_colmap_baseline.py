@@ -9,6 +9,8 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
+from panoimager_ros.core.errors import ConfigError, InputError  # noqa: E402
+from panoimager_ros.core.types import Panorama  # noqa: E402
 from panoimager_ros.eval.colmap_baseline import (  # noqa: E402
     ColmapConfig,
     ColmapMode,
@@ -21,9 +23,6 @@ from panoimager_ros.eval.colmap_baseline import (  # noqa: E402
     run_colmap_baseline,
 )
 from panoimager_ros.eval.metrics import rotation_error_deg  # noqa: E402
-from panoimager_ros.synthetic.scenes import make_capture  # noqa: E402
-from panoimager_ros.synthetic.trajectories import TrajectoryKind  # noqa: E402
-from panoimager_ros.core.errors import ConfigError, InputError  # noqa: E402
 from panoimager_ros.geometry.charts import ChartConfig, chart_rotations  # noqa: E402
 from panoimager_ros.geometry.se3 import (  # noqa: E402
     axis_angle_to_matrix,
@@ -32,7 +31,8 @@ from panoimager_ros.geometry.se3 import (  # noqa: E402
     matrix_to_quat_wxyz,
     quat_wxyz_to_xyzw,
 )
-from panoimager_ros.core.types import Panorama  # noqa: E402
+from panoimager_ros.synthetic.scenes import make_capture  # noqa: E402
+from panoimager_ros.synthetic.trajectories import TrajectoryKind  # noqa: E402
 
 
 @pytest.fixture(scope="module")

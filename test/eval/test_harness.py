@@ -11,6 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
+from panoimager_ros.core.config import make_config
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import ChartGeometry, PriorResult, ScaleKind
 from panoimager_ros.eval import eval_geometry as eg
 from panoimager_ros.eval import harness
 from panoimager_ros.eval.eval_views import (
@@ -22,17 +25,14 @@ from panoimager_ros.eval.eval_views import (
     warp_coverage,
 )
 from panoimager_ros.eval.evaluate import PSNR_CAP_DB, EvalOptions, evaluate_result, trajectory_metrics
-from panoimager_ros.synthetic.scenes import make_capture
-from panoimager_ros.synthetic.trajectories import TrajectoryKind
-from panoimager_ros.core.config import make_config
-from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import decompose
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
+from panoimager_ros.io.tum import read_tum
 from panoimager_ros.prior.oracle import OraclePrior
 from panoimager_ros.prior.rig import Sim3, apply_world_sim3
-from panoimager_ros.io.tum import read_tum
-from panoimager_ros.core.types import ChartGeometry, PriorResult, ScaleKind
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
 TINY = ["splat.iterations=20", "charts.size=32", "completion.num_targets=2", "completion.size=32",
         "splat.init_budget=2000", "splat.max_gaussians=3000"]
@@ -40,16 +40,16 @@ SIM = Sim3(1.7, axis_angle_to_matrix(np.array([0.2, -0.4, 0.9])), np.array([0.5,
 
 
 @pytest.fixture(scope="module")
-def capture():  # noqa: ANN201
+def capture():
     return make_capture(TrajectoryKind.ORBIT, num_panos=3, height=32, seed=0)
 
 
 @pytest.fixture(scope="module")
-def cfg():  # noqa: ANN201
+def cfg():
     return make_config("fast", None, ["charts.size=24"], "oracle", None)
 
 
-def _oracle_result(capture, cfg, est_from_gt: Sim3 | None = None):  # noqa: ANN001, ANN202
+def _oracle_result(capture, cfg, est_from_gt: Sim3 | None = None):
     """A perfect reconstruction stand-in: oracle prior, optionally expressed in a similar world."""
     charts = [c for p in capture.panoramas for c in decompose(p.image, p.index, cfg.charts)]
     prior = OraclePrior().estimate(capture.panoramas, charts)
@@ -61,7 +61,7 @@ def _oracle_result(capture, cfg, est_from_gt: Sim3 | None = None):  # noqa: ANN0
     return SimpleNamespace(panoramas=capture.panoramas, charts=charts, prior=prior)
 
 
-def test_align_trajectory_recovers_a_similarity(capture) -> None:  # noqa: ANN001
+def test_align_trajectory_recovers_a_similarity(capture) -> None:
     gt = [p.world_from_cam_gt for p in capture.panoramas]
     est = [transform_pose(SIM, w) for w in gt]
     al = align_trajectory(est, gt)
@@ -137,7 +137,7 @@ def _check_perfect(row: dict) -> None:
     assert row["render_depth_abs_rel"] < 1e-4
 
 
-def test_perfect_stand_in_scores_perfectly(capture, cfg, tmp_path) -> None:  # noqa: ANN001
+def test_perfect_stand_in_scores_perfectly(capture, cfg, tmp_path) -> None:
     views = held_out_views(capture, cfg.charts, directions=(0, 2, 4, 8, 16, 17))
     row = evaluate_result(capture, _oracle_result(capture, cfg), cfg, SceneRenderer(capture.scene, supersample=2),
                           views=views, opts=EvalOptions(free_space_height=16), out_dir=tmp_path, tag="perfect")
@@ -158,10 +158,10 @@ def test_perfect_stand_in_scores_perfectly(capture, cfg, tmp_path) -> None:  # n
     assert sim_row["ate_scale"] == pytest.approx(1.0 / SIM.scale)
 
     class Grey:  # a reconstruction that is wrong everywhere
-        def pinhole(self, cam, K, w, h):  # noqa: ANN001, ANN202
+        def pinhole(self, cam, K, w, h):
             return np.full((h, w, 3), 0.5, np.float32), np.full((h, w), 0.5, np.float32), np.ones((h, w), np.float32)
 
-        def erp(self, pose, h):  # noqa: ANN001, ANN202
+        def erp(self, pose, h):
             return np.full((h, 2 * h, 3), 0.5, np.float32), np.full((h, 2 * h), 0.5, np.float32), np.ones((h, 2 * h))
 
     bad = evaluate_result(capture, _oracle_result(capture, cfg), cfg, Grey(), views=views,
@@ -181,7 +181,7 @@ def test_ablation_variants_set_the_switches() -> None:
         assert (sw.use_l_g, sw.use_l_a, sw.use_synthetic) == expect[name] and sw.use_l_d
 
 
-def test_scene_and_baseline_fallbacks(monkeypatch) -> None:  # noqa: ANN001
+def test_scene_and_baseline_fallbacks(monkeypatch) -> None:
     import panoimager_ros.synthetic.mesh_scene as ms
 
     monkeypatch.setattr(ms, "mesh_scene_available", lambda root=None: False)
@@ -209,7 +209,7 @@ REQUIRED = ["rot_err_deg", "ate_rmse_m", "rpe_trans_m", "depth_abs_rel", "depth_
             "peak_rss_mib"]
 
 
-def test_cli_bench_writes_metrics_and_plots(tmp_path) -> None:  # noqa: ANN001
+def test_cli_bench_writes_metrics_and_plots(tmp_path) -> None:
     from panoimager_ros.cli import main
 
     out = tmp_path / "bench"
@@ -233,13 +233,13 @@ def test_cli_bench_writes_metrics_and_plots(tmp_path) -> None:  # noqa: ANN001
     assert len(est) == 4
 
 
-def test_colmap_row_scores_registered_panoramas(monkeypatch, capture, tmp_path) -> None:  # noqa: ANN001
+def test_colmap_row_scores_registered_panoramas(monkeypatch, capture, tmp_path) -> None:
     import types
 
     gt = [p.world_from_cam_gt for p in capture.panoramas]
     fake = types.ModuleType("panoimager_ros.eval.colmap_baseline")
 
-    def run_colmap_baseline(panoramas, workdir=None):  # noqa: ANN001, ANN202
+    def run_colmap_baseline(panoramas, workdir=None):
         assert len(panoramas) == len(gt) and workdir is not None
         return SimpleNamespace(registered_fraction=1.0, num_points3d=10, time_s=0.5, error=None,
                                mode=SimpleNamespace(value="charts"),
@@ -252,7 +252,7 @@ def test_colmap_row_scores_registered_panoramas(monkeypatch, capture, tmp_path) 
     assert row["registered_fraction"] == 1.0 and row["t_pipeline_s"] == 0.5 and note.endswith("ok")
 
 
-def test_lpips_hook_fallback_and_sizes(monkeypatch) -> None:  # noqa: ANN001
+def test_lpips_hook_fallback_and_sizes(monkeypatch) -> None:
     from panoimager_ros.eval import eval_views
 
     fn, note = eval_views.lpips_function()

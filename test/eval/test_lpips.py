@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from panoimager_ros.eval import lpips as L
 from panoimager_ros.core.errors import BackendUnavailableError, InputError
+from panoimager_ros.eval import lpips as L
 
 needs_weights = pytest.mark.skipif(not L.available(), reason="AlexNet-LPIPS backbone weights not installed")
 
@@ -68,7 +68,7 @@ def test_flax_kernel_layout_matches_direct_correlation() -> None:
 
 def test_unpickler_refuses_code() -> None:
     class Evil:
-        def __reduce__(self):  # noqa: ANN204
+        def __reduce__(self):
             return (print, ("pwned",))
 
     with pytest.raises(InputError):

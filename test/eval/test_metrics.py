@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.eval.metrics import ate, depth_metrics, psnr, rotation_error_deg, rpe, ssim
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_trajectory
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.eval.metrics import ate, depth_metrics, psnr, rotation_error_deg, rpe, ssim
 from panoimager_ros.geometry.se3 import apply_sim3_to_world_from_cam, axis_angle_to_matrix, make_pose
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_trajectory
 
 
 def _image(seed: int = 0) -> np.ndarray:

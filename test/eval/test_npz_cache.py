@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from panoimager_ros.eval import npz_cache
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.core.types import ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
+from panoimager_ros.eval import npz_cache
 
 
 def test_cache_dir_is_private_under_xdg(tmp_path, monkeypatch) -> None:

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from panoimager_ros.eval import plots
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.eval import plots
 from panoimager_ros.io.atomic import atomic_write_png
 
 
@@ -60,7 +60,7 @@ def test_line_and_legend() -> None:
         plots.Axes(plots.blank_canvas(50, 50), (1.0, 0.0), (0.0, 1.0))
 
 
-def test_trajectory_plot_draws_both_trajectories(tmp_path) -> None:  # noqa: ANN001
+def test_trajectory_plot_draws_both_trajectories(tmp_path) -> None:
     gt = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
     est = gt + np.array([0.3, -0.2])
     img = plots.trajectory_plot(est, gt, held_out_xy=np.array([[0.5, 0.5]]), title="t", size=240)

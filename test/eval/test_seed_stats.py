@@ -7,9 +7,9 @@ import math
 
 import pytest
 
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.eval.seed_stats import markdown_table, paired_summary
 from panoimager_ros.eval.seed_table import load_runs, main, run_seed, seed_tables
-from panoimager_ros.core.errors import InputError
 
 M = ("a", "b")
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from panoimager_ros.io.bag_io import open_bag, typestore
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.io.bag_io import open_bag, typestore
 
 SRC = Path(__file__).resolve().parents[2] / "panoimager_ros"
 

@@ -7,8 +7,15 @@ import os
 import pytest
 
 from panoimager_ros.core.errors import InputError
-from panoimager_ros.io.output_contract import (MARKER, REPORT, check_partial, check_refine_output, check_replaceable,
-                                            foreign_entries, is_previous_output)
+from panoimager_ros.io.output_contract import (
+    MARKER,
+    REPORT,
+    check_partial,
+    check_refine_output,
+    check_replaceable,
+    foreign_entries,
+    is_previous_output,
+)
 
 
 def _previous_output(folder):

@@ -8,9 +8,18 @@ import sys
 import numpy as np
 import pytest
 
-from msg_adapters.image import (SUPPORTED_ENCODINGS, ImageCodec, ImageEncoding, compressed_to_numpy,
-                                image_to_numpy, msg_to_numpy, numpy_to_compressed, numpy_to_image, parse_codec)
 from msg_adapters.errors import MessageError
+from msg_adapters.image import (
+    SUPPORTED_ENCODINGS,
+    ImageCodec,
+    ImageEncoding,
+    compressed_to_numpy,
+    image_to_numpy,
+    msg_to_numpy,
+    numpy_to_compressed,
+    numpy_to_image,
+    parse_codec,
+)
 
 RNG = np.random.default_rng(0)
 RGB = RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8)

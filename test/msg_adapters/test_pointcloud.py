@@ -8,9 +8,15 @@ import numpy as np
 import pytest
 
 from msg_adapters._ros import byte_data, data_to_numpy, make_header
-from msg_adapters.pointcloud import (POINT_STEP, PointFieldType, pack_rgb, pointcloud2_to_xyz_rgb, unpack_rgb,
-                                     xyz_rgb_to_pointcloud2)
 from msg_adapters.errors import MessageError
+from msg_adapters.pointcloud import (
+    POINT_STEP,
+    PointFieldType,
+    pack_rgb,
+    pointcloud2_to_xyz_rgb,
+    unpack_rgb,
+    xyz_rgb_to_pointcloud2,
+)
 
 RNG = np.random.default_rng(1)
 

@@ -5,10 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from msg_adapters.poses import (PoseFrame, matrices_to_path, matrices_to_pose_array, matrix_to_pose,
-                                matrix_to_pose_stamped, path_to_matrices, pose_array_to_matrices, pose_msg_to_matrix,
-                                ns_to_stamp, seconds_to_stamp, stamp_to_ns, stamp_to_seconds)
 from msg_adapters.errors import MessageError
+from msg_adapters.poses import (
+    PoseFrame,
+    matrices_to_path,
+    matrices_to_pose_array,
+    matrix_to_pose,
+    matrix_to_pose_stamped,
+    ns_to_stamp,
+    path_to_matrices,
+    pose_array_to_matrices,
+    pose_msg_to_matrix,
+    seconds_to_stamp,
+    stamp_to_ns,
+    stamp_to_seconds,
+)
 from panoimager_ros.geometry import se3
 
 RNG = np.random.default_rng(2)
@@ -88,10 +99,10 @@ def test_bad_poses_raise():
         matrix_to_pose(flipped)
 
     class Zero:
-        class orientation:  # noqa: N801 - message-like duck
+        class orientation:
             x = y = z = w = 0.0
 
-        class position:  # noqa: N801
+        class position:
             x = y = z = 0.0
 
     with pytest.raises(MessageError, match="quaternion"):

@@ -5,9 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from msg_adapters.slam_status import (DEFAULT_FAILURE_STATES, LOST_COVARIANCE, FailureReason, SlamState,
-                                      SlamStatusType, SlamWatchdog, interpret_status, msg_type_name)
 from msg_adapters.errors import AdapterConfigError, MessageError
+from msg_adapters.slam_status import (
+    DEFAULT_FAILURE_STATES,
+    LOST_COVARIANCE,
+    FailureReason,
+    SlamState,
+    SlamStatusType,
+    SlamWatchdog,
+    interpret_status,
+    msg_type_name,
+)
 
 # ------------------------------------------------------------------ builders (both families)
 

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.eval.metrics import ate, rotation_error_deg
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.core.types import Panorama, ScaleKind
+from panoimager_ros.eval.bench_prior import downsample_depth
+from panoimager_ros.eval.metrics import ate, rotation_error_deg
 from panoimager_ros.geometry.charts import ChartConfig, decompose, erp_ray_depth_to_pinhole_z
 from panoimager_ros.geometry.se3 import invert_pose, make_pose
-from panoimager_ros.eval.bench_prior import downsample_depth
 from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior, _nadir_height
-from panoimager_ros.core.types import Panorama, ScaleKind
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 
 CHARTS = ChartConfig(size=128)
 FAST = dict(depth_height=64, num_depth_planes=48)

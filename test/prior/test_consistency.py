@@ -7,8 +7,8 @@ import pytest
 
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.errors import ConfigError, InputError
-from panoimager_ros.prior.consistency import ConsistencyConfig, free_space_check
 from panoimager_ros.core.types import ChartGeometry, PriorDiagnostics, PriorResult, ScaleKind
+from panoimager_ros.prior.consistency import ConsistencyConfig, free_space_check
 
 H = W = 32
 K = np.array([[16.0, 0.0, 15.5], [0.0, 16.0, 15.5], [0.0, 0.0, 1.0]])

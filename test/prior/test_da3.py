@@ -11,6 +11,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("depth_anything_3")
 
 from panoimager_ros.core.errors import BackendUnavailableError, ConfigError  # noqa: E402
+from panoimager_ros.core.types import Panorama, ScaleKind  # noqa: E402
 from panoimager_ros.geometry.charts import ChartConfig, ChartSampling, decompose  # noqa: E402
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, invert_pose, make_pose  # noqa: E402
 from panoimager_ros.prior.da3 import (  # noqa: E402
@@ -26,7 +27,6 @@ from panoimager_ros.prior.da3 import (  # noqa: E402
     save_da3_checkpoint,
 )
 from panoimager_ros.prior.rig import chart_cam_from_world  # noqa: E402
-from panoimager_ros.core.types import Panorama, ScaleKind  # noqa: E402
 
 SIZE = 16  # chart side
 CFG = Da3Config(input_size=42, ref_view=Da3RefView.FIRST)  # 3 x 3 patches per view: fast on CPU
@@ -92,7 +92,7 @@ def test_camera_head_convention_is_world_to_camera(net, scene):
     enc = extri_intri_to_pose_encoding(torch.tensor(c2w[None, :, :3, :], dtype=torch.float32), K, (side, side))
 
     class FixedHead(torch.nn.Module):
-        def forward(self, feat):  # noqa: ANN001, ANN201
+        def forward(self, feat):
             return enc
 
     original, net.cam_dec = net.cam_dec, FixedHead()
@@ -114,7 +114,7 @@ class FakeNet(torch.nn.Module):
         self.extrinsics = torch.tensor(extrinsics[None, :, :3, :], dtype=torch.float32)
         self.depth, self.metric = depth, metric
 
-    def forward(self, x, *args):  # noqa: ANN001, ANN201
+    def forward(self, x, *args):
         b, s, _, h, w = x.shape
 
         class Out(dict):

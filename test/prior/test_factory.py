@@ -91,7 +91,7 @@ def test_package_exports_are_lazy():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    import panoimager_ros.prior as prior
+    from panoimager_ros import prior
 
     assert prior.make_prior is make_prior
     with pytest.raises(AttributeError):

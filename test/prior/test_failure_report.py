@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.cli import EXIT_INPUT, main
 from panoimager_ros.io.output_contract import write_marker
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +23,7 @@ def unrelated_folder(tmp_path_factory):
     return folder
 
 
-def _refine(folder, out, capsys):  # noqa: ANN001, ANN202
+def _refine(folder, out, capsys):
     rc = main(["refine", str(folder), "-o", str(out), "--preset", "fast", "--num-panoramas", "2",
                "--set", "splat.iterations=5"])
     return rc, capsys.readouterr().err.strip().splitlines()

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.prior.feature_charts import FeatureParams, detect_erp_features, face_rotations, face_size, root_sift
 from panoimager_ros.prior.features import match_features
 from panoimager_ros.prior.mask import MaskConfig, ignore_mask
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +70,7 @@ def test_mask_removes_features_at_the_nadir(erp: np.ndarray) -> None:
     assert ignore_mask(MaskConfig(), 8, 16) is None
 
 
-def test_mask_image_and_bad_masks(tmp_path) -> None:  # noqa: ANN001
+def test_mask_image_and_bad_masks(tmp_path) -> None:
     import cv2
 
     img = np.zeros((16, 32), np.uint8)

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Panorama, ScaleKind
 from panoimager_ros.geometry.charts import ChartConfig, decompose, erp_ray_depth_to_pinhole_z
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.geometry.pinhole import backproject
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, invert_pose, make_pose, transform_points
 from panoimager_ros.prior.oracle import OracleConfig, OraclePrior
-from panoimager_ros.core.types import Panorama, ScaleKind
 
 H = 64
 CFG = ChartConfig(size=12)

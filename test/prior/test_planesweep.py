@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.geometry.se3 import make_pose
 from panoimager_ros.prior import planesweep as ps
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 
 
 def _noise(h: int = 32, seed: int = 0) -> np.ndarray:

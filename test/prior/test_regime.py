@@ -7,8 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic.scenes import make_capture
-from panoimager_ros.synthetic.trajectories import TrajectoryKind, level_pose
 from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.prior.regime import (
     MotionRegime,
@@ -17,6 +15,8 @@ from panoimager_ros.prior.regime import (
     motion_regime,
     ray_angles,
 )
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind, level_pose
 
 
 def test_ray_angle_known_value() -> None:
@@ -98,8 +98,8 @@ def test_a_prior_without_panorama_depth_is_judged_on_its_charts() -> None:
     import dataclasses
 
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.geometry.charts import decompose
     from panoimager_ros.core.pipeline import prepare_panoramas
+    from panoimager_ros.geometry.charts import decompose
     from panoimager_ros.prior.oracle import OracleConfig, OraclePrior
     from panoimager_ros.prior.regime import prior_regime
 
@@ -120,7 +120,7 @@ def test_feature_parallax_turns_a_discarded_translation_into_weak_parallax() -> 
     cfg = RegimeConfig(grid_height=8)
     same = [level_pose(np.zeros(3), y) for y in (0.0, 1.5)]
 
-    def rotation():  # noqa: ANN202
+    def rotation():
         return motion_regime(same, _constant_depth(2, 2.0, 8), None, cfg)
 
     assert with_feature_parallax(rotation(), [0.2, 0.5], cfg).label is MotionRegime.PURE_ROTATION

@@ -7,15 +7,15 @@ import dataclasses
 import numpy as np
 import pytest
 
+from panoimager_ros.core.pipeline import drop_unregistered
 from panoimager_ros.eval.metrics import ate, rotation_error_deg
-from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 from panoimager_ros.geometry.charts import ChartConfig, decompose
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix
-from panoimager_ros.core.pipeline import drop_unregistered
 from panoimager_ros.prior import registration as rg
 from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior
 from panoimager_ros.prior.failure_report import RegistrationError
 from panoimager_ros.prior.relpose import PairEdge, PairModel, PairPose
+from panoimager_ros.synthetic.scenes import TrajectoryKind, make_capture
 
 FAST = dict(depth_height=48, num_depth_planes=32)
 

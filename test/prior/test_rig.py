@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Chart, ScaleKind
 from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations
 from panoimager_ros.geometry.se3 import (
     axis_angle_to_matrix,
@@ -26,7 +27,6 @@ from panoimager_ros.prior.rig import (
     gauge_first_pano,
     snap_to_rig,
 )
-from panoimager_ros.core.types import Chart, ScaleKind
 
 SIZE = 8
 

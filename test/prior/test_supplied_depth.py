@@ -7,13 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic.scenes import make_capture
-from panoimager_ros.synthetic.trajectories import TrajectoryKind
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.types import Panorama, ScaleKind
 from panoimager_ros.geometry.charts import ChartConfig, decompose
 from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior
 from panoimager_ros.prior.supplied_depth import scale_from_overlap, supplied_depths
-from panoimager_ros.core.types import Panorama, ScaleKind
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
 
 def test_supplied_depths_resample_and_validate() -> None:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from panoimager_ros.core.errors import BackendUnavailableError, InputError
+from panoimager_ros.core.types import Panorama, ScaleKind
 from panoimager_ros.geometry.charts import ChartConfig, ChartSampling, decompose
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, invert_pose, make_pose
 from panoimager_ros.prior import vggt as vggt_mod
@@ -20,7 +21,6 @@ from panoimager_ros.prior.vggt import (
     pose_encoding_to_cam_from_world_and_K,
     vggt_unavailable_reason,
 )
-from panoimager_ros.core.types import Panorama, ScaleKind
 
 HAVE_VGGT = importlib.util.find_spec("vggt") is not None
 HW = (28, 42)
@@ -106,10 +106,10 @@ class FakeVggt:
         self.seen_shape = None
         self._p = torch.nn.Parameter(torch.zeros(1))
 
-    def parameters(self):  # noqa: ANN201
+    def parameters(self):
         yield self._p
 
-    def __call__(self, images):  # noqa: ANN001, ANN201
+    def __call__(self, images):
         self.seen_shape = tuple(images.shape)
         b, s, _, h, w = images.shape
         return {"pose_enc": self.enc, "depth": self.torch.full((b, s, h, w, 1), self.depth),

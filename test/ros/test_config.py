@@ -10,8 +10,17 @@ import pytest
 
 from panoimager_ros.core.config_tree import flatten
 from panoimager_ros.core.errors import ConfigError
-from panoimager_ros.ros.config import (CompressedMode, ImageQos, NodeConfig, TriggerPolicy, check_pipeline_settings,
-                                        field_comments, from_node_params, load_node_yaml, prepare_output_dir)
+from panoimager_ros.ros.config import (
+    CompressedMode,
+    ImageQos,
+    NodeConfig,
+    TriggerPolicy,
+    check_pipeline_settings,
+    field_comments,
+    from_node_params,
+    load_node_yaml,
+    prepare_output_dir,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 YAML = REPO / "config" / "panoimager.yaml"

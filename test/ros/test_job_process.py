@@ -10,12 +10,11 @@ from pathlib import Path
 import pytest
 
 from panoimager_ros.core.errors import CancelledError
-from panoimager_ros.ros.job_process import ProcessCancelToken, run_in_process
 from panoimager_ros.core.types import CancelToken
+from panoimager_ros.ros.job_process import ProcessCancelToken, run_in_process
 
 sys.path.insert(0, str(Path(__file__).parent))  # a spawned child imports the jobs by module name
-from jobproc_helpers import (job_ignores_cancel, job_ok, job_raises, job_waits_for_cancel,  # noqa: E402
-                             job_writes_pid_then_marker)
+from jobproc_helpers import job_ignores_cancel, job_ok, job_raises, job_waits_for_cancel, job_writes_pid_then_marker
 
 
 def test_result_and_progress_are_relayed() -> None:

@@ -7,16 +7,16 @@ import threading
 import time
 import types
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import cv2
 import numpy as np
 import pytest
 
+from panoimager_ros.core.types import CancelToken, Panorama
 from panoimager_ros.io.atomic import atomic_dir
 from panoimager_ros.ros.config import NodeConfig, TriggerPolicy
 from panoimager_ros.ros.logic import CoreState, JobOutcome, NodeCore
-from panoimager_ros.core.types import CancelToken, Panorama
 
 H = 64  # panorama rows (columns = 2 H)
 YAW_STEP_PX = 2 * H // 4  # 90 degrees of yaw
@@ -50,7 +50,7 @@ def views(n: int) -> list[np.ndarray]:
 class FakeJob:
     """A run_job stand-in: writes a file through atomic_dir, then waits on ``release`` checking the token."""
 
-    def __init__(self, hold: bool = False, error: Optional[Exception] = None) -> None:
+    def __init__(self, hold: bool = False, error: Exception | None = None) -> None:
         self.started = threading.Event()  # set when the job is inside its output folder
         self.release = threading.Event()  # the job finishes once this is set (set at once unless hold)
         if not hold:
@@ -80,7 +80,7 @@ def make_core(tmp_path: Path, job: FakeJob, **cfg: Any) -> tuple[NodeCore, list[
     return core, outcomes
 
 
-def image_msg(ts: Any, rgb: np.ndarray, stamp_s: float, encoding: str = "rgb8", data: Optional[np.ndarray] = None) -> Any:
+def image_msg(ts: Any, rgb: np.ndarray, stamp_s: float, encoding: str = "rgb8", data: np.ndarray | None = None) -> Any:
     h, w = rgb.shape[:2]
     sec = int(stamp_s)
     header = ts.types["std_msgs/msg/Header"](
@@ -576,9 +576,9 @@ def test_regime_note_alone_is_not_degraded_and_shows_on_status(tmp_path, result,
 
 
 def test_job_verdict_separates_the_regime_note_from_failures():
-    from panoimager_ros.ros.job import job_verdict
-    from panoimager_ros.prior.regime import MotionRegime, RegimeResult
     from panoimager_ros.core.selfcheck import SelfCheckResult
+    from panoimager_ros.prior.regime import MotionRegime, RegimeResult
+    from panoimager_ros.ros.job import job_verdict
 
     regime = RegimeResult(MotionRegime.WEAK_PARALLAX, [0.1, 0.2], 0.15)
     failed = "self-check: panorama 1 re-renders at 12.0 dB"

@@ -22,9 +22,10 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any
 
 import numpy as np
 import pytest
@@ -67,7 +68,7 @@ class NodeProcess:
     def log(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
-    def sigint(self, timeout: float) -> tuple[Optional[int], float]:
+    def sigint(self, timeout: float) -> tuple[int | None, float]:
         """Ctrl-C (SIGINT to the process group: node and job child); (exit code or None, seconds to exit)."""
         t0 = time.monotonic()
         os.killpg(self.proc.pid, signal.SIGINT)

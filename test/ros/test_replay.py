@@ -17,8 +17,8 @@ import pytest
 
 from msg_adapters.image import image_to_numpy, numpy_to_image
 from panoimager_ros.core.errors import ConfigError, InputError
-from panoimager_ros.ros.replay_reader import BagReplayer, Pacer, ReplayConfig, replay_direct
 from panoimager_ros.ros.replay_cli import main
+from panoimager_ros.ros.replay_reader import BagReplayer, Pacer, ReplayConfig, replay_direct
 
 REPO = Path(__file__).resolve().parents[2]
 T0_NS = 1_700_000_000 * 10**9  # first image stamp

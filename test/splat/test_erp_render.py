@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
-
-import dataclasses
 
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import ChartConfig

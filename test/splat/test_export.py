@@ -8,8 +8,14 @@ import torch
 from plyfile import PlyData
 
 from panoimager_ros.core.errors import InputError, NumericalError
-from panoimager_ros.splat.export import (SH_C0, ColorKind, read_cloud_ply, read_gaussians_ply, write_cloud_ply,
-                                         write_gaussians_ply)
+from panoimager_ros.splat.export import (
+    SH_C0,
+    ColorKind,
+    read_cloud_ply,
+    read_gaussians_ply,
+    write_cloud_ply,
+    write_gaussians_ply,
+)
 
 
 def _params(n: int = 7, seed: int = 0):

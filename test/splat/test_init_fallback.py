@@ -8,22 +8,22 @@ import numpy as np
 import pytest
 import torch
 
-from panoimager_ros.synthetic.scenes import make_capture
-from panoimager_ros.synthetic.trajectories import TrajectoryKind
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.errors import ConfigError
-from panoimager_ros.geometry.charts import decompose
 from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
+from panoimager_ros.geometry.charts import decompose
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyPolicy, DensifyState
 from panoimager_ros.splat.erp_render import render_erp
 from panoimager_ros.splat.init_fallback import FallbackKind, InitFallback, fallback_points
 from panoimager_ros.splat.model import GaussianModel
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
 TINY = ["max_pano_height=32", "charts.size=24", "prior.consistency.enabled=false"]
 
 
-def _views(capture, near_only: float):  # noqa: ANN001, ANN202
+def _views(capture, near_only: float):
     """Oracle views whose depth is confident only closer than ``near_only`` m (a weak-parallax prior)."""
     cfg = make_config("fast", overrides=TINY, prior="oracle")
     panos = prepare_panoramas(capture.panoramas, cfg.max_pano_height)
@@ -40,7 +40,7 @@ def room():
     return (cap, *_views(cap, near_only=1.8))
 
 
-def _min_coverage(model: GaussianModel, poses, height: int = 16) -> float:  # noqa: ANN001
+def _min_coverage(model: GaussianModel, poses, height: int = 16) -> float:
     worst = 1.0
     for pose in poses:
         with torch.no_grad():

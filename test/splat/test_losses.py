@@ -14,7 +14,6 @@ from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
 from panoimager_ros.splat import losses as L
 
 
-
 def _img(h=16, w=16, seed=0):
     g = torch.Generator().manual_seed(seed)
     return torch.rand(h, w, 3, generator=g)

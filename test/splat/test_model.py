@@ -13,8 +13,14 @@ import torch
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.pinhole import intrinsics_from_fov
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, camera_center, make_pose
-from panoimager_ros.splat.model import (PARAM_NAMES, GaussianModel, make_optimizer, quat_wxyz_to_rotmat,
-                                        rotmat_to_quat_wxyz, surface_frames)
+from panoimager_ros.splat.model import (
+    PARAM_NAMES,
+    GaussianModel,
+    make_optimizer,
+    quat_wxyz_to_rotmat,
+    rotmat_to_quat_wxyz,
+    surface_frames,
+)
 
 
 @dataclass

@@ -9,13 +9,13 @@ import pytest
 import torch
 
 from panoimager_ros.core.errors import CancelledError, InputError
+from panoimager_ros.core.types import CancelToken
 from panoimager_ros.geometry.se3 import make_pose
 from panoimager_ros.splat import train as T
 from panoimager_ros.splat.config import LearningRates, LossSwitches, SplatConfig
 from panoimager_ros.splat.densify import DensifyPolicy
 from panoimager_ros.splat.model import GaussianModel
 from panoimager_ros.splat.rasterize import RasterBackend, render
-from panoimager_ros.core.types import CancelToken
 
 K = np.array([[28.0, 0.0, 15.5], [0.0, 28.0, 15.5], [0.0, 0.0, 1.0]])
 

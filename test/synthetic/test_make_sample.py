@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from panoimager_ros.synthetic.make_sample import DEFAULT_DIR, SampleConfig, main, make_sample
 from panoimager_ros.io.tum import read_tum
+from panoimager_ros.synthetic.make_sample import DEFAULT_DIR, SampleConfig, main, make_sample
 
 
 def _files(bag: Path) -> dict[str, bytes]:

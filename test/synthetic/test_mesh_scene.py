@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from panoimager_ros.synthetic import mesh_scene as ms
-from panoimager_ros.synthetic.trajectories import TrajectoryKind, level_pose
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.erp import erp_directions, pixel_to_dir
 from panoimager_ros.geometry.se3 import invert_pose, make_pose
+from panoimager_ros.synthetic import mesh_scene as ms
+from panoimager_ros.synthetic.trajectories import TrajectoryKind, level_pose
 
 pytestmark = pytest.mark.skipif(not ms.mesh_scene_available(), reason="living-room scene or trimesh/embreex absent")
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.geometry.erp import erp_directions, pixel_to_dir
+from panoimager_ros.geometry.pinhole import pixel_rays
+from panoimager_ros.geometry.se3 import BODY_FROM_OPTICAL, invert_pose, make_pose
 from panoimager_ros.synthetic.scenes import (
     CAMERA_HEIGHT,
     STAMP_STEP,
@@ -21,12 +25,8 @@ from panoimager_ros.synthetic.scenes import (
     render_scene_erp,
     render_scene_pinhole,
 )
-from panoimager_ros.synthetic.trajectories import DEFAULT_CENTER
 from panoimager_ros.synthetic.textures import hash_u32, layer_weight, surface_texture
-from panoimager_ros.core.errors import InputError
-from panoimager_ros.geometry.erp import erp_directions, pixel_to_dir
-from panoimager_ros.geometry.pinhole import pixel_rays
-from panoimager_ros.geometry.se3 import BODY_FROM_OPTICAL, invert_pose, make_pose
+from panoimager_ros.synthetic.trajectories import DEFAULT_CENTER
 
 ROOM = default_room()
 ORIGIN = np.array([0.1, -0.1, 1.4])

@@ -8,6 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.geometry.se3 import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
+from panoimager_ros.io.tum import read_tum
 from panoimager_ros.synthetic.scenes import SceneCapture, TrajectoryKind, make_capture
 from panoimager_ros.synthetic.writer import (
     JPEG_IMAGE_TOPIC,
@@ -18,9 +21,6 @@ from panoimager_ros.synthetic.writer import (
     write_bag,
     write_folder,
 )
-from panoimager_ros.core.errors import InputError
-from panoimager_ros.geometry.se3 import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
-from panoimager_ros.io.tum import read_tum
 
 
 @pytest.fixture(scope="module")
