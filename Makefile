@@ -1,4 +1,4 @@
-# The two commands of the README: `make demo` and `make test`.
+# The two commands of the README: `make demo` and `make test` (`make lint` is the first half of `make test`).
 # Each bootstraps .venv when it is missing (or when the requirements change).
 PYTHON ?= python3
 VENV := .venv
@@ -6,9 +6,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test bench clean venv
+.PHONY: demo test lint bench clean venv
 
-$(STAMP): requirements.txt requirements-dev.txt setup.py
+$(STAMP): requirements.txt requirements-dev.txt setup.py pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements-dev.txt
@@ -29,8 +29,13 @@ venv: $(EXT_STAMP)
 demo: $(EXT_STAMP)
 	$(PY) -m panoimager_ros.demo -o $(DEMO_OUT)
 
+# The style and typing rules (pyproject.toml): ruff, then mypy (strict for core/, geometry/, io/).
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m mypy
+
 # pytest exits 5 when it collects no test: that is a broken suite, so say so and fail.
-test: $(EXT_STAMP)
+test: $(EXT_STAMP) lint
 	@$(PY) -m pytest -q test; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5) - failing"; fi; exit $$rc
 
@@ -38,4 +43,4 @@ bench: $(EXT_STAMP)
 	$(PY) -m panoimager_ros.cli bench -o bench_out
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) bench_out build *.egg-info
+	rm -rf $(VENV) $(DEMO_OUT) bench_out build *.egg-info .mypy_cache .ruff_cache

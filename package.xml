@@ -28,9 +28,11 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-plyfile-pip</exec_depend>
 
-  <test_depend>ament_copyright</test_depend>
-  <test_depend>ament_flake8</test_depend>
-  <test_depend>ament_pep257</test_depend>
+  <!-- No ament_copyright / ament_flake8 / ament_pep257: the style is held by ruff (pycodestyle,
+       pyflakes, pydocstyle and more) and mypy, configured in pyproject.toml and run by `make test`
+       before pytest. The ament linters are ROS apt packages, not installable in the pip venv CI
+       uses, and flake8 / pep257 defaults (79-99 columns, pep257 conventions) would contradict the
+       project's own settings. -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

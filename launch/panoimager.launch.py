@@ -19,6 +19,7 @@ from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:
+    """The node with config/panoimager.yaml and the Fast DDS profile for large messages."""
     share = get_package_share_directory("panoimager_ros")
     params = os.path.join(share, "config", "panoimager.yaml")
     profile = os.path.join(share, "config", "fastdds_large_messages.xml")

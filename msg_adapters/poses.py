@@ -26,6 +26,8 @@ __all__ = [
 
 
 class PoseFrame(enum.Enum):
+    """Which camera frame a message pose describes."""
+
     OPTICAL = "optical"  # message pose is world_from_optical (OpenCV camera frame)
     BODY_REP103 = "body_rep103"  # message pose is world_from_body (REP-103 x forward, y left, z up)
 

@@ -34,6 +34,8 @@ _DIAG_ERROR, _DIAG_STALE = 2, 3
 
 
 class SlamStatusType(enum.Enum):
+    """Message kind of the SLAM health topic."""
+
     STRING = "string"  # std_msgs/String tracking state
     BOOL = "bool"  # std_msgs/Bool, true = OK
     ODOMETRY = "odometry"  # nav_msgs/Odometry, null pose / huge covariance = lost
@@ -41,12 +43,16 @@ class SlamStatusType(enum.Enum):
 
 
 class SlamState(enum.Enum):
+    """Tracking state read from one SLAM status message."""
+
     OK = "ok"  # tracking
     FAILED = "failed"  # the SLAM system says it is lost / not initialised
     UNKNOWN = "unknown"  # the message says nothing about tracking (empty string, missing status)
 
 
 class FailureReason(enum.Enum):
+    """Why the watchdog says SLAM has failed."""
+
     NONE = "none"  # not failed
     REPORTED = "reported"  # the latest status was FAILED
     SILENT = "silent"  # no status at all for timeout_s while panoramas arrive
@@ -145,6 +151,7 @@ class SlamWatchdog:
         self._latest_t = t
 
     def on_status(self, state: SlamState, t: float) -> None:
+        """Record a status message's state at time ``t`` (seconds)."""
         self._advance(t)
         self.last_state = state
         self.last_status_t = t
@@ -152,6 +159,7 @@ class SlamWatchdog:
             self.last_ok_t = t
 
     def on_panorama(self, t: float) -> None:
+        """Record a panorama's arrival at time ``t`` (seconds)."""
         self._advance(t)
         if self.first_panorama_t is None:
             self.first_panorama_t = t

@@ -78,6 +78,7 @@ def _bench_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``panoimager`` argument parser with its four verbs."""
     parser = OneLineParser(prog="panoimager", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _refine_parser(sub)
@@ -89,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_refine(args: argparse.Namespace) -> int:
+    """``panoimager refine``: input -> keyframes -> pipeline -> output folder; returns the exit code."""
     from panoimager_ros.core.config import make_config
     from panoimager_ros.core.keyframes import select_keyframes
     from panoimager_ros.core.pipeline import run_pipeline
@@ -139,6 +141,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
+    """``panoimager render``: ERP renders of a refinement output at given poses; returns the exit code."""
     from panoimager_ros.cli_checks import check_output_file, check_render_folder, load_model_checked, parse_render_size
     from panoimager_ros.io.atomic import atomic_path, atomic_write_png
     from panoimager_ros.io.outputs import render_panorama
@@ -172,6 +175,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    """``panoimager bench``: the ground-truth benchmark scenes; returns the exit code."""
     from panoimager_ros.cli_checks import check_bench_output
     from panoimager_ros.eval.harness import run_bench
     from panoimager_ros.io.inputs import MIN_PANO_HEIGHT, MIN_SIZE_REASON
@@ -184,6 +188,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``panoimager`` command: one line and a non-zero code on any bad input."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["replay"]:
         from panoimager_ros.ros.replay_cli import main as replay_main

@@ -30,6 +30,7 @@ class OneLineParser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line on stderr (exit 2), like every other error."""
 
     def error(self, message: str) -> NoReturn:
+        """Print one ``prog: error: ...`` line and exit 2 (argparse prints the usage too)."""
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 

@@ -10,6 +10,7 @@ SAMPLE = Path(__file__).resolve().parent / "synthetic" / "sample" / "demo_bag"
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``make demo``: refine the bundled sample; returns the exit code of ``panoimager refine``."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("-o", "--output", default="demo_out", help="output folder")
     parser.add_argument("--preset", default="fast")

@@ -55,6 +55,7 @@ def _state(probe: Probe) -> str:
 
 
 def main() -> int:
+    """Measure ~/reconstruct's latency while a job runs and print it."""
     overrides = "[" + ",".join(f"'{o}'" for o in FAST_OVERRIDES) + "]"
     cfg = StreamConfig(domain=random.randint(100, 200), node_params=[
         "preset:=fast", "prior:=classical", "completion:=warp_inpaint", "render_height:=16",

@@ -291,6 +291,7 @@ def rewrite_tree(check: bool) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Move the files (unless --rewrite-only) and rewrite old names; returns the exit code."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rewrite-only", action="store_true", help="do not move files, only rewrite old names")
     ap.add_argument("--check", action="store_true", help="with --rewrite-only: report, change nothing")

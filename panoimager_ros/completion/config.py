@@ -13,12 +13,16 @@ from panoimager_ros.core.errors import ConfigError
 
 
 class CompletionKind(enum.Enum):
+    """Backend that synthesises the target views."""
+
     WARP_INPAINT = "warp_inpaint"  # embedded: pooled depth warps + hole filling (no weights needed)
     DIFFUSION = "diffusion"  # MVGenMaster-style latent diffusion from a local checkpoint
     NONE = "none"  # no synthesis: the pooled warp itself, holes left black (reliability 0)
 
 
 class InpaintMethod(enum.Enum):
+    """Hole-filling method of the warp_inpaint backend."""
+
     TELEA = "telea"  # OpenCV fast-marching inpainting (Telea 2004)
     NS = "ns"  # OpenCV Navier-Stokes inpainting
     PUSH_PULL = "push_pull"  # mask-weighted image pyramid, holes filled from coarser levels
@@ -26,6 +30,8 @@ class InpaintMethod(enum.Enum):
 
 
 class TargetLayout(enum.Enum):
+    """How the virtual target views are oriented along the path."""
+
     FIBONACCI = "fibonacci"  # N directions on a Fibonacci sphere in the path frame (see targets.py)
     FORWARD = "forward"  # every target looks along the interpolated input rotation (no offsets)
 

@@ -175,5 +175,6 @@ class PassThroughBackend:
     name = "none"
 
     def complete(self, conditions: TargetConditions) -> tuple[np.ndarray, np.ndarray]:
+        """Pass the pooled warp through: (uint8 RGB, reliability that is 0 in the holes)."""
         img = np.clip(np.rint(conditions.warp_rgb * 255.0), 0, 255).astype(np.uint8)
         return img, np.where(conditions.mask, conditions.pixel_reliability, 0.0).astype(np.float32)

@@ -31,6 +31,8 @@ from panoimager_ros.splat.config import SplatConfig
 
 @dataclass
 class OutputConfig:
+    """What the output folder holds besides the map itself."""
+
     render_height: int = 256  # height of the ERP renders in renders/ (width = 2 x height)
     cloud_min_opacity: float = 0.3  # Gaussians at least this opaque go into cloud.ply
     write_bag: bool = False  # also write the results as results.mcap (Foxglove)
@@ -43,6 +45,8 @@ class OutputConfig:
 
 @dataclass
 class PipelineConfig:
+    """The whole configuration of a refinement: one field per stage plus the run-wide settings."""
+
     num_panoramas: int = 4  # N_p keyframes selected from the input (2-6; 3-6 recommended)
     max_pano_height: int = 512  # panoramas are downscaled to at most this height before processing
     seed: int = 0  # global seed: copied into the stages that draw random numbers

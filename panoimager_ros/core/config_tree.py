@@ -56,6 +56,7 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 
 def plain(v: Any) -> Any:
+    """A config value as plain JSON data: enums by value, tuples as lists, dataclasses as dicts."""
     if isinstance(v, enum.Enum):
         return v.value
     if isinstance(v, (tuple, list)):

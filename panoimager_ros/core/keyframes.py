@@ -49,10 +49,13 @@ def yaw_and_residual(thumb_a: np.ndarray, thumb_b: np.ndarray) -> tuple[float, f
 
 @dataclass
 class DiversityMetric:
+    """Distance between two thumbnails: yaw difference plus the residual after aligning the yaw."""
+
     yaw_scale_deg: float = 90.0  # this much yaw counts as one unit of distance
     residual_scale: float = 0.5  # this much aligned residual (thumbnail std units) counts as one unit
 
     def distance(self, thumb_a: np.ndarray, thumb_b: np.ndarray) -> float:
+        """Diversity distance between two thumbnails (0 = the same view)."""
         yaw, res = yaw_and_residual(thumb_a, thumb_b)
         return abs(yaw) / self.yaw_scale_deg + res / self.residual_scale
 
@@ -96,6 +99,7 @@ class KeyframeBuffer:
         return len(self.frames)
 
     def clear(self) -> None:
+        """Forget every buffered frame."""
         self.frames.clear()
         self._thumbs.clear()
 

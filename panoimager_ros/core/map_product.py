@@ -69,4 +69,5 @@ class MapProduct:
 
     @property
     def num_points(self) -> int:
+        """Number of points in the published cloud."""
         return int(len(self.xyz))

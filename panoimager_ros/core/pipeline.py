@@ -37,6 +37,8 @@ STAGES = ("charts", "prior", "completion", "splat")
 
 @dataclass
 class PipelineResult:
+    """Everything one pipeline run produced, stage by stage."""
+
     panoramas: list[Panorama]  # the (downscaled) inputs, in keyframe order
     charts: list[Chart]  # Ω2 charts, panorama-major
     prior: PriorResult

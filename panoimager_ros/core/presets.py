@@ -14,6 +14,8 @@ from typing import Any
 
 
 class Preset(enum.Enum):
+    """Named sets of config overrides on top of the dataclass defaults."""
+
     FAST = "fast"  # the demo, the node and CI: small charts, few iterations (minutes on 2 cores)
     DEFAULT = "default"  # balanced quality for offline refinement: the dataclass defaults
     QUALITY = "quality"  # larger charts and longer optimisation

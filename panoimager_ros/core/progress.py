@@ -24,6 +24,7 @@ class ProgressPrinter:
         self._t0 = time.perf_counter()
 
     def __call__(self, stage: str, fraction: float, message: str) -> None:
+        """Report ``fraction`` (0-1) of ``stage`` with a message."""
         fraction = min(max(float(fraction), 0.0), 1.0)
         new_stage = stage != self._stage
         if new_stage and self.tty and self._stage:

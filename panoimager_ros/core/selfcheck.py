@@ -70,6 +70,7 @@ class SelfCheckResult:
 
     @property
     def passed(self) -> bool:
+        """True when no panorama failed the check."""
         return not self.failing
 
     def per_panorama(self) -> list[dict[str, Any]]:
@@ -84,6 +85,7 @@ class SelfCheckResult:
         return out
 
     def to_dict(self) -> dict[str, Any]:
+        """The check as JSON-ready data (report.json ``selfcheck``)."""
         return {"passed": self.passed, "failing": list(self.failing), "time_s": self.time_s,
                 "panoramas": self.per_panorama(), "warnings": list(self.warnings),
                 "views": [asdict(v) for v in self.views]}

@@ -49,6 +49,8 @@ class Chart:
 
 
 class ScaleKind(enum.Enum):
+    """Units of the reconstruction."""
+
     METRIC = "metric"  # metres, from a user scale or a metric model
     UP_TO_SCALE = "up_to_scale"  # first baseline fixed to 1 (or arbitrary model units)
 
@@ -65,6 +67,8 @@ class ChartGeometry:
 
 @dataclass
 class PriorDiagnostics:
+    """What the prior measured and why it may be unreliable."""
+
     inlier_counts: list[int] = field(default_factory=list)  # per panorama pair used
     residuals: list[float] = field(default_factory=list)  # per pair, robust angular residual (deg)
     degenerate: str | None = None  # why depth / translation is unobservable, or None
@@ -101,6 +105,8 @@ class TargetView:
 
 @dataclass
 class CompletionResult:
+    """The completion stage's target views and the completed panoramas."""
+
     targets: list[TargetView]
     completed_panoramas: list[np.ndarray] = field(default_factory=list)  # (H, W, 3) uint8 ERP per spline position
     diagnostics: dict[str, Any] = field(default_factory=dict)
@@ -122,13 +128,16 @@ class CancelToken:
         self._event = event if event is not None else threading.Event()
 
     def cancel(self) -> None:
+        """Request cancellation; the job stops at its next check."""
         self._event.set()
 
     @property
     def cancelled(self) -> bool:
+        """True once cancellation was requested."""
         return self._event.is_set()
 
     def raise_if_cancelled(self, where: str = "") -> None:
+        """Raise CancelledError (naming ``where``) once cancellation was requested."""
         if self._event.is_set():
             raise CancelledError(f"cancelled{' at ' + where if where else ''}")
 
@@ -138,7 +147,8 @@ class PriorBackend(Protocol):
 
     name: str
 
-    def estimate(self, panoramas: list[Panorama], charts: list[Chart]) -> PriorResult: ...
+    def estimate(self, panoramas: list[Panorama], charts: list[Chart]) -> PriorResult:
+        """Per-chart poses and depth for the panoramas and their charts."""
 
 
 class CompletionBackend(Protocol):

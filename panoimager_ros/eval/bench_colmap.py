@@ -22,6 +22,7 @@ def _variants() -> list[tuple[ColmapMode, ColmapConfig]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the SfM baseline on every trajectory and mode and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--height", type=int, default=256)
     ap.add_argument("--num-panos", type=int, default=4)

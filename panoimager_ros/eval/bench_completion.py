@@ -81,6 +81,7 @@ def _gt_cam_from_world(prior: PriorResult, cap: SceneCapture, kind: str) -> Call
 
 def evaluate(scene: str, cfg: CompletionConfig, depth_noise: float = 0.0, chart_depth: bool = False,
              prior_kind: str = "oracle") -> list[str]:
+    """Completion metrics of one scene and configuration against ground-truth renders."""
     cap = make_capture(TrajectoryKind[scene.upper()], num_panos=4, height=256)
     charts = [c for p in cap.panoramas for c in decompose(p.image, p.index,
                                                           ChartConfig(size=256))]  # as measured in BENCHMARKS.md
@@ -115,6 +116,7 @@ def evaluate(scene: str, cfg: CompletionConfig, depth_noise: float = 0.0, chart_
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the completion benchmark and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="orbit", choices=[k.name.lower() for k in TrajectoryKind])
     ap.add_argument("--num-targets", type=int, default=16)

@@ -21,6 +21,7 @@ from panoimager_ros.geometry import warp
 
 
 def best_of(fn: Callable[[], Any], n: int = 3) -> tuple[float, Any]:
+    """Best wall time of ``n`` calls of ``fn`` and its last result."""
     best, out = float("inf"), None
     for _ in range(n):
         t0 = time.perf_counter()
@@ -30,6 +31,7 @@ def best_of(fn: Callable[[], Any], n: int = 3) -> tuple[float, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Time the geometry core and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--height", type=int, default=512)
     ap.add_argument("--chart-size", type=int, default=256)

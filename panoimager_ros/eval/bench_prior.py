@@ -58,6 +58,7 @@ def evaluate(result: PriorResult, panoramas: Sequence[Panorama]) -> dict[str, fl
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Run the classical prior on a procedural scene and print its metrics."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", choices=[k.value for k in TrajectoryKind], default="orbit")
     ap.add_argument("--height", type=int, default=512, help="panorama height (width = 2 height)")

@@ -50,10 +50,12 @@ def time_forward_backward(n: int, size: int, repeats: int, backend: RasterBacken
 
 
 def peak_rss_mb() -> float:
+    """Peak resident set size of this process so far, MiB."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Time the rasterizer backends and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", type=int, nargs="+", default=[5000, 20000, 50000])
     ap.add_argument("--sizes", type=int, nargs="+", default=[128, 256])

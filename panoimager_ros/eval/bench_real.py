@@ -41,6 +41,8 @@ ZIND_COLUMNS = ("pano", "x_m", "y_m", "yaw_deg", "cam_height_m", "image")  # req
 
 
 class Dataset(enum.Enum):
+    """Real-photo data sets of the benchmark."""
+
     ZIND = "zind"  # 5 real ZInD photos with annotated floor poses
     MESH = "mesh"  # rendered Bitterli living room with exact poses and depth
     CHESTER = "chester"  # 4 real React360 photos, no poses
@@ -300,6 +302,7 @@ def nadir_height(res: PriorResult, cone_deg: float = 25.0) -> float | None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Run the classical prior on the real data sets and print the tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[3] / "shared" / "data")
     ap.add_argument("--which", nargs="+", choices=[d.value for d in Dataset], default=[d.value for d in Dataset])

@@ -71,6 +71,7 @@ def agreement(a: list[np.ndarray | None], b: list[np.ndarray | None]) -> float |
 
 
 def ours(panos: list[Panorama], chart_size: int) -> tuple[list[np.ndarray | None], float]:
+    """Our classical prior's poses (None where unregistered) and its wall time."""
     t0 = time.perf_counter()
     run = run_prior(panos, chart_size, ClassicalConfig())
     poses = [m if np.all(np.isfinite(m)) else None for m in run.result.pano_world_from_cam]
@@ -80,6 +81,7 @@ def ours(panos: list[Panorama], chart_size: int) -> tuple[list[np.ndarray | None
 
 
 def colmap(panos: list[Panorama], mode_name: str) -> tuple[list[np.ndarray | None] | None, float, str]:
+    """Pycolmap's poses in ``mode_name`` (None if it could not run), its wall time and a note."""
     try:
         from panoimager_ros.eval.colmap_baseline import ColmapMode, run_colmap_baseline
     except ImportError as exc:  # pycolmap missing
@@ -90,6 +92,7 @@ def colmap(panos: list[Panorama], mode_name: str) -> tuple[list[np.ndarray | Non
 
 def row(name: str, method: str, est: list[np.ndarray | None], panos: list[Panorama], t: float,
         ref: list[np.ndarray | None] | None) -> list[object]:
+    """One table row: registration count and pairwise rotation / translation-direction errors."""
     rot, tdir = pair_errors(est, panos)
     reg = sum(e is not None for e in est)
     return [name, method, f"{reg}/{len(panos)}", max(rot) if rot else None, float(np.median(rot)) if rot else None,
@@ -114,6 +117,7 @@ def timing(data: Path, height: int, chart_size: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Compare the classical prior and pycolmap on the real photos and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[3] / "shared" / "data")
     ap.add_argument("--height", type=int, default=512, help="panorama height (width = 2 height)")

@@ -61,6 +61,7 @@ def _row(r: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Time the pipeline per preset and panorama count and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presets", nargs="+", default=["fast", "default"])
     ap.add_argument("--num-panos", type=int, nargs="+", default=[4])

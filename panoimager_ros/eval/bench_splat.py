@@ -109,6 +109,7 @@ def _scores(pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
 
 
 def evaluate(capture: Any, result: Any, cfg: Any, key: str, heldout_size: int) -> dict[str, float]:
+    """Splat metrics of one run: captured-view and held-out PSNR / SSIM."""
     model, bg = result.fit.model, cfg.splat.background
     cap_pairs = [(_render(model, g.cam_from_world, g.K, c.image.shape[0], bg), c.image)
                  for c, g in zip(result.charts, result.prior.charts)]
@@ -169,6 +170,7 @@ def _progress(stage: str, fraction: float, message: str) -> None:
 
 
 def run_one(capture: Any, args: argparse.Namespace, overrides: Sequence[str]) -> dict[str, Any]:
+    """One pipeline run with ``overrides`` and its metrics, timings and counts."""
     from panoimager_ros.core.config import make_config
     from panoimager_ros.core.pipeline import run_pipeline
 
@@ -242,6 +244,7 @@ def _seed_table(summary: dict[str, dict[str, Any]], baseline: str) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the splat tuning benchmark (columns, seeds) and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="orbit", choices=["orbit", "line", "rotation"])
     ap.add_argument("--prior", default="oracle")

@@ -49,6 +49,8 @@ from panoimager_ros.geometry.se3 import average_rotations, invert_pose, make_pos
 
 
 class ColmapMode(enum.Enum):
+    """How pycolmap sees a panorama."""
+
     CHARTS = "charts"  # our 18 perspective charts per panorama, SIFT + exhaustive + incremental
     PANORAMA = "panorama"  # pycolmap.panorama: its overlapping virtual-camera rig
     SPHERICAL = "spherical"  # pycolmap.panorama: native EQUIRECTANGULAR camera model

@@ -207,6 +207,7 @@ class VoxelGrid:
 
     @property
     def diagonal(self) -> float:
+        """Length of the grid's diagonal, scene units."""
         return float(np.linalg.norm(np.asarray(self.shape) * self.voxel))
 
     def indices(self, points: np.ndarray) -> np.ndarray:

@@ -89,6 +89,7 @@ MAX_CENTRE_ROTATION_GAP_DEG = 1.0  # Umeyama's rotation farther than this from t
 
 
 def rotation_error_deg_between(r_a: np.ndarray, r_b: np.ndarray) -> float:
+    """Angle (deg) between two rotations."""
     c = (np.trace(np.asarray(r_a).T @ np.asarray(r_b)) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
@@ -125,6 +126,7 @@ class GaussianRenderer:
         self.background = torch.as_tensor(list(background), dtype=torch.float32)
 
     def pinhole(self, cam_from_world: np.ndarray, K: np.ndarray, width: int, height: int) -> RenderTriple:
+        """Pinhole render (rgb, depth, alpha) at ``cam_from_world``."""
         from panoimager_ros.splat.rasterize import render
 
         m = self.model
@@ -137,6 +139,7 @@ class GaussianRenderer:
         return tuple(x.detach().cpu().numpy().astype(np.float32) for x in (out.rgb, out.depth, out.alpha))  # type: ignore[return-value]
 
     def erp(self, world_from_cam: np.ndarray, height: int) -> RenderTriple:
+        """ERP render (rgb, depth, alpha) at ``world_from_cam``."""
         from panoimager_ros.splat.erp_render import render_erp
 
         m = self.model
@@ -155,11 +158,13 @@ class SceneRenderer:
         self.supersample = supersample
 
     def pinhole(self, cam_from_world: np.ndarray, K: np.ndarray, width: int, height: int) -> RenderTriple:
+        """Ground-truth pinhole render (rgb, depth, alpha) at an estimated-frame pose."""
         world_from_gt = transform_pose(self.sim, invert_pose(np.asarray(cam_from_world, dtype=np.float64)))
         rgb, z = render_scene_pinhole(self.scene, invert_pose(world_from_gt), K, height, width, self.supersample)
         return rgb.astype(np.float32) / 255.0, z / self.sim.scale, (z > 0).astype(np.float32)
 
     def erp(self, world_from_cam: np.ndarray, height: int) -> RenderTriple:
+        """Ground-truth ERP render (rgb, depth, alpha) at an estimated-frame pose."""
         pose = transform_pose(self.sim, world_from_cam)
         rgb, d = render_scene_erp(self.scene, pose, height, 2 * height, self.supersample)
         return rgb.astype(np.float32) / 255.0, d / self.sim.scale, (d > 0).astype(np.float32)
@@ -178,6 +183,7 @@ class EvalView:
 
     @property
     def nonvisible(self) -> bool:
+        """True when too little of the view is seen by the inputs to judge it."""
         return self.coverage < NONVISIBLE_COVERAGE
 
 

@@ -61,6 +61,7 @@ class LpipsWeights:
     lin_weights: list[np.ndarray]  # 5 x (C,), non-negative
 
     def check(self, source: str) -> None:
+        """Raise InputError (naming ``source``) unless the arrays have AlexNet-LPIPS shapes."""
         if not (len(self.conv_weights) == len(self.conv_biases) == len(self.lin_weights) == len(ALEX_CONVS)):
             raise InputError(source, "expected 5 AlexNet convs, 5 biases and 5 linear heads")
         for i, (o, c, k, _, _) in enumerate(ALEX_CONVS):
@@ -218,6 +219,7 @@ class LpipsAlex(nn.Module):
         self.eval()
 
     def set_weights(self, weights: LpipsWeights) -> None:
+        """Load ``weights`` into the network."""
         weights.check("weights")
         with torch.no_grad():
             for conv, w, b in zip(self.convs, weights.conv_weights, weights.conv_biases):
@@ -249,6 +251,7 @@ class LpipsAlex(nn.Module):
         return taps
 
     def forward(self, a: Tensor, b: Tensor) -> Tensor:  # a, b: [B, 3, H, W] in [0, 1] -> [B]
+        """LPIPS distance per image pair."""
         _check_pair(a, b)
         total = a.new_zeros(a.shape[0])
         for fa, fb, w in zip(self.features(a), self.features(b), self.lins):

@@ -85,6 +85,8 @@ def ssim(a: np.ndarray, b: np.ndarray, data_range: float | None = None, sigma: f
 
 @dataclass
 class DepthMetrics:
+    """Depth error statistics against ground truth."""
+
     abs_rel: float  # mean |pred - gt| / gt
     rmse: float  # root mean squared error, metres
     delta_1: float  # fraction with max(pred/gt, gt/pred) < 1.25
@@ -110,6 +112,8 @@ def depth_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = No
 
 @dataclass
 class AteResult:
+    """Absolute trajectory error after alignment."""
+
     rmse: float  # RMS of centre errors after alignment, ground-truth units
     mean: float  # mean centre error
     max: float  # largest centre error
@@ -159,6 +163,8 @@ def ate(est_world_from_cams: Sequence[np.ndarray], gt_world_from_cams: Sequence[
 
 @dataclass
 class RpeResult:
+    """Relative pose error between consecutive frames."""
+
     trans_rmse: float  # RMS relative translation error (ground-truth units)
     trans_mean: float  # mean relative translation error
     rot_rmse_deg: float  # RMS relative rotation error, degrees

@@ -44,6 +44,8 @@ NODE = "pano_bench"
 
 @dataclass
 class StreamConfig:
+    """One streaming run: image size, codec, rate, duration and the node's parameters."""
+
     width: int = 1920  # ERP width in pixels (height = width / 2)
     codec: str = "raw"  # raw (sensor_msgs/Image rgb8) | jpeg (sensor_msgs/CompressedImage)
     rate_hz: float = 10.0  # publishing rate
@@ -119,6 +121,7 @@ class Probe:
         threading.Thread(target=self.executor.spin, daemon=True).start()
 
     def call(self, service: str, timeout: float = 10.0) -> tuple[bool, str, float]:
+        """Call a Trigger service: (success, message, seconds to the answer)."""
         done = threading.Event()
         t0 = time.perf_counter()
         future = self.clients[service].call_async(self.request())
@@ -129,6 +132,7 @@ class Probe:
         return resp.success, resp.message, time.perf_counter() - t0
 
     def close(self) -> None:
+        """Shut this process's ROS side down."""
         import rclpy
 
         self.executor.shutdown()
@@ -137,6 +141,7 @@ class Probe:
 
 
 def start_node(cfg: StreamConfig, out_dir: Path, env: dict[str, str], log_path: Path) -> subprocess.Popen:
+    """Start the node (manual trigger, on TOPIC) in its own process, its output in ``log_path``."""
     params = [f"image_topics:=['{TOPIC}']", f"output_dir:={out_dir}", "trigger_policy:=manual", *cfg.node_params]
     cmd = [sys.executable, "-m", "panoimager_ros.ros.node", "--ros-args", "-r", f"__node:={NODE}"]
     for p in params:
@@ -214,6 +219,7 @@ def _latency(lat: list[tuple[str, float, str]], phase: str) -> dict[str, Any]:
 
 
 def summarize(cfg: StreamConfig, probe: Probe, s: dict[str, Any], load: tuple[str, str]) -> dict[str, Any]:
+    """The run's figures: received and needed rates, drops, memory and latencies."""
     final = probe.statuses[-1][1] if probe.statuses else {}
     # the last ~/status before the job: frames received by then, against frames published by then
     before = [(t, st) for t, st in probe.statuses if s["job_start"] is None or t <= s["job_start"]]
@@ -246,6 +252,7 @@ def summarize(cfg: StreamConfig, probe: Probe, s: dict[str, Any], load: tuple[st
 
 
 def run(cfg: StreamConfig) -> dict[str, Any]:
+    """One streaming run against a node in its own process; returns the summary."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(cfg.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1", PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
     if cfg.fastdds_profile:
@@ -298,6 +305,7 @@ def _cli_args(cfg: StreamConfig) -> list[str]:
 
 
 def row(r: dict[str, Any]) -> str:
+    """One markdown table row of a run's summary."""
     c, lb, lj = r["config"], r["latency_before_job"], r["latency_during_job"]
     return (f"| {c['width']}x{c['width'] // 2} {c['codec']} | {c['rate_hz']:g} | {r['published_hz']:.1f} | "
             f"{r['received_hz_before_job']} / {r['needed_hz']:g} = {r['reached_ratio']} | {r['thinned']} | "
@@ -308,6 +316,7 @@ def row(r: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the streaming benchmark (or, with --publish-only, be its publisher)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--width", type=int, default=1920)
     p.add_argument("--codec", choices=["raw", "jpeg"], default="raw")

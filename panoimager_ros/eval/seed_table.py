@@ -51,6 +51,7 @@ def load_runs(folders: Sequence[Path]) -> dict[tuple[str, str], list[tuple[str, 
 
 
 def seed_tables(folders: Sequence[Path], baseline: str = "Lc+Ld") -> str:
+    """Markdown tables, one per (scene, prior), of the seeds' mean ± std and paired differences."""
     parts = []
     for (scene, prior), rows in sorted(load_runs(folders).items()):
         seeds = sorted({s for _, s, _ in rows})
@@ -61,6 +62,7 @@ def seed_tables(folders: Sequence[Path], baseline: str = "Lc+Ld") -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Print the seed tables of the given bench output folders."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folders", nargs="+", type=Path, help="`panoimager bench` output folders, one per seed")
     ap.add_argument("--baseline", default="Lc+Ld", help="the column the others are paired against")

@@ -46,11 +46,15 @@ _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 
 
 class ChartSampling(enum.Enum):
+    """How the chart directions are placed on the sphere."""
+
     RINGS = "rings"  # 8 equator + 4 at +45 + 4 at -45 + 2 poles (18 charts only)
     FIBONACCI = "fibonacci"  # any count, near-uniform Fibonacci-sphere directions
 
 
 class Interp(enum.Enum):
+    """Interpolation of ERP <-> chart resampling."""
+
     BILINEAR = "bilinear"  # bilinear, seam-wrapped / pole-reflected
     NEAREST = "nearest"  # nearest pixel centre
 

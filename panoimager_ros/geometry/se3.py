@@ -98,6 +98,7 @@ def matrix_to_axis_angle(r: Mat) -> Mat:
 
 
 def quat_wxyz_to_axis_angle(q_wxyz: Mat) -> Mat:
+    """Unit quaternion (w, x, y, z) -> rotation vector (3,), radians."""
     q = np.asarray(q_wxyz, dtype=np.float64)
     q = q / np.linalg.norm(q)
     if q[0] < 0:

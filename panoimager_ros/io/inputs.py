@@ -27,12 +27,15 @@ MIN_SIZE_REASON = ("smaller panoramas hold too little image for the perspective 
 
 @dataclass
 class Frame:
+    """One decoded input frame."""
+
     image: np.ndarray  # (H, W, 3) uint8 RGB, ERP
     stamp: float  # seconds: the message header stamp, or the image index for folders
     source: str  # topic name or file name
 
 
 def is_bag(path: Path) -> bool:
+    """True for a rosbag2 bag: a .mcap / .db3 file or a folder with metadata.yaml."""
     if path.is_file():
         return path.suffix in (".mcap", ".db3")
     return path.is_dir() and (path / "metadata.yaml").exists()

@@ -35,6 +35,8 @@ from panoimager_ros.io.atomic import atomic_dir, atomic_write_json, atomic_write
 
 @dataclass
 class OutputPaths:
+    """Where each part of an output folder is."""
+
     root: Path
     poses_tum: Path
     gaussians_ply: Path
@@ -151,6 +153,7 @@ def build_report(result: PipelineResult, cfg: PipelineConfig, cloud_points: int)
 
 
 def software_versions() -> dict[str, str]:
+    """Versions of the software that made an output (report.json ``versions``)."""
     import cv2
     import scipy
 

@@ -50,6 +50,8 @@ TOPIC_RENDER = "/panoimager/rendered/image"
 
 @dataclass
 class BagMessage:
+    """One message of the results bag, serialised."""
+
     topic: str  # e.g. "/panoimager/cloud"
     msgtype: str  # e.g. "sensor_msgs/msg/PointCloud2"
     stamp_ns: int  # log time (= header stamp), ns

@@ -123,10 +123,12 @@ class ClassicalConfig:
                                self.seed, self.ransac_confidence, self.upright, self.upright_ratio)
 
     def features(self) -> FeatureParams:
+        """Feature detection settings of this config."""
         return FeatureParams(self.detector, self.feature_max_height, self.feature_budget, self.feature_min_contrast,
                              self.root_sift, self.feature_fov_deg)
 
     def sweep(self) -> SweepParams:
+        """Plane-sweep settings of this config."""
         return SweepParams(height=self.depth_height, num_planes=self.num_depth_planes, zncc_window=self.zncc_window,
                            aggregation_window=self.aggregation_window, min_zncc=self.min_zncc,
                            min_triangulation_deg=self.min_triangulation_deg, consistency_tol=self.consistency_tol,
@@ -184,6 +186,7 @@ class ClassicalPrior:
         self.mask = mask or MaskConfig()
 
     def estimate(self, panoramas: list[Panorama], charts: list[Chart]) -> PriorResult:
+        """Poses and depth of the panoramas from features and a plane sweep (see the module docstring)."""
         groups = check_inputs(panoramas, charts)
         cfg, st, n = self.config, _State(), len(panoramas)
         st.world_from_cam = [np.full((4, 4), np.nan) for _ in range(n)]

@@ -49,6 +49,7 @@ class ConsistencyConfig:
         self.validate()
 
     def validate(self) -> None:
+        """Raise ConfigError (full dotted key) on an out-of-range setting."""
         if not 0.0 < self.rel_tol < 1.0:
             raise ConfigError("prior.consistency.rel_tol", f"must lie in (0, 1), got {self.rel_tol}")
         if not 0.0 <= self.conf_threshold <= 1.0:

@@ -123,6 +123,7 @@ def _package_dir() -> str:
 
 
 def check_checkpoint_dir(checkpoint_dir: str | None) -> tuple[Path, Path]:
+    """(model dir, config file) of a Depth Anything 3 checkpoint, or BackendUnavailableError."""
     if checkpoint_dir is None:
         raise BackendUnavailableError("da3", "no checkpoint configured (prior.da3.checkpoint_dir); "
                                              "weights are never downloaded")
@@ -274,6 +275,7 @@ class Da3Prior:
         }
 
     def estimate(self, panoramas: list[Panorama], charts: list[Chart]) -> PriorResult:
+        """Poses and depth of the panoramas from one multi-view forward pass, snapped to the rig."""
         check_pano_count(panoramas, charts)
         pred = self.predict(charts)
         metric = bool(pred["is_metric"]) or self._model_name.startswith("da3nested")

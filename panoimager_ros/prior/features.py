@@ -27,6 +27,8 @@ _FLANN_MIN_SIZE = 2000  # SIFT sets larger than this are matched with FLANN kd-t
 
 
 class Detector(enum.Enum):
+    """Keypoint detector and descriptor."""
+
     SIFT = "sift"  # float descriptors (128), L2 distance
     ORB = "orb"  # binary descriptors (32 bytes), Hamming distance
 

@@ -9,6 +9,8 @@ import enum
 
 
 class PriorKind(enum.Enum):
+    """Geometry-prior backend."""
+
     CLASSICAL = "classical"  # embedded feature matching + pose averaging + plane sweep (no SfM, no weights)
     DA3 = "da3"  # Depth Anything 3 multi-view model (local checkpoint)
     VGGT = "vggt"  # VGGT multi-view model (optional package + local checkpoint)

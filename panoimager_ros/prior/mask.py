@@ -34,6 +34,7 @@ class MaskConfig:
 
     @property
     def enabled(self) -> bool:
+        """True when any pixel is masked out."""
         return float(self.nadir_deg) > 0.0 or bool(self.image)
 
 

@@ -62,6 +62,7 @@ class OraclePrior:
         self.config = config or OracleConfig()
 
     def estimate(self, panoramas: list[Panorama], charts: list[Chart]) -> PriorResult:
+        """Ground-truth poses and depth of the panoramas (Panorama.world_from_cam_gt / depth_gt)."""
         check_pano_count(panoramas, charts)
         poses = [_gt_pose(pano, p) for p, pano in enumerate(panoramas)]
         erp_depths = [_gt_depth(pano, p, self.config.require_depth) for p, pano in enumerate(panoramas)]

@@ -42,6 +42,7 @@ class PairRecord:
     rejected: str | None = None  # why the pair model is not used (None: used)
 
     def to_json(self) -> dict[str, Any]:
+        """The record as JSON-ready data."""
         return asdict(self)
 
 

@@ -28,6 +28,8 @@ from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions
 
 @dataclass
 class SweepParams:
+    """Settings of the spherical plane sweep."""
+
     height: int = 128  # ERP height of the depth maps (width = 2 * height)
     num_planes: int = 64  # depth hypotheses, uniform in inverse depth
     zncc_window: int = 5  # ZNCC window (pixels, odd)

@@ -38,6 +38,8 @@ from panoimager_ros.geometry.erp import pixel_to_dir
 
 
 class MotionRegime(enum.Enum):
+    """How much of a scan's depth its motion can observe."""
+
     PURE_ROTATION = "pure_rotation"  # nothing observable: a shell
     WEAK_PARALLAX = "weak_parallax"  # near things observable, the rest from the fallback init
     WELL_CONDITIONED = "well_conditioned"  # most depth observable
@@ -94,14 +96,17 @@ class RegimeResult:
 
     @property
     def implication(self) -> str:
+        """What the regime means for the map, in one sentence."""
         return IMPLICATIONS[self.label]
 
     def to_dict(self) -> dict[str, Any]:
+        """The regime as JSON-ready data (report.json ``regime``)."""
         return {"label": self.label.value, "implication": self.implication, "note": self.note,
                 "observable_fraction": self.observable_fraction, "mean_observable": self.mean_observable,
                 "min_triangulation_deg": self.min_triangulation_deg, "pairs": self.pairs}
 
     def summary_line(self) -> str:
+        """The regime in one line for the CLI and the node's status."""
         per = ", ".join(f"{f:.0%}" for f in self.observable_fraction)
         note = f" ({self.note})" if self.note else ""
         return (f"motion regime {self.label.value}{note}: depth observable "

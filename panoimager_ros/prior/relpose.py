@@ -24,12 +24,16 @@ from panoimager_ros.geometry.se3 import axis_angle_to_matrix, matrix_to_axis_ang
 
 
 class PairModel(enum.Enum):
+    """Motion model of a pair of panoramas."""
+
     ROTATION = "rotation"  # pure rotation, translation unobservable (t = 0)
     ESSENTIAL = "essential"  # rotation + unit translation direction
 
 
 @dataclass
 class RansacParams:
+    """Settings of the relative-pose RANSAC."""
+
     threshold_deg: float = 0.3  # angular inlier threshold on bearings (deg)
     iterations: int = 1000  # most RANSAC hypotheses per model (adaptive: fewer once the confidence is reached)
     min_parallax_deg: float = 1.0  # median rotation-compensated parallax below which motion is rotation
@@ -164,6 +168,7 @@ def triangulate_depths(f_i: np.ndarray, f_j: np.ndarray, R: np.ndarray, t: np.nd
 
 
 def skew(t: np.ndarray) -> np.ndarray:
+    """Cross-product matrix [t]x (3, 3) of a 3-vector."""
     return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
 
 
@@ -403,6 +408,7 @@ def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_
 
 
 def connected_to_first(n: int, links: list[tuple[int, int]]) -> np.ndarray:
+    """Which of ``n`` nodes the undirected ``links`` connect to node 0, (n,) bool."""
     seen = np.zeros(n, bool)
     seen[0] = True
     for _ in range(n):

@@ -67,6 +67,7 @@ class Sim3:
 
     @staticmethod
     def identity() -> Sim3:
+        """The identity Sim(3)."""
         return Sim3(1.0, np.eye(3), np.zeros(3))
 
 

@@ -204,6 +204,7 @@ class VggtPrior:
         }
 
     def estimate(self, panoramas: list[Panorama], charts: list[Chart]) -> PriorResult:
+        """Poses and depth of the panoramas from one VGGT forward pass, snapped to the rig."""
         check_pano_count(panoramas, charts)
         pred = self.predict(charts)
         depth = np.where(np.isfinite(pred["depth"]) & (pred["depth"] > 0), pred["depth"], 0.0)

@@ -25,6 +25,8 @@ from panoimager_ros.prior.kinds import PriorKind
 
 
 class TriggerPolicy(enum.Enum):
+    """When the node runs a refinement job."""
+
     ON_FAILURE = "on_failure"  # run a job when SLAM reports failure / stays silent
     MANUAL = "manual"  # run only when ~/reconstruct is called
 
@@ -39,6 +41,7 @@ class ImageQos(enum.Enum):
 
     @classmethod
     def parse(cls, value: object) -> ImageQos:
+        """An ImageQos from its name (or a legacy number); ConfigError names the parameter otherwise."""
         if isinstance(value, cls):
             return value
         legacy = {"0": cls.SENSOR_DATA, "system_default": cls.SENSOR_DATA, "1": cls.RELIABLE, "2": cls.BEST_EFFORT}
@@ -63,6 +66,7 @@ class CompressedMode(enum.Enum):
 
     @classmethod
     def parse(cls, value: object) -> CompressedMode:
+        """A CompressedMode from auto / true / false; ConfigError names the parameter otherwise."""
         if isinstance(value, cls):
             return value
         text = str(value).strip().lower()
@@ -74,12 +78,13 @@ class CompressedMode(enum.Enum):
 
 @dataclass
 class NodeConfig:
+    """The node's settings; the ROS parameters and config/panoimager.yaml use the same names."""
+
     image_topics: list[str] = field(default_factory=lambda: ["/camera/pano/image_raw"])  # ERP panorama topics
     compressed: CompressedMode = CompressedMode.AUTO  # auto (by the topic's type), true (CompressedImage), false (Image)
     slam_status_topic: str = "/slam/status"  # SLAM health topic
     slam_status_type: SlamStatusType = SlamStatusType.STRING  # string | bool | odometry | diagnostics
-    slam_failure_states: list[str] = field(default_factory=lambda: ["NOT_INITIALIZED", "INITIALIZING",
-                                                                    "LOST"])  # states that count as failure (string)
+    slam_failure_states: list[str] = field(default_factory=lambda: ["NOT_INITIALIZED", "INITIALIZING", "LOST"])  # states that count as failure (string)
     slam_diagnostic_name: str = ""  # status name to watch for "diagnostics" ("" = any)
     slam_init_timeout: float = 10.0  # s without an OK status while panoramas arrive counts as failure (0 = off)
     num_panoramas: int = 4  # keyframes buffered and used per job (3-6)

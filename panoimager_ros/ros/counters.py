@@ -23,6 +23,8 @@ MAX_ECHO = 300  # characters of a rejected message's error text kept in logs and
 
 
 class RejectReason(enum.Enum):
+    """Why an input message was rejected."""
+
     MALFORMED = "malformed"  # fields inconsistent, unsupported encoding or codec, undecodable data
     TOO_LARGE = "too_large"  # more pixels than max_decoded_pixels (a decompression bomb, say)
     NOT_ERP = "not_erp"  # decoded, but not an (H, 2H, 3) equirectangular RGB panorama
@@ -31,6 +33,8 @@ class RejectReason(enum.Enum):
 
 
 class DropReason(enum.Enum):
+    """Why a frame was lost before the keyframe buffer."""
+
     DDS_SEQUENCE_GAP = "dds_sequence_gap"  # publication sequence numbers skipped (one publisher)
     DDS_SAMPLE_LOST = "dds_sample_lost"  # the middleware's sample-lost event
     QUEUE_FULL = "queue_full"  # the decoding queue was full: the oldest waiting frame went
@@ -44,6 +48,8 @@ def truncate(text: str, limit: int = MAX_ECHO) -> str:
 
 @dataclass
 class InputCounters:
+    """Thread-safe counts of rejected messages and dropped frames, with throttled warnings."""
+
     warn: Callable[[str], None] = print  # where throttled warnings go
     warn_every_s: float = 5.0  # at most one warning per reason per this many seconds
     clock: Callable[[], float] = time.monotonic
@@ -55,6 +61,7 @@ class InputCounters:
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def reject(self, reason: RejectReason, text: str) -> None:
+        """Count one rejected message and warn (throttled per reason)."""
         text = truncate(text)
         with self._lock:
             self.rejects[reason] = self.rejects.get(reason, 0) + 1
@@ -69,6 +76,7 @@ class InputCounters:
         self.warn(f"rejected message ({reason.value}): {text}{more}")
 
     def drop(self, reason: DropReason, count: int = 1) -> None:
+        """Count ``count`` lost frames of ``reason``."""
         if count <= 0:
             return
         with self._lock:
@@ -76,6 +84,7 @@ class InputCounters:
 
     @property
     def rejected(self) -> int:
+        """Rejected messages, all reasons."""
         return sum(self.rejects.values())
 
     @property
@@ -86,6 +95,7 @@ class InputCounters:
         return dds + d.get(DropReason.QUEUE_FULL, 0) + d.get(DropReason.JOB_RUNNING, 0)
 
     def status(self) -> dict[str, dict[str, int]]:
+        """The counts by reason, for ``~/status``."""
         with self._lock:
             return {"drops": {r.value: n for r, n in sorted(self.drops.items(), key=lambda x: x[0].value)},
                     "rejects": {r.value: n for r, n in sorted(self.rejects.items(), key=lambda x: x[0].value)}}

@@ -89,10 +89,12 @@ class FrameIntake:
             return self._cond.wait_for(lambda: not self._queue and not self._busy, timeout)
 
     def pending(self) -> int:
+        """Frames waiting or being decoded."""
         with self._cond:
             return len(self._queue) + self._busy
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Stop the decoding threads (waiting frames are dropped), waiting up to ``timeout`` s."""
         with self._cond:
             self._stopped = True
             self._queue.clear()
@@ -171,6 +173,7 @@ class RateThinner:
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def admit(self, stamp_s: float) -> bool:
+        """True if a frame stamped ``stamp_s`` is within the rate cap (False: thinned, and counted)."""
         with self._lock:
             if self.max_hz > 0 and self._last is not None and 0 <= stamp_s - self._last < 0.9 / self.max_hz:
                 self.thinned += 1

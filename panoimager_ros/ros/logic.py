@@ -34,6 +34,8 @@ SHUTDOWN_GRACE_S = 3.0  # at shutdown, a job process still running this long aft
 
 
 class CoreState(enum.Enum):
+    """State of the node, as ``~/status`` reports it."""
+
     IDLE = "idle"  # nothing buffered
     BUFFERING = "buffering"  # collecting keyframes
     WAITING_FOR_SLAM = "waiting_for_slam"  # buffer full, SLAM fine (on_failure policy)
@@ -50,6 +52,8 @@ TERMINAL_STATES = (CoreState.DONE, CoreState.DEGRADED, CoreState.FAILED, CoreSta
 
 @dataclass
 class JobOutcome:
+    """How a job ended."""
+
     job_id: int
     out_dir: Path
     state: CoreState  # DONE, DEGRADED, FAILED or CANCELLED
@@ -71,6 +75,8 @@ RunJob = Callable[[list[Panorama], CancelToken, Callable[[str, float, str], None
 
 @dataclass
 class NodeCore:
+    """The node's rclpy-free logic: keyframe buffer, SLAM failure trigger and one background job."""
+
     cfg: NodeConfig
     run_job: RunJob  # (panoramas, cancel, progress, out_dir) -> result; writes out_dir atomically
     on_done: Callable[[JobOutcome], None] = lambda outcome: None  # publish results (called in the worker)
@@ -189,6 +195,7 @@ class NodeCore:
 
     # ------------------------------------------------------------ triggering
     def slam_failed(self, t: float | None = None) -> bool:
+        """True when the SLAM watchdog says SLAM has failed at time ``t`` (default: now)."""
         return self.watchdog.failed(self.clock() if t is None else t)
 
     def check_trigger(self, t: float | None = None) -> int | None:
@@ -219,6 +226,7 @@ class NodeCore:
         return True, f"job {job_id} started"
 
     def cancel(self) -> tuple[bool, str]:
+        """Cancel the running job: (accepted, message for ~/cancel)."""
         with self._lock:
             if self._job is None:
                 return False, "no job is running"
@@ -226,6 +234,7 @@ class NodeCore:
             return True, f"cancelling job {self._job.job_id}"
 
     def reset(self) -> tuple[bool, str]:
+        """Empty the keyframe buffer: (accepted, message for ~/reset)."""
         with self._lock:
             n = len(self.buffer)
             self.buffer.clear()
@@ -305,6 +314,7 @@ class NodeCore:
 
     # ------------------------------------------------------------ status
     def status_text(self) -> str:
+        """The state in words (with the job's stage while one runs)."""
         with self._lock:
             job = self._job
             if job is not None:
@@ -314,6 +324,7 @@ class NodeCore:
             return self.state.value
 
     def status_dict(self) -> dict[str, Any]:
+        """Everything ``~/status`` reports, as a dict."""
         with self._lock:
             return {
                 "state": self.status_text(),
@@ -330,6 +341,7 @@ class NodeCore:
             }
 
     def status_json(self) -> str:
+        """``status_dict`` as the JSON string ``~/status`` publishes."""
         return json.dumps(self.status_dict(), sort_keys=True)
 
 

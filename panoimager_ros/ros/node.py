@@ -58,6 +58,8 @@ def run_job_in_child(cfg: NodeConfig, panos: list[Panorama], cancel: CancelToken
 
 
 class PanoImagerNode(Node):
+    """The ROS 2 node: topics, services and timers around a NodeCore."""
+
     def __init__(self, node_name: str = "panoimager", **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.cfg = declare(self)  # ConfigError names a bad parameter
@@ -176,6 +178,7 @@ class PanoImagerNode(Node):
     def destroy_node(self) -> None:
         # after SIGINT the context is already shut down: the worker's last log lines cannot go
         # through rosout any more, so they go to stderr
+        """Stop the intake and any job, then destroy the node."""
         name = self.get_name()
         self.core.log = lambda text: print(f"[{name}] {text}", file=sys.stderr, flush=True)
         self.intake.stop()
@@ -206,6 +209,7 @@ def _diag_level(state: str) -> bytes:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``panoimager_node``: spin until shutdown; one line on a bad parameter."""
     rclpy.init(args=argv if argv is not None else sys.argv)
     node: PanoImagerNode | None = None
     try:

@@ -25,6 +25,8 @@ from panoimager_ros.core.errors import ConfigError, InputError
 
 @dataclass
 class ReplayConfig:
+    """What and how fast to replay."""
+
     topics: tuple[str, ...] = ()  # topics to replay; empty = every topic of the bag
     rate: float = 1.0  # playback speed factor: 1.0 real time, 2.0 twice as fast, 0 = as fast as possible
     loop: bool = False  # start again from start_offset_s at the end of the bag
@@ -36,6 +38,7 @@ class ReplayConfig:
     progress_every_s: float = 2.0  # CLI: wall seconds between progress lines (0 = none)
 
     def validate(self) -> None:
+        """Raise ConfigError naming the first out-of-range setting."""
         if not self.rate >= 0:
             raise ConfigError("rate", f"must be >= 0 (0 = as fast as possible), got {self.rate}")
         if not self.start_offset_s >= 0:
@@ -47,6 +50,8 @@ class ReplayConfig:
 
 
 class BagRecord(NamedTuple):
+    """One bag message as recorded."""
+
     topic: str  # e.g. "/camera/image"
     msgtype: str  # e.g. "sensor_msgs/msg/Image"
     rawdata: bytes  # CDR bytes with encapsulation header, as recorded
@@ -56,7 +61,8 @@ class BagRecord(NamedTuple):
 class ReplaySink(Protocol):
     """Receiver of :func:`replay_direct` (the node implements it)."""
 
-    def on_message(self, topic: str, msgtype: str, msg: Any, stamp_s: float) -> None: ...
+    def on_message(self, topic: str, msgtype: str, msg: Any, stamp_s: float) -> None:
+        """Receive one deserialized message at bag time ``stamp_s``."""
 
 
 def resolve_bag_path(bag: str | Path) -> Path:
@@ -121,6 +127,7 @@ class BagReplayer:
 
     # ------------------------------------------------------------- open / close
     def open(self) -> BagReplayer:
+        """Open the bag (InputError if it is unreadable or lacks a requested topic); returns self."""
         from panoimager_ros.io.bag_io import open_bag
 
         reader = open_bag(self.path, f"bag '{self.path}'")
@@ -133,6 +140,7 @@ class BagReplayer:
         return self
 
     def close(self) -> None:
+        """Close the bag."""
         if self._reader is not None:
             self._reader.close()
             self._reader = None
@@ -145,6 +153,7 @@ class BagReplayer:
 
     @property
     def reader(self) -> Any:
+        """The opened rosbags reader (InputError if the replayer is not open)."""
         if self._reader is None:
             raise InputError(f"bag '{self.path}'", "an opened BagReplayer (use open() or a with block)")
         return self._reader
@@ -163,10 +172,12 @@ class BagReplayer:
 
     @property
     def start_ns(self) -> int:
+        """Log time of the bag's first message, ns."""
         return int(self.reader.start_time)
 
     @property
     def end_ns(self) -> int:
+        """Log time of the bag's last message, ns."""
         return int(self.reader.end_time)
 
     def message_count(self) -> int:

@@ -43,15 +43,19 @@ DEDUP_AFTER_SWITCH_S = 3.0  # copies from the old subscription are dropped this 
 
 @dataclass(frozen=True)
 class Choice:
+    """Message type and QoS chosen for an image topic."""
+
     msg_type: type  # Image or CompressedImage
     reliability: ReliabilityPolicy
     durability: DurabilityPolicy
 
     def text(self) -> str:
+        """The choice in words, for the log."""
         return f"{self.msg_type.__name__}, {self.reliability.name.lower()}, {self.durability.name.lower()}"
 
 
 def guess_type(topic: str, mode: CompressedMode) -> type:
+    """Message type of ``topic`` before the graph says: by mode, else by its name."""
     if mode is CompressedMode.TRUE:
         return CompressedImage
     if mode is CompressedMode.FALSE:
@@ -60,6 +64,7 @@ def guess_type(topic: str, mode: CompressedMode) -> type:
 
 
 def explicit_qos(kind: ImageQos) -> tuple[ReliabilityPolicy, DurabilityPolicy] | None:
+    """The (reliability, durability) ``kind`` fixes, or None for ``auto`` (match the publisher)."""
     if kind is ImageQos.RELIABLE:
         return ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
     if kind in (ImageQos.BEST_EFFORT, ImageQos.SENSOR_DATA):
@@ -107,6 +112,7 @@ class ImageTopic:
         self.refresh(initial=start)
 
     def qos(self, choice: Choice) -> QoSProfile:
+        """The subscription's QoS profile for ``choice``."""
         if self.cfg.qos_image is ImageQos.SENSOR_DATA:
             return qos_profile_sensor_data
         return QoSProfile(depth=self.cfg.qos_depth, history=HistoryPolicy.KEEP_LAST,
@@ -179,6 +185,7 @@ class ImageTopic:
         self.counters.drop(DropReason.DDS_SAMPLE_LOST, int(getattr(status, "total_count_change", 0)))
 
     def destroy(self) -> None:
+        """Destroy every subscription of this topic."""
         for sub in [*self._retired, self.sub]:
             if sub is not None:
                 self.node.destroy_subscription(sub)

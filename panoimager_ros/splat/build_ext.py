@@ -78,6 +78,7 @@ def _remove_stale_builds() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Build the C++ kernel; returns 0, or 1 if it failed (the reference rasterizer is then used)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--verbose", action="store_true", help="show the compiler's output")
     args = ap.parse_args(argv)

@@ -35,6 +35,7 @@ class LearningRates:
         self.validate()
 
     def validate(self) -> None:
+        """Raise ConfigError (full dotted key) unless every learning rate is finite and >= 0."""
         for f in fields(self):
             val = getattr(self, f.name)
             if not (math.isfinite(val) and val >= 0.0):
@@ -70,6 +71,7 @@ class LossWeights:
         self.validate()
 
     def validate(self) -> None:
+        """Raise ConfigError (full dotted key) unless every weight is finite and >= 0."""
         for f in fields(self):
             val = getattr(self, f.name)
             if not (math.isfinite(val) and val >= 0.0):

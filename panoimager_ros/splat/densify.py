@@ -163,6 +163,7 @@ class DensifyState:
         self.max_radii = torch.zeros(n, device=device)
 
     def mean_grad(self) -> Tensor:  # [N]
+        """Mean screen-space gradient norm per Gaussian since the last reset."""
         return self.grad_accum / self.counts.clamp(min=1.0)
 
 

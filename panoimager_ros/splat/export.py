@@ -36,6 +36,8 @@ ArrayLike = Any  # numpy array or torch tensor (detached and copied to CPU)
 
 
 class ColorKind(enum.Enum):
+    """What the colours passed to the Gaussian PLY writer are."""
+
     RGB = "rgb"  # colours in [0, 1], converted to f_dc = (c - 0.5) / C0
     SH_DC = "sh_dc"  # already degree-0 SH coefficients, written as they are
 

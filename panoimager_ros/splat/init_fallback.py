@@ -45,6 +45,8 @@ STEEP_DEG = 45.0  # points seen this far below / above the horizon measure the f
 
 
 class FallbackKind(enum.IntEnum):
+    """Where a pixel's initial depth came from."""
+
     CONFIDENT = 0  # the prior's confident depth (not a fallback)
     PROPAGATED = 1  # inpainted from confident neighbours of the same view
     LAYOUT = 2  # floor / ceiling planes and wall cylinder
@@ -69,6 +71,7 @@ class InitFallback:
         self.validate()
 
     def validate(self) -> None:
+        """Raise ConfigError (full dotted key) on an out-of-range setting."""
         if not isinstance(self.propagate_px, int) or self.propagate_px < 0:
             raise ConfigError("fallback.propagate_px", f"must be an integer >= 0, got {self.propagate_px!r}")
         if not (math.isfinite(self.far_factor) and self.far_factor > 1.0):

@@ -48,6 +48,7 @@ def l1(pred: Tensor, gt: Tensor, weight_map: Tensor | None = None) -> Tensor:
 
 def gaussian_window(size: int = 11, sigma: float = 1.5, dtype: torch.dtype = torch.float32,
                     device: torch.device | str = "cpu") -> Tensor:  # -> [size, size], sums to 1
+    """Normalised 1-D Gaussian window (size,) of the SSIM."""
     x = torch.arange(size, dtype=dtype, device=device) - (size - 1) / 2.0
     g = torch.exp(-0.5 * (x / sigma) ** 2)
     g = g / g.sum()

@@ -156,22 +156,27 @@ class GaussianModel:
     # ------------------------------------------------------------ accessors
     @property
     def num_gaussians(self) -> int:
+        """Number of Gaussians."""
         return int(self.means.shape[0])
 
     @property
     def scales(self) -> Tensor:  # [N, 3] linear, positive
+        """Linear scales, exp(log_scales)."""
         return torch.exp(self.log_scales)
 
     @property
     def opacities(self) -> Tensor:  # [N] in (0, 1)
+        """Opacities, sigmoid(opacity_logits)."""
         return torch.sigmoid(self.opacity_logits)
 
     @property
     def colors(self) -> Tensor:  # [N, 3] in (0, 1)
+        """Colours, sigmoid(color_logits)."""
         return torch.sigmoid(self.color_logits)
 
     @property
     def quats_normalized(self) -> Tensor:  # [N, 4] unit, scalar first
+        """Unit quaternions (w, x, y, z)."""
         return self.quats_wxyz / self.quats_wxyz.norm(dim=-1, keepdim=True).clamp(min=1e-12)
 
     def named_params(self) -> dict[str, Tensor]:
@@ -179,6 +184,7 @@ class GaussianModel:
         return {n: getattr(self, n) for n in PARAM_NAMES}
 
     def all_finite(self) -> bool:
+        """True when every parameter is finite."""
         return all(bool(torch.isfinite(p).all()) for p in self.named_params().values())
 
     def snapshot(self) -> dict[str, Tensor]:

@@ -45,6 +45,8 @@ class RenderOutput:
 
 
 class RasterBackend(enum.Enum):
+    """Rasterizer implementation."""
+
     REFERENCE = "reference"  # plain PyTorch, any device
     CPP = "cpp"  # optional C++/OpenMP kernel
     GSPLAT = "gsplat"  # gsplat CUDA kernels

@@ -51,6 +51,8 @@ class TrainView:
 
 @dataclass
 class FitResult:
+    """The fitted model and what happened during the fit."""
+
     model: GaussianModel  # the fitted Gaussians (always finite)
     diagnostics: dict[str, Any] = field(default_factory=dict)  # loss history per term, counts, timings...
 
@@ -203,6 +205,7 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Se
 
 
 def total_loss(terms: dict[str, Tensor], cfg: SplatConfig) -> Tensor:
+    """Weighted sum of the loss terms."""
     lw = cfg.loss
     weights = {"L_c": lw.lambda_c, "L_d": lw.lambda_d, "L_g": lw.lambda_g, "L_a": lw.lambda_a}
     return sum(weights[k] * v for k, v in terms.items())  # type: ignore[return-value]

@@ -25,6 +25,8 @@ DEFAULT_DIR = Path(__file__).resolve().parent / "sample"
 
 @dataclass(frozen=True)
 class SampleConfig:
+    """What the bundled demo sample holds."""
+
     kind: TrajectoryKind = TrajectoryKind.ORBIT  # trajectory of the demo capture
     num_panos: int = 4  # panoramas in the bag
     height: int = 512  # ERP rows (width is twice this)
@@ -49,6 +51,7 @@ def make_sample(out_dir: Path = DEFAULT_DIR, config: SampleConfig = SampleConfig
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Write the sample to ``--out`` and print its size."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("-o", "--out", type=Path, default=DEFAULT_DIR, help="output folder")
     parser.add_argument("--height", type=int, default=SampleConfig.height, help="ERP rows (width = 2 x rows)")

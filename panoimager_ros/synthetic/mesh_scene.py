@@ -43,6 +43,8 @@ DETAIL_LAYERS = (RectLayer(0.3, 0.08), RectLayer(0.1, 0.1, grey=True), RectLayer
 
 @dataclass
 class MeshMaterial:
+    """One material of the mesh scene."""
+
     name: str  # material name in materials_derived.json
     albedo_srgb: np.ndarray  # (3,) float display colour in [0, 1]
     texture: int | None = None  # index into MeshScene.textures, or None

@@ -35,6 +35,7 @@ def check_pose(pose: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def check_size(height: int, width: int) -> None:
+    """Raise InputError unless ``height`` and ``width`` are positive."""
     if height < 1 or width < 1:
         raise InputError("image size", f"expected positive height and width, got {height}x{width}")
 

@@ -22,6 +22,8 @@ DEFAULT_CENTER = (0.1, -0.1, CAMERA_HEIGHT)  # a free point of the default room
 
 
 class TrajectoryKind(enum.Enum):
+    """Camera trajectory of a ground-truth scene."""
+
     ROTATION = "rotation"  # in-place scan, near-zero baseline
     LINE = "line"  # near-collinear, tens of cm
     ORBIT = "orbit"  # ~1 m baseline, well conditioned

@@ -39,11 +39,15 @@ STATUS_AFTER_S = 0.25  # later statuses follow their panorama by this many secon
 
 
 class BagStorage(enum.Enum):
+    """rosbag2 storage plugin of a written bag."""
+
     MCAP = "mcap"  # rosbag2 mcap storage (readable by the mcap tools too)
     SQLITE3 = "sqlite3"  # rosbag2 sqlite3 storage (the ROS 2 default before Iron)
 
 
 class ImageFormat(enum.Enum):
+    """Message type of the written panoramas."""
+
     RAW = "raw"  # sensor_msgs/msg/Image, rgb8
     JPEG = "jpeg"  # sensor_msgs/msg/CompressedImage, format "jpeg"
 
