@@ -95,7 +95,8 @@ REWRITE_ROOTS = ("panoimager_ros", "msg_adapters", "test", "tools", "docs", "con
 REWRITE_FILES = ("Makefile", "setup.py", "setup.cfg", "pyproject.toml", "README.md", "BENCHMARKS.md",
                  "package.xml", "requirements-dev.txt")
 SUFFIXES = {".py", ".md", ".yaml", ".yml", ".cfg", ".toml", ".txt", ".xml", ".json", ""}
-SKIP = {Path(__file__).resolve()}
+# files that hold old names on purpose: this map and its test
+SKIP = {Path(__file__).resolve(), (REPO / "test" / "tools" / "test_relayout.py").resolve()}
 
 
 def _dotted(rel: str) -> str:
