@@ -17,7 +17,11 @@ skips and says how to write a digest for it:
 
     PYTHONPATH=$PWD .venv/bin/python test/test_behaviour_digest.py --write
 
-A deliberate change of behaviour rewrites the digest the same way, in its own commit.
+A deliberate change of behaviour rewrites the digest the same way, in its own commit. The script
+runs on the old flat layout too, so a digest of a newer main (before merging it into the layered
+tree) is written with the checkout of main on the path:
+
+    PYTHONPATH=/path/to/main/checkout .venv/bin/python test/test_behaviour_digest.py --write
 """
 
 from __future__ import annotations
@@ -69,7 +73,11 @@ def _scrub(obj: Any) -> Any:
 def _sample_bag() -> Path:
     import panoimager_ros
 
-    return Path(panoimager_ros.__file__).resolve().parent / "synthetic" / "sample" / "demo_bag"
+    root = Path(panoimager_ros.__file__).resolve().parent
+    for sample in (root / "synthetic" / "sample", root / "bench" / "sample"):  # layered, or the old flat layout
+        if sample.is_dir():
+            return sample / "demo_bag"
+    raise FileNotFoundError(f"no bundled sample below {root}")
 
 
 def _refine_digest(work: Path) -> dict[str, str]:
