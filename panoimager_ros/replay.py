@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import signal
 import sys
 import threading
 import time
@@ -377,19 +378,44 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return _run_ros(replayer)
 
 
+def _stop_on_signals(stop: threading.Event) -> Callable[[], None]:
+    """SIGINT/SIGTERM set ``stop``, so the replay loop ends between messages; a second one interrupts hard.
+
+    rclpy's own SIGINT handler is not used: it shuts the context down at once, and a publish then in
+    flight fails with an RCLError traceback. Returns a function that restores the previous handlers."""
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def on_signal(_signum: int, _frame: Any) -> None:
+        stop.set()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    for sig in previous:
+        signal.signal(sig, on_signal)
+    return restore
+
+
 def _run_ros(replayer: BagReplayer) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    restore = _stop_on_signals(stop)
     node = None
     count = 0
     try:
         node = rclpy.create_node("panoimager_replay")
         print(f"[panoimager_replay] {replayer.path}: {len(replayer.topics)} topics, "
               f"{replayer.message_count()} messages, rate {replayer.config.rate}", flush=True)
-        count = replay_to_ros(node, replayer, log=lambda s: print(s, flush=True))
-        print(f"[panoimager_replay] done: {count} messages published", flush=True)
+        count = replay_to_ros(node, replayer, stop=stop, log=lambda s: print(s, flush=True))
+        print(f"[panoimager_replay] {'interrupted' if stop.is_set() else 'done'}: {count} messages published",
+              flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         print("[panoimager_replay] interrupted", flush=True)
     except InputError as exc:
@@ -399,6 +425,7 @@ def _run_ros(replayer: BagReplayer) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        restore()
     return 0
 
 

@@ -187,8 +187,9 @@ def _stream(cfg: StreamConfig, probe: Probe, camera: subprocess.Popen, node_pid:
     def sample() -> None:
         while not stop.wait(0.25):
             phase = "job" if samples["job_start"] is not None else "before"
+            t_call = time.monotonic() - t0
             _, msg, dt = probe.call("reconstruct" if phase == "job" else "cancel")
-            samples["lat"].append((phase, dt, msg))
+            samples["lat"].append((phase, dt, msg, t_call))
             samples["rss"].append(_rss_mb(node_pid))
             samples["child_rss"].append(sum(_rss_mb(c) for c in child_pids(node_pid)))
 
@@ -203,12 +204,14 @@ def _stream(cfg: StreamConfig, probe: Probe, camera: subprocess.Popen, node_pid:
     return samples
 
 
-def _latency(lat: list[tuple[str, float, str]], phase: str) -> dict[str, Any]:
-    ms = sorted(dt * 1e3 for p, dt, _ in lat if p == phase)
-    if not ms:
+def _latency(lat: list[tuple[str, float, str, float]], phase: str) -> dict[str, Any]:
+    calls = [(dt * 1e3, t_call) for p, dt, _, t_call in lat if p == phase]
+    if not calls:
         return {"n": 0}
+    ms = sorted(x for x, _ in calls)
+    slow = [(i, round(x, 1), round(t, 2)) for i, (x, t) in enumerate(calls) if x > 100]
     return {"n": len(ms), "median_ms": round(statistics.median(ms), 1), "max_ms": round(ms[-1], 1),
-            "over_100ms": sum(x > 100 for x in ms)}
+            "over_100ms": len(slow), "slow_calls": slow}  # slow: (index in phase, ms, s after stream start)
 
 
 def summarize(cfg: StreamConfig, probe: Probe, s: dict[str, Any], load: tuple[str, str]) -> dict[str, Any]:
