@@ -14,6 +14,7 @@ panoimager_ros panoimager_node``). The logic lives in :mod:`panoimager_ros.node_
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 from pathlib import Path
@@ -203,6 +204,16 @@ def _diag_level(state: str) -> bytes:
     return DiagnosticStatus.OK
 
 
+def freeze_startup_objects() -> None:
+    """Move every object alive after start-up (modules, types, the node) out of the cyclic GC's reach.
+
+    A full collection holds the GIL; on two busy cores it took 100-190 ms, and every callback (services,
+    ~/status) waited for it. Frozen objects are never scanned again, so a later full collection only
+    walks what was made since (messages, frames)."""
+    gc.collect()
+    gc.freeze()
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     rclpy.init(args=argv if argv is not None else sys.argv)
     node: Optional[PanoImagerNode] = None
@@ -210,6 +221,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         node = PanoImagerNode()
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
+        freeze_startup_objects()
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

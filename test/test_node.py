@@ -375,3 +375,20 @@ def test_bad_parameter_exits_with_a_message(tmp_path):
     assert done.returncode == 2
     assert "num_panoramas" in done.stderr and "3-6" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_startup_objects_are_frozen_out_of_the_gc() -> None:
+    """A full GC holds the GIL; with start-up objects frozen it walks only what came after (BENCHMARKS §5.1)."""
+    import gc
+
+    pytest.importorskip("rclpy")
+    from panoimager_ros.node import freeze_startup_objects
+
+    gc.unfreeze()
+    alive = len(gc.get_objects())
+    try:
+        freeze_startup_objects()
+        assert gc.get_freeze_count() >= alive * 0.9  # (nearly) everything alive is frozen
+        assert len(gc.get_objects()) < alive * 0.1  # and no longer tracked by collections
+    finally:
+        gc.unfreeze()

@@ -22,6 +22,7 @@ during the job, the largest gap between ``~/status`` messages (published at 2 Hz
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import statistics
@@ -115,6 +116,8 @@ class Probe:
         self.executor = MultiThreadedExecutor(num_threads=2)
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
+        gc.collect()
+        gc.freeze()  # a full collection here stalled this probe's own calls by ~130 ms (seen), measured as latency
 
     def call(self, service: str, timeout: float = 10.0) -> tuple[bool, str, float]:
         done = threading.Event()
@@ -243,6 +246,7 @@ def summarize(cfg: StreamConfig, probe: Probe, s: dict[str, Any], load: tuple[st
         "latency_before_job": _latency(s["lat"], "before"), "latency_during_job": _latency(s["lat"], "job"),
         "status_max_gap_s": round(max(np.diff(times), default=0.0), 3) if len(times) > 1 else None,
         "job_reply": s.get("job_reply"), "load_start": load[0], "load_end": load[1],
+        "t0_monotonic": round(s["t0"], 3), "job_start_s": round(s["job_start"] - s["t0"], 2) if s["job_start"] else None,
     }
 
 
