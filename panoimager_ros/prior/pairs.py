@@ -110,11 +110,22 @@ def log10_nfa(n: int, k: int, sample: int, threshold_rad: float, hypotheses: int
     ``hypotheses`` models were tried (all hypotheses of all models of all pairs). Below 0 (fewer
     than one chance model over the whole search), the pair is significant.
     """
-    from math import comb, log10
+    from math import lgamma, log, log10
 
     if k <= sample:
         return float("inf")
     p = (1.0 - np.cos(threshold_rad)) / 2.0 if rotation else float(np.sin(threshold_rad))
     m, j = n - sample, k - sample
-    tail = sum(comb(m, x) * p ** x * (1 - p) ** (m - x) for x in range(j, min(m, j + 60) + 1))
-    return log10(max(hypotheses, 1)) + log10(max(tail, 1e-300))
+    if j > m:
+        return float("inf")
+    if p <= 0.0:
+        return log10(max(hypotheses, 1)) - 300.0  # the old floor: no chance agreement at all
+    if p >= 1.0:
+        return log10(max(hypotheses, 1))
+    # the binomial tail P(X >= j), X ~ B(m, p), in log space: the terms overflow a float (and
+    # comb() an int-to-float conversion) once m reaches a few thousand matches
+    lp, lq, lm = log(p), log(1.0 - p), lgamma(m + 1)
+    logs = np.array([lm - lgamma(x + 1) - lgamma(m - x + 1) + x * lp + (m - x) * lq for x in range(j, m + 1)])
+    top = float(logs.max())
+    log_tail = top + log(float(np.exp(logs - top).sum()))
+    return log10(max(hypotheses, 1)) + log_tail / log(10.0)
