@@ -111,6 +111,7 @@ def run_pipeline(
 
     fit = _run_splat(charts, prior, completion, cfg, report, cancel, timings)
     warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
+    prior = refined_prior(prior, charts, fit)
     result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime)
     _self_check(result, cfg, report, cancel)
     return result
@@ -247,6 +248,7 @@ def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[C
             depth=geo.depth, depth_conf=conf, weight=1.0, synthetic=False,
             pixel_weight=keep,
             world_up=-np.asarray(prior.pano_world_from_cam[chart.pano_index], np.float64)[:3, 1],
+            pano_index=int(chart.pano_index),
         ))
     for t in completion.targets if completion is not None else []:
         if t.omega <= 0.0:
@@ -257,6 +259,30 @@ def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[C
             synthetic=True, pixel_weight=t.pixel_reliability,
         ))
     return views
+
+
+def refined_prior(prior: PriorResult, charts: list[Chart], fit: Any) -> PriorResult:
+    """The prior with the fit's pose corrections applied (splat/pose_refine.py), or unchanged.
+
+    Each panorama's world_from_cam becomes ``inv(M) @ world_from_cam`` and each of its charts'
+    cam_from_world ``cam_from_world @ M``. The size of every correction goes in the fit's
+    diagnostics (``pose_refine``: degrees and world units per panorama)."""
+    from panoimager_ros.splat.pose_refine import pose_change, refine_world_from_cam
+
+    corr = getattr(fit, "pose_corrections", None) or {}
+    if not corr:
+        return prior
+    poses = [refine_world_from_cam(p, corr.get(k)) for k, p in enumerate(prior.pano_world_from_cam)]
+    geos = [geo if chart.pano_index not in corr else
+            dataclasses.replace(geo, cam_from_world=np.asarray(geo.cam_from_world, np.float64) @ corr[chart.pano_index])
+            for chart, geo in zip(charts, prior.charts)]
+    sizes = {}
+    for k, (before, after) in enumerate(zip(prior.pano_world_from_cam, poses)):
+        if k in corr and np.all(np.isfinite(before)):
+            deg, dist = pose_change(before, after)
+            sizes[k] = {"rotation_deg": round(deg, 4), "centre_shift": round(dist, 5)}
+    fit.diagnostics["pose_refine"] = sizes
+    return dataclasses.replace(prior, charts=geos, pano_world_from_cam=poses)
 
 
 def _run_splat(charts, prior, completion, cfg, report, cancel, timings):  # noqa: ANN001, ANN202

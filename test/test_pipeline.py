@@ -119,3 +119,22 @@ def test_unregistered_panoramas_are_dropped(capture, result) -> None:
     both = dataclasses.replace(prior, diagnostics=dataclasses.replace(prior.diagnostics, extra={"unregistered": [1, 2]}))
     with pytest.raises(InputError, match="only 1 of 3"):
         drop_unregistered(res.panoramas, res.charts, both, [])
+
+
+def test_pose_refinement_moves_panoramas_and_their_charts_together(capture) -> None:
+    """With splat.pose_refine on, the output poses are the fit's (panorama 0 the anchor), every chart
+    moves with its panorama, the size of each correction is reported, and exact poses stay near exact."""
+    from panoimager_ros.splat.pose_refine import pose_change
+
+    overrides = [*TINY, "splat.iterations=40", "splat.pose_refine.enabled=true", "splat.pose_refine.start_fraction=0"]
+    res = run_pipeline(capture.panoramas, make_config("fast", overrides=overrides, prior="oracle"))
+    sizes = res.fit.diagnostics["pose_refine"]
+    assert sorted(sizes) == [0, 1, 2] and sizes[0] == {"rotation_deg": 0.0, "centre_shift": 0.0}
+    assert any(s["centre_shift"] > 0 for s in sizes.values())  # the corrections were learnt and applied
+    for chart, geo in zip(res.charts, res.prior.charts):  # chart_from_pano is fixed by the decomposition
+        chart_from_pano = np.asarray(geo.cam_from_world) @ res.prior.pano_world_from_cam[chart.pano_index]
+        assert np.allclose(chart_from_pano[:3, :3], chart.pano_from_chart[:3, :3].T, atol=1e-6)
+        assert np.allclose(chart_from_pano[:3, 3], 0.0, atol=1e-6)
+    for pano, pose in zip(capture.panoramas, res.prior.pano_world_from_cam):
+        deg, dist = pose_change(pano.world_from_cam_gt, pose)  # oracle poses: refinement must not wreck them
+        assert deg < 1.0 and dist < 0.05

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, fields
 from panoimager_ros.errors import ConfigError
 from panoimager_ros.splat.densify import DensifyPolicy
 from panoimager_ros.splat.init_fallback import InitFallback
+from panoimager_ros.splat.pose_refine import PoseRefineConfig
 from panoimager_ros.splat.rasterize import RasterBackend
 
 
@@ -104,6 +105,8 @@ class SplatConfig:
     #   edges. The anchors (L_d, L_a, L_g) use confident depth only either way
     fallback: InitFallback = field(default_factory=InitFallback)  # initial Gaussians for the directions without
     #   confident depth (propagated / room layout / background sphere / median shell), splat/init_fallback.py
+    pose_refine: PoseRefineConfig = field(default_factory=PoseRefineConfig)  # per-panorama pose corrections
+    #   learnt with the Gaussians (splat/pose_refine.py)
     max_gaussians: int = 300_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
     image_downscale: int = 1  # integer factor the training images (and K, depth) are reduced by
     lr: LearningRates = field(default_factory=LearningRates)  # Adam learning rates
@@ -142,4 +145,5 @@ class SplatConfig:
         self.loss.validate()
         self.densify.validate()
         self.fallback.validate()
+        self.pose_refine.validate()
         return self

@@ -26,6 +26,7 @@ from panoimager_ros.splat import losses as L
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.model import GaussianModel, frustum_candidates, make_optimizer
+from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.scale import normalise_views, rescale_model
 from panoimager_ros.types import CancelToken, ProgressCallback
@@ -46,12 +47,14 @@ class TrainView:
     synthetic: bool = False  # True for a synthesized (completed) target
     pixel_weight: Any = None  # (h, w) per-pixel photometric weight (e.g. pixel reliability), or None
     world_up: Any = None  # (3,) unit "up" of the panorama the view was cut from (world frame), for the layout prior
+    pano_index: int = -1  # the panorama a captured chart was cut from (its pose is refined as one), -1 = none
 
 
 @dataclass
 class FitResult:
     model: GaussianModel  # the fitted Gaussians (always finite)
     diagnostics: dict[str, Any] = field(default_factory=dict)  # loss history per term, counts, timings...
+    pose_corrections: dict[int, Any] = field(default_factory=dict)  # panorama index -> M (4, 4), see pose_refine.py
 
 
 @dataclass
@@ -229,6 +232,7 @@ class _Loop:
                                                                      "reset": 0})
     stop_reason: str = "completed"
     steps_run: int = 0
+    refiner: Optional[PoseRefiner] = None  # the panoramas' pose corrections, when enabled
 
 
 def _means_lr(cfg: SplatConfig, extent: float, step: int) -> float:
@@ -251,7 +255,8 @@ def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -
     params = (model.means, model.quats_normalized, model.scales, model.opacities, model.colors)
     idx = None
     if resolve_backend(cfg.backend, model.means.device) in (RasterBackend.REFERENCE, RasterBackend.CPP):
-        keep = frustum_candidates(model.means.detach(), model.scales.detach(), pv.cam, pv.K, pv.hw[1], pv.hw[0])
+        keep = frustum_candidates(model.means.detach(), model.scales.detach(), pv.cam.detach(), pv.K,
+                                  pv.hw[1], pv.hw[0])
         if 0 < int(keep.sum()) < keep.numel():
             idx = torch.nonzero(keep, as_tuple=True)[0]
             params = tuple(p[idx] for p in params)
@@ -328,6 +333,8 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[P
     state = DensifyState(scene_extent=extent, scene_centre=scene_centre(prepared).to(dev))
     state.reset(model.num_gaussians, dev)
     loop = _Loop(history={k: [] for k in (*TERMS, "total")})
+    loop.refiner = make_refiner([-1 if v.synthetic else int(v.pano_index) for v in used],
+                                [pv.cam for pv in prepared], cfg.pose_refine, dev)
     t_init = time.perf_counter() - t0
     _run(model, opt, state, prepared, cfg, extent, rng, loop, progress, cancel, dev)
     if not model.all_finite():  # cannot happen (bad steps are restored); never hand out NaN
@@ -340,7 +347,9 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: Optional[P
             "n_views": len(prepared), "world_scale": world_scale,
             "timings": {"init_s": t_init, "train_s": t_total - t_init,
                         "per_step_ms": 1000.0 * (t_total - t_init) / max(loop.steps_run, 1)}}
-    return FitResult(model=rescale_model(model, 1.0 / world_scale), diagnostics=diag)
+    corrections = loop.refiner.corrections(world_scale) if loop.refiner is not None else {}
+    return FitResult(model=rescale_model(model, 1.0 / world_scale), diagnostics=diag, pose_corrections=corrections)
+
 
 
 def _initial_model(used: list[TrainView], cfg: SplatConfig, init: Optional[GaussianModel],
@@ -369,11 +378,21 @@ def _run(model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState, 
             cancel.raise_if_cancelled(f"splat step {step}")
         if not order:
             order = list(rng.permutation(len(views)))
-        pv = views[order.pop()]
+        k = order.pop()
+        pv = views[k]
         for group in opt.param_groups:
             if group["name"] == "means":
                 group["lr"] = _means_lr(cfg, extent, step)
+        refine = loop.refiner is not None and step >= cfg.pose_refine.start_fraction * cfg.iterations
+        if refine:
+            pv.cam = loop.refiner.refined_cam(k)  # differentiable in the panorama's correction
         bad, values, meta = _one_step(model, opt, pv, views, cfg, bg)
+        if refine:
+            if bad is None:
+                loop.refiner.step()
+            else:
+                loop.refiner.optimizer.zero_grad(set_to_none=True)
+            pv.cam = loop.refiner.refined_cam(k).detach()  # what L_g's sources and the next draw see
         loop.steps_run = step + 1
         if bad is not None:
             if _bad_step(loop, step, bad, cfg):
