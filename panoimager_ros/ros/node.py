@@ -14,6 +14,7 @@ panoimager_ros panoimager_node``). The logic lives in :mod:`panoimager_ros.ros.l
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 from pathlib import Path
@@ -208,6 +209,16 @@ def _diag_level(state: str) -> bytes:
     return DiagnosticStatus.OK
 
 
+def freeze_startup_objects() -> None:
+    """Move every object alive after start-up (modules, types, the node) out of the cyclic GC's reach.
+
+    A full collection holds the GIL; on two busy cores it took 100-190 ms, and every callback (services,
+    ~/status) waited for it. Frozen objects are never scanned again, so a later full collection only
+    walks what was made since (messages, frames)."""
+    gc.collect()
+    gc.freeze()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``panoimager_node``: spin until shutdown; one line on a bad parameter."""
     rclpy.init(args=argv if argv is not None else sys.argv)
@@ -216,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         node = PanoImagerNode()
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
+        freeze_startup_objects()
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
