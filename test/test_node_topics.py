@@ -198,7 +198,9 @@ def test_bad_start_parameters_name_the_parameter(ros, tmp_path):
     blocker.write_text("")
     cases = [({"num_panoramas": 9}, "num_panoramas", "3-6"), ({"prior": "colmap"}, "prior", "classical, da3"),
              ({"output_dir": str(blocker / "out")}, "output_dir", str(blocker)),
-             ({"compressed": "maybe"}, "compressed", "auto, true or false")]
+             ({"compressed": "maybe"}, "compressed", "auto, true or false"),
+             ({"preset": "turbo"}, "preset", "fast, default, quality"),
+             ({"pipeline_overrides": ["splat.iterations=0"]}, "pipeline_overrides", "'splat.iterations': must be >= 1")]
     for i, (params, key, allowed) in enumerate(cases):
         overrides = [Parameter(k, value=v) for k, v in {"output_dir": str(tmp_path / "o"), **params}.items()]
         with pytest.raises(ConfigError) as info:
