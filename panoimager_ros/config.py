@@ -22,8 +22,9 @@ from panoimager_ros.completion.config import CompletionConfig, CompletionKind
 from panoimager_ros.config_tree import apply_dict, apply_overrides, revalidate
 from panoimager_ros.errors import ConfigError
 from panoimager_ros.geometry.charts import ChartConfig
-from panoimager_ros.prior.factory import PriorConfig, PriorKind
 from panoimager_ros.presets import PRESET_OVERRIDES, Preset, parse_preset
+from panoimager_ros.prior.factory import PriorConfig
+from panoimager_ros.prior.kinds import PriorKind
 from panoimager_ros.prior.regime import RegimeConfig
 from panoimager_ros.selfcheck import SelfCheckConfig
 from panoimager_ros.splat.config import SplatConfig

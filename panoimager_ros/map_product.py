@@ -22,17 +22,20 @@ from panoimager_ros.errors import InputError
 
 def to_rgb8(image: np.ndarray) -> np.ndarray:
     """An RGB image in [0, 1] (any float dtype; NaN = 0) as uint8, rounded as ``io_utils.atomic_write_png``."""
-    return (np.clip(np.nan_to_num(np.asarray(image).astype(np.float64)), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    out: np.ndarray = (np.clip(np.nan_to_num(np.asarray(image).astype(np.float64)), 0.0, 1.0) * 255.0 + 0.5
+                       ).astype(np.uint8)
+    return out
 
 
 def confident_mask(opacity_logits: np.ndarray, min_opacity: float) -> np.ndarray:
     """(N,) bool: the Gaussians whose opacity sigmoid(logit) is at least ``min_opacity``."""
-    return 1.0 / (1.0 + np.exp(-opacity_logits)) >= min_opacity
+    return np.asarray(1.0 / (1.0 + np.exp(-opacity_logits)) >= min_opacity, dtype=bool)
 
 
 def colors_to_rgb8(colors: np.ndarray) -> np.ndarray:
     """(N, 3) colours in [0, 1] as uint8 RGB (the cloud's colours)."""
-    return (np.clip(colors, 0, 1) * 255 + 0.5).astype(np.uint8)
+    out: np.ndarray = (np.clip(colors, 0, 1) * 255 + 0.5).astype(np.uint8)
+    return out
 
 
 @dataclass

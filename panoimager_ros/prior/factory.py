@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from panoimager_ros.errors import BackendUnavailableError, ConfigError
 from panoimager_ros.prior.consistency import ConsistencyConfig
 from panoimager_ros.prior.da3 import Da3Config
-from panoimager_ros.prior.kinds import PriorKind
+from panoimager_ros.prior.kinds import PriorKind as PriorKind  # re-exported: its home before prior/kinds.py
 from panoimager_ros.prior.mask import MaskConfig
 from panoimager_ros.prior.oracle import OracleConfig
 from panoimager_ros.prior.vggt import VggtConfig, vggt_unavailable_reason
