@@ -24,7 +24,8 @@ from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.core.presets import PRESET_OVERRIDES, Preset, parse_preset
 from panoimager_ros.core.selfcheck import SelfCheckConfig
 from panoimager_ros.geometry.charts import ChartConfig
-from panoimager_ros.prior.factory import PriorConfig, PriorKind
+from panoimager_ros.prior.factory import PriorConfig
+from panoimager_ros.prior.kinds import PriorKind
 from panoimager_ros.prior.regime import RegimeConfig
 from panoimager_ros.splat.config import SplatConfig
 

@@ -278,7 +278,8 @@ def refined_prior(prior: PriorResult, charts: list[Chart], fit: Any) -> PriorRes
 
     Each panorama's world_from_cam becomes ``inv(M) @ world_from_cam`` and each of its charts'
     cam_from_world ``cam_from_world @ M``. The size of every correction goes in the fit's
-    diagnostics (``pose_refine``: degrees and world units per panorama)."""
+    diagnostics (``pose_refine``: degrees and world units per panorama).
+    """
     from panoimager_ros.splat.pose_refine import pose_change, refine_world_from_cam
 
     corr = getattr(fit, "pose_corrections", None) or {}

@@ -254,7 +254,8 @@ def summarize(cfg: StreamConfig, probe: Probe, s: dict[str, Any], load: tuple[st
         "latency_before_job": _latency(s["lat"], "before"), "latency_during_job": _latency(s["lat"], "job"),
         "status_max_gap_s": round(max(np.diff(times), default=0.0), 3) if len(times) > 1 else None,
         "job_reply": s.get("job_reply"), "load_start": load[0], "load_end": load[1],
-        "t0_monotonic": round(s["t0"], 3), "job_start_s": round(s["job_start"] - s["t0"], 2) if s["job_start"] else None,
+        "t0_monotonic": round(s["t0"], 3),
+        "job_start_s": round(s["job_start"] - s["t0"], 2) if s["job_start"] else None,
     }
 
 

@@ -214,7 +214,8 @@ def freeze_startup_objects() -> None:
 
     A full collection holds the GIL; on two busy cores it took 100-190 ms, and every callback (services,
     ~/status) waited for it. Frozen objects are never scanned again, so a later full collection only
-    walks what was made since (messages, frames)."""
+    walks what was made since (messages, frames).
+    """
     gc.collect()
     gc.freeze()
 

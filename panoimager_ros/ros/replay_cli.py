@@ -68,7 +68,8 @@ def _stop_on_signals(stop: threading.Event) -> Callable[[], None]:
     """SIGINT/SIGTERM set ``stop``, so the replay loop ends between messages; a second one interrupts hard.
 
     rclpy's own SIGINT handler is not used: it shuts the context down at once, and a publish then in
-    flight fails with an RCLError traceback. Returns a function that restores the previous handlers."""
+    flight fails with an RCLError traceback. Returns a function that restores the previous handlers.
+    """
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def on_signal(_signum: int, _frame: Any) -> None:

@@ -20,8 +20,8 @@ are not refined. ``M`` is handed back in the caller's world units; the pipeline 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import Optional, Sequence
 
 import numpy as np
 import torch
@@ -42,6 +42,7 @@ class PoseRefineConfig:
     max_translation: float = 0.25  # ... and this centre shift (fit-world units), so a bad step cannot run away
 
     def validate(self) -> None:
+        """Raise ConfigError (full dotted key) on an out-of-range setting."""
         for f in fields(self):
             val = getattr(self, f.name)
             if f.name != "enabled" and not (math.isfinite(val) and val >= 0.0):
@@ -73,6 +74,7 @@ def correction_matrix(omega: Tensor, tau: Tensor, centre: Tensor) -> Tensor:  # 
 
 
 def camera_centre(cam_from_world: Tensor) -> Tensor:  # [4, 4] -> [3]
+    """World position of a camera's centre."""
     return -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
 
 
@@ -98,6 +100,7 @@ class PoseRefiner:
                                            {"params": [self.tau], "lr": cfg.lr_translation}], eps=1e-15)
 
     def active(self, view: int) -> bool:
+        """True when ``view``'s panorama has a correction being learnt (not the anchor)."""
         g = self.group_of_view[view]
         return g >= 0 and g != self.anchor
 
@@ -137,7 +140,7 @@ class PoseRefiner:
 
 
 def make_refiner(groups: Sequence[int], cams: Sequence[Tensor], cfg: PoseRefineConfig,
-                 device: torch.device) -> Optional[PoseRefiner]:
+                 device: torch.device) -> PoseRefiner | None:
     """The corrections when enabled and at least two panoramas have captured views, else None."""
     if not cfg.enabled or len({g for g in groups if g >= 0}) < 2:
         return None
@@ -156,7 +159,7 @@ def pose_change(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
     return math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))), float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
 
 
-def refine_world_from_cam(world_from_cam: np.ndarray, m: Optional[np.ndarray]) -> np.ndarray:
+def refine_world_from_cam(world_from_cam: np.ndarray, m: np.ndarray | None) -> np.ndarray:
     """``inv(M) @ world_from_cam`` (the refined pose), or the pose unchanged without a correction."""
     if m is None:
         return np.asarray(world_from_cam, np.float64)

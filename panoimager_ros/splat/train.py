@@ -240,7 +240,7 @@ class _Loop:
                                                                      "reset": 0})
     stop_reason: str = "completed"
     steps_run: int = 0
-    refiner: Optional[PoseRefiner] = None  # the panoramas' pose corrections, when enabled
+    refiner: PoseRefiner | None = None  # the panoramas' pose corrections, when enabled
 
 
 def _means_lr(cfg: SplatConfig, extent: float, step: int) -> float:
@@ -392,16 +392,16 @@ def _run(model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState, 
         for group in opt.param_groups:
             if group["name"] == "means":
                 group["lr"] = _means_lr(cfg, extent, step)
-        refine = loop.refiner is not None and step >= cfg.pose_refine.start_fraction * cfg.iterations
-        if refine:
-            pv.cam = loop.refiner.refined_cam(k)  # differentiable in the panorama's correction
+        refiner = loop.refiner if step >= cfg.pose_refine.start_fraction * cfg.iterations else None
+        if refiner is not None:
+            pv.cam = refiner.refined_cam(k)  # differentiable in the panorama's correction
         bad, values, meta = _one_step(model, opt, pv, views, cfg, bg)
-        if refine:
+        if refiner is not None:
             if bad is None:
-                loop.refiner.step()
+                refiner.step()
             else:
-                loop.refiner.optimizer.zero_grad(set_to_none=True)
-            pv.cam = loop.refiner.refined_cam(k).detach()  # what L_g's sources and the next draw see
+                refiner.optimizer.zero_grad(set_to_none=True)
+            pv.cam = refiner.refined_cam(k).detach()  # what L_g's sources and the next draw see
         loop.steps_run = step + 1
         if bad is not None:
             if _bad_step(loop, step, bad, cfg):
