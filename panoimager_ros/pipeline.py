@@ -109,7 +109,7 @@ def run_pipeline(
     completion = _run_completion(panos, charts, prior, cfg, report, cancel, timings)
     cancel.raise_if_cancelled("completion")
 
-    fit = _run_splat(charts, prior, completion, cfg, report, cancel, timings)
+    fit = _run_splat(charts, prior, completion, with_pose_refine_resolved(cfg, regime), report, cancel, timings)
     warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
     prior = refined_prior(prior, charts, fit)
     result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime)
@@ -261,6 +261,19 @@ def _train_views(charts: list[Chart], prior: PriorResult, completion: Optional[C
     return views
 
 
+def with_pose_refine_resolved(cfg: PipelineConfig, regime: Any) -> PipelineConfig:
+    """``splat.pose_refine.mode = auto`` -> on for a pure-rotation or weak-parallax regime, else off."""
+    from panoimager_ros.prior.regime import MotionRegime
+    from panoimager_ros.splat.pose_refine import PoseRefineMode
+
+    pr = cfg.splat.pose_refine
+    if pr.mode is not PoseRefineMode.AUTO:
+        return cfg
+    weak = getattr(regime, "label", None) in (MotionRegime.PURE_ROTATION, MotionRegime.WEAK_PARALLAX)
+    mode = PoseRefineMode.ON if weak else PoseRefineMode.OFF
+    return dataclasses.replace(cfg, splat=dataclasses.replace(cfg.splat, pose_refine=dataclasses.replace(pr, mode=mode)))
+
+
 def refined_prior(prior: PriorResult, charts: list[Chart], fit: Any) -> PriorResult:
     """The prior with the fit's pose corrections applied (splat/pose_refine.py), or unchanged.
 
@@ -292,5 +305,6 @@ def _run_splat(charts, prior, completion, cfg, report, cancel, timings):  # noqa
     views = _train_views(charts, prior, completion, cfg.prior.mask)
     report("splat", 0.0, f"fitting Gaussians to {len(views)} views")
     fit = fit_gaussians(views, cfg.splat, progress=report, cancel=cancel)
+    fit.diagnostics["pose_refine_mode"] = cfg.splat.pose_refine.mode.value  # as resolved for this regime
     timings["splat"] = time.perf_counter() - t0
     return fit

@@ -126,7 +126,7 @@ def test_pose_refinement_moves_panoramas_and_their_charts_together(capture) -> N
     moves with its panorama, the size of each correction is reported, and exact poses stay near exact."""
     from panoimager_ros.splat.pose_refine import pose_change
 
-    overrides = [*TINY, "splat.iterations=40", "splat.pose_refine.enabled=true", "splat.pose_refine.start_fraction=0"]
+    overrides = [*TINY, "splat.iterations=40", "splat.pose_refine.mode=on", "splat.pose_refine.start_fraction=0"]
     res = run_pipeline(capture.panoramas, make_config("fast", overrides=overrides, prior="oracle"))
     sizes = res.fit.diagnostics["pose_refine"]
     assert sorted(sizes) == [0, 1, 2] and sizes[0] == {"rotation_deg": 0.0, "centre_shift": 0.0}
@@ -138,3 +138,19 @@ def test_pose_refinement_moves_panoramas_and_their_charts_together(capture) -> N
     for pano, pose in zip(capture.panoramas, res.prior.pano_world_from_cam):
         deg, dist = pose_change(pano.world_from_cam_gt, pose)  # oracle poses: refinement must not wreck them
         assert deg < 1.0 and dist < 0.05
+
+
+def test_pose_refinement_auto_follows_the_motion_regime() -> None:
+    from types import SimpleNamespace
+
+    from panoimager_ros.pipeline import with_pose_refine_resolved
+    from panoimager_ros.prior.regime import MotionRegime
+    from panoimager_ros.splat.pose_refine import PoseRefineMode
+
+    cfg = make_config("fast")
+    assert cfg.splat.pose_refine.mode is PoseRefineMode.AUTO
+    for label, want in ((MotionRegime.PURE_ROTATION, PoseRefineMode.ON), (MotionRegime.WEAK_PARALLAX, PoseRefineMode.ON),
+                        (MotionRegime.WELL_CONDITIONED, PoseRefineMode.OFF), (None, PoseRefineMode.OFF)):
+        assert with_pose_refine_resolved(cfg, SimpleNamespace(label=label)).splat.pose_refine.mode is want
+    forced = make_config("fast", overrides=["splat.pose_refine.mode=off"])
+    assert with_pose_refine_resolved(forced, SimpleNamespace(label=MotionRegime.WEAK_PARALLAX)) is forced

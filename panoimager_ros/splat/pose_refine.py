@@ -19,6 +19,7 @@ are not refined. ``M`` is handed back in the caller's world units; the pipeline 
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, fields
 from typing import Optional, Sequence
@@ -30,11 +31,18 @@ from torch import Tensor
 from panoimager_ros.errors import ConfigError
 
 
+class PoseRefineMode(enum.Enum):
+    OFF = "off"  # the prior's poses are final
+    ON = "on"  # learn one rotation + centre shift per panorama (the first is the anchor)
+    AUTO = "auto"  # ON when the prior's motion regime is pure rotation or weak parallax (the pipeline
+    #   decides: there the prior dropped or barely measured the translations); fit_gaussians alone: OFF
+
+
 @dataclass
 class PoseRefineConfig:
-    """Per-panorama pose corrections learnt with the Gaussians (off: the prior's poses are final)."""
+    """Per-panorama pose corrections learnt with the Gaussians (BENCHMARKS §8.2)."""
 
-    enabled: bool = False  # learn one rotation + centre shift per panorama (the first is the anchor)
+    mode: PoseRefineMode = PoseRefineMode.AUTO  # off | on | auto (on for pure-rotation and weak-parallax scans)
     lr_rotation: float = 5e-4  # Adam lr of the axis-angle correction (rad per step)
     lr_translation: float = 5e-4  # Adam lr of the centre shift (fit-world units per step: median depth = 2)
     start_fraction: float = 0.1  # corrections start after this fraction of the steps (first a coarse model)
@@ -44,7 +52,10 @@ class PoseRefineConfig:
     def validate(self) -> None:
         for f in fields(self):
             val = getattr(self, f.name)
-            if f.name != "enabled" and not (math.isfinite(val) and val >= 0.0):
+            if f.name == "mode":
+                if not isinstance(val, PoseRefineMode):
+                    raise ConfigError("splat.pose_refine.mode", f"expected off|on|auto, got {val!r}")
+            elif not (math.isfinite(val) and val >= 0.0):
                 raise ConfigError(f"splat.pose_refine.{f.name}", f"expected a finite number >= 0, got {val}")
         if self.start_fraction >= 1.0:
             raise ConfigError("splat.pose_refine.start_fraction", f"expected < 1, got {self.start_fraction}")
@@ -138,8 +149,8 @@ class PoseRefiner:
 
 def make_refiner(groups: Sequence[int], cams: Sequence[Tensor], cfg: PoseRefineConfig,
                  device: torch.device) -> Optional[PoseRefiner]:
-    """The corrections when enabled and at least two panoramas have captured views, else None."""
-    if not cfg.enabled or len({g for g in groups if g >= 0}) < 2:
+    """The corrections when the mode is ON and at least two panoramas have captured views, else None."""
+    if cfg.mode is not PoseRefineMode.ON or len({g for g in groups if g >= 0}) < 2:
         return None
     return PoseRefiner(groups, cams, cfg, device)
 

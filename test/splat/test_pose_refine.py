@@ -10,8 +10,9 @@ import torch
 
 from panoimager_ros.errors import ConfigError
 from panoimager_ros.geometry.se3 import make_pose
-from panoimager_ros.splat.pose_refine import (PoseRefineConfig, PoseRefiner, axis_angle_to_matrix, camera_centre,
-                                              correction_matrix, make_refiner, pose_change, refine_world_from_cam)
+from panoimager_ros.splat.pose_refine import (PoseRefineConfig, PoseRefineMode, PoseRefiner, axis_angle_to_matrix,
+                                              camera_centre, correction_matrix, make_refiner, pose_change,
+                                              refine_world_from_cam)
 
 
 def _rot(axis: np.ndarray, deg: float) -> np.ndarray:
@@ -59,7 +60,7 @@ def test_refiner_anchors_the_first_panorama_and_learns_a_shift() -> None:
     cams[1][:3, 3] = torch.tensor([-0.5, 0.0, 0.0])  # panorama 1 at x = 0.5 (prior)
     truth = cams[1].clone()
     truth[:3, 3] -= true_shift  # the real camera is at 0.5 + shift
-    cfg = PoseRefineConfig(enabled=True, lr_rotation=2e-3, lr_translation=5e-3)
+    cfg = PoseRefineConfig(mode=PoseRefineMode.ON, lr_rotation=2e-3, lr_translation=5e-3)
     refiner = make_refiner([0, 1, -1], [cams[0], cams[1], torch.eye(4)], cfg, torch.device("cpu"))
     assert isinstance(refiner, PoseRefiner) and not refiner.active(0) and refiner.active(1) and not refiner.active(2)
     target = pts @ truth[:3, :3].T + truth[:3, 3]
@@ -79,15 +80,18 @@ def test_refiner_anchors_the_first_panorama_and_learns_a_shift() -> None:
 
 
 def test_clamp_bounds_a_runaway_correction_and_config_is_validated() -> None:
-    cfg = PoseRefineConfig(enabled=True, lr_translation=10.0, max_translation=0.1)
+    cfg = PoseRefineConfig(mode=PoseRefineMode.ON, lr_translation=10.0, max_translation=0.1)
     refiner = PoseRefiner([0, 1], [torch.eye(4), torch.eye(4)], cfg, torch.device("cpu"))
     for _ in range(5):
         (refiner.refined_cam(1)[:3, 3].sum() * -1e6).backward()
         refiner.step()
     assert float(refiner.tau[1].detach().norm()) <= 0.1 + 1e-6
     assert make_refiner([0, 0, -1], [torch.eye(4)] * 3, cfg, torch.device("cpu")) is None  # one panorama: nothing
-    assert make_refiner([0, 1], [torch.eye(4)] * 2, PoseRefineConfig(enabled=False), torch.device("cpu")) is None
+    assert make_refiner([0, 1], [torch.eye(4)] * 2, PoseRefineConfig(mode=PoseRefineMode.OFF), torch.device("cpu")) is None
     with pytest.raises(ConfigError, match="splat.pose_refine.lr_rotation"):
         PoseRefineConfig(lr_rotation=-1.0).validate()
+    with pytest.raises(ConfigError, match="splat.pose_refine.mode"):
+        PoseRefineConfig(mode="on").validate()  # type: ignore[arg-type]  # a string is not the enum
+    assert make_refiner([0, 1], [torch.eye(4)] * 2, PoseRefineConfig(), torch.device("cpu")) is None  # AUTO: off here
     with pytest.raises(ConfigError, match="start_fraction"):
         PoseRefineConfig(start_fraction=1.0).validate()
