@@ -19,9 +19,10 @@ are not refined. ``M`` is handed back in the caller's world units; the pipeline 
 
 from __future__ import annotations
 
+import enum
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from typing import Optional, Sequence
 
 import numpy as np
 import torch
@@ -30,11 +31,18 @@ from torch import Tensor
 from panoimager_ros.core.errors import ConfigError
 
 
+class PoseRefineMode(enum.Enum):
+    OFF = "off"  # the prior's poses are final
+    ON = "on"  # learn one rotation + centre shift per panorama (the first is the anchor)
+    AUTO = "auto"  # ON when the prior's motion regime is pure rotation or weak parallax (the pipeline
+    #   decides: there the prior dropped or barely measured the translations); fit_gaussians alone: OFF
+
+
 @dataclass
 class PoseRefineConfig:
-    """Per-panorama pose corrections learnt with the Gaussians (off: the prior's poses are final)."""
+    """Per-panorama pose corrections learnt with the Gaussians (BENCHMARKS §8.2)."""
 
-    enabled: bool = False  # learn one rotation + centre shift per panorama (the first is the anchor)
+    mode: PoseRefineMode = PoseRefineMode.AUTO  # off | on | auto (on for pure-rotation and weak-parallax scans)
     lr_rotation: float = 5e-4  # Adam lr of the axis-angle correction (rad per step)
     lr_translation: float = 5e-4  # Adam lr of the centre shift (fit-world units per step: median depth = 2)
     start_fraction: float = 0.1  # corrections start after this fraction of the steps (first a coarse model)
@@ -42,10 +50,12 @@ class PoseRefineConfig:
     max_translation: float = 0.25  # ... and this centre shift (fit-world units), so a bad step cannot run away
 
     def validate(self) -> None:
-        """Raise ConfigError (full dotted key) on an out-of-range setting."""
         for f in fields(self):
             val = getattr(self, f.name)
-            if f.name != "enabled" and not (math.isfinite(val) and val >= 0.0):
+            if f.name == "mode":
+                if not isinstance(val, PoseRefineMode):
+                    raise ConfigError("splat.pose_refine.mode", f"expected off|on|auto, got {val!r}")
+            elif not (math.isfinite(val) and val >= 0.0):
                 raise ConfigError(f"splat.pose_refine.{f.name}", f"expected a finite number >= 0, got {val}")
         if self.start_fraction >= 1.0:
             raise ConfigError("splat.pose_refine.start_fraction", f"expected < 1, got {self.start_fraction}")
@@ -74,7 +84,6 @@ def correction_matrix(omega: Tensor, tau: Tensor, centre: Tensor) -> Tensor:  # 
 
 
 def camera_centre(cam_from_world: Tensor) -> Tensor:  # [4, 4] -> [3]
-    """World position of a camera's centre."""
     return -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
 
 
@@ -100,7 +109,6 @@ class PoseRefiner:
                                            {"params": [self.tau], "lr": cfg.lr_translation}], eps=1e-15)
 
     def active(self, view: int) -> bool:
-        """True when ``view``'s panorama has a correction being learnt (not the anchor)."""
         g = self.group_of_view[view]
         return g >= 0 and g != self.anchor
 
@@ -140,9 +148,9 @@ class PoseRefiner:
 
 
 def make_refiner(groups: Sequence[int], cams: Sequence[Tensor], cfg: PoseRefineConfig,
-                 device: torch.device) -> PoseRefiner | None:
-    """The corrections when enabled and at least two panoramas have captured views, else None."""
-    if not cfg.enabled or len({g for g in groups if g >= 0}) < 2:
+                 device: torch.device) -> Optional[PoseRefiner]:
+    """The corrections when the mode is ON and at least two panoramas have captured views, else None."""
+    if cfg.mode is not PoseRefineMode.ON or len({g for g in groups if g >= 0}) < 2:
         return None
     return PoseRefiner(groups, cams, cfg, device)
 
@@ -159,7 +167,7 @@ def pose_change(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
     return math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))), float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
 
 
-def refine_world_from_cam(world_from_cam: np.ndarray, m: np.ndarray | None) -> np.ndarray:
+def refine_world_from_cam(world_from_cam: np.ndarray, m: Optional[np.ndarray]) -> np.ndarray:
     """``inv(M) @ world_from_cam`` (the refined pose), or the pose unchanged without a correction."""
     if m is None:
         return np.asarray(world_from_cam, np.float64)
