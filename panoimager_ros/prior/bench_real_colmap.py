@@ -106,6 +106,21 @@ def timing(data: Path, height: int, chart_size: int) -> None:
               f"load {os.getloadavg()[0]:.1f}")
 
 
+def score_tum(root: Path, poses_tum: Path) -> None:
+    """Print the relative rotation / translation-direction errors of ``panoimager refine`` output poses.
+
+    The CLI reads a folder in file-name order, so the ground-truth rows are sorted the same way."""
+    from panoimager_ros.tum import read_tum
+
+    panos = load_set(root, "zind", 64)
+    rows = parse_zind_csv((root / "poses_metric.csv").read_text())
+    order = sorted(range(len(rows)), key=lambda k: Path(rows[k].image).name)
+    _, poses = read_tum(poses_tum)
+    rot, tdir = pair_errors(list(poses), [panos[k] for k in order])
+    print(f"{poses_tum}: relative rotation error max {max(rot):.2f} median {float(np.median(rot)):.2f} deg; "
+          f"translation direction max {max(tdir):.2f} median {float(np.median(tdir)):.2f} deg")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[3] / "shared" / "data")
@@ -113,9 +128,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--chart-size", type=int, default=96, help="splat chart size given to our prior (fast: 96)")
     ap.add_argument("--no-colmap", action="store_true", help="run ours only")
     ap.add_argument("--timing", action="store_true", help="CPU and wall time of ours on 4 panoramas per set, only")
+    ap.add_argument("--score-tum", type=Path, metavar="POSES_TUM",
+                    help="only score a refine output's poses.tum (ZInD, inputs in file-name order) against the GT")
     args = ap.parse_args(argv)
     if args.timing:
         return timing(args.data, args.height, args.chart_size)
+    if args.score_tum is not None:
+        return score_tum(args.data / ZIND_DIR, args.score_tum)
     rows, notes = [], []
     for which, folder in (("zind", ZIND_DIR), ("chester", CHESTER_DIR)):
         root = args.data / folder

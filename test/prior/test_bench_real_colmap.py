@@ -40,3 +40,28 @@ def test_main_skips_absent_sets(tmp_path: Path, capsys: pytest.CaptureFixture[st
     main(["--data", str(tmp_path), "--no-colmap"])
     out = capsys.readouterr().out
     assert "zind: skipped" in out and "chester: skipped" in out
+
+
+def test_score_tum_reads_poses_in_file_name_order(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A refine output's poses.tum is in file-name order; the CSV is not: the GT is sorted to match."""
+    import cv2
+
+    from panoimager_ros.prior.bench_real import zind_world_from_cam
+    from panoimager_ros.prior.bench_real_colmap import score_tum
+    from panoimager_ros.tum import write_tum
+
+    (tmp_path / "panos").mkdir()
+    rows = [("b", 0.0, 0.0, 10.0), ("a", 1.5, 0.2, 40.0), ("c", -1.0, 2.0, 95.0)]  # CSV order != name order
+    lines = ["complete_room,partial_room,pano,label,primary,x_m,y_m,yaw_deg,cam_height_m,ceiling_height_m,image"]
+    for name, x, y, yaw in rows:
+        cv2.imwrite(str(tmp_path / "panos" / f"{name}.jpg"), np.zeros((8, 16, 3), np.uint8))
+        lines.append(f"r,p,{name},l,False,{x},{y},{yaw},1.4,2.3,panos/{name}.jpg")
+    (tmp_path / "poses_metric.csv").write_text("\n".join(lines) + "\n")
+    by_name = sorted(rows)
+    poses = [zind_world_from_cam(x, y, yaw, 1.4) for _, x, y, yaw in by_name]
+    write_tum(tmp_path / "poses.tum", [0.0, 1.0, 2.0], poses)
+    score_tum(tmp_path, tmp_path / "poses.tum")
+    assert "rotation error max 0.00 median 0.00" in capsys.readouterr().out
+    write_tum(tmp_path / "poses.tum", [0.0, 1.0, 2.0], [zind_world_from_cam(x, y, yaw, 1.4) for _, x, y, yaw in rows])
+    score_tum(tmp_path, tmp_path / "poses.tum")  # CSV order is the wrong order: large errors
+    assert "rotation error max 0.00" not in capsys.readouterr().out
