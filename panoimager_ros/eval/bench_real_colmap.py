@@ -120,7 +120,7 @@ def score_tum(root: Path, poses_tum: Path) -> None:
     """Print the relative rotation / translation-direction errors of ``panoimager refine`` output poses.
 
     The CLI reads a folder in file-name order, so the ground-truth rows are sorted the same way."""
-    from panoimager_ros.tum import read_tum
+    from panoimager_ros.io.tum import read_tum
 
     panos = load_set(root, "zind", 64)
     rows = parse_zind_csv((root / "poses_metric.csv").read_text())

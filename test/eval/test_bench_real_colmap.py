@@ -46,9 +46,9 @@ def test_score_tum_reads_poses_in_file_name_order(tmp_path: Path, capsys: pytest
     """A refine output's poses.tum is in file-name order; the CSV is not: the GT is sorted to match."""
     import cv2
 
-    from panoimager_ros.prior.bench_real import zind_world_from_cam
-    from panoimager_ros.prior.bench_real_colmap import score_tum
-    from panoimager_ros.tum import write_tum
+    from panoimager_ros.eval.bench_real import zind_world_from_cam
+    from panoimager_ros.eval.bench_real_colmap import score_tum
+    from panoimager_ros.io.tum import write_tum
 
     (tmp_path / "panos").mkdir()
     rows = [("b", 0.0, 0.0, 10.0), ("a", 1.5, 0.2, 40.0), ("c", -1.0, 2.0, 95.0)]  # CSV order != name order
