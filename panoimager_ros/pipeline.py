@@ -271,7 +271,8 @@ def with_pose_refine_resolved(cfg: PipelineConfig, regime: Any) -> PipelineConfi
         return cfg
     weak = getattr(regime, "label", None) in (MotionRegime.PURE_ROTATION, MotionRegime.WEAK_PARALLAX)
     mode = PoseRefineMode.ON if weak else PoseRefineMode.OFF
-    return dataclasses.replace(cfg, splat=dataclasses.replace(cfg.splat, pose_refine=dataclasses.replace(pr, mode=mode)))
+    splat = dataclasses.replace(cfg.splat, pose_refine=dataclasses.replace(pr, mode=mode))
+    return dataclasses.replace(cfg, splat=splat)
 
 
 def refined_prior(prior: PriorResult, charts: list[Chart], fit: Any) -> PriorResult:

@@ -32,6 +32,8 @@ from panoimager_ros.errors import ConfigError
 
 
 class PoseRefineMode(enum.Enum):
+    """Whether the fit refines the panorama poses."""
+
     OFF = "off"  # the prior's poses are final
     ON = "on"  # learn one rotation + centre shift per panorama (the first is the anchor)
     AUTO = "auto"  # ON when the prior's motion regime is pure rotation or weak parallax (the pipeline
@@ -50,6 +52,7 @@ class PoseRefineConfig:
     max_translation: float = 0.25  # ... and this centre shift (fit-world units), so a bad step cannot run away
 
     def validate(self) -> None:
+        """Raise ConfigError naming the first bad field (full dotted key)."""
         for f in fields(self):
             val = getattr(self, f.name)
             if f.name == "mode":
@@ -84,6 +87,7 @@ def correction_matrix(omega: Tensor, tau: Tensor, centre: Tensor) -> Tensor:  # 
 
 
 def camera_centre(cam_from_world: Tensor) -> Tensor:  # [4, 4] -> [3]
+    """The world position of a camera: ``-R^T t``."""
     return -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
 
 
@@ -109,6 +113,7 @@ class PoseRefiner:
                                            {"params": [self.tau], "lr": cfg.lr_translation}], eps=1e-15)
 
     def active(self, view: int) -> bool:
+        """True when the view's pose is corrected (a captured view of a panorama other than the anchor)."""
         g = self.group_of_view[view]
         return g >= 0 and g != self.anchor
 
