@@ -119,7 +119,8 @@ def timing(data: Path, height: int, chart_size: int) -> None:
 def score_tum(root: Path, poses_tum: Path) -> None:
     """Print the relative rotation / translation-direction errors of ``panoimager refine`` output poses.
 
-    The CLI reads a folder in file-name order, so the ground-truth rows are sorted the same way."""
+    The CLI reads a folder in file-name order, so the ground-truth rows are sorted the same way.
+    """
     from panoimager_ros.io.tum import read_tum
 
     panos = load_set(root, "zind", 64)

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import Optional, Sequence
 
 import numpy as np
 import torch
@@ -153,7 +153,7 @@ class PoseRefiner:
 
 
 def make_refiner(groups: Sequence[int], cams: Sequence[Tensor], cfg: PoseRefineConfig,
-                 device: torch.device) -> Optional[PoseRefiner]:
+                 device: torch.device) -> PoseRefiner | None:
     """The corrections when the mode is ON and at least two panoramas have captured views, else None."""
     if cfg.mode is not PoseRefineMode.ON or len({g for g in groups if g >= 0}) < 2:
         return None
@@ -172,7 +172,7 @@ def pose_change(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
     return math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))), float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
 
 
-def refine_world_from_cam(world_from_cam: np.ndarray, m: Optional[np.ndarray]) -> np.ndarray:
+def refine_world_from_cam(world_from_cam: np.ndarray, m: np.ndarray | None) -> np.ndarray:
     """``inv(M) @ world_from_cam`` (the refined pose), or the pose unchanged without a correction."""
     if m is None:
         return np.asarray(world_from_cam, np.float64)

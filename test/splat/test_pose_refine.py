@@ -10,9 +10,17 @@ import torch
 
 from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.geometry.se3 import make_pose
-from panoimager_ros.splat.pose_refine import (PoseRefineConfig, PoseRefineMode, PoseRefiner, axis_angle_to_matrix,
-                                              camera_centre, correction_matrix, make_refiner, pose_change,
-                                              refine_world_from_cam)
+from panoimager_ros.splat.pose_refine import (
+    PoseRefineConfig,
+    PoseRefineMode,
+    PoseRefiner,
+    axis_angle_to_matrix,
+    camera_centre,
+    correction_matrix,
+    make_refiner,
+    pose_change,
+    refine_world_from_cam,
+)
 
 
 def _rot(axis: np.ndarray, deg: float) -> np.ndarray:
