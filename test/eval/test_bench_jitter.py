@@ -31,7 +31,8 @@ def test_novel_poses_are_at_the_centre_and_20_to_30_cm_away() -> None:
 
 
 def test_one_row_end_to_end() -> None:
-    row = run_row("j0", "fast", 32, "oracle", 0, TINY, eval_height=16)
+    # oracle poses, refinement off: the ATE is then exactly the oracle's (zero)
+    row = run_row("j0", "fast", 32, "oracle", 0, [*TINY, "splat.pose_refine.mode=off"], eval_height=16)
     assert row["regime"] == row["gt_regime"] == "pure_rotation"
     assert row["coverage_min"] > 0.98 and 0 < row["captured_min"] <= row["captured_mean"]
     assert row["yaw_psnr"] > 0 and row["trans_psnr"] > 0 and row["ate_m"] < 1e-6
