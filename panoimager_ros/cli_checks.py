@@ -12,7 +12,7 @@ import math
 import os
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -56,20 +56,24 @@ def _raise_interrupted(signum: int, _frame: Any) -> None:
     raise Interrupted(f"signal {signum}")
 
 
-def install_termination_handler() -> Callable[[], None]:
-    """SIGTERM -> :class:`Terminated`, SIGINT -> :class:`Interrupted`, so atomic_dir removes
-    ``OUT.partial``, the old output stays, and the exit code is 143 or 130 every time.
-
-    Returns a function that restores the previous handlers.
-    """
-    previous = {sig: signal.signal(sig, handler)
-                for sig, handler in ((signal.SIGTERM, _raise_terminated), (signal.SIGINT, _raise_interrupted))}
+def install_signal_handlers(handlers: Mapping[int, Any]) -> Callable[[], None]:
+    """Install ``{signal: handler}``; returns a function that restores the previous handlers."""
+    previous = {sig: signal.signal(sig, handler) for sig, handler in handlers.items()}
 
     def restore() -> None:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
     return restore
+
+
+def install_termination_handler() -> Callable[[], None]:
+    """SIGTERM -> :class:`Terminated`, SIGINT -> :class:`Interrupted`, so atomic_dir removes
+    ``OUT.partial``, the old output stays, and the exit code is 143 or 130 every time.
+
+    Returns a function that restores the previous handlers.
+    """
+    return install_signal_handlers({signal.SIGTERM: _raise_terminated, signal.SIGINT: _raise_interrupted})
 
 
 def parse_pose(text: str) -> np.ndarray:

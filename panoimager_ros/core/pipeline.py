@@ -281,7 +281,7 @@ def with_pose_refine_resolved(cfg: PipelineConfig, regime: Any) -> PipelineConfi
     pr = cfg.splat.pose_refine
     if pr.mode is not PoseRefineMode.AUTO:
         return cfg
-    weak = getattr(regime, "label", None) in (MotionRegime.PURE_ROTATION, MotionRegime.WEAK_PARALLAX)
+    weak = regime.label in (MotionRegime.PURE_ROTATION, MotionRegime.WEAK_PARALLAX)
     mode = PoseRefineMode.ON if weak else PoseRefineMode.OFF
     splat = dataclasses.replace(cfg.splat, pose_refine=dataclasses.replace(pr, mode=mode))
     return dataclasses.replace(cfg, splat=splat)
@@ -296,7 +296,7 @@ def refined_prior(prior: PriorResult, charts: list[Chart], fit: Any) -> PriorRes
     """
     from panoimager_ros.splat.pose_refine import pose_change, refine_world_from_cam
 
-    corr = getattr(fit, "pose_corrections", None) or {}
+    corr = fit.pose_corrections
     if not corr:
         return prior
     poses = [refine_world_from_cam(p, corr.get(k)) for k, p in enumerate(prior.pano_world_from_cam)]

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from msg_adapters.errors import MessageError
-from panoimager_ros.cli_checks import OneLineParser
+from panoimager_ros.cli_checks import OneLineParser, install_signal_handlers
 from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.ros.replay_checks import publishable_topics
 from panoimager_ros.ros.replay_publish import replay_to_ros
@@ -70,20 +70,13 @@ def _stop_on_signals(stop: threading.Event) -> Callable[[], None]:
     rclpy's own SIGINT handler is not used: it shuts the context down at once, and a publish then in
     flight fails with an RCLError traceback. Returns a function that restores the previous handlers.
     """
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def on_signal(_signum: int, _frame: Any) -> None:
         stop.set()
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
-    def restore() -> None:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-    for sig in previous:
-        signal.signal(sig, on_signal)
-    return restore
+    return install_signal_handlers({signal.SIGINT: on_signal, signal.SIGTERM: on_signal})
 
 
 def _run_ros(replayer: BagReplayer) -> int:

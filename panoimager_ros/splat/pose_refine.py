@@ -131,9 +131,6 @@ class PoseRefiner:
             self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
         with torch.no_grad():
-            if self.anchor is not None:
-                self.omega[self.slot[self.anchor]] = 0.0
-                self.tau[self.slot[self.anchor]] = 0.0
             _clamp_rows(self.omega, math.radians(self.cfg.max_rotation_deg))
             _clamp_rows(self.tau, self.cfg.max_translation)
             if not (torch.isfinite(self.omega).all() and torch.isfinite(self.tau).all()):
