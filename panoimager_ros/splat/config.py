@@ -122,6 +122,8 @@ class SplatConfig:
     switches: LossSwitches = field(default_factory=LossSwitches)  # ablation switches
     densify: DensifyPolicy = field(default_factory=DensifyPolicy)  # adaptive density control
     lg_neighbors: int = 2  # L_g: sources per view (its 1-2 most overlapping other views with depth)
+    lg_cache_mb: float = 128.0  # L_g: memory for its kept forward warps (MB, ~40 B per landed pixel; the fast
+    #   preset needs ~50, default ~100). Beyond it a warp is recomputed every step (same result, slower); 0 = never
     max_bad_steps: int = 5  # stop after this many consecutive non-finite steps
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)  # render background colour (RGB in [0, 1])
     backend: RasterBackend = RasterBackend.AUTO  # rasterizer backend
@@ -142,6 +144,8 @@ class SplatConfig:
         for key in ("iterations", "init_budget", "max_gaussians", "image_downscale", "max_bad_steps", "log_every"):
             if getattr(self, key) < 1:
                 raise ConfigError(key, f"must be >= 1, got {getattr(self, key)}")
+        if not (math.isfinite(self.lg_cache_mb) and self.lg_cache_mb >= 0.0):
+            raise ConfigError("lg_cache_mb", f"must be a finite number >= 0, got {self.lg_cache_mb}")
         if self.lg_neighbors < 0:
             raise ConfigError("lg_neighbors", f"must be >= 0, got {self.lg_neighbors}")
         if not 0.0 < self.init_opacity < 1.0:

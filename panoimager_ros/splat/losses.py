@@ -55,50 +55,73 @@ def gaussian_window(size: int = 11, sigma: float = 1.5, dtype: torch.dtype = tor
     return g[:, None] * g[None, :]
 
 
-def ssim_map(pred: Tensor, gt: Tensor, window: int = 11, sigma: float = 1.5) -> Tensor:  # -> [H, W]
-    """Per-pixel SSIM (mean over channels) with a Gaussian window, zero padding at the border."""
+@dataclass(frozen=True)
+class SsimTarget:
+    """The SSIM's statistics of a target image alone: constant through a fit, so a view keeps them."""
+
+    y: Tensor  # [1, C, H, W] the target, channels first
+    mu_y: Tensor  # [1, C, H, W] its windowed mean
+    syy: Tensor  # [1, C, H, W] its windowed variance
+    kernel: Tensor  # [C, 1, k, k] the Gaussian window, one per channel
+
+
+def _filter(t: Tensor, kernel: Tensor) -> Tensor:  # [1, C, H, W] -> [1, C, H, W]
+    return F.conv2d(t, kernel, padding=kernel.shape[-1] // 2, groups=kernel.shape[0])
+
+
+def ssim_target(gt: Tensor, window: int = 11, sigma: float = 1.5, dtype: torch.dtype | None = None) -> SsimTarget:
+    """Precompute the target side of :func:`ssim_map` for gt [H, W, C] (in ``dtype``, default gt's)."""
+    if gt.dim() != 3:
+        raise InputError("gt", f"an [H, W, C] image, got shape {tuple(gt.shape)}")
+    y = gt.to(dtype or gt.dtype).permute(2, 0, 1)[None]
+    k = gaussian_window(window, sigma, y.dtype, y.device).expand(y.shape[1], 1, window, window)
+    mu_y = _filter(y, k)
+    return SsimTarget(y, mu_y, _filter(y * y, k) - mu_y ** 2, k)
+
+
+def ssim_map(pred: Tensor, gt: Tensor, window: int = 11, sigma: float = 1.5,
+             target: SsimTarget | None = None) -> Tensor:  # -> [H, W]
+    """Per-pixel SSIM (mean over channels) with a Gaussian window, zero padding at the border.
+
+    ``target``: :func:`ssim_target` of gt (with this window), to skip its share of the work.
+    """
     _check_same(pred, gt, "pred", "gt")
     if pred.dim() != 3:
         raise InputError("pred", f"an [H, W, C] image, got shape {tuple(pred.shape)}")
-    c = pred.shape[2]
+    tg = ssim_target(gt, window, sigma, pred.dtype) if target is None else target
     x = pred.permute(2, 0, 1)[None]
-    y = gt.to(pred).permute(2, 0, 1)[None]
-    k = gaussian_window(window, sigma, pred.dtype, pred.device).expand(c, 1, window, window)
-
-    def filt(t: Tensor) -> Tensor:
-        return F.conv2d(t, k, padding=window // 2, groups=c)
-
-    mu_x, mu_y = filt(x), filt(y)
-    sxx = filt(x * x) - mu_x ** 2
-    syy = filt(y * y) - mu_y ** 2
-    sxy = filt(x * y) - mu_x * mu_y
-    num = (2 * mu_x * mu_y + SSIM_C1) * (2 * sxy + SSIM_C2)
-    den = (mu_x ** 2 + mu_y ** 2 + SSIM_C1) * (sxx + syy + SSIM_C2)
+    mu_x = _filter(x, tg.kernel)
+    sxx = _filter(x * x, tg.kernel) - mu_x ** 2
+    sxy = _filter(x * tg.y, tg.kernel) - mu_x * tg.mu_y
+    num = (2 * mu_x * tg.mu_y + SSIM_C1) * (2 * sxy + SSIM_C2)
+    den = (mu_x ** 2 + tg.mu_y ** 2 + SSIM_C1) * (sxx + tg.syy + SSIM_C2)
     return (num / den)[0].mean(0)
 
 
-def dssim(pred: Tensor, gt: Tensor, weight_map: Tensor | None = None) -> Tensor:
+def dssim(pred: Tensor, gt: Tensor, weight_map: Tensor | None = None, target: SsimTarget | None = None) -> Tensor:
     """Structural dissimilarity ``mean(w * (1 - SSIM))`` (= 1 - mean SSIM when w = 1). pred, gt: [H, W, C]."""
-    s = ssim_map(pred, gt)
+    s = ssim_map(pred, gt, target=target)
     return (_weight(weight_map, pred, "weight_map") * (1.0 - s)).mean()
 
 
 def photometric_loss(pred: Tensor, gt: Tensor, lambda_dssim: float = 0.2,
-                     weight_map: Tensor | None = None) -> Tensor:
+                     weight_map: Tensor | None = None, target: SsimTarget | None = None) -> Tensor:
     """``l_pho = (1 - lambda_dssim) L1 + lambda_dssim (1 - SSIM)``. pred, gt: [H, W, 3]."""
     out = (1.0 - lambda_dssim) * l1(pred, gt, weight_map)
     if lambda_dssim > 0:
-        out = out + lambda_dssim * dssim(pred, gt, weight_map)
+        out = out + lambda_dssim * dssim(pred, gt, weight_map, target)
     return out
 
 
 def color_term(pred: Tensor, gt: Tensor, synthetic: bool, omega: float, lambda_syn: float,
-               lambda_dssim: float = 0.2, pixel_weight: Tensor | None = None) -> Tensor:
+               lambda_dssim: float = 0.2, pixel_weight: Tensor | None = None,
+               target: SsimTarget | None = None) -> Tensor:
     """One view's share of L_c: l_pho for a captured view, ``lambda_syn * omega_t * l_pho`` for a synthesized one.
 
-    pred, gt: [H, W, 3]; pixel_weight: [H, W] (e.g. the completion's pixel reliability).
+    pred, gt: [H, W, 3]; pixel_weight: [H, W] (e.g. the completion's pixel reliability); target:
+    gt's :func:`ssim_target`, when kept.
     """
-    pho = photometric_loss(pred, gt, lambda_dssim, pixel_weight)
+    pho = photometric_loss(pred, gt, lambda_dssim, pixel_weight, target)
     return lambda_syn * omega * pho if synthetic else pho
 
 
@@ -158,17 +181,43 @@ def _project(pts: Tensor, k: Tensor, cam_from_world: Tensor) -> tuple[Tensor, Te
     return uv, z
 
 
-@torch.no_grad()
-def reprojected_depth(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, K_dst: Tensor,
-                      cam_from_world_dst: Tensor, dst_hw: tuple[int, int], dst_depth: Tensor | None = None,
-                      near: float = 1e-3) -> Reprojection:
-    """Forward-warp a source z-depth [H, W] into a destination view with a z-buffer, and check it backward.
+@dataclass
+class ForwardSplat:
+    """The z-buffered forward warp of a source depth into a destination view.
 
-    Forward: valid source pixels p (depth > 0) are lifted, moved into the destination and
-    splatted to the nearest pixel; the nearest surface wins (``scatter_reduce('amin')``).
-    Backward: the destination depth at the landing pixel (``dst_depth`` [h, w], e.g. the current
-    rendered depth; D_proj itself when None) lifts the landing point back, it is projected into the
-    source, and ``phi`` is its pixel distance to p. Poses are OpenCV cam_from_world (4, 4).
+    It depends on the two views only (not on the rendered depth), so a fit can keep it while
+    neither pose moves; :func:`check_backward` then adds the forward-backward residual.
+    """
+
+    pix: Tensor  # [P] int64 the destination pixels (flat index) where a source point landed, ascending
+    d_at: Tensor  # [P] float64 the z-buffered z-depth D_proj there (the nearest point's)
+    q: Tensor  # [P, 2] float64 the winning point's exact landing position (u, v) in the destination
+    uv_src: Tensor  # [P, 2] float32 the winning point's source pixel (u, v): integers, exact in float32
+    hw: tuple[int, int]  # destination (h, w)
+
+    def d_proj(self) -> Tensor:  # -> [h * w] float64, 0 where nothing landed
+        """D_proj as a flat map."""
+        h, w = self.hw
+        return torch.zeros(h * w, dtype=torch.float64, device=self.d_at.device).index_put_((self.pix,), self.d_at)
+
+    def landed(self) -> Tensor:  # -> [h * w] bool
+        """Where a source point landed, as a flat mask."""
+        h, w = self.hw
+        return torch.zeros(h * w, dtype=torch.bool, device=self.pix.device).index_fill_(0, self.pix, True)
+
+    def nbytes(self) -> int:
+        """Memory held by the tensors (bytes)."""
+        return sum(t.element_size() * t.numel() for t in (self.pix, self.d_at, self.q, self.uv_src))
+
+
+@torch.no_grad()
+def forward_splat(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, K_dst: Tensor,
+                  cam_from_world_dst: Tensor, dst_hw: tuple[int, int], near: float = 1e-3) -> ForwardSplat:
+    """Forward-warp a source z-depth [H, W] into a destination view with a z-buffer.
+
+    Valid source pixels p (depth > 0) are lifted, moved into the destination and splatted to the
+    nearest pixel; the nearest surface wins (``scatter_reduce('amin')``, ties: the first point).
+    Poses are OpenCV cam_from_world (4, 4).
     """
     h, w = dst_hw
     src = _as64(src_depth, src_depth.device if isinstance(src_depth, Tensor) else "cpu")
@@ -187,16 +236,41 @@ def reprojected_depth(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tens
     cand = torch.where(z <= zbuf[lin], idx, torch.full_like(idx, len(z)))
     win = torch.full((h * w,), len(z), dtype=torch.long, device=dev).scatter_reduce(0, lin, cand, "amin")
     landed = win < len(z)
-    d_proj = torch.where(landed, zbuf, torch.zeros_like(zbuf))
+    pix = torch.nonzero(landed, as_tuple=True)[0]
+    return ForwardSplat(pix, zbuf[pix], q[win[pix]], uv_src[win[pix]].to(torch.float32), (h, w))
+
+
+@torch.no_grad()
+def check_backward(fs: ForwardSplat, K_src: Tensor, cam_from_world_src: Tensor, K_dst: Tensor,
+                   cam_from_world_dst: Tensor, dst_depth: Tensor | None = None, near: float = 1e-3,
+                   dtype: torch.dtype = torch.float32) -> Reprojection:
+    """Add the backward check to a forward warp: the destination depth at the landing pixel
+    (``dst_depth`` [h, w], e.g. the current rendered depth; D_proj itself when None) lifts the
+    landing point back, it is projected into the source, and ``phi`` is its pixel distance to p.
+    """
+    h, w = fs.hw
+    dev = fs.d_at.device
+    ks, kd, ts, td = (_as64(m, dev) for m in (K_src, K_dst, cam_from_world_src, cam_from_world_dst))
+    d_proj = fs.d_proj()
     back = d_proj if dst_depth is None else _as64(dst_depth, dev).reshape(-1)
     phi = torch.full((h * w,), math.inf, dtype=torch.float64, device=dev)
-    pix = torch.nonzero(landed & (back > 0), as_tuple=True)[0]
-    wi = win[pix]
-    p_back, z_back = _project(_lift(back[pix], q[wi], kd, torch.linalg.inv(td)), ks, ts)
-    dist = (p_back - uv_src[wi]).norm(dim=1)
+    sel = back[fs.pix] > 0
+    pix = fs.pix[sel]
+    p_back, z_back = _project(_lift(back[pix], fs.q[sel], kd, torch.linalg.inv(td)), ks, ts)
+    dist = (p_back - fs.uv_src[sel].to(torch.float64)).norm(dim=1)
     phi[pix] = torch.where(z_back > near, dist, torch.full_like(dist, math.inf))
+    return Reprojection(d_proj.reshape(h, w).to(dtype), phi.reshape(h, w).to(dtype), fs.landed().reshape(h, w))
+
+
+def reprojected_depth(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, K_dst: Tensor,
+                      cam_from_world_dst: Tensor, dst_hw: tuple[int, int], dst_depth: Tensor | None = None,
+                      near: float = 1e-3) -> Reprojection:
+    """Forward-warp a source z-depth [H, W] into a destination view with a z-buffer, and check it
+    backward: :func:`forward_splat` then :func:`check_backward` (see both).
+    """
+    fs = forward_splat(src_depth, K_src, cam_from_world_src, K_dst, cam_from_world_dst, dst_hw, near)
     dtype = src_depth.dtype if isinstance(src_depth, Tensor) and src_depth.is_floating_point() else torch.float32
-    return Reprojection(d_proj.reshape(h, w).to(dtype), phi.reshape(h, w).to(dtype), landed.reshape(h, w))
+    return check_backward(fs, K_src, cam_from_world_src, K_dst, cam_from_world_dst, dst_depth, near, dtype)
 
 
 def fb_weight(phi: Tensor, tau: float) -> Tensor:  # [h, w] -> [h, w]

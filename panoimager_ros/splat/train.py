@@ -75,6 +75,7 @@ class _Prepared:
     synthetic: bool
     hw: tuple[int, int]
     sources: list[int] = field(default_factory=list)  # L_g source views (indices into the prepared list)
+    ssim: L.SsimTarget | None = None  # the image's SSIM statistics (constant), when L_c uses the SSIM
 
 
 # ------------------------------------------------------------ view preparation
@@ -136,8 +137,21 @@ def _prepare(v: TrainView, cfg: SplatConfig, dev: torch.device) -> _Prepared:
             ok &= conf >= cfg.loss.depth_conf_threshold
         confident = torch.where(ok, depth, torch.zeros_like(depth))
     img = req(v.image)
+    ssim = L.ssim_target(img) if cfg.loss.lambda_dssim > 0 else None
     return _Prepared(img, req(v.cam_from_world), req(v.K), depth, conf, t(v.pixel_weight), confident,
-                     float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])))
+                     float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])), ssim=ssim)
+
+
+def _depth_samples(v: _Prepared, samples: int) -> Tensor | None:  # -> [M, 3] float64 world points, or None
+    """Up to ``samples`` of view v's confident depth pixels, evenly spaced in raster order, lifted to the world."""
+    if v.confident_depth is None:
+        return None
+    vs, us = torch.nonzero(v.confident_depth > 0, as_tuple=True)
+    if len(vs) == 0:
+        return None
+    sel = torch.linspace(0, len(vs) - 1, min(samples, len(vs))).long()
+    uv = torch.stack([us[sel], vs[sel]], 1).double()
+    return L._lift(v.confident_depth[vs[sel], us[sel]].double(), uv, v.K.double(), torch.linalg.inv(v.cam.double()))
 
 
 def lg_sources(views: Sequence[_Prepared], k: int, samples: int = 400) -> list[list[int]]:
@@ -146,21 +160,16 @@ def lg_sources(views: Sequence[_Prepared], k: int, samples: int = 400) -> list[l
     Overlap = fraction of a subsample of the source's confident depth pixels that project inside the view.
     """
     centres = [camera_center(v.cam.double().cpu().numpy()) for v in views]
+    points = [_depth_samples(v, samples) if k > 0 else None for v in views]
     out: list[list[int]] = []
     for i, dst in enumerate(views):
         scored = []
-        for j, src in enumerate(views):
-            if j == i or src.confident_depth is None or k == 0:
+        k_dst, cam_dst = dst.K.double(), dst.cam.double()
+        h, w = dst.hw
+        for j, pts in enumerate(points):
+            if j == i or pts is None:
                 continue
-            vs, us = torch.nonzero(src.confident_depth > 0, as_tuple=True)
-            if len(vs) == 0:
-                continue
-            sel = torch.linspace(0, len(vs) - 1, min(samples, len(vs))).long()
-            uv = torch.stack([us[sel], vs[sel]], 1).double()
-            pts = L._lift(src.confident_depth[vs[sel], us[sel]].double(), uv, src.K.double(),
-                          torch.linalg.inv(src.cam.double()))
-            q, z = L._project(pts, dst.K.double(), dst.cam.double())
-            h, w = dst.hw
+            q, z = L._project(pts, k_dst, cam_dst)
             inside = (z > 0) & (q[:, 0] > -0.5) & (q[:, 0] < w - 0.5) & (q[:, 1] > -0.5) & (q[:, 1] < h - 0.5)
             score = float(inside.double().mean())
             if score > 0.05:
@@ -184,21 +193,53 @@ def scene_extent(views: Sequence[_Prepared], model: GaussianModel) -> float:
 
 
 # ------------------------------------------------------------ losses of one step
+class WarpCache:
+    """L_g's forward warps (source depth into a view), kept while neither pose moves and the memory
+    budget allows: the warp needs no rendered depth, so only its backward check runs per step.
+    """
+
+    def __init__(self, budget_mb: float) -> None:
+        self.budget_bytes = int(budget_mb * 1e6)  # keep warps up to this many bytes in all
+        self.used_bytes = 0
+        self.kept: dict[tuple[int, int], tuple[Tensor, Tensor, L.ForwardSplat]] = {}  # (id(dst), j) ->
+        #   (source cam, destination cam, warp)
+        self.hits = 0  # warps served from the cache
+        self.misses = 0  # warps computed
+
+    def get(self, dst: _Prepared, src: _Prepared, j: int) -> L.ForwardSplat:
+        """The forward warp of source view j's confident depth into dst."""
+        assert src.confident_depth is not None  # lg_sources picks only views with confident depth
+        key = (id(dst), j)
+        kept = self.kept.get(key)
+        if kept is not None and torch.equal(kept[0], src.cam) and torch.equal(kept[1], dst.cam):
+            self.hits += 1
+            return kept[2]
+        self.misses += 1
+        fs = L.forward_splat(src.confident_depth, src.K, src.cam, dst.K, dst.cam, dst.hw)
+        if kept is not None:
+            self.used_bytes -= kept[2].nbytes()
+            del self.kept[key]
+        if self.used_bytes + fs.nbytes() <= self.budget_bytes:
+            self.kept[key] = (src.cam.detach().clone(), dst.cam.detach().clone(), fs)
+            self.used_bytes += fs.nbytes()
+        return fs
+
+
 def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Sequence[_Prepared],
-               cfg: SplatConfig) -> dict[str, Tensor]:
+               cfg: SplatConfig, warps: WarpCache | None = None) -> dict[str, Tensor]:
     """The four (unweighted) terms for the rendered view pv; switched-off terms are absent."""
+    warps = WarpCache(0.0) if warps is None else warps
     lw, sw = cfg.loss, cfg.switches
     terms = {"L_c": L.color_term(out.rgb, pv.image, pv.synthetic, pv.weight, lw.lambda_syn, lw.lambda_dssim,
-                                 pv.pixel_weight)}
+                                 pv.pixel_weight, pv.ssim)}
     if sw.use_l_d and pv.depth is not None:
         terms["L_d"] = L.depth_term(out.depth, pv.depth, pv.synthetic, pv.weight, lw.lambda_d_syn, pv.conf)
     if sw.use_l_g and pv.sources:
         parts = []
         for j in pv.sources:
             src = views[j]
-            assert src.confident_depth is not None  # lg_sources picks only views with confident depth
-            rep = L.reprojected_depth(src.confident_depth, src.K, src.cam, pv.K, pv.cam, pv.hw,
-                                      dst_depth=out.depth.detach())
+            rep = L.check_backward(warps.get(pv, src, j), src.K, src.cam, pv.K, pv.cam, out.depth.detach(),
+                                   dtype=out.depth.dtype)
             parts.append(L.geometric_consistency_loss(out.depth, rep.depth, rep.phi, lw.tau, lw.huber_delta))
         terms["L_g"] = torch.stack(parts).mean()
     if sw.use_l_a and pv.confident_depth is not None:
@@ -241,6 +282,7 @@ class _Loop:
     stop_reason: str = "completed"
     steps_run: int = 0
     refiner: PoseRefiner | None = None  # the panoramas' pose corrections, when enabled
+    warps: WarpCache = field(default_factory=lambda: WarpCache(0.0))  # L_g's kept forward warps
 
 
 def _means_lr(cfg: SplatConfig, extent: float, step: int) -> float:
@@ -289,12 +331,13 @@ def _bad_step(loop: _Loop, step: int, what: str, cfg: SplatConfig) -> bool:
 
 
 def _one_step(model: GaussianModel, opt: torch.optim.Optimizer, pv: _Prepared, views: Sequence[_Prepared],
-              cfg: SplatConfig, bg: Tensor) -> tuple[str | None, dict[str, float], dict[str, Any]]:
+              cfg: SplatConfig, bg: Tensor, warps: WarpCache | None = None,
+              ) -> tuple[str | None, dict[str, float], dict[str, Any]]:
     """Render, loss, backward, Adam step. Returns (what was non-finite or None, term values, render meta)."""
     opt.zero_grad(set_to_none=True)
     out = _render(model, pv, cfg, bg)
     cfg.densify.step_pre_backward(out.meta)
-    terms = step_terms(model, out, pv, views, cfg)
+    terms = step_terms(model, out, pv, views, cfg, warps)
     total = total_loss(terms, cfg)
     values = {k: float(v.detach()) for k, v in terms.items()}
     values["total"] = float(total.detach())
@@ -341,7 +384,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
     opt = make_optimizer(model, _lrs(cfg, extent))
     state = DensifyState(scene_extent=extent, scene_centre=scene_centre(prepared).to(dev))
     state.reset(model.num_gaussians, dev)
-    loop = _Loop(history={k: [] for k in (*TERMS, "total")})
+    loop = _Loop(history={k: [] for k in (*TERMS, "total")}, warps=WarpCache(cfg.lg_cache_mb))
     loop.refiner = make_refiner([-1 if v.synthetic else int(v.pano_index) for v in used],
                                 [pv.cam for pv in prepared], cfg.pose_refine, dev)
     t_init = time.perf_counter() - t0
@@ -354,6 +397,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
             "steps_run": loop.steps_run, "init": model.init_info.get("init", "given"), "init_info": model.init_info,
             "scene_extent": extent, "densify": loop.densify_counts, "lg_sources": [p.sources for p in prepared],
             "n_views": len(prepared), "world_scale": world_scale,
+            "lg_warps": {"kept_mb": loop.warps.used_bytes / 1e6, "hits": loop.warps.hits, "misses": loop.warps.misses},
             "timings": {"init_s": t_init, "train_s": t_total - t_init,
                         "per_step_ms": 1000.0 * (t_total - t_init) / max(loop.steps_run, 1)}}
     corrections = loop.refiner.corrections(world_scale) if loop.refiner is not None else {}
@@ -395,7 +439,7 @@ def _run(model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState, 
         refiner = loop.refiner if step >= cfg.pose_refine.start_fraction * cfg.iterations else None
         if refiner is not None:
             pv.cam = refiner.refined_cam(k)  # differentiable in the panorama's correction
-        bad, values, meta = _one_step(model, opt, pv, views, cfg, bg)
+        bad, values, meta = _one_step(model, opt, pv, views, cfg, bg, loop.warps)
         if refiner is not None:
             if bad is None:
                 refiner.step()

@@ -87,6 +87,17 @@ def test_depth_term_synthetic_and_missing_depth():
     assert float(none.detach()) == 0.0 and none.requires_grad
 
 
+def test_kept_ssim_target_gives_the_same_ssim_and_gradient():
+    x, y = _img(seed=3), _img(seed=4)
+    tg = L.ssim_target(y)
+    assert torch.equal(L.ssim_map(x, y, target=tg), L.ssim_map(x, y))
+    xa, xb = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    L.dssim(xa, y).backward()
+    L.dssim(xb, y, target=tg).backward()
+    assert xa.grad is not None and xb.grad is not None and torch.equal(xa.grad, xb.grad)
+    assert not torch.equal(L.ssim_map(x, y, target=L.ssim_target(x)), L.ssim_map(x, y))  # the target is used
+
+
 # ------------------------------------------------------------ geometric consistency
 K = torch.tensor(intrinsics_from_fov(60.0, 32, 24))
 
@@ -122,6 +133,19 @@ def test_zbuffer_keeps_the_nearest_surface():
         ut = round(u - f * 0.1 / 1.0)
         assert torch.allclose(rep.depth[8:16, ut], torch.tensor(1.0)), u
     assert set(torch.unique(rep.depth[rep.landed]).tolist()) <= {1.0, 4.0}
+
+
+def test_kept_forward_splat_gives_the_same_reprojection():
+    d = 1.5 + _img(24, 32)[..., 0]
+    d[3:6, 4:9] = 0.0
+    dst = torch.tensor(make_pose(axis_angle_to_matrix(np.array([0.0, 0.1, 0.02])), np.array([-0.3, 0.05, 0.1])))
+    fs = L.forward_splat(d, K, torch.eye(4), K, dst, (24, 32))
+    for back in (None, 1.2 * L.reprojected_depth(d, K, torch.eye(4), K, dst, (24, 32)).depth):
+        one = L.reprojected_depth(d, K, torch.eye(4), K, dst, (24, 32), dst_depth=back)
+        kept = L.check_backward(fs, K, torch.eye(4), K, dst, dst_depth=back)
+        for name in ("depth", "phi", "landed"):
+            assert torch.equal(getattr(one, name), getattr(kept, name)), name
+    assert fs.nbytes() > 0 and int(fs.landed().sum()) == len(fs.pix)
 
 
 def test_forward_backward_residual_flags_inconsistent_depth():

@@ -191,6 +191,33 @@ def test_step_terms_match_the_switches(scene):
     assert set(T.step_terms(m, out, prepared[0], prepared, cfg2)) == {"L_c"}
 
 
+def test_kept_lg_warps_give_the_same_terms_and_follow_a_moved_pose(scene):
+    gt, views = scene
+    cfg = _cfg(1)
+    prepared = [T._prepare(v, cfg, torch.device("cpu")) for v in views]
+    for pv, src in zip(prepared, T.lg_sources(prepared, 2)):
+        pv.sources = src
+    m = _perturbed(gt)
+    dst = prepared[1]
+    assert dst.sources
+    out = T._render(m, dst, cfg, torch.zeros(3))
+    fresh = T.step_terms(m, out, dst, prepared, cfg)["L_g"]  # no cache: every warp computed
+    warps = T.WarpCache(64.0)
+    first = T.step_terms(m, out, dst, prepared, cfg, warps)["L_g"]
+    again = T.step_terms(m, out, dst, prepared, cfg, warps)["L_g"]
+    assert torch.equal(fresh, first) and torch.equal(first, again)
+    assert warps.misses == len(dst.sources) and warps.hits == len(dst.sources) and warps.used_bytes > 0
+    moved = prepared[dst.sources[0]]
+    moved.cam = moved.cam.clone()
+    moved.cam[0, 3] += 0.3  # the source's pose moved: its warp is computed anew
+    T.step_terms(m, out, dst, prepared, cfg, warps)
+    assert warps.misses == len(dst.sources) + 1
+    none = T.WarpCache(0.0)  # no budget: nothing kept, same terms
+    assert torch.equal(T.step_terms(m, out, dst, prepared, cfg, none)["L_g"],
+                       T.step_terms(m, out, dst, prepared, cfg)["L_g"])
+    assert none.used_bytes == 0 and not none.kept
+
+
 def test_synthetic_views_are_weighted_and_can_be_dropped(scene):
     gt, views = scene
     syn = dataclasses.replace(views[1], synthetic=True, weight=0.0)
