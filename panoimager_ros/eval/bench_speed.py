@@ -19,16 +19,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
-def run_one(preset: str, num_panos: int, height: int, prior: str, overrides: list[str]) -> dict:
-    """Time one pipeline run in this process; returns timings (s) and peak RSS (MB)."""
+
+def run_one(preset: str, num_panos: int, height: int, prior: str, overrides: list[str],
+            kind: TrajectoryKind = TrajectoryKind.ORBIT) -> dict:
+    """Time one pipeline run in this process; returns timings (s), registered panoramas and peak RSS (MB)."""
     from panoimager_ros.core.config import make_config
     from panoimager_ros.core.pipeline import run_pipeline
     from panoimager_ros.io.outputs import write_outputs
     from panoimager_ros.synthetic.scenes import make_capture
-    from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
-    capture = make_capture(TrajectoryKind.ORBIT, num_panos=num_panos, height=height, seed=0)
+    capture = make_capture(kind, num_panos=num_panos, height=height, seed=0)
     cfg = make_config(preset, overrides=[f"num_panoramas={num_panos}", *overrides], prior=prior)
     t0 = time.perf_counter()
     result = run_pipeline(capture.panoramas, cfg)
@@ -39,6 +41,7 @@ def run_one(preset: str, num_panos: int, height: int, prior: str, overrides: lis
     total = time.perf_counter() - t0
     return {"preset": preset, "num_panos": num_panos, "height": height, "prior": prior, "overrides": overrides,
             "total_s": total, "stages_s": result.timings, "gaussians": result.fit.model.num_gaussians,
+            "registered": len(result.panoramas),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
