@@ -46,12 +46,18 @@ def l1(pred: Tensor, gt: Tensor, weight_map: Tensor | None = None) -> Tensor:
     return (w[..., None] * (pred - gt).abs()).mean()
 
 
-def gaussian_window(size: int = 11, sigma: float = 1.5, dtype: torch.dtype = torch.float32,
-                    device: torch.device | str = "cpu") -> Tensor:  # -> [size, size], sums to 1
-    """Normalised 1-D Gaussian window (size,) of the SSIM."""
+def gaussian_taps(size: int = 11, sigma: float = 1.5, dtype: torch.dtype = torch.float32,
+                  device: torch.device | str = "cpu") -> Tensor:  # -> [size], sums to 1
+    """Normalised 1-D Gaussian window of the SSIM."""
     x = torch.arange(size, dtype=dtype, device=device) - (size - 1) / 2.0
     g = torch.exp(-0.5 * (x / sigma) ** 2)
-    g = g / g.sum()
+    return g / g.sum()
+
+
+def gaussian_window(size: int = 11, sigma: float = 1.5, dtype: torch.dtype = torch.float32,
+                    device: torch.device | str = "cpu") -> Tensor:  # -> [size, size], sums to 1
+    """The 2-D SSIM window: the outer product of :func:`gaussian_taps`."""
+    g = gaussian_taps(size, sigma, dtype, device)
     return g[:, None] * g[None, :]
 
 
@@ -62,11 +68,14 @@ class SsimTarget:
     y: Tensor  # [1, C, H, W] the target, channels first
     mu_y: Tensor  # [1, C, H, W] its windowed mean
     syy: Tensor  # [1, C, H, W] its windowed variance
-    kernel: Tensor  # [C, 1, k, k] the Gaussian window, one per channel
+    taps: Tensor  # [k] the 1-D Gaussian window
 
 
-def _filter(t: Tensor, kernel: Tensor) -> Tensor:  # [1, C, H, W] -> [1, C, H, W]
-    return F.conv2d(t, kernel, padding=kernel.shape[-1] // 2, groups=kernel.shape[0])
+def _blur(t: Tensor, taps: Tensor) -> Tensor:  # [1, C, H, W] -> [1, C, H, W]
+    """The separable Gaussian window (zero padding): along the rows, then the columns, per channel."""
+    c, k = t.shape[1], taps.shape[0]
+    rows = F.conv2d(t, taps.view(1, 1, 1, k).expand(c, 1, 1, k), padding=(0, k // 2), groups=c)
+    return F.conv2d(rows, taps.view(1, 1, k, 1).expand(c, 1, k, 1), padding=(k // 2, 0), groups=c)
 
 
 def ssim_target(gt: Tensor, window: int = 11, sigma: float = 1.5, dtype: torch.dtype | None = None) -> SsimTarget:
@@ -74,28 +83,47 @@ def ssim_target(gt: Tensor, window: int = 11, sigma: float = 1.5, dtype: torch.d
     if gt.dim() != 3:
         raise InputError("gt", f"an [H, W, C] image, got shape {tuple(gt.shape)}")
     y = gt.to(dtype or gt.dtype).permute(2, 0, 1)[None]
-    k = gaussian_window(window, sigma, y.dtype, y.device).expand(y.shape[1], 1, window, window)
-    mu_y = _filter(y, k)
-    return SsimTarget(y, mu_y, _filter(y * y, k) - mu_y ** 2, k)
+    taps = gaussian_taps(window, sigma, y.dtype, y.device)
+    mu_y = _blur(y, taps)
+    return SsimTarget(y, mu_y, _blur(y * y, taps) - mu_y ** 2, taps)
+
+
+def _ssim_from_moments(mu_x: Tensor, mu_y: Tensor, sxx: Tensor, syy: Tensor, sxy: Tensor) -> Tensor:
+    num = (2 * mu_x * mu_y + SSIM_C1) * (2 * sxy + SSIM_C2)
+    den = (mu_x ** 2 + mu_y ** 2 + SSIM_C1) * (sxx + syy + SSIM_C2)
+    return (num / den)[0].mean(0)
 
 
 def ssim_map(pred: Tensor, gt: Tensor, window: int = 11, sigma: float = 1.5,
              target: SsimTarget | None = None) -> Tensor:  # -> [H, W]
     """Per-pixel SSIM (mean over channels) with a Gaussian window, zero padding at the border.
 
-    ``target``: :func:`ssim_target` of gt (with this window), to skip its share of the work.
+    The window is applied separably, to x, x^2 and x y in one call; ``target``: :func:`ssim_target`
+    of gt (with this window), to skip its share. :func:`ssim_map_reference` is the 2-D oracle.
     """
     _check_same(pred, gt, "pred", "gt")
     if pred.dim() != 3:
         raise InputError("pred", f"an [H, W, C] image, got shape {tuple(pred.shape)}")
     tg = ssim_target(gt, window, sigma, pred.dtype) if target is None else target
+    c = pred.shape[2]
     x = pred.permute(2, 0, 1)[None]
-    mu_x = _filter(x, tg.kernel)
-    sxx = _filter(x * x, tg.kernel) - mu_x ** 2
-    sxy = _filter(x * tg.y, tg.kernel) - mu_x * tg.mu_y
-    num = (2 * mu_x * tg.mu_y + SSIM_C1) * (2 * sxy + SSIM_C2)
-    den = (mu_x ** 2 + tg.mu_y ** 2 + SSIM_C1) * (sxx + tg.syy + SSIM_C2)
-    return (num / den)[0].mean(0)
+    moments = _blur(torch.cat([x, x * x, x * tg.y], dim=1), tg.taps)  # [1, 3C, H, W]
+    mu_x = moments[:, :c]
+    return _ssim_from_moments(mu_x, tg.mu_y, moments[:, c:2 * c] - mu_x ** 2, tg.syy,
+                              moments[:, 2 * c:] - mu_x * tg.mu_y)
+
+
+def ssim_map_reference(pred: Tensor, gt: Tensor, window: int = 11, sigma: float = 1.5) -> Tensor:  # -> [H, W]
+    """:func:`ssim_map` with the 2-D window, one convolution per moment: the test oracle."""
+    c = pred.shape[2]
+    x, y = pred.permute(2, 0, 1)[None], gt.to(pred).permute(2, 0, 1)[None]
+    k = gaussian_window(window, sigma, pred.dtype, pred.device).expand(c, 1, window, window)
+
+    def filt(t: Tensor) -> Tensor:
+        return F.conv2d(t, k, padding=window // 2, groups=c)
+
+    mu_x, mu_y = filt(x), filt(y)
+    return _ssim_from_moments(mu_x, mu_y, filt(x * x) - mu_x ** 2, filt(y * y) - mu_y ** 2, filt(x * y) - mu_x * mu_y)
 
 
 def dssim(pred: Tensor, gt: Tensor, weight_map: Tensor | None = None, target: SsimTarget | None = None) -> Tensor:
@@ -191,7 +219,9 @@ class ForwardSplat:
 
     pix: Tensor  # [P] int64 the destination pixels (flat index) where a source point landed, ascending
     d_at: Tensor  # [P] float64 the z-buffered z-depth D_proj there (the nearest point's)
-    q: Tensor  # [P, 2] float64 the winning point's exact landing position (u, v) in the destination
+    ray_src: Tensor  # [P, 3] float64 the destination ray through the winner's exact landing position, per unit
+    #   of destination z-depth, in the source camera frame: a depth d there lands at origin_src + d ray_src
+    origin_src: Tensor  # [3] float64 the destination camera centre in the source camera frame
     uv_src: Tensor  # [P, 2] float32 the winning point's source pixel (u, v): integers, exact in float32
     hw: tuple[int, int]  # destination (h, w)
 
@@ -207,7 +237,7 @@ class ForwardSplat:
 
     def nbytes(self) -> int:
         """Memory held by the tensors (bytes)."""
-        return sum(t.element_size() * t.numel() for t in (self.pix, self.d_at, self.q, self.uv_src))
+        return sum(t.element_size() * t.numel() for t in (self.pix, self.d_at, self.ray_src, self.uv_src))
 
 
 @torch.no_grad()
@@ -237,12 +267,16 @@ def forward_splat(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, 
     win = torch.full((h * w,), len(z), dtype=torch.long, device=dev).scatter_reduce(0, lin, cand, "amin")
     landed = win < len(z)
     pix = torch.nonzero(landed, as_tuple=True)[0]
-    return ForwardSplat(pix, zbuf[pix], q[win[pix]], uv_src[win[pix]].to(torch.float32), (h, w))
+    qw = q[win[pix]]
+    rays = torch.stack([(qw[:, 0] - kd[0, 2]) / kd[0, 0], (qw[:, 1] - kd[1, 2]) / kd[1, 1],
+                        torch.ones_like(qw[:, 0])], dim=1)  # [P, 3] destination frame, z = 1
+    src_from_dst = ts @ torch.linalg.inv(td)
+    return ForwardSplat(pix, zbuf[pix], rays @ src_from_dst[:3, :3].T, src_from_dst[:3, 3].clone(),
+                        uv_src[win[pix]].to(torch.float32), (h, w))
 
 
 @torch.no_grad()
-def check_backward(fs: ForwardSplat, K_src: Tensor, cam_from_world_src: Tensor, K_dst: Tensor,
-                   cam_from_world_dst: Tensor, dst_depth: Tensor | None = None, near: float = 1e-3,
+def check_backward(fs: ForwardSplat, K_src: Tensor, dst_depth: Tensor | None = None, near: float = 1e-3,
                    dtype: torch.dtype = torch.float32) -> Reprojection:
     """Add the backward check to a forward warp: the destination depth at the landing pixel
     (``dst_depth`` [h, w], e.g. the current rendered depth; D_proj itself when None) lifts the
@@ -250,15 +284,18 @@ def check_backward(fs: ForwardSplat, K_src: Tensor, cam_from_world_src: Tensor, 
     """
     h, w = fs.hw
     dev = fs.d_at.device
-    ks, kd, ts, td = (_as64(m, dev) for m in (K_src, K_dst, cam_from_world_src, cam_from_world_dst))
+    ks = _as64(K_src, dev)
     d_proj = fs.d_proj()
     back = d_proj if dst_depth is None else _as64(dst_depth, dev).reshape(-1)
     phi = torch.full((h * w,), math.inf, dtype=torch.float64, device=dev)
-    sel = back[fs.pix] > 0
-    pix = fs.pix[sel]
-    p_back, z_back = _project(_lift(back[pix], fs.q[sel], kd, torch.linalg.inv(td)), ks, ts)
+    d = back[fs.pix]
+    sel = d > 0
+    cam = fs.origin_src + d[sel, None] * fs.ray_src[sel]  # [P', 3] the lifted point in the source frame
+    z_back = cam[:, 2]
+    safe = torch.where(z_back > 1e-9, z_back, torch.ones_like(z_back))
+    p_back = cam[:, :2] / safe[:, None] * torch.stack([ks[0, 0], ks[1, 1]]) + torch.stack([ks[0, 2], ks[1, 2]])
     dist = (p_back - fs.uv_src[sel].to(torch.float64)).norm(dim=1)
-    phi[pix] = torch.where(z_back > near, dist, torch.full_like(dist, math.inf))
+    phi[fs.pix[sel]] = torch.where(z_back > near, dist, torch.full_like(dist, math.inf))
     return Reprojection(d_proj.reshape(h, w).to(dtype), phi.reshape(h, w).to(dtype), fs.landed().reshape(h, w))
 
 
@@ -270,7 +307,7 @@ def reprojected_depth(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tens
     """
     fs = forward_splat(src_depth, K_src, cam_from_world_src, K_dst, cam_from_world_dst, dst_hw, near)
     dtype = src_depth.dtype if isinstance(src_depth, Tensor) and src_depth.is_floating_point() else torch.float32
-    return check_backward(fs, K_src, cam_from_world_src, K_dst, cam_from_world_dst, dst_depth, near, dtype)
+    return check_backward(fs, K_src, dst_depth, near, dtype)
 
 
 def fb_weight(phi: Tensor, tau: float) -> Tensor:  # [h, w] -> [h, w]

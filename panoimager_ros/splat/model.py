@@ -204,12 +204,17 @@ class GaussianModel:
 
 
 def make_optimizer(model: GaussianModel, lrs: dict[str, float]) -> torch.optim.Adam:
-    """Adam with one named param group per model parameter (the layout densify.py relies on)."""
+    """Adam with one named param group per model parameter (the layout densify.py relies on).
+
+    torch's fused implementation (one kernel for all parameters) on CPU and CUDA: the same update
+    as the per-tensor loop up to float rounding, 1.3 ms -> 0.2 ms a step at 25k Gaussians (BENCHMARKS §7.1).
+    """
     missing = [n for n in PARAM_NAMES if n not in lrs]
     if missing:
         raise InputError("lrs", f"a learning rate for each of {PARAM_NAMES}, missing {missing}")
     groups = [{"params": [getattr(model, n)], "lr": float(lrs[n]), "name": n} for n in PARAM_NAMES]
-    return torch.optim.Adam(groups, lr=0.0, eps=1e-15)
+    fused = all(getattr(model, n).device.type in ("cpu", "cuda") for n in PARAM_NAMES)
+    return torch.optim.Adam(groups, lr=0.0, eps=1e-15, fused=fused)
 
 
 def _with_fallback(views: Sequence[ViewLike], pts: np.ndarray, cols: np.ndarray, budget: int, conf_threshold: float,

@@ -238,7 +238,7 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Se
         parts = []
         for j in pv.sources:
             src = views[j]
-            rep = L.check_backward(warps.get(pv, src, j), src.K, src.cam, pv.K, pv.cam, out.depth.detach(),
+            rep = L.check_backward(warps.get(pv, src, j), src.K, out.depth.detach(),
                                    dtype=out.depth.dtype)
             parts.append(L.geometric_consistency_loss(out.depth, rep.depth, rep.phi, lw.tau, lw.huber_delta))
         terms["L_g"] = torch.stack(parts).mean()
@@ -255,15 +255,30 @@ def total_loss(terms: dict[str, Tensor], cfg: SplatConfig) -> Tensor:
     return sum(weights[k] * v for k, v in terms.items())  # type: ignore[return-value]
 
 
+def all_finite(tensors: Sequence[Tensor]) -> bool:
+    """True when every element of every tensor is finite: one reduction over their sums (a sum
+    holding NaN or Inf is not finite), and only when it fails, one check per tensor (a float32
+    sum of finite values can overflow).
+    """
+    if not tensors:
+        return True
+    if bool(torch.isfinite(torch.stack([t.detach().sum().to(torch.float64) for t in tensors])).all()):
+        return True
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
 def first_non_finite(terms: dict[str, Tensor], model: GaussianModel, check_grads: bool) -> str | None:
     """Name of the first loss term / gradient holding NaN or Inf, or None."""
-    for name, val in terms.items():
-        if not bool(torch.isfinite(val).all()):
-            return f"loss {name}"
+    if not all_finite(list(terms.values())):
+        for name, val in terms.items():
+            if not bool(torch.isfinite(val).all()):
+                return f"loss {name}"
     if check_grads:
-        for name, p in model.named_params().items():
-            if p.grad is not None and not bool(torch.isfinite(p.grad).all()):
-                return f"gradient of {name}"
+        grads = {name: p.grad for name, p in model.named_params().items() if p.grad is not None}
+        if not all_finite(list(grads.values())):
+            for name, g in grads.items():
+                if not bool(torch.isfinite(g).all()):
+                    return f"gradient of {name}"
     return None
 
 
@@ -350,7 +365,7 @@ def _one_step(model: GaussianModel, opt: torch.optim.Optimizer, pv: _Prepared, v
         return bad, values, out.meta
     snap = model.snapshot()
     opt.step()
-    if not model.all_finite():
+    if not all_finite(list(model.named_params().values())):
         model.restore(snap)
         opt.state.clear()  # Adam moments may have absorbed the bad update
         return "parameters after the optimizer step", values, out.meta

@@ -98,6 +98,17 @@ def test_kept_ssim_target_gives_the_same_ssim_and_gradient():
     assert not torch.equal(L.ssim_map(x, y, target=L.ssim_target(x)), L.ssim_map(x, y))  # the target is used
 
 
+def test_separable_ssim_matches_the_2d_oracle_and_its_gradient():
+    x, y = _img(20, 28, seed=5).double(), _img(20, 28, seed=6).double()
+    assert torch.allclose(L.ssim_map(x, y), L.ssim_map_reference(x, y), atol=1e-12)
+    xa, xb = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    L.ssim_map(xa, y).sum().backward()
+    L.ssim_map_reference(xb, y).sum().backward()
+    assert xa.grad is not None and xb.grad is not None and torch.allclose(xa.grad, xb.grad, atol=1e-10)
+    xf, yf = x.float(), y.float()
+    assert torch.allclose(L.ssim_map(xf, yf), L.ssim_map_reference(xf, yf), atol=1e-5)
+
+
 # ------------------------------------------------------------ geometric consistency
 K = torch.tensor(intrinsics_from_fov(60.0, 32, 24))
 
@@ -142,7 +153,7 @@ def test_kept_forward_splat_gives_the_same_reprojection():
     fs = L.forward_splat(d, K, torch.eye(4), K, dst, (24, 32))
     for back in (None, 1.2 * L.reprojected_depth(d, K, torch.eye(4), K, dst, (24, 32)).depth):
         one = L.reprojected_depth(d, K, torch.eye(4), K, dst, (24, 32), dst_depth=back)
-        kept = L.check_backward(fs, K, torch.eye(4), K, dst, dst_depth=back)
+        kept = L.check_backward(fs, K, dst_depth=back)
         for name in ("depth", "phi", "landed"):
             assert torch.equal(getattr(one, name), getattr(kept, name)), name
     assert fs.nbytes() > 0 and int(fs.landed().sum()) == len(fs.pix)

@@ -135,6 +135,27 @@ def test_snapshot_restore_and_optimizer_layout():
         make_optimizer(m, {"means": 0.1})
 
 
+def test_fused_adam_follows_the_per_tensor_adam():
+    """The fused optimizer (the fast path) against torch's per-tensor loop (the oracle), 20 steps."""
+    a = GaussianModel.init_from_views([_plane_view()], budget=30, seed=0)
+    b = a.detached()
+    lrs = {n: 0.01 * (i + 1) for i, n in enumerate(PARAM_NAMES)}
+    fast = make_optimizer(a, lrs)
+    ref = torch.optim.Adam([{"params": [getattr(b, n)], "lr": lrs[n]} for n in PARAM_NAMES], lr=0.0, eps=1e-15,
+                           foreach=False, fused=False)
+    assert fast.defaults["fused"]
+    for step in range(20):
+        for m, opt in ((a, fast), (b, ref)):
+            opt.zero_grad(set_to_none=True)
+            g = torch.Generator().manual_seed(step)
+            loss = sum((getattr(m, n) * torch.randn(getattr(m, n).shape, generator=g)).sum() for n in PARAM_NAMES)
+            loss.backward()
+            opt.step()
+    for n in PARAM_NAMES:
+        assert torch.allclose(getattr(a, n), getattr(b, n), rtol=1e-5, atol=1e-6), n
+    assert not torch.equal(a.means, GaussianModel.init_from_views([_plane_view()], budget=30, seed=0).means)
+
+
 # ------------------------------------------------------------ frustum_candidates
 def _random_gaussians(n=1500, seed=0):
     g = torch.Generator().manual_seed(seed)

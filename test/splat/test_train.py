@@ -257,3 +257,12 @@ def test_sphere_init_recorded_without_depth(scene):
     nodepth = [dataclasses.replace(v, depth=None, depth_conf=None) for v in views]
     res = T.fit_gaussians(nodepth, _cfg(2, init_budget=64))
     assert res.diagnostics["init"] == "sphere" and res.model.num_gaussians <= 64 + 64
+
+
+def test_all_finite_one_reduction_and_its_overflow_fallback():
+    ok = [torch.ones(5), torch.zeros(3, 2)]
+    assert T.all_finite(ok) and T.all_finite([])
+    assert not T.all_finite([*ok, torch.tensor([1.0, float("nan")])])
+    assert not T.all_finite([torch.tensor([float("inf"), -float("inf")])])  # the sum is NaN, still caught
+    big = torch.full((4,), 3e38)  # finite values whose float32 sum overflows: not a false alarm
+    assert T.all_finite([big])
