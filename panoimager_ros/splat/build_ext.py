@@ -2,7 +2,7 @@
 
     python -m panoimager_ros.splat.build_ext [--verbose]
 
-Compiles ``csrc/composite.cpp`` with ``torch.utils.cpp_extension.load`` (ninja, ``-O3 -fopenmp``)
+Compiles the ``csrc/`` sources (SOURCES: compositing, binning, projection) with ``torch.utils.cpp_extension.load`` (ninja, ``-O3 -fopenmp``)
 into the git-ignored ``panoimager_ros/splat/_cpp_build/`` and prints where the library went.
 The module name carries a hash of the sources, flags and torch version, so a stale build is
 never loaded (see :func:`panoimager_ros.splat.rasterize_cpp.load_extension`). A failed build
@@ -20,7 +20,7 @@ from types import ModuleType
 
 CSRC_DIR = Path(__file__).resolve().parent / "csrc"  # C++ sources
 BUILD_DIR = Path(__file__).resolve().parent / "_cpp_build"  # build output (git-ignored)
-SOURCES = ("composite.cpp", "binning.cpp")  # compiled translation units, relative to CSRC_DIR
+SOURCES = ("composite.cpp", "binning.cpp", "projection.cpp")  # compiled translation units, relative to CSRC_DIR
 HEADERS = ("kernels.h",)  # included headers (part of the hash)
 CFLAGS = ("-O3", "-fopenmp")  # compiler flags
 LDFLAGS = ("-fopenmp",)  # linker flags

@@ -1,10 +1,11 @@
 """The C++/OpenMP rasterizer backend (``RasterBackend.CPP``), CPU only, float32 and float64.
 
-Same forward model as :mod:`.rasterize_ref` (it reuses the reference's projection and
-binning): the EWA projection and the (block, Gaussian) binning stay in PyTorch, where
-autograd carries the gradients of means, quaternions and scales; the compositing — the
-per-pixel front-to-back walk and its backward — runs in ``csrc/composite.cpp``, one OpenMP
-task per SUBTILE x SUBTILE block, with torch's thread count (``torch.set_num_threads``).
+Same forward model as :mod:`.rasterize_ref`, in three kernels: the EWA projection and its
+hand-written backward (``csrc/projection.cpp``, one loop over Gaussians, gradients of means,
+quaternions, scales and — when it requires grad — cam_from_world), the (block, Gaussian)
+binning (``csrc/binning.cpp``) and the compositing — the per-pixel front-to-back walk and
+its backward — in ``csrc/composite.cpp``, one OpenMP task per SUBTILE x SUBTILE block. All
+run with torch's thread count (``torch.set_num_threads``).
 
 The backward walks each pixel back to front from its final transmittance ``T_N`` and its
 stop position (both saved by the forward), recovering ``T_i = T_{i+1} / (1 - a_i)``:
@@ -32,11 +33,15 @@ from panoimager_ros.splat.rasterize import RenderOutput
 from panoimager_ros.splat.rasterize_ref import (
     ALPHA_MAX,
     ALPHA_MIN,
+    EPS2D,
+    FRUSTUM_CLAMP,
     SUBTILE,
     T_MIN,
     TILE,
     Binning,
     Projected,
+    Stages,
+    project_gaussians,
     render_projected,
 )
 
@@ -97,6 +102,62 @@ class _CompositeCpp(torch.autograd.Function):
         return g_m, g_c, g_o, g_f, None, None, None
 
 
+class _ProjectCpp(torch.autograd.Function):
+    """EWA projection (rasterize_ref.project_gaussians' maths) with its backward in C++.
+
+    Outputs (means2d [N, 2], conics [N, 3], depths [N], radii [N] int64, visible [N] bool);
+    radii and visible carry no gradient. The backward recomputes the per-Gaussian forward.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, means: Tensor, quats_wxyz: Tensor, scales: Tensor, cam_from_world: Tensor, K: Tensor,
+                geom: tuple[int, int, float]) -> tuple[Tensor, ...]:
+        width, height, near = geom
+        args = [t.detach().contiguous() for t in (means, quats_wxyz, scales, cam_from_world, K)]
+        m2d, con, depths, radii, visible = _kernel().project_forward(*args, width, height, near, EPS2D, FRUSTUM_CLAMP)
+        ctx.save_for_backward(*args)
+        ctx.geom = geom
+        ctx.mark_non_differentiable(radii, visible)
+        return m2d, con, depths, radii, visible
+
+    @staticmethod
+    def backward(ctx: Any, g_m2d: Tensor | None, g_con: Tensor | None, g_depth: Tensor | None,
+                 *_: Tensor | None) -> tuple[Tensor | None, ...]:
+        means, quats, scales, cam, K = ctx.saved_tensors
+        width, height, near = ctx.geom
+        n = means.shape[0]
+        g_m2d = means.new_zeros(n, 2) if g_m2d is None else g_m2d.contiguous()
+        g_con = means.new_zeros(n, 3) if g_con is None else g_con.contiguous()
+        g_depth = means.new_zeros(n) if g_depth is None else g_depth.contiguous()
+        cam_grad = bool(ctx.needs_input_grad[3])
+        g_means, g_quats, g_scales, g_cam = _kernel().project_backward(
+            means, quats, scales, cam, K, g_m2d, g_con, g_depth, width, height, near, EPS2D, FRUSTUM_CLAMP, cam_grad)
+        return g_means, g_quats, g_scales, (g_cam if cam_grad else None), None, None
+
+
+def project_gaussians_cpp(
+    means: Tensor,  # [N, 3] world
+    quats_wxyz: Tensor,  # [N, 4] (normalised inside, as the reference does)
+    scales: Tensor,  # [N, 3] linear
+    cam_from_world: Tensor,  # [4, 4]
+    K: Tensor,  # [3, 3]
+    width: int,
+    height: int,
+    near: float,
+) -> Projected:
+    """Drop-in for rasterize_ref.project_gaussians using the compiled kernel (same maths and gradients).
+
+    A K that requires grad (never the case in the fit) goes to the PyTorch reference: the kernel
+    has no intrinsics gradient.
+    """
+    if K.requires_grad:
+        return project_gaussians(means, quats_wxyz, scales, cam_from_world, K, width, height, near)
+    dtype = means.dtype
+    m2d, con, depths, radii, visible = _ProjectCpp.apply(means, quats_wxyz.to(dtype), scales.to(dtype),
+                                                         cam_from_world.to(dtype), K.to(dtype), (width, height, near))
+    return Projected(m2d, con, depths, radii, visible)
+
+
 def block_lists(bins: Binning) -> tuple[Tensor, Tensor]:  # -> offsets [B + 1], ids [M]
     """CSR form of a reference binning: block b's Gaussians, front to back, are ids[offsets[b]:offsets[b + 1]]."""
     n_blocks = bins.blocks_x * bins.blocks_y
@@ -146,5 +207,5 @@ def render_cpp(
     if means.device.type != "cpu":
         raise BackendUnavailableError("cpp", f"the C++ rasterizer runs on CPU tensors, got {means.device}")
     _kernel()
-    return render_projected(composite_cpp, means, quats_wxyz, scales, opacities, colors, cam_from_world, K,
-                            width, height, background, near)
+    return render_projected(Stages(project_gaussians_cpp, composite_cpp), means, quats_wxyz, scales, opacities,
+                            colors, cam_from_world, K, width, height, background, near)

@@ -342,10 +342,19 @@ def composite(
 
 
 CompositeFn = Callable[[Projected, Tensor, Tensor, int, int], tuple[Tensor, Tensor]]  # composite's signature
+ProjectFn = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor, int, int, float], Projected]  # project_gaussians'
+
+
+@dataclass(frozen=True)
+class Stages:
+    """The two stages a backend plugs into :func:`render_projected`."""
+
+    project: ProjectFn  # EWA projection (project_gaussians' signature)
+    composite: CompositeFn  # binning + compositing (composite's signature)
 
 
 def render_projected(
-    composite_fn: CompositeFn,
+    stages: Stages,
     means: Tensor,  # [N, 3]
     quats_wxyz: Tensor,  # [N, 4]
     scales: Tensor,  # [N, 3]
@@ -358,14 +367,14 @@ def render_projected(
     background: Tensor | None = None,  # [3]
     near: float = 0.01,
 ) -> RenderOutput:
-    """Project, composite colour and depth with ``composite_fn`` (this module's or the C++ one),
+    """Project and composite colour and depth with ``stages`` (this module's or the C++ ones),
     add the background and normalise the depth. Shared by the reference and the C++ backend.
     """
-    proj = project_gaussians(means, quats_wxyz, scales, cam_from_world, K, width, height, near)
+    proj = stages.project(means, quats_wxyz, scales, cam_from_world, K, width, height, near)
     if proj.means2d.requires_grad:
         proj.means2d.retain_grad()
     feats = torch.cat([colors, proj.depths[:, None]], dim=-1)
-    acc, alpha = composite_fn(proj, opacities, feats, width, height)
+    acc, alpha = stages.composite(proj, opacities, feats, width, height)
     rgb, depth_accum = acc[..., :3], acc[..., 3]
     if background is not None:
         rgb = rgb + (1.0 - alpha)[..., None] * background
@@ -389,5 +398,5 @@ def render_reference(
     near: float = 0.01,
 ) -> RenderOutput:
     """Render one view with the reference rasterizer (inputs already checked by rasterize.render)."""
-    return render_projected(composite, means, quats_wxyz, scales, opacities, colors, cam_from_world, K,
-                            width, height, background, near)
+    return render_projected(Stages(project_gaussians, composite), means, quats_wxyz, scales, opacities, colors,
+                            cam_from_world, K, width, height, background, near)

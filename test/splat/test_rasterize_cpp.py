@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -218,3 +220,145 @@ def test_binning_matches_reference(dtype):
     offsets, ids, blocks_x = rasterize_cpp.bin_blocks(proj, opac, w, h)
     assert ids.numel() > 400 and blocks_x == 10
     assert torch.equal(offsets, ref_offsets) and torch.equal(ids, ref_ids)
+
+
+# ---- the EWA projection kernel (csrc/projection.cpp) against rasterize_ref.project_gaussians ----
+
+W_P, H_P = 40, 30  # projection tests' image size
+
+
+def _proj_K(dtype):
+    return torch.tensor([[30.0, 0.0, 19.0], [0.0, 33.0, 15.5], [0.0, 0.0, 1.0]], dtype=dtype)
+
+
+def _proj_cam(dtype):
+    """A rotated, translated cam_from_world (every term of the camera gradient is non-zero)."""
+    a, b = 0.4, -0.25
+    rx = torch.tensor([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]], dtype=dtype)
+    ry = torch.tensor([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]], dtype=dtype)
+    cam = torch.eye(4, dtype=dtype)
+    cam[:3, :3] = rx @ ry
+    cam[:3, 3] = torch.tensor([0.2, -0.1, 0.3], dtype=dtype)
+    return cam
+
+
+def _proj_scene(n: int, seed: int, dtype):
+    """Camera-frame means over a wide box (behind, near plane, off-screen, clamped), raw quaternions."""
+    g = torch.Generator().manual_seed(seed)
+    pc = (torch.rand(n, 3, generator=g, dtype=dtype) - 0.5) * torch.tensor([9.0, 9.0, 6.0], dtype=dtype)
+    pc[:, 2] += 2.0  # z in [-1, 5]: a sixth behind the camera
+    pc[: n // 10, 2] = torch.rand(n // 10, generator=g, dtype=dtype) * 0.02  # straddling near = 0.01
+    cam = _proj_cam(dtype)
+    means = (pc - cam[:3, 3]) @ cam[:3, :3]  # world = R^T (p - t)
+    quats = torch.randn(n, 4, generator=g, dtype=dtype) * 2.0  # not unit: the kernel normalises
+    scales = torch.rand(n, 3, generator=g, dtype=dtype) * 0.3 + 0.005
+    return means, quats, scales, cam
+
+
+def _project_both(scene, dtype, cam_grad=True):
+    """(Projected, grads) of the reference and of the kernel under one random linear loss."""
+    n = scene[0].shape[0]
+    g = torch.Generator().manual_seed(11)
+    w_m, w_c, w_d = (torch.randn(n, k, generator=g, dtype=dtype) for k in (2, 3, 1))
+    results = []
+    for fn in (rasterize_ref.project_gaussians, rasterize_cpp.project_gaussians_cpp):
+        params = [t.clone().requires_grad_(i < 3 or cam_grad) for i, t in enumerate(scene)]
+        p = fn(*params, _proj_K(dtype), W_P, H_P, 0.01)
+        ((p.means2d * w_m).sum() + (p.conics * w_c).sum() + (p.depths * w_d[:, 0]).sum()).backward()
+        results.append((p, [t.grad for t in params]))
+    return results
+
+
+def _proj_cases(p, scene) -> dict[str, int]:
+    """How many Gaussians fall in each case the tests must cover."""
+    pc = scene[0] @ scene[3][:3, :3].T + scene[3][:3, 3]
+    z = pc[:, 2]
+    in_front = z > 0.01
+    ratio = (pc[:, 0] / z).abs()
+    return {"behind or at the near plane": int((~in_front).sum()), "visible": int(p.visible.sum()),
+            "in front, off-screen": int((in_front & ~p.visible).sum()),
+            "clamped Jacobian": int((in_front & (ratio > 1.6)).sum())}
+
+
+@needs_cpp
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_projection_forward_matches_reference(dtype):
+    scene = _proj_scene(3000, seed=21, dtype=dtype)
+    (ref, _), (cpp, _) = _project_both(scene, dtype)
+    assert all(v > 50 for v in _proj_cases(ref, scene).values()), _proj_cases(ref, scene)
+    # float32: the near-plane rows have z ~ 1e-2 from a rotated pose (cancellation), hence rtol 1e-4
+    tol = {"atol": 1e-12, "rtol": 1e-12} if dtype == torch.float64 else {"atol": 1e-5, "rtol": 1e-4}
+    for name in ("means2d", "conics", "depths"):
+        torch.testing.assert_close(getattr(cpp, name), getattr(ref, name), **tol, msg=name)
+    assert torch.equal(cpp.visible, ref.visible) and torch.equal(cpp.radii, ref.radii)
+    assert cpp.radii.dtype == torch.int64 and cpp.visible.dtype == torch.bool
+
+
+def _rel_err(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a - b).abs().max() / b.abs().max())
+
+
+@needs_cpp
+@pytest.mark.parametrize(("dtype", "tol"), [(torch.float64, 1e-8), (torch.float32, 1e-4)])
+def test_projection_backward_matches_autograd(dtype, tol):
+    scene = _proj_scene(3000, seed=22, dtype=dtype)
+    (_, g_ref), (_, g_cpp) = _project_both(scene, dtype)
+    for name, a, b in zip(("means", "quats", "scales", "cam_from_world"), g_cpp, g_ref):
+        assert float(b.abs().max()) > 0, name
+        assert _rel_err(a, b) < tol, name
+        if dtype == torch.float64:  # also row by row: small gradients must be right too
+            err = (a - b).abs().amax(-1) / b.abs().amax(-1).clamp_min(1e-30)
+            assert float(err.max()) < 1e-6, name
+    assert float(g_cpp[3][3].abs().max()) == 0.0  # the bottom row of the pose gets no gradient
+
+
+@needs_cpp
+def test_projection_without_pose_gradient():
+    scene = _proj_scene(500, seed=23, dtype=torch.float64)
+    (_, g_ref), (_, g_cpp) = _project_both(scene, torch.float64, cam_grad=False)
+    assert g_cpp[3] is None and g_ref[3] is None
+    for a, b in zip(g_cpp[:3], g_ref[:3]):
+        assert _rel_err(a, b) < 1e-8
+
+
+@needs_cpp
+def test_projection_gradcheck_float64():
+    dtype = torch.float64
+    pc = torch.tensor([[0.1, -0.2, 2.0], [0.5, 0.3, 1.5], [4.0, -0.1, 1.0],  # visible x2, x clamped
+                       [0.2, -3.5, 1.2], [0.3, 0.2, -1.0]], dtype=dtype)  # y clamped, behind
+    cam = _proj_cam(dtype)
+    means = (pc - cam[:3, 3]) @ cam[:3, :3]
+    g = torch.Generator().manual_seed(24)
+    quats = torch.randn(5, 4, generator=g, dtype=dtype)
+    scales = torch.rand(5, 3, generator=g, dtype=dtype) * 0.3 + 0.05
+    K = _proj_K(dtype)
+
+    def fn(m, q, s, c):
+        p = rasterize_cpp.project_gaussians_cpp(m, q, s, c, K, W_P, H_P, 0.01)
+        return p.means2d, p.conics, p.depths
+
+    params = tuple(t.clone().requires_grad_(True) for t in (means, quats, scales, cam))
+    assert torch.autograd.gradcheck(fn, params, eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
+@needs_cpp
+def test_render_cpp_uses_the_projection_kernel_and_its_pose_gradient():
+    """render_cpp projects in C++ (not the PyTorch fallback); the pose gradient matches the reference."""
+    w = h = 32
+    scene = _random_scene(150, seed=25, dtype=torch.float64)
+    cams, outs = [], []
+    for backend in (REF, CPP):
+        params = [t.clone().requires_grad_(True) for t in scene]
+        cam = _proj_cam(torch.float64) @ torch.eye(4, dtype=torch.float64)
+        cam[:3, 3] = torch.tensor([0.05, 0.0, 0.1], dtype=torch.float64)
+        cam = cam.detach().requires_grad_(True)
+        out = render(*params, cam, _K(0.9 * w, w, h, torch.float64), w, h, backend=backend)
+        wr, wd, wa = _loss_weights(h, w, torch.float64)
+        ((out.rgb * wr).sum() + 0.1 * (out.depth * wd).sum() + (out.alpha * wa).sum()).backward()
+        cams.append(cam.grad)
+        outs.append(out)
+    assert type(outs[1].meta["means2d"].grad_fn).__name__ == "_ProjectCppBackward"
+    assert float(outs[0].alpha.detach().mean()) > 0.1
+    torch.testing.assert_close(outs[1].rgb, outs[0].rgb, atol=1e-10, rtol=1e-10)
+    assert float(cams[0].abs().max()) > 0
+    torch.testing.assert_close(cams[1], cams[0], atol=1e-9, rtol=1e-8)

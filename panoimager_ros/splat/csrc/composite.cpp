@@ -274,4 +274,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("composite_forward", &composite_forward, "front-to-back compositing (CPU)");
   m.def("composite_backward", &composite_backward, "backward of composite_forward (CPU)");
   m.def("bin_blocks", &bin_blocks, "(block, Gaussian) binning, CSR front to back (CPU)");
+  m.def("project_forward", &project_forward, "EWA projection of 3D Gaussians (CPU)");
+  m.def("project_backward", &project_backward, "backward of project_forward (CPU)");
 }

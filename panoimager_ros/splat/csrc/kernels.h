@@ -9,3 +9,12 @@
 std::vector<at::Tensor> bin_blocks(at::Tensor m2d, at::Tensor con, at::Tensor opa, at::Tensor radii,
                                       at::Tensor order, int64_t width, int64_t height, int64_t tile,
                                       int64_t block, double alpha_min);
+// EWA projection (see projection.cpp): {means2d [N, 2], conics [N, 3], depths [N], radii [N] int64, visible [N] bool}.
+std::vector<at::Tensor> project_forward(at::Tensor means, at::Tensor quats, at::Tensor scales, at::Tensor cam,
+                                        at::Tensor K, int64_t width, int64_t height, double near, double eps2d,
+                                        double frustum_clamp);
+// Its backward: {d means [N, 3], d quats [N, 4], d scales [N, 3], d cam_from_world [4, 4] (0 unless cam_grad)}.
+std::vector<at::Tensor> project_backward(at::Tensor means, at::Tensor quats, at::Tensor scales, at::Tensor cam,
+                                         at::Tensor K, at::Tensor g_m2d, at::Tensor g_con, at::Tensor g_depth,
+                                         int64_t width, int64_t height, double near, double eps2d,
+                                         double frustum_clamp, bool cam_grad);
