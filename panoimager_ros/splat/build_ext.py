@@ -1,9 +1,9 @@
-"""Build the optional C++/OpenMP compositing kernel of the CPU rasterizer.
+"""Build the optional C++/OpenMP kernels (projection, binning, compositing) of the CPU rasterizer.
 
     python -m panoimager_ros.splat.build_ext [--verbose]
 
-Compiles the ``csrc/`` sources (SOURCES: compositing, binning, projection) with ``torch.utils.cpp_extension.load`` (ninja, ``-O3 -fopenmp``)
-into the git-ignored ``panoimager_ros/splat/_cpp_build/`` and prints where the library went.
+Compiles the ``csrc/`` SOURCES with ``torch.utils.cpp_extension.load`` (ninja, ``-O3 -fopenmp``) into the
+git-ignored ``panoimager_ros/splat/_cpp_build/`` and prints where the library went.
 The module name carries a hash of the sources, flags and torch version, so a stale build is
 never loaded (see :func:`panoimager_ros.splat.rasterize_cpp.load_extension`). A failed build
 prints why and still exits 0: the rasterizer then falls back to the PyTorch reference.
