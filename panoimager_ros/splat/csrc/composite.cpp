@@ -1,8 +1,9 @@
 // Front-to-back Gaussian compositing on the CPU (forward and hand-written backward).
 //
-// The screen-space Gaussians (means2d, conics, opacities, features) come from the PyTorch
-// projection in rasterize_ref.py; so does the binning: square blocks of `block` x `block`
-// pixels, each with a CSR list (offsets [B + 1], gauss_ids [M]) sorted front to back.
+// The screen-space Gaussians (means2d, conics, opacities, features) come from the projection
+// (projection.cpp, the twin of rasterize_ref.project_gaussians) and the binning (binning.cpp):
+// square blocks of `block` x `block` pixels, each with a CSR list (offsets [B + 1],
+// gauss_ids [M]) sorted front to back.
 // Per pixel, as in rasterize_ref.py:
 //   power = -0.5 (a dx^2 + c dy^2) - b dx dy   (clamped to <= 0),
 //   alpha = min(alpha_max, o exp(power)), skipped when alpha < alpha_min,
