@@ -362,3 +362,13 @@ def test_render_cpp_uses_the_projection_kernel_and_its_pose_gradient():
     torch.testing.assert_close(outs[1].rgb, outs[0].rgb, atol=1e-10, rtol=1e-10)
     assert float(cams[0].abs().max()) > 0
     torch.testing.assert_close(cams[1], cams[0], atol=1e-9, rtol=1e-8)
+
+
+@needs_cpp
+def test_projection_with_intrinsics_gradient_falls_back_to_reference():
+    means, quats, scales, cam = _proj_scene(50, seed=26, dtype=torch.float64)
+    K = _proj_K(torch.float64).requires_grad_(True)
+    p = rasterize_cpp.project_gaussians_cpp(means, quats, scales, cam, K, W_P, H_P, 0.01)
+    assert type(p.means2d.grad_fn).__name__ != "_ProjectCppBackward"
+    p.means2d.sum().backward()
+    assert K.grad is not None and float(K.grad.abs().max()) > 0
