@@ -13,8 +13,10 @@
 // One loop over Gaussians (at::parallel_for, torch's threads). The backward recomputes the
 // forward intermediates per Gaussian and applies the chain rule by hand, as autograd would
 // through the PyTorch ops: no gradient through a clamped coordinate of t_x / t_y, nor through
-// a clamped det or a clamped |q|, nor to z through z_s on culled rows. The gradient of
-// cam_from_world (optional) is written per Gaussian and summed serially (reproducible).
+// a clamped det or a clamped |q|, nor to z through z_s on culled rows (exactly on a clamp
+// limit autograd would pass half the gradient, the kernel none: a measure-zero difference).
+// The gradient of cam_from_world (optional) is written per Gaussian and summed serially
+// (reproducible for any thread count). K gets no gradient (the Python side falls back).
 #include "kernels.h"
 
 #include <ATen/Parallel.h>
