@@ -1,8 +1,9 @@
 // Front-to-back Gaussian compositing on the CPU (forward and hand-written backward).
 //
-// The screen-space Gaussians (means2d, conics, opacities, features) come from the PyTorch
-// projection in rasterize_ref.py; so does the binning: square blocks of `block` x `block`
-// pixels, each with a CSR list (offsets [B + 1], gauss_ids [M]) sorted front to back.
+// The screen-space Gaussians (means2d, conics, opacities, features) come from the projection
+// (projection.cpp, the twin of rasterize_ref.project_gaussians) and the binning (binning.cpp):
+// square blocks of `block` x `block` pixels, each with a CSR list (offsets [B + 1],
+// gauss_ids [M]) sorted front to back.
 // Per pixel, as in rasterize_ref.py:
 //   power = -0.5 (a dx^2 + c dy^2) - b dx dy   (clamped to <= 0),
 //   alpha = min(alpha_max, o exp(power)), skipped when alpha < alpha_min,
@@ -274,4 +275,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("composite_forward", &composite_forward, "front-to-back compositing (CPU)");
   m.def("composite_backward", &composite_backward, "backward of composite_forward (CPU)");
   m.def("bin_blocks", &bin_blocks, "(block, Gaussian) binning, CSR front to back (CPU)");
+  m.def("project_forward", &project_forward, "EWA projection of 3D Gaussians (CPU)");
+  m.def("project_backward", &project_backward, "backward of project_forward (CPU)");
 }
