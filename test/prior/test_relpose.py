@@ -200,3 +200,31 @@ def test_guided_matching_finds_what_the_ratio_test_rejects() -> None:
     assert np.mean(m[:, 0] == m[:, 1]) > 0.99
     from panoimager_ros.prior.features import match_features
     assert len(match_features(a, b)) < 0.4 * len(f_i)  # unguided, the twins fail the ratio test
+
+
+def test_guided_candidates_equal_the_dense_symmetric_rule() -> None:
+    """The pruned candidate search (first half dense, second half on survivors) against the dense
+    symmetric epipolar rule it replaces (the oracle), and the distances against plain gathers."""
+    from panoimager_ros.prior.features import Detector, PanoFeatures
+    from panoimager_ros.prior.guided import _candidates, _normals_in_i, guided_matches
+
+    f_i, f_j, r, t = pair_data(np.array([0.7, -0.2, 0.3]), noise_deg=0.3)
+    pose = rp.PairPose(rp.PairModel.ESSENTIAL, r, t / np.linalg.norm(t), np.ones(1, bool), 0.0, 5.0, 0, 1)
+    thr = np.radians(0.5)
+    rows, cols = _candidates(pose, f_i, f_j, _normals_in_i(pose, f_j), thr)
+    e = (rp.skew(pose.t) @ pose.R).astype(np.float32)
+    fi, fj = f_i.astype(np.float32), f_j.astype(np.float32)
+    n_j = fi @ e.T
+    n_j /= np.linalg.norm(n_j, axis=1, keepdims=True)
+    n_i = fj @ e
+    n_i /= np.linalg.norm(n_i, axis=1, keepdims=True)
+    want = set(zip(*np.nonzero(np.abs(n_j @ fj.T) + np.abs(fi @ n_i.T) < 2 * np.sin(thr))))
+    got = set(zip(rows.tolist(), cols.tolist()))
+    assert len(got ^ want) <= max(1, len(want) // 1000) and len(want) > len(f_i)  # rounding at the bound only
+    rng = np.random.default_rng(3)
+    desc = rng.normal(size=(len(f_i), 32)).astype(np.float32)
+    a = PanoFeatures(f_i, desc, np.zeros(len(f_i), np.int64), Detector.SIFT)
+    b = PanoFeatures(f_j, desc + 0.05 * rng.normal(size=desc.shape).astype(np.float32),
+                     np.zeros(len(f_j), np.int64), Detector.SIFT)
+    m = guided_matches(a, b, pose, thr, 0.8)
+    assert len(m) > 0.9 * len(f_i) and np.mean(m[:, 0] == m[:, 1]) > 0.99
