@@ -7,7 +7,7 @@ Alternates, ``--runs`` times: our pipeline (every stage plus writing the outputs
 ``panoimager refine`` does after decoding) and pycolmap 4.2.1's incremental SfM on our 18 charts
 of each panorama as a rig (:mod:`.colmap_baseline`, ``ColmapMode.CHARTS``), on the same
 procedural panoramas. Each run is its own subprocess, so a run's CPU time (its children's
-rusage) and peak RSS are its own. Prints each run, the machine's load, and the ratio of the
+rusage) and peak RSS (its own ru_maxrss) are its own. Prints each run, the machine's load, and the ratio of the
 mean wall times (ours / pycolmap).
 """
 
@@ -33,7 +33,8 @@ def run_colmap(scene: str, num_panos: int, height: int) -> dict[str, Any]:
     capture = make_capture(TrajectoryKind(scene), num_panos=num_panos, height=height, seed=0)
     t0 = time.perf_counter()
     r = run_colmap_baseline(capture.panoramas, ColmapMode.CHARTS, cfg=ColmapConfig())
-    return {"wall_s": time.perf_counter() - t0, "registered": sum(r.registered), "error": r.error}
+    return {"wall_s": time.perf_counter() - t0, "registered": sum(r.registered), "error": r.error,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
 def run_ours(preset: str, scene: str, num_panos: int, height: int, overrides: list[str]) -> dict[str, Any]:
@@ -41,7 +42,8 @@ def run_ours(preset: str, scene: str, num_panos: int, height: int, overrides: li
     from panoimager_ros.eval.bench_speed import run_one
 
     r = run_one(preset, num_panos, height, "classical", overrides, kind=TrajectoryKind(scene))
-    return {"wall_s": r["total_s"], "stages_s": r["stages_s"], "registered": r.get("registered")}
+    return {"wall_s": r["total_s"], "stages_s": r["stages_s"], "registered": r.get("registered"),
+            "peak_rss_mb": r["peak_rss_mb"]}
 
 
 def _child(which: str, args: argparse.Namespace) -> dict[str, Any]:
@@ -55,7 +57,7 @@ def _child(which: str, args: argparse.Namespace) -> dict[str, Any]:
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     row = json.loads(out.strip().splitlines()[-1])
     row.update({"which": which, "cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
-                "peak_rss_mb": after.ru_maxrss / 1024.0, "load_before": load})
+                "load_before": load})  # peak_rss_mb: the child's own (RUSAGE_CHILDREN keeps the max of all)
     return row
 
 

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.core.threads import ordered_map, resolve_workers
 from panoimager_ros.core.types import Chart, ChartGeometry, Panorama, PriorDiagnostics, PriorResult, ScaleKind
 from panoimager_ros.geometry.charts import Interp, erp_ray_depth_to_pinhole_z, resample_erp_to_pinhole
 from panoimager_ros.geometry.erp import check_erp_shape, erp_directions
@@ -87,6 +88,8 @@ class ClassicalConfig:
     camera_height: float | None = None  # camera height above the floor (m), alternative metric scale
     use_supplied_depth: bool = True  # use Panorama.depth (metric ERP ray depth) when every panorama has one
     seed: int = 0  # RANSAC seed
+    workers: int = 0  # threads for the per-panorama features and the pairs (0 = one per CPU core, at most 4);
+    #   the result is the same for any count (core/threads.py)
 
     def __post_init__(self) -> None:
         if not isinstance(self.detector, Detector):
@@ -113,6 +116,7 @@ class ClassicalConfig:
             v = getattr(self, key)
             if v is not None and not float(v) > 0.0:
                 raise ConfigError(f"classical.{key}", f"must be > 0 metres or None, got {v}")
+        resolve_workers(self.workers)
         if int(self.max_pair_gap) < 1:
             raise ConfigError("classical.max_pair_gap", f"must be >= 1, got {self.max_pair_gap}")
 
@@ -213,10 +217,12 @@ class ClassicalPrior:
     def _features(self, panoramas: list[Panorama], st: _State) -> None:
         """Features of every panorama from its input-resolution image (feature_charts.py)."""
         params = self.config.features()
-        for p in panoramas:
+
+        def detect(p: Panorama) -> tuple[PanoFeatures, FeatureStats]:
             img = p.image if getattr(p, "feature_image", None) is None else p.feature_image
-            ignore = ignore_mask(self.mask, *np.asarray(img).shape[:2])
-            f, stats = detect_erp_features(np.asarray(img), params, ignore)
+            return detect_erp_features(np.asarray(img), params, ignore_mask(self.mask, *np.asarray(img).shape[:2]))
+
+        for f, stats in ordered_map(detect, panoramas, self.config.workers):
             st.features.append(f)
             st.feature_stats.append(stats)
         st.ignore = ignore_mask(self.mask, *np.asarray(panoramas[0].image).shape[:2])
@@ -332,7 +338,7 @@ class ClassicalPrior:
         else:
             lo, hi = np.percentile(d, 2) / cfg.depth_range_margin, np.percentile(d, 98) * cfg.depth_range_margin
         st.diag.extra["depth_range"] = (float(lo), float(hi))
-        dep, con = sweep_depths([p.image for p in panoramas], poses, float(lo), float(hi), cfg.sweep())
+        dep, con = sweep_depths([p.image for p in panoramas], poses, float(lo), float(hi), cfg.sweep(), cfg.workers)
         h = cfg.depth_height
         depth = [np.zeros((h, 2 * h), np.float32) for _ in st.features]
         conf = [np.zeros((h, 2 * h), np.float32) for _ in st.features]

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from panoimager_ros.core.threads import ordered_map
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.features import PanoFeatures, match_features
 from panoimager_ros.prior.guided import guided_matches
@@ -100,8 +101,10 @@ def estimate_pairs(features: list[PanoFeatures], cfg: ClassicalConfig,
     n = len(features)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, min(n, i + cfg.max_pair_gap + 1))
              if usable[i] and usable[j]]
-    for i, j in pairs:
-        e, rec = estimate_one(features[i], features[j], i, j, cfg, len(pairs))
+    def one(ij: tuple[int, int]) -> tuple[rp.PairEdge | None, PairRecord]:
+        return estimate_one(features[ij[0]], features[ij[1]], ij[0], ij[1], cfg, len(pairs))
+
+    for e, rec in ordered_map(one, pairs, cfg.workers):  # each pair seeds its own RANSAC: same result any count
         records.append(rec)
         if e is not None:
             edges.append(e)

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.threads import ordered_map
 from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions
 
 
@@ -222,6 +223,7 @@ def sweep_depths(
     min_depth: float,
     max_depth: float,
     p: SweepParams,
+    workers: int = 1,  # threads for the per-panorama cost volumes (core/threads.py; same result for any count)
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Ray depth (h, 2h) float32 and confidence (h, 2h) in [0, 1] for every panorama."""
     if len(images) < 2 or len(images) != len(world_from_cams):
@@ -229,14 +231,13 @@ def sweep_depths(
                                         f"{len(images)} images and {len(world_from_cams)} poses")
     grays = [to_gray(im, p.height) for im in images]
     planes = inverse_depth_samples(min_depth, max_depth, p.num_planes)
-    raw, zn, nbrs = [], [], []
-    for r in range(len(images)):
+    def sweep_one(r: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
         others = _neighbours(world_from_cams, r, p.max_neighbours)
         n_from_r = [np.linalg.inv(world_from_cams[n]) @ world_from_cams[r] for n in others]
         d, c = winner_take_all(cost_volume(grays[r], [grays[n] for n in others], n_from_r, planes, p), planes)
-        raw.append(d)
-        zn.append(1.0 - c)
-        nbrs.append(others)
+        return d, 1.0 - c, others
+
+    raw, zn, nbrs = (list(x) for x in zip(*ordered_map(sweep_one, list(range(len(images))), workers)))
     depths, confs = [], []
     for r in range(len(images)):
         g = grays[r]

@@ -123,8 +123,20 @@ def test_bad_inputs_raise_input_error() -> None:
         prior.estimate(two, charts_of(two[:1]))
 
 
+def test_any_worker_count_gives_the_same_prior(orbit) -> None:
+    """Features and pairs on 2 threads (the default on 2 cores) and on 1: the same poses, records and depth."""
+    panos, res = orbit
+    one = ClassicalPrior(ClassicalConfig(**FAST, workers=1)).estimate(panos, charts_of(panos))
+    two = ClassicalPrior(ClassicalConfig(**FAST, workers=2)).estimate(panos, charts_of(panos))
+    for a, b, c in zip(one.charts, two.charts, res.charts):
+        assert np.array_equal(a.cam_from_world, b.cam_from_world) and np.array_equal(a.cam_from_world, c.cam_from_world)
+        assert np.array_equal(a.depth, b.depth)
+    assert one.diagnostics.inlier_counts == two.diagnostics.inlier_counts
+
+
 @pytest.mark.parametrize("bad", [dict(ratio_test=1.5), dict(zncc_window=4), dict(metric_scale=-1.0),
-                                 dict(inlier_threshold_px=0.0), dict(ransac_confidence=1.0), dict(feature_fov_deg=80.0), dict(detector="sift")])
+                                 dict(inlier_threshold_px=0.0), dict(ransac_confidence=1.0), dict(feature_fov_deg=80.0),
+                                 dict(detector="sift"), dict(workers=-1)])
 def test_bad_config_raises(bad) -> None:
     with pytest.raises(ConfigError):
         ClassicalConfig(**bad)
