@@ -127,7 +127,7 @@ def instrumented(timers: Timers) -> Iterator[None]:
 def _wrap_lg(timers: Timers) -> Callable[[], None]:
     """L_g = its reprojections (the warp cache's and the backward check) plus the loss itself."""
     undo = [timers.wrap(train.WarpCache, "get", "L_g"), timers.wrap(losses, "check_backward", "L_g"),
-            timers.wrap(losses, "geometric_consistency_loss", "L_g")]
+            timers.wrap(losses, "warp_consistency_loss", "L_g")]
 
     def undo_all() -> None:
         for u in reversed(undo):

@@ -335,6 +335,29 @@ def geometric_consistency_loss(rendered_depth: Tensor, d_proj: Tensor, phi: Tens
     return (wgt * rho).sum() / (wgt.sum() + eps)
 
 
+def warp_consistency_loss(fs: ForwardSplat, K_src: Tensor, rendered_depth: Tensor, tau: float, delta: float,
+                          near: float = 1e-3, eps: float = 1e-6) -> Tensor:
+    """One source's L_g from its kept forward warp, on the landed pixels alone (the fit's fast path).
+
+    The value of ``geometric_consistency_loss(rendered_depth, rep.depth, rep.phi, ...)`` with
+    ``rep = check_backward(fs, K_src, rendered_depth.detach())`` (the dense oracle), up to the
+    order of the sum: the pixels where nothing landed have weight 0 there.
+    rendered_depth: [h, w] with grad.
+    """
+    d_hat = rendered_depth.reshape(-1)[fs.pix]  # [P] with grad
+    back = d_hat.detach().to(torch.float64)
+    ks = _as64(K_src, back.device)
+    cam = fs.origin_src + back[:, None] * fs.ray_src  # [P, 3] the landing point lifted at the rendered depth
+    z = cam[:, 2]
+    safe = torch.where(z > 1e-9, z, torch.ones_like(z))
+    p_back = cam[:, :2] / safe[:, None] * torch.stack([ks[0, 0], ks[1, 1]]) + torch.stack([ks[0, 2], ks[1, 2]])
+    dist = (p_back - fs.uv_src.to(torch.float64)).norm(dim=1)
+    phi = torch.where((back > 0) & (z > near), dist, torch.full_like(dist, math.inf)).to(rendered_depth.dtype)
+    dp = fs.d_at.to(rendered_depth.dtype)
+    wgt = fb_weight(phi, tau) * (dp > 0)
+    return (wgt * huber(d_hat - dp, delta)).sum() / (wgt.sum() + eps)
+
+
 # ------------------------------------------------------------ anti-floater
 def suspicious_mask(rendered_depth: Tensor, rendered_alpha: Tensor, prior_depth: Tensor, tau_d: float,
                     a0: float, valid: Tensor | None = None) -> Tensor:  # -> [H, W] bool

@@ -238,9 +238,7 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Se
         parts = []
         for j in pv.sources:
             src = views[j]
-            rep = L.check_backward(warps.get(pv, src, j), src.K, out.depth.detach(),
-                                   dtype=out.depth.dtype)
-            parts.append(L.geometric_consistency_loss(out.depth, rep.depth, rep.phi, lw.tau, lw.huber_delta))
+            parts.append(L.warp_consistency_loss(warps.get(pv, src, j), src.K, out.depth, lw.tau, lw.huber_delta))
         terms["L_g"] = torch.stack(parts).mean()
     if sw.use_l_a and pv.confident_depth is not None:
         terms["L_a"] = L.anti_floater_loss(out.depth, out.alpha, pv.confident_depth, lw.tau_d, lw.a0,

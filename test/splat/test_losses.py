@@ -159,6 +159,23 @@ def test_kept_forward_splat_gives_the_same_reprojection():
     assert fs.nbytes() > 0 and int(fs.landed().sum()) == len(fs.pix)
 
 
+def test_sparse_warp_loss_equals_the_dense_oracle_with_its_gradient():
+    d = 1.5 + _img(24, 32)[..., 0]
+    dst = torch.tensor(make_pose(axis_angle_to_matrix(np.array([0.0, 0.1, 0.02])), np.array([-0.3, 0.05, 0.1])))
+    fs = L.forward_splat(d, K, torch.eye(4), K, dst, (24, 32))
+    proj = L.reprojected_depth(d, K, torch.eye(4), K, dst, (24, 32)).depth
+    rendered = (proj + 0.05 * _img(24, 32, seed=9)[..., 1] - 0.02).clamp(min=0.0)  # near, not equal
+    rendered[::5, ::7] = 0.0  # holes: no back projection there
+    a, b = rendered.clone().requires_grad_(True), rendered.clone().requires_grad_(True)
+    rep = L.check_backward(fs, K, a.detach())
+    dense = L.geometric_consistency_loss(a, rep.depth, rep.phi, 1.0, 0.1)
+    sparse = L.warp_consistency_loss(fs, K, b, 1.0, 0.1)
+    assert float(dense.detach()) > 0 and float(sparse.detach()) == pytest.approx(float(dense.detach()), rel=1e-5)
+    dense.backward()
+    sparse.backward()
+    assert a.grad is not None and b.grad is not None and torch.allclose(a.grad, b.grad, atol=1e-7)
+
+
 def test_forward_backward_residual_flags_inconsistent_depth():
     d = torch.full((24, 32), 2.0)
     dst = torch.tensor(make_pose(axis_angle_to_matrix(np.array([0.0, 0.05, 0.0])), np.array([-0.2, 0.0, 0.0])))
