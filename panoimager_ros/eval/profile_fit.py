@@ -37,7 +37,7 @@ import torch
 
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.pipeline import run_pipeline
-from panoimager_ros.splat import losses, model, rasterize_cpp, rasterize_ref, train
+from panoimager_ros.splat import losses, model, optim, rasterize_cpp, rasterize_ref, train
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
@@ -105,7 +105,7 @@ _FORWARD = ((model, "frustum_candidates", "frustum"), (train, "frustum_candidate
             (rasterize_cpp._CompositeCpp, "backward", "backward: composite"),
             (losses, "color_term", "L_c"), (losses, "depth_term", "L_d"), (losses, "anti_floater_loss", "L_a"),
             (train, "first_non_finite", "checks"), (model.GaussianModel, "snapshot", "checks"),
-            (model.GaussianModel, "all_finite", "checks"), (torch.optim.Adam, "step", "optimizer"),
+            (model.GaussianModel, "all_finite", "checks"), (optim.Adam, "step", "optimizer"),
 )
 _SCOPES = ((train, "_after_good_step", "densify", True), (train, "_one_step", "step", False))
 

@@ -31,6 +31,7 @@ from torch import Tensor
 
 from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.splat.model import GaussianModel, quat_wxyz_to_rotmat
+from panoimager_ros.splat.optim import OptimizerLike
 
 
 @dataclass
@@ -81,7 +82,7 @@ class DensifyPolicy:
         if self.enabled and isinstance(m2d, Tensor) and m2d.requires_grad:
             m2d.retain_grad()
 
-    def step_post_backward(self, model: GaussianModel, optimizer: torch.optim.Optimizer, state: DensifyState,
+    def step_post_backward(self, model: GaussianModel, optimizer: OptimizerLike, state: DensifyState,
                            render_meta: dict[str, Any], step: int,
                            image_hw: tuple[int, int] | None = None) -> dict[str, int]:
         """Accumulate statistics, then clone / split / prune / reset when the schedule says so.
@@ -107,7 +108,7 @@ class DensifyPolicy:
             fired["reset"] = 1
         return fired
 
-    def densify_and_prune(self, model: GaussianModel, optimizer: torch.optim.Optimizer, state: DensifyState,
+    def densify_and_prune(self, model: GaussianModel, optimizer: OptimizerLike, state: DensifyState,
                           step: int) -> dict[str, int]:
         """One densification event: clone small / split large high-gradient Gaussians, then prune."""
         grads = state.mean_grad()
@@ -236,7 +237,7 @@ def _cap_growth(clone_mask: Tensor, split_mask: Tensor, grads: Tensor, room: int
 
 
 # ---------------------------------------------------- optimizer surgery
-def _replace_param(optimizer: torch.optim.Optimizer, name: str, new: Tensor,
+def _replace_param(optimizer: OptimizerLike, name: str, new: Tensor,
                    rows_fn_state: Callable[[Tensor], Tensor]) -> Tensor:
     """Swap the parameter `name` in its group for `new`, mapping Adam moments through rows_fn_state."""
     for group in optimizer.param_groups:
@@ -256,13 +257,13 @@ def _replace_param(optimizer: torch.optim.Optimizer, name: str, new: Tensor,
     return new.detach().clone().requires_grad_(True)
 
 
-def _apply(model: GaussianModel, optimizer: torch.optim.Optimizer, new_values: dict[str, Tensor],
+def _apply(model: GaussianModel, optimizer: OptimizerLike, new_values: dict[str, Tensor],
            state_fn: Callable[[Tensor], Tensor]) -> None:
     for name, value in new_values.items():
         setattr(model, name, _replace_param(optimizer, name, value, state_fn))
 
 
-def clone(model: GaussianModel, optimizer: torch.optim.Optimizer, mask: Tensor) -> None:
+def clone(model: GaussianModel, optimizer: OptimizerLike, mask: Tensor) -> None:
     """Append an exact copy of each masked Gaussian (its Adam moments start at zero)."""
     k = int(mask.sum())
     new = {n: torch.cat([p.detach(), p.detach()[mask]]) for n, p in model.named_params().items()}
@@ -270,7 +271,7 @@ def clone(model: GaussianModel, optimizer: torch.optim.Optimizer, mask: Tensor) 
                                                                       device=s.device)]))
 
 
-def split(model: GaussianModel, optimizer: torch.optim.Optimizer, mask: Tensor, factor: float = 1.6,
+def split(model: GaussianModel, optimizer: OptimizerLike, mask: Tensor, factor: float = 1.6,
           n_children: int = 2) -> None:
     """Replace each masked Gaussian by n_children samples from it, with scales / factor."""
     k = int(mask.sum())
@@ -295,13 +296,13 @@ def split(model: GaussianModel, optimizer: torch.optim.Optimizer, mask: Tensor, 
     _apply(model, optimizer, new, state_fn)
 
 
-def prune(model: GaussianModel, optimizer: torch.optim.Optimizer, keep: Tensor) -> None:
+def prune(model: GaussianModel, optimizer: OptimizerLike, keep: Tensor) -> None:
     """Keep only the Gaussians where `keep` [N] is True (Adam moments pruned alike)."""
     new = {n: p.detach()[keep] for n, p in model.named_params().items()}
     _apply(model, optimizer, new, lambda s: s[keep])
 
 
-def reset_opacity(model: GaussianModel, optimizer: torch.optim.Optimizer, value: float = 0.01) -> None:
+def reset_opacity(model: GaussianModel, optimizer: OptimizerLike, value: float = 0.01) -> None:
     """Opacity <- min(opacity, value); the opacity's Adam moments are zeroed."""
     cap = math.log(value / (1.0 - value))
     new = torch.minimum(model.opacity_logits.detach(), torch.full_like(model.opacity_logits.detach(), cap))

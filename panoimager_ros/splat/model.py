@@ -27,6 +27,7 @@ from torch import Tensor
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.pinhole import backproject
 from panoimager_ros.geometry.se3 import camera_center, invert_pose, transform_points
+from panoimager_ros.splat.optim import Adam
 
 PARAM_NAMES = ("means", "quats_wxyz", "log_scales", "opacity_logits", "color_logits")
 DEFAULT_SPHERE_RADIUS = 3.0  # metres (scene units) when no depth at all is known
@@ -203,18 +204,17 @@ class GaussianModel:
                              self.init_info)
 
 
-def make_optimizer(model: GaussianModel, lrs: dict[str, float]) -> torch.optim.Adam:
+def make_optimizer(model: GaussianModel, lrs: dict[str, float]) -> Adam:
     """Adam with one named param group per model parameter (the layout densify.py relies on).
 
-    torch's fused implementation (one kernel for all parameters) on CPU and CUDA: the same update
-    as the per-tensor loop up to float rounding, 1.3 ms -> 0.2 ms a step at 25k Gaussians (BENCHMARKS §7.1).
+    :class:`.optim.Adam` (torch's per-tensor update without building a torch.optim optimizer, which
+    costs a ~1 s import), BENCHMARKS §7.1.
     """
     missing = [n for n in PARAM_NAMES if n not in lrs]
     if missing:
         raise InputError("lrs", f"a learning rate for each of {PARAM_NAMES}, missing {missing}")
     groups = [{"params": [getattr(model, n)], "lr": float(lrs[n]), "name": n} for n in PARAM_NAMES]
-    fused = all(getattr(model, n).device.type in ("cpu", "cuda") for n in PARAM_NAMES)
-    return torch.optim.Adam(groups, lr=0.0, eps=1e-15, fused=fused)
+    return Adam(groups, eps=1e-15)
 
 
 def _with_fallback(views: Sequence[ViewLike], pts: np.ndarray, cols: np.ndarray, budget: int, conf_threshold: float,

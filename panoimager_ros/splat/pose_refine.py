@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 
 from panoimager_ros.core.errors import ConfigError
+from panoimager_ros.splat.optim import Adam
 
 
 class PoseRefineMode(enum.Enum):
@@ -109,8 +110,8 @@ class PoseRefiner:
         self.centres = centres  # [G, 3] fit-world centres of the panoramas
         self.omega = torch.zeros(len(ids), 3, dtype=torch.float32, device=device, requires_grad=True)  # [G, 3]
         self.tau = torch.zeros(len(ids), 3, dtype=torch.float32, device=device, requires_grad=True)  # [G, 3]
-        self.optimizer = torch.optim.Adam([{"params": [self.omega], "lr": cfg.lr_rotation},
-                                           {"params": [self.tau], "lr": cfg.lr_translation}], eps=1e-15)
+        self.optimizer = Adam([{"params": [self.omega], "lr": cfg.lr_rotation},
+                               {"params": [self.tau], "lr": cfg.lr_translation}], eps=1e-15)
 
     def active(self, view: int) -> bool:
         """True when the view's pose is corrected (a captured view of a panorama other than the anchor)."""

@@ -28,6 +28,7 @@ from panoimager_ros.splat import losses as L
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.model import GaussianModel, frustum_candidates, make_optimizer
+from panoimager_ros.splat.optim import OptimizerLike
 from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.scale import normalise_views, rescale_model
@@ -343,7 +344,7 @@ def _bad_step(loop: _Loop, step: int, what: str, cfg: SplatConfig) -> bool:
     return False
 
 
-def _one_step(model: GaussianModel, opt: torch.optim.Optimizer, pv: _Prepared, views: Sequence[_Prepared],
+def _one_step(model: GaussianModel, opt: OptimizerLike, pv: _Prepared, views: Sequence[_Prepared],
               cfg: SplatConfig, bg: Tensor, warps: WarpCache | None = None,
               ) -> tuple[str | None, dict[str, float], dict[str, Any]]:
     """Render, loss, backward, Adam step. Returns (what was non-finite or None, term values, render meta)."""
@@ -433,7 +434,7 @@ def _initial_model(used: list[TrainView], cfg: SplatConfig, init: GaussianModel 
     return model
 
 
-def _run(model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState, views: list[_Prepared],
+def _run(model: GaussianModel, opt: OptimizerLike, state: DensifyState, views: list[_Prepared],
          cfg: SplatConfig, extent: float, rng: np.random.Generator, loop: _Loop,
          progress: ProgressCallback | None, cancel: CancelToken | None, dev: torch.device) -> None:
     bg = torch.tensor(cfg.background, dtype=torch.float32, device=dev)
@@ -470,7 +471,7 @@ def _run(model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState, 
                      f"step {step + 1}/{cfg.iterations} loss {values['total']:.4f} {model.num_gaussians} Gaussians")
 
 
-def _after_good_step(loop: _Loop, model: GaussianModel, opt: torch.optim.Optimizer, state: DensifyState,
+def _after_good_step(loop: _Loop, model: GaussianModel, opt: OptimizerLike, state: DensifyState,
                      meta: dict[str, Any], values: dict[str, float], step: int, hw: tuple[int, int],
                      cfg: SplatConfig) -> None:
     """Log the term values and run the densification schedule."""

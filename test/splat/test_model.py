@@ -135,15 +135,15 @@ def test_snapshot_restore_and_optimizer_layout():
         make_optimizer(m, {"means": 0.1})
 
 
-def test_fused_adam_follows_the_per_tensor_adam():
-    """The fused optimizer (the fast path) against torch's per-tensor loop (the oracle), 20 steps."""
+def test_our_adam_follows_torchs_per_tensor_adam():
+    """splat.optim.Adam (no torch.optim import) against torch's per-tensor Adam (the oracle), 20 steps."""
     a = GaussianModel.init_from_views([_plane_view()], budget=30, seed=0)
     b = a.detached()
     lrs = {n: 0.01 * (i + 1) for i, n in enumerate(PARAM_NAMES)}
     fast = make_optimizer(a, lrs)
     ref = torch.optim.Adam([{"params": [getattr(b, n)], "lr": lrs[n]} for n in PARAM_NAMES], lr=0.0, eps=1e-15,
                            foreach=False, fused=False)
-    assert fast.defaults["fused"]
+    assert type(fast).__module__ == "panoimager_ros.splat.optim"
     for step in range(20):
         for m, opt in ((a, fast), (b, ref)):
             opt.zero_grad(set_to_none=True)
@@ -152,7 +152,8 @@ def test_fused_adam_follows_the_per_tensor_adam():
             loss.backward()
             opt.step()
     for n in PARAM_NAMES:
-        assert torch.allclose(getattr(a, n), getattr(b, n), rtol=1e-5, atol=1e-6), n
+        assert torch.allclose(getattr(a, n), getattr(b, n), rtol=1e-6, atol=1e-7), n
+        assert torch.allclose(fast.state[getattr(a, n)]["exp_avg_sq"], ref.state[getattr(b, n)]["exp_avg_sq"]), n
     assert not torch.equal(a.means, GaussianModel.init_from_views([_plane_view()], budget=30, seed=0).means)
 
 
@@ -265,3 +266,19 @@ def test_fill_holes_covers_unconfident_pixels_on_the_surface():
     v.depth_conf = sparse
     few = GaussianModel.init_from_views([v], budget=10_000, seed=0, fill_holes=True)
     assert few.num_gaussians == 8 and few.init_info["n_filled"] == 0
+
+
+def test_adam_groups_are_checked_and_grads_cleared():
+    from panoimager_ros.splat.optim import Adam
+
+    with pytest.raises(InputError, match="group 0"):
+        Adam([{"params": [torch.zeros(2), torch.zeros(2)], "lr": 0.1}])
+    p = torch.zeros(3, requires_grad=True)
+    opt = Adam([{"params": [p], "lr": 0.1}])
+    p.grad = torch.ones(3)
+    opt.step()
+    assert torch.allclose(p.detach(), torch.full((3,), -0.1))  # first Adam step: -lr * sign(g)
+    opt.zero_grad(set_to_none=False)
+    assert p.grad is not None and not p.grad.any()
+    opt.zero_grad()
+    assert p.grad is None
