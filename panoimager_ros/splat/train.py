@@ -159,23 +159,26 @@ def lg_sources(views: Sequence[_Prepared], k: int, samples: int = 400) -> list[l
     """For each view, the k other views with confident depth that overlap it most (ties: nearest centre).
 
     Overlap = fraction of a subsample of the source's confident depth pixels that project inside the view.
+    All sources' samples are projected into a view at once; the fractions are exact (counts of 0/1).
     """
     centres = [camera_center(v.cam.double().cpu().numpy()) for v in views]
     points = [_depth_samples(v, samples) if k > 0 else None for v in views]
-    out: list[list[int]] = []
+    kept = [(j, pts) for j, pts in enumerate(points) if pts is not None]
+    srcs = [j for j, _ in kept]
+    out: list[list[int]] = [[] for _ in views]
+    if not kept:
+        return out
+    stacked = torch.cat([pts for _, pts in kept])  # [sum M_j, 3] world
+    owner = torch.cat([torch.full((len(pts),), n, dtype=torch.long) for n, (_, pts) in enumerate(kept)])  # [sum M_j]
+    counts = torch.bincount(owner, minlength=len(srcs)).double()
     for i, dst in enumerate(views):
-        scored = []
-        k_dst, cam_dst = dst.K.double(), dst.cam.double()
+        q, z = L._project(stacked, dst.K.double(), dst.cam.double())
         h, w = dst.hw
-        for j, pts in enumerate(points):
-            if j == i or pts is None:
-                continue
-            q, z = L._project(pts, k_dst, cam_dst)
-            inside = (z > 0) & (q[:, 0] > -0.5) & (q[:, 0] < w - 0.5) & (q[:, 1] > -0.5) & (q[:, 1] < h - 0.5)
-            score = float(inside.double().mean())
-            if score > 0.05:
-                scored.append((-score, float(np.linalg.norm(centres[i] - centres[j])), j))
-        out.append([j for _, _, j in sorted(scored)[:k]])
+        inside = (z > 0) & (q[:, 0] > -0.5) & (q[:, 0] < w - 0.5) & (q[:, 1] > -0.5) & (q[:, 1] < h - 0.5)
+        frac = torch.bincount(owner[inside], minlength=len(srcs)).double() / counts
+        scored = [(-float(frac[n]), float(np.linalg.norm(centres[i] - centres[j])), j)
+                  for n, j in enumerate(srcs) if j != i and float(frac[n]) > 0.05]
+        out[i] = [j for _, _, j in sorted(scored)[:k]]
     return out
 
 
