@@ -26,6 +26,7 @@ from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path as PathMsg
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
@@ -201,6 +202,9 @@ def _status_class(kind: SlamStatusType) -> type:
     return String
 
 
+RCLError = _rclpy_impl.RCLError  # rclpy's C-layer error (rclpy._rclpy_pybind11)
+
+
 def _diag_level(state: str) -> bytes:
     if state.startswith("failed"):
         return DiagnosticStatus.ERROR
@@ -220,6 +224,23 @@ def freeze_startup_objects() -> None:
     gc.freeze()
 
 
+def spin_until_shutdown(executor: MultiThreadedExecutor) -> None:
+    """``executor.spin()``, ending quietly when the context is shut down (Ctrl-C, SIGTERM, rclpy.shutdown).
+
+    rclpy's signal handler shuts the context down from another thread; when that lands while the
+    executor builds its wait set, rclpy raises an ``RCLError`` ("the given context is not valid")
+    rather than ``ExternalShutdownException``. A shutdown is a clean exit either way; an error
+    while the context is still valid is a real one and propagates.
+    """
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return
+    except RCLError:
+        if rclpy.ok():
+            raise
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``panoimager_node``: spin until shutdown; one line on a bad parameter."""
     rclpy.init(args=argv if argv is not None else sys.argv)
@@ -229,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         freeze_startup_objects()
-        executor.spin()
+        spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except PanoImagerError as exc:  # a bad parameter: one line naming it, no traceback

@@ -393,3 +393,20 @@ def test_startup_objects_are_frozen_out_of_the_gc() -> None:
         assert len(gc.get_objects()) < alive * 0.1  # and no longer tracked by collections
     finally:
         gc.unfreeze()
+
+
+def test_a_shutdown_racing_the_wait_set_is_a_clean_exit(monkeypatch) -> None:
+    """Ctrl-C shuts the context down from rclpy's handler; an RCLError from the executor after that
+    is the shutdown (exit 0), while the same error on a live context still propagates."""
+    pytest.importorskip("rclpy")
+    from panoimager_ros.ros import node as N
+
+    class Executor:
+        def spin(self) -> None:
+            raise N.RCLError("failed to initialize wait set: the given context is not valid")
+
+    monkeypatch.setattr(N.rclpy, "ok", lambda: False)
+    N.spin_until_shutdown(Executor())  # type: ignore[arg-type]  # returns: the context is down
+    monkeypatch.setattr(N.rclpy, "ok", lambda: True)
+    with pytest.raises(N.RCLError):
+        N.spin_until_shutdown(Executor())  # type: ignore[arg-type]
