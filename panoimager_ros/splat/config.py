@@ -117,6 +117,8 @@ class SplatConfig:
     #   learnt with the Gaussians (splat/pose_refine.py)
     max_gaussians: int = 80_000  # hard cap on the set size (copied into densify.max_gaussians when smaller)
     image_downscale: int = 1  # integer factor the training images (and K, depth) are reduced by
+    coarse_fraction: float = 0.0  # the first this fraction of the steps draw the views at half resolution
+    #   (coarse to fine: a quarter of the pixels per step); 0 = off
     lr: LearningRates = field(default_factory=LearningRates)  # Adam learning rates
     loss: LossWeights = field(default_factory=LossWeights)  # loss weights / thresholds
     switches: LossSwitches = field(default_factory=LossSwitches)  # ablation switches
@@ -148,6 +150,8 @@ class SplatConfig:
             raise ConfigError("lg_cache_mb", f"must be a finite number >= 0, got {self.lg_cache_mb}")
         if self.lg_neighbors < 0:
             raise ConfigError("lg_neighbors", f"must be >= 0, got {self.lg_neighbors}")
+        if not (math.isfinite(self.coarse_fraction) and 0.0 <= self.coarse_fraction < 1.0):
+            raise ConfigError("coarse_fraction", f"must lie in [0, 1), got {self.coarse_fraction}")
         if not 0.0 < self.init_opacity < 1.0:
             raise ConfigError("init_opacity", f"must lie in (0, 1), got {self.init_opacity}")
         if not 0.0 < self.init_normal_ratio <= 1.0:

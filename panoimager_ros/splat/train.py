@@ -395,6 +395,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
     prepared = [_prepare(v, cfg, dev) for v in used]
     for pv, src in zip(prepared, lg_sources(prepared, cfg.lg_neighbors if cfg.switches.use_l_g else 0)):
         pv.sources = src
+    coarse = _coarse_views(used, prepared, cfg, dev)
     extent = scene_extent(prepared, model)
     policy = replace(cfg.densify, max_gaussians=min(cfg.densify.max_gaussians, cfg.max_gaussians))
     cfg = replace(cfg, densify=policy)
@@ -405,7 +406,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
     loop.refiner = make_refiner([-1 if v.synthetic else int(v.pano_index) for v in used],
                                 [pv.cam for pv in prepared], cfg.pose_refine, dev)
     t_init = time.perf_counter() - t0
-    _run(model, opt, state, prepared, cfg, extent, rng, loop, progress, cancel, dev)
+    _run(model, opt, state, prepared, cfg, extent, rng, loop, progress, cancel, dev, coarse)
     if not model.all_finite():  # cannot happen (bad steps are restored); never hand out NaN
         raise NumericalError("splat fit", "non-finite parameters after the fit")
     t_total = time.perf_counter() - t0
@@ -414,6 +415,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
             "steps_run": loop.steps_run, "init": model.init_info.get("init", "given"), "init_info": model.init_info,
             "scene_extent": extent, "densify": loop.densify_counts, "lg_sources": [p.sources for p in prepared],
             "n_views": len(prepared), "world_scale": world_scale,
+            "coarse_steps": int(cfg.coarse_fraction * cfg.iterations) if coarse is not None else 0,
             "lg_warps": {"kept_mb": loop.warps.used_bytes / 1e6, "hits": loop.warps.hits, "misses": loop.warps.misses},
             "timings": {"init_s": t_init, "train_s": t_total - t_init,
                         "per_step_ms": 1000.0 * (t_total - t_init) / max(loop.steps_run, 1)}}
@@ -437,18 +439,32 @@ def _initial_model(used: list[TrainView], cfg: SplatConfig, init: GaussianModel 
     return model
 
 
-def _run(model: GaussianModel, opt: OptimizerLike, state: DensifyState, views: list[_Prepared],
+def _coarse_views(used: list[TrainView], prepared: list[_Prepared], cfg: SplatConfig,
+                  dev: torch.device) -> list[_Prepared] | None:
+    """The views at half resolution for the first ``cfg.coarse_fraction`` of the steps (same L_g sources), or None."""
+    if cfg.coarse_fraction <= 0.0:
+        return None
+    coarse = [_prepare(downscale_view(v, 2), cfg, dev) for v in used]
+    for c, pv in zip(coarse, prepared):
+        c.sources = list(pv.sources)
+    return coarse
+
+
+def _run(model: GaussianModel, opt: OptimizerLike, state: DensifyState, fine: list[_Prepared],
          cfg: SplatConfig, extent: float, rng: np.random.Generator, loop: _Loop,
-         progress: ProgressCallback | None, cancel: CancelToken | None, dev: torch.device) -> None:
+         progress: ProgressCallback | None, cancel: CancelToken | None, dev: torch.device,
+         coarse: list[_Prepared] | None = None) -> None:
     bg = torch.tensor(cfg.background, dtype=torch.float32, device=dev)
+    coarse_steps = int(cfg.coarse_fraction * cfg.iterations) if coarse is not None else 0
     every = max(1, cfg.iterations // 20)
     order: list[int] = []
     for step in range(cfg.iterations):
         if cancel is not None:
             cancel.raise_if_cancelled(f"splat step {step}")
         if not order:
-            order = list(rng.permutation(len(views)))
+            order = list(rng.permutation(len(fine)))
         k = order.pop()
+        views = coarse if coarse is not None and step < coarse_steps else fine
         pv = views[k]
         for group in opt.param_groups:
             if group["name"] == "means":

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from panoimager_ros.core.errors import CancelledError, InputError
+from panoimager_ros.core.errors import CancelledError, ConfigError, InputError
 from panoimager_ros.core.types import CancelToken
 from panoimager_ros.geometry.se3 import make_pose
 from panoimager_ros.splat import train as T
@@ -266,3 +266,21 @@ def test_all_finite_one_reduction_and_its_overflow_fallback():
     assert not T.all_finite([torch.tensor([float("inf"), -float("inf")])])  # the sum is NaN, still caught
     big = torch.full((4,), 3e38)  # finite values whose float32 sum overflows: not a false alarm
     assert T.all_finite([big])
+
+
+def test_coarse_to_fine_draws_half_resolution_views_first(scene, monkeypatch):
+    gt, views = scene
+    sizes = []
+    real = T._one_step
+
+    def spy(model, opt, pv, *args, **kwargs):
+        sizes.append(pv.hw)
+        return real(model, opt, pv, *args, **kwargs)
+
+    monkeypatch.setattr(T, "_one_step", spy)
+    res = T.fit_gaussians(views, _cfg(8, coarse_fraction=0.5), init=_perturbed(gt))
+    full = tuple(np.asarray(views[0].image).shape[:2])
+    assert sizes[:4] == [(full[0] // 2, full[1] // 2)] * 4 and sizes[4:] == [full] * 4
+    assert res.diagnostics["coarse_steps"] == 4 and res.model.all_finite()
+    with pytest.raises(ConfigError, match="coarse_fraction"):
+        SplatConfig(coarse_fraction=1.0)
