@@ -275,6 +275,19 @@ def forward_splat(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, 
                         uv_src[win[pix]].to(torch.float32), (h, w))
 
 
+def _back_residual(origin_src: Tensor, ray_src: Tensor, uv_src: Tensor, depth: Tensor,
+                   ks: Tensor) -> tuple[Tensor, Tensor]:  # -> dist [P], z [P]
+    """Lift landing points at destination z-depth ``depth`` [P] (float64) along ``ray_src`` [P, 3] from
+    ``origin_src`` [3], project them into the source (K ``ks``), and return their pixel distance to
+    ``uv_src`` [P, 2] and their source z. Shared by :func:`check_backward` and :func:`warp_consistency_loss`.
+    """
+    cam = origin_src + depth[:, None] * ray_src  # [P, 3] the lifted points in the source frame
+    z = cam[:, 2]
+    safe = torch.where(z > 1e-9, z, torch.ones_like(z))
+    p_back = cam[:, :2] / safe[:, None] * torch.stack([ks[0, 0], ks[1, 1]]) + torch.stack([ks[0, 2], ks[1, 2]])
+    return (p_back - uv_src.to(torch.float64)).norm(dim=1), z
+
+
 @torch.no_grad()
 def check_backward(fs: ForwardSplat, K_src: Tensor, dst_depth: Tensor | None = None, near: float = 1e-3,
                    dtype: torch.dtype = torch.float32) -> Reprojection:
@@ -290,11 +303,7 @@ def check_backward(fs: ForwardSplat, K_src: Tensor, dst_depth: Tensor | None = N
     phi = torch.full((h * w,), math.inf, dtype=torch.float64, device=dev)
     d = back[fs.pix]
     sel = d > 0
-    cam = fs.origin_src + d[sel, None] * fs.ray_src[sel]  # [P', 3] the lifted point in the source frame
-    z_back = cam[:, 2]
-    safe = torch.where(z_back > 1e-9, z_back, torch.ones_like(z_back))
-    p_back = cam[:, :2] / safe[:, None] * torch.stack([ks[0, 0], ks[1, 1]]) + torch.stack([ks[0, 2], ks[1, 2]])
-    dist = (p_back - fs.uv_src[sel].to(torch.float64)).norm(dim=1)
+    dist, z_back = _back_residual(fs.origin_src, fs.ray_src[sel], fs.uv_src[sel], d[sel], ks)
     phi[fs.pix[sel]] = torch.where(z_back > near, dist, torch.full_like(dist, math.inf))
     return Reprojection(d_proj.reshape(h, w).to(dtype), phi.reshape(h, w).to(dtype), fs.landed().reshape(h, w))
 
@@ -346,12 +355,7 @@ def warp_consistency_loss(fs: ForwardSplat, K_src: Tensor, rendered_depth: Tenso
     """
     d_hat = rendered_depth.reshape(-1)[fs.pix]  # [P] with grad
     back = d_hat.detach().to(torch.float64)
-    ks = _as64(K_src, back.device)
-    cam = fs.origin_src + back[:, None] * fs.ray_src  # [P, 3] the landing point lifted at the rendered depth
-    z = cam[:, 2]
-    safe = torch.where(z > 1e-9, z, torch.ones_like(z))
-    p_back = cam[:, :2] / safe[:, None] * torch.stack([ks[0, 0], ks[1, 1]]) + torch.stack([ks[0, 2], ks[1, 2]])
-    dist = (p_back - fs.uv_src.to(torch.float64)).norm(dim=1)
+    dist, z = _back_residual(fs.origin_src, fs.ray_src, fs.uv_src, back, _as64(K_src, back.device))
     phi = torch.where((back > 0) & (z > near), dist, torch.full_like(dist, math.inf)).to(rendered_depth.dtype)
     dp = fs.d_at.to(rendered_depth.dtype)
     wgt = fb_weight(phi, tau) * (dp > 0)

@@ -57,6 +57,18 @@ def quat_wxyz_to_rotmat(q: Tensor) -> Tensor:  # q: [N, 4] -> [N, 3, 3]
     return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
 
 
+def all_finite(tensors: Sequence[Tensor]) -> bool:
+    """True when every element of every tensor is finite: one reduction over their sums (a sum
+    holding NaN or Inf is not finite), and only when it fails, one check per tensor (a float32
+    sum of finite values can overflow).
+    """
+    if not tensors:
+        return True
+    if bool(torch.isfinite(torch.stack([t.detach().sum().to(torch.float64) for t in tensors])).all()):
+        return True
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
 class GaussianModel:
     """A set of N anisotropic 3D Gaussians with colour (no view dependence)."""
 
@@ -186,7 +198,7 @@ class GaussianModel:
 
     def all_finite(self) -> bool:
         """True when every parameter is finite."""
-        return all(bool(torch.isfinite(p).all()) for p in self.named_params().values())
+        return all_finite(list(self.named_params().values()))
 
     def snapshot(self) -> dict[str, Tensor]:
         """Detached copies of the parameters (to restore after a bad step)."""

@@ -28,7 +28,7 @@ from panoimager_ros.splat import losses as L
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.lg_sources import WarpCache, lg_sources
-from panoimager_ros.splat.model import GaussianModel, frustum_candidates, make_optimizer
+from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candidates, make_optimizer
 from panoimager_ros.splat.optim import OptimizerLike
 from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
@@ -187,18 +187,6 @@ def total_loss(terms: dict[str, Tensor], cfg: SplatConfig) -> Tensor:
     return sum(weights[k] * v for k, v in terms.items())  # type: ignore[return-value]
 
 
-def all_finite(tensors: Sequence[Tensor]) -> bool:
-    """True when every element of every tensor is finite: one reduction over their sums (a sum
-    holding NaN or Inf is not finite), and only when it fails, one check per tensor (a float32
-    sum of finite values can overflow).
-    """
-    if not tensors:
-        return True
-    if bool(torch.isfinite(torch.stack([t.detach().sum().to(torch.float64) for t in tensors])).all()):
-        return True
-    return all(bool(torch.isfinite(t).all()) for t in tensors)
-
-
 def first_non_finite(terms: dict[str, Tensor], model: GaussianModel, check_grads: bool) -> str | None:
     """Name of the first loss term / gradient holding NaN or Inf, or None."""
     if not all_finite(list(terms.values())):
@@ -230,6 +218,7 @@ class _Loop:
     steps_run: int = 0
     refiner: PoseRefiner | None = None  # the panoramas' pose corrections, when enabled
     warps: WarpCache = field(default_factory=lambda: WarpCache(0.0))  # L_g's kept forward warps
+    coarse_steps: int = 0  # the first steps drawn at half resolution (splat.coarse_fraction)
 
 
 def _means_lr(cfg: SplatConfig, extent: float, step: int) -> float:
@@ -297,7 +286,7 @@ def _one_step(model: GaussianModel, opt: OptimizerLike, pv: _Prepared, views: Se
         return bad, values, out.meta
     snap = model.snapshot()
     opt.step()
-    if not all_finite(list(model.named_params().values())):
+    if not model.all_finite():
         model.restore(snap)
         opt.state.clear()  # Adam moments may have absorbed the bad update
         return "parameters after the optimizer step", values, out.meta
@@ -345,7 +334,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
             "steps_run": loop.steps_run, "init": model.init_info.get("init", "given"), "init_info": model.init_info,
             "scene_extent": extent, "densify": loop.densify_counts, "lg_sources": [p.sources for p in prepared],
             "n_views": len(prepared), "world_scale": world_scale,
-            "coarse_steps": int(cfg.coarse_fraction * cfg.iterations) if coarse is not None else 0,
+            "coarse_steps": loop.coarse_steps,
             "lg_warps": {"kept_mb": loop.warps.used_bytes / 1e6, "hits": loop.warps.hits, "misses": loop.warps.misses},
             "timings": {"init_s": t_init, "train_s": t_total - t_init,
                         "per_step_ms": 1000.0 * (t_total - t_init) / max(loop.steps_run, 1)}}
@@ -385,7 +374,7 @@ def _run(model: GaussianModel, opt: OptimizerLike, state: DensifyState, fine: li
          progress: ProgressCallback | None, cancel: CancelToken | None, dev: torch.device,
          coarse: list[_Prepared] | None = None) -> None:
     bg = torch.tensor(cfg.background, dtype=torch.float32, device=dev)
-    coarse_steps = int(cfg.coarse_fraction * cfg.iterations) if coarse is not None else 0
+    loop.coarse_steps = coarse_steps = int(cfg.coarse_fraction * cfg.iterations) if coarse is not None else 0
     every = max(1, cfg.iterations // 20)
     order: list[int] = []
     for step in range(cfg.iterations):

@@ -16,6 +16,7 @@ from panoimager_ros.geometry.se3 import axis_angle_to_matrix, camera_center, mak
 from panoimager_ros.splat.model import (
     PARAM_NAMES,
     GaussianModel,
+    all_finite,
     make_optimizer,
     quat_wxyz_to_rotmat,
     rotmat_to_quat_wxyz,
@@ -282,3 +283,12 @@ def test_adam_groups_are_checked_and_grads_cleared():
     assert p.grad is not None and not p.grad.any()
     opt.zero_grad()
     assert p.grad is None
+
+
+def test_all_finite_one_reduction_and_its_overflow_fallback():
+    ok = [torch.ones(5), torch.zeros(3, 2)]
+    assert all_finite(ok) and all_finite([])
+    assert not all_finite([*ok, torch.tensor([1.0, float("nan")])])
+    assert not all_finite([torch.tensor([float("inf"), -float("inf")])])  # the sum is NaN, still caught
+    big = torch.full((4,), 3e38)  # finite values whose float32 sum overflows: not a false alarm
+    assert all_finite([big])

@@ -178,12 +178,17 @@ def test_each_term_can_be_switched_off(scene, off):
         assert res.diagnostics["lg_sources"] == [[], [], []]
 
 
-def test_step_terms_match_the_switches(scene):
-    gt, views = scene
-    cfg = _cfg(1)
+def _prepared_with_sources(views, cfg):
     prepared = [T._prepare(v, cfg, torch.device("cpu")) for v in views]
     for pv, src in zip(prepared, T.lg_sources(prepared, 2)):
         pv.sources = src
+    return prepared
+
+
+def test_step_terms_match_the_switches(scene):
+    gt, views = scene
+    cfg = _cfg(1)
+    prepared = _prepared_with_sources(views, cfg)
     m = _perturbed(gt)
     out = T._render(m, prepared[0], cfg, torch.zeros(3))
     assert set(T.step_terms(m, out, prepared[0], prepared, cfg)) == {"L_c", "L_d", "L_g", "L_a"}
@@ -194,9 +199,7 @@ def test_step_terms_match_the_switches(scene):
 def test_kept_lg_warps_give_the_same_terms_and_follow_a_moved_pose(scene):
     gt, views = scene
     cfg = _cfg(1)
-    prepared = [T._prepare(v, cfg, torch.device("cpu")) for v in views]
-    for pv, src in zip(prepared, T.lg_sources(prepared, 2)):
-        pv.sources = src
+    prepared = _prepared_with_sources(views, cfg)
     m = _perturbed(gt)
     dst = prepared[1]
     assert dst.sources
@@ -257,15 +260,6 @@ def test_sphere_init_recorded_without_depth(scene):
     nodepth = [dataclasses.replace(v, depth=None, depth_conf=None) for v in views]
     res = T.fit_gaussians(nodepth, _cfg(2, init_budget=64))
     assert res.diagnostics["init"] == "sphere" and res.model.num_gaussians <= 64 + 64
-
-
-def test_all_finite_one_reduction_and_its_overflow_fallback():
-    ok = [torch.ones(5), torch.zeros(3, 2)]
-    assert T.all_finite(ok) and T.all_finite([])
-    assert not T.all_finite([*ok, torch.tensor([1.0, float("nan")])])
-    assert not T.all_finite([torch.tensor([float("inf"), -float("inf")])])  # the sum is NaN, still caught
-    big = torch.full((4,), 3e38)  # finite values whose float32 sum overflows: not a false alarm
-    assert T.all_finite([big])
 
 
 def test_coarse_to_fine_draws_half_resolution_views_first(scene, monkeypatch):
