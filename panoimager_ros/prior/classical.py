@@ -61,6 +61,10 @@ class ClassicalConfig:
     ratio_test: float = 0.8  # Lowe ratio of nearest / second-nearest descriptor distance
     mutual_check: bool = True  # keep only mutual nearest-neighbour matches
     guided_matching: bool = True  # re-match under each accepted pair model (epipolar / rotation constraint)
+    pair_candidates: int = 4  # RANSAC runs per pair (seeds apart); each distinct model is re-matched under itself
+    #   and the one with the most guided inliers is kept (pairs.estimate_one); 1 = one run, no choice
+    candidate_min_ratio: float = 0.8  # a candidate takes part with >= this fraction of the best one's descriptor
+    #   inliers (and significant on its own)
     min_matches: int = 20  # a pair with fewer matches is not used
     min_inliers: int = 15  # a pair whose selected model keeps fewer inliers is not used
     max_log10_nfa: float = 0.0  # a pair model is used only if fewer than 10^this chance models would have as many
@@ -119,6 +123,10 @@ class ClassicalConfig:
         resolve_workers(self.workers)
         if int(self.max_pair_gap) < 1:
             raise ConfigError("classical.max_pair_gap", f"must be >= 1, got {self.max_pair_gap}")
+        if int(self.pair_candidates) < 1:
+            raise ConfigError("classical.pair_candidates", f"must be >= 1, got {self.pair_candidates}")
+        if not 0.0 < self.candidate_min_ratio <= 1.0:
+            raise ConfigError("classical.candidate_min_ratio", f"must lie in (0, 1], got {self.candidate_min_ratio}")
 
     def ransac(self, pixel_angle_rad: float) -> rp.RansacParams:
         """RANSAC settings for features whose chart pixel subtends ``pixel_angle_rad``."""

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from panoimager_ros.core.threads import ordered_map
+from panoimager_ros.geometry.se3 import rotation_error_deg
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.features import PanoFeatures, match_features
 from panoimager_ros.prior.guided import guided_matches
@@ -23,6 +24,7 @@ if TYPE_CHECKING:
     from panoimager_ros.prior.classical import ClassicalConfig
 
 _MODELS = 3  # models tried per pair (rotation, upright, general): each is a test of the a-contrario count
+_SEED_STRIDE = 7919  # RANSAC seed offset between the candidate runs of one pair
 
 
 @dataclass
@@ -40,6 +42,9 @@ class PairRecord:
     threshold_deg: float  # inlier threshold used (deg)
     first_inliers: int = 0  # inliers among the descriptor matches, before guided matching
     log10_nfa: float | None = None  # significance of those (log10 of the chance models; see log10_nfa)
+    candidates: int = 1  # distinct candidate models re-matched under their own model (the kept one had most inliers)
+    candidate_spread_deg: float = 0.0  # largest rotation between the kept model and a candidate of comparable support
+    candidate_runs_agree: int = 0  # RANSAC runs whose model lies within loop_tolerance_deg of the kept one
     rejected: str | None = None  # why the pair model is not used (None: used)
 
     def to_json(self) -> dict[str, Any]:
@@ -52,37 +57,124 @@ def _fit(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacParams,
     return rp.estimate_pair(fa.bearings[m[:, 0]], fb.bearings[m[:, 1]], p, hint)
 
 
+@dataclass
+class _Candidate:
+    """One model of a pair from the descriptor matches, before and after guided matching."""
+
+    pose: rp.PairPose  # the model (after guided matching once that ran)
+    matches: np.ndarray  # (M, 2) the matches it was fitted on
+    first_inliers: int  # its inliers among the descriptor matches
+    log10_nfa: float  # significance of those (log10_nfa)
+    general_done: bool  # the general model was already fitted (no model selection left to do)
+    first_R: np.ndarray  # (3, 3) cam_j_from_cam_i of the model from the descriptor matches (before guiding)
+    runs: int = 1  # RANSAC runs that returned this model (the same inliers)
+
+
+def _first_model(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacParams, cfg: ClassicalConfig,
+                 num_pairs: int) -> _Candidate:
+    """The model of one RANSAC run on the descriptor matches ``m`` (upright first when guiding follows)."""
+    pose, general_done = None, not (p.upright and cfg.guided_matching)
+    if not general_done:  # cheap first pass: the upright model only; the general one after guiding
+        pose = _fit(fa, fb, m, replace(p, general=False))
+    if pose is None or int(pose.inliers.sum()) < cfg.min_inliers:
+        pose, general_done = _fit(fa, fb, m, p if pose is None else replace(p, upright=False)), True
+    k = int(pose.inliers.sum())
+    sample = 2 if pose.model is rp.PairModel.ROTATION else (5 if pose.upright else 8)
+    tests = cfg.ransac_iterations * _MODELS * max(num_pairs, 1)  # every hypothesis of every model of every pair
+    nfa = log10_nfa(len(m), k, sample, np.radians(p.threshold_deg), tests, pose.model is rp.PairModel.ROTATION)
+    return _Candidate(pose, m, k, nfa, general_done, pose.R)
+
+
+def _candidates(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacParams, cfg: ClassicalConfig,
+                num_pairs: int) -> list[_Candidate]:
+    """Distinct models of ``cfg.pair_candidates`` RANSAC runs (seeds apart), most descriptor inliers first.
+
+    The runs share the pair's hypothesis budget (``ransac_iterations``), so a pair that reaches
+    it costs what one run did. Run 0 uses the configured seed: one candidate is the single-run
+    behaviour. Only guided matching can tell close candidates apart (:func:`estimate_one`);
+    without it one run is made.
+    """
+    runs = cfg.pair_candidates if cfg.guided_matching else 1
+    cap = max(p.iterations // runs, 1)
+    out: list[_Candidate] = []
+    for r in range(runs):
+        c = _first_model(fa, fb, m, replace(p, seed=p.seed + _SEED_STRIDE * r, iterations=cap), cfg, num_pairs)
+        same = next((o for o in out if np.array_equal(c.pose.inliers, o.pose.inliers)), None)
+        if same is None:
+            out.append(c)
+        else:
+            same.runs += 1
+    return sorted(out, key=lambda c: -c.first_inliers)  # stable: ties keep the run order
+
+
+def _guided(fa: PanoFeatures, fb: PanoFeatures, c: _Candidate, p: rp.RansacParams, ratio: float) -> _Candidate:
+    """The candidate re-matched under its own model and refitted, when that keeps more inliers."""
+    m2 = guided_matches(fa, fb, c.pose, np.radians(p.threshold_deg), ratio)
+    if len(m2) > int(c.pose.inliers.sum()):
+        pose2 = _fit(fa, fb, m2, p, c.pose)
+        if int(pose2.inliers.sum()) > int(c.pose.inliers.sum()):
+            return replace(c, pose=pose2, matches=m2, general_done=True)
+    return c
+
+
+def _spread_deg(best: _Candidate, guided: list[_Candidate], ratio: float) -> float:
+    """Largest rotation angle (deg) between ``best`` and the candidates with ``ratio`` of its guided inliers."""
+    support = ratio * int(best.pose.inliers.sum())
+    return max((float(rotation_error_deg(c.pose.R, best.pose.R)) for c in guided
+                if c is not best and int(c.pose.inliers.sum()) >= support), default=0.0)
+
+
 def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg: ClassicalConfig,
                  num_pairs: int = 1) -> tuple[rp.PairEdge | None, PairRecord]:
-    """One pair: (edge or None, record). ``cfg`` is a ClassicalConfig; ``num_pairs`` pairs are tested in all."""
+    """One pair: (edge or None, record). ``cfg`` is a ClassicalConfig; ``num_pairs`` pairs are tested in all.
+
+    The candidates (:func:`_candidates`) that keep ``candidate_min_ratio`` of the best descriptor
+    inlier count and are significant on their own are each re-matched under their model; the one
+    with the most inliers after that is kept. Close wide-baseline models (a rotation a degree or
+    two apart, traded against the translation) each gather their own guided support, and the
+    true one gathers more. When a candidate with ``candidate_min_ratio`` of the kept one's guided
+    inliers disagrees with it by more than ``loop_tolerance_deg``, the pair is ambiguous and not
+    used; so is a model that no second run reproduces (to ``loop_tolerance_deg``). Guided
+    matching gathers a few hundred matches under any model on repetitive texture, so only a
+    model that the runs reproduce, with no rival, is trusted.
+    """
     p = cfg.ransac(max(fa.pixel_angle_rad, fb.pixel_angle_rad) or np.radians(0.2))
     m = match_features(fa, fb, cfg.ratio_test, cfg.mutual_check)
     rec = PairRecord(i, j, len(m), 0, None, False, None, None, float(p.threshold_deg))
     if len(m) < cfg.min_matches:
         rec.rejected = f"only {len(m)} matches (< min_matches {cfg.min_matches})"
         return None, rec
-    pose, general_done = None, not (p.upright and cfg.guided_matching)
-    if not general_done:  # cheap first pass: the upright model only; the general one after guiding
-        pose = _fit(fa, fb, m, replace(p, general=False))
-    if pose is None or int(pose.inliers.sum()) < cfg.min_inliers:
-        pose, general_done = _fit(fa, fb, m, p if pose is None else replace(p, upright=False)), True
-    rec.first_inliers = k = int(pose.inliers.sum())
-    sample = 2 if pose.model is rp.PairModel.ROTATION else (5 if pose.upright else 8)
-    tests = p.iterations * _MODELS * max(num_pairs, 1)  # every hypothesis of every model of every pair
-    rec.log10_nfa = log10_nfa(len(m), k, sample, np.radians(p.threshold_deg), tests,
-                              pose.model is rp.PairModel.ROTATION)
-    if k >= cfg.min_inliers and rec.log10_nfa > cfg.max_log10_nfa:
-        rec.matches, rec.inliers, rec.model = len(m), k, pose.model.value
-        rec.rejected = (f"not significant: {k} {pose.model.value} inliers of {len(m)} matches could be chance "
-                        f"(log10 NFA {rec.log10_nfa:.1f} > max_log10_nfa {cfg.max_log10_nfa:g})")
+    cands = _candidates(fa, fb, m, p, cfg, num_pairs)
+    best = cands[0]
+    rec.first_inliers, rec.log10_nfa = best.first_inliers, float(best.log10_nfa)
+    if best.first_inliers >= cfg.min_inliers and best.log10_nfa > cfg.max_log10_nfa:
+        rec.matches, rec.inliers, rec.model = len(m), best.first_inliers, best.pose.model.value
+        rec.rejected = (f"not significant: {best.first_inliers} {best.pose.model.value} inliers of {len(m)} matches "
+                        f"could be chance (log10 NFA {best.log10_nfa:.1f} > max_log10_nfa {cfg.max_log10_nfa:g})")
         return None, rec
-    if cfg.guided_matching and int(pose.inliers.sum()) >= cfg.min_inliers:
-        m2 = guided_matches(fa, fb, pose, np.radians(p.threshold_deg), cfg.ratio_test)
-        if len(m2) > int(pose.inliers.sum()):
-            pose2 = _fit(fa, fb, m2, p, pose)
-            if int(pose2.inliers.sum()) > int(pose.inliers.sum()):
-                m, pose, general_done = m2, pose2, True
-    if not general_done:  # model selection against the general model on the final matches
+    if cfg.guided_matching and best.first_inliers >= cfg.min_inliers:
+        ok = [c for c in cands if c.first_inliers >= cfg.candidate_min_ratio * best.first_inliers
+              and c.first_inliers >= cfg.min_inliers and c.log10_nfa <= cfg.max_log10_nfa]
+        rec.candidates = len(ok)
+        guided = [_guided(fa, fb, c, p, cfg.ratio_test) for c in ok]
+        best = max(guided, key=lambda c: int(c.pose.inliers.sum()))  # first of the ties: more descriptor inliers
+        rec.first_inliers, rec.log10_nfa = best.first_inliers, float(best.log10_nfa)
+        rec.candidate_spread_deg = _spread_deg(best, guided, cfg.candidate_min_ratio)
+        rec.candidate_runs_agree = sum(c.runs for c in cands if rotation_error_deg(
+            c.first_R, best.first_R) <= cfg.loop_tolerance_deg)
+        runs = sum(c.runs for c in cands)
+        if runs >= 2 and rec.candidate_runs_agree < 2:
+            rec.matches, rec.inliers, rec.model = len(best.matches), int(best.pose.inliers.sum()), best.pose.model.value
+            rec.rejected = (f"not reproduced: only 1 of {runs} RANSAC runs found this model (the others disagree "
+                            f"by > loop_tolerance_deg {cfg.loop_tolerance_deg:g}): chance agreement?")
+            return None, rec
+        if rec.candidate_spread_deg > cfg.loop_tolerance_deg:
+            rec.matches, rec.inliers, rec.model = len(best.matches), int(best.pose.inliers.sum()), best.pose.model.value
+            rec.rejected = (f"ambiguous: {len(guided)} candidate models with comparable support disagree by "
+                            f"{rec.candidate_spread_deg:.1f} deg (> loop_tolerance_deg {cfg.loop_tolerance_deg:g})")
+            return None, rec
+    pose, m = best.pose, best.matches
+    if not best.general_done:  # model selection against the general model on the final matches
         pose = _fit(fa, fb, m, p, pose)
     rec.matches, rec.inliers, rec.model = len(m), int(pose.inliers.sum()), pose.model.value
     rec.upright = bool(pose.upright)

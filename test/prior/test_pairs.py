@@ -32,3 +32,133 @@ def test_thousands_of_matches_do_not_overflow() -> None:
     assert weak < log10_nfa(6000, 60, 5, thr, 200_000, rotation=False)  # more inliers, less likely by chance
     assert log10_nfa(6000, 60, 5, thr, 200_000, rotation=False) > 0  # at the chance level: not significant
     assert log10_nfa(6000, 5, 5, thr, 200_000, rotation=False) == math.inf  # no inlier beyond the sample
+
+
+# ------------------------------------------------------------ candidate models of a pair
+
+def _level_features(seed: int = 0) -> tuple:
+    """Features of a level pair (400 room points, distinct descriptors) and the true cam_j_from_cam_i (R, t)."""
+    import numpy as np
+
+    from panoimager_ros.geometry.se3 import make_pose
+    from panoimager_ros.prior.features import Detector, PanoFeatures
+    from panoimager_ros.prior.upright import yaw_matrix
+
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(400, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    half = np.array([3.0, 1.5, 2.5])
+    x = d * np.min(half / np.maximum(np.abs(d), 1e-9), axis=1, keepdims=True)  # points on a 6 x 3 x 5 box
+    world_from_j = make_pose(yaw_matrix(0.6), np.array([0.8, 0.0, 0.3]))
+    f_i = x / np.linalg.norm(x, axis=1, keepdims=True)
+    local = (x - world_from_j[:3, 3]) @ world_from_j[:3, :3]
+    f_j = local / np.linalg.norm(local, axis=1, keepdims=True)
+    desc = rng.normal(size=(400, 32)).astype(np.float32)
+    a = PanoFeatures(f_i, desc, np.zeros(400, np.int64), Detector.SIFT, np.radians(0.2))
+    b = PanoFeatures(f_j, desc + 0.05 * rng.normal(size=desc.shape).astype(np.float32), np.zeros(400, np.int64),
+                     Detector.SIFT, np.radians(0.2))
+    j_from_i = np.linalg.inv(world_from_j)
+    return a, b, j_from_i[:3, :3], j_from_i[:3, 3]
+
+
+def _candidate(r, t, first_inliers: int, n: int, runs: int = 2):
+    import numpy as np
+
+    from panoimager_ros.prior import relpose as rp
+    from panoimager_ros.prior.pairs import _Candidate
+
+    inl = np.zeros(n, bool)
+    inl[:first_inliers] = True
+    pose = rp.PairPose(rp.PairModel.ESSENTIAL, r, t / np.linalg.norm(t), inl, 0.1, 5.0, 0, first_inliers, True)
+    return _Candidate(pose, np.stack([np.arange(n), np.arange(n)], 1), first_inliers, -20.0, True, r, runs)
+
+
+def test_the_candidate_with_the_most_guided_support_is_kept(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A decoy with more descriptor inliers, 3 deg off in yaw, loses to the true model that guided
+    matching supports; a rival under candidate_min_ratio of the best does not take part."""
+    import numpy as np
+
+    from panoimager_ros.geometry.se3 import rotation_error_deg
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.upright import yaw_matrix
+
+    a, b, r, t = _level_features()
+    decoy_r = yaw_matrix(np.radians(3.0)) @ r
+    cfg = ClassicalConfig(pair_candidates=2)
+    for true_first, want_true in ((36, True), (20, False)):  # 36 >= 0.8 * 40 takes part; 20 does not
+        cands = [_candidate(decoy_r, t, 40, 400), _candidate(r, t, true_first, 400)]
+        monkeypatch.setattr(pairs, "_candidates", lambda *args, c=cands, **kw: c)
+        edge, rec = pairs.estimate_one(a, b, 0, 1, cfg)
+        assert edge is not None and rec.candidates == (2 if want_true else 1)
+        if want_true:
+            assert rotation_error_deg(edge.pose.R, r) < 0.3 and rec.first_inliers == true_first
+            assert rec.inliers > 0.9 * 400
+
+
+def test_candidate_runs_share_the_hypothesis_budget_and_are_distinct(monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.features import match_features
+
+    a, b, _, _ = _level_features(1)
+    m = match_features(a, b)
+    seen: list[tuple[int, int]] = []
+    real_fit = pairs._fit
+
+    def spy(fa, fb, mm, p, hint=None):
+        seen.append((p.seed, p.iterations))
+        return real_fit(fa, fb, mm, p, hint)
+
+    monkeypatch.setattr(pairs, "_fit", spy)
+    cfg = ClassicalConfig(pair_candidates=4, ransac_iterations=8000, seed=3)
+    p = cfg.ransac(a.pixel_angle_rad)
+    cands = pairs._candidates(a, b, m, p, cfg, 1)
+    assert sorted({s for s, _ in seen}) == [3 + pairs._SEED_STRIDE * k for k in range(4)]
+    assert all(cap == 2000 for _, cap in seen)  # 4 runs x 2000 = the pair's 8000
+    assert [c.first_inliers for c in cands] == sorted((c.first_inliers for c in cands), reverse=True)
+    assert all(not np.array_equal(x.pose.inliers, y.pose.inliers) for k, x in enumerate(cands) for y in cands[k + 1:])
+    seen.clear()
+    one = pairs._candidates(a, b, m, ClassicalConfig(pair_candidates=1, ransac_iterations=8000, seed=3).ransac(
+        a.pixel_angle_rad), ClassicalConfig(pair_candidates=1, ransac_iterations=8000, seed=3), 1)
+    assert len(one) == 1 and seen[0] == (3, 8000)  # one candidate: the single run, with the whole budget
+
+
+@pytest.mark.parametrize(("decoy_deg", "ambiguous"), [(10.0, True), (2.0, False)])
+def test_candidates_that_disagree_make_the_pair_ambiguous(monkeypatch: pytest.MonkeyPatch, decoy_deg: float,
+                                                          ambiguous: bool) -> None:
+    """Two models of comparable support 10 deg apart: neither is trusted; 2 deg apart (< loop_tolerance_deg): kept."""
+    import numpy as np
+
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.upright import yaw_matrix
+
+    a, b, r, t = _level_features()
+    cands = [_candidate(r, t, 40, 400), _candidate(yaw_matrix(np.radians(decoy_deg)) @ r, t, 38, 400)]
+    monkeypatch.setattr(pairs, "_candidates", lambda *args, **kw: cands)
+    monkeypatch.setattr(pairs, "_guided", lambda fa, fb, c, p, ratio: c)  # support = the descriptor inliers
+    edge, rec = pairs.estimate_one(a, b, 0, 1, ClassicalConfig(pair_candidates=2))
+    assert rec.candidate_spread_deg == pytest.approx(decoy_deg, abs=1e-6)
+    assert (edge is None) is ambiguous
+    assert (rec.rejected or "").startswith("ambiguous") is ambiguous
+
+
+def test_a_model_no_second_run_reproduces_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each of 3 runs found another model (chance agreement at the significance edge): no model is trusted."""
+    import numpy as np
+
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.upright import yaw_matrix
+
+    a, b, r, t = _level_features()
+    cands = [_candidate(yaw_matrix(np.radians(d)) @ r, t, k, 400, runs=1) for d, k in ((0, 40), (20, 30), (50, 25))]
+    monkeypatch.setattr(pairs, "_candidates", lambda *args, **kw: cands)
+    edge, rec = pairs.estimate_one(a, b, 0, 1, ClassicalConfig(pair_candidates=3))
+    assert edge is None and (rec.rejected or "").startswith("not reproduced") and rec.candidate_runs_agree == 1
+    cands[1] = _candidate(yaw_matrix(np.radians(1.0)) @ r, t, 30, 400, runs=1)  # a second run agrees to 1 deg
+    edge, rec = pairs.estimate_one(a, b, 0, 1, ClassicalConfig(pair_candidates=3))
+    assert edge is not None and rec.candidate_runs_agree == 2

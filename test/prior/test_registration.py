@@ -74,6 +74,8 @@ def test_failure_message_names_pairs_and_a_fix() -> None:
               "pairs": [{"i": 0, "j": 1, "rejected": "only 4 matches (< min_matches 20)"}]}
     msg = rg.failure_message(report, 2)
     assert "only 1 of 2" in msg and "(0, 1) only 4 matches" in msg and "feature_budget" in msg
+    report["pairs"] = [{"i": 0, "j": 1, "rejected": "ambiguous: 3 candidate models with comparable support disagree"}]
+    assert "closer together" in rg.failure_message(report, 2)
 
 
 @pytest.fixture(scope="module")
