@@ -192,14 +192,14 @@ def first_thing_to_try(report: dict) -> str:
     few_feat = [p for p in report.get("panoramas", []) if p.get("features", 0) < 100]
     if few_feat:
         return ("check panoramas " + str([p["index"] for p in few_feat]) + " (few features: dark, blurred or masked?)")
+    if sum(w.startswith(("ambiguous", "not reproduced")) for w in why) >= max(1, len(why) // 2):
+        return ("the pair models are ambiguous (repetitive texture, or too little overlap for the features): "
+                "panoramas taken closer together, or more of them between these")
     if sum("matches" in w and "inliers" not in w for w in why) >= max(1, len(why) // 2):
         return ("more features and a looser ratio test: --set prior.classical.feature_budget=8000 "
                 "--set prior.classical.ratio_test=0.9, or panoramas taken closer together")
     if any("inliers" in w for w in why):
         return "a looser inlier threshold: --set prior.classical.inlier_threshold_px=2.5 (or min_inliers lower)"
-    if sum(w.startswith("ambiguous") for w in why) >= max(1, len(why) // 2):
-        return ("the pair models are ambiguous (repetitive texture, or too little overlap for the features): "
-                "panoramas taken closer together, or more of them between these")
     if any("loop" in w or "averaging" in w for w in why):
         return ("the pair models disagree: a moving object or a repeated pattern? try "
                 "--set prior.classical.loop_tolerance_deg=5, or mask the capture rig (prior.mask.nadir_deg)")
