@@ -70,10 +70,11 @@ def agreement(a: list[np.ndarray | None], b: list[np.ndarray | None]) -> float |
     return max(errs) if errs else None
 
 
-def ours(panos: list[Panorama], chart_size: int) -> tuple[list[np.ndarray | None], float]:
+def ours(panos: list[Panorama], chart_size: int, config: ClassicalConfig | None = None,
+         ) -> tuple[list[np.ndarray | None], float]:
     """Our classical prior's poses (None where unregistered) and its wall time."""
     t0 = time.perf_counter()
-    run = run_prior(panos, chart_size, ClassicalConfig())
+    run = run_prior(panos, chart_size, config or ClassicalConfig())
     poses = [m if np.all(np.isfinite(m)) else None for m in run.result.pano_world_from_cam]
     if sum(p is not None for p in poses) < 2:
         poses = [None] * len(panos)  # a lone world frame is no registration
@@ -116,6 +117,35 @@ def timing(data: Path, height: int, chart_size: int) -> None:
               f"load {os.getloadavg()[0]:.1f}")
 
 
+def seed_spread(runs: list[list[np.ndarray | None]]) -> float | None:
+    """Largest angle (deg) between two runs' relative rotations of a pair both register (needs no ground truth)."""
+    errs = [x for a, b in itertools.combinations(runs, 2) if (x := agreement(a, b)) is not None]
+    return max(errs) if errs else None
+
+
+def seeds(data: Path, height: int, chart_size: int, seed_list: list[int]) -> None:
+    """Ours over RANSAC seeds: per seed registered / errors, and the spread of the pair rotations between seeds.
+
+    A panorama placed by chance agreement moves from seed to seed; one that the photographs
+    support does not. The spread needs no ground truth, so it judges Chester too.
+    """
+    rows = []
+    for which, folder in (("zind", ZIND_DIR), ("chester", CHESTER_DIR)):
+        if not (data / folder).is_dir():
+            print(f"- {which}: skipped ({data / folder} absent)")
+            continue
+        panos = load_set(data / folder, which, height)
+        runs = []
+        for s in seed_list:
+            est, t = ours(panos, chart_size, ClassicalConfig(seed=s))
+            runs.append(est)
+            rows.append(row(which, f"ours seed {s}", est, panos, t, None)[:6] + [t])
+        spread = seed_spread(runs)
+        rows.append([which, "spread over seeds", "", None, None, None, None if spread is None else round(spread, 2)])
+    print(md_table(["set", "method", "registered", "rot err max (deg)", "rot err median (deg)", "t dir err max (deg)",
+                    "time (s) / spread (deg)"], rows))
+
+
 def score_tum(root: Path, poses_tum: Path) -> None:
     """Print the relative rotation / translation-direction errors of ``panoimager refine`` output poses.
 
@@ -142,7 +172,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--timing", action="store_true", help="CPU and wall time of ours on 4 panoramas per set, only")
     ap.add_argument("--score-tum", type=Path, metavar="POSES_TUM",
                     help="only score a refine output's poses.tum (ZInD, inputs in file-name order) against the GT")
+    ap.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                    help="only ours, once per RANSAC seed, with the spread of the pair rotations between seeds")
     args = ap.parse_args(argv)
+    if args.seeds:
+        return seeds(args.data, args.height, args.chart_size, args.seeds)
     if args.timing:
         return timing(args.data, args.height, args.chart_size)
     if args.score_tum is not None:

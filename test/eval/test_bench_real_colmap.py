@@ -65,3 +65,19 @@ def test_score_tum_reads_poses_in_file_name_order(tmp_path: Path, capsys: pytest
     write_tum(tmp_path / "poses.tum", [0.0, 1.0, 2.0], [zind_world_from_cam(x, y, yaw, 1.4) for _, x, y, yaw in rows])
     score_tum(tmp_path, tmp_path / "poses.tum")  # CSV order is the wrong order: large errors
     assert "rotation error max 0.00" not in capsys.readouterr().out
+
+
+def test_seed_spread_is_the_largest_disagreement_between_runs() -> None:
+    from panoimager_ros.eval.bench_real_colmap import seed_spread
+
+    a = [make_pose(axis_angle_to_matrix([0, 0.5 * k, 0]), np.zeros(3)) for k in range(3)]
+    moved = [a[0], a[1], a[2] @ make_pose(axis_angle_to_matrix([0, np.radians(7.0), 0]), np.zeros(3))]
+    assert seed_spread([a, a, [a[0], None, None]]) == pytest.approx(0.0, abs=1e-6)
+    assert seed_spread([a, moved, a]) == pytest.approx(7.0, abs=1e-6)
+    assert seed_spread([[a[0], None, None], [None, a[1], None]]) is None  # no pair registered twice
+
+
+def test_seeds_mode_skips_absent_sets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    main(["--data", str(tmp_path), "--seeds", "0", "1"])
+    out = capsys.readouterr().out
+    assert "zind: skipped" in out and "chester: skipped" in out
