@@ -85,9 +85,21 @@ def _first_model(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.Ransac
     return _Candidate(pose, m, k, nfa, general_done, pose.R)
 
 
+def _same_model(a: rp.PairPose, b: rp.PairPose, threshold_deg: float) -> bool:
+    """The two models agree to the inlier threshold (rotation, and translation direction to 3x): one candidate."""
+    if np.array_equal(a.inliers, b.inliers):
+        return True
+    if a.model is not b.model or rotation_error_deg(a.R, b.R) > threshold_deg:
+        return False
+    return a.model is rp.PairModel.ROTATION or float(rp.angle_deg(a.t, b.t)) <= 3.0 * threshold_deg
+
+
 def _candidates(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacParams, cfg: ClassicalConfig,
                 num_pairs: int) -> list[_Candidate]:
     """Distinct models of ``cfg.pair_candidates`` RANSAC runs (seeds apart), most descriptor inliers first.
+
+    Models that agree to the inlier threshold (:func:`_same_model`) are one candidate: the runs
+    are counted, and the fit with more descriptor inliers stands for them.
 
     The runs share the pair's hypothesis budget (``ransac_iterations``), so a pair that reaches
     it costs what one run did. Run 0 uses the configured seed: one candidate is the single-run
@@ -99,9 +111,11 @@ def _candidates(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacP
     out: list[_Candidate] = []
     for r in range(runs):
         c = _first_model(fa, fb, m, replace(p, seed=p.seed + _SEED_STRIDE * r, iterations=cap), cfg, num_pairs)
-        same = next((o for o in out if np.array_equal(c.pose.inliers, o.pose.inliers)), None)
+        same = next((o for o in out if _same_model(c.pose, o.pose, p.threshold_deg)), None)
         if same is None:
             out.append(c)
+        elif c.first_inliers > same.first_inliers:  # the better-supported fit of the same model stands for both
+            out[out.index(same)] = replace(c, runs=same.runs + 1)
         else:
             same.runs += 1
     return sorted(out, key=lambda c: -c.first_inliers)  # stable: ties keep the run order
