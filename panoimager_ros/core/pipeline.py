@@ -114,7 +114,8 @@ def run_pipeline(
     completion = _run_completion(panos, charts, prior, cfg, report, cancel, timings)
     cancel.raise_if_cancelled("completion")
 
-    fit = _run_splat(charts, prior, completion, with_pose_refine_resolved(cfg, regime), report, cancel, timings)
+    fit = _run_splat(charts, prior, completion, with_pose_refine_resolved(cfg, regime, prior), report, cancel,
+                     timings)
     warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
     prior = refined_prior(prior, charts, fit)
     result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime)
@@ -273,8 +274,14 @@ def _train_views(charts: list[Chart], prior: PriorResult, completion: Completion
     return views
 
 
-def with_pose_refine_resolved(cfg: PipelineConfig, regime: Any) -> PipelineConfig:
-    """``splat.pose_refine.mode = auto`` -> on for a pure-rotation or weak-parallax regime, else off."""
+def with_pose_refine_resolved(cfg: PipelineConfig, regime: Any, prior: PriorResult | None = None) -> PipelineConfig:
+    """``splat.pose_refine.mode = auto`` -> on where the prior's translations are only partly measured, else off.
+
+    That is a pure-rotation or weak-parallax regime, or a scan whose registered pairs are partly
+    explained by a rotation alone (``prior.diagnostics.model_selection`` holds both models): those
+    pairs pin their centres together, so a few centimetres of wobble are dropped there even when
+    the regime is well conditioned (BENCHMARKS §8.3).
+    """
     from panoimager_ros.prior.regime import MotionRegime
     from panoimager_ros.splat.pose_refine import PoseRefineMode
 
@@ -282,7 +289,8 @@ def with_pose_refine_resolved(cfg: PipelineConfig, regime: Any) -> PipelineConfi
     if pr.mode is not PoseRefineMode.AUTO:
         return cfg
     weak = regime.label in (MotionRegime.PURE_ROTATION, MotionRegime.WEAK_PARALLAX)
-    mode = PoseRefineMode.ON if weak else PoseRefineMode.OFF
+    models = set(prior.diagnostics.model_selection) if prior is not None else set()
+    mode = PoseRefineMode.ON if weak or {"rotation", "essential"} <= models else PoseRefineMode.OFF
     splat = dataclasses.replace(cfg.splat, pose_refine=dataclasses.replace(pr, mode=mode))
     return dataclasses.replace(cfg, splat=splat)
 

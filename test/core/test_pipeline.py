@@ -175,3 +175,8 @@ def test_pose_refinement_auto_follows_the_motion_regime() -> None:
         assert with_pose_refine_resolved(cfg, SimpleNamespace(label=label)).splat.pose_refine.mode is want
     forced = make_config("fast", overrides=["splat.pose_refine.mode=off"])
     assert with_pose_refine_resolved(forced, SimpleNamespace(label=MotionRegime.WEAK_PARALLAX)) is forced
+    well = SimpleNamespace(label=MotionRegime.WELL_CONDITIONED)
+    for models, want in ((["essential", "rotation", "essential"], PoseRefineMode.ON),  # partly rotation: a wobble
+                         (["essential", "essential"], PoseRefineMode.OFF), (["rotation"], PoseRefineMode.OFF)):
+        prior = SimpleNamespace(diagnostics=SimpleNamespace(model_selection=models))
+        assert with_pose_refine_resolved(cfg, well, prior).splat.pose_refine.mode is want  # type: ignore[arg-type]
