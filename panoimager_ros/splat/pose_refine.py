@@ -37,15 +37,17 @@ class PoseRefineMode(enum.Enum):
 
     OFF = "off"  # the prior's poses are final
     ON = "on"  # learn one rotation + centre shift per panorama (the first is the anchor)
-    AUTO = "auto"  # ON when the prior's motion regime is pure rotation or weak parallax (the pipeline
-    #   decides: there the prior dropped or barely measured the translations); fit_gaussians alone: OFF
+    AUTO = "auto"  # ON when the prior's motion regime is pure rotation or weak parallax, or its pairs are partly
+    #   rotation-only models (the pipeline decides: there the prior dropped or barely measured the
+    #   translations); fit_gaussians alone: OFF
 
 
 @dataclass
 class PoseRefineConfig:
     """Per-panorama pose corrections learnt with the Gaussians (BENCHMARKS §8.2)."""
 
-    mode: PoseRefineMode = PoseRefineMode.AUTO  # off | on | auto (on for pure-rotation and weak-parallax scans)
+    mode: PoseRefineMode = PoseRefineMode.AUTO  # off | on | auto (on where the prior's translations are partly
+    #   unmeasured: pure rotation, weak parallax, or pairs partly rotation-only)
     lr_rotation: float = 5e-4  # Adam lr of the axis-angle correction (rad per step)
     lr_translation: float = 5e-4  # Adam lr of the centre shift (fit-world units per step: median depth = 2)
     start_fraction: float = 0.1  # corrections start after this fraction of the steps (first a coarse model)
