@@ -138,6 +138,32 @@ def _spread_deg(best: _Candidate, guided: list[_Candidate], ratio: float) -> flo
                 if c is not best and int(c.pose.inliers.sum()) >= support), default=0.0)
 
 
+def _select(fa: PanoFeatures, fb: PanoFeatures, cands: list[_Candidate], p: rp.RansacParams, cfg: ClassicalConfig,
+            rec: PairRecord) -> tuple[_Candidate, str | None]:
+    """The kept candidate after guided matching and, when the pair is not to be used, why (see estimate_one).
+
+    Fills ``rec``'s candidate fields (count, spread, agreeing runs, and the kept one's significance).
+    """
+    top = cands[0].first_inliers
+    ok = [c for c in cands if c.first_inliers >= cfg.candidate_min_ratio * top
+          and c.first_inliers >= cfg.min_inliers and c.log10_nfa <= cfg.max_log10_nfa]
+    rec.candidates = len(ok)
+    guided = [_guided(fa, fb, c, p, cfg.ratio_test) for c in ok]
+    best = max(guided, key=lambda c: int(c.pose.inliers.sum()))  # first of the ties: more descriptor inliers
+    rec.first_inliers, rec.log10_nfa = best.first_inliers, float(best.log10_nfa)
+    rec.candidate_spread_deg = _spread_deg(best, guided, cfg.candidate_min_ratio)
+    rec.candidate_runs_agree = sum(c.runs for c in cands
+                                   if rotation_error_deg(c.first_R, best.first_R) <= cfg.loop_tolerance_deg)
+    runs, tol = sum(c.runs for c in cands), cfg.loop_tolerance_deg
+    if runs >= 2 and rec.candidate_runs_agree < 2:
+        return best, (f"not reproduced: only 1 of {runs} RANSAC runs found this model (the others disagree "
+                      f"by > loop_tolerance_deg {tol:g}): chance agreement?")
+    if rec.candidate_spread_deg > tol:
+        return best, (f"ambiguous: {len(guided)} candidate models with comparable support disagree by "
+                      f"{rec.candidate_spread_deg:.1f} deg (> loop_tolerance_deg {tol:g})")
+    return best, None
+
+
 def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg: ClassicalConfig,
                  num_pairs: int = 1) -> tuple[rp.PairEdge | None, PairRecord]:
     """One pair: (edge or None, record). ``cfg`` is a ClassicalConfig; ``num_pairs`` pairs are tested in all.
@@ -167,25 +193,10 @@ def estimate_one(fa: PanoFeatures, fb: PanoFeatures, i: int, j: int, cfg: Classi
                         f"could be chance (log10 NFA {best.log10_nfa:.1f} > max_log10_nfa {cfg.max_log10_nfa:g})")
         return None, rec
     if cfg.guided_matching and best.first_inliers >= cfg.min_inliers:
-        ok = [c for c in cands if c.first_inliers >= cfg.candidate_min_ratio * best.first_inliers
-              and c.first_inliers >= cfg.min_inliers and c.log10_nfa <= cfg.max_log10_nfa]
-        rec.candidates = len(ok)
-        guided = [_guided(fa, fb, c, p, cfg.ratio_test) for c in ok]
-        best = max(guided, key=lambda c: int(c.pose.inliers.sum()))  # first of the ties: more descriptor inliers
-        rec.first_inliers, rec.log10_nfa = best.first_inliers, float(best.log10_nfa)
-        rec.candidate_spread_deg = _spread_deg(best, guided, cfg.candidate_min_ratio)
-        rec.candidate_runs_agree = sum(c.runs for c in cands if rotation_error_deg(
-            c.first_R, best.first_R) <= cfg.loop_tolerance_deg)
-        runs = sum(c.runs for c in cands)
-        if runs >= 2 and rec.candidate_runs_agree < 2:
+        best, why = _select(fa, fb, cands, p, cfg, rec)
+        if why is not None:
             rec.matches, rec.inliers, rec.model = len(best.matches), int(best.pose.inliers.sum()), best.pose.model.value
-            rec.rejected = (f"not reproduced: only 1 of {runs} RANSAC runs found this model (the others disagree "
-                            f"by > loop_tolerance_deg {cfg.loop_tolerance_deg:g}): chance agreement?")
-            return None, rec
-        if rec.candidate_spread_deg > cfg.loop_tolerance_deg:
-            rec.matches, rec.inliers, rec.model = len(best.matches), int(best.pose.inliers.sum()), best.pose.model.value
-            rec.rejected = (f"ambiguous: {len(guided)} candidate models with comparable support disagree by "
-                            f"{rec.candidate_spread_deg:.1f} deg (> loop_tolerance_deg {cfg.loop_tolerance_deg:g})")
+            rec.rejected = why
             return None, rec
     pose, m = best.pose, best.matches
     if not best.general_done:  # model selection against the general model on the final matches
