@@ -222,6 +222,59 @@ def test_binning_matches_reference(dtype):
     assert torch.equal(offsets, ref_offsets) and torch.equal(ids, ref_ids)
 
 
+def _screen_space_extremes(dtype):
+    """Screen-space Gaussians that probe the kernel's per-Gaussian pixel window (csrc/composite.cpp).
+
+    Round ones of many sizes, needle-like ones (b^2 close to ac, long in a diagonal), centres off
+    the image and between pixels, opacities just above, at and below alpha_min, and one conic
+    that is not positive definite (the window must then cover the whole block).
+    """
+    g = torch.Generator().manual_seed(21)
+    n = 160
+    m2d = (torch.rand(n, 2, generator=g, dtype=dtype) * torch.tensor([60.0, 44.0], dtype=dtype)) - 8.0
+    sigma = torch.exp(torch.rand(n, generator=g, dtype=dtype) * 3.5 - 1.0).to(dtype)  # 0.37 .. 12 px
+    a = 1.0 / sigma**2
+    c = a * torch.exp(torch.rand(n, generator=g, dtype=dtype) * 2.0 - 1.0)
+    corr = torch.rand(n, generator=g, dtype=dtype) * 1.98 - 0.99
+    corr[:20] = 0.9995 * torch.sign(corr[:20])  # needles
+    b = corr * torch.sqrt(a * c)
+    con = torch.stack([a, b, c], 1)
+    con[-1] = torch.tensor([0.2, 0.5, 0.2], dtype=dtype)  # not positive definite
+    opac = torch.rand(n, generator=g, dtype=dtype) * 0.9 + 0.05
+    opac[20:24] = torch.tensor([1.0 / 255.0, 1.0 / 255.0 * (1 + 1e-3), 1.0 / 255.0 * (1 - 1e-3), 0.0], dtype=dtype)
+    feats = torch.rand(n, 4, generator=g, dtype=dtype)
+    depths = torch.rand(n, generator=g, dtype=dtype) + 1.0
+    radii = torch.full((n,), 40, dtype=torch.int64)  # every tile: the block culling decides
+    return rasterize_ref.Projected(m2d, con, depths, radii, torch.ones(n, dtype=torch.bool)), opac, feats
+
+
+@needs_cpp
+@pytest.mark.parametrize("dtype,tol", [(torch.float32, 1e-4), (torch.float64, 1e-10)])
+def test_pixel_window_matches_reference_on_extreme_shapes(dtype, tol):
+    """The kernel visits only each Gaussian's window of pixels; that must change no pixel and no gradient."""
+    w, h = 45, 29  # partial blocks on both edges
+    proj, opac, feats = _screen_space_extremes(dtype)
+    leaves = [t.clone().requires_grad_(True) for t in (proj.means2d, proj.conics, opac, feats)]
+
+    def run(composite_fn):
+        p = rasterize_ref.Projected(leaves[0], leaves[1], proj.depths, proj.radii, proj.visible)
+        out, alpha = composite_fn(p, leaves[2], leaves[3], w, h)
+        wr = torch.rand(h, w, 4, generator=torch.Generator().manual_seed(3), dtype=dtype)
+        for t in leaves:
+            t.grad = None
+        ((out * wr).sum() + (alpha * wr[..., 0]).sum()).backward()
+        return out.detach(), alpha.detach(), [t.grad.clone() for t in leaves]
+
+    out_ref, alpha_ref, g_ref = run(rasterize_ref.composite)
+    out_cpp, alpha_cpp, g_cpp = run(rasterize_cpp.composite_cpp)
+    assert 0.2 < float(alpha_ref.mean()) < 0.999  # neither empty nor saturated
+    torch.testing.assert_close(out_cpp, out_ref, atol=tol, rtol=tol)
+    torch.testing.assert_close(alpha_cpp, alpha_ref, atol=tol, rtol=tol)
+    for name, a, b in zip(("means2d", "conics", "opacities", "features"), g_cpp, g_ref):
+        assert float(b.abs().max()) > 0, name
+        assert float((a - b).abs().max() / b.abs().max()) < 10 * tol, name
+
+
 # ---- the EWA projection kernel (csrc/projection.cpp) against rasterize_ref.project_gaussians ----
 
 W_P, H_P = 40, 30  # projection tests' image size

@@ -54,33 +54,51 @@ std::vector<at::Tensor> bin_impl(const at::Tensor& m2d, const at::Tensor& con, c
   const T *pm = m2d.data_ptr<T>(), *pc = con.data_ptr<T>(), *po = opa.data_ptr<T>();
   const int64_t *pr = radii.data_ptr<int64_t>(), *pord = order.data_ptr<int64_t>();
   const T edge = T(block);
-  // pass 1 (parallel over Gaussians): hit blocks of each, in a per-Gaussian list
-  std::vector<std::vector<int32_t>> hits(n);
+  // pass 1: each Gaussian's candidate block rectangle, and its slice of a scratch array that
+  // can hold all of them (no allocation per Gaussian)
+  std::vector<Rect> rects(n);
+  std::vector<int64_t> slot(n + 1, 0);
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t g = pord[i];
+    rects[i] = block_rect<T>(pm[2 * g], pm[2 * g + 1], T(pr[g]), tiles_x, tiles_y, tile, rep);
+    const Rect& r = rects[i];
+    slot[i + 1] = slot[i] + std::max<int64_t>(r.x1 - r.x0, 0) * std::max<int64_t>(r.y1 - r.y0, 0);
+  }
+  // pass 2 (parallel over Gaussians): the hit blocks of each, row-major, into its slice
+  std::vector<int32_t> scratch(slot[n]);
+  std::vector<int32_t> n_hits(n, 0);
   at::parallel_for(0, n, 64, [&](int64_t lo, int64_t hi) {
     for (int64_t i = lo; i < hi; ++i) {
       const int64_t g = pord[i];
       const T mx = pm[2 * g], my = pm[2 * g + 1];
       const Conic<T> q{pc[3 * g], pc[3 * g + 1], pc[3 * g + 2]};
       const T log_thresh = std::log(T(alpha_min) / std::max(po[g], T(1e-12))) - T(1e-3);
-      const Rect r = block_rect<T>(mx, my, T(pr[g]), tiles_x, tiles_y, tile, rep);
+      const Rect& r = rects[i];
+      int32_t* out = scratch.data() + slot[i];
+      int32_t count = 0;
       for (int64_t by = r.y0; by < r.y1; ++by) {
         for (int64_t bx = r.x0; bx < r.x1; ++bx) {
           if (block_hit(q, mx, my, T(bx * block), T(by * block), edge, log_thresh)) {
-            hits[i].push_back(static_cast<int32_t>(by * blocks_x + bx));
+            out[count++] = static_cast<int32_t>(by * blocks_x + bx);
           }
         }
       }
+      n_hits[i] = count;
     }
   });
-  // pass 2 (serial counting sort by block, stable: depth order kept inside a block)
+  // pass 3 (serial counting sort by block, stable: depth order kept inside a block)
   auto offsets = at::zeros({n_blocks + 1}, at::kLong);
   int64_t* off = offsets.data_ptr<int64_t>();
-  for (const auto& h : hits) for (int32_t b : h) ++off[b + 1];
+  for (int64_t i = 0; i < n; ++i) {
+    for (int32_t j = 0; j < n_hits[i]; ++j) ++off[scratch[slot[i] + j] + 1];
+  }
   for (int64_t b = 0; b < n_blocks; ++b) off[b + 1] += off[b];
   auto ids = at::empty({off[n_blocks]}, at::kLong);
   int64_t* pid = ids.data_ptr<int64_t>();
   std::vector<int64_t> fill(off, off + n_blocks);
-  for (int64_t i = 0; i < n; ++i) for (int32_t b : hits[i]) pid[fill[b]++] = pord[i];
+  for (int64_t i = 0; i < n; ++i) {
+    for (int32_t j = 0; j < n_hits[i]; ++j) pid[fill[scratch[slot[i] + j]]++] = pord[i];
+  }
   return {offsets, ids};
 }
 

@@ -9,6 +9,9 @@
 //   alpha = min(alpha_max, o exp(power)), skipped when alpha < alpha_min,
 //   the walk stops before the first Gaussian that would bring T under t_min,
 //   w_i = alpha_i T_i, out = sum_i w_i f_i, acc = sum_i w_i.
+// Each Gaussian visits only the block's pixels inside its window (the box around the ellipse
+// where its power can reach skip_below, computed once per Gaussian): the pixels outside would
+// be skipped anyway, so the result is bitwise that of the walk over all the block's pixels.
 // Work is split over blocks with OpenMP; inside a block the loop runs over Gaussians with
 // the 64 pixel states in arrays, so each Gaussian's gradient is summed over the block's pixels
 // and written once into its (block, Gaussian) pair slot; the slots are then summed per Gaussian
@@ -41,16 +44,69 @@ struct Gauss {
 
 template <typename T>
 inline Gauss<T> load_gauss(int64_t g, const T* m2d, const T* con, const T* opa, const T* feats, int64_t F,
-                           double alpha_min) {
-  const T o = opa[g];
-  const T skip = o > T(0) ? T(std::log(alpha_min / double(o)) - 1e-3) : T(0);
-  return {m2d[2 * g], m2d[2 * g + 1], con[3 * g], con[3 * g + 1], con[3 * g + 2], o, skip, feats + g * F};
+                           double skip_below) {
+  return {m2d[2 * g], m2d[2 * g + 1], con[3 * g], con[3 * g + 1], con[3 * g + 2], opa[g], T(skip_below), feats + g * F};
 }
 
 template <typename T>
 inline T gauss_power(const Gauss<T>& q, T dx, T dy) {
   T p = T(-0.5) * (q.a * dx * dx + q.c * dy * dy) - q.b * dx * dy;
   return p > T(0) ? T(0) : p;
+}
+
+// Half extents (in pixels) of the ellipse where a Gaussian's power can reach its skip_below:
+// {d : a dx^2 + 2 b dx dy + c dy^2 <= r2}, r2 = -2 skip_below, spans |dx| <= sqrt(r2 c / det),
+// |dy| <= sqrt(r2 a / det) (det = ac - b^2). Pixels outside are skipped by the walk anyway
+// (power < skip_below), so visiting only the window changes no result. A Gaussian that can
+// never reach alpha_min (opacity below it) gets an empty window (hx < 0); a conic that is not
+// positive definite gets an unbounded one.
+struct Window {
+  double hx, hy;
+  double skip_below;  // as Gauss::skip_below, computed once per Gaussian
+};
+
+template <typename T>
+Window window_of(T a, T b, T c, T o, double alpha_min) {
+  const double skip = o > T(0) ? std::log(alpha_min / double(o)) - 1e-3 : 0.0;
+  if (!(double(o) >= alpha_min)) return {-1.0, -1.0, skip};  // alpha = min(alpha_max, o e^power) <= o < alpha_min
+  const double det = double(a) * double(c) - double(b) * double(b);
+  if (!(a > T(0)) || !(c > T(0)) || !(det > 0.0)) return {1e30, 1e30, skip};
+  const double r2 = -2.0 * skip;
+  constexpr double kMargin = 1e-3;  // pixels: far above the rounding of power, far below a pixel
+  return {std::sqrt(r2 * double(c) / det) + kMargin, std::sqrt(r2 * double(a) / det) + kMargin, skip};
+}
+
+// Local pixel range [lo, hi] (inclusive, clamped to [0, block - 1]) of a window along one axis;
+// lo > hi when it misses the block.
+inline void local_range(double centre, double half, int64_t origin, int64_t block, int* lo, int* hi) {
+  const double a = std::ceil(centre - half) - double(origin), b = std::floor(centre + half) - double(origin);
+  if (!std::isfinite(a) || !std::isfinite(b)) {  // NaN or unbounded: the whole block, as without a window
+    *lo = 0;
+    *hi = static_cast<int>(block - 1);
+    return;
+  }
+  *lo = static_cast<int>(std::clamp(a, 0.0, double(block)));
+  *hi = static_cast<int>(std::clamp(b, -1.0, double(block - 1)));
+}
+
+// Windows of all N Gaussians (parallel over Gaussians).
+template <typename T>
+std::vector<Window> all_windows(const T* con, const T* opa, int64_t n, double alpha_min) {
+  std::vector<Window> win(n);
+  at::parallel_for(0, n, 1024, [&](int64_t lo, int64_t hi) {
+    for (int64_t g = lo; g < hi; ++g) win[g] = window_of(con[3 * g], con[3 * g + 1], con[3 * g + 2], opa[g], alpha_min);
+  });
+  return win;
+}
+
+// The block's pixel rows [r0, r1] and columns [c0, c1] that Gaussian g can reach; false when none.
+template <typename T>
+inline bool block_window(const Window& w, const T* m2d, int64_t g, int64_t x0, int64_t y0, int64_t block,
+                         int* r0, int* r1, int* c0, int* c1) {
+  if (w.hx < 0.0) return false;
+  local_range(double(m2d[2 * g]), w.hx, x0, block, c0, c1);
+  local_range(double(m2d[2 * g + 1]), w.hy, y0, block, r0, r1);
+  return *c0 <= *c1 && *r0 <= *r1;
 }
 
 // Pixel coordinates of local pixel p of block b; false when it lies outside the image.
@@ -60,11 +116,12 @@ inline bool pixel_of(const Params& P, int64_t b, int p, int64_t* px, int64_t* py
   return *px < P.width && *py < P.height;
 }
 
-template <typename T>
+template <typename T, int FF>
 void forward_block(const Params& P, int64_t b, const int64_t* offs, const int64_t* ids, const T* m2d,
-                   const T* con, const T* opa, const T* feats, T* out, T* alpha, T* t_final, int32_t* last) {
+                   const T* con, const T* opa, const T* feats, const Window* win, T* out, T* alpha, T* t_final,
+                   int32_t* last) {
   const int np = static_cast<int>(P.block * P.block);
-  const int64_t F = P.feat_dim, start = offs[b], end = offs[b + 1];
+  const int64_t F = FF > 0 ? FF : P.feat_dim, start = offs[b], end = offs[b + 1];
   T trans[kMaxBlock * kMaxBlock], wsum[kMaxBlock * kMaxBlock];
   int32_t stop[kMaxBlock * kMaxBlock];
   bool done[kMaxBlock * kMaxBlock];
@@ -78,9 +135,13 @@ void forward_block(const Params& P, int64_t b, const int64_t* offs, const int64_
     stop[p] = static_cast<int32_t>(end - start);
     active += done[p] ? 0 : 1;
   }
+  const int64_t x0 = (b % P.blocks_x) * P.block, y0 = (b / P.blocks_x) * P.block;
+  const int edge = static_cast<int>(P.block);
   for (int64_t k = start; k < end && active > 0; ++k) {
-    const Gauss<T> q = load_gauss(ids[k], m2d, con, opa, feats, F, P.alpha_min);
-    for (int p = 0; p < np; ++p) {
+    int r0, r1, c0, c1;
+    if (!block_window(win[ids[k]], m2d, ids[k], x0, y0, P.block, &r0, &r1, &c0, &c1)) continue;
+    const Gauss<T> q = load_gauss(ids[k], m2d, con, opa, feats, F, win[ids[k]].skip_below);
+    for (int r = r0; r <= r1; ++r) for (int p = r * edge + c0; p <= r * edge + c1; ++p) {
       if (done[p]) continue;
       const T power = gauss_power(q, T(px[p]) - q.mx, T(py[p]) - q.my);
       if (power < q.skip_below) continue;
@@ -120,29 +181,37 @@ struct PixelGrad {
   int64_t x, y;
 };
 
-template <typename T>
+template <typename T, int FF>
 void backward_block(const Params& P, int64_t b, const int64_t* offs, const int64_t* ids, const T* m2d,
-                    const T* con, const T* opa, const T* feats, const T* t_final, const int32_t* last,
-                    const T* g_out, const T* g_alpha, T* pair_grads) {
-  const int np = static_cast<int>(P.block * P.block);
-  const int64_t F = P.feat_dim, start = offs[b], cols = kGradCols + F;
-  PixelGrad<T> st[kMaxBlock * kMaxBlock];
-  int n = 0, kmax = 0;
+                    const T* con, const T* opa, const T* feats, const Window* win, const T* t_final,
+                    const int32_t* last, const T* g_out, const T* g_alpha, T* pair_grads) {
+  const int np = static_cast<int>(P.block * P.block), edge = static_cast<int>(P.block);
+  const int64_t F = FF > 0 ? FF : P.feat_dim, start = offs[b], cols = kGradCols + F;
+  const int64_t x0 = (b % P.blocks_x) * P.block, y0 = (b / P.blocks_x) * P.block;
+  PixelGrad<T> st[kMaxBlock * kMaxBlock];  // by local pixel; pixels outside the image have last = 0
+  int kmax = 0;
   for (int p = 0; p < np; ++p) {
     int64_t x, y;
-    if (!pixel_of(P, b, p, &x, &y)) continue;
+    if (!pixel_of(P, b, p, &x, &y)) {
+      st[p] = {T(1), T(0), T(0), g_out, 0, x, y};
+      continue;
+    }
     const int64_t pix = y * P.width + x;
-    st[n] = {t_final[pix], T(0), g_alpha[pix], g_out + pix * F, last[pix], x, y};
+    st[p] = {t_final[pix], T(0), g_alpha[pix], g_out + pix * F, last[pix], x, y};
     kmax = std::max(kmax, static_cast<int>(last[pix]));
-    ++n;
   }
-  std::vector<T> g(cols);
+  // this pair's gradient: on the stack when F is known at compile time (kept in registers)
+  T g_fixed[kGradCols + (FF > 0 ? FF : 1)];
+  std::vector<T> g_dynamic(FF > 0 ? 0 : cols);
+  T* g = FF > 0 ? g_fixed : g_dynamic.data();
   for (int k = kmax - 1; k >= 0; --k) {
-    const Gauss<T> q = load_gauss(ids[start + k], m2d, con, opa, feats, F, P.alpha_min);
-    std::fill(g.begin(), g.end(), T(0));
+    int r0, r1, c0, c1;
+    if (!block_window(win[ids[start + k]], m2d, ids[start + k], x0, y0, P.block, &r0, &r1, &c0, &c1)) continue;
+    const Gauss<T> q = load_gauss(ids[start + k], m2d, con, opa, feats, F, win[ids[start + k]].skip_below);
+    std::fill(g, g + cols, T(0));
     bool touched = false;
-    for (int i = 0; i < n; ++i) {
-      PixelGrad<T>& s = st[i];
+    for (int r = r0; r <= r1; ++r) for (int p = r * edge + c0; p <= r * edge + c1; ++p) {
+      PixelGrad<T>& s = st[p];
       if (k >= s.last) continue;
       const T dx = T(s.x) - q.mx, dy = T(s.y) - q.my;
       const T power = gauss_power(q, dx, dy);
@@ -171,7 +240,7 @@ void backward_block(const Params& P, int64_t b, const int64_t* offs, const int64
       g[5] += g_a * gexp;
     }
     if (!touched) continue;
-    std::copy(g.begin(), g.end(), pair_grads + (start + k) * cols);  // one slot per (block, Gaussian) pair
+    std::copy(g, g + cols, pair_grads + (start + k) * cols);  // one slot per (block, Gaussian) pair
   }
 }
 
@@ -202,9 +271,17 @@ void forward_all(const Params& P, const at::Tensor& m2d, const at::Tensor& con, 
   T *qo = out.data_ptr<T>(), *qa = alpha.data_ptr<T>(), *qt = t_final.data_ptr<T>();
   int32_t* ql = last.data_ptr<int32_t>();
   const int64_t n_blocks = offs.size(0) - 1;
+  const std::vector<Window> win = all_windows(pc, po, m2d.size(0), P.alpha_min);
+  auto run = [&](auto block_fn) {
 #pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads())
-  for (int64_t b = 0; b < n_blocks; ++b) {
-    forward_block<T>(P, b, pof, pid, pm, pc, po, pf, qo, qa, qt, ql);
+    for (int64_t b = 0; b < n_blocks; ++b) block_fn(P, b, pof, pid, pm, pc, po, pf, win.data(), qo, qa, qt, ql);
+  };
+  if (P.feat_dim == 4) {  // colour + depth, the fit's renders
+    run(forward_block<T, 4>);
+  } else if (P.feat_dim == 3) {
+    run(forward_block<T, 3>);
+  } else {
+    run(forward_block<T, 0>);
   }
 }
 
@@ -219,9 +296,17 @@ void backward_all(const Params& P, const at::Tensor& m2d, const at::Tensor& con,
   const int32_t* pl = last.data_ptr<int32_t>();
   T* pb = buf.data_ptr<T>();
   const int64_t n_blocks = offs.size(0) - 1, cols = buf.size(1);
+  const std::vector<Window> win = all_windows(pc, po, m2d.size(0), P.alpha_min);
+  auto run = [&](auto block_fn) {
 #pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads())
-  for (int64_t b = 0; b < n_blocks; ++b) {
-    backward_block<T>(P, b, pof, pid, pm, pc, po, pf, pt, pl, pgo, pga, pb);
+    for (int64_t b = 0; b < n_blocks; ++b) block_fn(P, b, pof, pid, pm, pc, po, pf, win.data(), pt, pl, pgo, pga, pb);
+  };
+  if (P.feat_dim == 4) {
+    run(backward_block<T, 4>);
+  } else if (P.feat_dim == 3) {
+    run(backward_block<T, 3>);
+  } else {
+    run(backward_block<T, 0>);
   }
   // serial reduction in pair order: bitwise reproducible whatever the thread count or schedule
   T* pg = grads.data_ptr<T>();
