@@ -98,6 +98,7 @@ class Timers:
 
 
 _FORWARD = ((model, "frustum_candidates", "frustum"), (train, "frustum_candidates", "frustum"),
+            (train, "frustum_candidates_cpp", "frustum"),
             (rasterize_ref, "project_gaussians", "projection"), (rasterize_cpp, "project_gaussians_cpp", "projection"),
             (rasterize_cpp, "bin_blocks", "binning"),
             (rasterize_ref, "bin_tiles", "binning"), (rasterize_ref, "composite", "composite"),

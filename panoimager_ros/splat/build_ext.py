@@ -20,7 +20,8 @@ from types import ModuleType
 
 CSRC_DIR = Path(__file__).resolve().parent / "csrc"  # C++ sources
 BUILD_DIR = Path(__file__).resolve().parent / "_cpp_build"  # build output (git-ignored)
-SOURCES = ("composite.cpp", "binning.cpp", "projection.cpp")  # compiled translation units, relative to CSRC_DIR
+# compiled translation units, relative to CSRC_DIR
+SOURCES = ("composite.cpp", "binning.cpp", "projection.cpp", "frustum.cpp")
 HEADERS = ("kernels.h",)  # included headers (part of the hash)
 CFLAGS = ("-O3", "-fopenmp")  # compiler flags
 LDFLAGS = ("-fopenmp",)  # linker flags

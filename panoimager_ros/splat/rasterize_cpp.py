@@ -158,6 +158,16 @@ def project_gaussians_cpp(
     return Projected(m2d, con, depths, radii, visible)
 
 
+def frustum_candidates_cpp(means: Tensor, scales: Tensor, cam_from_world: Tensor, K: Tensor, width: int,
+                           height: int, near: float = 0.01) -> Tensor:  # means [N, 3], scales [N, 3] -> [N] bool
+    """model.frustum_candidates in one C++ pass (a superset of the drawn Gaussians; that function is its oracle)."""
+    def arg(t: Tensor) -> Tensor:
+        return t.detach().to(means.dtype).contiguous()
+
+    return _kernel().frustum_candidates(arg(means), arg(scales), arg(cam_from_world), arg(K), width, height, near,
+                                        FRUSTUM_CLAMP, EPS2D)
+
+
 def block_lists(bins: Binning) -> tuple[Tensor, Tensor]:  # -> offsets [B + 1], ids [M]
     """CSR form of a reference binning: block b's Gaussians, front to back, are ids[offsets[b]:offsets[b + 1]]."""
     n_blocks = bins.blocks_x * bins.blocks_y

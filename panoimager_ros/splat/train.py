@@ -32,6 +32,7 @@ from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candid
 from panoimager_ros.splat.optim import OptimizerLike
 from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
+from panoimager_ros.splat.rasterize_cpp import frustum_candidates_cpp
 from panoimager_ros.splat.scale import normalise_views, rescale_model
 
 TERMS = ("L_c", "L_d", "L_g", "L_a")
@@ -241,9 +242,10 @@ def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -
     """
     params = (model.means, model.quats_normalized, model.scales, model.opacities, model.colors)
     idx = None
-    if resolve_backend(cfg.backend, model.means.device) in (RasterBackend.REFERENCE, RasterBackend.CPP):
-        keep = frustum_candidates(model.means.detach(), model.scales.detach(), pv.cam.detach(), pv.K,
-                                  pv.hw[1], pv.hw[0])
+    backend = resolve_backend(cfg.backend, model.means.device)
+    if backend in (RasterBackend.REFERENCE, RasterBackend.CPP):
+        candidates = frustum_candidates_cpp if backend is RasterBackend.CPP else frustum_candidates
+        keep = candidates(model.means.detach(), model.scales.detach(), pv.cam.detach(), pv.K, pv.hw[1], pv.hw[0])
         if 0 < int(keep.sum()) < keep.numel():
             idx = torch.nonzero(keep, as_tuple=True)[0]
             params = (params[0][idx], params[1][idx], params[2][idx], params[3][idx], params[4][idx])

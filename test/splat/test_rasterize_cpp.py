@@ -275,6 +275,31 @@ def test_pixel_window_matches_reference_on_extreme_shapes(dtype, tol):
         assert float((a - b).abs().max() / b.abs().max()) < 10 * tol, name
 
 
+@needs_cpp
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_frustum_candidates_kernel_matches_its_oracle(dtype):
+    """The C++ frustum pass against model.frustum_candidates, and a superset of what is drawn."""
+    from panoimager_ros.splat.model import frustum_candidates
+
+    w, h = 60, 40
+    g = torch.Generator().manual_seed(31)
+    means = (torch.rand(3000, 3, generator=g, dtype=dtype) - 0.5) * torch.tensor([12.0, 12.0, 10.0], dtype=dtype)
+    scales = torch.exp(torch.rand(3000, 3, generator=g, dtype=dtype) * 4.0 - 5.0)
+    means[:5] = torch.tensor([float("nan"), 0.0, 2.0], dtype=dtype)  # a broken row is not drawn
+    means[5:10, 2] = 0.005  # just behind the near plane
+    cam = torch.eye(4, dtype=dtype)
+    cam[:3, :3] = torch.tensor([[0.96, -0.28, 0.0], [0.28, 0.96, 0.0], [0.0, 0.0, 1.0]], dtype=dtype)
+    cam[:3, 3] = torch.tensor([0.3, -0.2, 0.5], dtype=dtype)
+    K = _K(40.0, w, h, dtype)
+    keep = rasterize_cpp.frustum_candidates_cpp(means, scales, cam, K, w, h)
+    oracle = frustum_candidates(means, scales, cam, K, w, h)
+    assert 0.1 < float(oracle.float().mean()) < 0.9  # some in, some out
+    assert int((keep != oracle).sum()) <= 3  # the same rule; only a rounding on an exact edge may differ
+    quats = torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=dtype).expand(3000, 4)
+    drawn = rasterize_ref.project_gaussians(means, quats, scales, cam, K, w, h, 0.01).visible
+    assert bool(drawn.any()) and not bool((drawn & ~keep).any())
+
+
 # ---- the EWA projection kernel (csrc/projection.cpp) against rasterize_ref.project_gaussians ----
 
 W_P, H_P = 40, 30  # projection tests' image size

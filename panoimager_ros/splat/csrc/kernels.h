@@ -18,3 +18,6 @@ std::vector<at::Tensor> project_backward(at::Tensor means, at::Tensor quats, at:
                                          at::Tensor K, at::Tensor g_m2d, at::Tensor g_con, at::Tensor g_depth,
                                          int64_t width, int64_t height, double near, double eps2d,
                                          double frustum_clamp, bool cam_grad);
+// A superset of the Gaussians drawn in a view (see frustum.cpp): [N] bool.
+at::Tensor frustum_candidates(at::Tensor means, at::Tensor scales, at::Tensor cam, at::Tensor K, int64_t width,
+                              int64_t height, double near, double frustum_clamp, double eps2d);
