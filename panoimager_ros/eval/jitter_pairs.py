@@ -2,7 +2,9 @@
 
     python -m panoimager_ros.eval.jitter_pairs --base OFF_S0.json OFF_S1.json --variant ON_S0.json ON_S1.json
 
-Each JSON is a ``bench_jitter -o`` file. Runs are paired on (row, preset, seed). Per row and
+Each JSON is a ``bench_jitter -o`` file. Runs are paired on (row, preset, seed); with
+``--across-presets`` on (row, seed) only, so one preset can be compared with another (the
+table's preset column then reads ``any``). Per row and
 metric the table gives the mean paired difference (variant − base), its range over the seeds,
 and on how many seeds the variant was better / worse / tied (|Δ| ≤ 0.005). Higher is better for
 every metric here (PSNR). A mean smaller than the range's width is no result.
@@ -20,13 +22,19 @@ METRICS = ("captured_min", "captured_mean", "yaw_psnr", "trans_psnr")  # bench_j
 TIE_DB = 0.005  # a paired difference this small counts as a tie
 
 
-def load_runs(paths: Sequence[Path]) -> dict[tuple[str, str, int], dict[str, Any]]:
-    """(row, preset, seed) -> row dict, over every file (rows that were skipped are left out)."""
+ANY_PRESET = "any"  # the preset of a key when runs are paired across presets
+
+
+def load_runs(paths: Sequence[Path], by_preset: bool = True) -> dict[tuple[str, str, int], dict[str, Any]]:
+    """(row, preset, seed) -> row dict, over every file (rows that were skipped are left out).
+
+    ``by_preset=False`` puts :data:`ANY_PRESET` in every key, so runs of two presets pair up.
+    """
     out: dict[tuple[str, str, int], dict[str, Any]] = {}
     for path in paths:
         for r in json.loads(Path(path).read_text()).get("rows", []):
             if "skipped" not in r:
-                out[(r["row"], r["preset"], int(r["seed"]))] = r
+                out[(r["row"], r["preset"] if by_preset else ANY_PRESET, int(r["seed"]))] = r
     return out
 
 
@@ -62,8 +70,10 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", type=Path, nargs="+", required=True, help="bench_jitter JSONs of the base runs")
     ap.add_argument("--variant", type=Path, nargs="+", required=True, help="bench_jitter JSONs of the variant")
+    ap.add_argument("--across-presets", action="store_true", help="pair on (row, seed): e.g. default against fast")
     args = ap.parse_args(argv)
-    print(table(paired(load_runs(args.base), load_runs(args.variant))))
+    by_preset = not args.across_presets
+    print(table(paired(load_runs(args.base, by_preset), load_runs(args.variant, by_preset))))
 
 
 if __name__ == "__main__":

@@ -10,8 +10,9 @@ import pytest
 from panoimager_ros.eval.jitter_pairs import load_runs, main, paired
 
 
-def _write(path: Path, seed: int, captured: dict[str, float], skipped: str | None = None) -> Path:
-    rows = [{"row": r, "preset": "fast", "seed": seed, "captured_min": v, "captured_mean": v + 1.0, "yaw_psnr": None,
+def _write(path: Path, seed: int, captured: dict[str, float], skipped: str | None = None,
+           preset: str = "fast") -> Path:
+    rows = [{"row": r, "preset": preset, "seed": seed, "captured_min": v, "captured_mean": v + 1.0, "yaw_psnr": None,
              "trans_psnr": 20.0} for r, v in captured.items()]
     if skipped:
         rows.append({"row": skipped, "skipped": "no data"})
@@ -33,3 +34,13 @@ def test_pairs_by_row_and_seed_and_counts_sides(tmp_path: Path, capsys: pytest.C
     main(["--base", *map(str, base), "--variant", *map(str, var)])
     out = capsys.readouterr().out
     assert "| j6 | fast | 2 | +0.20 [-0.10..+0.50] (1/1/0)" in out
+
+
+def test_across_presets_pairs_on_row_and_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = [_write(tmp_path / f"f{s}.json", s, {"j6": 25.0}) for s in (0, 1)]
+    var = [_write(tmp_path / f"d{s}.json", s, {"j6": 24.0 + s}, preset="default") for s in (0, 1)]
+    assert paired(load_runs(base), load_runs(var)) == {}  # by preset: fast and default never pair
+    s = paired(load_runs(base, by_preset=False), load_runs(var, by_preset=False))
+    assert s[("j6", "any")]["captured_min"] == pytest.approx((-0.5, -1.0, 0.0, 0, 1, 1, 2))
+    main(["--base", *map(str, base), "--variant", *map(str, var), "--across-presets"])
+    assert "| j6 | any | 2 | -0.50 [-1.00..+0.00] (0/1/1)" in capsys.readouterr().out
