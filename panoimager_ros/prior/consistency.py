@@ -30,7 +30,6 @@ import numpy as np
 from scipy.ndimage import maximum_filter, minimum_filter
 
 from panoimager_ros.core.errors import ConfigError, InputError
-from panoimager_ros.core.threads import ordered_map
 from panoimager_ros.core.types import ChartGeometry, PriorResult
 from panoimager_ros.geometry.pinhole import backproject, project
 from panoimager_ros.geometry.se3 import invert_pose, transform_points
@@ -45,7 +44,6 @@ class ConsistencyConfig:
     conf_threshold: float = 0.5  # pixels below this confidence neither vote nor are checked
     min_support: int = 0  # a pixel also needs this many other panoramas that agree with it (0: only contradictions
     #   drop). 1 removed the classical line's wrong patches too, but then L_g hurt (BENCHMARKS.md §4.3)
-    workers: int = 0  # threads over the charts (0 = one per core); the result is the same for any count
 
     def __post_init__(self) -> None:  # config_tree.revalidate calls this after overrides
         self.validate()
@@ -58,8 +56,6 @@ class ConsistencyConfig:
             raise ConfigError("prior.consistency.conf_threshold", f"must lie in [0, 1], got {self.conf_threshold}")
         if not isinstance(self.min_support, int) or self.min_support < 0:
             raise ConfigError("prior.consistency.min_support", f"must be an integer >= 0, got {self.min_support!r}")
-        if not isinstance(self.workers, int) or self.workers < 0:
-            raise ConfigError("prior.consistency.workers", f"must be an integer >= 0, got {self.workers!r}")
 
 
 def _confident(g: ChartGeometry, thr: float) -> np.ndarray:  # -> (h, w) z-depth, 0 where not confident
@@ -110,9 +106,8 @@ def free_space_check(prior: PriorResult, pano_index: Sequence[int],
     fars = [maximum_filter(d, size=3, mode="nearest") for d in depths]
     panos = sorted(set(pano_index))
     charts_of = {p: [j for j, q in enumerate(pano_index) if q == p] for p in panos}
-
-    def check(i: int) -> tuple[np.ndarray, int, int]:  # -> (new confidence, checked, dropped) of chart i
-        g = prior.charts[i]
+    new_charts, checked, dropped = [], 0, 0
+    for i, g in enumerate(prior.charts):
         flat, pts = _lift(g, depths[i])
         support = np.zeros(len(pts), np.int64)
         contra = np.zeros(len(pts), np.int64)
@@ -127,12 +122,10 @@ def free_space_check(prior: PriorResult, pano_index: Sequence[int],
             support += sup_p
             contra += con_p & ~sup_p
         bad = (contra > support) | (support < min(cfg.min_support, len(panos) - 1))
+        checked += len(pts)
+        dropped += int(bad.sum())
         conf = np.array(g.confidence, dtype=np.float32, copy=True)
         conf.reshape(-1)[flat[bad]] = 0.0
-        return conf, len(pts), int(bad.sum())
-
-    results = ordered_map(check, list(range(len(prior.charts))), cfg.workers)
-    new_charts = [replace(g, confidence=conf) for g, (conf, _, _) in zip(prior.charts, results)]
-    checked, dropped = sum(r[1] for r in results), sum(r[2] for r in results)
+        new_charts.append(replace(g, confidence=conf))
     stats = {"checked": float(checked), "dropped": float(dropped), "dropped_frac": dropped / max(checked, 1)}
     return replace(prior, charts=new_charts), stats

@@ -109,16 +109,5 @@ def test_bad_input_names_it():
         ConsistencyConfig(rel_tol=0.0)
     with pytest.raises(ConfigError, match="min_support"):
         ConsistencyConfig(min_support=-1)
-    with pytest.raises(ConfigError, match="prior.consistency.workers"):
-        ConsistencyConfig(workers=-1)
     with pytest.raises(ConfigError, match="prior.consistency.conf_threshold"):
         make_config("fast", overrides=["prior.consistency.conf_threshold=2"])
-
-
-@pytest.mark.parametrize("workers", [1, 2, 3])
-def test_thread_count_does_not_change_the_result(workers: int) -> None:
-    charts = [_chart(0.0, _patched(1.5)), _chart(0.3), _chart(-0.2, _patched(2.0)), _chart(0.1)]
-    base, base_stats = free_space_check(_prior(*charts), [0, 1, 2, 2], ConsistencyConfig(workers=1))
-    out, stats = free_space_check(_prior(*charts), [0, 1, 2, 2], ConsistencyConfig(workers=workers))
-    assert stats == base_stats and base_stats["dropped"] > 0
-    assert all(np.array_equal(a.confidence, b.confidence) for a, b in zip(out.charts, base.charts))
