@@ -23,6 +23,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <type_traits>
 #include <vector>
 
 namespace {
@@ -262,6 +263,19 @@ void check_common(const at::Tensor& m2d, const at::Tensor& con, const at::Tensor
 
 int num_threads() { return std::max(1, at::get_num_threads()); }
 
+// fn(std::integral_constant<int, FF>) with FF = the feature count when it is 3 or 4 (colour, colour +
+// depth: the fit's renders, compiled for that count), else FF = 0 (read at run time)
+template <typename Fn>
+void with_feat_dim(int64_t feat_dim, Fn&& fn) {
+  if (feat_dim == 4) {
+    fn(std::integral_constant<int, 4>{});
+  } else if (feat_dim == 3) {
+    fn(std::integral_constant<int, 3>{});
+  } else {
+    fn(std::integral_constant<int, 0>{});
+  }
+}
+
 template <typename T>
 void forward_all(const Params& P, const at::Tensor& m2d, const at::Tensor& con, const at::Tensor& opa,
                  const at::Tensor& feats, const at::Tensor& offs, const at::Tensor& ids, at::Tensor& out,
@@ -276,13 +290,7 @@ void forward_all(const Params& P, const at::Tensor& m2d, const at::Tensor& con, 
 #pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads())
     for (int64_t b = 0; b < n_blocks; ++b) block_fn(P, b, pof, pid, pm, pc, po, pf, win.data(), qo, qa, qt, ql);
   };
-  if (P.feat_dim == 4) {  // colour + depth, the fit's renders
-    run(forward_block<T, 4>);
-  } else if (P.feat_dim == 3) {
-    run(forward_block<T, 3>);
-  } else {
-    run(forward_block<T, 0>);
-  }
+  with_feat_dim(P.feat_dim, [&](auto ff) { run(forward_block<T, decltype(ff)::value>); });
 }
 
 template <typename T>
@@ -301,13 +309,7 @@ void backward_all(const Params& P, const at::Tensor& m2d, const at::Tensor& con,
 #pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads())
     for (int64_t b = 0; b < n_blocks; ++b) block_fn(P, b, pof, pid, pm, pc, po, pf, win.data(), pt, pl, pgo, pga, pb);
   };
-  if (P.feat_dim == 4) {
-    run(backward_block<T, 4>);
-  } else if (P.feat_dim == 3) {
-    run(backward_block<T, 3>);
-  } else {
-    run(backward_block<T, 0>);
-  }
+  with_feat_dim(P.feat_dim, [&](auto ff) { run(backward_block<T, decltype(ff)::value>); });
   // serial reduction in pair order: bitwise reproducible whatever the thread count or schedule
   T* pg = grads.data_ptr<T>();
   const int64_t n_pairs = ids.size(0);
