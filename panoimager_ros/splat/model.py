@@ -192,6 +192,18 @@ class GaussianModel:
         """Unit quaternions (w, x, y, z)."""
         return self.quats_wxyz / self.quats_wxyz.norm(dim=-1, keepdim=True).clamp(min=1e-12)
 
+    def activated(self, idx: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """(means, unit quats, scales, opacities, colours) of the Gaussians ``idx`` [M] (None: all).
+
+        The raw parameters are gathered first and activated after, so a subset costs its own size
+        (each activation is per Gaussian, so the values are those of the full activations, gathered).
+        """
+        if idx is None:
+            return self.means, self.quats_normalized, self.scales, self.opacities, self.colors
+        q = self.quats_wxyz[idx]  # [M, 4]
+        return (self.means[idx], q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12), torch.exp(self.log_scales[idx]),
+                torch.sigmoid(self.opacity_logits[idx]), torch.sigmoid(self.color_logits[idx]))
+
     def named_params(self) -> dict[str, Tensor]:
         """The five leaf tensors by name, in PARAM_NAMES order."""
         return {n: getattr(self, n) for n in PARAM_NAMES}

@@ -25,11 +25,13 @@ from panoimager_ros.core.errors import InputError, NumericalError
 from panoimager_ros.core.types import CancelToken, ProgressCallback
 from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
+from panoimager_ros.splat import photometric_cpp
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.lg_sources import WarpCache, lg_sources
 from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candidates, make_optimizer
 from panoimager_ros.splat.optim import OptimizerLike
+from panoimager_ros.splat.photometric_cpp import PhotoTarget
 from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.rasterize_cpp import frustum_candidates_cpp
@@ -79,6 +81,7 @@ class _Prepared:
     hw: tuple[int, int]
     sources: list[int] = field(default_factory=list)  # L_g source views (indices into the prepared list)
     ssim: L.SsimTarget | None = None  # the image's SSIM statistics (constant), when L_c uses the SSIM
+    photo: PhotoTarget | None = None  # the same for the C++ photometric term (CPP backend), else None
 
 
 # ------------------------------------------------------------ view preparation
@@ -141,8 +144,10 @@ def _prepare(v: TrainView, cfg: SplatConfig, dev: torch.device) -> _Prepared:
         confident = torch.where(ok, depth, torch.zeros_like(depth))
     img = req(v.image)
     ssim = L.ssim_target(img) if cfg.loss.lambda_dssim > 0 else None
+    fused = resolve_backend(cfg.backend, dev) is RasterBackend.CPP and photometric_cpp.available()
     return _Prepared(img, req(v.cam_from_world), req(v.K), depth, conf, t(v.pixel_weight), confident,
-                     float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])), ssim=ssim)
+                     float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])), ssim=ssim,
+                     photo=photometric_cpp.photo_target(img, ssim) if fused else None)
 
 
 def scene_centre(views: Sequence[_Prepared]) -> Tensor:  # -> [3] float32
@@ -165,8 +170,13 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Se
     """The four (unweighted) terms for the rendered view pv; switched-off terms are absent."""
     warps = WarpCache(0.0) if warps is None else warps
     lw, sw = cfg.loss, cfg.switches
-    terms = {"L_c": L.color_term(out.rgb, pv.image, pv.synthetic, pv.weight, lw.lambda_syn, lw.lambda_dssim,
-                                 pv.pixel_weight, pv.ssim)}
+    if pv.photo is not None:  # the C++ kernel (CPP backend); losses.color_term is its oracle
+        l_c = photometric_cpp.color_term(out.rgb, pv.photo, pv.synthetic, pv.weight, lw.lambda_syn,
+                                         lw.lambda_dssim, pv.pixel_weight)
+    else:
+        l_c = L.color_term(out.rgb, pv.image, pv.synthetic, pv.weight, lw.lambda_syn, lw.lambda_dssim,
+                           pv.pixel_weight, pv.ssim)
+    terms = {"L_c": l_c}
     if sw.use_l_d and pv.depth is not None:
         terms["L_d"] = L.depth_term(out.depth, pv.depth, pv.synthetic, pv.weight, lw.lambda_d_syn, pv.conf)
     if sw.use_l_g and pv.sources:
@@ -240,16 +250,15 @@ def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -
     """Render pv; on the CPU backends only the frustum candidates are drawn (same image, far
     less projection work). ``meta["subset"]`` then holds their indices, see :func:`.densify.full_render_meta`.
     """
-    params = (model.means, model.quats_normalized, model.scales, model.opacities, model.colors)
     idx = None
     backend = resolve_backend(cfg.backend, model.means.device)
     if backend in (RasterBackend.REFERENCE, RasterBackend.CPP):
         candidates = frustum_candidates_cpp if backend is RasterBackend.CPP else frustum_candidates
-        keep = candidates(model.means.detach(), model.scales.detach(), pv.cam.detach(), pv.K, pv.hw[1], pv.hw[0])
+        keep = candidates(model.means.detach(), torch.exp(model.log_scales.detach()), pv.cam.detach(), pv.K,
+                          pv.hw[1], pv.hw[0])
         if 0 < int(keep.sum()) < keep.numel():
             idx = torch.nonzero(keep, as_tuple=True)[0]
-            params = (params[0][idx], params[1][idx], params[2][idx], params[3][idx], params[4][idx])
-    out = render(*params, pv.cam, pv.K, pv.hw[1], pv.hw[0], background=bg, backend=cfg.backend)
+    out = render(*model.activated(idx), pv.cam, pv.K, pv.hw[1], pv.hw[0], background=bg, backend=cfg.backend)
     out.meta["subset"] = idx
     out.meta["num_gaussians"] = model.num_gaussians
     return out

@@ -21,3 +21,8 @@ std::vector<at::Tensor> project_backward(at::Tensor means, at::Tensor quats, at:
 // A superset of the Gaussians drawn in a view (see frustum.cpp): [N] bool.
 at::Tensor frustum_candidates(at::Tensor means, at::Tensor scales, at::Tensor cam, at::Tensor K, int64_t width,
                               int64_t height, double near, double frustum_clamp, double eps2d);
+// The photometric term (1 - lam) L1 + lam DSSIM of [H, W, C] images and, with grad, its gradient (see
+// photometric.cpp): {loss [] , d loss / d x [H, W, C] (empty without grad)}; w: [H, W] or empty (= 1).
+std::vector<at::Tensor> photometric_forward(at::Tensor x, at::Tensor y, at::Tensor mu_y, at::Tensor syy,
+                                            at::Tensor w, at::Tensor taps, double lam, double c1, double c2,
+                                            bool grad);
