@@ -10,7 +10,7 @@ product code). Per step it splits:
 * render forward: ``frustum`` (the CPU frustum subset), ``projection`` (EWA), ``binning``,
   ``composite`` (the compositing forward);
 * loss forward, per term (``L_c`` ... ``L_a``; ``L_g`` includes its reprojection; the C++ ``L_c``
-  computes its gradient in the forward, so its backward is part of ``L_c`` here);
+  and ``L_g`` compute their gradients in the forward, so their backward is part of them here);
 * backward: ``backward: losses`` (from ``.backward()`` until the gradients of the rendered images
   exist), ``backward: composite`` (the compositing kernel's backward), and
   ``backward: projection`` (the rest: EWA projection, the subset gather, the activations);
@@ -38,7 +38,7 @@ import torch
 
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.pipeline import run_pipeline
-from panoimager_ros.splat import losses, model, optim, photometric_cpp, rasterize_cpp, rasterize_ref, train
+from panoimager_ros.splat import losses, losses_cpp, model, optim, rasterize_cpp, rasterize_ref, train
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
@@ -105,7 +105,7 @@ _FORWARD = ((model, "frustum_candidates", "frustum"), (train, "frustum_candidate
             (rasterize_ref, "bin_tiles", "binning"), (rasterize_ref, "composite", "composite"),
             (rasterize_cpp._CompositeCpp, "forward", "composite"),
             (rasterize_cpp._CompositeCpp, "backward", "backward: composite"),
-            (losses, "color_term", "L_c"), (photometric_cpp, "color_term", "L_c"), (losses, "depth_term", "L_d"),
+            (losses, "color_term", "L_c"), (losses_cpp, "color_term", "L_c"), (losses, "depth_term", "L_d"),
             (losses, "anti_floater_loss", "L_a"),
             (train, "first_non_finite", "checks"), (model.GaussianModel, "snapshot", "checks"),
             (model.GaussianModel, "all_finite", "checks"), (optim.Adam, "step", "optimizer"),
@@ -130,7 +130,8 @@ def instrumented(timers: Timers) -> Iterator[None]:
 def _wrap_lg(timers: Timers) -> Callable[[], None]:
     """L_g = its reprojections (the warp cache's and the backward check) plus the loss itself."""
     undo = [timers.wrap(train.WarpCache, "get", "L_g"), timers.wrap(losses, "check_backward", "L_g"),
-            timers.wrap(losses, "warp_consistency_loss", "L_g")]
+            timers.wrap(losses, "warp_consistency_loss", "L_g"),
+            timers.wrap(losses_cpp, "warp_consistency_loss", "L_g")]
 
     def undo_all() -> None:
         for u in reversed(undo):

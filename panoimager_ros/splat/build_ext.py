@@ -1,4 +1,4 @@
-"""Build the optional C++/OpenMP kernels (projection, binning, compositing, the photometric loss) of the CPU fit.
+"""Build the optional C++/OpenMP kernels (projection, binning, compositing, L_c and L_g) of the CPU fit.
 
     python -m panoimager_ros.splat.build_ext [--verbose]
 
@@ -21,7 +21,8 @@ from types import ModuleType
 CSRC_DIR = Path(__file__).resolve().parent / "csrc"  # C++ sources
 BUILD_DIR = Path(__file__).resolve().parent / "_cpp_build"  # build output (git-ignored)
 # compiled translation units, relative to CSRC_DIR
-SOURCES = ("composite.cpp", "binning.cpp", "projection.cpp", "frustum.cpp", "photometric.cpp")
+SOURCES = ("composite.cpp", "binning.cpp", "projection.cpp", "frustum.cpp", "photometric.cpp",
+           "warp_loss.cpp")
 HEADERS = ("kernels.h",)  # included headers (part of the hash)
 CFLAGS = ("-O3", "-fopenmp")  # compiler flags
 LDFLAGS = ("-fopenmp",)  # linker flags

@@ -25,13 +25,13 @@ from panoimager_ros.core.errors import InputError, NumericalError
 from panoimager_ros.core.types import CancelToken, ProgressCallback
 from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
-from panoimager_ros.splat import photometric_cpp
+from panoimager_ros.splat import losses_cpp
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.lg_sources import WarpCache, lg_sources
+from panoimager_ros.splat.losses_cpp import PhotoTarget
 from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candidates, make_optimizer
 from panoimager_ros.splat.optim import OptimizerLike
-from panoimager_ros.splat.photometric_cpp import PhotoTarget
 from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.rasterize_cpp import frustum_candidates_cpp
@@ -82,6 +82,7 @@ class _Prepared:
     sources: list[int] = field(default_factory=list)  # L_g source views (indices into the prepared list)
     ssim: L.SsimTarget | None = None  # the image's SSIM statistics (constant), when L_c uses the SSIM
     photo: PhotoTarget | None = None  # the same for the C++ photometric term (CPP backend), else None
+    fused: bool = False  # L_c and L_g by the C++ kernels of losses_cpp (CPP backend); losses.py is their oracle
 
 
 # ------------------------------------------------------------ view preparation
@@ -144,10 +145,10 @@ def _prepare(v: TrainView, cfg: SplatConfig, dev: torch.device) -> _Prepared:
         confident = torch.where(ok, depth, torch.zeros_like(depth))
     img = req(v.image)
     ssim = L.ssim_target(img) if cfg.loss.lambda_dssim > 0 else None
-    fused = resolve_backend(cfg.backend, dev) is RasterBackend.CPP and photometric_cpp.available()
+    fused = resolve_backend(cfg.backend, dev) is RasterBackend.CPP and losses_cpp.available()
     return _Prepared(img, req(v.cam_from_world), req(v.K), depth, conf, t(v.pixel_weight), confident,
                      float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])), ssim=ssim,
-                     photo=photometric_cpp.photo_target(img, ssim) if fused else None)
+                     photo=losses_cpp.photo_target(img, ssim) if fused else None, fused=fused)
 
 
 def scene_centre(views: Sequence[_Prepared]) -> Tensor:  # -> [3] float32
@@ -170,8 +171,8 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Se
     """The four (unweighted) terms for the rendered view pv; switched-off terms are absent."""
     warps = WarpCache(0.0) if warps is None else warps
     lw, sw = cfg.loss, cfg.switches
-    if pv.photo is not None:  # the C++ kernel (CPP backend); losses.color_term is its oracle
-        l_c = photometric_cpp.color_term(out.rgb, pv.photo, pv.synthetic, pv.weight, lw.lambda_syn,
+    if pv.fused and pv.photo is not None:  # the C++ kernel (CPP backend); losses.color_term is its oracle
+        l_c = losses_cpp.color_term(out.rgb, pv.photo, pv.synthetic, pv.weight, lw.lambda_syn,
                                          lw.lambda_dssim, pv.pixel_weight)
     else:
         l_c = L.color_term(out.rgb, pv.image, pv.synthetic, pv.weight, lw.lambda_syn, lw.lambda_dssim,
@@ -181,9 +182,10 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Se
         terms["L_d"] = L.depth_term(out.depth, pv.depth, pv.synthetic, pv.weight, lw.lambda_d_syn, pv.conf)
     if sw.use_l_g and pv.sources:
         parts = []
+        warp_loss = losses_cpp.warp_consistency_loss if pv.fused else L.warp_consistency_loss
         for j in pv.sources:
             src = views[j]
-            parts.append(L.warp_consistency_loss(warps.get(pv, src, j), src.K, out.depth, lw.tau, lw.huber_delta))
+            parts.append(warp_loss(warps.get(pv, src, j), src.K, out.depth, lw.tau, lw.huber_delta))
         terms["L_g"] = torch.stack(parts).mean()
     if sw.use_l_a and pv.confident_depth is not None:
         terms["L_a"] = L.anti_floater_loss(out.depth, out.alpha, pv.confident_depth, lw.tau_d, lw.a0,

@@ -26,3 +26,8 @@ at::Tensor frustum_candidates(at::Tensor means, at::Tensor scales, at::Tensor ca
 std::vector<at::Tensor> photometric_forward(at::Tensor x, at::Tensor y, at::Tensor mu_y, at::Tensor syy,
                                             at::Tensor w, at::Tensor taps, double lam, double c1, double c2,
                                             bool grad);
+// One source's L_g from its kept forward warp (see warp_loss.cpp): {loss [], d loss / d depth[pix] [P] (empty
+// without grad)}; depth: the rendered depth, flat [h * w].
+std::vector<at::Tensor> warp_loss_forward(at::Tensor depth, at::Tensor pix, at::Tensor d_at, at::Tensor ray_src,
+                                          at::Tensor origin_src, at::Tensor uv_src, at::Tensor K, double tau,
+                                          double delta, double near, double eps, bool grad);

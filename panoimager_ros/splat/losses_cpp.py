@@ -1,10 +1,14 @@
-"""L_c's photometric term in one C++ pass (``csrc/photometric.cpp``): the fit's fast path on the CPU.
+"""L_c's photometric term and L_g's per-source term in C++: the fit's fast path on the CPU.
 
-:func:`.losses.color_term` (PyTorch: an L1, the separable SSIM window as convolutions, and
-autograd through some forty small operations) is the test oracle; this computes the same
-``(1 - lambda_dssim) L1 + lambda_dssim (1 - SSIM)`` and its gradient in one kernel call, with the
-target's SSIM statistics kept per view (:class:`PhotoTarget`). The two agree to float rounding
-(the window's sums run in another order), not bitwise.
+Each term and its gradient come from one kernel call, in place of some forty small PyTorch
+operations and their autograd; the PyTorch functions of :mod:`.losses` are the test oracles:
+
+* :func:`color_term` (``csrc/photometric.cpp``) = :func:`.losses.color_term`: ``(1 - lambda_dssim) L1
+  + lambda_dssim (1 - SSIM)``, with the target's SSIM statistics kept per view (:class:`PhotoTarget`);
+* :func:`warp_consistency_loss` (``csrc/warp_loss.cpp``) = :func:`.losses.warp_consistency_loss`, on
+  the landed pixels of a kept forward warp.
+
+They agree with the oracles to float rounding (sums in another order), not bitwise.
 """
 
 from __future__ import annotations
@@ -17,7 +21,10 @@ from torch import Tensor
 
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.splat import losses as L
+from panoimager_ros.splat.losses import ForwardSplat
 from panoimager_ros.splat.rasterize_cpp import load_extension
+
+_NOT_BUILT = "the C++ kernel with the loss terms (python -m panoimager_ros.splat.build_ext)"
 
 
 @dataclass(frozen=True)
@@ -31,9 +38,9 @@ class PhotoTarget:
 
 
 def available() -> bool:
-    """True when the built C++ kernel has the photometric term."""
+    """True when the built C++ kernel has the loss terms."""
     ext = load_extension()
-    return ext is not None and hasattr(ext, "photometric_forward")
+    return ext is not None and hasattr(ext, "photometric_forward") and hasattr(ext, "warp_loss_forward")
 
 
 def photo_target(gt: Tensor, ssim: L.SsimTarget | None = None) -> PhotoTarget:
@@ -69,8 +76,7 @@ def photometric_loss(pred: Tensor, target: PhotoTarget, lambda_dssim: float = 0.
                      weight_map: Tensor | None = None) -> Tensor:
     """:func:`.losses.photometric_loss` of pred [H, W, C] against the kept target (CPU, float32 / float64)."""
     if not available():
-        raise InputError("splat backend", "the C++ kernel with the photometric term (python -m "
-                                          "panoimager_ros.splat.build_ext)")
+        raise InputError("splat backend", _NOT_BUILT)
     L._check_same(pred, target.y, "target", "pred")
     if pred.device.type != "cpu" or pred.dtype != target.y.dtype:
         raise InputError("pred", f"a CPU tensor of {target.y.dtype}, got {pred.dtype} on {pred.device}")
@@ -86,3 +92,40 @@ def color_term(pred: Tensor, target: PhotoTarget, synthetic: bool, omega: float,
     """:func:`.losses.color_term` with the kernel's photometric term."""
     pho = photometric_loss(pred, target, lambda_dssim, pixel_weight)
     return lambda_syn * omega * pho if synthetic else pho
+
+
+class _WarpLoss(torch.autograd.Function):
+    """rendered depth [h, w] -> one source's L_g []; the gradient comes from the forward's kernel call."""
+
+    @staticmethod
+    def forward(ctx: Any, depth: Tensor, fs: ForwardSplat, k_src: Tensor, tau: float, delta: float, near: float,
+                eps: float) -> Tensor:
+        ext = load_extension()
+        assert ext is not None  # checked by warp_consistency_loss
+        flat = depth.detach().contiguous().reshape(-1)
+        loss, grad = ext.warp_loss_forward(flat, fs.pix, fs.d_at, fs.ray_src, fs.origin_src, fs.uv_src, k_src,
+                                           float(tau), float(delta), float(near), float(eps),
+                                           bool(depth.requires_grad))
+        ctx.save_for_backward(grad, fs.pix)
+        ctx.shape = depth.shape
+        return loss
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor | None, ...]:
+        grad, pix = ctx.saved_tensors
+        h, w = ctx.shape
+        full = grad.new_zeros(h * w).index_put_((pix,), grad_out * grad)  # pix: distinct (one winner per pixel)
+        return full.reshape(h, w), None, None, None, None, None, None
+
+
+def warp_consistency_loss(fs: ForwardSplat, K_src: Tensor, rendered_depth: Tensor, tau: float, delta: float,
+                          near: float = 1e-3, eps: float = 1e-6) -> Tensor:
+    """:func:`.losses.warp_consistency_loss` in one kernel call. rendered_depth: [h, w] (CPU) with grad."""
+    if not available():
+        raise InputError("splat backend", _NOT_BUILT)
+    if tuple(rendered_depth.shape) != tuple(fs.hw) or rendered_depth.device.type != "cpu":
+        raise InputError("rendered_depth", f"a CPU depth map of the warp's shape {tuple(fs.hw)}, "
+                                           f"got {tuple(rendered_depth.shape)} on {rendered_depth.device}")
+    k = torch.as_tensor(K_src, dtype=torch.float64).contiguous()
+    out: Tensor = _WarpLoss.apply(rendered_depth, fs, k, tau, delta, near, eps)
+    return out

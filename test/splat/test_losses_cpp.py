@@ -1,4 +1,4 @@
-"""The C++ photometric term against losses.photometric_loss / color_term (the PyTorch oracle)."""
+"""The C++ loss terms (losses_cpp) against their PyTorch oracles in losses.py."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import torch
 
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.splat import losses as L
-from panoimager_ros.splat import photometric_cpp as P
+from panoimager_ros.splat import losses_cpp as P
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.rasterize import RasterBackend
 
@@ -116,3 +116,80 @@ def test_the_fit_uses_the_kernel_on_the_cpp_backend_only():
     ref = train._prepare(view, SplatConfig(backend=RasterBackend.REFERENCE), dev)
     assert fused.photo is not None and ref.photo is None
     assert torch.equal(fused.photo.mu_y, fused.ssim.mu_y[0].permute(1, 2, 0))
+
+
+# ------------------------------------------------------------ L_g
+def _warp(h: int = 30, w: int = 40, shift: float = 0.1, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    K = torch.tensor([[30.0, 0, (w - 1) / 2], [0, 30.0, (h - 1) / 2], [0, 0, 1]])
+    src_depth = 2 + torch.rand(h, w, generator=g)
+    src_depth[:4] = 0  # no depth: nothing lands from there
+    cam_dst = torch.eye(4)
+    cam_dst[0, 3], cam_dst[1, 3] = shift, -0.5 * shift
+    return L.forward_splat(src_depth, K, torch.eye(4), K, cam_dst, (h, w)), K, g
+
+
+def _lg_both(fs, K, depth, tau=1.0, delta=0.2):
+    d_ref = depth.clone().requires_grad_(True)
+    ref = L.warp_consistency_loss(fs, K, d_ref, tau, delta)
+    (g_ref,) = torch.autograd.grad(ref, d_ref)
+    d = depth.clone().requires_grad_(True)
+    out = P.warp_consistency_loss(fs, K, d, tau, delta)
+    (g,) = torch.autograd.grad(out, d)
+    return ref.detach(), g_ref, out.detach(), g
+
+
+@needs_kernel
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
+@pytest.mark.parametrize("spread", [0.05, 1.5])  # residuals inside, and mostly beyond, the Huber delta
+def test_warp_loss_matches_the_oracle(dtype, tol, spread):
+    fs, K, g = _warp()
+    depth = (fs.d_proj().reshape(fs.hw) + spread * torch.randn(*fs.hw, generator=g, dtype=torch.float64)).to(dtype)
+    depth[5:8] = -1.0  # no rendered depth there: phi = inf, weight 0
+    ref, g_ref, out, grad = _lg_both(fs, K, depth)
+    assert float(ref) > 0
+    assert abs(float(out - ref)) <= tol * abs(float(ref))
+    assert float((grad - g_ref).abs().max()) <= tol * float(g_ref.abs().max())
+    moved = torch.zeros(fs.hw, dtype=torch.bool).reshape(-1).index_fill_(0, fs.pix, True).reshape(fs.hw)
+    assert bool((grad[~moved] == 0).all()) and bool((grad[moved] != 0).any())  # only where a point landed
+
+
+@needs_kernel
+def test_warp_loss_drops_pixels_beyond_tau():
+    fs, K, g = _warp(shift=0.3)
+    scale = 1.0 + 0.5 * torch.sign(torch.randn(*fs.hw, generator=g, dtype=torch.float64))  # 0.5 or 1.5:
+    depth = fs.d_proj().reshape(fs.hw) * scale  # far off both ways: Huber's linear branch, and at a small tau
+    for tau in (0.5, 3.0, 50.0):  # the backward check fails on most pixels
+        ref, g_ref, out, grad = _lg_both(fs, K, depth, tau=tau)
+        assert float(out) == pytest.approx(float(ref), rel=1e-12)
+        assert float((grad - g_ref).abs().max()) <= 1e-12 * max(float(g_ref.abs().max()), 1e-30)
+
+
+@needs_kernel
+def test_warp_loss_ignores_pixels_without_projected_depth():
+    fs, K, g = _warp()
+    d_at = fs.d_at.clone()
+    d_at[::3] = 0.0  # D_proj = 0: weight 0 in the oracle
+    holed = L.ForwardSplat(fs.pix, d_at, fs.ray_src, fs.origin_src, fs.uv_src, fs.hw)
+    depth = fs.d_proj().reshape(fs.hw) + 0.05 * torch.randn(*fs.hw, generator=g, dtype=torch.float64)
+    ref, g_ref, out, grad = _lg_both(holed, K, depth)
+    assert float(out) == pytest.approx(float(ref), rel=1e-12)
+    assert float((grad - g_ref).abs().max()) <= 1e-12 * float(g_ref.abs().max())
+    assert bool((grad.reshape(-1)[fs.pix[::3]] == 0).all())
+
+
+@needs_kernel
+def test_warp_loss_of_an_empty_warp_is_zero():
+    fs, K, _ = _warp()
+    empty = L.ForwardSplat(fs.pix[:0], fs.d_at[:0], fs.ray_src[:0], fs.origin_src, fs.uv_src[:0], fs.hw)
+    d = torch.ones(fs.hw, requires_grad=True)
+    out = P.warp_consistency_loss(empty, K, d, 1.0, 0.2)
+    (grad,) = torch.autograd.grad(out, d)
+    assert float(out.detach()) == 0.0 and bool((grad == 0).all())
+
+
+@needs_kernel
+def test_warp_loss_bad_input_is_named():
+    fs, K, _ = _warp()
+    with pytest.raises(InputError, match="rendered_depth"):
+        P.warp_consistency_loss(fs, K, torch.ones(3, 3), 1.0, 0.2)
