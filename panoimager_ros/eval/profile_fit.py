@@ -14,8 +14,9 @@ product code). Per step it splits:
 * backward: ``backward: losses`` (from ``.backward()`` until the gradients of the rendered images
   exist), ``backward: composite`` (the compositing kernel's backward), and
   ``backward: projection`` (the rest: EWA projection, the subset gather, the activations);
-* ``optimizer`` (Adam), ``densify`` (its bookkeeping and the schedule), ``checks`` (the NaN
-  guards and the snapshot), and ``other`` (what none of the above covers).
+* ``optimizer`` (Adam; the C++ step's own finite check included), ``densify`` (its bookkeeping and
+  the schedule), ``checks`` (the NaN guards and the snapshot), and ``other`` (what none of the above
+  covers).
 
 CPU time is the process's (all threads); with 2 threads a part that uses both shows CPU ≈ 2 ×
 wall. torch's thread count and ``OMP_NUM_THREADS`` are printed as they are in this run.
@@ -109,6 +110,7 @@ _FORWARD = ((model, "frustum_candidates", "frustum"), (train, "frustum_candidate
             (losses, "anti_floater_loss", "L_a"),
             (train, "first_non_finite", "checks"), (model.GaussianModel, "snapshot", "checks"),
             (model.GaussianModel, "all_finite", "checks"), (optim.Adam, "step", "optimizer"),
+            (optim.Adam, "step_if_finite", "optimizer"),
 )
 _SCOPES = ((train, "_after_good_step", "densify", True), (train, "_one_step", "step", False))
 

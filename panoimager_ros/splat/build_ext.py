@@ -1,4 +1,4 @@
-"""Build the optional C++/OpenMP kernels (projection, binning, compositing, L_c and L_g) of the CPU fit.
+"""Build the optional C++/OpenMP kernels (projection, binning, compositing, L_c, L_g, Adam) of the CPU fit.
 
     python -m panoimager_ros.splat.build_ext [--verbose]
 
@@ -22,7 +22,7 @@ CSRC_DIR = Path(__file__).resolve().parent / "csrc"  # C++ sources
 BUILD_DIR = Path(__file__).resolve().parent / "_cpp_build"  # build output (git-ignored)
 # compiled translation units, relative to CSRC_DIR
 SOURCES = ("composite.cpp", "binning.cpp", "projection.cpp", "frustum.cpp", "photometric.cpp",
-           "warp_loss.cpp")
+           "warp_loss.cpp", "adam.cpp")
 HEADERS = ("kernels.h",)  # included headers (part of the hash)
 CFLAGS = ("-O3", "-fopenmp")  # compiler flags
 LDFLAGS = ("-fopenmp",)  # linker flags

@@ -5,6 +5,11 @@ built: about 1 s of a `fast` run on 2 cores, for a feature the fit does not use.
 same update as torch's per-tensor Adam (``foreach=False``, ``fused=False``: the test oracle),
 on the same state layout (``param_groups[k]["params"][0]``, ``state[param]["exp_avg"]`` /
 ``["exp_avg_sq"]``), so :mod:`.densify`'s surgery on the moments works unchanged.
+
+:meth:`Adam.step_if_finite` is the fit's step: the update is applied only when every new value
+is finite. On CPU float32 tensors it is one C++ call over all groups (``csrc/adam.cpp``, no copy
+of the parameters; :meth:`Adam.step` is its oracle, equal up to float rounding); elsewhere it keeps
+a copy, steps and restores the copy after a bad step.
 """
 
 from __future__ import annotations
@@ -70,3 +75,49 @@ class Adam:
             v.mul_(b2).addcmul_(p.grad, p.grad, value=1 - b2)
             denom = (v.sqrt() / math.sqrt(1 - b2 ** st["step"])).add_(self.eps)
             p.addcdiv_(m, denom, value=-float(g["lr"]) / (1 - b1 ** st["step"]))
+
+    def _stepping(self) -> list[tuple[dict[str, Any], Tensor]]:
+        """(group, param) of the tensors with a gradient, their state made (zero moments) and its step counted."""
+        out = []
+        for g in self.param_groups:
+            p = g["params"][0]
+            if p.grad is None:
+                continue
+            st = self.state.get(p)
+            if st is None:
+                st = self.state[p] = {"step": 0, "exp_avg": torch.zeros_like(p), "exp_avg_sq": torch.zeros_like(p)}
+            st["step"] += 1
+            out.append((g, p))
+        return out
+
+    @torch.no_grad()
+    def step_if_finite(self) -> bool:
+        """One update, applied only when every new parameter value is finite; False (nothing changed but
+        the step counts and new zero moments: clear ``state`` then) when some would not be.
+        """
+        from panoimager_ros.splat.rasterize_cpp import load_extension  # here: rasterize_cpp imports model imports us
+
+        params = [g["params"][0] for g in self.param_groups if g["params"][0].grad is not None]
+        ext = load_extension()
+        if ext is None or not all(_kernel_ok(p) for p in params):
+            snap = [p.detach().clone() for p in params]
+            self.step()
+            if all(bool(torch.isfinite(p).all()) for p in params):
+                return True
+            for p, s in zip(params, snap):
+                p.copy_(s)
+            return False
+        todo = self._stepping()
+        st = [self.state[p] for _, p in todo]
+        ok: bool = ext.adam_step([p for _, p in todo], [p.grad for _, p in todo], [s["exp_avg"] for s in st],
+                                 [s["exp_avg_sq"] for s in st], [float(g["lr"]) for g, _ in todo],
+                                 [int(s["step"]) for s in st], float(self.betas[0]), float(self.betas[1]),
+                                 float(self.eps))
+        return ok
+
+
+def _kernel_ok(p: Tensor) -> bool:
+    """Whether the C++ step takes this parameter (and its gradient): CPU float32, contiguous."""
+    g = p.grad
+    return (p.device.type == "cpu" and p.dtype == torch.float32 and p.is_contiguous() and g is not None
+            and g.dtype == torch.float32 and g.is_contiguous())

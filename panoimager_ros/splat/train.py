@@ -31,7 +31,7 @@ from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.lg_sources import WarpCache, lg_sources
 from panoimager_ros.splat.losses_cpp import PhotoTarget
 from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candidates, make_optimizer
-from panoimager_ros.splat.optim import OptimizerLike
+from panoimager_ros.splat.optim import Adam, OptimizerLike
 from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.rasterize_cpp import frustum_candidates_cpp
@@ -297,13 +297,22 @@ def _one_step(model: GaussianModel, opt: OptimizerLike, pv: _Prepared, views: Se
     if bad is not None:
         opt.zero_grad(set_to_none=True)
         return bad, values, out.meta
-    snap = model.snapshot()
-    opt.step()
-    if not model.all_finite():
-        model.restore(snap)
+    if not _step_if_finite(model, opt):
         opt.state.clear()  # Adam moments may have absorbed the bad update
         return "parameters after the optimizer step", values, out.meta
     return None, values, full_render_meta(out.meta)
+
+
+def _step_if_finite(model: GaussianModel, opt: OptimizerLike) -> bool:
+    """The optimizer step, undone when it leaves a parameter non-finite; True when it stands."""
+    if isinstance(opt, Adam):
+        return opt.step_if_finite()
+    snap = model.snapshot()
+    opt.step()
+    if model.all_finite():
+        return True
+    model.restore(snap)
+    return False
 
 
 def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCallback | None = None,

@@ -366,5 +366,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("project_backward", &project_backward, "backward of project_forward (CPU)");
   m.def("frustum_candidates", &frustum_candidates, "a superset of the Gaussians drawn in a view (CPU)");
   m.def("photometric_forward", &photometric_forward, "the photometric loss term and its gradient (CPU)");
+  m.def("adam_step", &adam_step, "one Adam step of all groups, applied only when finite (CPU, float32)");
   m.def("warp_loss_forward", &warp_loss_forward, "one source's L_g from its forward warp, and its gradient (CPU)");
 }

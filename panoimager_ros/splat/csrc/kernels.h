@@ -31,3 +31,7 @@ std::vector<at::Tensor> photometric_forward(at::Tensor x, at::Tensor y, at::Tens
 std::vector<at::Tensor> warp_loss_forward(at::Tensor depth, at::Tensor pix, at::Tensor d_at, at::Tensor ray_src,
                                           at::Tensor origin_src, at::Tensor uv_src, at::Tensor K, double tau,
                                           double delta, double near, double eps, bool grad);
+// One Adam step of every group, applied only when all new values are finite (see adam.cpp); true when applied.
+bool adam_step(std::vector<at::Tensor> params, std::vector<at::Tensor> grads, std::vector<at::Tensor> exp_avg,
+               std::vector<at::Tensor> exp_avg_sq, std::vector<double> lr, std::vector<int64_t> step, double b1,
+               double b2, double eps);
