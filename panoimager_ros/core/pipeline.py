@@ -207,7 +207,8 @@ def drop_unregistered(panos: list[Panorama], charts: list[Chart], prior: PriorRe
 
     new_prior = dataclasses.replace(
         prior, charts=[prior.charts[k] for k in idx], pano_world_from_cam=[prior.pano_world_from_cam[i] for i in keep],
-        pano_depth=pick(prior.pano_depth), pano_confidence=pick(prior.pano_confidence))
+        pano_depth=pick(prior.pano_depth), pano_confidence=pick(prior.pano_confidence),
+        pano_triangulated_depth=pick(prior.pano_triangulated_depth))
     return [dataclasses.replace(panos[i], index=new_index[i]) for i in keep], new_charts, new_prior
 
 

@@ -87,6 +87,9 @@ class PriorResult:
     diagnostics: PriorDiagnostics
     pano_depth: list[np.ndarray] | None = None  # per panorama (H', W') float32 ray depth, 0 = unknown
     pano_confidence: list[np.ndarray] | None = None  # per panorama (H', W') float32 in [0, 1]
+    pano_triangulated_depth: list[np.ndarray] | None = None  # per panorama (H', W') float32 ray depth where the
+    #   images triangulate the pixel, confident or not (the plane sweep's match, texture and ray-angle tests), 0
+    #   elsewhere, never filled; None = not given (the motion regime then counts the confident depth)
 
 
 @dataclass

@@ -210,9 +210,10 @@ def init_accuracy(row: str, preset: str, height: int, prior: str, seed: int, ove
     pts, _, kinds = fallback_points(views, thr, cfg.splat.fallback, np.random.default_rng(seed))
     from panoimager_ros.prior.regime import ground_truth_regime, prior_regime
 
+    est, gt_regime = prior_regime(pr, cfg.regime), ground_truth_regime(capture.panoramas, cfg.regime)
     out: dict[str, Any] = {"row": row, "preset": preset, "seed": seed,
-                           "regime": prior_regime(pr, cfg.regime).label.value,
-                           "gt_regime": ground_truth_regime(capture.panoramas, cfg.regime).label.value,
+                           "regime": est.label.value, "regime_observable": est.mean_observable,
+                           "gt_regime": gt_regime.label.value, "gt_observable": gt_regime.mean_observable,
                            "confident": (len(conf_pts), off_surface(conf_pts))}
     for k in FallbackKind:
         if k is not FallbackKind.CONFIDENT:
@@ -252,12 +253,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("-o", "--output", help="JSON file of the rows (rewritten after each row)")
-    ap.add_argument("--init-only", action="store_true", help="no fit: where the fallback init puts its points")
+    ap.add_argument("--init-only", action="store_true",
+                    help="no fit: the regime labels and fractions, and where the fallback init puts its points")
     args = ap.parse_args(argv)
     if args.init_only:
+        found = []
         for row in args.rows:
-            print(json.dumps(init_accuracy(row, args.presets[0], args.height, args.prior, args.seed,
-                                           list(args.overrides))))
+            found.append(init_accuracy(row, args.presets[0], args.height, args.prior, args.seed, list(args.overrides)))
+            print(json.dumps(found[-1]), flush=True)
+            if args.output:
+                Path(args.output).write_text(json.dumps({"args": vars(args), "rows": found}, indent=1, default=str))
         return 0
     rows: list[dict[str, Any]] = []
     for preset in args.presets:

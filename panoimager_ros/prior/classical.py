@@ -158,6 +158,7 @@ class _State:
     ignore: np.ndarray | None = None  # (H, W) bool ERP ignore mask at the panorama size, or None
     world_from_cam: list[np.ndarray] = field(default_factory=list)
     sparse_depths: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    triangulated: list[np.ndarray] | None = None  # per position: the sweep's triangulated depth (0 elsewhere)
     diag: PriorDiagnostics = field(default_factory=PriorDiagnostics)
     times: dict[str, float] = field(default_factory=dict)
 
@@ -346,12 +347,14 @@ class ClassicalPrior:
         else:
             lo, hi = np.percentile(d, 2) / cfg.depth_range_margin, np.percentile(d, 98) * cfg.depth_range_margin
         st.diag.extra["depth_range"] = (float(lo), float(hi))
-        dep, con = sweep_depths([p.image for p in panoramas], poses, float(lo), float(hi), cfg.sweep(), cfg.workers)
+        dep, con, tri = sweep_depths([p.image for p in panoramas], poses, float(lo), float(hi), cfg.sweep(),
+                                     cfg.workers)
         h = cfg.depth_height
         depth = [np.zeros((h, 2 * h), np.float32) for _ in st.features]
         conf = [np.zeros((h, 2 * h), np.float32) for _ in st.features]
-        for a, dd, cc in zip(sub, dep, con):
-            depth[a], conf[a] = dd, cc
+        st.triangulated = [np.zeros((h, 2 * h), np.float32) for _ in st.features]
+        for a, dd, cc, tt in zip(sub, dep, con, tri):
+            depth[a], conf[a], st.triangulated[a] = dd, cc, tt
         return depth, conf
 
     def _metric_factor(self, st: _State, depth: list[np.ndarray] | None,
@@ -373,6 +376,7 @@ class ClassicalPrior:
         if supplied is not None:
             depth, conf, s = supplied
             kind = ScaleKind.METRIC
+            st.triangulated = None  # the supplied depth is measured everywhere it is given
         else:
             s, kind = self._metric_factor(st, depth, conf)
         poses = [make_pose(m[:3, :3], s * m[:3, 3]) for m in st.world_from_cam]
@@ -388,7 +392,8 @@ class ClassicalPrior:
         st.diag.extra["num_features"] = [len(f) for f in st.features]
         if st.ignore is not None:
             st.diag.extra["ignore_mask"] = st.ignore
-        return PriorResult(out, poses, kind, st.diag, depth, conf)
+        tri = None if st.triangulated is None else [(t * s).astype(np.float32) for t in st.triangulated]
+        return PriorResult(out, poses, kind, st.diag, depth, conf, tri)
 
 
 def _nadir_height(depth: np.ndarray, conf: np.ndarray, cone_deg: float = 25.0) -> float | None:

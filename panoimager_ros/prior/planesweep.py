@@ -224,8 +224,13 @@ def sweep_depths(
     max_depth: float,
     p: SweepParams,
     workers: int = 1,  # threads for the per-panorama cost volumes (core/threads.py; same result for any count)
-) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Ray depth (h, 2h) float32 and confidence (h, 2h) in [0, 1] for every panorama."""
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Per panorama: ray depth (h, 2h) float32, confidence (h, 2h) in [0, 1] and triangulated depth (h, 2h).
+
+    The triangulated depth is the swept depth where the images triangulate the pixel (a good
+    ZNCC peak, texture, enough ray angle) whether or not it passes the cross-check, 0 elsewhere
+    (the motion regime counts it, prior/regime.py); it is never filled.
+    """
     if len(images) < 2 or len(images) != len(world_from_cams):
         raise InputError("plane sweep", f"expected >= 2 images with one pose each, got "
                                         f"{len(images)} images and {len(world_from_cams)} poses")
@@ -238,19 +243,20 @@ def sweep_depths(
         return d, 1.0 - c, others
 
     raw, zn, nbrs = (list(x) for x in zip(*ordered_map(sweep_one, list(range(len(images))), workers)))
-    depths, confs = [], []
+    depths, confs, triangulated = [], [], []
     for r in range(len(images)):
         g = grays[r]
         tex = np.sqrt(np.maximum(_box(g * g, p.zncc_window) - _box(g, p.zncc_window) ** 2, 0))
-        ok = (zn[r] >= p.min_zncc) & (tex >= p.min_texture)
-        ok &= triangulation_angle_deg(raw[r], world_from_cams, r, nbrs[r]) >= p.min_triangulation_deg
-        ok &= cross_check(raw, world_from_cams, r, nbrs[r], p.consistency_tol)
+        tri = (zn[r] >= p.min_zncc) & (tex >= p.min_texture)
+        tri &= triangulation_angle_deg(raw[r], world_from_cams, r, nbrs[r]) >= p.min_triangulation_deg
+        ok = tri & cross_check(raw, world_from_cams, r, nbrs[r], p.consistency_tol)
         score = np.clip((zn[r] - p.min_zncc) / max(1.0 - p.min_zncc, 1e-6), 0, 1)
         conf = np.where(ok, 0.5 + 0.5 * score, 0.0).astype(np.float32)
         d, cf = edge_aware_fill(raw[r], conf, g, p)
         depths.append(d)
         confs.append(cf)
-    return depths, confs
+        triangulated.append(np.where(tri, raw[r], 0.0).astype(np.float32))
+    return depths, confs, triangulated
 
 
 def _shift(x: np.ndarray, s: tuple[int, int]) -> np.ndarray:

@@ -14,12 +14,21 @@ scan gets one label:
 * ``well_conditioned`` — most directions are observable: depth is measured, novel views within
   the capture's extent are reliable.
 
-Only pixels with confident depth can count as observable: a pixel the prior could not measure is
-not observable in practice, whatever its true distance (an estimated prior's unconfident depth is
-a guess, and placing it at a typical depth overstates the parallax: the near objects that are
-measured set that typical depth). Ground truth has depth everywhere but the sky, which lies at
-infinity and is never observable. World frame and units are the prior's; the angles do not
-depend on its scale. With no depth at all, points are assumed 20 camera spreads away.
+Only pixels the prior triangulated can count as observable: a pixel whose depth the images do not
+determine is not observable in practice, whatever its true distance. Its filled depth is a guess,
+and placing it at a typical depth overstates the parallax: the near objects that are measured set
+that typical depth (on the jitter sweep's 6 cm row, counting filled depth gives 0.88 of the
+directions against 0.47 on ground truth). A prior that says which pixels its images triangulate
+(``PriorResult.pano_triangulated_depth``: the classical plane sweep's pixels with a good match,
+texture and ray angle) is judged on those, *whether or not they passed its cross-check*: that
+check asks two panoramas' depth maps to agree within 5 %, finer than the sweep resolves depth at
+the ray angles that decide the label (a pixel spans 1.4 deg at its 128 rows; half a pixel at 2-4
+deg of ray angle is 18-35 % of depth), so it drops correct low-parallax pixels, exactly the ones
+near ``min_triangulation_deg`` (jitter sweep, 10 cm: 0.25-0.28 of all directions, their depth
+within 0.72-1.09 of ground truth, BENCHMARKS §8.5). Other priors are judged on their confident
+depth. Ground truth has depth everywhere but the sky, which lies at infinity and is never
+observable. World frame and units are the prior's; the angles do not depend on its scale. With
+no depth at all, points are assumed 20 camera spreads away.
 """
 
 from __future__ import annotations
@@ -201,11 +210,14 @@ def pano_depth_from_charts(prior: Any, height: int, conf_threshold: float) -> li
 
 
 def prior_regime(prior: Any, cfg: RegimeConfig) -> RegimeResult:
-    """The regime of a PriorResult: its panorama poses with its panorama depth and confidence.
+    """The regime of a PriorResult: its panorama poses with its triangulated or confident panorama depth.
 
-    A prior without panorama depth (the learned backends) is judged on its charts' confident depth.
+    A prior with triangulated depth (classical) is judged on it (module docstring); one without
+    panorama depth (the learned backends) on its charts' confident depth.
     """
-    if prior.pano_depth is None:
+    if prior.pano_triangulated_depth is not None:
+        res = motion_regime(prior.pano_world_from_cam, prior.pano_triangulated_depth, None, cfg)
+    elif prior.pano_depth is None:
         depth = pano_depth_from_charts(prior, cfg.grid_height, cfg.conf_threshold)
         res = motion_regime(prior.pano_world_from_cam, depth, None, cfg)
     else:

@@ -44,6 +44,9 @@ def test_orbit_poses_and_depth(orbit) -> None:
         m = c >= 0.5
         assert m.mean() > 0.6
         assert np.mean(np.abs(d[m] * a.scale - g[m]) / g[m]) < 0.1
+    for d, c, t in zip(res.pano_depth, res.pano_confidence, res.pano_triangulated_depth):
+        m = c >= 0.5  # confident pixels are triangulated, with the same depth; the filling is not
+        assert t.shape == d.shape and np.all(t[m] == d[m]) and np.all(t[m] > 0) and np.all((t[~m] == 0) | (t[~m] != d[~m]))
 
 
 def test_nadir_height_measures_camera_height(orbit) -> None:
@@ -84,6 +87,7 @@ def test_rotation_scene_is_degenerate() -> None:
     assert res.diagnostics.degenerate is not None and res.diagnostics.degenerate.startswith("pure rotation")
     assert all(np.all(m[:3, 3] == 0) for m in res.pano_world_from_cam)  # no invented translation
     assert all(not d.any() for d in res.pano_depth) and all(not c.any() for c in res.pano_confidence)
+    assert res.pano_triangulated_depth is None  # nothing swept
     assert all(not g.depth.any() and not g.confidence.any() for g in res.charts)
     gt = [p.world_from_cam_gt for p in cap.panoramas]
     assert rotation_error_deg(res.pano_world_from_cam, gt).max() < 0.5

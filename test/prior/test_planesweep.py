@@ -90,7 +90,7 @@ def test_sweep_depths_on_orbit_scene(orbit) -> None:
     panos = orbit.panoramas
     poses = [p.world_from_cam_gt for p in panos]
     p = ps.SweepParams(height=48, num_planes=40)
-    depths, confs = ps.sweep_depths([x.image for x in panos], poses, 0.4, 8.0, p)
+    depths, confs, tri = ps.sweep_depths([x.image for x in panos], poses, 0.4, 8.0, p)
     assert len(depths) == 3 and depths[0].shape == (48, 96) and confs[0].dtype == np.float32
     for x, d, c in zip(panos, depths, confs):
         gt = x.depth_gt[1::2, 1::2]
@@ -98,6 +98,12 @@ def test_sweep_depths_on_orbit_scene(orbit) -> None:
         assert m.mean() > 0.5
         assert np.median(np.abs(d[m] - gt[m]) / gt[m]) < 0.05
         assert np.all((c >= 0) & (c <= 1)) and np.all(d[c > 0] > 0)
+    for x, d, c, t in zip(panos, depths, confs, tri):
+        # triangulated: every confident pixel with its depth, plus matched ones the cross-check dropped
+        gt, m, k = x.depth_gt[1::2, 1::2], c >= 0.5, t > 0
+        np.testing.assert_array_equal(t[m], d[m])
+        assert np.all(k[m]) and k.mean() > m.mean() and t.dtype == np.float32
+        assert np.median(np.abs(t[k & ~m] - gt[k & ~m]) / gt[k & ~m]) < 0.1
 
 
 def test_sweep_bad_inputs(orbit) -> None:

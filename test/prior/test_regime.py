@@ -129,3 +129,28 @@ def test_feature_parallax_turns_a_discarded_translation_into_weak_parallax() -> 
     far = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 1.0)]
     well = motion_regime(far, _constant_depth(2, 2.0, 8), None, cfg)
     assert with_feature_parallax(well, [5.0], cfg).label is MotionRegime.WELL_CONDITIONED
+
+
+def test_a_prior_is_judged_on_its_triangulated_depth_not_only_the_confident() -> None:
+    """The classical prior's cross-check drops correct low-parallax pixels; they stay observable. Filled ones don't."""
+    from panoimager_ros.core.types import PriorDiagnostics, PriorResult, ScaleKind
+    from panoimager_ros.prior.regime import prior_regime
+
+    cfg = RegimeConfig(grid_height=16)
+    poses = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 0.5)]
+    filled = _constant_depth(2, 2.0)  # the prior's depth: measured or filled everywhere
+    conf = [np.full_like(d, 0.1) for d in filled]  # filled: fill confidence
+    tri = [np.zeros_like(d) for d in filled]
+    for c, t, d in zip(conf, tri, filled):
+        c[:, : c.shape[1] // 4] = 1.0  # a quarter confident
+        t[:, : t.shape[1] // 2] = d[:, : d.shape[1] // 2]  # half triangulated: the confident quarter and a quarter
+        #   the cross-check dropped
+    prior = PriorResult([], poses, ScaleKind.UP_TO_SCALE, PriorDiagnostics(), filled, conf, tri)
+    assert prior_regime(prior, cfg).observable_fraction == pytest.approx([0.5, 0.5], abs=0.02)
+    # without triangulated depth (other priors): the confident quarter only, never the filled depth
+    import dataclasses
+
+    other = dataclasses.replace(prior, pano_triangulated_depth=None)
+    assert prior_regime(other, cfg).observable_fraction == pytest.approx([0.25, 0.25], abs=0.02)
+    far = dataclasses.replace(prior, pano_triangulated_depth=[np.where(t > 0, 200.0, 0.0) for t in tri])
+    assert prior_regime(far, cfg).label is MotionRegime.PURE_ROTATION  # the angles still decide

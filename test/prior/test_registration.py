@@ -98,6 +98,8 @@ def test_unrelated_panorama_is_dropped_not_fused(with_stranger) -> None:
     warnings: list[str] = []
     kept, _, prior = drop_unregistered(panos, charts, res, warnings)
     assert len(kept) == 3 and warnings
+    assert prior.pano_triangulated_depth is not None and len(prior.pano_triangulated_depth) == 3
+    assert prior.pano_triangulated_depth[1] is res.pano_triangulated_depth[2]
     gt = [p.world_from_cam_gt for p in kept]
     assert not any(np.allclose(m, np.eye(4)) for m in prior.pano_world_from_cam[1:])  # estimated, not identity
     assert rotation_error_deg(prior.pano_world_from_cam, gt).max() < 0.5
