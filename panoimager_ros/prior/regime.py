@@ -17,16 +17,18 @@ scan gets one label:
 Only pixels the prior triangulated can count as observable: a pixel whose depth the images do not
 determine is not observable in practice, whatever its true distance. Its filled depth is a guess,
 and placing it at a typical depth overstates the parallax: the near objects that are measured set
-that typical depth (on the jitter sweep's 6 cm row, counting filled depth gives 0.88 of the
-directions against 0.47 on ground truth). A prior that says which pixels its images triangulate
+that typical depth (jitter sweep, row j6: counting filled depth gives 0.88 of the directions
+against 0.47 on ground truth). A prior that says which pixels its images triangulate
 (``PriorResult.pano_triangulated_depth``: the classical plane sweep's pixels with a good match,
 texture and ray angle) is judged on those, *whether or not they passed its cross-check*: that
 check asks two panoramas' depth maps to agree within 5 %, finer than the sweep resolves depth at
 the ray angles that decide the label (a pixel spans 1.4 deg at its 128 rows; half a pixel at 2-4
 deg of ray angle is 18-35 % of depth), so it drops correct low-parallax pixels, exactly the ones
 near ``min_triangulation_deg`` (jitter sweep, 10 cm: 0.25-0.28 of all directions, their depth
-within 0.72-1.09 of ground truth, BENCHMARKS §8.5). Other priors are judged on their confident
-depth. Ground truth has depth everywhere but the sky, which lies at infinity and is never
+0.72-1.09 of ground truth, 10-90 %; BENCHMARKS §8.5). Neither set guards against depth made
+wrong by a pose error, which the prior's geometry shows at a larger ray angle than the truth:
+there the fraction comes out above ground truth's (§8.5). Other priors are judged on their
+confident depth. Ground truth has depth everywhere but the sky, which lies at infinity and is never
 observable. World frame and units are the prior's; the angles do not depend on its scale. With
 no depth at all, points are assumed 20 camera spreads away.
 """
