@@ -77,7 +77,8 @@ class RegimeConfig:
     feature_parallax_deg: float = 1.0  # a "pure rotation" whose matched features still show this much median
     #   parallax on some pair (prior diagnostics extra["parallax_deg"]) is weak parallax
     #   (sweep: 2 cm <= 0.56, 5 cm >= 1.26)
-    conf_threshold: float = 0.5  # prior confidence at which its depth places a pixel's point
+    conf_threshold: float = 0.5  # prior confidence at which its depth places a pixel's point (priors without
+    #   triangulated depth; the classical prior's triangulated depth counts whatever its confidence)
     grid_height: int = 32  # ERP height of the direction grid the angles are evaluated on
 
     def __post_init__(self) -> None:
