@@ -24,7 +24,7 @@ BUILD_DIR = Path(__file__).resolve().parent / "_cpp_build"  # build output (git-
 SOURCES = ("composite.cpp", "binning.cpp", "projection.cpp", "frustum.cpp", "photometric.cpp",
            "warp_loss.cpp", "adam.cpp")
 HEADERS = ("kernels.h",)  # included headers (part of the hash)
-CFLAGS = ("-O3", "-fopenmp")  # compiler flags
+CFLAGS = ("-O3", "-fopenmp", "-fno-math-errno")  # compiler flags (no errno: sqrt vectorises; results unchanged)
 LDFLAGS = ("-fopenmp",)  # linker flags
 NAME_PREFIX = "panoimager_splat_cpp"  # Python module name prefix; the hash follows
 

@@ -92,8 +92,8 @@ class Adam:
 
     @torch.no_grad()
     def step_if_finite(self) -> bool:
-        """One update, applied only when every new parameter value is finite; False (nothing changed but
-        the step counts and new zero moments: clear ``state`` then) when some would not be.
+        """One update, applied only when every new parameter value is finite. False when some would not
+        be: the parameters are as they were, the moments may have moved (clear ``state`` then, as the fit does).
         """
         from panoimager_ros.splat.rasterize_cpp import load_extension  # here: rasterize_cpp imports model imports us
 

@@ -62,16 +62,13 @@ def test_a_step_that_would_overflow_changes_nothing(kernel, monkeypatch):
     params[3].grad = -torch.ones_like(params[3])  # pushes it up
     assert opt.step_if_finite()
     before = [p.detach().clone() for p in params]
-    moments = [(opt.state[p]["exp_avg"].clone(), opt.state[p]["exp_avg_sq"].clone()) for p in params]
     _grads(params, 1)
     params[3].grad = -torch.ones_like(params[3])
     opt.param_groups[3]["lr"] = 5e37  # the update takes that element past it: inf
     assert not opt.step_if_finite()
     for p, b in zip(params, before):
         assert torch.equal(p.detach(), b)
-    if kernel:  # the kernel writes nothing on a bad step; the fallback's moments moved (the fit clears them)
-        for p, (m, v) in zip(params, moments):
-            assert torch.equal(opt.state[p]["exp_avg"], m) and torch.equal(opt.state[p]["exp_avg_sq"], v)
+    assert all(opt.state[p]["step"] == 2 for p in params)  # the moments may have moved: the fit clears them
 
 
 def test_float64_parameters_take_the_oracles_path():

@@ -2,15 +2,17 @@
 // the C++ twin of optim.Adam.step plus the fit's snapshot / check / restore (optim.Adam.step is its oracle).
 //
 // Per element, in the order of torch's per-tensor Adam (lerp_, mul_ + addcmul_, sqrt / c2 + eps, addcdiv_):
-//   m <- m + (1 - b1) (g - m),  v <- b2 v + (1 - b2) g^2,  p <- p - lr / (1 - b1^t) m / (sqrt(v) / sqrt(1 - b2^t) + eps)
-// Pass 1 computes the new p of every element and writes nothing; pass 2, only when all are finite, writes
-// m, v and p. So a bad step leaves parameters and moments as they were, with no copy of them.
+//   m <- m + (1 - b1) (g - m),  v <- b2 v + (1 - b2) g g,  p <- p - lr / (1 - b1^t) m / (sqrt(v) / sqrt(1 - b2^t) + eps)
+// The moments are updated in place and the new parameters go to a scratch buffer, copied in only when all
+// are finite. So a bad step leaves the parameters as they were (the fit then clears the moments).
 #include "kernels.h"
 
 #include <ATen/Parallel.h>
 
 #include <atomic>
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 namespace {
 
@@ -24,11 +26,29 @@ struct Group {
   float c2;     // sqrt(1 - b2^t)
 };
 
-inline void update(float p, float g, float& m, float& v, const Group& gr, float a1, float b2, float a2, float eps,
-                   float& p_new) {
-  m = m + a1 * (g - m);
-  v = v * b2 + a2 * (g * g);
-  p_new = p + (-gr.lr_c1) * (m / (std::sqrt(v) / gr.c2 + eps));
+struct Consts {
+  float a1, b2, a2, eps;  // 1 - b1, b2, 1 - b2, eps
+};
+
+// Moments in place and the new p into p_new over [lo, hi); true when some new p is not finite. Scalars
+// in locals and restrict pointers, so the loop vectorises (with -fno-math-errno for the square root);
+// x - x != 0 exactly when x is inf or nan.
+bool update(const Group& gr, const Consts& k, float* __restrict p_new, int64_t lo, int64_t hi) {
+  const float* __restrict p = gr.p;
+  const float* __restrict g = gr.g;
+  float* __restrict m = gr.m;
+  float* __restrict v = gr.v;
+  const float a1 = k.a1, b2 = k.b2, a2 = k.a2, eps = k.eps, step = -gr.lr_c1, c2 = gr.c2;
+  int bad = 0;
+  for (int64_t j = lo; j < hi; ++j) {
+    const float mm = m[j] + a1 * (g[j] - m[j]), vv = v[j] * b2 + a2 * g[j] * g[j];
+    m[j] = mm;
+    v[j] = vv;
+    const float pn = p[j] + step * (mm / (std::sqrt(vv) / c2 + eps));
+    p_new[j] = pn;
+    bad |= !(pn - pn == 0.0f);
+  }
+  return bad != 0;
 }
 
 }  // namespace
@@ -53,24 +73,25 @@ bool adam_step(std::vector<at::Tensor> params, std::vector<at::Tensor> grads, st
                       exp_avg_sq[i].data_ptr<float>(), params[i].numel(), float(lr[i] / c1),
                       float(std::sqrt(1.0 - std::pow(b2, double(step[i]))))});
   }
-  const float a1 = float(1.0 - b1), fb2 = float(b2), a2 = float(1.0 - b2), feps = float(eps);
+  const Consts kc{float(1.0 - b1), float(b2), float(1.0 - b2), float(eps)};
+  static thread_local std::vector<float> scratch;  // the new parameters, kept between calls
+  int64_t total = 0;
+  for (const auto& gr : groups) total += gr.n;
+  if (int64_t(scratch.size()) < total) scratch.resize(total);
   std::atomic<bool> finite{true};
-  for (const auto& gr : groups) {  // pass 1: would every new value be finite?
-    at::parallel_for(0, gr.n, 16384, [&](int64_t lo, int64_t hi) {
-      bool ok = true;
-      for (int64_t j = lo; j < hi; ++j) {
-        float m = gr.m[j], v = gr.v[j], p_new;
-        update(gr.p[j], gr.g[j], m, v, gr, a1, fb2, a2, feps, p_new);
-        ok &= std::isfinite(p_new);
-      }
-      if (!ok) finite = false;
+  int64_t at = 0;
+  for (const auto& gr : groups) {  // moments in place, new parameters aside
+    float* p_new = scratch.data() + at;
+    at::parallel_for(0, gr.n, 65536, [&](int64_t lo, int64_t hi) {
+      if (update(gr, kc, p_new, lo, hi)) finite = false;
     });
+    at += gr.n;
   }
   if (!finite) return false;
-  for (const auto& gr : groups) {  // pass 2: apply
-    at::parallel_for(0, gr.n, 16384, [&](int64_t lo, int64_t hi) {
-      for (int64_t j = lo; j < hi; ++j) update(gr.p[j], gr.g[j], gr.m[j], gr.v[j], gr, a1, fb2, a2, feps, gr.p[j]);
-    });
+  at = 0;
+  for (const auto& gr : groups) {
+    std::copy(scratch.data() + at, scratch.data() + at + gr.n, gr.p);
+    at += gr.n;
   }
   return true;
 }
