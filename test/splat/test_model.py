@@ -292,3 +292,19 @@ def test_all_finite_one_reduction_and_its_overflow_fallback():
     assert not all_finite([torch.tensor([float("inf"), -float("inf")])])  # the sum is NaN, still caught
     big = torch.full((4,), 3e38)  # finite values whose float32 sum overflows: not a false alarm
     assert all_finite([big])
+
+
+def test_activated_subset_equals_the_full_activations_gathered():
+    m = GaussianModel.init_from_views([_plane_view()], budget=40, seed=1)
+    idx = torch.tensor([3, 0, 17, 5])
+    sub = m.activated(idx)
+    full = (m.means, m.quats_normalized, m.scales, m.opacities, m.colors)
+    for got, want in zip(sub, full):
+        assert torch.allclose(got, want[idx], rtol=1e-6, atol=0.0)
+    for got, want in zip(m.activated(None), full):
+        assert torch.equal(got, want)
+    (sub[2].sum() + sub[3].sum()).backward()  # gradients reach the raw parameters of the subset only
+    assert m.log_scales.grad is not None and bool((m.log_scales.grad[idx] != 0).all())
+    rest = torch.ones(m.num_gaussians, dtype=torch.bool)
+    rest[idx] = False
+    assert bool((m.log_scales.grad[rest] == 0).all()) and bool((m.opacity_logits.grad[rest] == 0).all())
