@@ -250,7 +250,7 @@ def _train_views(charts: list[Chart], prior: PriorResult, completion: Completion
     initialisation of the captured charts.
     """
     from panoimager_ros.prior.mask import ignore_mask
-    from panoimager_ros.splat.train import TrainView
+    from panoimager_ros.splat.views import TrainView
 
     ignore = None if mask is None else ignore_mask(mask, MASK_ERP_HEIGHT, 2 * MASK_ERP_HEIGHT)
     views = []

@@ -19,7 +19,7 @@ from panoimager_ros.splat import losses as L
 
 
 class DepthView(Protocol):
-    """What these functions read of a prepared training view (splat/train.py's _Prepared)."""
+    """What these functions read of a prepared training view (splat/views.py's PreparedView)."""
 
     cam: Tensor  # [4, 4] float32 cam_from_world
     K: Tensor  # [3, 3] float32

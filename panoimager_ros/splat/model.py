@@ -34,7 +34,7 @@ DEFAULT_SPHERE_RADIUS = 3.0  # metres (scene units) when no depth at all is know
 
 
 class ViewLike(Protocol):
-    """What initialisation reads from a training view (see ``train.TrainView``)."""
+    """What initialisation reads from a training view (see ``views.TrainView``)."""
 
     image: Any  # (h, w, 3) float32 in [0, 1]
     cam_from_world: Any  # (4, 4)

@@ -16,7 +16,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor
@@ -29,31 +28,15 @@ from panoimager_ros.splat import losses_cpp
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyState, full_render_meta
 from panoimager_ros.splat.lg_sources import WarpCache, lg_sources
-from panoimager_ros.splat.losses_cpp import PhotoTarget
 from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candidates, make_optimizer
 from panoimager_ros.splat.optim import Adam, OptimizerLike
 from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.rasterize_cpp import frustum_candidates_cpp
 from panoimager_ros.splat.scale import normalise_views, rescale_model
+from panoimager_ros.splat.views import PreparedView, TrainView, downscale_view, prepare_view, validate_view
 
 TERMS = ("L_c", "L_d", "L_g", "L_a")
-
-
-@dataclass
-class TrainView:
-    """One supervising view (captured chart or synthesized target)."""
-
-    image: Any  # (h, w, 3) float32 RGB in [0, 1], numpy or tensor
-    cam_from_world: Any  # (4, 4) OpenCV cam_from_world
-    K: Any  # (3, 3) pinhole intrinsics, pixel centres at integer coordinates
-    depth: Any = None  # (h, w) float32 z-depth, 0 = unknown (prior depth D, or proxy D~ when synthetic), or None
-    depth_conf: Any = None  # (h, w) float32 confidence of `depth` in [0, 1], or None (= all 1)
-    weight: float = 1.0  # 1 for a captured view, omega_t for a synthesized one
-    synthetic: bool = False  # True for a synthesized (completed) target
-    pixel_weight: Any = None  # (h, w) per-pixel photometric weight (e.g. pixel reliability), or None
-    world_up: Any = None  # (3,) unit "up" of the panorama the view was cut from (world frame), for the layout prior
-    pano_index: int = -1  # the panorama a captured chart was cut from (its pose is refined as one), -1 = none
 
 
 @dataclass
@@ -65,98 +48,12 @@ class FitResult:
     pose_corrections: dict[int, Any] = field(default_factory=dict)  # panorama index -> M (4, 4), see pose_refine.py
 
 
-@dataclass
-class _Prepared:
-    """A TrainView as tensors on the training device."""
-
-    image: Tensor  # [h, w, 3]
-    cam: Tensor  # [4, 4] float32 cam_from_world
-    K: Tensor  # [3, 3] float32
-    depth: Tensor | None  # [h, w] or None
-    conf: Tensor | None  # [h, w] or None
-    pixel_weight: Tensor | None  # [h, w] or None
-    confident_depth: Tensor | None  # [h, w] depth where conf >= threshold, else 0 (captured only)
-    weight: float
-    synthetic: bool
-    hw: tuple[int, int]
-    sources: list[int] = field(default_factory=list)  # L_g source views (indices into the prepared list)
-    ssim: L.SsimTarget | None = None  # the image's SSIM statistics (constant), when L_c uses the SSIM
-    photo: PhotoTarget | None = None  # the same for the C++ photometric term (CPP backend), else None
-    fused: bool = False  # L_c and L_g by the C++ kernels of losses_cpp (CPP backend); losses.py is their oracle
-
-
-# ------------------------------------------------------------ view preparation
-def _arr(x: Any) -> np.ndarray:
-    return x.detach().cpu().numpy() if isinstance(x, Tensor) else np.asarray(x)
-
-
-def validate_view(v: TrainView, i: int) -> None:
-    """Raise InputError naming the first bad field of view i."""
-    img = _arr(v.image)
-    if img.ndim != 3 or img.shape[2] != 3:
-        raise InputError(f"view {i} image", f"(h, w, 3) float RGB, got shape {img.shape}")
-    if not np.isfinite(img).all():
-        raise InputError(f"view {i} image", "finite values in [0, 1], got NaN/Inf")
-    for name, shape in (("cam_from_world", (4, 4)), ("K", (3, 3))):
-        m = _arr(getattr(v, name))
-        if m.shape != shape or not np.isfinite(m).all():
-            raise InputError(f"view {i} {name}", f"finite {shape} matrix, got shape {m.shape}")
-    for name in ("depth", "depth_conf", "pixel_weight"):
-        val = getattr(v, name)
-        if val is not None and _arr(val).shape != img.shape[:2]:
-            raise InputError(f"view {i} {name}", f"shape {img.shape[:2]} like the image, got {_arr(val).shape}")
-    if not (math.isfinite(v.weight) and 0.0 <= v.weight):
-        raise InputError(f"view {i} weight", f"finite omega >= 0, got {v.weight}")
-
-
-def downscale_view(v: TrainView, factor: int) -> TrainView:
-    """Reduce a view by an integer factor: area-averaged image, strided depth/weights, matching K."""
-    if factor == 1:
-        return v
-    img = _arr(v.image).astype(np.float32)
-    h, w = img.shape[0] // factor, img.shape[1] // factor
-    k = _arr(v.K).astype(np.float64).copy()
-    k[0, 0] /= factor
-    k[1, 1] /= factor
-    k[0, 2] = (k[0, 2] + 0.5) / factor - 0.5
-    k[1, 2] = (k[1, 2] + 0.5) / factor - 0.5
-
-    def pick(m: Any) -> Any:
-        return None if m is None else np.ascontiguousarray(_arr(m)[factor // 2::factor, factor // 2::factor][:h, :w])
-
-    small = cv2.resize(img[:h * factor, :w * factor], (w, h), interpolation=cv2.INTER_AREA)
-    return replace(v, image=small, K=k, depth=pick(v.depth), depth_conf=pick(v.depth_conf),
-                   pixel_weight=pick(v.pixel_weight))
-
-
-def _prepare(v: TrainView, cfg: SplatConfig, dev: torch.device) -> _Prepared:
-    def req(x: Any) -> Tensor:
-        return torch.as_tensor(np.asarray(_arr(x), np.float32), device=dev)
-
-    def t(x: Any) -> Tensor | None:
-        return None if x is None else req(x)
-
-    depth, conf = t(v.depth), t(v.depth_conf)
-    confident = None
-    if depth is not None and not v.synthetic:
-        ok = torch.isfinite(depth) & (depth > 0)
-        if conf is not None:
-            ok &= conf >= cfg.loss.depth_conf_threshold
-        confident = torch.where(ok, depth, torch.zeros_like(depth))
-    img = req(v.image)
-    ssim = L.ssim_target(img) if cfg.loss.lambda_dssim > 0 else None
-    fused = resolve_backend(cfg.backend, dev) is RasterBackend.CPP and losses_cpp.available()
-    return _Prepared(img, req(v.cam_from_world), req(v.K), depth, conf, t(v.pixel_weight), confident,
-                     float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])), ssim=ssim,
-                     photo=losses_cpp.photo_target(img, ssim) if fused else None, fused=fused)
-
-
-def scene_centre(views: Sequence[_Prepared]) -> Tensor:  # -> [3] float32
+def scene_centre(views: Sequence[PreparedView]) -> Tensor:  # -> [3] float32
     """The mean camera centre of the views."""
     return torch.from_numpy(np.mean([camera_center(v.cam.double().cpu().numpy()) for v in views], axis=0)).float()
 
 
-def scene_extent(views: Sequence[_Prepared], model: GaussianModel) -> float:
+def scene_extent(views: Sequence[PreparedView], model: GaussianModel) -> float:
     """max(1.1 x camera radius, median distance of the Gaussians to the mean camera centre)."""
     centres = np.array([camera_center(v.cam.double().cpu().numpy()) for v in views])
     mean = centres.mean(0)
@@ -166,7 +63,7 @@ def scene_extent(views: Sequence[_Prepared], model: GaussianModel) -> float:
 
 
 # ------------------------------------------------------------ losses of one step
-def step_terms(model: GaussianModel, out: RenderOutput, pv: _Prepared, views: Sequence[_Prepared],
+def step_terms(model: GaussianModel, out: RenderOutput, pv: PreparedView, views: Sequence[PreparedView],
                cfg: SplatConfig, warps: WarpCache | None = None) -> dict[str, Tensor]:
     """The four (unweighted) terms for the rendered view pv; switched-off terms are absent."""
     warps = WarpCache(0.0) if warps is None else warps
@@ -248,7 +145,7 @@ def _lrs(cfg: SplatConfig, extent: float) -> dict[str, float]:
             "opacity_logits": cfg.lr.opacity_logits, "color_logits": cfg.lr.colors}
 
 
-def _render(model: GaussianModel, pv: _Prepared, cfg: SplatConfig, bg: Tensor) -> RenderOutput:
+def _render(model: GaussianModel, pv: PreparedView, cfg: SplatConfig, bg: Tensor) -> RenderOutput:
     """Render pv; on the CPU backends only the frustum candidates are drawn (same image, far
     less projection work). ``meta["subset"]`` then holds their indices, see :func:`.densify.full_render_meta`.
     """
@@ -279,7 +176,7 @@ def _bad_step(loop: _Loop, step: int, what: str, cfg: SplatConfig) -> bool:
     return False
 
 
-def _one_step(model: GaussianModel, opt: OptimizerLike, pv: _Prepared, views: Sequence[_Prepared],
+def _one_step(model: GaussianModel, opt: OptimizerLike, pv: PreparedView, views: Sequence[PreparedView],
               cfg: SplatConfig, bg: Tensor, warps: WarpCache | None = None,
               ) -> tuple[str | None, dict[str, float], dict[str, Any]]:
     """Render, loss, backward, Adam step. Returns (what was non-finite or None, term values, render meta)."""
@@ -333,7 +230,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
     used, world_scale = normalise_views(used, cfg.loss.reference_depth, cfg.loss.depth_conf_threshold)
     init = None if init is None else rescale_model(init, world_scale)
     model = _initial_model(used, cfg, init, dev)
-    prepared = [_prepare(v, cfg, dev) for v in used]
+    prepared = [prepare_view(v, cfg, dev) for v in used]
     for pv, src in zip(prepared, lg_sources(prepared, cfg.lg_neighbors if cfg.switches.use_l_g else 0)):
         pv.sources = src
     coarse = _coarse_views(used, prepared, cfg, dev)
@@ -380,21 +277,21 @@ def _initial_model(used: list[TrainView], cfg: SplatConfig, init: GaussianModel 
     return model
 
 
-def _coarse_views(used: list[TrainView], prepared: list[_Prepared], cfg: SplatConfig,
-                  dev: torch.device) -> list[_Prepared] | None:
+def _coarse_views(used: list[TrainView], prepared: list[PreparedView], cfg: SplatConfig,
+                  dev: torch.device) -> list[PreparedView] | None:
     """The views at half resolution for the first ``cfg.coarse_fraction`` of the steps (same L_g sources), or None."""
     if cfg.coarse_fraction <= 0.0:
         return None
-    coarse = [_prepare(downscale_view(v, 2), cfg, dev) for v in used]
+    coarse = [prepare_view(downscale_view(v, 2), cfg, dev) for v in used]
     for c, pv in zip(coarse, prepared):
         c.sources = list(pv.sources)
     return coarse
 
 
-def _run(model: GaussianModel, opt: OptimizerLike, state: DensifyState, fine: list[_Prepared],
+def _run(model: GaussianModel, opt: OptimizerLike, state: DensifyState, fine: list[PreparedView],
          cfg: SplatConfig, extent: float, rng: np.random.Generator, loop: _Loop,
          progress: ProgressCallback | None, cancel: CancelToken | None, dev: torch.device,
-         coarse: list[_Prepared] | None = None) -> None:
+         coarse: list[PreparedView] | None = None) -> None:
     bg = torch.tensor(cfg.background, dtype=torch.float32, device=dev)
     loop.coarse_steps = coarse_steps = int(cfg.coarse_fraction * cfg.iterations) if coarse is not None else 0
     every = max(1, cfg.iterations // 20)

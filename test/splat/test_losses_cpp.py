@@ -8,8 +8,6 @@ import torch
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.splat import losses as L
 from panoimager_ros.splat import losses_cpp as P
-from panoimager_ros.splat.config import SplatConfig
-from panoimager_ros.splat.rasterize import RasterBackend
 
 needs_kernel = pytest.mark.skipif(not P.available(),
                                   reason="C++ kernel not built (python -m panoimager_ros.splat.build_ext)")
@@ -102,20 +100,6 @@ def test_bad_input_is_named():
         P.photometric_loss(pred, target, 0.2, torch.ones(3, 3))
     with pytest.raises(InputError, match="lambda_dssim"):
         P.photometric_loss(pred, target, 1.5)
-
-
-@needs_kernel
-def test_the_fit_uses_the_kernel_on_the_cpp_backend_only():
-    from panoimager_ros.splat import train
-
-    img = torch.rand(16, 20, 3)
-    view = train.TrainView(image=img.numpy(), cam_from_world=torch.eye(4).numpy(),
-                           K=torch.tensor([[20.0, 0, 9.5], [0, 20.0, 7.5], [0, 0, 1]]).numpy())
-    dev = torch.device("cpu")
-    fused = train._prepare(view, SplatConfig(backend=RasterBackend.CPP), dev)
-    ref = train._prepare(view, SplatConfig(backend=RasterBackend.REFERENCE), dev)
-    assert fused.photo is not None and ref.photo is None
-    assert torch.equal(fused.photo.mu_y, fused.ssim.mu_y[0].permute(1, 2, 0))
 
 
 # ------------------------------------------------------------ L_g

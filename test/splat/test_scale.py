@@ -8,7 +8,7 @@ import torch
 
 from panoimager_ros.splat.model import GaussianModel
 from panoimager_ros.splat.scale import median_confident_depth, normalise_views, rescale_model, scale_view
-from panoimager_ros.splat.train import TrainView
+from panoimager_ros.splat.views import TrainView
 
 
 def _view(depth: float, synthetic: bool = False) -> TrainView:

@@ -179,7 +179,7 @@ def test_each_term_can_be_switched_off(scene, off):
 
 
 def _prepared_with_sources(views, cfg):
-    prepared = [T._prepare(v, cfg, torch.device("cpu")) for v in views]
+    prepared = [T.prepare_view(v, cfg, torch.device("cpu")) for v in views]
     for pv, src in zip(prepared, T.lg_sources(prepared, 2)):
         pv.sources = src
     return prepared
@@ -241,18 +241,6 @@ def test_input_validation(scene):
         T.fit_gaussians([views[0], dataclasses.replace(views[1], depth=np.zeros((3, 3)))], _cfg(1))
     with pytest.raises(InputError, match="views"):
         T.fit_gaussians([], _cfg(1))
-
-
-def test_downscale_view_keeps_the_projection():
-    img = np.random.default_rng(0).uniform(size=(32, 48, 3)).astype(np.float32)
-    v = T.TrainView(img, np.eye(4), K.copy(), depth=np.full((32, 48), 2.0, np.float32))
-    s = T.downscale_view(v, 2)
-    assert s.image.shape == (16, 24, 3) and s.depth.shape == (16, 24)
-    assert np.isclose(s.image[0, 0], img[:2, :2].reshape(-1, 3).mean(0), atol=1e-6).all()
-    x = np.array([0.3, -0.2, 2.0])
-    u_full = K @ x / x[2]
-    u_half = s.K @ x / x[2]
-    assert np.allclose(u_half[:2], (u_full[:2] + 0.5) / 2 - 0.5)  # same point, pixel-centre convention
 
 
 def test_sphere_init_recorded_without_depth(scene):
