@@ -69,6 +69,31 @@ def all_finite(tensors: Sequence[Tensor]) -> bool:
     return all(bool(torch.isfinite(t).all()) for t in tensors)
 
 
+class _GatherRows(torch.autograd.Function):
+    """Rows ``idx`` of several tensors; the backward copies each gradient into zeros (distinct rows)."""
+
+    @staticmethod
+    def forward(ctx: Any, idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
+        ctx.save_for_backward(idx)
+        ctx.shapes = [t.shape for t in tensors]
+        return tuple(t[idx] for t in tensors)
+
+    @staticmethod
+    def backward(ctx: Any, *grads: Tensor | None) -> tuple[Tensor | None, ...]:
+        (idx,) = ctx.saved_tensors
+        out = [None if g is None else g.new_zeros(shape).index_copy_(0, idx, g) for g, shape in zip(grads, ctx.shapes)]
+        return (None, *out)
+
+
+def gather_rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
+    """``tuple(t[idx] for t in tensors)`` for distinct indices idx [M] (int64), with a backward that
+    copies each gradient into its rows instead of torch's accumulating scatter (the same values, for
+    distinct indices: a test checks it against ``t[idx]``); several times faster at the fit's sizes.
+    """
+    out: tuple[Tensor, ...] = _GatherRows.apply(idx, *tensors)
+    return out
+
+
 class GaussianModel:
     """A set of N anisotropic 3D Gaussians with colour (no view dependence)."""
 
@@ -200,9 +225,10 @@ class GaussianModel:
         """
         if idx is None:
             return self.means, self.quats_normalized, self.scales, self.opacities, self.colors
-        q = self.quats_wxyz[idx]  # [M, 4]
-        return (self.means[idx], q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12), torch.exp(self.log_scales[idx]),
-                torch.sigmoid(self.opacity_logits[idx]), torch.sigmoid(self.color_logits[idx]))
+        means, q, log_s, logit_o, logit_c = gather_rows(idx, self.means, self.quats_wxyz, self.log_scales,
+                                                       self.opacity_logits, self.color_logits)  # [M, ...]
+        return (means, q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12), torch.exp(log_s), torch.sigmoid(logit_o),
+                torch.sigmoid(logit_c))
 
     def named_params(self) -> dict[str, Tensor]:
         """The five leaf tensors by name, in PARAM_NAMES order."""

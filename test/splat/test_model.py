@@ -308,3 +308,22 @@ def test_activated_subset_equals_the_full_activations_gathered():
     rest = torch.ones(m.num_gaussians, dtype=torch.bool)
     rest[idx] = False
     assert bool((m.log_scales.grad[rest] == 0).all()) and bool((m.opacity_logits.grad[rest] == 0).all())
+
+
+def test_gather_rows_equals_indexing_with_its_gradients():
+    from panoimager_ros.splat.model import gather_rows
+
+    g = torch.Generator().manual_seed(3)
+    a = torch.randn(50, 3, generator=g, requires_grad=True)
+    b = torch.randn(50, generator=g, requires_grad=True)
+    c = torch.randn(50, 4, generator=g, requires_grad=True)
+    idx = torch.tensor([0, 4, 7, 8, 31, 49])
+    ra, rb, rc = gather_rows(idx, a, b, c)
+    assert torch.equal(ra, a[idx]) and torch.equal(rb, b[idx]) and torch.equal(rc, c[idx])
+    wa, wb = torch.randn(6, 3, generator=g), torch.randn(6, generator=g)
+    ((ra * wa).sum() + (rb * wb).sum()).backward()  # c's rows unused: no gradient reaches it
+    ga, gb = a.grad.clone(), b.grad.clone()
+    assert c.grad is None or not c.grad.any()
+    a.grad = b.grad = None
+    ((a[idx] * wa).sum() + (b[idx] * wb).sum()).backward()  # torch's indexing backward: the oracle
+    assert torch.equal(ga, a.grad) and torch.equal(gb, b.grad)
