@@ -62,14 +62,8 @@ class Adam:
     def step(self) -> None:
         """One Adam update of every tensor that has a gradient, in torch's per-tensor order of operations."""
         b1, b2 = self.betas
-        for g in self.param_groups:
-            p = g["params"][0]
-            if p.grad is None:
-                continue
-            st = self.state.get(p)
-            if st is None:
-                st = self.state[p] = {"step": 0, "exp_avg": torch.zeros_like(p), "exp_avg_sq": torch.zeros_like(p)}
-            st["step"] += 1
+        for g, p in self._stepping():
+            st = self.state[p]
             m, v = st["exp_avg"], st["exp_avg_sq"]  # [N, ...] like p
             m.lerp_(p.grad, 1 - b1)
             v.mul_(b2).addcmul_(p.grad, p.grad, value=1 - b2)

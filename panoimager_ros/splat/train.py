@@ -68,7 +68,7 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: PreparedView, views:
     """The four (unweighted) terms for the rendered view pv; switched-off terms are absent."""
     warps = WarpCache(0.0) if warps is None else warps
     lw, sw = cfg.loss, cfg.switches
-    if pv.fused and pv.photo is not None:  # the C++ kernel (CPP backend); losses.color_term is its oracle
+    if pv.photo is not None:  # the C++ kernel (CPP backend); losses.color_term is its oracle
         l_c = losses_cpp.color_term(out.rgb, pv.photo, pv.synthetic, pv.weight, lw.lambda_syn,
                                          lw.lambda_dssim, pv.pixel_weight)
     else:
@@ -176,7 +176,7 @@ def _bad_step(loop: _Loop, step: int, what: str, cfg: SplatConfig) -> bool:
     return False
 
 
-def _one_step(model: GaussianModel, opt: OptimizerLike, pv: PreparedView, views: Sequence[PreparedView],
+def _one_step(model: GaussianModel, opt: Adam, pv: PreparedView, views: Sequence[PreparedView],
               cfg: SplatConfig, bg: Tensor, warps: WarpCache | None = None,
               ) -> tuple[str | None, dict[str, float], dict[str, Any]]:
     """Render, loss, backward, Adam step. Returns (what was non-finite or None, term values, render meta)."""
@@ -194,22 +194,10 @@ def _one_step(model: GaussianModel, opt: OptimizerLike, pv: PreparedView, views:
     if bad is not None:
         opt.zero_grad(set_to_none=True)
         return bad, values, out.meta
-    if not _step_if_finite(model, opt):
+    if not opt.step_if_finite():
         opt.state.clear()  # Adam moments may have absorbed the bad update
         return "parameters after the optimizer step", values, out.meta
     return None, values, full_render_meta(out.meta)
-
-
-def _step_if_finite(model: GaussianModel, opt: OptimizerLike) -> bool:
-    """The optimizer step, undone when it leaves a parameter non-finite; True when it stands."""
-    if isinstance(opt, Adam):
-        return opt.step_if_finite()
-    snap = model.snapshot()
-    opt.step()
-    if model.all_finite():
-        return True
-    model.restore(snap)
-    return False
 
 
 def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCallback | None = None,
@@ -288,7 +276,7 @@ def _coarse_views(used: list[TrainView], prepared: list[PreparedView], cfg: Spla
     return coarse
 
 
-def _run(model: GaussianModel, opt: OptimizerLike, state: DensifyState, fine: list[PreparedView],
+def _run(model: GaussianModel, opt: Adam, state: DensifyState, fine: list[PreparedView],
          cfg: SplatConfig, extent: float, rng: np.random.Generator, loop: _Loop,
          progress: ProgressCallback | None, cancel: CancelToken | None, dev: torch.device,
          coarse: list[PreparedView] | None = None) -> None:

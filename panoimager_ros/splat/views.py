@@ -55,7 +55,11 @@ class PreparedView:
     sources: list[int] = field(default_factory=list)  # L_g source views (indices into the prepared list)
     ssim: L.SsimTarget | None = None  # the image's SSIM statistics (constant), when L_c uses the SSIM
     photo: PhotoTarget | None = None  # the same for the C++ photometric term (CPP backend), else None
-    fused: bool = False  # L_c and L_g by the C++ kernels of losses_cpp (CPP backend); losses.py is their oracle
+
+    @property
+    def fused(self) -> bool:
+        """Whether L_c and L_g run as the C++ kernels of losses_cpp (CPP backend); losses.py is their oracle."""
+        return self.photo is not None
 
 
 # ------------------------------------------------------------ view preparation
@@ -124,4 +128,4 @@ def prepare_view(v: TrainView, cfg: SplatConfig, dev: torch.device) -> PreparedV
     fused = resolve_backend(cfg.backend, dev) is RasterBackend.CPP and losses_cpp.available()
     return PreparedView(img, req(v.cam_from_world), req(v.K), depth, conf, t(v.pixel_weight), confident,
                      float(v.weight), bool(v.synthetic), (int(img.shape[0]), int(img.shape[1])), ssim=ssim,
-                     photo=losses_cpp.photo_target(img, ssim) if fused else None, fused=fused)
+                     photo=losses_cpp.photo_target(img, ssim) if fused else None)

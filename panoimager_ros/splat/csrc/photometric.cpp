@@ -132,8 +132,6 @@ double photometric(const Images<T>& im, const T* taps, int64_t k, double lam, do
   if (lam > 0) {
     moment_inputs(im, mom_in.data());
     blur(mom_in.data(), tmp.data(), mom.data(), taps, k, im.h, wq, q);
-  }
-  if (lam > 0) {
     ssim_rows(im, mom.data(), lam, norm, c1, c2, grad, d.data(), dx, l1_rows.data(), ssim_rows_sum.data());
   } else {  // L1 only
     at::parallel_for(0, im.h, 8, [&](int64_t lo, int64_t hi) {
