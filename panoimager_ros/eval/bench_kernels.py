@@ -10,8 +10,10 @@ which hold the forward's, and the binning's). ``--inputs`` times the kernel buil
 on them: each round runs every recorded step twice per kernel; it prints the minimum and the
 median over the rounds (ms per step, summed over the recorded steps) and checks that the
 forward's transmittance and stop positions are those that were recorded (a kernel that changes
-results is not a speed-up). To compare two trees, record once, then run ``--inputs`` from each
-tree in turn (``PYTHONPATH=TREE``) in one sitting.
+results is not a speed-up; recordings hold the scalar walk, and the AVX2 walk of
+csrc/composite_simd.cpp, timed unless ``--scalar``, must match them to float32 rounding). To
+compare two trees, record once, then run ``--inputs`` from each tree in turn (``PYTHONPATH=TREE``)
+in one sitting.
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ def record(out_dir: Path, preset: str, scene: str, steps: list[int], height: int
     from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
     ext = rasterize_cpp._kernel()
+    if hasattr(ext, "composite_simd"):
+        ext.composite_simd(False)  # recordings hold the scalar walk's results (check_same compares bitwise)
     out_dir.mkdir(parents=True, exist_ok=True)
     calls, pending, written = {"backward": 0}, {}, []
 
@@ -86,19 +90,36 @@ def _calls(ext: Any, rec: dict[str, list[Any]]) -> dict[str, Callable[[], Any]]:
             "binning": lambda: ext.bin_blocks(*rec["binning"])}
 
 
-def check_same(ext: Any, rec: dict[str, list[Any]]) -> None:
-    """The forward must reproduce the recorded transmittance and stop positions bitwise."""
+def check_same(ext: Any, rec: dict[str, list[Any]], simd: bool) -> None:
+    """The forward must reproduce the recorded stop positions, and its transmittance: bitwise for the
+    scalar walk (recordings are made with it), to float32 rounding (1e-5) for the AVX2 walk.
+    """
+    ext.composite_simd(simd)
+    out = _calls(ext, rec)["forward"]()
+    t_rec, last_rec = rec["backward"][6], rec["backward"][7]
+    same_t = torch.allclose(out[2], t_rec, atol=1e-5, rtol=1e-5) if simd else torch.equal(out[2], t_rec)
+    if not (same_t and torch.equal(out[3], last_rec)):
+        raise SystemExit("bench_kernels: this build's forward differs from the recorded one; not a speed comparison")
+
+
+def _check_old(ext: Any, rec: dict[str, list[Any]]) -> None:
     out = _calls(ext, rec)["forward"]()
     if not (torch.equal(out[2], rec["backward"][6]) and torch.equal(out[3], rec["backward"][7])):
         raise SystemExit("bench_kernels: this build's forward differs from the recorded one; not a speed comparison")
 
 
-def time_inputs(paths: list[Path], rounds: int) -> dict[str, Any]:
-    """Minimum and median (over rounds) of the summed per-step time of each part, in ms."""
+def time_inputs(paths: list[Path], rounds: int, simd: bool = True) -> dict[str, Any]:
+    """Minimum and median (over rounds) of the summed per-step time of each part, in ms; ``simd`` False
+    times the scalar compositing walk (where the build has both, csrc/composite_simd.cpp).
+    """
     ext = rasterize_cpp._kernel()
     recs = [torch.load(p) for p in paths]
+    simd = simd and hasattr(ext, "composite_simd")  # builds before the AVX2 walk have the scalar one only
     for rec in recs:
-        check_same(ext, rec)
+        if hasattr(ext, "composite_simd"):
+            check_same(ext, rec, simd)
+        else:
+            _check_old(ext, rec)
     per_part: dict[str, list[float]] = {p: [] for p in PARTS}
     for _ in range(rounds):
         for part in PARTS:
@@ -110,7 +131,7 @@ def time_inputs(paths: list[Path], rounds: int) -> dict[str, Any]:
                 fn()
                 total += (time.perf_counter() - t0) / 2.0
             per_part[part].append(1e3 * total)
-    return {"library": str(rasterize_cpp.build_ext.library_path().name), "steps": [p.name for p in paths],
+    return {"library": str(rasterize_cpp.build_ext.library_path().name), "steps": [p.name for p in paths], "simd": simd,
             "threads": torch.get_num_threads(), "load": os.getloadavg()[0],
             "ms": {p: {"min": min(v), "median": statistics.median(v)} for p, v in per_part.items()}}
 
@@ -128,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="config override for --record")
     ap.add_argument("--rounds", type=int, default=15)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--scalar", action="store_true", help="time the scalar compositing walk, not the AVX2 one")
     ap.add_argument("-o", "--output", type=Path)
     args = ap.parse_args(argv)
     if not rasterize_cpp.available():
@@ -142,9 +164,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_kernels: no step_*.pt in {args.inputs} (record them with --record)")
         return 2
     torch.set_num_threads(args.threads)
-    r = time_inputs(paths, args.rounds)
-    print(f"{r['library']}, {len(paths)} steps, {r['threads']} thread(s), load {r['load']:.1f}: " + ", ".join(
-        f"{p} {v['min']:.2f} / {v['median']:.2f} ms" for p, v in r["ms"].items()) + " (min / median)")
+    r = time_inputs(paths, args.rounds, simd=not args.scalar)
+    walk = "AVX2" if r["simd"] else "scalar"
+    parts = ", ".join(f"{p} {v['min']:.2f} / {v['median']:.2f} ms" for p, v in r["ms"].items())
+    print(f"{r['library']} ({walk} walk), {len(paths)} steps, {r['threads']} thread(s), load {r['load']:.1f}: "
+          f"{parts} (min / median)")
     if args.output:
         args.output.write_text(json.dumps(r, indent=1))
     return 0

@@ -5,7 +5,10 @@ hand-written backward (``csrc/projection.cpp``, one loop over Gaussians, gradien
 quaternions, scales and — when it requires grad — cam_from_world), the (block, Gaussian)
 binning (``csrc/binning.cpp``) and the compositing — the per-pixel front-to-back walk and
 its backward — in ``csrc/composite.cpp``, one OpenMP task per SUBTILE x SUBTILE block. All
-run with torch's thread count (``torch.set_num_threads``).
+run with torch's thread count (``torch.set_num_threads``). On CPUs with AVX2 and FMA the float32
+walk of 3 or 4 features (the fit's renders) runs one block row per vector
+(``csrc/composite_simd.cpp``): same model, rounding of about 1e-6 apart; the scalar walk is its
+oracle and the path for everything else (:func:`set_simd_compositing`).
 
 The backward walks each pixel back to front from its final transmittance ``T_N`` and its
 stop position (both saved by the forward), recovering ``T_i = T_{i+1} / (1 - a_i)``:
@@ -74,6 +77,19 @@ def _kernel() -> ModuleType:
         raise BackendUnavailableError("cpp", f"no build at {build_ext.library_path()}; "
                                              "run `python -m panoimager_ros.splat.build_ext`")
     return ext
+
+
+def simd_compositing_supported() -> bool:
+    """True when this CPU (and build) can run the AVX2 compositing walk."""
+    return bool(_kernel().composite_simd_supported())
+
+
+def set_simd_compositing(enabled: bool) -> bool:
+    """Use the AVX2 compositing walk where it applies (the default), or force the scalar walk, its oracle.
+
+    Applies to every later compositing call of this process; returns the previous setting.
+    """
+    return bool(_kernel().composite_simd(enabled))
 
 
 class _CompositeCpp(torch.autograd.Function):

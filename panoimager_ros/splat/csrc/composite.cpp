@@ -16,6 +16,7 @@
 // the 64 pixel states in arrays, so each Gaussian's gradient is summed over the block's pixels
 // and written once into its (block, Gaussian) pair slot; the slots are then summed per Gaussian
 // serially in pair order (no atomics, bitwise reproducible for any thread count).
+#include "composite_common.h"
 #include "kernels.h"
 
 #include <ATen/Parallel.h>
@@ -28,94 +29,7 @@
 
 namespace {
 
-constexpr int kMaxBlock = 16;  // largest supported block edge
-constexpr int kGradCols = 6;   // means2d (2) + conics (3) + opacity (1), features follow
-
-struct Params {
-  int64_t width, height, blocks_x, block, feat_dim;
-  double alpha_max, alpha_min, t_min;
-};
-
-template <typename T>
-struct Gauss {
-  T mx, my, a, b, c, o;
-  T skip_below;  // power below this gives alpha < alpha_min for sure (1e-3 margin): skip without exp
-  const T* f;
-};
-
-template <typename T>
-inline Gauss<T> load_gauss(int64_t g, const T* m2d, const T* con, const T* opa, const T* feats, int64_t F,
-                           double skip_below) {
-  return {m2d[2 * g], m2d[2 * g + 1], con[3 * g], con[3 * g + 1], con[3 * g + 2], opa[g], T(skip_below), feats + g * F};
-}
-
-template <typename T>
-inline T gauss_power(const Gauss<T>& q, T dx, T dy) {
-  T p = T(-0.5) * (q.a * dx * dx + q.c * dy * dy) - q.b * dx * dy;
-  return p > T(0) ? T(0) : p;
-}
-
-// Half extents (in pixels) of the ellipse where a Gaussian's power can reach its skip_below:
-// {d : a dx^2 + 2 b dx dy + c dy^2 <= r2}, r2 = -2 skip_below, spans |dx| <= sqrt(r2 c / det),
-// |dy| <= sqrt(r2 a / det) (det = ac - b^2). Pixels outside are skipped by the walk anyway
-// (power < skip_below), so visiting only the window changes no result. A Gaussian that can
-// never reach alpha_min (opacity below it) gets an empty window (hx < 0); a conic that is not
-// positive definite gets an unbounded one.
-struct Window {
-  double hx, hy;
-  double skip_below;  // as Gauss::skip_below, computed once per Gaussian
-};
-
-template <typename T>
-Window window_of(T a, T b, T c, T o, double alpha_min) {
-  const double skip = o > T(0) ? std::log(alpha_min / double(o)) - 1e-3 : 0.0;
-  if (!(double(o) >= alpha_min)) return {-1.0, -1.0, skip};  // alpha = min(alpha_max, o e^power) <= o < alpha_min
-  const double det = double(a) * double(c) - double(b) * double(b);
-  if (!(a > T(0)) || !(c > T(0)) || !(det > 0.0)) return {1e30, 1e30, skip};
-  const double r2 = -2.0 * skip;
-  constexpr double kMargin = 1e-3;  // pixels: far above the rounding of power, far below a pixel
-  return {std::sqrt(r2 * double(c) / det) + kMargin, std::sqrt(r2 * double(a) / det) + kMargin, skip};
-}
-
-// Local pixel range [lo, hi] (inclusive, clamped to [0, block - 1]) of a window along one axis;
-// lo > hi when it misses the block.
-inline void local_range(double centre, double half, int64_t origin, int64_t block, int* lo, int* hi) {
-  const double a = std::ceil(centre - half) - double(origin), b = std::floor(centre + half) - double(origin);
-  if (!std::isfinite(a) || !std::isfinite(b)) {  // NaN or unbounded: the whole block, as without a window
-    *lo = 0;
-    *hi = static_cast<int>(block - 1);
-    return;
-  }
-  *lo = static_cast<int>(std::clamp(a, 0.0, double(block)));
-  *hi = static_cast<int>(std::clamp(b, -1.0, double(block - 1)));
-}
-
-// Windows of all N Gaussians (parallel over Gaussians).
-template <typename T>
-std::vector<Window> all_windows(const T* con, const T* opa, int64_t n, double alpha_min) {
-  std::vector<Window> win(n);
-  at::parallel_for(0, n, 1024, [&](int64_t lo, int64_t hi) {
-    for (int64_t g = lo; g < hi; ++g) win[g] = window_of(con[3 * g], con[3 * g + 1], con[3 * g + 2], opa[g], alpha_min);
-  });
-  return win;
-}
-
-// The block's pixel rows [r0, r1] and columns [c0, c1] that Gaussian g can reach; false when none.
-template <typename T>
-inline bool block_window(const Window& w, const T* m2d, int64_t g, int64_t x0, int64_t y0, int64_t block,
-                         int* r0, int* r1, int* c0, int* c1) {
-  if (w.hx < 0.0) return false;
-  local_range(double(m2d[2 * g]), w.hx, x0, block, c0, c1);
-  local_range(double(m2d[2 * g + 1]), w.hy, y0, block, r0, r1);
-  return *c0 <= *c1 && *r0 <= *r1;
-}
-
-// Pixel coordinates of local pixel p of block b; false when it lies outside the image.
-inline bool pixel_of(const Params& P, int64_t b, int p, int64_t* px, int64_t* py) {
-  *px = (b % P.blocks_x) * P.block + p % P.block;
-  *py = (b / P.blocks_x) * P.block + p / P.block;
-  return *px < P.width && *py < P.height;
-}
+using namespace pano_composite;  // NOLINT: the shared definitions (composite_common.h)
 
 template <typename T, int FF>
 void forward_block(const Params& P, int64_t b, const int64_t* offs, const int64_t* ids, const T* m2d,
@@ -290,6 +204,9 @@ void forward_all(const Params& P, const at::Tensor& m2d, const at::Tensor& con, 
 #pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads())
     for (int64_t b = 0; b < n_blocks; ++b) block_fn(P, b, pof, pid, pm, pc, po, pf, win.data(), qo, qa, qt, ql);
   };
+  if constexpr (std::is_same_v<T, float>) {
+    if (simd::usable(P)) return run(simd::forward_block);
+  }
   with_feat_dim(P.feat_dim, [&](auto ff) { run(forward_block<T, decltype(ff)::value>); });
 }
 
@@ -309,7 +226,14 @@ void backward_all(const Params& P, const at::Tensor& m2d, const at::Tensor& con,
 #pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads())
     for (int64_t b = 0; b < n_blocks; ++b) block_fn(P, b, pof, pid, pm, pc, po, pf, win.data(), pt, pl, pgo, pga, pb);
   };
-  with_feat_dim(P.feat_dim, [&](auto ff) { run(backward_block<T, decltype(ff)::value>); });
+  bool done = false;
+  if constexpr (std::is_same_v<T, float>) {
+    if (simd::usable(P)) {
+      run(simd::backward_block);
+      done = true;
+    }
+  }
+  if (!done) with_feat_dim(P.feat_dim, [&](auto ff) { run(backward_block<T, decltype(ff)::value>); });
   // serial reduction in pair order: bitwise reproducible whatever the thread count or schedule
   T* pg = grads.data_ptr<T>();
   const int64_t n_pairs = ids.size(0);
@@ -361,6 +285,9 @@ std::vector<at::Tensor> composite_backward(at::Tensor m2d, at::Tensor con, at::T
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("composite_forward", &composite_forward, "front-to-back compositing (CPU)");
   m.def("composite_backward", &composite_backward, "backward of composite_forward (CPU)");
+  m.def("composite_simd", &pano_composite::simd::set_enabled, py::arg("enabled"),
+        "use the AVX2 compositing path where it applies (float32, 8 x 8 blocks); returns the previous setting");
+  m.def("composite_simd_supported", &pano_composite::simd::supported, "this CPU can run the AVX2 compositing path");
   m.def("bin_blocks", &bin_blocks, "(block, Gaussian) binning, CSR front to back (CPU)");
   m.def("project_forward", &project_forward, "EWA projection of 3D Gaussians (CPU)");
   m.def("project_backward", &project_backward, "backward of project_forward (CPU)");
