@@ -180,26 +180,43 @@ def far_factor(model: GaussianModel, state: DensifyState) -> Tensor | float:  # 
 
 
 def accumulate(state: DensifyState, meta: dict[str, Any], n: int, image_hw: tuple[int, int] | None) -> None:
-    """Add this step's screen-space gradient norms and radii of visible Gaussians to the state."""
+    """Add this step's screen-space gradient norms and radii of visible Gaussians to the state.
+
+    ``meta`` is a render's meta: of all N Gaussians, or of a subset render (``meta["subset"]`` [K]
+    indices, as :func:`full_render_meta` reads it), whose K rows are then added in place: the same
+    sums as adding its scattered N rows (x + 0.0 == x), without the N-sized work.
+    """
     m2d = meta.get("means2d")
     if state.grad_accum.numel() != n:
         state.reset(n, m2d.device if isinstance(m2d, Tensor) else "cpu")
     if not isinstance(m2d, Tensor) or m2d.grad is None:
         return
+    idx = meta.get("subset")
+    rows = n if idx is None else int(idx.numel())
     grad = m2d.grad.detach().reshape(-1, m2d.shape[-1])[:, :2]
-    if grad.shape[0] != n:
-        raise InputError("render_meta['means2d']", f"one row per Gaussian ({n}), got {tuple(grad.shape)}")
+    if grad.shape[0] != rows:
+        raise InputError("render_meta['means2d']", f"one row per rendered Gaussian ({rows}), got {tuple(grad.shape)}")
     h, w = image_hw if image_hw is not None else (int(meta.get("height", 2)), int(meta.get("width", 2)))
     g = grad * torch.tensor([w / 2.0, h / 2.0], dtype=grad.dtype, device=grad.device)
     vis = meta.get("visible")
     vis = (g.abs().sum(1) > 0) if vis is None else vis.reshape(-1).to(torch.bool)
     # masked adds without boolean indexing (x + 0.0 == x: the same sums, 3x cheaper at 25k Gaussians)
-    state.grad_accum += torch.where(vis, g.norm(dim=1), 0.0).to(state.grad_accum.dtype)
-    state.counts += vis.to(state.counts.dtype)
+    norms = torch.where(vis, g.norm(dim=1), 0.0).to(state.grad_accum.dtype)
     radii = meta.get("radii")
+    r = None
     if isinstance(radii, Tensor):
-        r = radii.detach().reshape(n, -1).max(dim=1).values.to(state.max_radii.dtype)
-        state.max_radii = torch.maximum(state.max_radii, torch.where(vis, r, torch.zeros_like(r)))
+        r = radii.detach().reshape(rows, -1).max(dim=1).values.to(state.max_radii.dtype)
+        r = torch.where(vis, r, torch.zeros_like(r))
+    if idx is None:
+        state.grad_accum += norms
+        state.counts += vis.to(state.counts.dtype)
+        if r is not None:
+            state.max_radii = torch.maximum(state.max_radii, r)
+        return
+    state.grad_accum.index_add_(0, idx, norms)
+    state.counts.index_add_(0, idx, vis.to(state.counts.dtype))
+    if r is not None:
+        state.max_radii[idx] = torch.maximum(state.max_radii[idx], r)
 
 
 def full_render_meta(meta: dict[str, Any]) -> dict[str, Any]:
@@ -212,7 +229,7 @@ def full_render_meta(meta: dict[str, Any]) -> dict[str, Any]:
     idx, n = meta.get("subset"), int(meta.get("num_gaussians", 0))
     if idx is None:
         return meta
-    out = dict(meta)
+    out = dict(meta, subset=None)  # all N rows now
     m2d = meta["means2d"]
     full = torch.zeros((n, 2), dtype=m2d.dtype, device=m2d.device, requires_grad=True)
     if m2d.grad is not None:

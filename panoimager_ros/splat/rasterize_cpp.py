@@ -196,8 +196,8 @@ def block_lists(bins: Binning) -> tuple[Tensor, Tensor]:  # -> offsets [B + 1], 
 def bin_blocks(proj: Projected, opacities: Tensor, width: int, height: int) -> tuple[Tensor, Tensor, int]:
     """The reference binning (rasterize_ref.bin_tiles) in C++: (offsets [B + 1], ids [M], blocks_x)."""
     with torch.no_grad():
-        ids = torch.nonzero(proj.visible).squeeze(1)
-        order = ids[torch.argsort(proj.depths[ids], stable=True)].contiguous()  # front to back
+        # front to back: rasterize_ref.bin_tiles' stable argsort of the visible depths, as one radix sort
+        order = _kernel().depth_order(proj.visible.contiguous(), proj.depths.detach().contiguous())
         offsets, gauss = _kernel().bin_blocks(proj.means2d.detach().contiguous(), proj.conics.detach().contiguous(),
                                               opacities.detach().contiguous(), proj.radii.contiguous(), order,
                                               width, height, TILE, SUBTILE, ALPHA_MIN)

@@ -122,11 +122,12 @@ class Binning:
     blocks_y: int
 
 
-def _block_hits(proj: Projected, opacities: Tensor, gid: Tensor, bx: Tensor, by: Tensor) -> Tensor:
-    """[M] bool: can Gaussian gid reach alpha >= 1/255 at any pixel centre of block (bx, by)?
+def _block_form_minimum(proj: Projected, gid: Tensor, bx: Tensor, by: Tensor) -> Tensor:
+    """[M] minimum of Gaussian gid's quadratic form (a dx^2 + 2 b dx dy + c dy^2) over block (bx, by)'s rectangle.
 
-    Exact: the minimum of the quadratic form over the block rectangle is 0 when the mean is
-    inside, else on an edge (a clamped 1-D minimisation); a small margin keeps it conservative.
+    0 when the mean is inside; else the minimum over the edges (a clamped 1-D minimisation each). For a
+    positive definite form only the edges that face the mean can hold it (csrc/binning.cpp's block_hit
+    says why); the others count as +inf.
     """
     mu, con = proj.means2d[gid], proj.conics[gid]
     a, b, c = con[:, 0], con[:, 1], con[:, 2]
@@ -141,9 +142,25 @@ def _block_hits(proj: Projected, opacities: Tensor, gid: Tensor, bx: Tensor, by:
         dx = torch.minimum(torch.maximum(-b * dy / a, xa), xb)
         return a * dx * dx + 2 * b * dx * dy + c * dy * dy
 
-    q = torch.minimum(torch.minimum(on_x_edge(xa), on_x_edge(xb)), torch.minimum(on_y_edge(ya), on_y_edge(yb)))
+    pd = (a > 0) & (c > 0) & (a * c - b * b > 0)
+    inf = torch.full_like(xa, math.inf)
+
+    def edge(facing: Tensor, value: Tensor) -> Tensor:
+        return torch.where(facing | ~pd, value, inf)
+
+    q = torch.minimum(torch.minimum(edge(xa > 0, on_x_edge(xa)), edge(xb < 0, on_x_edge(xb))),
+                      torch.minimum(edge(ya > 0, on_y_edge(ya)), edge(yb < 0, on_y_edge(yb))))
     inside = (xa <= 0) & (xb >= 0) & (ya <= 0) & (yb >= 0)
-    q = torch.where(inside, torch.zeros_like(q), q)
+    return torch.where(inside, torch.zeros_like(q), q)
+
+
+def _block_hits(proj: Projected, opacities: Tensor, gid: Tensor, bx: Tensor, by: Tensor) -> Tensor:
+    """[M] bool: can Gaussian gid reach alpha >= 1/255 at any pixel centre of block (bx, by)?
+
+    Exact: the form's minimum over the block rectangle (:func:`_block_form_minimum`); a small
+    margin keeps it conservative.
+    """
+    q = _block_form_minimum(proj, gid, bx, by)
     return -0.5 * q >= torch.log(ALPHA_MIN / opacities[gid].clamp_min(1e-12)) - 1e-3
 
 

@@ -26,7 +26,7 @@ from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
 from panoimager_ros.splat import losses_cpp
 from panoimager_ros.splat.config import SplatConfig
-from panoimager_ros.splat.densify import DensifyState, full_render_meta
+from panoimager_ros.splat.densify import DensifyState
 from panoimager_ros.splat.lg_sources import WarpCache, lg_sources
 from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candidates, make_optimizer
 from panoimager_ros.splat.optim import Adam, OptimizerLike
@@ -147,7 +147,7 @@ def _lrs(cfg: SplatConfig, extent: float) -> dict[str, float]:
 
 def _render(model: GaussianModel, pv: PreparedView, cfg: SplatConfig, bg: Tensor) -> RenderOutput:
     """Render pv; on the CPU backends only the frustum candidates are drawn (same image, far
-    less projection work). ``meta["subset"]`` then holds their indices, see :func:`.densify.full_render_meta`.
+    less projection work). ``meta["subset"]`` then holds their indices, see :func:`.densify.accumulate`.
     """
     idx = None
     backend = resolve_backend(cfg.backend, model.means.device)
@@ -197,7 +197,7 @@ def _one_step(model: GaussianModel, opt: Adam, pv: PreparedView, views: Sequence
     if not opt.step_if_finite():
         opt.state.clear()  # Adam moments may have absorbed the bad update
         return "parameters after the optimizer step", values, out.meta
-    return None, values, full_render_meta(out.meta)
+    return None, values, out.meta  # a subset render's meta: densify.accumulate adds its rows in place
 
 
 def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCallback | None = None,

@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.splat.densify import DensifyPolicy, DensifyState, clone, prune, reset_opacity, split
 from panoimager_ros.splat.model import PARAM_NAMES, GaussianModel, make_optimizer
 
@@ -224,3 +225,32 @@ def test_full_render_meta_scatters_a_subset_render():
     assert full["width"] == 8
     whole = {"means2d": sub, "subset": None, "num_gaussians": 2}
     assert full_render_meta(whole) is whole  # nothing to scatter
+
+
+def test_accumulate_on_a_subset_meta_equals_the_scattered_meta():
+    """Adding a subset render's K rows in place gives bitwise the sums of its scattered N rows."""
+    from panoimager_ros.splat.densify import accumulate, full_render_meta
+
+    g = torch.Generator().manual_seed(0)
+    n, idx = 50, torch.tensor([3, 7, 8, 20, 41, 49])
+    states = [DensifyState(1.0), DensifyState(1.0)]
+    for s in states:  # earlier steps' statistics
+        s.reset(n)
+        s.grad_accum += torch.rand(n, generator=g)
+        s.counts += 2.0
+        s.max_radii += torch.randint(0, 9, (n,), generator=g).float()
+    states[1].grad_accum.copy_(states[0].grad_accum)
+    states[1].max_radii.copy_(states[0].max_radii)
+    for _ in range(3):
+        sub = torch.zeros(len(idx), 2, requires_grad=True)
+        sub.grad = torch.randn(len(idx), 2, generator=g) * 1e-3
+        meta = {"means2d": sub, "radii": torch.randint(0, 12, (len(idx),), generator=g),
+                "visible": torch.rand(len(idx), generator=g) > 0.3, "subset": idx, "num_gaussians": n}
+        accumulate(states[0], full_render_meta(meta), n, (30, 40))
+        accumulate(states[1], meta, n, (30, 40))
+    for name in ("grad_accum", "counts", "max_radii"):
+        assert torch.equal(getattr(states[1], name), getattr(states[0], name)), name
+    assert float(states[1].counts.max()) > 2.0  # the subset rows were added
+    with pytest.raises(InputError, match="rendered Gaussian"):
+        bad = {"means2d": sub, "subset": idx[:3], "num_gaussians": n}
+        accumulate(states[1], bad, n, (30, 40))

@@ -222,6 +222,56 @@ def test_binning_matches_reference(dtype):
     assert torch.equal(offsets, ref_offsets) and torch.equal(ids, ref_ids)
 
 
+@needs_cpp
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_depth_order_is_a_stable_argsort_of_the_visible_depths(dtype):
+    g = torch.Generator().manual_seed(4)
+    depths = (torch.rand(3000, generator=g, dtype=dtype) * 50).round() / 10 + 0.5  # many ties
+    depths[:3] = torch.tensor([-0.0, 0.0, float("nan")], dtype=dtype)
+    visible = torch.rand(3000, generator=g) > 0.2
+    visible[:3] = True
+    ids = torch.nonzero(visible).squeeze(1)
+    expected = ids[torch.argsort(depths[ids], stable=True)]
+    assert torch.equal(rasterize_cpp._kernel().depth_order(visible, depths), expected)
+
+
+def _four_edge_minimum(proj, gid, bx, by):
+    """The rectangle minimum of the form over all four block edges (the facing-edge rule's oracle)."""
+    mu, con = proj.means2d[gid], proj.conics[gid]
+    a, b, c = con[:, 0], con[:, 1], con[:, 2]
+    xa, ya = bx * rasterize_ref.SUBTILE - mu[:, 0], by * rasterize_ref.SUBTILE - mu[:, 1]
+    xb, yb = xa + (rasterize_ref.SUBTILE - 1), ya + (rasterize_ref.SUBTILE - 1)
+    def form(dx, dy):
+        return a * dx * dx + 2 * b * dx * dy + c * dy * dy
+    edges = [form(x, torch.minimum(torch.maximum(-b * x / c, ya), yb)) for x in (xa, xb)]
+    edges += [form(torch.minimum(torch.maximum(-b * y / a, xa), xb), y) for y in (ya, yb)]
+    q = torch.stack(edges).min(0).values
+    inside = (xa <= 0) & (xb >= 0) & (ya <= 0) & (yb >= 0)
+    return torch.where(inside, torch.zeros_like(q), q)
+
+
+def test_block_form_minimum_facing_edges_equal_the_four_edge_minimum():
+    """rasterize_ref._block_form_minimum takes only the edges facing the mean; the minimum must be the same."""
+    proj, _, _ = _screen_space_extremes(torch.float64)
+    n = proj.means2d.shape[0]
+    gid = torch.arange(n).repeat_interleave(48)
+    bx, by = torch.arange(8).repeat(6).repeat(n), torch.arange(6).repeat_interleave(8).repeat(n)
+    got, expected = rasterize_ref._block_form_minimum(proj, gid, bx, by), _four_edge_minimum(proj, gid, bx, by)
+    inside = expected == 0
+    assert 0 < int(inside.sum()) < len(expected) and torch.equal(got[inside], expected[inside])
+    torch.testing.assert_close(got[~inside], expected[~inside], rtol=1e-12, atol=0.0)
+
+
+@needs_cpp
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_binning_matches_reference_on_extreme_shapes(dtype):
+    proj, opac, _ = _screen_space_extremes(dtype)
+    ref_offsets, ref_ids = rasterize_cpp.block_lists(rasterize_ref.bin_tiles(proj, opac, 45, 29))
+    offsets, ids, _ = rasterize_cpp.bin_blocks(proj, opac, 45, 29)
+    assert ids.numel() > 300
+    assert torch.equal(offsets, ref_offsets) and torch.equal(ids, ref_ids)
+
+
 def _screen_space_extremes(dtype):
     """Screen-space Gaussians that probe the kernel's per-Gaussian pixel window (csrc/composite.cpp).
 

@@ -288,6 +288,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("composite_simd", &pano_composite::simd::set_enabled, py::arg("enabled"),
         "use the AVX2 compositing path where it applies (float32, 8 x 8 blocks); returns the previous setting");
   m.def("composite_simd_supported", &pano_composite::simd::supported, "this CPU can run the AVX2 compositing path");
+  m.def("depth_order", &depth_order, "visible Gaussians front to back (a stable sort by depth, CPU)");
   m.def("bin_blocks", &bin_blocks, "(block, Gaussian) binning, CSR front to back (CPU)");
   m.def("project_forward", &project_forward, "EWA projection of 3D Gaussians (CPU)");
   m.def("project_backward", &project_backward, "backward of project_forward (CPU)");

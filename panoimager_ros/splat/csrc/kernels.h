@@ -9,6 +9,8 @@
 std::vector<at::Tensor> bin_blocks(at::Tensor m2d, at::Tensor con, at::Tensor opa, at::Tensor radii,
                                       at::Tensor order, int64_t width, int64_t height, int64_t tile,
                                       int64_t block, double alpha_min);
+// The visible Gaussians' ids sorted by depth, front to back, ties in index order (torch's stable argsort).
+at::Tensor depth_order(at::Tensor visible, at::Tensor depths);
 // EWA projection (see projection.cpp): {means2d [N, 2], conics [N, 3], depths [N], radii [N] int64, visible [N] bool}.
 std::vector<at::Tensor> project_forward(at::Tensor means, at::Tensor quats, at::Tensor scales, at::Tensor cam,
                                         at::Tensor K, int64_t width, int64_t height, double near, double eps2d,
