@@ -16,6 +16,7 @@ from torch import Tensor
 
 from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
+from panoimager_ros.splat import losses_cpp
 
 
 class DepthView(Protocol):
@@ -71,8 +72,10 @@ class WarpCache:
     budget allows: the warp needs no rendered depth, so only its backward check runs per step.
     """
 
-    def __init__(self, budget_mb: float) -> None:
+    def __init__(self, budget_mb: float, use_kernel: bool = False) -> None:
         self.budget_bytes = int(budget_mb * 1e6)  # keep warps up to this many bytes in all
+        self.use_kernel = use_kernel  # compute warps with the C++ kernel (losses_cpp.forward_splat; the CPP
+        #   backend's fit), else with losses.forward_splat, its oracle
         self.used_bytes = 0
         self.kept: dict[tuple[int, int], tuple[Tensor, Tensor, L.ForwardSplat]] = {}  # (id(dst), j) ->
         #   (source cam, destination cam, warp)
@@ -88,7 +91,8 @@ class WarpCache:
             self.hits += 1
             return kept[2]
         self.misses += 1
-        fs = L.forward_splat(src.confident_depth, src.K, src.cam, dst.K, dst.cam, dst.hw)
+        warp = losses_cpp.forward_splat if self.use_kernel else L.forward_splat
+        fs = warp(src.confident_depth, src.K, src.cam, dst.K, dst.cam, dst.hw)
         if kept is not None:
             self.used_bytes -= kept[2].nbytes()
             del self.kept[key]

@@ -267,12 +267,18 @@ def forward_splat(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, 
     win = torch.full((h * w,), len(z), dtype=torch.long, device=dev).scatter_reduce(0, lin, cand, "amin")
     landed = win < len(z)
     pix = torch.nonzero(landed, as_tuple=True)[0]
-    qw = q[win[pix]]
-    rays = torch.stack([(qw[:, 0] - kd[0, 2]) / kd[0, 0], (qw[:, 1] - kd[1, 2]) / kd[1, 1],
-                        torch.ones_like(qw[:, 0])], dim=1)  # [P, 3] destination frame, z = 1
+    return splat_from_winners(pix, zbuf[pix], q[win[pix]], uv_src[win[pix]].to(torch.float32), kd, ts, td, (h, w))
+
+
+def splat_from_winners(pix: Tensor, d_at: Tensor, q: Tensor, uv_src: Tensor, kd: Tensor, ts: Tensor, td: Tensor,
+                       hw: tuple[int, int]) -> ForwardSplat:
+    """The ForwardSplat of the z-buffer's winners: landing pixels pix [P], their z-depth d_at [P], exact
+    landing positions q [P, 2] and source pixels uv_src [P, 2]; kd, ts, td: float64 K_dst and the poses.
+    """
+    rays = torch.stack([(q[:, 0] - kd[0, 2]) / kd[0, 0], (q[:, 1] - kd[1, 2]) / kd[1, 1],
+                        torch.ones_like(q[:, 0])], dim=1)  # [P, 3] destination frame, z = 1
     src_from_dst = ts @ torch.linalg.inv(td)
-    return ForwardSplat(pix, zbuf[pix], rays @ src_from_dst[:3, :3].T, src_from_dst[:3, 3].clone(),
-                        uv_src[win[pix]].to(torch.float32), (h, w))
+    return ForwardSplat(pix, d_at, rays @ src_from_dst[:3, :3].T, src_from_dst[:3, 3].clone(), uv_src, hw)
 
 
 def _back_residual(origin_src: Tensor, ray_src: Tensor, uv_src: Tensor, depth: Tensor,

@@ -6,7 +6,9 @@ operations and their autograd; the PyTorch functions of :mod:`.losses` are the t
 * :func:`color_term` (``csrc/photometric.cpp``) = :func:`.losses.color_term`: ``(1 - lambda_dssim) L1
   + lambda_dssim (1 - SSIM)``, with the target's SSIM statistics kept per view (:class:`PhotoTarget`);
 * :func:`warp_consistency_loss` (``csrc/warp_loss.cpp``) = :func:`.losses.warp_consistency_loss`, on
-  the landed pixels of a kept forward warp.
+  the landed pixels of a kept forward warp;
+* :func:`forward_splat` (``csrc/warp_loss.cpp``) = :func:`.losses.forward_splat`, the z-buffered warp
+  itself (for CPU tensors; other devices take the oracle).
 
 They agree with the oracles to float rounding (sums in another order), not bitwise.
 """
@@ -129,3 +131,19 @@ def warp_consistency_loss(fs: ForwardSplat, K_src: Tensor, rendered_depth: Tenso
     k = torch.as_tensor(K_src, dtype=torch.float64).contiguous()
     out: Tensor = _WarpLoss.apply(rendered_depth, fs, k, tau, delta, near, eps)
     return out
+
+
+def forward_splat(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, K_dst: Tensor,
+                  cam_from_world_dst: Tensor, dst_hw: tuple[int, int], near: float = 1e-3) -> ForwardSplat:
+    """:func:`.losses.forward_splat` with the z-buffer in one kernel pass (CPU; elsewhere the oracle itself)."""
+    ext = load_extension()
+    if ext is None or not hasattr(ext, "forward_warp") or src_depth.device.type != "cpu":
+        return L.forward_splat(src_depth, K_src, cam_from_world_src, K_dst, cam_from_world_dst, dst_hw, near)
+    with torch.no_grad():
+        src = torch.as_tensor(src_depth, dtype=torch.float64).contiguous()
+        ks, kd, ts, td = (torch.as_tensor(m, dtype=torch.float64).contiguous()
+                          for m in (K_src, K_dst, cam_from_world_src, cam_from_world_dst))
+        h, w = dst_hw
+        pix, d_at, q, uv = ext.forward_warp(src, ks, torch.linalg.inv(ts).contiguous(), kd, td, int(h), int(w),
+                                            float(near))
+        return L.splat_from_winners(pix, d_at, q, uv, kd, ts, td, (h, w))

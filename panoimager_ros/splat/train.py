@@ -228,7 +228,8 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
     opt = make_optimizer(model, _lrs(cfg, extent))
     state = DensifyState(scene_extent=extent, scene_centre=scene_centre(prepared).to(dev))
     state.reset(model.num_gaussians, dev)
-    loop = _Loop(history={k: [] for k in (*TERMS, "total")}, warps=WarpCache(cfg.lg_cache_mb))
+    loop = _Loop(history={k: [] for k in (*TERMS, "total")},
+                 warps=WarpCache(cfg.lg_cache_mb, use_kernel=any(pv.fused for pv in prepared)))
     loop.refiner = make_refiner([-1 if v.synthetic else int(v.pano_index) for v in used],
                                 [pv.cam for pv in prepared], cfg.pose_refine, dev)
     t_init = time.perf_counter() - t0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -177,3 +179,57 @@ def test_warp_loss_bad_input_is_named():
     fs, K, _ = _warp()
     with pytest.raises(InputError, match="rendered_depth"):
         P.warp_consistency_loss(fs, K, torch.ones(3, 3), 1.0, 0.2)
+
+
+def _assert_same_warp(a, b) -> None:
+    assert a.hw == b.hw and torch.equal(a.pix, b.pix) and torch.equal(a.uv_src, b.uv_src)
+    torch.testing.assert_close(a.d_at, b.d_at, rtol=1e-12, atol=0.0)
+    torch.testing.assert_close(a.ray_src, b.ray_src, rtol=1e-12, atol=1e-15)
+    torch.testing.assert_close(a.origin_src, b.origin_src, rtol=0.0, atol=0.0)
+
+
+@needs_kernel
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_forward_warp_matches_the_oracle(seed):
+    """Rotated and translated views, occlusions (a near patch), depth holes, points leaving the image."""
+    g = torch.Generator().manual_seed(seed)
+    h, w = 36, 44
+    K_src = torch.tensor([[34.0, 0, 21.5], [0, 33.0, 17.5], [0, 0, 1]])
+    K_dst = torch.tensor([[28.0, 0, 20.0], [0, 29.0, 16.0], [0, 0, 1]])
+    depth = 2 + 2 * torch.rand(h, w, generator=g)
+    depth[10:18, 12:22] = 0.8  # a near patch: it hides the wall behind it in the destination
+    depth[rand_mask(h, w, g)] = 0.0
+    depth[0, :3] = float("nan")
+    cam_src = torch.eye(4)
+    cam_src[:3, 3] = torch.randn(3, generator=g) * 0.1
+    angle = 0.2 * float(torch.randn(1, generator=g))
+    cam_dst = torch.eye(4)
+    cam_dst[:2, :2] = torch.tensor([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    cam_dst[:3, 3] = torch.tensor([0.4, -0.2, 0.1])
+    ref = L.forward_splat(depth, K_src, cam_src, K_dst, cam_dst, (30, 40))
+    got = P.forward_splat(depth, K_src, cam_src, K_dst, cam_dst, (30, 40))
+    assert 300 < ref.pix.numel() < 30 * 40  # many landed, not everywhere (holes, occlusion, the border)
+    _assert_same_warp(got, ref)
+
+
+def rand_mask(h: int, w: int, g: torch.Generator) -> torch.Tensor:
+    return torch.rand(h, w, generator=g) < 0.1
+
+
+@needs_kernel
+def test_forward_warp_keeps_the_first_of_equal_depths():
+    """A fronto-parallel wall seen by a destination twice as coarse: 4 source points per pixel, equal z."""
+    K = torch.tensor([[20.0, 0, 15.5], [0, 20.0, 11.5], [0, 0, 1]])
+    Kd = torch.tensor([[10.0, 0, 7.5], [0, 10.0, 5.5], [0, 0, 1]])
+    depth = torch.full((24, 32), 3.0, dtype=torch.float64)
+    ref = L.forward_splat(depth, K, torch.eye(4), Kd, torch.eye(4), (12, 16))
+    got = P.forward_splat(depth, K, torch.eye(4), Kd, torch.eye(4), (12, 16))
+    assert ref.pix.numel() == 12 * 16
+    _assert_same_warp(got, ref)
+
+
+@needs_kernel
+def test_forward_warp_of_no_depth_is_empty():
+    K = torch.tensor([[20.0, 0, 15.5], [0, 20.0, 11.5], [0, 0, 1]])
+    fs = P.forward_splat(torch.zeros(24, 32), K, torch.eye(4), K, torch.eye(4), (24, 32))
+    assert fs.pix.numel() == 0 and fs.ray_src.shape == (0, 3) and fs.uv_src.shape == (0, 2)

@@ -33,6 +33,10 @@ std::vector<at::Tensor> photometric_forward(at::Tensor x, at::Tensor y, at::Tens
 std::vector<at::Tensor> warp_loss_forward(at::Tensor depth, at::Tensor pix, at::Tensor d_at, at::Tensor ray_src,
                                           at::Tensor origin_src, at::Tensor uv_src, at::Tensor K, double tau,
                                           double delta, double near, double eps, bool grad);
+// losses.forward_splat's z-buffered forward warp of a source z-depth [H, W] (see warp_loss.cpp), float64:
+// {pix [P] int64 ascending, d_at [P], the winners' destination pixel positions q [P, 2], uv_src [P, 2] float32}.
+std::vector<at::Tensor> forward_warp(at::Tensor src_depth, at::Tensor ks, at::Tensor world_from_src, at::Tensor kd,
+                                     at::Tensor dst_from_world, int64_t h, int64_t w, double near);
 // One Adam step of every group, applied only when all new values are finite (see adam.cpp); true when applied.
 bool adam_step(std::vector<at::Tensor> params, std::vector<at::Tensor> grads, std::vector<at::Tensor> exp_avg,
                std::vector<at::Tensor> exp_avg_sq, std::vector<double> lr, std::vector<int64_t> step, double b1,

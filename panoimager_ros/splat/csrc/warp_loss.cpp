@@ -8,10 +8,15 @@
 //
 // w depends on d but is held constant (the oracle detaches it). The geometry runs in double, as the
 // oracle's; phi, w and the residual in the depth's dtype T, as the oracle's; the sums in double, in pixel order.
+//
+// forward_warp is losses.forward_splat's z-buffered warp (its test oracle) in one pass: source pixels in
+// row-major order, lifted, moved into the destination, splatted to the nearest pixel; the nearest z wins,
+// the first such point on ties.
 #include "kernels.h"
 
 #include <cmath>
 #include <limits>
+#include <vector>
 
 namespace {
 
@@ -44,7 +49,68 @@ double warp_loss(const T* depth, const int64_t* pix, const double* d_at, const d
   return swr / den;
 }
 
+// a 3x4 transform's row r applied to (x, y, z): ((m[r,0] x + m[r,1] y) + m[r,2] z) + m[r,3]
+inline double apply_row(const double* m, int r, double x, double y, double z) {
+  return m[4 * r] * x + m[4 * r + 1] * y + m[4 * r + 2] * z + m[4 * r + 3];
+}
+
 }  // namespace
+
+std::vector<at::Tensor> forward_warp(at::Tensor src_depth, at::Tensor ks, at::Tensor world_from_src, at::Tensor kd,
+                                     at::Tensor dst_from_world, int64_t h, int64_t w, double near) {
+  for (const auto* t : {&src_depth, &ks, &world_from_src, &kd, &dst_from_world}) {
+    TORCH_CHECK(t->device().is_cpu() && t->is_contiguous() && t->scalar_type() == at::kDouble,
+                "forward_warp: contiguous CPU float64 tensors expected");
+  }
+  TORCH_CHECK(src_depth.dim() == 2 && ks.numel() == 9 && kd.numel() == 9 && world_from_src.numel() == 16 &&
+                  dst_from_world.numel() == 16 && h > 0 && w > 0,
+              "forward_warp: src_depth [H, W], K [3, 3], poses [4, 4], h, w > 0");
+  const int64_t H = src_depth.size(0), W = src_depth.size(1);
+  const double *d = src_depth.data_ptr<double>(), *k1 = ks.data_ptr<double>(), *k2 = kd.data_ptr<double>();
+  const double *a = world_from_src.data_ptr<double>(), *b = dst_from_world.data_ptr<double>();
+  std::vector<double> zbuf(h * w, std::numeric_limits<double>::infinity()), qx(h * w), qy(h * w);
+  std::vector<int64_t> src_pix(h * w, -1);
+  for (int64_t v = 0; v < H; ++v) {
+    for (int64_t u = 0; u < W; ++u) {
+      const double z0 = d[v * W + u];
+      if (!(std::isfinite(z0) && z0 > 0)) continue;
+      const double x0 = (double(u) - k1[2]) / k1[0] * z0, y0 = (double(v) - k1[5]) / k1[4] * z0;
+      const double X = apply_row(a, 0, x0, y0, z0), Y = apply_row(a, 1, x0, y0, z0), Z = apply_row(a, 2, x0, y0, z0);
+      const double cx = apply_row(b, 0, X, Y, Z), cy = apply_row(b, 1, X, Y, Z), cz = apply_row(b, 2, X, Y, Z);
+      const double safe = cz > 1e-9 ? cz : 1.0;
+      const double qu = k2[0] * cx / safe + k2[2], qv = k2[4] * cy / safe + k2[5];
+      const double ru = std::nearbyint(qu), rv = std::nearbyint(qv);  // half to even, as torch.round
+      if (!(cz > near && ru >= 0 && ru < double(w) && rv >= 0 && rv < double(h))) continue;
+      const int64_t lin = static_cast<int64_t>(rv) * w + static_cast<int64_t>(ru);
+      if (cz < zbuf[lin]) {  // strict: the first of equal depths wins
+        zbuf[lin] = cz;
+        qx[lin] = qu;
+        qy[lin] = qv;
+        src_pix[lin] = v * W + u;
+      }
+    }
+  }
+  int64_t p = 0;
+  for (int64_t i = 0; i < h * w; ++i) p += src_pix[i] >= 0 ? 1 : 0;
+  auto pix = at::empty({p}, at::kLong);
+  auto d_at = at::empty({p}, at::kDouble);
+  auto q = at::empty({p, 2}, at::kDouble);
+  auto uv = at::empty({p, 2}, at::kFloat);
+  int64_t *pp = pix.data_ptr<int64_t>(), n = 0;
+  double *pd = d_at.data_ptr<double>(), *pq = q.data_ptr<double>();
+  float* pu = uv.data_ptr<float>();
+  for (int64_t i = 0; i < h * w; ++i) {
+    if (src_pix[i] < 0) continue;
+    pp[n] = i;
+    pd[n] = zbuf[i];
+    pq[2 * n] = qx[i];
+    pq[2 * n + 1] = qy[i];
+    pu[2 * n] = float(src_pix[i] % W);
+    pu[2 * n + 1] = float(src_pix[i] / W);
+    ++n;
+  }
+  return {pix, d_at, q, uv};
+}
 
 std::vector<at::Tensor> warp_loss_forward(at::Tensor depth, at::Tensor pix, at::Tensor d_at, at::Tensor ray_src,
                                           at::Tensor origin_src, at::Tensor uv_src, at::Tensor K, double tau,
