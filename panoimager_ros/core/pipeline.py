@@ -30,6 +30,7 @@ from panoimager_ros.geometry.charts import decompose
 from panoimager_ros.geometry.erp import check_erp_shape
 
 if TYPE_CHECKING:
+    from panoimager_ros.prior.consistency import PanoVotes
     from panoimager_ros.splat.train import FitResult
 
 STAGES = ("charts", "prior", "completion", "splat")
@@ -161,6 +162,25 @@ def _run_prior(panos: list[Panorama], charts: list[Chart], cfg: PipelineConfig, 
     return prior
 
 
+def _free_space_kernel() -> PanoVotes | None:
+    """The C++ votes of the free-space check (splat/csrc/freespace.cpp), when the kernel is built."""
+    import torch
+
+    from panoimager_ros.splat.rasterize_cpp import load_extension
+
+    ext = load_extension()
+    if ext is None or not hasattr(ext, "free_space_votes"):
+        return None
+
+    def votes(pts: np.ndarray, cam_from_world: np.ndarray, k: np.ndarray, near: np.ndarray, far: np.ndarray,
+              tol: float) -> tuple[np.ndarray, np.ndarray]:
+        args = (torch.from_numpy(np.ascontiguousarray(a, np.float64)) for a in (pts, cam_from_world, k, near, far))
+        sup, con = ext.free_space_votes(*args, float(tol))
+        return sup.numpy(), con.numpy()
+
+    return votes
+
+
 def prior_stage(panos: list[Panorama], charts: list[Chart], cfg: PipelineConfig, report: ProgressCallback,
                 timings: dict[str, float], warnings: list[str]) -> tuple[list[Panorama], list[Chart], PriorResult]:
     """The prior, minus the panoramas it could not register, with its depth free-space checked."""
@@ -170,7 +190,8 @@ def prior_stage(panos: list[Panorama], charts: list[Chart], cfg: PipelineConfig,
         from panoimager_ros.prior.consistency import free_space_check
 
         t0 = time.perf_counter()
-        prior, stats = free_space_check(prior, [c.pano_index for c in charts], cfg.prior.consistency)
+        prior, stats = free_space_check(prior, [c.pano_index for c in charts], cfg.prior.consistency,
+                                        votes=_free_space_kernel())
         prior.diagnostics.extra["consistency"] = stats
         timings["prior"] = timings.get("prior", 0.0) + time.perf_counter() - t0
         report("prior", 1.0, f"free-space check: {stats['dropped_frac']:.1%} of "

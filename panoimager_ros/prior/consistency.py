@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Protocol
 
 import numpy as np
 from scipy.ndimage import maximum_filter, minimum_filter
@@ -88,11 +89,52 @@ def _votes(pts: np.ndarray, g: ChartGeometry, depth: np.ndarray, near: np.ndarra
     return sup, con
 
 
-def free_space_check(prior: PriorResult, pano_index: Sequence[int],
-                     cfg: ConsistencyConfig | None = None) -> tuple[PriorResult, dict[str, float]]:
+class PanoVotes(Protocol):
+    """The votes of one panorama's charts (all of one size) for world points, OR-ed over its charts:
+    what :func:`_votes` gives chart by chart. pts (M, 3); cam_from_world (J, 4, 4); K (J, 3, 3); near, far
+    (J, h, w) the 3x3 nearest / farthest confident depth (0: none). Returns (supports (M,), contradicts (M,)).
+    """
+
+    def __call__(self, pts: np.ndarray, cam_from_world: np.ndarray, k: np.ndarray, near: np.ndarray,
+                 far: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+        """(supports (M,) bool, contradicts (M,) bool)."""
+
+
+def _pano_votes(pts: np.ndarray, charts: Sequence[ChartGeometry], depths: Sequence[np.ndarray],
+                nears: Sequence[np.ndarray], fars: Sequence[np.ndarray], tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_votes` of each chart of one panorama, OR-ed (the oracle of a :class:`PanoVotes` kernel)."""
+    sup, con = np.zeros(len(pts), bool), np.zeros(len(pts), bool)
+    for g, d, n, f in zip(charts, depths, nears, fars):
+        s, c = _votes(pts, g, d, n, f, tol)
+        sup |= s
+        con |= c
+    return sup, con
+
+
+@dataclass(frozen=True)
+class _Stacked:
+    """One panorama's charts as a :class:`PanoVotes` kernel reads them."""
+
+    cam_from_world: np.ndarray  # (J, 4, 4)
+    k: np.ndarray  # (J, 3, 3)
+    near: np.ndarray  # (J, h, w)
+    far: np.ndarray  # (J, h, w)
+
+
+def _stacked(charts: Sequence[ChartGeometry], nears: Sequence[np.ndarray], fars: Sequence[np.ndarray]) -> _Stacked:
+    def stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
+        return np.ascontiguousarray(np.stack([np.asarray(a, np.float64) for a in arrays]))
+
+    return _Stacked(stack([g.cam_from_world for g in charts]), stack([g.K for g in charts]), stack(nears), stack(fars))
+
+
+def free_space_check(prior: PriorResult, pano_index: Sequence[int], cfg: ConsistencyConfig | None = None,
+                     votes: PanoVotes | None = None) -> tuple[PriorResult, dict[str, float]]:
     """Zero the confidence of chart depth pixels that other panoramas contradict or fail to support.
 
-    pano_index[i] is the panorama of chart i. Returns the new PriorResult (charts replaced; the
+    pano_index[i] is the panorama of chart i. ``votes``: a kernel that gives a panorama's votes at once
+    (the pipeline passes the C++ one, splat/csrc/freespace.cpp); None, or charts of several sizes in
+    one panorama: :func:`_votes` chart by chart. Returns the new PriorResult (charts replaced; the
     rest shared) and stats: ``checked`` pixels, ``dropped`` pixels and their fraction.
     """
     cfg = cfg or ConsistencyConfig()
@@ -106,6 +148,9 @@ def free_space_check(prior: PriorResult, pano_index: Sequence[int],
     fars = [maximum_filter(d, size=3, mode="nearest") for d in depths]
     panos = sorted(set(pano_index))
     charts_of = {p: [j for j, q in enumerate(pano_index) if q == p] for p in panos}
+    stacks = {} if votes is None else {
+        p: _stacked([prior.charts[j] for j in js], [nears[j] for j in js], [fars[j] for j in js])
+        for p, js in charts_of.items() if len({depths[j].shape for j in js}) == 1}
     new_charts, checked, dropped = [], 0, 0
     for i, g in enumerate(prior.charts):
         flat, pts = _lift(g, depths[i])
@@ -114,11 +159,13 @@ def free_space_check(prior: PriorResult, pano_index: Sequence[int],
         for p in panos:
             if p == pano_index[i]:
                 continue
-            sup_p, con_p = np.zeros(len(pts), bool), np.zeros(len(pts), bool)
-            for j in charts_of[p]:
-                s, c = _votes(pts, prior.charts[j], depths[j], nears[j], fars[j], cfg.rel_tol)
-                sup_p |= s
-                con_p |= c
+            if votes is not None and p in stacks:
+                st = stacks[p]
+                sup_p, con_p = votes(pts, st.cam_from_world, st.k, st.near, st.far, cfg.rel_tol)
+            else:
+                js = charts_of[p]
+                sup_p, con_p = _pano_votes(pts, [prior.charts[j] for j in js], [depths[j] for j in js],
+                                           [nears[j] for j in js], [fars[j] for j in js], cfg.rel_tol)
             support += sup_p
             contra += con_p & ~sup_p
         bad = (contra > support) | (support < min(cfg.min_support, len(panos) - 1))

@@ -111,3 +111,58 @@ def test_bad_input_names_it():
         ConsistencyConfig(min_support=-1)
     with pytest.raises(ConfigError, match="prior.consistency.conf_threshold"):
         make_config("fast", overrides=["prior.consistency.conf_threshold=2"])
+
+
+def _rig(seed: int, size: int = 24):
+    """18 charts of one panorama (the RINGS layout) with random confident depth and holes."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    from panoimager_ros.geometry.charts import ChartConfig, chart_intrinsics, chart_rotations
+    from panoimager_ros.geometry.se3 import invert_pose
+    from panoimager_ros.prior import consistency as C
+
+    cfg = ChartConfig(size=size)
+    rng = np.random.default_rng(seed)
+    charts, depths = [], []
+    for r in chart_rotations(cfg):
+        world_from_chart = np.eye(4)
+        world_from_chart[:3, :3], world_from_chart[:3, 3] = r, [0.2, -0.1, 0.3]
+        d = np.where(rng.random((size, size)) < 0.8, rng.uniform(1.0, 4.0, (size, size)), 0.0)
+        charts.append(ChartGeometry(invert_pose(world_from_chart), chart_intrinsics(cfg), d.astype(np.float32),
+                                    np.ones((size, size), np.float32)))
+        depths.append(C._confident(charts[-1], 0.5))
+    nears = [np.where(np.isfinite(n), n, 0.0) for n in
+             (minimum_filter(np.where(d > 0, d, np.inf), size=3, mode="nearest") for d in depths)]
+    fars = [maximum_filter(d, size=3, mode="nearest") for d in depths]
+    return charts, depths, nears, fars, rng
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_cpp_pano_votes_equal_the_per_chart_votes(seed):
+    """The C++ kernel (splat/csrc/freespace.cpp) against _votes of each chart, OR-ed (its oracle)."""
+    from panoimager_ros.core.pipeline import _free_space_kernel
+    from panoimager_ros.prior import consistency as C
+
+    kernel = _free_space_kernel()
+    if kernel is None:
+        pytest.skip("C++ kernel not built (python -m panoimager_ros.splat.build_ext)")
+    charts, depths, nears, fars, rng = _rig(seed)
+    pts = rng.normal(size=(5000, 3)) * 2.0  # all around the panorama, near and far, some behind each chart
+    st = C._stacked(charts, nears, fars)
+    sup, con = kernel(pts, st.cam_from_world, st.k, st.near, st.far, 0.05)
+    sup_ref, con_ref = C._pano_votes(pts, charts, depths, nears, fars, 0.05)
+    assert 200 < int(sup_ref.sum()) and 200 < int(con_ref.sum()) and int((~sup_ref & ~con_ref).sum()) > 200
+    assert np.array_equal(sup, sup_ref) and np.array_equal(con, con_ref)
+
+
+def test_free_space_check_with_the_kernel_drops_the_same_pixels():
+    from panoimager_ros.core.pipeline import _free_space_kernel
+
+    kernel = _free_space_kernel()
+    if kernel is None:
+        pytest.skip("C++ kernel not built (python -m panoimager_ros.splat.build_ext)")
+    prior = _prior(_chart(0.0, _patched(1.5)), _chart(0.3), _chart(-0.2, _patched(5.0)))
+    out0, st0 = free_space_check(prior, [0, 1, 2], SUPPORT_1)
+    out1, st1 = free_space_check(prior, [0, 1, 2], SUPPORT_1, votes=kernel)
+    assert st0 == st1 and st0["dropped"] > 0
+    assert all(np.array_equal(a.confidence, b.confidence) for a, b in zip(out0.charts, out1.charts))

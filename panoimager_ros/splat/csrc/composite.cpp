@@ -295,6 +295,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("frustum_candidates", &frustum_candidates, "a superset of the Gaussians drawn in a view (CPU)");
   m.def("photometric_forward", &photometric_forward, "the photometric loss term and its gradient (CPU)");
   m.def("adam_step", &adam_step, "one Adam step of all groups, applied only when finite (CPU, float32)");
+  m.def("free_space_votes", &free_space_votes, "the prior's free-space check votes of one panorama (CPU)");
   m.def("forward_warp", &forward_warp, "the z-buffered forward warp of a source depth (CPU, float64)");
   m.def("warp_loss_forward", &warp_loss_forward, "one source's L_g from its forward warp, and its gradient (CPU)");
 }

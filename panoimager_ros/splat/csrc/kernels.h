@@ -37,6 +37,10 @@ std::vector<at::Tensor> warp_loss_forward(at::Tensor depth, at::Tensor pix, at::
 // {pix [P] int64 ascending, d_at [P], the winners' destination pixel positions q [P, 2], uv_src [P, 2] float32}.
 std::vector<at::Tensor> forward_warp(at::Tensor src_depth, at::Tensor ks, at::Tensor world_from_src, at::Tensor kd,
                                      at::Tensor dst_from_world, int64_t h, int64_t w, double near);
+// The prior's free-space check votes of one panorama's charts for world points (see freespace.cpp):
+// {supports [M] bool, contradicts [M] bool}.
+std::vector<at::Tensor> free_space_votes(at::Tensor pts, at::Tensor poses, at::Tensor ks, at::Tensor near,
+                                         at::Tensor far, double tol);
 // One Adam step of every group, applied only when all new values are finite (see adam.cpp); true when applied.
 bool adam_step(std::vector<at::Tensor> params, std::vector<at::Tensor> grads, std::vector<at::Tensor> exp_avg,
                std::vector<at::Tensor> exp_avg_sq, std::vector<double> lr, std::vector<int64_t> step, double b1,
