@@ -22,7 +22,8 @@ CSRC_DIR = Path(__file__).resolve().parent / "csrc"  # C++ sources
 BUILD_DIR = Path(__file__).resolve().parent / "_cpp_build"  # build output (git-ignored)
 # compiled translation units, relative to CSRC_DIR
 SOURCES = ("composite.cpp", "composite_simd.cpp", "binning.cpp", "projection.cpp", "frustum.cpp", "photometric.cpp",
-           "warp_loss.cpp", "adam.cpp", "freespace.cpp")
+           "warp_loss.cpp", "adam.cpp", "freespace.cpp",
+           "depth_terms.cpp")
 HEADERS = ("kernels.h", "composite_common.h")  # included headers (part of the hash)
 CFLAGS = ("-O3", "-fopenmp", "-fno-math-errno")  # compiler flags (no errno: sqrt vectorises; results unchanged)
 LDFLAGS = ("-fopenmp",)  # linker flags

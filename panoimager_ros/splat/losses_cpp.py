@@ -8,7 +8,9 @@ operations and their autograd; the PyTorch functions of :mod:`.losses` are the t
 * :func:`warp_consistency_loss` (``csrc/warp_loss.cpp``) = :func:`.losses.warp_consistency_loss`, on
   the landed pixels of a kept forward warp;
 * :func:`forward_splat` (``csrc/warp_loss.cpp``) = :func:`.losses.forward_splat`, the z-buffered warp
-  itself (for CPU tensors; other devices take the oracle).
+  itself (for CPU tensors; other devices take the oracle);
+* :func:`depth_term` and :func:`anti_floater_loss` (``csrc/depth_terms.cpp``) = :func:`.losses.depth_term`
+  and :func:`.losses.anti_floater_loss`, L_d and L_a.
 
 They agree with the oracles to float rounding (sums in another order), not bitwise.
 """
@@ -147,3 +149,73 @@ def forward_splat(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, 
         pix, d_at, q, uv = ext.forward_warp(src, ks, torch.linalg.inv(ts).contiguous(), kd, td, int(h), int(w),
                                             float(near))
         return L.splat_from_winners(pix, d_at, q, uv, kd, ts, td, (h, w))
+
+
+class _DepthL1(torch.autograd.Function):
+    """pred depth [H, W] -> depth_l1 []; the gradient comes from the forward's kernel call."""
+
+    @staticmethod
+    def forward(ctx: Any, pred: Tensor, target: Tensor, conf: Tensor) -> Tensor:
+        ext = load_extension()
+        assert ext is not None  # checked by depth_term
+        loss, grad = ext.depth_l1_forward(pred.detach().contiguous(), target, conf, bool(pred.requires_grad))
+        ctx.save_for_backward(grad)
+        return loss
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor, None, None]:
+        (grad,) = ctx.saved_tensors
+        return grad_out * grad, None, None
+
+
+def depth_term(pred_depth: Tensor, target_depth: Tensor | None, synthetic: bool, omega: float,
+               lambda_d_syn: float, conf: Tensor | None = None) -> Tensor:
+    """:func:`.losses.depth_term` with depth_l1 in one kernel call (CPU; pred_depth [H, W])."""
+    if target_depth is None or not _kernel_takes(pred_depth):
+        return L.depth_term(pred_depth, target_depth, synthetic, omega, lambda_d_syn, conf)
+    L._check_same(pred_depth, target_depth, "pred_depth", "target_depth")
+    c = pred_depth.new_zeros(0) if conf is None else L._weight(conf, pred_depth[..., None], "conf").contiguous()
+    d: Tensor = _DepthL1.apply(pred_depth, target_depth.to(pred_depth).contiguous(), c)
+    return lambda_d_syn * omega * d if synthetic else d
+
+
+class _AntiFloater(torch.autograd.Function):
+    """(rendered depth, alpha) [H, W] -> L_a []; the gradients come from the forward's kernel call."""
+
+    @staticmethod
+    def forward(ctx: Any, depth: Tensor, alpha: Tensor, prior: Tensor, valid: Tensor,
+                consts: tuple[float, float, float, float]) -> Tensor:
+        ext = load_extension()
+        assert ext is not None  # checked by anti_floater_loss
+        need = bool(depth.requires_grad or alpha.requires_grad)
+        loss, g_depth, g_alpha = ext.anti_floater_forward(depth.detach().contiguous(), alpha.detach().contiguous(),
+                                                          prior, valid, *consts, need)
+        ctx.save_for_backward(g_depth, g_alpha)
+        return loss
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor | None, ...]:
+        g_depth, g_alpha = ctx.saved_tensors
+        return grad_out * g_depth, grad_out * g_alpha, None, None, None
+
+
+def anti_floater_loss(rendered_depth: Tensor, rendered_alpha: Tensor, prior_depth: Tensor, tau_d: float,
+                      a0: float, lambda_alpha: float, lambda_D: float, valid: Tensor | None = None) -> Tensor:
+    """:func:`.losses.anti_floater_loss` in one kernel call (CPU; [H, W] maps)."""
+    if not _kernel_takes(rendered_depth):
+        return L.anti_floater_loss(rendered_depth, rendered_alpha, prior_depth, tau_d, a0, lambda_alpha, lambda_D,
+                                   valid)
+    L._check_same(rendered_depth, prior_depth, "rendered_depth", "prior_depth")
+    L._check_same(rendered_depth, rendered_alpha, "rendered_depth", "rendered_alpha")
+    v = torch.zeros(0, dtype=torch.bool) if valid is None else valid.to(torch.bool).contiguous()
+    out: Tensor = _AntiFloater.apply(rendered_depth, rendered_alpha.to(rendered_depth),
+                                     prior_depth.to(rendered_depth).contiguous(), v,
+                                     (float(tau_d), float(a0), float(lambda_alpha), float(lambda_D)))
+    return out
+
+
+def _kernel_takes(depth: Tensor) -> bool:
+    """Whether the depth-term kernels run on this map: built, CPU, a floating [H, W] map."""
+    ext = load_extension()
+    return (ext is not None and hasattr(ext, "depth_l1_forward") and depth.device.type == "cpu"
+            and depth.dim() == 2 and depth.dtype in (torch.float32, torch.float64))

@@ -76,7 +76,8 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: PreparedView, views:
                            pv.pixel_weight, pv.ssim)
     terms = {"L_c": l_c}
     if sw.use_l_d and pv.depth is not None:
-        terms["L_d"] = L.depth_term(out.depth, pv.depth, pv.synthetic, pv.weight, lw.lambda_d_syn, pv.conf)
+        depth_term = losses_cpp.depth_term if pv.fused else L.depth_term
+        terms["L_d"] = depth_term(out.depth, pv.depth, pv.synthetic, pv.weight, lw.lambda_d_syn, pv.conf)
     if sw.use_l_g and pv.sources:
         parts = []
         warp_loss = losses_cpp.warp_consistency_loss if pv.fused else L.warp_consistency_loss
@@ -85,8 +86,9 @@ def step_terms(model: GaussianModel, out: RenderOutput, pv: PreparedView, views:
             parts.append(warp_loss(warps.get(pv, src, j), src.K, out.depth, lw.tau, lw.huber_delta))
         terms["L_g"] = torch.stack(parts).mean()
     if sw.use_l_a and pv.confident_depth is not None:
-        terms["L_a"] = L.anti_floater_loss(out.depth, out.alpha, pv.confident_depth, lw.tau_d, lw.a0,
-                                           lw.lambda_alpha, lw.lambda_D)
+        anti_floater = losses_cpp.anti_floater_loss if pv.fused else L.anti_floater_loss
+        terms["L_a"] = anti_floater(out.depth, out.alpha, pv.confident_depth, lw.tau_d, lw.a0, lw.lambda_alpha,
+                                    lw.lambda_D)
     return terms
 
 

@@ -233,3 +233,70 @@ def test_forward_warp_of_no_depth_is_empty():
     K = torch.tensor([[20.0, 0, 15.5], [0, 20.0, 11.5], [0, 0, 1]])
     fs = P.forward_splat(torch.zeros(24, 32), K, torch.eye(4), K, torch.eye(4), (24, 32))
     assert fs.pix.numel() == 0 and fs.ray_src.shape == (0, 3) and fs.uv_src.shape == (0, 2)
+
+
+# ------------------------------------------------------------ L_d and L_a
+def _depth_maps(dtype, seed: int = 0, h: int = 23, w: int = 31):
+    g = torch.Generator().manual_seed(seed)
+    pred = (1 + 3 * torch.rand(h, w, generator=g)).to(dtype)
+    target = pred + (torch.rand(h, w, generator=g).to(dtype) - 0.5) * 0.8  # residuals on both sides of tau_d
+    target[:3] = 0.0  # no depth there
+    target[3, :5] = float("nan")
+    target[4, :4] = pred[4, :4]  # zero residual: no gradient (abs at 0)
+    conf = torch.rand(h, w, generator=g).to(dtype)
+    alpha = torch.rand(h, w, generator=g).to(dtype)
+    valid = torch.rand(h, w, generator=g) > 0.2
+    return pred, target, conf, alpha, valid
+
+
+def _grads(fn, *maps):
+    leaves = [m.clone().requires_grad_(True) for m in maps]
+    out = fn(*leaves)
+    return out.detach(), torch.autograd.grad(out, leaves)
+
+
+@needs_kernel
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
+@pytest.mark.parametrize("with_conf", [False, True])
+@pytest.mark.parametrize("synthetic", [False, True])
+def test_depth_term_matches_the_oracle(dtype, tol, with_conf, synthetic):
+    pred, target, conf, _, _ = _depth_maps(dtype)
+    c = conf if with_conf else None
+    ref, (g_ref,) = _grads(lambda p: L.depth_term(p, target, synthetic, 0.7, 0.5, c), pred)
+    out, (g,) = _grads(lambda p: P.depth_term(p, target, synthetic, 0.7, 0.5, c), pred)
+    assert float(ref) > 0 and float(g_ref.abs().max()) > 0
+    torch.testing.assert_close(out, ref, rtol=tol, atol=tol)
+    torch.testing.assert_close(g, g_ref, rtol=tol, atol=tol * float(g_ref.abs().max()))
+
+
+@needs_kernel
+def test_depth_term_without_any_target_depth_is_zero():
+    pred, target, conf, _, _ = _depth_maps(torch.float64)
+    out, (g,) = _grads(lambda p: P.depth_term(p, torch.zeros_like(target), False, 1.0, 0.5, conf), pred)
+    assert float(out) == 0.0 and float(g.abs().max()) == 0.0
+
+
+@needs_kernel
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
+@pytest.mark.parametrize("with_valid", [False, True])
+def test_anti_floater_matches_the_oracle(dtype, tol, with_valid):
+    depth, prior, _, alpha, valid = _depth_maps(dtype, seed=1)
+    prior = torch.nan_to_num(prior)
+    v = valid if with_valid else None
+    args = (0.2, 0.5, 0.2, 1.0, v)
+    ref, g_ref = _grads(lambda d, a: L.anti_floater_loss(d, a, prior, *args), depth, alpha)
+    out, g = _grads(lambda d, a: P.anti_floater_loss(d, a, prior, *args), depth, alpha)
+    mask = L.suspicious_mask(depth, alpha, prior, 0.2, 0.5, v)
+    assert 20 < int(mask.sum()) < mask.numel() - 20  # some pixels suspicious, most not
+    torch.testing.assert_close(out, ref, rtol=tol, atol=tol)
+    for a, b in zip(g, g_ref):
+        torch.testing.assert_close(a, b, rtol=tol, atol=tol * float(b.abs().max()))
+
+
+@needs_kernel
+def test_depth_kernels_take_only_cpu_maps_and_fall_back_otherwise():
+    pred, target, conf, alpha, _ = _depth_maps(torch.float32)
+    batch = pred[None]  # not an [H, W] map: the oracle runs (and names the bad shape)
+    with pytest.raises(InputError):
+        P.anti_floater_loss(batch, alpha, target, 0.2, 0.5, 0.2, 1.0)
+    torch.testing.assert_close(P.depth_term(pred, None, False, 1.0, 0.5), pred.sum() * 0.0)

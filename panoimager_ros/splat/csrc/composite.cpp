@@ -296,6 +296,8 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("photometric_forward", &photometric_forward, "the photometric loss term and its gradient (CPU)");
   m.def("adam_step", &adam_step, "one Adam step of all groups, applied only when finite (CPU, float32)");
   m.def("free_space_votes", &free_space_votes, "the prior's free-space check votes of one panorama (CPU)");
+  m.def("depth_l1_forward", &depth_l1_forward, "L_d's depth_l1 and its gradient (CPU)");
+  m.def("anti_floater_forward", &anti_floater_forward, "L_a and its gradients in depth and alpha (CPU)");
   m.def("forward_warp", &forward_warp, "the z-buffered forward warp of a source depth (CPU, float64)");
   m.def("warp_loss_forward", &warp_loss_forward, "one source's L_g from its forward warp, and its gradient (CPU)");
 }

@@ -41,6 +41,12 @@ std::vector<at::Tensor> forward_warp(at::Tensor src_depth, at::Tensor ks, at::Te
 // {supports [M] bool, contradicts [M] bool}.
 std::vector<at::Tensor> free_space_votes(at::Tensor pts, at::Tensor poses, at::Tensor ks, at::Tensor near,
                                          at::Tensor far, double tol);
+// L_d's depth_l1 and L_a with their gradients (see depth_terms.cpp): {loss [], d/d pred [H, W] (empty without grad)};
+// {loss [], d/d depth, d/d alpha}. conf / valid: [H, W] or empty.
+std::vector<at::Tensor> depth_l1_forward(at::Tensor pred, at::Tensor target, at::Tensor conf, bool grad);
+std::vector<at::Tensor> anti_floater_forward(at::Tensor depth, at::Tensor alpha, at::Tensor prior, at::Tensor valid,
+                                             double tau_d, double a0, double lambda_alpha, double lambda_d,
+                                             bool grad);
 // One Adam step of every group, applied only when all new values are finite (see adam.cpp); true when applied.
 bool adam_step(std::vector<at::Tensor> params, std::vector<at::Tensor> grads, std::vector<at::Tensor> exp_avg,
                std::vector<at::Tensor> exp_avg_sq, std::vector<double> lr, std::vector<int64_t> step, double b1,
