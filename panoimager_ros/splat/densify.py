@@ -220,7 +220,8 @@ def accumulate(state: DensifyState, meta: dict[str, Any], n: int, image_hw: tupl
 
 
 def full_render_meta(meta: dict[str, Any]) -> dict[str, Any]:
-    """Per-Gaussian render meta of a subset render scattered back to all N rows (call after backward).
+    """Per-Gaussian render meta of a subset render scattered back to all N rows (call after backward);
+    the oracle of :func:`accumulate`'s in-place subset path (test_densify.py).
 
     ``meta["subset"]`` [K] int64 indices of the rendered Gaussians (None: meta is returned as is) and
     ``meta["num_gaussians"]`` N; means2d becomes a zero [N, 2] leaf whose .grad holds the subset's
