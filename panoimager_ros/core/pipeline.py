@@ -169,7 +169,7 @@ def _free_space_kernel() -> PanoVotes | None:
     from panoimager_ros.splat.rasterize_cpp import load_extension
 
     ext = load_extension()
-    if ext is None or not hasattr(ext, "free_space_votes"):
+    if ext is None:
         return None
 
     def votes(pts: np.ndarray, cam_from_world: np.ndarray, k: np.ndarray, near: np.ndarray, far: np.ndarray,

@@ -44,8 +44,7 @@ def record(out_dir: Path, preset: str, scene: str, steps: list[int], height: int
     from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
     ext = rasterize_cpp._kernel()
-    if hasattr(ext, "composite_simd"):
-        ext.composite_simd(False)  # recordings hold the scalar walk's results (check_same compares bitwise)
+    ext.composite_simd(False)  # recordings hold the scalar walk's results (check_same compares bitwise)
     out_dir.mkdir(parents=True, exist_ok=True)
     calls, pending, written = {"backward": 0}, {}, []
 
@@ -102,24 +101,15 @@ def check_same(ext: Any, rec: dict[str, list[Any]], simd: bool) -> None:
         raise SystemExit("bench_kernels: this build's forward differs from the recorded one; not a speed comparison")
 
 
-def _check_old(ext: Any, rec: dict[str, list[Any]]) -> None:
-    out = _calls(ext, rec)["forward"]()
-    if not (torch.equal(out[2], rec["backward"][6]) and torch.equal(out[3], rec["backward"][7])):
-        raise SystemExit("bench_kernels: this build's forward differs from the recorded one; not a speed comparison")
-
-
 def time_inputs(paths: list[Path], rounds: int, simd: bool = True) -> dict[str, Any]:
     """Minimum and median (over rounds) of the summed per-step time of each part, in ms; ``simd`` False
-    times the scalar compositing walk (where the build has both, csrc/composite_simd.cpp).
+    times the scalar compositing walk (the AVX2 one, csrc/composite_simd.cpp, needs a CPU with AVX2 + FMA).
     """
     ext = rasterize_cpp._kernel()
+    simd = simd and bool(ext.composite_simd_supported())
     recs = [torch.load(p) for p in paths]
-    simd = simd and hasattr(ext, "composite_simd")  # builds before the AVX2 walk have the scalar one only
     for rec in recs:
-        if hasattr(ext, "composite_simd"):
-            check_same(ext, rec, simd)
-        else:
-            _check_old(ext, rec)
+        check_same(ext, rec, simd)
     per_part: dict[str, list[float]] = {p: [] for p in PARTS}
     for _ in range(rounds):
         for part in PARTS:

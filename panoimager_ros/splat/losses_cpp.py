@@ -139,7 +139,7 @@ def forward_splat(src_depth: Tensor, K_src: Tensor, cam_from_world_src: Tensor, 
                   cam_from_world_dst: Tensor, dst_hw: tuple[int, int], near: float = 1e-3) -> ForwardSplat:
     """:func:`.losses.forward_splat` with the z-buffer in one kernel pass (CPU; elsewhere the oracle itself)."""
     ext = load_extension()
-    if ext is None or not hasattr(ext, "forward_warp") or src_depth.device.type != "cpu":
+    if ext is None or src_depth.device.type != "cpu":
         return L.forward_splat(src_depth, K_src, cam_from_world_src, K_dst, cam_from_world_dst, dst_hw, near)
     with torch.no_grad():
         src = torch.as_tensor(src_depth, dtype=torch.float64).contiguous()
@@ -217,5 +217,5 @@ def anti_floater_loss(rendered_depth: Tensor, rendered_alpha: Tensor, prior_dept
 def _kernel_takes(depth: Tensor) -> bool:
     """Whether the depth-term kernels run on this map: built, CPU, a floating [H, W] map."""
     ext = load_extension()
-    return (ext is not None and hasattr(ext, "depth_l1_forward") and depth.device.type == "cpu"
+    return (ext is not None and depth.device.type == "cpu"
             and depth.dim() == 2 and depth.dtype in (torch.float32, torch.float64))

@@ -31,21 +31,16 @@ struct Conic {
 // the block (xa > 0), and so on. The other edges cannot hold it: at the edge's own minimum the form
 // decreases into the rectangle (its slope across the edge there is dx det / c, or dy det / a), and a
 // corner is shared with a facing edge unless it is the mean itself. A form that is not positive definite
-// takes all four edges, as the reference (rasterize_ref._block_hits) does the same.
+// takes all four edges; the reference (rasterize_ref._block_form_minimum) does the same.
 template <typename T>
 bool block_hit(const Conic<T>& q, bool pd, T mx, T my, T x0, T y0, T edge, T log_thresh) {
   const T xa = x0 - mx, ya = y0 - my, xb = xa + (edge - T(1)), yb = ya + (edge - T(1));
   if (xa <= T(0) && xb >= T(0) && ya <= T(0) && yb >= T(0)) return T(-0.5) * T(0) >= log_thresh;
-  if (!pd) {
-    const T m = std::min(std::min(q.on_x_edge(xa, ya, yb), q.on_x_edge(xb, ya, yb)),
-                         std::min(q.on_y_edge(ya, xa, xb), q.on_y_edge(yb, xa, xb)));
-    return T(-0.5) * m >= log_thresh;
-  }
   T m = std::numeric_limits<T>::infinity();
-  if (xa > T(0)) m = std::min(m, q.on_x_edge(xa, ya, yb));
-  if (xb < T(0)) m = std::min(m, q.on_x_edge(xb, ya, yb));
-  if (ya > T(0)) m = std::min(m, q.on_y_edge(ya, xa, xb));
-  if (yb < T(0)) m = std::min(m, q.on_y_edge(yb, xa, xb));
+  if (!pd || xa > T(0)) m = std::min(m, q.on_x_edge(xa, ya, yb));
+  if (!pd || xb < T(0)) m = std::min(m, q.on_x_edge(xb, ya, yb));
+  if (!pd || ya > T(0)) m = std::min(m, q.on_y_edge(ya, xa, xb));
+  if (!pd || yb < T(0)) m = std::min(m, q.on_y_edge(yb, xa, xb));
   return T(-0.5) * m >= log_thresh;
 }
 

@@ -31,6 +31,26 @@ namespace {
 
 using namespace pano_composite;  // NOLINT: the shared definitions (composite_common.h)
 
+// One Gaussian of the scalar walk, in the float type T.
+template <typename T>
+struct Gauss {
+  T mx, my, a, b, c, o;
+  T skip_below;  // power below this gives alpha < alpha_min for sure (1e-3 margin): skip without exp
+  const T* f;
+};
+
+template <typename T>
+inline Gauss<T> load_gauss(int64_t g, const T* m2d, const T* con, const T* opa, const T* feats, int64_t F,
+                           double skip_below) {
+  return {m2d[2 * g], m2d[2 * g + 1], con[3 * g], con[3 * g + 1], con[3 * g + 2], opa[g], T(skip_below), feats + g * F};
+}
+
+template <typename T>
+inline T gauss_power(const Gauss<T>& q, T dx, T dy) {
+  T p = T(-0.5) * (q.a * dx * dx + q.c * dy * dy) - q.b * dx * dy;
+  return p > T(0) ? T(0) : p;
+}
+
 template <typename T, int FF>
 void forward_block(const Params& P, int64_t b, const int64_t* offs, const int64_t* ids, const T* m2d,
                    const T* con, const T* opa, const T* feats, const Window* win, T* out, T* alpha, T* t_final,
@@ -226,14 +246,13 @@ void backward_all(const Params& P, const at::Tensor& m2d, const at::Tensor& con,
 #pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads())
     for (int64_t b = 0; b < n_blocks; ++b) block_fn(P, b, pof, pid, pm, pc, po, pf, win.data(), pt, pl, pgo, pga, pb);
   };
-  bool done = false;
-  if constexpr (std::is_same_v<T, float>) {
-    if (simd::usable(P)) {
-      run(simd::backward_block);
-      done = true;
+  auto blocks = [&] {  // the AVX2 walk where it applies, else the scalar one
+    if constexpr (std::is_same_v<T, float>) {
+      if (simd::usable(P)) return run(simd::backward_block);
     }
-  }
-  if (!done) with_feat_dim(P.feat_dim, [&](auto ff) { run(backward_block<T, decltype(ff)::value>); });
+    with_feat_dim(P.feat_dim, [&](auto ff) { run(backward_block<T, decltype(ff)::value>); });
+  };
+  blocks();
   // serial reduction in pair order: bitwise reproducible whatever the thread count or schedule
   T* pg = grads.data_ptr<T>();
   const int64_t n_pairs = ids.size(0);

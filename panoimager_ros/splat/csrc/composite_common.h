@@ -20,25 +20,6 @@ struct Params {
   double alpha_max, alpha_min, t_min;
 };
 
-template <typename T>
-struct Gauss {
-  T mx, my, a, b, c, o;
-  T skip_below;  // power below this gives alpha < alpha_min for sure (1e-3 margin): skip without exp
-  const T* f;
-};
-
-template <typename T>
-inline Gauss<T> load_gauss(int64_t g, const T* m2d, const T* con, const T* opa, const T* feats, int64_t F,
-                           double skip_below) {
-  return {m2d[2 * g], m2d[2 * g + 1], con[3 * g], con[3 * g + 1], con[3 * g + 2], opa[g], T(skip_below), feats + g * F};
-}
-
-template <typename T>
-inline T gauss_power(const Gauss<T>& q, T dx, T dy) {
-  T p = T(-0.5) * (q.a * dx * dx + q.c * dy * dy) - q.b * dx * dy;
-  return p > T(0) ? T(0) : p;
-}
-
 // Half extents (in pixels) of the ellipse where a Gaussian's power can reach its skip_below:
 // {d : a dx^2 + 2 b dx dy + c dy^2 <= r2}, r2 = -2 skip_below, spans |dx| <= sqrt(r2 c / det),
 // |dy| <= sqrt(r2 a / det) (det = ac - b^2). Pixels outside are skipped by the walk anyway
@@ -47,7 +28,7 @@ inline T gauss_power(const Gauss<T>& q, T dx, T dy) {
 // positive definite gets an unbounded one.
 struct Window {
   double hx, hy;
-  double skip_below;  // as Gauss::skip_below, computed once per Gaussian
+  double skip_below;  // power below this gives alpha < alpha_min for sure (1e-3 margin); once per Gaussian
 };
 
 template <typename T>

@@ -30,7 +30,6 @@ namespace {
 std::atomic<bool> g_enabled{true};  // set_enabled(false) forces the scalar walk (tests, benchmarks)
 constexpr int kEdge = 8;            // the block edge this path handles: a row is one vector of 8 floats
 constexpr int kPix = kEdge * kEdge;
-constexpr int kGradCols = 6;  // means2d (2) + conics (3) + opacity (1), features follow (as composite.cpp)
 
 }  // namespace
 
