@@ -96,10 +96,47 @@ class LossSwitches:
 
 
 @dataclass
+class ConvergenceStop:
+    """Stop the fit before ``splat.iterations`` when the loss no longer improves (off by default).
+
+    An epoch is one pass over the views: every ``n_views`` rendered views (of good steps) close one, and
+    its mean total loss is compared with the previous epoch's (views differ in loss, so single steps say
+    little). Epochs are judged only from ``min_fraction`` of the steps on and after the coarse steps
+    (``splat.coarse_fraction``); an epoch with an opacity reset starts the count over. Stopping early
+    leaves the means' learning rate where its decay (defined against ``splat.iterations``) has got to,
+    and the last densification may be up to ``densify.interval`` steps before the stop.
+    """
+
+    enabled: bool = False  # master switch; False: the fit runs all splat.iterations steps
+    min_fraction: float = 0.5  # never stop before this fraction of splat.iterations
+    tolerance: float = 0.002  # an epoch is flat when its mean total loss fell by less than this (relative)
+    patience: int = 2  # stop after this many consecutive flat epochs
+
+    def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad field (full dotted key)."""
+        if not isinstance(self.enabled, bool):
+            raise ConfigError("splat.convergence.enabled", f"must be true or false, got {self.enabled!r}")
+        if not (math.isfinite(self.min_fraction) and 0.0 <= self.min_fraction <= 1.0):
+            raise ConfigError("splat.convergence.min_fraction", f"must lie in [0, 1], got {self.min_fraction}")
+        if not (math.isfinite(self.tolerance) and self.tolerance >= 0.0):
+            raise ConfigError("splat.convergence.tolerance", f"must be a finite number >= 0, got {self.tolerance}")
+        if not isinstance(self.patience, int) or isinstance(self.patience, bool) or self.patience < 1:
+            raise ConfigError("splat.convergence.patience", f"must be an integer >= 1, got {self.patience!r}")
+
+
+@dataclass
 class SplatConfig:
     """Everything `fit_gaussians` needs besides the views."""
 
-    iterations: int = 1500  # optimisation steps (one view per step); the default preset (fast 900, quality 5000)
+    iterations: int = 1500  # optimiser (Adam) steps, each of views_per_step views; the default preset (fast 900,
+    #   quality 5000). The densify schedule, the means' lr decay and pose_refine.start_fraction count these steps
+    views_per_step: int = 1  # views rendered per optimiser step: their losses are averaged (one backward per view,
+    #   the gradients summed), then one Adam step and one pose-refiner step; 1 = one view per step. Clamped to the
+    #   number of views; densification statistics are gathered from every rendered view
+    convergence: ConvergenceStop = field(default_factory=ConvergenceStop)  # stop early on a flat loss (off)
     seed: int = 0  # seeds torch and the numpy Generator (init sampling, view order)
     init_budget: int = 40_000  # at most this many Gaussians from the back-projected depth
     init_opacity: float = 0.5  # opacity of the initial Gaussians (paper range 0.1-0.5; the top end covers the
@@ -165,4 +202,11 @@ class SplatConfig:
         self.densify.validate()
         self.fallback.validate()
         self.pose_refine.validate()
+        self._validate_step_policy()
         return self
+
+    def _validate_step_policy(self) -> None:
+        vps = self.views_per_step
+        if not isinstance(vps, int) or isinstance(vps, bool) or vps < 1:
+            raise ConfigError("splat.views_per_step", f"must be an integer >= 1, got {vps!r}")
+        self.convergence.validate()

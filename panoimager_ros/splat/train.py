@@ -1,9 +1,10 @@
 """Fit 3D Gaussians to captured and synthesized views (paper Ω4).
 
-``L = lambda_c L_c + lambda_d L_d + lambda_g L_g + lambda_a L_a``, one view per step in a
-seeded random order (reshuffled every epoch). Adam with one param group per parameter,
-exponential decay of the means' learning rate, adaptive density control from
-:mod:`.densify`. Every step is checked for NaN/Inf in the loss terms, the gradients and the
+``L = lambda_c L_c + lambda_d L_d + lambda_g L_g + lambda_a L_a``, ``splat.views_per_step`` views
+(default one) per step in a seeded random order (reshuffled every epoch, :mod:`.schedule`), their
+losses averaged; ``splat.convergence`` may end the fit early on a flat epoch loss. Adam with one
+param group per parameter, exponential decay of the means' learning rate, adaptive density
+control from :mod:`.densify`. Every step is checked for NaN/Inf in the loss terms, the gradients and the
 parameters; a bad step is skipped (and the parameters restored), and the fit stops cleanly
 after ``cfg.max_bad_steps`` consecutive bad steps, so the returned model is always finite.
 """
@@ -26,7 +27,7 @@ from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
 from panoimager_ros.splat import losses_cpp
 from panoimager_ros.splat.config import SplatConfig
-from panoimager_ros.splat.densify import DensifyState
+from panoimager_ros.splat.densify import DensifyState, accumulate
 from panoimager_ros.splat.lg_sources import WarpCache, lg_sources
 from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candidates, make_optimizer
 from panoimager_ros.splat.optim import Adam, OptimizerLike
@@ -34,6 +35,7 @@ from panoimager_ros.splat.pose_refine import PoseRefiner, make_refiner
 from panoimager_ros.splat.rasterize import RasterBackend, RenderOutput, render, resolve_backend
 from panoimager_ros.splat.rasterize_cpp import frustum_candidates_cpp
 from panoimager_ros.splat.scale import normalise_views, rescale_model
+from panoimager_ros.splat.schedule import ConvergenceTracker, ViewOrder
 from panoimager_ros.splat.views import PreparedView, TrainView, downscale_view, prepare_view, validate_view
 
 TERMS = ("L_c", "L_d", "L_g", "L_a")
@@ -131,6 +133,9 @@ class _Loop:
     refiner: PoseRefiner | None = None  # the panoramas' pose corrections, when enabled
     warps: WarpCache = field(default_factory=lambda: WarpCache(0.0))  # L_g's kept forward warps
     coarse_steps: int = 0  # the first steps drawn at half resolution (splat.coarse_fraction)
+    views_per_step: int = 1  # splat.views_per_step, clamped to the number of views
+    views_rendered: int = 0  # views rendered over the fit (steps_run x views_per_step)
+    convergence: ConvergenceTracker | None = None  # epoch losses and splat.convergence's stop rule
 
 
 def _means_lr(cfg: SplatConfig, extent: float, step: int) -> float:
@@ -178,11 +183,12 @@ def _bad_step(loop: _Loop, step: int, what: str, cfg: SplatConfig) -> bool:
     return False
 
 
-def _one_step(model: GaussianModel, opt: Adam, pv: PreparedView, views: Sequence[PreparedView],
-              cfg: SplatConfig, bg: Tensor, warps: WarpCache | None = None,
-              ) -> tuple[str | None, dict[str, float], dict[str, Any]]:
-    """Render, loss, backward, Adam step. Returns (what was non-finite or None, term values, render meta)."""
-    opt.zero_grad(set_to_none=True)
+def _view_pass(model: GaussianModel, pv: PreparedView, views: Sequence[PreparedView], cfg: SplatConfig,
+               bg: Tensor, warps: WarpCache | None, b: int) -> tuple[str | None, dict[str, float], dict[str, Any]]:
+    """Render pv, its loss, and the backward of loss / b (one of a step's b views). Returns (what was
+    non-finite or None, term values, render meta); the meta's screen-space gradient is that of the view's
+    own loss, as the densification statistics expect (gsplat scales a batch's alike).
+    """
     out = _render(model, pv, cfg, bg)
     cfg.densify.step_pre_backward(out.meta)
     terms = step_terms(model, out, pv, views, cfg, warps)
@@ -191,15 +197,48 @@ def _one_step(model: GaussianModel, opt: Adam, pv: PreparedView, views: Sequence
     values["total"] = float(total.detach())
     bad = first_non_finite({**terms, "total": total}, model, check_grads=False)
     if bad is None:
-        total.backward()
-        bad = first_non_finite({}, model, check_grads=True)
+        (total if b == 1 else total / b).backward()
+        m2d = out.meta.get("means2d")
+        if b > 1 and isinstance(m2d, Tensor) and m2d.grad is not None:
+            m2d.grad.mul_(b)
+    return bad, values, out.meta
+
+
+def _mean_values(per_view: list[dict[str, float]]) -> dict[str, float]:
+    if len(per_view) == 1:
+        return per_view[0]
+    return {k: sum(v.get(k, 0.0) for v in per_view) / len(per_view) for k in per_view[0]}
+
+
+def _one_step(model: GaussianModel, opt: Adam, pvs: Sequence[PreparedView], views: Sequence[PreparedView],
+              cfg: SplatConfig, bg: Tensor, warps: WarpCache | None = None, ks: Sequence[int] = (),
+              refiner: PoseRefiner | None = None) -> tuple[str | None, dict[str, float], list[dict[str, Any]]]:
+    """Render each of pvs, the mean of their losses (one backward per view), one Adam step. Returns (what
+    was non-finite or None, term values averaged over the views, the render metas). With a refiner, the
+    view ``ks[i]`` is drawn at its differentiable refined pose (the refiner's step is the caller's).
+    """
+    opt.zero_grad(set_to_none=True)
+    per_view, metas = [], []
+    for i, pv in enumerate(pvs):
+        if refiner is not None:
+            pv.cam = refiner.refined_cam(ks[i])  # differentiable in the panorama's correction
+        bad, values, meta = _view_pass(model, pv, views, cfg, bg, warps, len(pvs))
+        per_view.append(values)
+        metas.append(meta)  # a subset render's meta: densify.accumulate adds its rows in place
+        if bad is not None:
+            opt.zero_grad(set_to_none=True)
+            return bad, _mean_values(per_view), metas
+        if refiner is not None and len(pvs) > 1:
+            pv.cam = pv.cam.detach()  # the batch's other views may use it as an L_g source
+    values = _mean_values(per_view)
+    bad = first_non_finite({}, model, check_grads=True)
     if bad is not None:
         opt.zero_grad(set_to_none=True)
-        return bad, values, out.meta
+        return bad, values, metas
     if not opt.step_if_finite():
         opt.state.clear()  # Adam moments may have absorbed the bad update
-        return "parameters after the optimizer step", values, out.meta
-    return None, values, out.meta  # a subset render's meta: densify.accumulate adds its rows in place
+        return "parameters after the optimizer step", values, metas
+    return None, values, metas
 
 
 def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCallback | None = None,
@@ -244,10 +283,13 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
             "steps_run": loop.steps_run, "init": model.init_info.get("init", "given"), "init_info": model.init_info,
             "scene_extent": extent, "densify": loop.densify_counts, "lg_sources": [p.sources for p in prepared],
             "n_views": len(prepared), "world_scale": world_scale,
-            "coarse_steps": loop.coarse_steps,
+            "coarse_steps": loop.coarse_steps, "views_per_step": loop.views_per_step,
+            "views_rendered": loop.views_rendered,
+            "epoch_losses": [] if loop.convergence is None else loop.convergence.epoch_means,
             "lg_warps": {"kept_mb": loop.warps.used_bytes / 1e6, "hits": loop.warps.hits, "misses": loop.warps.misses},
             "timings": {"init_s": t_init, "train_s": t_total - t_init,
-                        "per_step_ms": 1000.0 * (t_total - t_init) / max(loop.steps_run, 1)}}
+                        "per_step_ms": 1000.0 * (t_total - t_init) / max(loop.steps_run, 1),
+                        "per_view_ms": 1000.0 * (t_total - t_init) / max(loop.views_rendered, 1)}}
     corrections = loop.refiner.corrections(world_scale) if loop.refiner is not None else {}
     return FitResult(model=rescale_model(model, 1.0 / world_scale), diagnostics=diag, pose_corrections=corrections)
 
@@ -286,48 +328,71 @@ def _run(model: GaussianModel, opt: Adam, state: DensifyState, fine: list[Prepar
     bg = torch.tensor(cfg.background, dtype=torch.float32, device=dev)
     loop.coarse_steps = coarse_steps = int(cfg.coarse_fraction * cfg.iterations) if coarse is not None else 0
     every = max(1, cfg.iterations // 20)
-    order: list[int] = []
+    b = loop.views_per_step = min(cfg.views_per_step, len(fine))
+    order = ViewOrder(rng, len(fine))
+    start = max(math.ceil(cfg.convergence.min_fraction * cfg.iterations),
+                coarse_steps + math.ceil(len(fine) / b) if coarse_steps else 0)
+    loop.convergence = ConvergenceTracker(cfg.convergence, len(fine), start)
     for step in range(cfg.iterations):
         if cancel is not None:
             cancel.raise_if_cancelled(f"splat step {step}")
-        if not order:
-            order = list(rng.permutation(len(fine)))
-        k = order.pop()
+        ks = order.draw(b)
         views = coarse if coarse is not None and step < coarse_steps else fine
-        pv = views[k]
+        pvs = [views[k] for k in ks]
         for group in opt.param_groups:
             if group["name"] == "means":
                 group["lr"] = _means_lr(cfg, extent, step)
         refiner = loop.refiner if step >= cfg.pose_refine.start_fraction * cfg.iterations else None
+        bad, values, metas = _one_step(model, opt, pvs, views, cfg, bg, loop.warps, ks, refiner)
         if refiner is not None:
-            pv.cam = refiner.refined_cam(k)  # differentiable in the panorama's correction
-        bad, values, meta = _one_step(model, opt, pv, views, cfg, bg, loop.warps)
-        if refiner is not None:
-            if bad is None:
-                refiner.step()
-            else:
-                refiner.optimizer.zero_grad(set_to_none=True)
-            pv.cam = refiner.refined_cam(k).detach()  # what L_g's sources and the next draw see
+            _refiner_step(refiner, bad is None, ks, pvs)
         loop.steps_run = step + 1
+        loop.views_rendered += len(metas)
         if bad is not None:
             if _bad_step(loop, step, bad, cfg):
                 break
-        else:
-            _after_good_step(loop, model, opt, state, meta, values, step, pv.hw, cfg)
+        elif _after_good_step(loop, model, opt, state, metas, values, step, pvs[0].hw, cfg):
+            if progress is not None:
+                progress("splat", 1.0, f"{loop.stop_reason}; loss {values['total']:.4f} {model.num_gaussians} "
+                                       "Gaussians")
+            break
         if progress is not None and ((step + 1) % every == 0 or step + 1 == cfg.iterations):
             progress("splat", (step + 1) / cfg.iterations,
                      f"step {step + 1}/{cfg.iterations} loss {values['total']:.4f} {model.num_gaussians} Gaussians")
 
 
+def _refiner_step(refiner: PoseRefiner, good: bool, ks: Sequence[int], pvs: Sequence[PreparedView]) -> None:
+    """One step of the pose corrections after a good step (else their gradients are dropped); the views'
+    poses become the corrected ones, detached: what L_g's sources and the next draw see.
+    """
+    if good:
+        refiner.step()
+    else:
+        refiner.optimizer.zero_grad(set_to_none=True)
+    for k, pv in zip(ks, pvs):
+        pv.cam = refiner.refined_cam(k).detach()
+
+
 def _after_good_step(loop: _Loop, model: GaussianModel, opt: OptimizerLike, state: DensifyState,
-                     meta: dict[str, Any], values: dict[str, float], step: int, hw: tuple[int, int],
-                     cfg: SplatConfig) -> None:
-    """Log the term values and run the densification schedule."""
+                     metas: list[dict[str, Any]], values: dict[str, float], step: int, hw: tuple[int, int],
+                     cfg: SplatConfig) -> bool:
+    """Log the term values, run the densification schedule (statistics from every rendered view, events
+    by step), and feed the convergence rule; True when the fit has converged (``loop.stop_reason`` set).
+    """
     loop.consecutive_bad = 0
     if step % cfg.log_every == 0:
         loop.logged_steps.append(step)
         for k in loop.history:
             loop.history[k].append(values.get(k, 0.0))
-    fired = cfg.densify.step_post_backward(model, opt, state, meta, step, image_hw=hw)
+    policy = cfg.densify
+    if policy.enabled and step <= policy.stop_iter:  # all but the last view; step_post_backward adds that one
+        for meta in metas[:-1]:
+            accumulate(state, meta, model.num_gaussians, hw)
+    fired = policy.step_post_backward(model, opt, state, metas[-1], step, image_hw=hw)
     for k, n in fired.items():
         loop.densify_counts[k] += n
+    conv = loop.convergence
+    if conv is not None and conv.add(values["total"], len(metas), step, loop.densify_counts["reset"]):
+        loop.stop_reason = conv.reason(step)
+        return True
+    return False

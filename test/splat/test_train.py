@@ -255,9 +255,9 @@ def test_coarse_to_fine_draws_half_resolution_views_first(scene, monkeypatch):
     sizes = []
     real = T._one_step
 
-    def spy(model, opt, pv, *args, **kwargs):
-        sizes.append(pv.hw)
-        return real(model, opt, pv, *args, **kwargs)
+    def spy(model, opt, pvs, *args, **kwargs):
+        sizes.extend(pv.hw for pv in pvs)
+        return real(model, opt, pvs, *args, **kwargs)
 
     monkeypatch.setattr(T, "_one_step", spy)
     res = T.fit_gaussians(views, _cfg(8, coarse_fraction=0.5), init=_perturbed(gt))
