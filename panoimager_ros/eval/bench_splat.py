@@ -5,7 +5,9 @@
 Prints, per configuration (and per seed with ``--seeds``): captured-view PSNR / SSIM (every input
 chart rendered at its prior pose vs the chart image), held-out PSNR / SSIM (pinhole FoV-90 views at
 ``capture.held_out`` poses, several directions each, vs ground-truth renders), iterations/s (wall and
-per CPU second), the pipeline's wall and CPU time, peak RSS and the Gaussian count. ``--ablation`` runs the columns
+per CPU second), the views rendered and why the fit stopped (``splat.views_per_step``,
+``splat.convergence``; the ``--json`` rows also hold the epoch mean losses), the fit's wall time, the
+pipeline's wall and CPU time, peak RSS and the Gaussian count. ``--ablation`` runs the columns
 L_c+L_d, +L_g, +L_a, all and w/o completion. Held-out poses are in the ground-truth world, so the
 numbers mean something only for a prior whose world is the ground truth (``oracle``).
 
@@ -191,6 +193,8 @@ def run_one(capture: Any, args: argparse.Namespace, overrides: Sequence[str]) ->
     row.update(pipeline_wall_s=wall, pipeline_cpu_s=cpu, splat_wall_s=splat_wall, splat_cpu_s=fit_cpu,
                cpu_ms_per_step=1000.0 * fit_cpu / steps,
                it_per_s=steps / max(diag["timings"]["train_s"], 1e-9), steps=steps,
+               views_rendered=int(diag.get("views_rendered", steps)), stop_reason=str(diag["stop_reason"]),
+               epoch_losses=[round(float(x), 6) for x in diag.get("epoch_losses", [])],
                n_gaussians=int(result.fit.model.num_gaussians), n_views=int(diag["n_views"]),
                stage_wall_s={k: round(v, 1) for k, v in result.timings.items()}, densify=diag["densify"],
                peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
@@ -219,7 +223,9 @@ def _print_row(name: str, row: dict[str, Any]) -> None:
     print(f"[{name}] captured PSNR {row['captured_psnr']:.2f} dB SSIM {row['captured_ssim']:.4f} | held-out PSNR "
           f"{row['heldout_psnr']:.2f} dB SSIM {row['heldout_ssim']:.4f} | off-surface "
           f"{_fmt(row.get('off_surface_5cm'))} | {row['it_per_s']:.2f} it/s "
-          f"({row['steps']} steps) | pipeline {row['pipeline_wall_s']:.0f} s wall, {row['pipeline_cpu_s']:.0f} s CPU "
+          f"({row['steps']} steps, {row['views_rendered']} views, {row['stop_reason']}) | "
+          f"fit {row['splat_wall_s']:.1f} s wall | pipeline {row['pipeline_wall_s']:.0f} s wall, "
+          f"{row['pipeline_cpu_s']:.0f} s CPU "
           f"| fit CPU {row['cpu_ms_per_step']:.0f} ms/step | stages {row['stage_wall_s']} | "
           f"{row['n_gaussians']} Gaussians, {row['n_views']} views | "
           f"peak RSS {row['peak_rss_mib']:.0f} MiB | densify {row['densify']}", flush=True)
