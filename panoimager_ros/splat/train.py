@@ -2,11 +2,12 @@
 
 ``L = lambda_c L_c + lambda_d L_d + lambda_g L_g + lambda_a L_a``, ``splat.views_per_step`` views
 (default one) per step in a seeded random order (reshuffled every epoch, :mod:`.schedule`), their
-losses averaged; ``splat.convergence`` may end the fit early on a flat epoch loss. Adam with one
-param group per parameter, exponential decay of the means' learning rate, adaptive density
-control from :mod:`.densify`. Every step is checked for NaN/Inf in the loss terms, the gradients and the
-parameters; a bad step is skipped (and the parameters restored), and the fit stops cleanly
-after ``cfg.max_bad_steps`` consecutive bad steps, so the returned model is always finite.
+losses averaged; ``splat.convergence`` may end the fit early on a flat epoch loss. Adam with
+one param group per parameter, exponential decay of the means' learning rate, adaptive density
+control from :mod:`.densify`. Every step is checked for NaN/Inf in the loss terms, the
+gradients and the parameters; a bad step is skipped (and the parameters restored), and the fit
+stops cleanly after ``cfg.max_bad_steps`` consecutive bad steps, so the returned model is
+always finite.
 """
 
 from __future__ import annotations
