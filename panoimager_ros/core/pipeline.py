@@ -18,6 +18,7 @@ import numpy as np
 
 from panoimager_ros.core.config import PipelineConfig
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.pose_pass import run_pose_pass
 from panoimager_ros.core.types import (
     CancelToken,
     Chart,
@@ -112,11 +113,15 @@ def run_pipeline(
     regime = _motion_regime(prior, cfg, warnings)
     cancel.raise_if_cancelled("prior")
 
+    fit_cfg = with_pose_refine_resolved(cfg, regime, prior)
+    prior, pose_pass = run_pose_pass(panos, charts, prior, fit_cfg, report, cancel, timings)
+    cancel.raise_if_cancelled("pose pass")
+
     completion = _run_completion(panos, charts, prior, cfg, report, cancel, timings)
     cancel.raise_if_cancelled("completion")
 
-    fit = _run_splat(charts, prior, completion, with_pose_refine_resolved(cfg, regime, prior), report, cancel,
-                     timings)
+    fit = _run_splat(charts, prior, completion, fit_cfg, report, cancel, timings)
+    fit.diagnostics["pose_pass"] = pose_pass
     warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
     prior = refined_prior(prior, charts, fit)
     result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime)
@@ -186,17 +191,24 @@ def prior_stage(panos: list[Panorama], charts: list[Chart], cfg: PipelineConfig,
     """The prior, minus the panoramas it could not register, with its depth free-space checked."""
     prior = _run_prior(panos, charts, cfg, report, timings)
     panos, charts, prior = drop_unregistered(panos, charts, prior, warnings)
-    if cfg.prior.consistency.enabled:
-        from panoimager_ros.prior.consistency import free_space_check
+    return panos, charts, free_space_checked(prior, charts, cfg, report, timings)
 
-        t0 = time.perf_counter()
-        prior, stats = free_space_check(prior, [c.pano_index for c in charts], cfg.prior.consistency,
-                                        votes=_free_space_kernel())
-        prior.diagnostics.extra["consistency"] = stats
-        timings["prior"] = timings.get("prior", 0.0) + time.perf_counter() - t0
-        report("prior", 1.0, f"free-space check: {stats['dropped_frac']:.1%} of "
-                             f"{int(stats['checked'])} depth pixels contradicted by the other panoramas")
-    return panos, charts, prior
+
+def free_space_checked(prior: PriorResult, charts: list[Chart], cfg: PipelineConfig, report: ProgressCallback,
+                       timings: dict[str, float]) -> PriorResult:
+    """The prior's chart depth with what the other panoramas see through removed (``prior.consistency``)."""
+    if not cfg.prior.consistency.enabled:
+        return prior
+    from panoimager_ros.prior.consistency import free_space_check
+
+    t0 = time.perf_counter()
+    prior, stats = free_space_check(prior, [c.pano_index for c in charts], cfg.prior.consistency,
+                                    votes=_free_space_kernel())
+    prior.diagnostics.extra["consistency"] = stats
+    timings["prior"] = timings.get("prior", 0.0) + time.perf_counter() - t0
+    report("prior", 1.0, f"free-space check: {stats['dropped_frac']:.1%} of "
+                         f"{int(stats['checked'])} depth pixels contradicted by the other panoramas")
+    return prior
 
 
 def drop_unregistered(panos: list[Panorama], charts: list[Chart], prior: PriorResult,

@@ -387,7 +387,7 @@ class ClassicalPrior:
         assert conf is not None  # depth and conf are None together
         depth = [(d * s).astype(np.float32) for d in depth]
         pos = {id(c): k for k, g in enumerate(groups) for c in g}
-        out = [_chart_geometry(c, poses[pos[id(c)]], depth[pos[id(c)]], conf[pos[id(c)]]) for c in charts]
+        out = [chart_geometry(c, poses[pos[id(c)]], depth[pos[id(c)]], conf[pos[id(c)]]) for c in charts]
         st.diag.extra["times_s"] = st.times
         st.diag.extra["num_features"] = [len(f) for f in st.features]
         if st.ignore is not None:
@@ -405,7 +405,8 @@ def _nadir_height(depth: np.ndarray, conf: np.ndarray, cone_deg: float = 25.0) -
     return float(np.median(depth[near] * dirs[..., 1][near]))
 
 
-def _chart_geometry(c: Chart, world_from_pano: np.ndarray, depth: np.ndarray, conf: np.ndarray) -> ChartGeometry:
+def chart_geometry(c: Chart, world_from_pano: np.ndarray, depth: np.ndarray, conf: np.ndarray) -> ChartGeometry:
+    """The chart's pose, K, z-depth and confidence from its panorama's pose, ERP ray depth and confidence."""
     h, w = np.asarray(c.image).shape[:2]
     rot = np.asarray(c.pano_from_chart, dtype=np.float64)
     cam_from_world = invert_pose(world_from_pano @ make_pose(rot, np.zeros(3)))

@@ -11,9 +11,12 @@ view cut from it ``cam_from_world' = cam_from_world @ M`` with
 
     M = [R_d^T | c - R_d^T (c + tau)]          (4, 4), world -> world
 
-so a view needs only its own pose and the group's centre. The first refined panorama is the
-anchor (no correction): the Gaussians fix the rest of the gauge. Synthesized views (no panorama)
-are not refined. ``M`` is handed back in the caller's world units; the pipeline applies
+so a view needs only its own pose and the group's centre. The gauge (``PoseGauge``): with
+``mean`` (the default) every panorama is corrected and, after each step, the mean rotation and
+the mean shift over the panoramas are taken out, so the corrections as a whole neither turn nor
+move the map; with ``anchor`` the first panorama is never corrected. The anchor gauge cannot
+move a panorama whose own pose is the odd one out when it is the anchor (BENCHMARKS §8.6).
+Synthesized views (no panorama) are not refined. ``M`` is handed back in the caller's world units; the pipeline applies
 ``world_from_cam' = inv(M) @ world_from_cam`` to each panorama.
 """
 
@@ -22,7 +25,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import torch
@@ -32,14 +35,56 @@ from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.splat.optim import Adam
 
 
+class PoseGauge(enum.Enum):
+    """What fixes the corrections' common rotation and shift (the map can absorb those)."""
+
+    MEAN = "mean"  # every panorama is corrected; the mean correction is held at zero
+    ANCHOR = "anchor"  # the first panorama is never corrected
+
+
 class PoseRefineMode(enum.Enum):
     """Whether the fit refines the panorama poses."""
 
     OFF = "off"  # the prior's poses are final
-    ON = "on"  # learn one rotation + centre shift per panorama (the first is the anchor)
+    ON = "on"  # learn one rotation + centre shift per panorama (see PoseGauge)
     AUTO = "auto"  # ON when the prior's motion regime is pure rotation or weak parallax, or its pairs are partly
     #   rotation-only models (the pipeline decides: there the prior dropped or barely measured the
     #   translations); fit_gaussians alone: OFF
+
+
+@dataclass
+class PosePassConfig:
+    """The pose pass: before the fit, a short fit on coarse captured views that only serves the poses.
+
+    Where pose refinement is on, the pass refines the prior's poses against a small, coarse map
+    (coarse views keep the photometric gradient of a pose coherent, BENCHMARKS §8.4). Where the
+    prior had triangulated depth from its own (wrong) poses, that depth is measured again with the
+    pass's poses (``remeasure_depth``), so the fit's depth anchors, its initialisation and the
+    completion's warps agree with the poses it starts from. The fit then refines the poses further.
+    """
+
+    fraction: float = 0.4  # steps of the pass, as a fraction of splat.iterations (0 = no pass; default 600)
+    image_downscale: int = 2  # the captured views are reduced by this factor (default preset: 160 -> 80 px)
+    init_budget: int = 12000  # initial Gaussians of the pass's map
+    max_gaussians: int = 25000  # cap of the pass's map
+    remeasure_depth: bool = True  # sweep the prior's depth again with the pass's poses, where the prior had
+    #   triangulated it (the classical prior; not a pure rotation, whose depth the prior never measured)
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad field (full dotted key)."""
+        frac = self.fraction
+        if isinstance(frac, bool) or not isinstance(frac, (int, float)) or not 0.0 <= frac <= 1.0:
+            raise ConfigError("splat.pose_refine.pre_pass.fraction", f"expected a number in [0, 1], got {frac!r}")
+        for key in ("image_downscale", "init_budget", "max_gaussians"):
+            val = getattr(self, key)
+            if isinstance(val, bool) or not isinstance(val, int) or val < 1:
+                raise ConfigError(f"splat.pose_refine.pre_pass.{key}", f"expected an integer >= 1, got {val!r}")
+        if self.init_budget > self.max_gaussians:
+            raise ConfigError("splat.pose_refine.pre_pass.init_budget",
+                              f"expected <= max_gaussians ({self.max_gaussians}), got {self.init_budget}")
+        if not isinstance(self.remeasure_depth, bool):
+            raise ConfigError("splat.pose_refine.pre_pass.remeasure_depth",
+                              f"expected true|false, got {self.remeasure_depth!r}")
 
 
 @dataclass
@@ -53,6 +98,10 @@ class PoseRefineConfig:
     start_fraction: float = 0.1  # corrections start after this fraction of the steps (first a coarse model)
     max_rotation_deg: float = 5.0  # a correction is clamped to this rotation ...
     max_translation: float = 0.25  # ... and this centre shift (fit-world units), so a bad step cannot run away
+    gauge: PoseGauge = PoseGauge.MEAN  # mean: all panoramas corrected, mean correction zero | anchor: the first
+    #   panorama fixed (the gauge before session 10)
+    pre_pass: PosePassConfig = field(default_factory=PosePassConfig)  # a short coarse fit for the poses
+    #   alone before the fit, and the prior's depth measured again with its poses (core/pose_pass.py)
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field (full dotted key)."""
@@ -61,6 +110,11 @@ class PoseRefineConfig:
             if f.name == "mode":
                 if not isinstance(val, PoseRefineMode):
                     raise ConfigError("splat.pose_refine.mode", f"expected off|on|auto, got {val!r}")
+            elif f.name == "gauge":
+                if not isinstance(val, PoseGauge):
+                    raise ConfigError("splat.pose_refine.gauge", f"expected mean|anchor, got {val!r}")
+            elif f.name == "pre_pass":
+                continue  # a node of its own (revalidate checks it)
             elif not (math.isfinite(val) and val >= 0.0):
                 raise ConfigError(f"splat.pose_refine.{f.name}", f"expected a finite number >= 0, got {val}")
         if self.start_fraction >= 1.0:
@@ -103,7 +157,7 @@ class PoseRefiner:
         self.group_of_view = list(groups)
         self.base = [cam.detach() for cam in cams]  # the prior's cam_from_world of every view
         ids = sorted({g for g in groups if g >= 0})
-        self.anchor = ids[0] if ids else None
+        self.anchor = ids[0] if ids and cfg.gauge is PoseGauge.ANCHOR else None
         self.slot = {g: k for k, g in enumerate(ids)}
         centres = torch.zeros(len(ids), 3, dtype=torch.float32, device=device)
         for g, cam in zip(groups, cams):
@@ -116,7 +170,7 @@ class PoseRefiner:
                                {"params": [self.tau], "lr": cfg.lr_translation}], eps=1e-15)
 
     def active(self, view: int) -> bool:
-        """True when the view's pose is corrected (a captured view of a panorama other than the anchor)."""
+        """True when the view's pose is corrected (a captured view of a panorama, not the anchor)."""
         g = self.group_of_view[view]
         return g >= 0 and g != self.anchor
 
@@ -128,12 +182,15 @@ class PoseRefiner:
         return self.base[view] @ correction_matrix(self.omega[k], self.tau[k], self.centres[k])
 
     def step(self) -> None:
-        """Adam step on the corrections (skipped when a gradient is not finite), then clamp them."""
+        """Adam step on the corrections (skipped when a gradient is not finite), the gauge, then the clamps."""
         grads = [p.grad for p in (self.omega, self.tau) if p.grad is not None]
         if grads and all(bool(torch.isfinite(g).all()) for g in grads):
             self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
         with torch.no_grad():
+            if self.anchor is None:  # PoseGauge.MEAN: no common turn or shift of all the panoramas
+                self.omega.sub_(self.omega.mean(dim=0, keepdim=True))
+                self.tau.sub_(self.tau.mean(dim=0, keepdim=True))
             _clamp_rows(self.omega, math.radians(self.cfg.max_rotation_deg))
             _clamp_rows(self.tau, self.cfg.max_translation)
             if not (torch.isfinite(self.omega).all() and torch.isfinite(self.tau).all()):

@@ -11,6 +11,8 @@ import torch
 from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.geometry.se3 import make_pose
 from panoimager_ros.splat.pose_refine import (
+    PoseGauge,
+    PosePassConfig,
     PoseRefineConfig,
     PoseRefineMode,
     PoseRefiner,
@@ -68,7 +70,7 @@ def test_refiner_anchors_the_first_panorama_and_learns_a_shift() -> None:
     cams[1][:3, 3] = torch.tensor([-0.5, 0.0, 0.0])  # panorama 1 at x = 0.5 (prior)
     truth = cams[1].clone()
     truth[:3, 3] -= true_shift  # the real camera is at 0.5 + shift
-    cfg = PoseRefineConfig(mode=PoseRefineMode.ON, lr_rotation=2e-3, lr_translation=5e-3)
+    cfg = PoseRefineConfig(mode=PoseRefineMode.ON, lr_rotation=2e-3, lr_translation=5e-3, gauge=PoseGauge.ANCHOR)
     refiner = make_refiner([0, 1, -1], [cams[0], cams[1], torch.eye(4)], cfg, torch.device("cpu"))
     assert isinstance(refiner, PoseRefiner) and not refiner.active(0) and refiner.active(1) and not refiner.active(2)
     target = pts @ truth[:3, :3].T + truth[:3, 3]
@@ -103,3 +105,41 @@ def test_clamp_bounds_a_runaway_correction_and_config_is_validated() -> None:
     assert make_refiner([0, 1], [torch.eye(4)] * 2, PoseRefineConfig(), torch.device("cpu")) is None  # AUTO: off here
     with pytest.raises(ConfigError, match="start_fraction"):
         PoseRefineConfig(start_fraction=1.0).validate()
+
+
+def test_mean_gauge_corrects_every_panorama_and_keeps_the_mean_correction_zero() -> None:
+    """Panorama 0 is the odd one out (its planted shift is the largest): under the mean gauge it is
+    corrected too, every correction is recovered, and their mean stays zero at every step."""
+    pts = torch.tensor(np.random.default_rng(1).uniform(-2, 2, (200, 3)), dtype=torch.float32)  # [200, 3]
+    shifts = torch.tensor([[0.06, -0.03, 0.02], [-0.03, 0.015, -0.01], [-0.03, 0.015, -0.01]])  # [3, 3], mean 0
+    cams = [torch.eye(4) for _ in range(3)]
+    for k, x in enumerate((0.0, 0.4, -0.4)):
+        cams[k][:3, 3] = torch.tensor([-x, 0.0, 0.0])
+    truths = [c.clone() for c in cams]
+    for t, shift in zip(truths, shifts):
+        t[:3, 3] -= shift  # the real camera k is at its prior centre + shift
+    cfg = PoseRefineConfig(mode=PoseRefineMode.ON, lr_rotation=2e-3, lr_translation=5e-3)
+    assert cfg.gauge is PoseGauge.MEAN  # the default
+    refiner = make_refiner([0, 1, 2], cams, cfg, torch.device("cpu"))
+    assert refiner is not None and refiner.anchor is None and all(refiner.active(k) for k in range(3))
+    targets = [pts @ t[:3, :3].T + t[:3, 3] for t in truths]
+    for it in range(900):
+        k = it % 3
+        cam = refiner.refined_cam(k)
+        ((pts @ cam[:3, :3].T + cam[:3, 3] - targets[k]) ** 2).mean().backward()
+        refiner.step()
+        assert float(refiner.tau.detach().mean(0).norm()) < 1e-6 and float(refiner.omega.detach().mean(0).norm()) < 1e-6
+    for k in range(3):
+        assert torch.allclose(camera_centre(refiner.refined_cam(k)), camera_centre(truths[k]), atol=3e-3)
+    assert float(refiner.tau.detach()[0].norm()) > 0.05  # the first panorama is not an anchor: it moved
+
+
+def test_pose_pass_config_is_validated() -> None:
+    PosePassConfig().validate()
+    for key, bad in (("fraction", -0.1), ("fraction", 1.5), ("image_downscale", 0), ("init_budget", 0), ("max_gaussians", 2.5)):
+        with pytest.raises(ConfigError, match=f"splat.pose_refine.pre_pass.{key}"):
+            PosePassConfig(**{key: bad}).validate()  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="pre_pass.init_budget"):
+        PosePassConfig(init_budget=30000, max_gaussians=20000).validate()
+    with pytest.raises(ConfigError, match="splat.pose_refine.gauge"):
+        PoseRefineConfig(gauge="mean").validate()  # type: ignore[arg-type]  # a string is not the enum

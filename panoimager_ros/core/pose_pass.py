@@ -1,0 +1,95 @@
+"""The pose pass: the poses refined on a small, coarse map before the fit, and the depth measured again.
+
+Where the fit refines the poses (``splat.pose_refine.mode`` resolved to on), the fit's own
+refinement starts from the prior's depth, which the prior triangulated with its uncorrected
+poses: the depth anchors, the initial Gaussians and the completion's warps all agree with the
+poses being corrected away. On a scan that wobbles by 2-7 cm the fit then keeps a panorama that
+is the odd one out misplaced (BENCHMARKS §8.6). The pass (``splat.pose_refine.pre_pass``):
+
+1. a short fit on the captured views only, reduced by ``image_downscale``, with a small budget
+   (coarse views keep the photometric gradient of a pose coherent, §8.4); its map is dropped,
+   its pose corrections applied to the prior (:func:`core.pipeline.refined_prior`);
+2. where the prior had triangulated its depth from its poses, that depth swept again with the
+   corrected poses (:mod:`prior.remeasure`), then free-space checked as in the prior stage.
+
+The fit that follows starts from those poses and depth and goes on refining the poses.
+ROS-free; torch only through the fit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+from panoimager_ros.core.config import PipelineConfig
+from panoimager_ros.core.types import CancelToken, Chart, Panorama, PriorResult, ProgressCallback
+
+
+def pass_config(cfg: PipelineConfig) -> PipelineConfig:
+    """The pass's fit: the pre-pass settings on the fit's (never a larger map), captured views only."""
+    sp = cfg.splat
+    pp = sp.pose_refine.pre_pass
+    steps = pass_steps(cfg)
+    splat = dataclasses.replace(
+        sp, iterations=max(steps, 1), init_budget=min(pp.init_budget, sp.init_budget),
+        max_gaussians=min(pp.max_gaussians, sp.max_gaussians), image_downscale=sp.image_downscale * pp.image_downscale,
+        coarse_fraction=0.0, densify=dataclasses.replace(sp.densify, start_iter=max(1, steps // 3)),
+        switches=dataclasses.replace(sp.switches, use_synthetic=False))
+    return dataclasses.replace(cfg, splat=splat)
+
+
+def pass_steps(cfg: PipelineConfig) -> int:
+    """The pass's number of steps: ``pre_pass.fraction`` of ``splat.iterations``."""
+    return int(round(cfg.splat.pose_refine.pre_pass.fraction * cfg.splat.iterations))
+
+
+def wanted(cfg: PipelineConfig) -> bool:
+    """True when the pass runs: refinement resolved on, and a pass of at least one step."""
+    from panoimager_ros.splat.pose_refine import PoseRefineMode
+
+    return cfg.splat.pose_refine.mode is PoseRefineMode.ON and pass_steps(cfg) > 0
+
+
+def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,
+                  report: ProgressCallback, cancel: CancelToken | None,
+                  timings: dict[str, float]) -> tuple[PriorResult, dict[str, Any]]:
+    """(the prior with the pass's poses and, where it applies, re-measured depth; what the pass did).
+
+    ``cfg`` has the refinement mode resolved (:func:`core.pipeline.with_pose_refine_resolved`); when
+    :func:`wanted` is False the prior comes back unchanged with ``{"ran": False}``.
+    """
+    from panoimager_ros.core import pipeline
+    from panoimager_ros.splat.train import fit_gaussians
+
+    if not wanted(cfg):
+        return prior, {"ran": False}
+    t0 = time.perf_counter()
+    pcfg = pass_config(cfg)
+    views = pipeline._train_views(charts, prior, None, cfg.prior.mask)
+    report("pose_pass", 0.0, f"pose pass: {pcfg.splat.iterations} coarse steps on {len(views)} captured views")
+    fit = fit_gaussians(views, pcfg.splat, cancel=cancel)
+    prior = pipeline.refined_prior(prior, charts, fit)
+    info: dict[str, Any] = {"ran": True, "steps": fit.diagnostics["steps_run"],
+                            "corrections": fit.diagnostics.get("pose_refine", {}), "remeasured": False}
+    if cfg.splat.pose_refine.pre_pass.remeasure_depth:
+        prior, info["remeasured"] = _remeasure(panos, charts, prior, cfg, report, timings)
+    info["time_s"] = round(time.perf_counter() - t0, 3)
+    timings["pose_pass"] = time.perf_counter() - t0
+    report("pose_pass", 1.0, f"pose pass done ({info['time_s']:.1f} s, depth re-measured: {info['remeasured']})")
+    return prior, info
+
+
+def _remeasure(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,
+               report: ProgressCallback, timings: dict[str, float]) -> tuple[PriorResult, bool]:
+    """The classical prior's depth swept again under the pass's poses, free-space checked; (prior, done)."""
+    from panoimager_ros.core import pipeline
+    from panoimager_ros.prior.factory import PriorKind
+    from panoimager_ros.prior.remeasure import remeasure_depth
+
+    if cfg.prior.kind is not PriorKind.CLASSICAL:
+        return prior, False
+    again = remeasure_depth(prior, panos, charts, cfg.prior.classical, cfg.splat.loss.depth_conf_threshold)
+    if again is None:
+        return prior, False
+    return pipeline.free_space_checked(again, charts, cfg, report, {}), True

@@ -1,0 +1,87 @@
+"""core/pose_pass.py: the poses refined on a coarse map before the fit, and the depth swept again."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from panoimager_ros.core.config import make_config
+from panoimager_ros.core.pipeline import prior_stage, run_pipeline
+from panoimager_ros.core.pose_pass import pass_config, pass_steps, run_pose_pass, wanted
+from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.splat.pose_refine import PoseRefineMode, pose_change
+from panoimager_ros.synthetic.scenes import make_capture
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
+
+TINY = ["max_pano_height=64", "charts.size=32", "completion.num_targets=2", "completion.size=24",
+        "completion.pano_height=16", "splat.iterations=60", "splat.init_budget=1500", "splat.max_gaussians=3000",
+        "output.render_height=16", "prior.classical.depth_height=64", "prior.classical.num_depth_planes=32"]
+
+
+def _on(cfg):
+    pr = dataclasses.replace(cfg.splat.pose_refine, mode=PoseRefineMode.ON, start_fraction=0.0)
+    return dataclasses.replace(cfg, splat=dataclasses.replace(cfg.splat, pose_refine=pr))
+
+
+def test_pass_config_is_a_small_coarse_fit_of_the_captured_views() -> None:
+    cfg = make_config("default")
+    pcfg = pass_config(cfg)
+    assert pass_steps(cfg) == 600 and pcfg.splat.iterations == 600  # 0.4 of 1500
+    assert pcfg.splat.image_downscale == 2 and not pcfg.splat.switches.use_synthetic
+    assert pcfg.splat.init_budget == 12000 and pcfg.splat.max_gaussians == 25000
+    assert pcfg.splat.densify.start_iter == 200 and pcfg.splat.coarse_fraction == 0.0
+    small = make_config("fast", overrides=["splat.init_budget=500", "splat.max_gaussians=900"])
+    assert pass_config(small).splat.max_gaussians == 900 and pass_config(small).splat.init_budget == 500  # never larger
+    assert not wanted(cfg)  # auto: resolved by the pipeline, not on by itself
+    assert wanted(_on(cfg))
+    assert not wanted(_on(make_config("default", overrides=["splat.pose_refine.pre_pass.fraction=0"])))
+
+
+@pytest.fixture(scope="module")
+def wobble():
+    """A 4-panorama orbit whose prior pose of panorama 2 is planted 8 cm off (classical prior)."""
+    cap = make_capture(TrajectoryKind.ORBIT, num_panos=4, height=64, seed=0)
+    cfg = _on(make_config("fast", overrides=TINY))
+    panos = cap.panoramas
+    charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
+    panos, charts, prior = prior_stage(panos, charts, cfg, lambda *a: None, {}, [])
+    return panos, charts, prior, cfg
+
+
+def test_the_pass_moves_the_poses_and_sweeps_the_depth_again(wobble) -> None:
+    panos, charts, prior, cfg = wobble
+    timings: dict[str, float] = {}
+    events: list[str] = []
+    out, info = run_pose_pass(panos, charts, prior, cfg, lambda s, f, m: events.append(s), None, timings)
+    assert info["ran"] and info["steps"] == pass_steps(cfg) and timings["pose_pass"] > 0 and "pose_pass" in events
+    moved = [pose_change(a, b) for a, b in zip(prior.pano_world_from_cam, out.pano_world_from_cam)]
+    assert sorted(info["corrections"]) == [0, 1, 2, 3] and any(d > 0 for _, d in moved)
+    assert info["remeasured"] is True  # the classical prior triangulated this depth
+    assert "remeasured_depth" in out.diagnostics.extra and "consistency" in out.diagnostics.extra
+    assert not any(np.array_equal(a, b) for a, b in zip(prior.pano_depth, out.pano_depth))
+    for c, geo in zip(charts, out.charts):  # every chart sits on its panorama's new pose
+        assert np.allclose(np.linalg.inv(geo.cam_from_world)[:3, 3], out.pano_world_from_cam[c.pano_index][:3, 3],
+                           atol=1e-6)
+    off = dataclasses.replace(cfg, splat=dataclasses.replace(
+        cfg.splat, pose_refine=dataclasses.replace(cfg.splat.pose_refine, mode=PoseRefineMode.OFF)))
+    same, info3 = run_pose_pass(panos, charts, prior, off, lambda *a: None, None, {})
+    assert same is prior and info3 == {"ran": False}
+    nodepth = dataclasses.replace(cfg, splat=dataclasses.replace(cfg.splat, pose_refine=dataclasses.replace(
+        cfg.splat.pose_refine, pre_pass=dataclasses.replace(cfg.splat.pose_refine.pre_pass, remeasure_depth=False))))
+    poses_only, info4 = run_pose_pass(panos, charts, prior, nodepth, lambda *a: None, None, {})
+    assert info4["remeasured"] is False and all(np.array_equal(a, b) for a, b in zip(prior.pano_depth,
+                                                                                      poses_only.pano_depth))
+
+
+def test_the_pipeline_reports_the_pass() -> None:
+    cap = make_capture(TrajectoryKind.ORBIT, num_panos=3, height=32, seed=0)
+    tiny = ["max_pano_height=32", "charts.size=24", "completion.num_targets=2", "completion.size=24",
+            "completion.pano_height=16", "splat.iterations=20", "splat.init_budget=400", "splat.max_gaussians=800",
+            "output.render_height=16"]
+    on = run_pipeline(cap.panoramas, make_config("fast", overrides=[*tiny, "splat.pose_refine.mode=on"], prior="oracle"))
+    info = on.fit.diagnostics["pose_pass"]
+    assert info["ran"] and info["remeasured"] is False and "pose_pass" in on.timings  # the oracle's depth is exact
+    off = run_pipeline(cap.panoramas, make_config("fast", overrides=[*tiny, "splat.pose_refine.mode=off"], prior="oracle"))
+    assert off.fit.diagnostics["pose_pass"] == {"ran": False} and "pose_pass" not in off.timings
