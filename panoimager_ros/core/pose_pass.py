@@ -1,6 +1,8 @@
 """The pose pass: the poses refined on a small, coarse map before the fit, and the depth measured again.
 
-Where the fit refines the poses (``splat.pose_refine.mode`` resolved to on), the fit's own
+Where the fit refines the poses (``splat.pose_refine.mode`` resolved to on) and the prior's poses are
+known to be partly unmeasured (``pre_pass.mode: auto``: some registered pairs explained by a
+rotation alone, whose centres the prior pinned together, or a pure rotation), the fit's own
 refinement starts from the prior's depth, which the prior triangulated with its uncorrected
 poses: the depth anchors, the initial Gaussians and the completion's warps all agree with the
 poses being corrected away. On a scan that wobbles by 2-7 cm the fit then keeps a panorama that
@@ -44,11 +46,19 @@ def pass_steps(cfg: PipelineConfig) -> int:
     return int(round(cfg.splat.pose_refine.pre_pass.fraction * cfg.splat.iterations))
 
 
-def wanted(cfg: PipelineConfig) -> bool:
-    """True when the pass runs: refinement resolved on, and a pass of at least one step."""
-    from panoimager_ros.splat.pose_refine import PoseRefineMode
+def wanted(cfg: PipelineConfig, prior: PriorResult | None = None) -> bool:
+    """True when the pass runs: refinement resolved on, a pass of at least one step, and ``pre_pass.mode``
+    on, or auto with some of the prior's registered pairs explained by a rotation alone.
+    """
+    from panoimager_ros.splat.pose_refine import PosePassMode, PoseRefineMode
 
-    return cfg.splat.pose_refine.mode is PoseRefineMode.ON and pass_steps(cfg) > 0
+    pr = cfg.splat.pose_refine
+    if pr.mode is not PoseRefineMode.ON or pass_steps(cfg) <= 0 or pr.pre_pass.mode is PosePassMode.OFF:
+        return False
+    if pr.pre_pass.mode is PosePassMode.ON:
+        return True
+    diag = prior.diagnostics if prior is not None else None
+    return diag is not None and ("rotation" in diag.model_selection or (diag.degenerate or "").startswith("pure rot"))
 
 
 def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,
@@ -62,7 +72,7 @@ def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult
     from panoimager_ros.core import pipeline
     from panoimager_ros.splat.train import fit_gaussians
 
-    if not wanted(cfg):
+    if not wanted(cfg, prior):
         return prior, {"ran": False}
     t0 = time.perf_counter()
     pcfg = pass_config(cfg)

@@ -42,6 +42,17 @@ class PoseGauge(enum.Enum):
     ANCHOR = "anchor"  # the first panorama is never corrected
 
 
+class PosePassMode(enum.Enum):
+    """Whether the pose pass runs before a fit that refines the poses (core/pose_pass.py)."""
+
+    OFF = "off"  # never
+    ON = "on"  # whenever the fit refines the poses
+    AUTO = "auto"  # where the fit refines the poses and some of the prior's registered pairs are explained by a
+    #   rotation alone (their centres pinned together, or every translation dropped): the prior's poses are
+    #   known to be partly unmeasured there. Scans whose pairs all have a measured translation keep the prior's
+    #   poses as the fit's start (on ZInD the pass made them worse, BENCHMARKS §8.6)
+
+
 class PoseRefineMode(enum.Enum):
     """Whether the fit refines the panorama poses."""
 
@@ -56,13 +67,15 @@ class PoseRefineMode(enum.Enum):
 class PosePassConfig:
     """The pose pass: before the fit, a short fit on coarse captured views that only serves the poses.
 
-    Where pose refinement is on, the pass refines the prior's poses against a small, coarse map
+    Where pose refinement is on (and, with ``mode: auto``, where some of the prior's registered pairs
+    are explained by a rotation alone), the pass refines the prior's poses against a small, coarse map
     (coarse views keep the photometric gradient of a pose coherent, BENCHMARKS §8.4). Where the
     prior had triangulated depth from its own (wrong) poses, that depth is measured again with the
     pass's poses (``remeasure_depth``), so the fit's depth anchors, its initialisation and the
     completion's warps agree with the poses it starts from. The fit then refines the poses further.
     """
 
+    mode: PosePassMode = PosePassMode.AUTO  # off | on | auto (where some registered pairs are rotation-only)
     fraction: float = 0.4  # steps of the pass, as a fraction of splat.iterations (0 = no pass; default 600)
     image_downscale: int = 2  # the captured views are reduced by this factor (default preset: 160 -> 80 px)
     init_budget: int = 12000  # initial Gaussians of the pass's map
@@ -72,6 +85,8 @@ class PosePassConfig:
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field (full dotted key)."""
+        if not isinstance(self.mode, PosePassMode):
+            raise ConfigError("splat.pose_refine.pre_pass.mode", f"expected off|on|auto, got {self.mode!r}")
         frac = self.fraction
         if isinstance(frac, bool) or not isinstance(frac, (int, float)) or not 0.0 <= frac <= 1.0:
             raise ConfigError("splat.pose_refine.pre_pass.fraction", f"expected a number in [0, 1], got {frac!r}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from panoimager_ros.core.config import make_config
 from panoimager_ros.core.pipeline import prior_stage, run_pipeline
 from panoimager_ros.core.pose_pass import pass_config, pass_steps, run_pose_pass, wanted
 from panoimager_ros.geometry.charts import decompose
-from panoimager_ros.splat.pose_refine import PoseRefineMode, pose_change
+from panoimager_ros.splat.pose_refine import PosePassMode, PoseRefineMode, pose_change
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
@@ -20,9 +21,15 @@ TINY = ["max_pano_height=64", "charts.size=32", "completion.num_targets=2", "com
         "output.render_height=16", "prior.classical.depth_height=64", "prior.classical.num_depth_planes=32"]
 
 
-def _on(cfg):
-    pr = dataclasses.replace(cfg.splat.pose_refine, mode=PoseRefineMode.ON, start_fraction=0.0)
+def _on(cfg, pass_mode: PosePassMode = PosePassMode.ON):
+    pr = cfg.splat.pose_refine
+    pr = dataclasses.replace(pr, mode=PoseRefineMode.ON, start_fraction=0.0,
+                             pre_pass=dataclasses.replace(pr.pre_pass, mode=pass_mode))
     return dataclasses.replace(cfg, splat=dataclasses.replace(cfg.splat, pose_refine=pr))
+
+
+def _prior_with(models: list[str], degenerate: str | None = None):
+    return SimpleNamespace(diagnostics=SimpleNamespace(model_selection=models, degenerate=degenerate))
 
 
 def test_pass_config_is_a_small_coarse_fit_of_the_captured_views() -> None:
@@ -34,9 +41,20 @@ def test_pass_config_is_a_small_coarse_fit_of_the_captured_views() -> None:
     assert pcfg.splat.densify.start_iter == 200 and pcfg.splat.coarse_fraction == 0.0
     small = make_config("fast", overrides=["splat.init_budget=500", "splat.max_gaussians=900"])
     assert pass_config(small).splat.max_gaussians == 900 and pass_config(small).splat.init_budget == 500  # never larger
-    assert not wanted(cfg)  # auto: resolved by the pipeline, not on by itself
+    assert not wanted(cfg)  # refinement auto: resolved by the pipeline, not on by itself
     assert wanted(_on(cfg))
     assert not wanted(_on(make_config("default", overrides=["splat.pose_refine.pre_pass.fraction=0"])))
+    assert not wanted(_on(cfg, PosePassMode.OFF), _prior_with(["rotation"]))
+
+
+def test_auto_runs_the_pass_where_the_prior_pinned_or_dropped_translations() -> None:
+    auto = _on(make_config("default"), PosePassMode.AUTO)
+    assert wanted(auto, _prior_with(["essential", "rotation", "essential"]))  # centres pinned by a rotation pair
+    assert wanted(auto, _prior_with(["rotation"] * 3, "pure rotation: every pair is explained by a rotation"))
+    assert wanted(auto, _prior_with(["essential"] * 3, "pure rotation: largest baseline is 0.026 of the median"))
+    assert not wanted(auto, _prior_with(["essential"] * 6))  # every translation measured (ZInD): the prior's poses
+    assert not wanted(auto, _prior_with([]))  # a prior without pair models (oracle, learned priors)
+    assert not wanted(auto)
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +98,9 @@ def test_the_pipeline_reports_the_pass() -> None:
     tiny = ["max_pano_height=32", "charts.size=24", "completion.num_targets=2", "completion.size=24",
             "completion.pano_height=16", "splat.iterations=20", "splat.init_budget=400", "splat.max_gaussians=800",
             "output.render_height=16"]
-    on = run_pipeline(cap.panoramas, make_config("fast", overrides=[*tiny, "splat.pose_refine.mode=on"], prior="oracle"))
+    on = run_pipeline(cap.panoramas, make_config("fast", overrides=[*tiny, "splat.pose_refine.mode=on",
+                                                                       "splat.pose_refine.pre_pass.mode=on"],
+                                        prior="oracle"))
     info = on.fit.diagnostics["pose_pass"]
     assert info["ran"] and info["remeasured"] is False and "pose_pass" in on.timings  # the oracle's depth is exact
     off = run_pipeline(cap.panoramas, make_config("fast", overrides=[*tiny, "splat.pose_refine.mode=off"], prior="oracle"))
