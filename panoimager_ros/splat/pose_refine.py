@@ -12,10 +12,11 @@ view cut from it ``cam_from_world' = cam_from_world @ M`` with
     M = [R_d^T | c - R_d^T (c + tau)]          (4, 4), world -> world
 
 so a view needs only its own pose and the group's centre. The gauge (``PoseGauge``): with
-``mean`` (the default) every panorama is corrected and, after each step, the mean rotation and
-the mean shift over the panoramas are taken out, so the corrections as a whole neither turn nor
-move the map; with ``anchor`` the first panorama is never corrected. The anchor gauge cannot
-move a panorama whose own pose is the odd one out when it is the anchor (BENCHMARKS §8.6).
+``anchor`` (the default) the first panorama is never corrected; with ``mean`` every panorama is
+corrected and, after each step, the mean rotation and the mean shift over the panoramas are
+taken out, so the corrections as a whole neither turn nor move the map. ``mean`` can move a
+first panorama that is the odd one out, which ``anchor`` leaves to the other panoramas and the
+map; with the pose pass the two give the same result within the seed spread (BENCHMARKS §8.6).
 Synthesized views (no panorama) are not refined. ``M`` is handed back in the caller's world units; the pipeline applies
 ``world_from_cam' = inv(M) @ world_from_cam`` to each panorama.
 """
@@ -38,8 +39,8 @@ from panoimager_ros.splat.optim import Adam
 class PoseGauge(enum.Enum):
     """What fixes the corrections' common rotation and shift (the map can absorb those)."""
 
+    ANCHOR = "anchor"  # the first panorama is never corrected (the default)
     MEAN = "mean"  # every panorama is corrected; the mean correction is held at zero
-    ANCHOR = "anchor"  # the first panorama is never corrected
 
 
 class PosePassMode(enum.Enum):
@@ -113,8 +114,9 @@ class PoseRefineConfig:
     start_fraction: float = 0.1  # corrections start after this fraction of the steps (first a coarse model)
     max_rotation_deg: float = 5.0  # a correction is clamped to this rotation ...
     max_translation: float = 0.25  # ... and this centre shift (fit-world units), so a bad step cannot run away
-    gauge: PoseGauge = PoseGauge.MEAN  # mean: all panoramas corrected, mean correction zero | anchor: the first
-    #   panorama fixed (the gauge before session 10)
+    gauge: PoseGauge = PoseGauge.ANCHOR  # anchor: the first panorama fixed | mean: all panoramas corrected, the mean
+    #   correction zero (+1 dB on j6 without the pose pass; with it, no result either way, and -0.3 dB on ZInD,
+    #   BENCHMARKS §8.6)
     pre_pass: PosePassConfig = field(default_factory=PosePassConfig)  # a short coarse fit for the poses
     #   alone before the fit, and the prior's depth measured again with its poses (core/pose_pass.py)
 

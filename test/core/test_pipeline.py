@@ -148,7 +148,7 @@ def test_pose_refinement_moves_panoramas_and_their_charts_together(capture) -> N
     from panoimager_ros.splat.pose_refine import pose_change
 
     overrides = [*TINY, "splat.iterations=40", "splat.pose_refine.mode=on", "splat.pose_refine.start_fraction=0",
-                 "splat.pose_refine.gauge=anchor", "splat.pose_refine.pre_pass.fraction=0"]
+                 "splat.pose_refine.pre_pass.fraction=0"]
     res = run_pipeline(capture.panoramas, make_config("fast", overrides=overrides, prior="oracle"))
     sizes = res.fit.diagnostics["pose_refine"]
     assert sorted(sizes) == [0, 1, 2] and sizes[0] == {"rotation_deg": 0.0, "centre_shift": 0.0}

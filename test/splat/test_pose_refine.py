@@ -118,8 +118,8 @@ def test_mean_gauge_corrects_every_panorama_and_keeps_the_mean_correction_zero()
     truths = [c.clone() for c in cams]
     for t, shift in zip(truths, shifts):
         t[:3, 3] -= shift  # the real camera k is at its prior centre + shift
-    cfg = PoseRefineConfig(mode=PoseRefineMode.ON, lr_rotation=2e-3, lr_translation=5e-3)
-    assert cfg.gauge is PoseGauge.MEAN  # the default
+    assert PoseRefineConfig().gauge is PoseGauge.ANCHOR  # the default
+    cfg = PoseRefineConfig(mode=PoseRefineMode.ON, lr_rotation=2e-3, lr_translation=5e-3, gauge=PoseGauge.MEAN)
     refiner = make_refiner([0, 1, 2], cams, cfg, torch.device("cpu"))
     assert refiner is not None and refiner.anchor is None and all(refiner.active(k) for k in range(3))
     targets = [pts @ t[:3, :3].T + t[:3, 3] for t in truths]
