@@ -10,39 +10,18 @@ import torch
 
 from panoimager_ros.core.errors import CancelledError, ConfigError, InputError
 from panoimager_ros.core.types import CancelToken
-from panoimager_ros.geometry.se3 import make_pose
 from panoimager_ros.splat import train as T
 from panoimager_ros.splat.config import LearningRates, LossSwitches, SplatConfig
 from panoimager_ros.splat.densify import DensifyPolicy
 from panoimager_ros.splat.model import GaussianModel
-from panoimager_ros.splat.rasterize import RasterBackend, render
+from panoimager_ros.splat.rasterize import RasterBackend
 
 K = np.array([[28.0, 0.0, 15.5], [0.0, 28.0, 15.5], [0.0, 0.0, 1.0]])
 
 
-
-def _plane_model(n_side=14) -> GaussianModel:
-    g = torch.linspace(-1.0, 1.0, n_side)
-    yy, xx = torch.meshgrid(g, g, indexing="ij")
-    n = n_side * n_side
-    means = torch.stack([xx.ravel(), yy.ravel(), torch.full((n,), 3.0)], 1)
-    cols = torch.stack([(xx.ravel() + 1) / 2, (yy.ravel() + 1) / 2, torch.full((n,), 0.3)], 1)
-    return GaussianModel.from_activated(means, torch.full((n, 3), 0.1), torch.full((n,), 0.9), cols)
-
-
 @pytest.fixture(scope="module")
-def scene() -> tuple[GaussianModel, list[T.TrainView]]:
-    gt = _plane_model()
-    views = []
-    for tx in (-0.3, 0.0, 0.3):
-        cam = make_pose(np.eye(3), np.array([tx, 0.0, 0.0]))
-        with torch.no_grad():
-            o = render(gt.means, gt.quats_normalized, gt.scales, gt.opacities, gt.colors,
-                       torch.tensor(cam, dtype=torch.float32), torch.tensor(K, dtype=torch.float32), 32, 32,
-                       backend=RasterBackend.REFERENCE)
-        depth = torch.where(o.alpha > 0.5, o.depth, torch.zeros_like(o.depth)).numpy()
-        views.append(T.TrainView(o.rgb.numpy(), cam, K.copy(), depth=depth, depth_conf=np.ones_like(depth)))
-    return gt, views
+def scene(plane_views) -> tuple[GaussianModel, list[T.TrainView]]:
+    return plane_views(14, 0.1, (-0.3, 0.0, 0.3), K, 32)
 
 
 def _perturbed(gt: GaussianModel, seed=0) -> GaussianModel:

@@ -11,51 +11,21 @@ import torch
 
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.errors import ConfigError
-from panoimager_ros.geometry.se3 import make_pose
 from panoimager_ros.splat import densify as D
 from panoimager_ros.splat import train as T
 from panoimager_ros.splat.config import ConvergenceStop, LearningRates, SplatConfig
 from panoimager_ros.splat.densify import DensifyPolicy
 from panoimager_ros.splat.model import GaussianModel, make_optimizer
 from panoimager_ros.splat.pose_refine import PoseRefineConfig, PoseRefineMode
-from panoimager_ros.splat.rasterize import RasterBackend, render
+from panoimager_ros.splat.rasterize import RasterBackend
 from panoimager_ros.splat.schedule import ConvergenceTracker, ViewOrder
 
 K = np.array([[20.0, 0.0, 11.5], [0.0, 20.0, 11.5], [0.0, 0.0, 1.0]])
 
 
-def _plane(n_side=10) -> GaussianModel:
-    g = torch.linspace(-1.0, 1.0, n_side)
-    yy, xx = torch.meshgrid(g, g, indexing="ij")
-    n = n_side * n_side
-    means = torch.stack([xx.ravel(), yy.ravel(), torch.full((n,), 3.0)], 1)
-    cols = torch.stack([(xx.ravel() + 1) / 2, (yy.ravel() + 1) / 2, torch.full((n,), 0.3)], 1)
-    return GaussianModel.from_activated(means, torch.full((n, 3), 0.12), torch.full((n,), 0.9), cols)
-
-
 @pytest.fixture(scope="module")
-def scene() -> tuple[GaussianModel, list[T.TrainView]]:
-    gt = _plane()
-    views = []
-    for i, tx in enumerate((-0.3, -0.1, 0.1, 0.3)):
-        cam = make_pose(np.eye(3), np.array([tx, 0.0, 0.0]))
-        with torch.no_grad():
-            o = render(gt.means, gt.quats_normalized, gt.scales, gt.opacities, gt.colors,
-                       torch.tensor(cam, dtype=torch.float32), torch.tensor(K, dtype=torch.float32), 24, 24,
-                       backend=RasterBackend.REFERENCE)
-        depth = torch.where(o.alpha > 0.5, o.depth, torch.zeros_like(o.depth)).numpy()
-        views.append(T.TrainView(o.rgb.numpy(), cam, K.copy(), depth=depth, depth_conf=np.ones_like(depth),
-                                 pano_index=i // 2))
-    return gt, views
-
-
-def _perturbed(gt: GaussianModel) -> GaussianModel:
-    g = torch.Generator().manual_seed(0)
-    m = gt.detached()
-    with torch.no_grad():
-        m.color_logits.copy_(torch.randn(m.color_logits.shape, generator=g))
-        m.means.add_(0.05 * torch.randn(m.means.shape, generator=g))
-    return m
+def scene(plane_views) -> tuple[GaussianModel, list[T.TrainView]]:
+    return plane_views(10, 0.12, (-0.3, -0.1, 0.1, 0.3), K, 24, lambda i: i // 2)
 
 
 def _cfg(iterations=24, **kw) -> SplatConfig:
@@ -102,7 +72,7 @@ def test_defaults_and_an_idle_convergence_rule_leave_the_fit_unchanged(scene) ->
     assert d["views_per_step"] == 1 and len(d["epoch_losses"]) == 24 // 4
 
 
-def test_two_views_per_step_render_two_and_count_both_in_the_statistics(scene, monkeypatch) -> None:
+def test_two_views_per_step_render_two_and_count_both_in_the_statistics(scene, perturbed, monkeypatch) -> None:
     gt, views = scene
     calls = {"render": 0, "accumulate": 0}
     real_render, real_acc = T.render, D.accumulate
@@ -118,23 +88,24 @@ def test_two_views_per_step_render_two_and_count_both_in_the_statistics(scene, m
     monkeypatch.setattr(T, "render", counting_render)
     monkeypatch.setattr(T, "accumulate", counting_acc)
     monkeypatch.setattr(D, "accumulate", counting_acc)
-    res = T.fit_gaussians(views, _cfg(12, views_per_step=2), init=_perturbed(gt))
+    res = T.fit_gaussians(views, _cfg(12, views_per_step=2), init=perturbed(gt))
     d = res.diagnostics
     assert calls["render"] == 24 and d["views_rendered"] == 24 and d["steps_run"] == 12
     assert calls["accumulate"] == 24  # every rendered view's meta (stop_iter 20 > the last step)
     assert len(d["loss_history"]["total"]) == 12 and len(d["epoch_losses"]) == 6
     assert d["densify"]["cloned"] + d["densify"]["split"] + d["densify"]["pruned"] >= 0 and res.model.all_finite()
-    clamped = T.fit_gaussians(views, _cfg(2, views_per_step=9), init=_perturbed(gt))
+    clamped = T.fit_gaussians(views, _cfg(2, views_per_step=9), init=perturbed(gt))
     assert clamped.diagnostics["views_per_step"] == 4 and clamped.diagnostics["views_rendered"] == 8
 
 
-def test_a_step_of_two_views_averages_their_gradients_and_keeps_each_views_screen_gradient(scene) -> None:
+def test_a_step_of_two_views_averages_their_gradients_and_keeps_each_views_screen_gradient(scene,
+                                                                                        perturbed) -> None:
     gt, views = scene
     cfg = _cfg(1)
     prepared = [T.prepare_view(v, cfg, torch.device("cpu")) for v in views]
     for pv, src in zip(prepared, T.lg_sources(prepared, 2)):
         pv.sources = src
-    model = _perturbed(gt)
+    model = perturbed(gt)
     for name, p in model.named_params().items():
         setattr(model, name, p.detach().requires_grad_(True))
     bg = torch.zeros(3)
@@ -154,10 +125,10 @@ def test_a_step_of_two_views_averages_their_gradients_and_keeps_each_views_scree
         torch.testing.assert_close(meta["means2d"].grad, want, rtol=1e-5, atol=1e-9)
 
 
-def test_two_views_per_step_with_pose_refinement(scene) -> None:
+def test_two_views_per_step_with_pose_refinement(scene, perturbed) -> None:
     gt, views = scene
     pr = PoseRefineConfig(mode=PoseRefineMode.ON, start_fraction=0.0)
-    res = T.fit_gaussians(views, _cfg(8, views_per_step=3, pose_refine=pr), init=_perturbed(gt))
+    res = T.fit_gaussians(views, _cfg(8, views_per_step=3, pose_refine=pr), init=perturbed(gt))
     assert res.diagnostics["nan_skips"] == 0 and set(res.pose_corrections) == {0, 1}
     assert not np.allclose(res.pose_corrections[1], np.eye(4))  # the second panorama's correction moved
 
