@@ -136,10 +136,10 @@ def test_interrupted_run_keeps_the_old_output(tmp_path, image_folder, made_outpu
     watchdog = threading.Timer(120, proc.kill)  # a hang fails the test instead of blocking the suite
     watchdog.start()
     lines = []
-    while True:  # wait until the fit starts, i.e. deep inside the work
+    while True:  # wait until a fit starts (the pose pass or the fit), i.e. deep inside the work
         line = proc.stderr.readline()
         lines.append(line)
-        if "splat:" in line or not line:
+        if "splat:" in line or "pose_pass:" in line or not line:
             break
     time.sleep(0.5)
     proc.send_signal(sig)

@@ -78,7 +78,7 @@ def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult
     pcfg = pass_config(cfg)
     views = pipeline._train_views(charts, prior, None, cfg.prior.mask)
     report("pose_pass", 0.0, f"pose pass: {pcfg.splat.iterations} coarse steps on {len(views)} captured views")
-    fit = fit_gaussians(views, pcfg.splat, cancel=cancel)
+    fit = fit_gaussians(views, pcfg.splat, progress=lambda _stage, f, msg: report("pose_pass", f, msg), cancel=cancel)
     prior = pipeline.refined_prior(prior, charts, fit)
     info: dict[str, Any] = {"ran": True, "steps": fit.diagnostics["steps_run"],
                             "corrections": fit.diagnostics.get("pose_refine", {}), "remeasured": False}

@@ -74,6 +74,7 @@ def test_the_pass_moves_the_poses_and_sweeps_the_depth_again(wobble) -> None:
     events: list[str] = []
     out, info = run_pose_pass(panos, charts, prior, cfg, lambda s, f, m: events.append(s), None, timings)
     assert info["ran"] and info["steps"] == pass_steps(cfg) and timings["pose_pass"] > 0 and "pose_pass" in events
+    assert "splat" not in events  # the pass's fit reports as the pose pass, not as the fit
     moved = [pose_change(a, b) for a, b in zip(prior.pano_world_from_cam, out.pano_world_from_cam)]
     assert sorted(info["corrections"]) == [0, 1, 2, 3] and any(d > 0 for _, d in moved)
     assert info["remeasured"] is True  # the classical prior triangulated this depth
