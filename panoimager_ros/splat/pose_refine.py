@@ -17,8 +17,8 @@ corrected and, after each step, the mean rotation and the mean shift over the pa
 taken out, so the corrections as a whole neither turn nor move the map. ``mean`` can move a
 first panorama that is the odd one out, which ``anchor`` leaves to the other panoramas and the
 map; with the pose pass the two give the same result within the seed spread (BENCHMARKS §8.6).
-Synthesized views (no panorama) are not refined. ``M`` is handed back in the caller's world units; the pipeline applies
-``world_from_cam' = inv(M) @ world_from_cam`` to each panorama.
+Synthesized views (no panorama) are not refined. ``M`` is handed back in the caller's world
+units; the pipeline applies ``world_from_cam' = inv(M) @ world_from_cam`` to each panorama.
 """
 
 from __future__ import annotations
