@@ -57,8 +57,7 @@ def wanted(cfg: PipelineConfig, prior: PriorResult | None = None) -> bool:
         return False
     if pr.pre_pass.mode is PosePassMode.ON:
         return True
-    diag = prior.diagnostics if prior is not None else None
-    return diag is not None and ("rotation" in diag.model_selection or (diag.degenerate or "").startswith("pure rot"))
+    return prior is not None and ("rotation" in prior.diagnostics.model_selection or prior.diagnostics.pure_rotation)
 
 
 def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,

@@ -76,6 +76,11 @@ class PriorDiagnostics:
     model_selection: list[str] = field(default_factory=list)  # per pair: "rotation" | "essential"
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def pure_rotation(self) -> bool:
+        """True when the prior declared the scan a pure rotation (translations and depth unmeasured)."""
+        return (self.degenerate or "").startswith("pure rotation")
+
 
 @dataclass
 class PriorResult:

@@ -74,7 +74,7 @@ def _gt_cam_from_world(prior: PriorResult, cap: SceneCapture, kind: str) -> Call
     from panoimager_ros.geometry.se3 import invert_pose
 
     gt = [p.world_from_cam_gt for p in cap.panoramas]
-    rot_only = bool(prior.diagnostics.degenerate and prior.diagnostics.degenerate.startswith("pure rotation"))
+    rot_only = prior.diagnostics.pure_rotation
     align = align_trajectory(prior.pano_world_from_cam, gt, rotation_only=rot_only)
     return lambda cam_from_world: invert_pose(align.gt_pose(invert_pose(cam_from_world)))
 

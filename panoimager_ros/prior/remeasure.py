@@ -41,8 +41,7 @@ def depth_range(prior: PriorResult, conf_threshold: float, margin: float) -> tup
 
 def measured_by_sweep(prior: PriorResult) -> bool:
     """True when the prior's depth was triangulated from its poses (and so follows their errors)."""
-    degenerate = prior.diagnostics.degenerate or ""
-    return prior.pano_triangulated_depth is not None and not degenerate.startswith("pure rotation")
+    return prior.pano_triangulated_depth is not None and not prior.diagnostics.pure_rotation
 
 
 def remeasure_depth(prior: PriorResult, panoramas: Sequence[Panorama], charts: Sequence[Chart],

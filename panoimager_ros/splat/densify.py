@@ -22,7 +22,7 @@ Adam moments (``exp_avg``, ``exp_avg_sq``) are extended / pruned with the rows.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -83,13 +83,15 @@ class DensifyPolicy:
             m2d.retain_grad()
 
     def step_post_backward(self, model: GaussianModel, optimizer: OptimizerLike, state: DensifyState,
-                           render_meta: dict[str, Any], step: int,
-                           image_hw: tuple[int, int] | None = None) -> dict[str, int]:
+                           render_meta: dict[str, Any], step: int, image_hw: tuple[int, int] | None = None,
+                           extra_metas: Sequence[dict[str, Any]] = ()) -> dict[str, int]:
         """Accumulate statistics, then clone / split / prune / reset when the schedule says so.
 
         Args:
             image_hw: (H, W) of the render, to convert pixel gradients to NDC; read from
                 ``render_meta["height"]`` / ``["width"]`` when omitted.
+            extra_metas: the metas of the step's other rendered views (``splat.views_per_step`` > 1),
+                accumulated before ``render_meta``.
 
         Returns:
             counts of what fired this step: {"cloned", "split", "pruned", "reset"}.
@@ -98,7 +100,8 @@ class DensifyPolicy:
         if not self.enabled:
             return fired
         if step <= self.stop_iter:
-            accumulate(state, render_meta, model.num_gaussians, image_hw)
+            for meta in (*extra_metas, render_meta):
+                accumulate(state, meta, model.num_gaussians, image_hw)
         if self.start_iter <= step <= self.stop_iter and step % self.interval == 0 and step > 0:
             fired.update(self.densify_and_prune(model, optimizer, state, step))
         if self.opacity_reset_interval > 0 and step > 0 and step % self.opacity_reset_interval == 0 \

@@ -131,7 +131,7 @@ class PoseRefineConfig:
                 if not isinstance(val, PoseGauge):
                     raise ConfigError("splat.pose_refine.gauge", f"expected mean|anchor, got {val!r}")
             elif f.name == "pre_pass":
-                continue  # a node of its own (revalidate checks it)
+                val.validate()
             elif not (math.isfinite(val) and val >= 0.0):
                 raise ConfigError(f"splat.pose_refine.{f.name}", f"expected a finite number >= 0, got {val}")
         if self.start_fraction >= 1.0:

@@ -28,7 +28,7 @@ from panoimager_ros.geometry.se3 import camera_center
 from panoimager_ros.splat import losses as L
 from panoimager_ros.splat import losses_cpp
 from panoimager_ros.splat.config import SplatConfig
-from panoimager_ros.splat.densify import DensifyState, accumulate
+from panoimager_ros.splat.densify import DensifyState
 from panoimager_ros.splat.lg_sources import WarpCache, lg_sources
 from panoimager_ros.splat.model import GaussianModel, all_finite, frustum_candidates, make_optimizer
 from panoimager_ros.splat.optim import Adam, OptimizerLike
@@ -385,11 +385,7 @@ def _after_good_step(loop: _Loop, model: GaussianModel, opt: OptimizerLike, stat
         loop.logged_steps.append(step)
         for k in loop.history:
             loop.history[k].append(values.get(k, 0.0))
-    policy = cfg.densify
-    if policy.enabled and step <= policy.stop_iter:  # all but the last view; step_post_backward adds that one
-        for meta in metas[:-1]:
-            accumulate(state, meta, model.num_gaussians, hw)
-    fired = policy.step_post_backward(model, opt, state, metas[-1], step, image_hw=hw)
+    fired = cfg.densify.step_post_backward(model, opt, state, metas[-1], step, image_hw=hw, extra_metas=metas[:-1])
     for k, n in fired.items():
         loop.densify_counts[k] += n
     conv = loop.convergence

@@ -11,6 +11,7 @@ import pytest
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.pipeline import prior_stage, run_pipeline
 from panoimager_ros.core.pose_pass import pass_config, pass_steps, run_pose_pass, wanted
+from panoimager_ros.core.types import PriorDiagnostics
 from panoimager_ros.geometry.charts import decompose
 from panoimager_ros.splat.pose_refine import PosePassMode, PoseRefineMode, pose_change
 from panoimager_ros.synthetic.scenes import make_capture
@@ -29,7 +30,7 @@ def _on(cfg, pass_mode: PosePassMode = PosePassMode.ON):
 
 
 def _prior_with(models: list[str], degenerate: str | None = None):
-    return SimpleNamespace(diagnostics=SimpleNamespace(model_selection=models, degenerate=degenerate))
+    return SimpleNamespace(diagnostics=PriorDiagnostics(model_selection=models, degenerate=degenerate))
 
 
 def test_pass_config_is_a_small_coarse_fit_of_the_captured_views() -> None:

@@ -75,7 +75,7 @@ def test_defaults_and_an_idle_convergence_rule_leave_the_fit_unchanged(scene) ->
 def test_two_views_per_step_render_two_and_count_both_in_the_statistics(scene, perturbed, monkeypatch) -> None:
     gt, views = scene
     calls = {"render": 0, "accumulate": 0}
-    real_render, real_acc = T.render, D.accumulate
+    real_render, real_acc = T.render, D.accumulate  # the fit accumulates through densify.step_post_backward
 
     def counting_render(*a, **kw):
         calls["render"] += 1
@@ -86,7 +86,6 @@ def test_two_views_per_step_render_two_and_count_both_in_the_statistics(scene, p
         return real_acc(*a, **kw)
 
     monkeypatch.setattr(T, "render", counting_render)
-    monkeypatch.setattr(T, "accumulate", counting_acc)
     monkeypatch.setattr(D, "accumulate", counting_acc)
     res = T.fit_gaussians(views, _cfg(12, views_per_step=2), init=perturbed(gt))
     d = res.diagnostics
