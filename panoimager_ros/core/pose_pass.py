@@ -14,7 +14,11 @@ is the odd one out misplaced (BENCHMARKS §8.6). The pass (``splat.pose_refine.p
 2. where the prior had triangulated its depth from its poses, that depth swept again with the
    corrected poses (:mod:`prior.remeasure`), then free-space checked as in the prior stage.
 
-The fit that follows starts from those poses and depth and goes on refining the poses.
+The fit that follows starts from those poses and depth and goes on refining the poses. Where the
+prior measured no depth at all (a pure rotation: the fit would seed a median-depth shell), the fit
+starts from the pass's map instead (``pre_pass.warm_start``, :func:`warm_start_wanted`), its floor
+and ceiling first swept as planes with the pass's poses and the map moved onto them
+(``pre_pass.layout_planes``, :func:`layout_start`).
 ROS-free; torch only through the fit.
 """
 
@@ -22,10 +26,20 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
 from panoimager_ros.core.config import PipelineConfig
 from panoimager_ros.core.types import CancelToken, Chart, Panorama, PriorResult, ProgressCallback
+
+
+@dataclass
+class PosePassResult:
+    """What the pass hands the fit: the prior (corrected poses, re-measured depth), a report, a start map."""
+
+    prior: PriorResult
+    info: dict[str, Any] = field(default_factory=lambda: {"ran": False})  # report.json's splat.pose_pass
+    start: Any = None  # GaussianModel (world units) the fit starts from, or None: seeded from the prior's depth
 
 
 def pass_config(cfg: PipelineConfig) -> PipelineConfig:
@@ -60,19 +74,27 @@ def wanted(cfg: PipelineConfig, prior: PriorResult | None = None) -> bool:
     return prior is not None and ("rotation" in prior.diagnostics.model_selection or prior.diagnostics.pure_rotation)
 
 
+def warm_start_wanted(cfg: PipelineConfig, prior: PriorResult) -> bool:
+    """True when the fit starts from the pass's map: ``warm_start`` on, or auto and no measured depth."""
+    from panoimager_ros.splat.pose_refine import PassWarmStart
+
+    mode = cfg.splat.pose_refine.pre_pass.warm_start
+    return mode is PassWarmStart.ON or (mode is PassWarmStart.AUTO and prior.diagnostics.pure_rotation)
+
+
 def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,
-                  report: ProgressCallback, cancel: CancelToken | None,
-                  timings: dict[str, float]) -> tuple[PriorResult, dict[str, Any]]:
-    """(the prior with the pass's poses and, where it applies, re-measured depth; what the pass did).
+                  report: ProgressCallback, cancel: CancelToken | None, timings: dict[str, float]) -> PosePassResult:
+    """The prior with the pass's poses and, where it applies, re-measured depth; what the pass did; its map
+    when the fit is to start from it (:func:`warm_start_wanted`).
 
     ``cfg`` has the refinement mode resolved (:func:`core.pipeline.with_pose_refine_resolved`); when
-    :func:`wanted` is False the prior comes back unchanged with ``{"ran": False}``.
+    :func:`wanted` is False the prior comes back unchanged with ``{"ran": False}`` and no map.
     """
     from panoimager_ros.core import pipeline
     from panoimager_ros.splat.train import fit_gaussians
 
     if not wanted(cfg, prior):
-        return prior, {"ran": False}
+        return PosePassResult(prior)
     t0 = time.perf_counter()
     pcfg = pass_config(cfg)
     views = pipeline._train_views(charts, prior, None, cfg.prior.mask)
@@ -81,12 +103,46 @@ def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult
     prior = pipeline.refined_prior(prior, charts, fit)
     info: dict[str, Any] = {"ran": True, "steps": fit.diagnostics["steps_run"],
                             "corrections": fit.diagnostics.get("pose_refine", {}), "remeasured": False}
+    start = None
+    if warm_start_wanted(cfg, prior):
+        start = fit.model
+        start.init_info = {"init": "pose_pass", "n_gaussians": start.num_gaussians}
+        if prior.diagnostics.pure_rotation and cfg.splat.pose_refine.pre_pass.layout_planes.enabled:
+            start, info["layout_planes"] = layout_start(panos, prior, start, cfg, report)
+    info["warm_start"] = start is not None
     if cfg.splat.pose_refine.pre_pass.remeasure_depth:
         prior, info["remeasured"] = _remeasure(panos, charts, prior, cfg, report, timings)
     info["time_s"] = round(time.perf_counter() - t0, 3)
     timings["pose_pass"] = time.perf_counter() - t0
-    report("pose_pass", 1.0, f"pose pass done ({info['time_s']:.1f} s, depth re-measured: {info['remeasured']})")
-    return prior, info
+    report("pose_pass", 1.0, f"pose pass done ({info['time_s']:.1f} s, depth re-measured: {info['remeasured']}, "
+                             f"the fit starts from its map: {info['warm_start']})")
+    return PosePassResult(prior, info, start)
+
+
+def layout_start(panos: list[Panorama], prior: PriorResult, start: Any, cfg: PipelineConfig,
+                 report: ProgressCallback) -> tuple[Any, dict[str, Any]]:
+    """(the pass's map with its floor / ceiling Gaussians moved onto the swept planes, what was done).
+
+    ``prior`` holds the pass's poses; ``start`` its map, in world units. The sweep is centred on the
+    map's median distance from the panoramas (the shell it started as).
+    """
+    import numpy as np
+
+    from panoimager_ros.prior.layout_planes import sweep_layout_planes
+    from panoimager_ros.splat.plane_snap import snap_to_planes
+
+    t0 = time.perf_counter()
+    lcfg = cfg.splat.pose_refine.pre_pass.layout_planes
+    poses = [np.asarray(p, np.float64) for p in prior.pano_world_from_cam]
+    centre = np.mean([p[:3, 3] for p in poses], axis=0)
+    ref = float(np.median(np.linalg.norm(start.means.detach().cpu().numpy() - centre, axis=1)))
+    planes = sweep_layout_planes([p.image for p in panos], poses, ref, lcfg)
+    snapped, moved = snap_to_planes(start, planes, lcfg.min_elevation_deg)
+    info: dict[str, Any] = {**planes.as_dict(), "moved": moved, "time_s": round(time.perf_counter() - t0, 3)}
+    report("pose_pass", 1.0, "layout planes: " + ", ".join(
+        f"{p.side.value} at {p.distance:.3g}" if p.distance is not None else f"no {p.side.value} ({p.why})"
+        for p in planes.planes))
+    return snapped, info
 
 
 def _remeasure(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,

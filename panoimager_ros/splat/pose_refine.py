@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from panoimager_ros.core.errors import ConfigError
+from panoimager_ros.prior.layout_planes import LayoutPlanesConfig
 from panoimager_ros.splat.optim import Adam
 
 
@@ -52,6 +53,16 @@ class PosePassMode(enum.Enum):
     #   rotation alone (their centres pinned together, or every translation dropped): the prior's poses are
     #   known to be partly unmeasured there. Scans whose pairs all have a measured translation keep the prior's
     #   poses as the fit's start (on ZInD the pass made them worse, BENCHMARKS §8.6)
+
+
+class PassWarmStart(enum.Enum):
+    """Whether the fit starts from the pose pass's map instead of Gaussians seeded from the prior's depth."""
+
+    OFF = "off"  # never: the fit seeds its Gaussians from the prior's depth (re-measured where it applies)
+    ON = "on"  # whenever the pass ran
+    AUTO = "auto"  # where the prior measured no depth (a pure rotation): there the fit would start from a
+    #   median-depth shell, and the pass's map is the only geometry already fitted to the images (+0.3 dB on the
+    #   worst panorama at j5 and j6, BENCHMARKS §8.7). Where depth was re-measured, that depth is the better start
 
 
 class PoseRefineMode(enum.Enum):
@@ -83,6 +94,9 @@ class PosePassConfig:
     max_gaussians: int = 25000  # cap of the pass's map
     remeasure_depth: bool = True  # sweep the prior's depth again with the pass's poses, where the prior had
     #   triangulated it (the classical prior; not a pure rotation, whose depth the prior never measured)
+    warm_start: PassWarmStart = PassWarmStart.AUTO  # off | on | auto (where the prior measured no depth)
+    layout_planes: LayoutPlanesConfig = field(default_factory=LayoutPlanesConfig)  # a warm start of a pure
+    #   rotation: the floor and the ceiling swept as planes with the pass's poses, the map moved onto them
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field (full dotted key)."""
@@ -98,6 +112,9 @@ class PosePassConfig:
         if self.init_budget > self.max_gaussians:
             raise ConfigError("splat.pose_refine.pre_pass.init_budget",
                               f"expected <= max_gaussians ({self.max_gaussians}), got {self.init_budget}")
+        if not isinstance(self.warm_start, PassWarmStart):
+            raise ConfigError("splat.pose_refine.pre_pass.warm_start", f"expected off|on|auto, got {self.warm_start!r}")
+        self.layout_planes.validate()
         if not isinstance(self.remeasure_depth, bool):
             raise ConfigError("splat.pose_refine.pre_pass.remeasure_depth",
                               f"expected true|false, got {self.remeasure_depth!r}")

@@ -10,10 +10,10 @@ import pytest
 
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.pipeline import prior_stage, run_pipeline
-from panoimager_ros.core.pose_pass import pass_config, pass_steps, run_pose_pass, wanted
+from panoimager_ros.core.pose_pass import pass_config, pass_steps, run_pose_pass, wanted, warm_start_wanted
 from panoimager_ros.core.types import PriorDiagnostics
 from panoimager_ros.geometry.charts import decompose
-from panoimager_ros.splat.pose_refine import PosePassMode, PoseRefineMode, pose_change
+from panoimager_ros.splat.pose_refine import PassWarmStart, PosePassMode, PoseRefineMode, pose_change
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
@@ -73,7 +73,9 @@ def test_the_pass_moves_the_poses_and_sweeps_the_depth_again(wobble) -> None:
     panos, charts, prior, cfg = wobble
     timings: dict[str, float] = {}
     events: list[str] = []
-    out, info = run_pose_pass(panos, charts, prior, cfg, lambda s, f, m: events.append(s), None, timings)
+    res = run_pose_pass(panos, charts, prior, cfg, lambda s, f, m: events.append(s), None, timings)
+    out, info = res.prior, res.info
+    assert res.start is None and info["warm_start"] is False  # depth was measured: the fit seeds from it
     assert info["ran"] and info["steps"] == pass_steps(cfg) and timings["pose_pass"] > 0 and "pose_pass" in events
     assert "splat" not in events  # the pass's fit reports as the pose pass, not as the fit
     moved = [pose_change(a, b) for a, b in zip(prior.pano_world_from_cam, out.pano_world_from_cam)]
@@ -86,13 +88,50 @@ def test_the_pass_moves_the_poses_and_sweeps_the_depth_again(wobble) -> None:
                            atol=1e-6)
     off = dataclasses.replace(cfg, splat=dataclasses.replace(
         cfg.splat, pose_refine=dataclasses.replace(cfg.splat.pose_refine, mode=PoseRefineMode.OFF)))
-    same, info3 = run_pose_pass(panos, charts, prior, off, lambda *a: None, None, {})
-    assert same is prior and info3 == {"ran": False}
+    same = run_pose_pass(panos, charts, prior, off, lambda *a: None, None, {})
+    assert same.prior is prior and same.info == {"ran": False} and same.start is None
     nodepth = dataclasses.replace(cfg, splat=dataclasses.replace(cfg.splat, pose_refine=dataclasses.replace(
         cfg.splat.pose_refine, pre_pass=dataclasses.replace(cfg.splat.pose_refine.pre_pass, remeasure_depth=False))))
-    poses_only, info4 = run_pose_pass(panos, charts, prior, nodepth, lambda *a: None, None, {})
-    assert info4["remeasured"] is False and all(np.array_equal(a, b) for a, b in zip(prior.pano_depth,
-                                                                                      poses_only.pano_depth))
+    poses_only = run_pose_pass(panos, charts, prior, nodepth, lambda *a: None, None, {})
+    assert poses_only.info["remeasured"] is False and all(
+        np.array_equal(a, b) for a, b in zip(prior.pano_depth, poses_only.prior.pano_depth))
+
+
+def _warm(cfg, mode: PassWarmStart):
+    pr = cfg.splat.pose_refine
+    pr = dataclasses.replace(pr, pre_pass=dataclasses.replace(pr.pre_pass, warm_start=mode))
+    return dataclasses.replace(cfg, splat=dataclasses.replace(cfg.splat, pose_refine=pr))
+
+
+def test_warm_start_where_the_prior_measured_no_depth() -> None:
+    cfg = make_config("default")
+    assert cfg.splat.pose_refine.pre_pass.warm_start is PassWarmStart.AUTO
+    pure = _prior_with(["rotation"] * 3, "pure rotation: largest baseline is 0.021 of the median scene depth")
+    measured = _prior_with(["essential", "rotation", "essential"])
+    assert warm_start_wanted(cfg, pure) and not warm_start_wanted(cfg, measured)
+    assert warm_start_wanted(_warm(cfg, PassWarmStart.ON), measured)
+    assert not warm_start_wanted(_warm(cfg, PassWarmStart.OFF), pure)
+
+
+def test_the_pass_hands_its_map_to_a_warm_started_fit(wobble, monkeypatch) -> None:
+    from panoimager_ros.core import pipeline
+    from panoimager_ros.splat import train
+
+    panos, charts, prior, cfg = wobble
+    res = run_pose_pass(panos, charts, prior, _warm(cfg, PassWarmStart.ON), lambda *a: None, None, {})
+    assert res.info["warm_start"] is True and res.start is not None
+    assert res.start.init_info["init"] == "pose_pass" and 0 < res.start.num_gaussians <= cfg.splat.pose_refine.pre_pass.max_gaussians
+    seen = []
+    real = train.fit_gaussians
+
+    def spy(views, scfg, progress=None, cancel=None, init=None):
+        seen.append(init)
+        return real(views, scfg, progress, cancel, init)
+
+    monkeypatch.setattr(train, "fit_gaussians", spy)
+    fit = pipeline._run_splat(charts, res.prior, None, cfg, lambda *a: None, None, {}, res.start)
+    assert seen == [res.start] and fit.diagnostics["init"] == "pose_pass"
+    assert fit.diagnostics["init_info"]["n_gaussians"] == res.start.num_gaussians
 
 
 def test_the_pipeline_reports_the_pass() -> None:
@@ -107,3 +146,43 @@ def test_the_pipeline_reports_the_pass() -> None:
     assert info["ran"] and info["remeasured"] is False and "pose_pass" in on.timings  # the oracle's depth is exact
     off = run_pipeline(cap.panoramas, make_config("fast", overrides=[*tiny, "splat.pose_refine.mode=off"], prior="oracle"))
     assert off.fit.diagnostics["pose_pass"] == {"ran": False} and "pose_pass" not in off.timings
+
+
+def test_a_pure_rotation_starts_from_the_pass_map_on_its_swept_floor_and_ceiling() -> None:
+    from panoimager_ros.core.pose_pass import layout_start
+    from panoimager_ros.splat.model import GaussianModel
+
+    cap = make_capture(TrajectoryKind.ROTATION, num_panos=4, height=128, seed=0, jitter=0.05)
+    poses = [np.asarray(p.world_from_cam_gt) for p in cap.panoramas]
+    centre = np.mean([p[:3, 3] for p in poses], axis=0)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    import torch
+
+    shell = GaussianModel(torch.as_tensor(centre + 2.5 * d, dtype=torch.float32), torch.tensor([[1.0, 0, 0, 0]]).repeat(3000, 1),
+                          torch.full((3000, 3), -3.0), torch.zeros(3000), torch.zeros(3000, 3), {"init": "pose_pass"})
+    cfg = make_config("default", overrides=["splat.pose_refine.pre_pass.layout_planes.height=128"])
+    prior = SimpleNamespace(pano_world_from_cam=poses)
+    events: list[str] = []
+    start, info = layout_start(cap.panoramas, prior, shell, cfg, lambda s, f, m: events.append(m))
+    assert info["floor"]["distance"] is not None and info["ceiling"]["distance"] is not None
+    assert info["moved"]["floor"] > 0 and info["moved"]["ceiling"] > 0 and info["time_s"] > 0
+    assert any("floor at" in m for m in events)
+    radii = np.linalg.norm(start.means.detach().numpy() - centre, axis=1)
+    assert radii.min() < 2.0 < 2.5 - 1e-3 < radii.max() + 1e-3  # the caps came in from the 2.5 shell; the rest stayed
+
+
+def test_the_pipeline_warm_starts_a_pure_rotation() -> None:
+    cap = make_capture(TrajectoryKind.ROTATION, num_panos=4, height=64, seed=0, jitter=0.0)
+    cfg = make_config("fast", overrides=[*TINY, "splat.pose_refine.pre_pass.layout_planes.height=64"])
+    out = run_pipeline(cap.panoramas, cfg)
+    assert out.prior.diagnostics.pure_rotation
+    info = out.fit.diagnostics["pose_pass"]
+    assert info["ran"] and info["warm_start"] is True and info["remeasured"] is False
+    assert set(info["layout_planes"]) == {"floor", "ceiling", "moved", "time_s"}
+    assert out.fit.diagnostics["init"] == "pose_pass"  # the fit started from the pass's map
+    assert sorted(info["layout_planes"]["moved"]) == sorted(
+        k for k in ("floor", "ceiling") if info["layout_planes"][k]["distance"] is not None)
+    off = run_pipeline(cap.panoramas, make_config("fast", overrides=[*TINY, "splat.pose_refine.pre_pass.warm_start=off"]))
+    assert off.fit.diagnostics["pose_pass"]["warm_start"] is False and off.fit.diagnostics["init"] != "pose_pass"

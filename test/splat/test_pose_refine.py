@@ -136,7 +136,8 @@ def test_mean_gauge_corrects_every_panorama_and_keeps_the_mean_correction_zero()
 
 def test_pose_pass_config_is_validated() -> None:
     PosePassConfig().validate()
-    for key, bad in (("fraction", -0.1), ("fraction", 1.5), ("image_downscale", 0), ("init_budget", 0), ("max_gaussians", 2.5)):
+    for key, bad in (("fraction", -0.1), ("fraction", 1.5), ("image_downscale", 0), ("init_budget", 0), ("max_gaussians", 2.5),
+                     ("warm_start", "auto"), ("remeasure_depth", 1)):
         with pytest.raises(ConfigError, match=f"splat.pose_refine.pre_pass.{key}"):
             PosePassConfig(**{key: bad}).validate()  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="pre_pass.init_budget"):

@@ -1,0 +1,235 @@
+"""The floor and the ceiling of a scan in place, swept as whole planes (the pose pass's warm start).
+
+A scan the prior declares a pure rotation has no measured depth: its largest baseline is a few
+per cent of the scene depth, so a per-pixel sweep (``prior/planesweep.py``) cannot tell one depth
+from the next, and the fit starts from a median-depth shell. The floor and the ceiling are the
+nearest surfaces of a room and the ones a shell gets most wrong (a panorama a few cm from the
+others sees them doubled, BENCHMARKS §8.7). Each is one plane, normal to the scan's "up", so its
+whole cap of directions can vote for one distance: thousands of pixels resolve a parallax that
+is a pixel or two, where one pixel's window cannot.
+
+:func:`sweep_layout_planes`, for each of the floor and the ceiling: every candidate distance
+(log-spaced around ``reference_distance``, then refined around the best) gives a plane; each
+panorama's cap directions (steeper than ``min_elevation_deg``) are intersected with it and looked
+up in every other panorama; the score is the mean windowed ZNCC of those warps against the
+panorama. A plane is accepted only when its score is high (``min_zncc``) and stands out from the
+median candidate (``min_contrast``): without a baseline every candidate warps alike, and a sky or a
+textureless ceiling scores low, so such a scan gets no plane, and a reason. ROS-free; numpy and cv2.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions
+
+
+class PlaneSide(enum.Enum):
+    """Which cap a plane bounds: below (the floor) or above (the ceiling) the panoramas' centre."""
+
+    FLOOR = "floor"
+    CEILING = "ceiling"
+
+    @property
+    def sign(self) -> float:
+        """+1 for the ceiling (along "up"), -1 for the floor."""
+        return 1.0 if self is PlaneSide.CEILING else -1.0
+
+
+@dataclass
+class LayoutPlanesConfig:
+    """``splat.pose_refine.pre_pass.layout_planes``: the floor / ceiling sweep of a warm-started fit."""
+
+    enabled: bool = True  # sweep the floor and ceiling, and move the pass's map onto them (pure rotation only)
+    min_elevation_deg: float = 50.0  # directions this far below / above the horizon belong to the floor / ceiling
+    height: int = 256  # ERP height the panoramas are swept at (W = 2 H)
+    num_planes: int = 24  # coarse candidates, log-spaced in [near, far] x the reference distance
+    refine_planes: int = 9  # candidates between the best coarse one's neighbours
+    near: float = 0.05  # nearest candidate, as a fraction of the reference distance
+    far: float = 3.0  # farthest candidate, as a multiple of the reference distance
+    zncc_window: int = 7  # ZNCC window (pixels, odd)
+    min_zncc: float = 0.5  # the best plane's mean ZNCC must reach this ...
+    min_contrast: float = 0.2  # ... and exceed the median candidate's by this (else: no parallax to measure)
+
+    def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad field (full dotted key)."""
+        key = "splat.pose_refine.pre_pass.layout_planes."
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(key + "enabled", f"expected true|false, got {self.enabled!r}")
+        for name in ("height", "num_planes", "refine_planes", "zncc_window"):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, int) or val < 3:
+                raise ConfigError(key + name, f"expected an integer >= 3, got {val!r}")
+        if self.zncc_window % 2 == 0:
+            raise ConfigError(key + "zncc_window", f"expected an odd number, got {self.zncc_window}")
+        for name in ("min_elevation_deg", "near", "far", "min_zncc", "min_contrast"):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+                raise ConfigError(key + name, f"expected a finite number, got {val!r}")
+        if not 10.0 <= self.min_elevation_deg < 90.0:
+            raise ConfigError(key + "min_elevation_deg", f"expected a number in [10, 90), got {self.min_elevation_deg}")
+        if not 0.0 < self.near < 1.0 < self.far:
+            raise ConfigError(key + "near", f"expected 0 < near < 1 < far, got near={self.near}, far={self.far}")
+
+
+@dataclass
+class LayoutPlane:
+    """One swept plane: ``distance`` from the centre along -up (floor) or +up (ceiling), or None and why."""
+
+    side: PlaneSide
+    distance: float | None  # in the poses' units; None = not accepted
+    score: float  # mean ZNCC of the best candidate
+    contrast: float  # best score - median candidate score
+    why: str | None = None  # why no plane was accepted
+
+    def as_dict(self) -> dict[str, Any]:
+        """The plane as report.json gives it (``splat.pose_pass.layout_planes``)."""
+        return {"distance": None if self.distance is None else round(self.distance, 5),
+                "score": round(self.score, 4), "contrast": round(self.contrast, 4), "why": self.why}
+
+
+@dataclass
+class LayoutPlanes:
+    """The scan's up (3,), the panoramas' mean centre (3,) and its floor and ceiling."""
+
+    up: np.ndarray
+    centre: np.ndarray
+    planes: list[LayoutPlane] = field(default_factory=list)
+
+    def accepted(self) -> list[LayoutPlane]:
+        """The planes with a distance (the ones a map may be moved onto)."""
+        return [p for p in self.planes if p.distance is not None]
+
+    def as_dict(self) -> dict[str, Any]:
+        """Each side's plane as a dict, keyed ``floor`` / ``ceiling``."""
+        return {p.side.value: p.as_dict() for p in self.planes}
+
+
+def scan_up(world_from_cams: Sequence[np.ndarray]) -> np.ndarray:
+    """The unit mean of the panoramas' optical -y axes (the optical frame's y points down)."""
+    m = np.mean([-np.asarray(p, np.float64)[:3, 1] for p in world_from_cams], axis=0)
+    n = float(np.linalg.norm(m))
+    if n < 1e-6:
+        raise InputError("layout planes", "panoramas whose 'up' axes do not cancel out")
+    return m / n
+
+
+def sweep_layout_planes(images: Sequence[np.ndarray], world_from_cams: Sequence[np.ndarray],
+                        reference_distance: float, cfg: LayoutPlanesConfig) -> LayoutPlanes:
+    """The floor and the ceiling of uint8 ERP ``images[i]`` taken at ``world_from_cams[i]`` (4, 4).
+
+    Swept over ``[near, far] x reference_distance`` (the poses' units); see the module docstring.
+    """
+    if len(images) != len(world_from_cams) or len(images) < 2:
+        raise InputError("layout planes", f"two or more panoramas with one pose each, got {len(images)} "
+                                          f"images and {len(world_from_cams)} poses")
+    if not (math.isfinite(reference_distance) and reference_distance > 0):
+        raise InputError("layout planes", f"a reference distance > 0, got {reference_distance}")
+    poses = [np.asarray(p, np.float64) for p in world_from_cams]
+    up, centre = scan_up(poses), np.mean([p[:3, 3] for p in poses], axis=0)
+    grays = [_gray(im, cfg.height) for im in images]
+    out = LayoutPlanes(up, centre)
+    coarse = reference_distance * np.exp(np.linspace(math.log(cfg.near), math.log(cfg.far), cfg.num_planes))
+    for side in PlaneSide:
+        caps = [_cap(p, up, side, cfg) for p in poses]
+        scores = np.array([_score(grays, poses, caps, up, centre, side, float(s), cfg) for s in coarse])
+        k = int(np.argmax(scores))
+        fine = np.exp(np.linspace(math.log(coarse[max(k - 1, 0)]), math.log(coarse[min(k + 1, len(coarse) - 1)]),
+                                  cfg.refine_planes))
+        fine_scores = np.array([_score(grays, poses, caps, up, centre, side, float(s), cfg) for s in fine])
+        best = float(fine_scores.max())
+        contrast = best - float(np.median(scores))
+        why = None
+        if best < cfg.min_zncc:
+            why = f"best mean ZNCC {best:.2f} < min_zncc {cfg.min_zncc:g} (no texture, or no surface)"
+        elif contrast < cfg.min_contrast:
+            why = f"best plane stands {contrast:.2f} above the median candidate (< {cfg.min_contrast:g}): no parallax"
+        elif k in (0, len(coarse) - 1):
+            why = "best plane at the end of the swept range"
+        dist = float(fine[int(np.argmax(fine_scores))]) if why is None else None
+        out.planes.append(LayoutPlane(side, dist, best, contrast, why))
+    return out
+
+
+def _gray(image: np.ndarray, height: int) -> np.ndarray:  # -> (H, 2H) float32 in [0, 1]
+    img = np.asarray(image)
+    small = cv2.resize(img, (2 * height, height), interpolation=cv2.INTER_AREA)
+    if small.ndim == 3:
+        small = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
+    return small.astype(np.float32) / 255.0
+
+
+@dataclass
+class _Cap:
+    rows: slice  # the ERP rows holding the cap (a crop keeps the sweep cheap)
+    dirs: np.ndarray  # (h, W, 3) world directions of those rows
+    mask: np.ndarray  # (h, W) bool: steeper than min_elevation_deg towards the side
+
+
+def _cap(pose: np.ndarray, up: np.ndarray, side: PlaneSide, cfg: LayoutPlanesConfig) -> _Cap:
+    dirs = erp_directions(cfg.height, 2 * cfg.height).astype(np.float64) @ pose[:3, :3].T  # (H, W, 3) world
+    mask = side.sign * (dirs @ up) > math.sin(math.radians(cfg.min_elevation_deg))
+    rows = np.flatnonzero(mask.any(axis=1))
+    pad = cfg.zncc_window // 2
+    sl = slice(0, 0) if rows.size == 0 else slice(max(int(rows[0]) - pad, 0), min(int(rows[-1]) + pad + 1, cfg.height))
+    return _Cap(sl, dirs[sl], mask[sl])
+
+
+def _score(grays: list[np.ndarray], poses: list[np.ndarray], caps: list[_Cap], up: np.ndarray,
+           centre: np.ndarray, side: PlaneSide, distance: float, cfg: LayoutPlanesConfig) -> float:
+    """Mean windowed ZNCC of every ordered pair's warp through the plane ``side`` at ``distance``."""
+    offset = float(up @ centre) + side.sign * distance  # the plane: up . X = offset
+    total, count = 0.0, 0
+    for i, cap in enumerate(caps):
+        if not cap.mask.any():
+            continue
+        c = poses[i][:3, 3]
+        den = cap.dirs @ up
+        t = (offset - float(up @ c)) / np.where(np.abs(den) > 1e-9, den, 1e-9)
+        valid = cap.mask & (t > 0)
+        pts = c + t[..., None] * cap.dirs  # (h, W, 3)
+        ref = grays[i][cap.rows]
+        for j, other in enumerate(poses):
+            if j == i:
+                continue
+            local = (pts - other[:3, 3]) @ other[:3, :3]
+            local /= np.maximum(np.linalg.norm(local, axis=-1, keepdims=True), 1e-12)
+            u, v = dir_to_pixel(local, 2 * cfg.height, cfg.height)
+            warped = cv2.remap(grays[j], u.astype(np.float32), v.astype(np.float32), cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_WRAP)
+            z, ok = zncc_masked(ref, warped, valid, cfg.zncc_window)
+            total += float(z[ok].sum())
+            count += int(ok.sum())
+    return total / count if count else -1.0
+
+
+def zncc_masked(a: np.ndarray, b: np.ndarray, valid: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """(ZNCC (h, w) of a and b over each ``window`` square of ``valid`` pixels, where it is defined (h, w) bool).
+
+    Defined where at least 80 % of the window is valid and both images vary in it.
+    """
+    m = valid.astype(np.float32)
+    k = (window, window)
+
+    def box(x: np.ndarray) -> np.ndarray:
+        return np.asarray(cv2.boxFilter(x, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT))
+
+    n = box(m) + 1e-6
+    sa, sb = box(a * m), box(b * m)
+    var_a = box(a * a * m) / n - (sa / n) ** 2
+    var_b = box(b * b * m) / n - (sb / n) ** 2
+    cov = box(a * b * m) / n - sa * sb / n ** 2
+    z = cov / np.sqrt(np.maximum(var_a * var_b, 1e-12))
+    ok = valid & (n > 0.8 * window * window) & (var_a > 1e-4) & (var_b > 1e-4)
+    return z, ok
