@@ -58,6 +58,8 @@ class LayoutPlanesConfig:
     zncc_window: int = 7  # ZNCC window (pixels, odd)
     min_zncc: float = 0.5  # the best plane's mean ZNCC must reach this ...
     min_contrast: float = 0.2  # ... and exceed the median candidate's by this (else: no parallax to measure)
+    min_parallax_px: float = 0.5  # no sweep when the largest baseline, seen from half the reference distance
+    #   (about a camera's height above the floor), spans fewer sweep pixels than this (an exact rotation)
 
     def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
         self.validate()
@@ -73,12 +75,14 @@ class LayoutPlanesConfig:
                 raise ConfigError(key + name, f"expected an integer >= 3, got {val!r}")
         if self.zncc_window % 2 == 0:
             raise ConfigError(key + "zncc_window", f"expected an odd number, got {self.zncc_window}")
-        for name in ("min_elevation_deg", "near", "far", "min_zncc", "min_contrast"):
+        for name in ("min_elevation_deg", "near", "far", "min_zncc", "min_contrast", "min_parallax_px"):
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
                 raise ConfigError(key + name, f"expected a finite number, got {val!r}")
         if not 10.0 <= self.min_elevation_deg < 90.0:
             raise ConfigError(key + "min_elevation_deg", f"expected a number in [10, 90), got {self.min_elevation_deg}")
+        if self.min_parallax_px < 0:
+            raise ConfigError(key + "min_parallax_px", f"expected a number >= 0, got {self.min_parallax_px}")
         if not 0.0 < self.near < 1.0 < self.far:
             raise ConfigError(key + "near", f"expected 0 < near < 1 < far, got near={self.near}, far={self.far}")
 
@@ -137,29 +141,47 @@ def sweep_layout_planes(images: Sequence[np.ndarray], world_from_cams: Sequence[
     if not (math.isfinite(reference_distance) and reference_distance > 0):
         raise InputError("layout planes", f"a reference distance > 0, got {reference_distance}")
     poses = [np.asarray(p, np.float64) for p in world_from_cams]
-    up, centre = scan_up(poses), np.mean([p[:3, 3] for p in poses], axis=0)
+    out = LayoutPlanes(scan_up(poses), np.mean([p[:3, 3] for p in poses], axis=0))
+    short = _no_parallax(poses, reference_distance, cfg)
+    if short is not None:
+        out.planes = [LayoutPlane(side, None, 0.0, 0.0, short) for side in PlaneSide]
+        return out
     grays = [_gray(im, cfg.height) for im in images]
-    out = LayoutPlanes(up, centre)
     coarse = reference_distance * np.exp(np.linspace(math.log(cfg.near), math.log(cfg.far), cfg.num_planes))
-    for side in PlaneSide:
-        caps = [_cap(p, up, side, cfg) for p in poses]
-        scores = np.array([_score(grays, poses, caps, up, centre, side, float(s), cfg) for s in coarse])
-        k = int(np.argmax(scores))
-        fine = np.exp(np.linspace(math.log(coarse[max(k - 1, 0)]), math.log(coarse[min(k + 1, len(coarse) - 1)]),
-                                  cfg.refine_planes))
-        fine_scores = np.array([_score(grays, poses, caps, up, centre, side, float(s), cfg) for s in fine])
-        best = float(fine_scores.max())
-        contrast = best - float(np.median(scores))
-        why = None
-        if best < cfg.min_zncc:
-            why = f"best mean ZNCC {best:.2f} < min_zncc {cfg.min_zncc:g} (no texture, or no surface)"
-        elif contrast < cfg.min_contrast:
-            why = f"best plane stands {contrast:.2f} above the median candidate (< {cfg.min_contrast:g}): no parallax"
-        elif k in (0, len(coarse) - 1):
-            why = "best plane at the end of the swept range"
-        dist = float(fine[int(np.argmax(fine_scores))]) if why is None else None
-        out.planes.append(LayoutPlane(side, dist, best, contrast, why))
+    out.planes = [_sweep_side(grays, poses, out.up, out.centre, side, coarse, cfg) for side in PlaneSide]
     return out
+
+
+def _no_parallax(poses: list[np.ndarray], reference_distance: float, cfg: LayoutPlanesConfig) -> str | None:
+    """Why the sweep is skipped (baselines too short to move a plane by ``min_parallax_px``), or None."""
+    baseline = max(float(np.linalg.norm(a[:3, 3] - b[:3, 3])) for a in poses for b in poses)
+    parallax_px = baseline / (0.5 * reference_distance) / (math.pi / cfg.height)
+    if parallax_px >= cfg.min_parallax_px:
+        return None
+    return (f"largest baseline {baseline:.3g} spans {parallax_px:.2f} sweep pixels from half the reference "
+            f"distance (< min_parallax_px {cfg.min_parallax_px:g}): no parallax to sweep")
+
+
+def _sweep_side(grays: list[np.ndarray], poses: list[np.ndarray], up: np.ndarray, centre: np.ndarray,
+                side: PlaneSide, coarse: np.ndarray, cfg: LayoutPlanesConfig) -> LayoutPlane:
+    """The best plane of one side over the ``coarse`` distances, refined around the best; accepted or why not."""
+    caps = [_cap(p, up, side, cfg) for p in poses]
+    scores = np.array([_score(grays, poses, caps, up, centre, side, float(s), cfg) for s in coarse])
+    k = int(np.argmax(scores))
+    fine = np.exp(np.linspace(math.log(coarse[max(k - 1, 0)]), math.log(coarse[min(k + 1, len(coarse) - 1)]),
+                              cfg.refine_planes))
+    fine_scores = np.array([_score(grays, poses, caps, up, centre, side, float(s), cfg) for s in fine])
+    best = float(fine_scores.max())
+    contrast = best - float(np.median(scores))
+    why: str | None = None
+    if best < cfg.min_zncc:
+        why = f"best mean ZNCC {best:.2f} < min_zncc {cfg.min_zncc:g} (no texture, or no surface)"
+    elif contrast < cfg.min_contrast:
+        why = f"best plane stands {contrast:.2f} above the median candidate (< {cfg.min_contrast:g}): no parallax"
+    elif k in (0, len(coarse) - 1):
+        why = "best plane at the end of the swept range"
+    dist = float(fine[int(np.argmax(fine_scores))]) if why is None else None
+    return LayoutPlane(side, dist, best, contrast, why)
 
 
 def _gray(image: np.ndarray, height: int) -> np.ndarray:  # -> (H, 2H) float32 in [0, 1]

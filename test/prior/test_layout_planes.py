@@ -47,8 +47,10 @@ def test_without_a_baseline_no_plane_is_accepted() -> None:
     pinned = [p.copy() for p in poses]
     for p in pinned:
         p[:3, 3] = centre  # the pure rotation the prior declared: every candidate warps alike
-    planes = sweep_layout_planes(images, pinned, 2.0, CFG)
-    assert planes.accepted() == [] and all(p.why for p in planes.planes)
+    planes = sweep_layout_planes(images, pinned, 2.0, CFG)  # skipped: no baseline
+    assert planes.accepted() == [] and all("min_parallax_px" in (p.why or "") for p in planes.planes)
+    swept = sweep_layout_planes(images, pinned, 2.0, LayoutPlanesConfig(height=128, min_parallax_px=0.0))
+    assert swept.accepted() == [] and all(p.why and "min_parallax_px" not in p.why for p in swept.planes)
 
 
 def test_scan_up_is_the_optical_minus_y() -> None:
@@ -70,7 +72,8 @@ def test_zncc_masked_is_one_for_a_copy_and_minus_one_for_a_negative() -> None:
 
 
 @pytest.mark.parametrize("key, bad", [("height", 2), ("zncc_window", 6), ("min_elevation_deg", 95.0),
-                                      ("near", 1.5), ("enabled", 1), ("min_zncc", float("nan"))])
+                                      ("near", 1.5), ("enabled", 1), ("min_zncc", float("nan")),
+                                      ("min_parallax_px", -1.0)])
 def test_config_is_validated(key, bad) -> None:
     with pytest.raises(ConfigError, match=f"layout_planes.{key}"):
         LayoutPlanesConfig(**{key: bad})
