@@ -6,7 +6,8 @@
 Rows: ``jN`` = the procedural room scanned by 4 panoramas ~90 deg apart in yaw whose centres
 wobble by up to N cm (TrajectoryKind.ROTATION with ``jitter``); ``line`` / ``orbit`` = the
 room's other trajectories; ``mesh`` = the Bitterli living room on an orbit (only when
-../shared/data holds it); ``outdoor`` = an open yard under a sky dome on a line of 0.4 m steps.
+../shared/data holds it); ``outdoor`` = an open yard under a sky dome on a line of 0.4 m steps;
+``ojN`` = that yard scanned in place like ``jN`` (4 panoramas, N cm of wobble).
 
 Columns (all ERP renders 512 x 256, the model in its own frame, GT poses mapped in with the
 alignment of :func:`panoimager_ros.eval.evaluate.trajectory_metrics`):
@@ -44,6 +45,8 @@ def make_row_capture(row: str, height: int, seed: int) -> tuple[Any | None, str 
 
     if row.startswith("j") and row[1:].isdigit():
         return make_capture(TrajectoryKind.ROTATION, 4, height, seed, jitter=int(row[1:]) / 100.0), None
+    if row.startswith("oj") and row[2:].isdigit():  # the open yard, turned in place with a wobble
+        return make_capture(TrajectoryKind.ROTATION, 4, height, seed, jitter=int(row[2:]) / 100.0, outdoor=True), None
     if row in ("line", "orbit"):
         return make_capture(TrajectoryKind(row), 4, height, seed), None
     if row == "outdoor":
@@ -54,7 +57,7 @@ def make_row_capture(row: str, height: int, seed: int) -> tuple[Any | None, str 
         if not mesh_scene_available():
             return None, f"mesh skipped: {DEFAULT_ROOT} (or trimesh/embreex) not available"
         return make_mesh_capture(TrajectoryKind.ORBIT, 4, height, seed), None
-    raise InputError("--rows", f"expected j<cm>, line, orbit, mesh or outdoor, got {row!r}")
+    raise InputError("--rows", f"expected j<cm>, oj<cm>, line, orbit, mesh or outdoor, got {row!r}")
 
 
 def novel_poses(capture: Any, seed: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -163,7 +166,7 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
            "selfcheck_passed": result.selfcheck.passed if result.selfcheck else None,
            "fallback": result.fit.diagnostics.get("init_info", {}).get("fallback"),
            "warnings": list(result.warnings), "degenerate": result.prior.diagnostics.degenerate}
-    if row == "outdoor":
+    if row == "outdoor" or row.startswith("oj"):
         out.update(_sky_metrics(capture, result, bg, eval_height))
     return out
 

@@ -18,6 +18,9 @@ def test_row_names() -> None:
     c = np.array([p.world_from_cam_gt[:3, 3] for p in cap.panoramas])
     assert why is None and len(cap.panoramas) == 4 and np.linalg.norm(c - c.mean(0), axis=1).max() < 0.1
     assert make_row_capture("outdoor", 16, 0)[0].scene.sky
+    yard, _ = make_row_capture("oj5", 16, 0)  # the yard turned in place
+    cy = np.array([p.world_from_cam_gt[:3, 3] for p in yard.panoramas])
+    assert yard.scene.sky and 0.0 < np.linalg.norm(cy - cy.mean(0), axis=1).max() < 0.1
     with pytest.raises(InputError, match="--rows"):
         make_row_capture("spiral", 16, 0)
 
