@@ -17,7 +17,7 @@ panoramas), ``cov`` — the least fraction of directions with alpha >= 0.5 at th
 ``yaw`` — novel yaws (input yaws + 45 deg) from the GT capture centre against GT renders;
 ``trans`` — 2 poses 20-30 cm from the nearest input centre against GT renders; ``ATE``;
 ``regime`` (estimated) and ``gt regime`` (the same rule on GT poses and depth); ``time`` — the
-pipeline's wall seconds; for ``outdoor``, ``sky`` — PSNR on the GT sky pixels at the input poses
+pipeline's wall seconds; for ``outdoor`` and ``ojN``, ``sky`` — PSNR on the GT sky pixels at the input poses
 and the fraction of them rendered black (luminance < 0.05).
 """
 
