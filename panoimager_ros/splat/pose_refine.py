@@ -85,6 +85,9 @@ class PosePassConfig:
     prior had triangulated depth from its own (wrong) poses, that depth is measured again with the
     pass's poses (``remeasure_depth``), so the fit's depth anchors, its initialisation and the
     completion's warps agree with the poses it starts from. The fit then refines the poses further.
+    Where the prior measured no depth (a pure rotation), the fit starts from the pass's map instead
+    (``warm_start``), its floor and ceiling Gaussians first moved onto planes swept with the pass's poses
+    (``layout_planes``, prior/layout_planes.py; BENCHMARKS §8.7).
     """
 
     mode: PosePassMode = PosePassMode.AUTO  # off | on | auto (where some registered pairs are rotation-only)
