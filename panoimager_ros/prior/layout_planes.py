@@ -30,6 +30,7 @@ import numpy as np
 
 from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions
+from panoimager_ros.prior.planesweep import to_gray
 
 
 class PlaneSide(enum.Enum):
@@ -146,7 +147,7 @@ def sweep_layout_planes(images: Sequence[np.ndarray], world_from_cams: Sequence[
     if short is not None:
         out.planes = [LayoutPlane(side, None, 0.0, 0.0, short) for side in PlaneSide]
         return out
-    grays = [_gray(im, cfg.height) for im in images]
+    grays = [to_gray(im, cfg.height) / np.float32(255.0) for im in images]  # (H, 2H) in [0, 1]
     coarse = reference_distance * np.exp(np.linspace(math.log(cfg.near), math.log(cfg.far), cfg.num_planes))
     out.planes = [_sweep_side(grays, poses, out.up, out.centre, side, coarse, cfg) for side in PlaneSide]
     return out
@@ -182,14 +183,6 @@ def _sweep_side(grays: list[np.ndarray], poses: list[np.ndarray], up: np.ndarray
         why = "best plane at the end of the swept range"
     dist = float(fine[int(np.argmax(fine_scores))]) if why is None else None
     return LayoutPlane(side, dist, best, contrast, why)
-
-
-def _gray(image: np.ndarray, height: int) -> np.ndarray:  # -> (H, 2H) float32 in [0, 1]
-    img = np.asarray(image)
-    small = cv2.resize(img, (2 * height, height), interpolation=cv2.INTER_AREA)
-    if small.ndim == 3:
-        small = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
-    return small.astype(np.float32) / 255.0
 
 
 @dataclass
@@ -239,7 +232,9 @@ def _score(grays: list[np.ndarray], poses: list[np.ndarray], caps: list[_Cap], u
 def zncc_masked(a: np.ndarray, b: np.ndarray, valid: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
     """(ZNCC (h, w) of a and b over each ``window`` square of ``valid`` pixels, where it is defined (h, w) bool).
 
-    Defined where at least 80 % of the window is valid and both images vary in it.
+    Defined where at least 80 % of the window is valid and both images vary in it. Unlike
+    :func:`panoimager_ros.prior.planesweep.zncc` (whole images), only the valid pixels enter a window:
+    a cap's edge must not mix in directions that miss the plane.
     """
     m = valid.astype(np.float32)
     k = (window, window)

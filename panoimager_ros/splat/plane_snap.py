@@ -29,21 +29,18 @@ def snap_to_planes(model: GaussianModel, planes: LayoutPlanes,
     means = model.means.detach().to(torch.float64).cpu().numpy()  # (N, 3)
     offsets = means - planes.centre
     radius = np.linalg.norm(offsets, axis=1)  # (N,)
-    unit = offsets / np.maximum(radius, 1e-12)[:, None]
-    elev = unit @ planes.up  # (N,) sin of the elevation from the centre
-    new_radius = radius.copy()
+    elev = (offsets / np.maximum(radius, 1e-12)[:, None]) @ planes.up  # (N,) sin of the elevation from the centre
+    new_means, log_scales = model.means.detach().clone(), model.log_scales.detach().clone()
     moved: dict[str, int] = {}
     for plane in planes.accepted():
         assert plane.distance is not None
-        sel = (plane.side.sign * elev > math.sin(math.radians(min_elevation_deg))) & (radius > 1e-9)
-        new_radius[sel] = plane.distance / np.abs(elev[sel])
-        moved[plane.side.value] = int(sel.sum())
-    factor = new_radius / np.maximum(radius, 1e-12)  # (N,) 1 where nothing moved
-    dt, dev = model.means.dtype, model.means.device
-    with torch.no_grad():
-        new_means = torch.as_tensor(planes.centre + unit * new_radius[:, None], dtype=dt, device=dev)
-        new_means = torch.where(torch.as_tensor(radius > 1e-9, device=dev)[:, None], new_means, model.means.detach())
-        log_scales = model.log_scales.detach() + torch.as_tensor(np.log(factor), dtype=dt, device=dev)[:, None]
+        sel = np.flatnonzero((plane.side.sign * elev > math.sin(math.radians(min_elevation_deg))) & (radius > 1e-9))
+        factor = plane.distance / np.abs(elev[sel]) / radius[sel]  # (K,) new distance / old, along the same ray
+        idx = torch.as_tensor(sel, device=new_means.device)
+        new_means[idx] = torch.as_tensor(planes.centre + offsets[sel] * factor[:, None], dtype=new_means.dtype,
+                                         device=new_means.device)
+        log_scales[idx] += torch.as_tensor(np.log(factor), dtype=log_scales.dtype, device=log_scales.device)[:, None]
+        moved[plane.side.value] = len(sel)
     info = dict(model.init_info)
     info["snapped_to_planes"] = moved
     return GaussianModel(new_means, model.quats_wxyz.detach(), log_scales, model.opacity_logits.detach(),
