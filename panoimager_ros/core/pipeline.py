@@ -121,7 +121,7 @@ def run_pipeline(
     completion = _run_completion(panos, charts, prior, cfg, report, cancel, timings)
     cancel.raise_if_cancelled("completion")
 
-    fit = _run_splat(charts, prior, completion, fit_cfg, report, cancel, timings, pose_pass.start)
+    fit = _run_splat(charts, prior, completion, fit_cfg, report, cancel, timings, pose_pass.start, pose_pass.walls)
     fit.diagnostics["pose_pass"] = pose_pass.info
     warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
     prior = refined_prior(prior, charts, fit)
@@ -357,14 +357,16 @@ def refined_prior(prior: PriorResult, charts: list[Chart], fit: Any) -> PriorRes
 
 def _run_splat(charts: list[Chart], prior: PriorResult, completion: CompletionResult | None, cfg: PipelineConfig,
                report: ProgressCallback, cancel: CancelToken | None, timings: dict[str, float],
-               start: Any = None) -> FitResult:
-    """The fit; ``start``: a GaussianModel (world units) to start from instead of seeding from the prior's depth."""
+               start: Any = None, walls: Any = None) -> FitResult:
+    """The fit; ``start``: a GaussianModel (world units) to start from instead of seeding from the prior's depth;
+    ``walls``: WallFacets (world units) for the seeding's fallback (:func:`core.pose_pass.sweep_walls`).
+    """
     from panoimager_ros.splat.train import fit_gaussians
 
     t0 = time.perf_counter()
     views = _train_views(charts, prior, completion, cfg.prior.mask)
     report("splat", 0.0, f"fitting Gaussians to {len(views)} views")
-    fit = fit_gaussians(views, cfg.splat, progress=report, cancel=cancel, init=start)
+    fit = fit_gaussians(views, cfg.splat, progress=report, cancel=cancel, init=start, walls=walls)
     fit.diagnostics["pose_refine_mode"] = cfg.splat.pose_refine.mode.value  # as resolved for this regime
     timings["splat"] = time.perf_counter() - t0
     return fit

@@ -18,7 +18,9 @@ The fit that follows starts from those poses and depth and goes on refining the 
 prior measured no depth at all (a pure rotation: the fit would seed a median-depth shell), the fit
 starts from the pass's map instead (``pre_pass.warm_start``, :func:`warm_start_wanted`), its floor
 and ceiling first swept as planes with the pass's poses and the map moved onto them
-(``pre_pass.layout_planes``, :func:`layout_start`).
+(``pre_pass.layout_planes``, :func:`layout_start`). Where it starts from the re-measured depth instead,
+the walls are swept as facets with the pass's poses, and the fit's fallback puts the walls' still
+unmeasured pixels on them (``pre_pass.layout_walls``, :func:`sweep_walls`).
 ROS-free; torch only through the fit.
 """
 
@@ -40,6 +42,7 @@ class PosePassResult:
     prior: PriorResult
     info: dict[str, Any] = field(default_factory=lambda: {"ran": False})  # report.json's splat.pose_pass
     start: Any = None  # GaussianModel (world units) the fit starts from, or None: seeded from the prior's depth
+    walls: Any = None  # prior.layout_walls.WallFacets (world units) for the seeding's fallback, or None
 
 
 def pass_config(cfg: PipelineConfig) -> PipelineConfig:
@@ -112,11 +115,46 @@ def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult
     info["warm_start"] = start is not None
     if cfg.splat.pose_refine.pre_pass.remeasure_depth:
         prior, info["remeasured"] = _remeasure(panos, charts, prior, cfg, report, timings)
+    walls = None
+    if start is None and info["remeasured"] and walls_wanted(cfg):
+        walls, info["layout_walls"] = sweep_walls(panos, prior, cfg, report)
     info["time_s"] = round(time.perf_counter() - t0, 3)
     timings["pose_pass"] = time.perf_counter() - t0
     report("pose_pass", 1.0, f"pose pass done ({info['time_s']:.1f} s, depth re-measured: {info['remeasured']}, "
                              f"the fit starts from its map: {info['warm_start']})")
-    return PosePassResult(prior, info, start)
+    return PosePassResult(prior, info, start, walls)
+
+
+def walls_wanted(cfg: PipelineConfig) -> bool:
+    """True when the wall sweep can serve the fit: ``layout_walls`` on and a fallback that places walls."""
+    fb = cfg.splat.fallback
+    return cfg.splat.pose_refine.pre_pass.layout_walls.enabled and fb.enabled and fb.layout
+
+
+def sweep_walls(panos: list[Panorama], prior: PriorResult, cfg: PipelineConfig,
+                report: ProgressCallback) -> tuple[Any, dict[str, Any]]:
+    """(WallFacets swept with the pass's poses in ``prior``, or None without confident depth; what was done).
+
+    The sweep is centred on the median confident depth of the (re-measured) panorama depth.
+    """
+    import numpy as np
+
+    from panoimager_ros.prior.layout_walls import sweep_layout_walls
+
+    t0 = time.perf_counter()
+    thr = cfg.splat.loss.depth_conf_threshold
+    known = [d[(c >= thr) & (d > 0) & np.isfinite(d)]
+             for d, c in zip(prior.pano_depth or [], prior.pano_confidence or [])]
+    vals = np.concatenate(known) if known else np.zeros(0)
+    if vals.size == 0:
+        return None, {"why": "no confident depth to centre the sweep on", "time_s": 0.0}
+    poses = [np.asarray(p, np.float64) for p in prior.pano_world_from_cam]
+    walls = sweep_layout_walls([p.image for p in panos], poses, float(np.median(vals)),
+                               cfg.splat.pose_refine.pre_pass.layout_walls)
+    info = {**walls.as_dict(), "time_s": round(time.perf_counter() - t0, 3)}
+    report("pose_pass", 1.0, f"layout walls: {len(walls.accepted())} of {walls.sectors} facets accepted"
+                             + (f" ({walls.why})" if walls.why else ""))
+    return (walls if walls.accepted() else None), info
 
 
 def layout_start(panos: list[Panorama], prior: PriorResult, start: Any, cfg: PipelineConfig,

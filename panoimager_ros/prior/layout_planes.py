@@ -143,7 +143,7 @@ def sweep_layout_planes(images: Sequence[np.ndarray], world_from_cams: Sequence[
         raise InputError("layout planes", f"a reference distance > 0, got {reference_distance}")
     poses = [np.asarray(p, np.float64) for p in world_from_cams]
     out = LayoutPlanes(scan_up(poses), np.mean([p[:3, 3] for p in poses], axis=0))
-    short = _no_parallax(poses, reference_distance, cfg)
+    short = no_parallax_reason(poses, reference_distance, cfg.height, cfg.min_parallax_px)
     if short is not None:
         out.planes = [LayoutPlane(side, None, 0.0, 0.0, short) for side in PlaneSide]
         return out
@@ -153,14 +153,15 @@ def sweep_layout_planes(images: Sequence[np.ndarray], world_from_cams: Sequence[
     return out
 
 
-def _no_parallax(poses: list[np.ndarray], reference_distance: float, cfg: LayoutPlanesConfig) -> str | None:
-    """Why the sweep is skipped (baselines too short to move a plane by ``min_parallax_px``), or None."""
+def no_parallax_reason(poses: Sequence[np.ndarray], reference_distance: float, height: int,
+                       min_parallax_px: float) -> str | None:
+    """Why a sweep at ERP ``height`` is skipped (the baselines move a plane by under ``min_parallax_px``), or None."""
     baseline = max(float(np.linalg.norm(a[:3, 3] - b[:3, 3])) for a in poses for b in poses)
-    parallax_px = baseline / (0.5 * reference_distance) / (math.pi / cfg.height)
-    if parallax_px >= cfg.min_parallax_px:
+    parallax_px = baseline / (0.5 * reference_distance) / (math.pi / height)
+    if parallax_px >= min_parallax_px:
         return None
     return (f"largest baseline {baseline:.3g} spans {parallax_px:.2f} sweep pixels from half the reference "
-            f"distance (< min_parallax_px {cfg.min_parallax_px:g}): no parallax to sweep")
+            f"distance (< min_parallax_px {min_parallax_px:g}): no parallax to sweep")
 
 
 def _sweep_side(grays: list[np.ndarray], poses: list[np.ndarray], up: np.ndarray, centre: np.ndarray,

@@ -37,6 +37,7 @@ import numpy as np
 from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import invert_pose
+from panoimager_ros.prior.layout_walls import WallFacets
 
 SECTORS = 16  # azimuth sectors of the wall cylinder
 MIN_PLANE_POINTS = 30  # confident points needed to place a floor / ceiling plane or a wall sector
@@ -52,6 +53,7 @@ class FallbackKind(enum.IntEnum):
     LAYOUT = 2  # floor / ceiling planes and wall cylinder
     FAR = 3  # background sphere
     SHELL = 4  # median-depth shell
+    FACET = 5  # a swept wall facet (prior/layout_walls.py)
 
 
 @dataclass
@@ -175,8 +177,11 @@ def _wall_radii(layout: _Layout, centre: np.ndarray) -> Walls | None:
 
 
 def _layout_depth(layout: _Layout, centre: np.ndarray, dirs: np.ndarray, cfg: InitFallback,
-                  walls: Walls | None) -> tuple[np.ndarray, np.ndarray]:
-    """(ray depth (K,), kind (K,)) of unit world dirs (K, 3) from ``centre`` by the layout / far / shell rules."""
+                  walls: Walls | None, facets: WallFacets | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(ray depth (K,), kind (K,)) of unit world dirs (K, 3) from ``centre`` by the layout / far / shell rules.
+
+    With ``facets``, a wall ray that meets its sector's facet takes it instead of the cylinder.
+    """
     t = np.full(len(dirs), layout.median_depth)
     kind = np.full(len(dirs), int(FallbackKind.SHELL))
     if layout.up is None:
@@ -189,14 +194,20 @@ def _layout_depth(layout: _Layout, centre: np.ndarray, dirs: np.ndarray, cfg: In
         horiz = dirs - np.outer(s_el, layout.up)
         cos_el = np.maximum(np.linalg.norm(horiz, axis=1), 1e-6)
         t_wall = radii[_sector(horiz, a1, a2)] / cos_el
-        t = np.where(np.abs(s_el) < 0.999, t_wall, t)
         kind[:] = int(FallbackKind.LAYOUT)
+        met = np.zeros(len(dirs), bool)
+        if facets is not None:
+            t_facet, met = facets.ray_depth(centre, dirs)
+            t_wall = np.where(met, t_facet, t_wall)
+        t = np.where(np.abs(s_el) < 0.999, t_wall, t)
         for plane, sign in ((layout.floor, -1.0), (layout.ceiling, 1.0)):
             if plane is None or sign * (plane - h_c) <= 0:
                 continue
             hit = sign * s_el > low
             t_plane = (plane - h_c) / np.where(hit, s_el, 1.0)
+            met &= ~(hit & (t_plane < t_wall))  # the floor / ceiling comes first: a LAYOUT ray
             t = np.where(hit, np.minimum(t_plane, t_wall), t)
+        kind[met] = int(FallbackKind.FACET)
     if cfg.far_sphere and layout.ceiling is None:
         sky = s_el > low
         t = np.where(sky, cfg.far_factor * layout.median_depth, t)
@@ -216,11 +227,12 @@ def _propagated(v: Any, ok: np.ndarray, px: int) -> np.ndarray:  # -> (h, w) z-d
     return np.where(near & np.isfinite(filled) & (filled > 0), filled, 0.0)
 
 
-def fallback_points(views: Sequence[Any], conf_threshold: float, cfg: InitFallback,
-                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fallback_points(views: Sequence[Any], conf_threshold: float, cfg: InitFallback, rng: np.random.Generator,
+                    walls: WallFacets | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World points (M, 3), colours (M, 3) and FallbackKind (M,) for every unconfident pixel of the views.
 
-    Pixels whose ``pixel_weight`` is 0 (outside the panorama) get none.
+    Pixels whose ``pixel_weight`` is 0 (outside the panorama) get none. ``walls``: swept wall facets
+    in the views' world, used where a wall ray meets one (``FACET``).
     """
     layout = estimate_layout(views, conf_threshold, cfg.layout, rng)
     if layout.median_depth <= 0:
@@ -239,7 +251,7 @@ def fallback_points(views: Sequence[Any], conf_threshold: float, cfg: InitFallba
         if key not in walls_cache:
             walls_cache[key] = _wall_radii(layout, c)
         prop = _propagated(v, ok, cfg.propagate_px) * norm  # ray depth
-        t, kind = _layout_depth(layout, c, dirs[todo], cfg, walls_cache[key])
+        t, kind = _layout_depth(layout, c, dirs[todo], cfg, walls_cache[key], walls)
         use_prop = prop[todo] > 0
         t = np.where(use_prop, prop[todo], t)
         kind = np.where(use_prop, int(FallbackKind.PROPAGATED), kind)

@@ -127,7 +127,8 @@ class GaussianModel:
     @classmethod
     def init_from_views(cls, views: Sequence[ViewLike], budget: int, seed: int = 0, opacity: float = 0.3,
                         conf_threshold: float = 0.5, normal_ratio: float = 1.0,
-                        fill_holes: bool = False, fallback: Any | None = None) -> GaussianModel:
+                        fill_holes: bool = False, fallback: Any | None = None,
+                        walls: Any | None = None) -> GaussianModel:
         """Back-project the confident depth of the captured views into at most `budget` Gaussians.
 
         Pixels with depth > 0 and confidence >= conf_threshold (all depth > 0 when a view has no
@@ -141,7 +142,8 @@ class GaussianModel:
         start covered rather than empty (``init_info["n_filled"]`` candidates).
         With ``fallback`` (an enabled :class:`.init_fallback.InitFallback`) every other pixel gets a
         Gaussian at a fallback depth (:func:`.init_fallback.fallback_points`); they receive at least
-        ``fallback.share`` of the budget when they need it (``init_info["fallback"]`` counts them by kind).
+        ``fallback.share`` of the budget when they need it (``init_info["fallback"]`` counts them by kind);
+        ``walls`` (:class:`panoimager_ros.prior.layout_walls.WallFacets`) replace its wall cylinder where given.
         Without any confident depth, Gaussians are put on a sphere (``init_info["init"] == "sphere"``).
         """
         if not 0.0 < normal_ratio <= 1.0:
@@ -154,7 +156,7 @@ class GaussianModel:
         if len(pts) == 0:
             return cls._sphere_init(captured, budget, rng, opacity)
         n_candidates = len(pts)
-        pts, cols, fb_info = _with_fallback(captured, pts, cols, budget, conf_threshold, fallback, rng)
+        pts, cols, fb_info = _with_fallback(captured, pts, cols, budget, conf_threshold, fallback, rng, walls)
         if len(pts) > budget:
             idx = rng.choice(len(pts), size=budget, replace=False)
             pts, cols = pts[idx], cols[idx]
@@ -268,7 +270,8 @@ def make_optimizer(model: GaussianModel, lrs: dict[str, float]) -> Adam:
 
 
 def _with_fallback(views: Sequence[ViewLike], pts: np.ndarray, cols: np.ndarray, budget: int, conf_threshold: float,
-                   fallback: Any | None, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+                   fallback: Any | None, rng: np.random.Generator,
+                   walls: Any | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """The confident candidates (M, 3) subsampled plus fallback points for every other direction, within budget.
 
     Fallback points get the budget in proportion to their pixels (the density of the confident ones),
@@ -278,7 +281,7 @@ def _with_fallback(views: Sequence[ViewLike], pts: np.ndarray, cols: np.ndarray,
         return pts, cols, {}
     from panoimager_ros.splat.init_fallback import fallback_points, kind_counts
 
-    fpts, fcols, kinds = fallback_points(views, conf_threshold, fallback, rng)
+    fpts, fcols, kinds = fallback_points(views, conf_threshold, fallback, rng, walls)
     natural = len(fpts) / max(len(fpts) + len(pts), 1)  # their share of the pixels: uniform density
     n_fb = min(len(fpts), max(int(min(fallback.share, natural) * budget), budget - len(pts)))
     n_conf = min(len(pts), budget - n_fb)

@@ -34,6 +34,7 @@ from torch import Tensor
 
 from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.prior.layout_planes import LayoutPlanesConfig
+from panoimager_ros.prior.layout_walls import LayoutWallsConfig
 from panoimager_ros.splat.optim import Adam
 
 
@@ -87,7 +88,9 @@ class PosePassConfig:
     completion's warps agree with the poses it starts from. The fit then refines the poses further.
     Where the prior measured no depth (a pure rotation), the fit starts from the pass's map instead
     (``warm_start``), its floor and ceiling Gaussians first moved onto planes swept with the pass's poses
-    (``layout_planes``, prior/layout_planes.py; BENCHMARKS §8.7).
+    (``layout_planes``, prior/layout_planes.py; BENCHMARKS §8.7). Where the depth was re-measured instead,
+    the walls are swept as one facet per azimuth sector and the fit's fallback puts the walls' unmeasured
+    pixels on them (``layout_walls``, prior/layout_walls.py; BENCHMARKS §8.8).
     """
 
     mode: PosePassMode = PosePassMode.AUTO  # off | on | auto (where some registered pairs are rotation-only)
@@ -100,6 +103,8 @@ class PosePassConfig:
     warm_start: PassWarmStart = PassWarmStart.AUTO  # off | on | auto (where the prior measured no depth)
     layout_planes: LayoutPlanesConfig = field(default_factory=LayoutPlanesConfig)  # a warm start of a pure
     #   rotation: the floor and the ceiling swept as planes with the pass's poses, the map moved onto them
+    layout_walls: LayoutWallsConfig = field(default_factory=LayoutWallsConfig)  # a fit seeded from the
+    #   re-measured depth: wall facets swept with the pass's poses, for the fallback of the walls' unmeasured pixels
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field (full dotted key)."""
@@ -118,6 +123,7 @@ class PosePassConfig:
         if not isinstance(self.warm_start, PassWarmStart):
             raise ConfigError("splat.pose_refine.pre_pass.warm_start", f"expected off|on|auto, got {self.warm_start!r}")
         self.layout_planes.validate()
+        self.layout_walls.validate()
         if not isinstance(self.remeasure_depth, bool):
             raise ConfigError("splat.pose_refine.pre_pass.remeasure_depth",
                               f"expected true|false, got {self.remeasure_depth!r}")

@@ -25,6 +25,7 @@ from torch import Tensor
 from panoimager_ros.core.errors import InputError, NumericalError
 from panoimager_ros.core.types import CancelToken, ProgressCallback
 from panoimager_ros.geometry.se3 import camera_center
+from panoimager_ros.prior.layout_walls import WallFacets
 from panoimager_ros.splat import losses as L
 from panoimager_ros.splat import losses_cpp
 from panoimager_ros.splat.config import SplatConfig
@@ -243,8 +244,13 @@ def _one_step(model: GaussianModel, opt: Adam, pvs: Sequence[PreparedView], view
 
 
 def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCallback | None = None,
-                  cancel: CancelToken | None = None, init: GaussianModel | None = None) -> FitResult:
-    """Optimise Gaussians to the views; see the module docstring. Raises CancelledError when cancelled."""
+                  cancel: CancelToken | None = None, init: GaussianModel | None = None,
+                  walls: WallFacets | None = None) -> FitResult:
+    """Optimise Gaussians to the views; see the module docstring. Raises CancelledError when cancelled.
+
+    ``init``: a model (world units) to start from; else seeded from the views' depth, the fallback
+    placing the walls' unmeasured pixels on ``walls`` (world units) where given.
+    """
     t0 = time.perf_counter()
     cfg.validate()
     if not views:
@@ -259,7 +265,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
         raise InputError("views", "at least one captured view when use_synthetic is False")
     used, world_scale = normalise_views(used, cfg.loss.reference_depth, cfg.loss.depth_conf_threshold)
     init = None if init is None else rescale_model(init, world_scale)
-    model = _initial_model(used, cfg, init, dev)
+    model = _initial_model(used, cfg, init, dev, None if walls is None else walls.scaled(world_scale))
     prepared = [prepare_view(v, cfg, dev) for v in used]
     for pv, src in zip(prepared, lg_sources(prepared, cfg.lg_neighbors if cfg.switches.use_l_g else 0)):
         pv.sources = src
@@ -297,7 +303,7 @@ def fit_gaussians(views: list[TrainView], cfg: SplatConfig, progress: ProgressCa
 
 
 def _initial_model(used: list[TrainView], cfg: SplatConfig, init: GaussianModel | None,
-                   dev: torch.device) -> GaussianModel:
+                   dev: torch.device, walls: WallFacets | None = None) -> GaussianModel:
     if init is not None:
         if not init.all_finite():
             raise InputError("init", "a GaussianModel with finite parameters")
@@ -305,7 +311,7 @@ def _initial_model(used: list[TrainView], cfg: SplatConfig, init: GaussianModel 
     else:
         model = GaussianModel.init_from_views(used, min(cfg.init_budget, cfg.max_gaussians), cfg.seed,
                                               cfg.init_opacity, cfg.loss.depth_conf_threshold, cfg.init_normal_ratio,
-                                              cfg.init_fill_holes, cfg.fallback)
+                                              cfg.init_fill_holes, cfg.fallback, walls)
     for name, p in model.named_params().items():
         setattr(model, name, p.detach().to(dev).requires_grad_(True))
     return model

@@ -63,7 +63,7 @@ def test_prior_mask_reaches_the_fit(monkeypatch):
     class Stop(Exception):
         pass
 
-    def fake_fit(views, cfg, progress=None, cancel=None, init=None):
+    def fake_fit(views, cfg, progress=None, cancel=None, init=None, walls=None):
         seen.extend(views)
         raise Stop
 

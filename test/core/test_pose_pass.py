@@ -19,7 +19,8 @@ from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
 TINY = ["max_pano_height=64", "charts.size=32", "completion.num_targets=2", "completion.size=24",
         "completion.pano_height=16", "splat.iterations=60", "splat.init_budget=1500", "splat.max_gaussians=3000",
-        "output.render_height=16", "prior.classical.depth_height=64", "prior.classical.num_depth_planes=32"]
+        "output.render_height=16", "prior.classical.depth_height=64", "prior.classical.num_depth_planes=32",
+        "splat.pose_refine.pre_pass.layout_walls.height=64"]
 
 
 def _on(cfg, pass_mode: PosePassMode = PosePassMode.ON):
@@ -81,6 +82,9 @@ def test_the_pass_moves_the_poses_and_sweeps_the_depth_again(wobble) -> None:
     moved = [pose_change(a, b) for a, b in zip(prior.pano_world_from_cam, out.pano_world_from_cam)]
     assert sorted(info["corrections"]) == [0, 1, 2, 3] and any(d > 0 for _, d in moved)
     assert info["remeasured"] is True  # the classical prior triangulated this depth
+    walls = info["layout_walls"]  # then the walls were swept for the fit's fallback
+    assert walls["sectors"] == 8 and len(walls["facets"]) in (0, 8) and walls["time_s"] >= 0
+    assert (res.walls is None) == (walls["accepted"] == 0)
     assert "remeasured_depth" in out.diagnostics.extra and "consistency" in out.diagnostics.extra
     assert not any(np.array_equal(a, b) for a, b in zip(prior.pano_depth, out.pano_depth))
     for c, geo in zip(charts, out.charts):  # every chart sits on its panorama's new pose
@@ -124,14 +128,47 @@ def test_the_pass_hands_its_map_to_a_warm_started_fit(wobble, monkeypatch) -> No
     seen = []
     real = train.fit_gaussians
 
-    def spy(views, scfg, progress=None, cancel=None, init=None):
+    def spy(views, scfg, progress=None, cancel=None, init=None, walls=None):
         seen.append(init)
-        return real(views, scfg, progress, cancel, init)
+        return real(views, scfg, progress, cancel, init, walls)
 
     monkeypatch.setattr(train, "fit_gaussians", spy)
     fit = pipeline._run_splat(charts, res.prior, None, cfg, lambda *a: None, None, {}, res.start)
     assert seen == [res.start] and fit.diagnostics["init"] == "pose_pass"
     assert fit.diagnostics["init_info"]["n_gaussians"] == res.start.num_gaussians
+
+
+def test_the_pass_hands_its_wall_facets_to_the_fit_seeding(wobble, monkeypatch) -> None:
+    from panoimager_ros.core import pipeline
+    from panoimager_ros.splat import train
+
+    panos, charts, prior, cfg = wobble
+    res = run_pose_pass(panos, charts, prior, cfg, lambda *a: None, None, {})
+    walls = res.walls  # the orbit's room walls, swept with the pass's poses
+    assert walls is not None and len(walls.accepted()) == res.info["layout_walls"]["accepted"] > 0
+    seen = []
+    real = train.fit_gaussians
+
+    def spy(views, scfg, progress=None, cancel=None, init=None, walls=None):
+        seen.append(walls)
+        return real(views, scfg, progress, cancel, init, walls)
+
+    monkeypatch.setattr(train, "fit_gaussians", spy)
+    cfg = dataclasses.replace(cfg, splat=dataclasses.replace(  # at 32 px every gap is near confident depth
+        cfg.splat, fallback=dataclasses.replace(cfg.splat.fallback, propagate_px=0)))
+    fit = pipeline._run_splat(charts, res.prior, None, cfg, lambda *a: None, None, {}, None, walls)
+    plain = pipeline._run_splat(charts, res.prior, None, cfg, lambda *a: None, None, {})
+    assert seen == [walls, None]
+    assert fit.diagnostics["init_info"]["fallback_candidates"]["facet"] > 0  # the walls' pixels went on the facets
+    assert plain.diagnostics["init_info"]["fallback_candidates"]["facet"] == 0
+
+
+def test_no_wall_sweep_without_a_fallback_layout() -> None:
+    from panoimager_ros.core.pose_pass import walls_wanted
+
+    assert walls_wanted(make_config("default")) and walls_wanted(make_config("fast"))
+    assert not walls_wanted(make_config("default", overrides=["splat.fallback.layout=false"]))
+    assert not walls_wanted(make_config("default", overrides=["splat.pose_refine.pre_pass.layout_walls.enabled=false"]))
 
 
 def test_the_pipeline_reports_the_pass() -> None:

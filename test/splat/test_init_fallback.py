@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from panoimager_ros.core.config import make_config
 from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
 from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.prior.layout_walls import WallFacet, WallFacets, sector_axes
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyPolicy, DensifyState
 from panoimager_ros.splat.erp_render import render_erp
@@ -81,6 +83,37 @@ def test_layout_prior_is_closer_to_the_room_than_the_shell(room) -> None:
         off_surface[name] = float(np.median(np.abs(cap.scene.clearances(pts))))
         assert set(np.unique(kinds)) == {int(FallbackKind.LAYOUT if name == "layout" else FallbackKind.SHELL)}
     assert off_surface["layout"] < 0.7 * off_surface["shell"]
+
+
+def _room_facets(cap, views) -> WallFacets:
+    """The room's four walls as exact facets, one per sector, around the views' mean centre."""
+    up = np.asarray(views[0].world_up, np.float64)
+    a1, a2 = sector_axes(up)
+    centre = np.mean([np.linalg.inv(v.cam_from_world)[:3, 3] for v in views], axis=0)
+    lo, hi = np.asarray(cap.scene.shell.lo), np.asarray(cap.scene.shell.hi)
+    facets = []
+    for k in range(4):
+        n = math.cos(k * math.pi / 2) * a1 + math.sin(k * math.pi / 2) * a2  # +-x or +-y
+        wall = float(np.where(n > 0.5, hi, 0.0).sum() - np.where(n < -0.5, lo, 0.0).sum())  # n . X on the wall
+        facets.append(WallFacet(k, n, wall - float(n @ centre), 0.9, 0.3))
+    return WallFacets(up, centre, a1, a2, 4, facets)
+
+
+def test_swept_wall_facets_replace_the_cylinder(room) -> None:
+    cap, views, _ = room
+    assert np.allclose(views[0].world_up, [0.0, 0.0, 1.0])  # the oracle's world is the room's (z up)
+    fb = InitFallback(propagate_px=0)
+    base, _, kinds = fallback_points(views, 0.5, fb, np.random.default_rng(0))
+    pts, _, fkinds = fallback_points(views, 0.5, fb, np.random.default_rng(0), _room_facets(cap, views))
+    facet = fkinds == int(FallbackKind.FACET)
+    assert 0.3 < facet.mean() < 0.9 and len(pts) == len(base)  # the same pixels, the walls' now on a facet
+    assert np.array_equal(fkinds[~facet], kinds[~facet])  # the rest as before (floor, ceiling, grazing rays)
+    moved = ~facet & ~np.all(np.isclose(pts, base), axis=1)  # the floor / ceiling rays the near cylinder had cut short
+    assert moved.any() and np.median(np.abs(cap.scene.clearances(pts[moved]))) < 0.5 * np.median(
+        np.abs(cap.scene.clearances(base[moved])))
+    off_facet = float(np.median(np.abs(cap.scene.clearances(pts[facet]))))
+    off_cylinder = float(np.median(np.abs(cap.scene.clearances(base[facet]))))
+    assert off_facet < 0.02 and off_facet < 0.2 * off_cylinder, (off_facet, off_cylinder)
 
 
 def test_open_sky_goes_on_the_background_sphere() -> None:
