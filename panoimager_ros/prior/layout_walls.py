@@ -3,7 +3,8 @@
 A robot that turns in place with a few centimetres of wobble gives the classical prior confident
 depth on near objects only: after the pose pass re-measures it, a few per cent of the walls' band
 is confident, and the initial model's fallback (``splat/init_fallback.py``) places the walls on a
-cylinder through the farthest confident points, at 0.4-0.9 of their distance (BENCHMARKS §8.7).
+cylinder through the farthest confident points, at 0.4-0.9 of their distance (BENCHMARKS §8.7; the
+facets' effect on the fit: §8.8).
 A wall is a plane, so its whole patch of directions can vote for one distance, as the floor and
 the ceiling do in ``prior/layout_planes.py``: thousands of pixels resolve a parallax of a pixel or
 two that no single window can.

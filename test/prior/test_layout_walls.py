@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from panoimager_ros.core.errors import ConfigError, InputError
-from panoimager_ros.geometry.erp import erp_directions
+from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions
 from panoimager_ros.prior.layout_walls import (
     LayoutWallsConfig,
     WallFacet,
     WallFacets,
+    _erp_pixel,
     _wrapped_span,
     sector_axes,
     sweep_layout_walls,
@@ -101,6 +102,16 @@ def test_sector_of_centres_the_sectors_on_their_middles() -> None:
             phi = 2 * math.pi * (k + 0.5 * off) / 8
             d = math.cos(phi) * walls.a1 + math.sin(phi) * walls.a2 + 0.3 * walls.up
             assert int(walls.sector_of(d[None])[0]) == k
+
+
+def test_erp_pixel_matches_the_reference_projection() -> None:
+    """The sweep's float32 projection against ``geometry.erp.dir_to_pixel`` (any length, u modulo W)."""
+    rng = np.random.default_rng(0)
+    local = rng.normal(size=(40, 50, 3)) * rng.uniform(0.1, 30.0, size=(40, 50, 1))
+    u, v = _erp_pixel(local.astype(np.float32), 128)
+    u_ref, v_ref = dir_to_pixel(local, 256, 128)
+    du = np.mod(u - u_ref + 128, 256) - 128
+    assert u.dtype == np.float32 and np.abs(du).max() < 1e-3 and np.abs(v - v_ref).max() < 1e-3
 
 
 def test_wrapped_span_is_the_shortest_run_modulo_the_width() -> None:
