@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,24 +68,33 @@ class LayoutPlanesConfig:
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field (full dotted key)."""
         key = "splat.pose_refine.pre_pass.layout_planes."
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(key + "enabled", f"expected true|false, got {self.enabled!r}")
-        for name in ("height", "num_planes", "refine_planes", "zncc_window"):
-            val = getattr(self, name)
-            if isinstance(val, bool) or not isinstance(val, int) or val < 3:
-                raise ConfigError(key + name, f"expected an integer >= 3, got {val!r}")
-        if self.zncc_window % 2 == 0:
-            raise ConfigError(key + "zncc_window", f"expected an odd number, got {self.zncc_window}")
-        for name in ("min_elevation_deg", "near", "far", "min_zncc", "min_contrast", "min_parallax_px"):
-            val = getattr(self, name)
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-                raise ConfigError(key + name, f"expected a finite number, got {val!r}")
+        validate_sweep(self, key, {"height": 3, "num_planes": 3, "refine_planes": 3, "zncc_window": 3},
+                       ("min_elevation_deg", "min_zncc", "min_contrast"))
         if not 10.0 <= self.min_elevation_deg < 90.0:
             raise ConfigError(key + "min_elevation_deg", f"expected a number in [10, 90), got {self.min_elevation_deg}")
-        if self.min_parallax_px < 0:
-            raise ConfigError(key + "min_parallax_px", f"expected a number >= 0, got {self.min_parallax_px}")
-        if not 0.0 < self.near < 1.0 < self.far:
-            raise ConfigError(key + "near", f"expected 0 < near < 1 < far, got near={self.near}, far={self.far}")
+
+
+def validate_sweep(cfg: Any, key: str, ints: dict[str, int], numbers: Sequence[str]) -> None:
+    """The checks a layout sweep's config shares (``key``: its dotted prefix): ``enabled`` a bool, each of
+    ``ints`` an integer >= its minimum, ``zncc_window`` odd, ``numbers`` and ``near`` / ``far`` /
+    ``min_parallax_px`` finite, ``min_parallax_px`` >= 0 and 0 < near < 1 < far. Raises ConfigError.
+    """
+    if not isinstance(cfg.enabled, bool):
+        raise ConfigError(key + "enabled", f"expected true|false, got {cfg.enabled!r}")
+    for name, low in ints.items():
+        val = getattr(cfg, name)
+        if isinstance(val, bool) or not isinstance(val, int) or val < low:
+            raise ConfigError(key + name, f"expected an integer >= {low}, got {val!r}")
+    if cfg.zncc_window % 2 == 0:
+        raise ConfigError(key + "zncc_window", f"expected an odd number, got {cfg.zncc_window}")
+    for name in (*numbers, "near", "far", "min_parallax_px"):
+        val = getattr(cfg, name)
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+            raise ConfigError(key + name, f"expected a finite number, got {val!r}")
+    if cfg.min_parallax_px < 0:
+        raise ConfigError(key + "min_parallax_px", f"expected a number >= 0, got {cfg.min_parallax_px}")
+    if not 0.0 < cfg.near < 1.0 < cfg.far:
+        raise ConfigError(key + "near", f"expected 0 < near < 1 < far, got near={cfg.near}, far={cfg.far}")
 
 
 @dataclass
@@ -136,12 +145,7 @@ def sweep_layout_planes(images: Sequence[np.ndarray], world_from_cams: Sequence[
 
     Swept over ``[near, far] x reference_distance`` (the poses' units); see the module docstring.
     """
-    if len(images) != len(world_from_cams) or len(images) < 2:
-        raise InputError("layout planes", f"two or more panoramas with one pose each, got {len(images)} "
-                                          f"images and {len(world_from_cams)} poses")
-    if not (math.isfinite(reference_distance) and reference_distance > 0):
-        raise InputError("layout planes", f"a reference distance > 0, got {reference_distance}")
-    poses = [np.asarray(p, np.float64) for p in world_from_cams]
+    poses = sweep_poses("layout planes", images, world_from_cams, reference_distance)
     out = LayoutPlanes(scan_up(poses), np.mean([p[:3, 3] for p in poses], axis=0))
     short = no_parallax_reason(poses, reference_distance, cfg.height, cfg.min_parallax_px)
     if short is not None:
@@ -151,6 +155,17 @@ def sweep_layout_planes(images: Sequence[np.ndarray], world_from_cams: Sequence[
     coarse = reference_distance * np.exp(np.linspace(math.log(cfg.near), math.log(cfg.far), cfg.num_planes))
     out.planes = [_sweep_side(grays, poses, out.up, out.centre, side, coarse, cfg) for side in PlaneSide]
     return out
+
+
+def sweep_poses(what: str, images: Sequence[np.ndarray], world_from_cams: Sequence[np.ndarray],
+                reference_distance: float) -> list[np.ndarray]:
+    """The poses as float64 (4, 4) after the checks a layout sweep's inputs share; InputError naming ``what``."""
+    if len(images) != len(world_from_cams) or len(images) < 2:
+        raise InputError(what, f"two or more panoramas with one pose each, got {len(images)} "
+                               f"images and {len(world_from_cams)} poses")
+    if not (math.isfinite(reference_distance) and reference_distance > 0):
+        raise InputError(what, f"a reference distance > 0, got {reference_distance}")
+    return [np.asarray(p, np.float64) for p in world_from_cams]
 
 
 def no_parallax_reason(poses: Sequence[np.ndarray], reference_distance: float, height: int,
@@ -169,21 +184,33 @@ def _sweep_side(grays: list[np.ndarray], poses: list[np.ndarray], up: np.ndarray
     """The best plane of one side over the ``coarse`` distances, refined around the best; accepted or why not."""
     caps = [_cap(p, up, side, cfg) for p in poses]
     scores = np.array([_score(grays, poses, caps, up, centre, side, float(s), cfg) for s in coarse])
-    k = int(np.argmax(scores))
+    pick = judge_sweep(coarse, scores, int(np.argmax(scores)),
+                       lambda s: _score(grays, poses, caps, up, centre, side, s, cfg), cfg.refine_planes, cfg, "plane")
+    return LayoutPlane(side, *pick)
+
+
+def judge_sweep(coarse: np.ndarray, scores: np.ndarray, k: int, score_at: Callable[[float], float], refine: int,
+                cfg: Any, what: str) -> tuple[float | None, float, float, str | None]:
+    """(distance or None, best score, contrast, why not) of a sweep whose best coarse distance is ``coarse[k]``.
+
+    ``scores``: every coarse candidate's score (any shape; its median is the contrast's base);
+    ``score_at``: the score of a distance, evaluated at ``refine`` distances between ``coarse[k]``'s
+    neighbours. Accepted when the best reaches ``cfg.min_zncc``, stands ``cfg.min_contrast`` above the
+    median, and ``k`` is not at an end of the range.
+    """
     fine = np.exp(np.linspace(math.log(coarse[max(k - 1, 0)]), math.log(coarse[min(k + 1, len(coarse) - 1)]),
-                              cfg.refine_planes))
-    fine_scores = np.array([_score(grays, poses, caps, up, centre, side, float(s), cfg) for s in fine])
+                              refine))
+    fine_scores = np.array([score_at(float(s)) for s in fine])
     best = float(fine_scores.max())
     contrast = best - float(np.median(scores))
     why: str | None = None
     if best < cfg.min_zncc:
         why = f"best mean ZNCC {best:.2f} < min_zncc {cfg.min_zncc:g} (no texture, or no surface)"
     elif contrast < cfg.min_contrast:
-        why = f"best plane stands {contrast:.2f} above the median candidate (< {cfg.min_contrast:g}): no parallax"
+        why = f"best {what} stands {contrast:.2f} above the median candidate (< {cfg.min_contrast:g}): no parallax"
     elif k in (0, len(coarse) - 1):
-        why = "best plane at the end of the swept range"
-    dist = float(fine[int(np.argmax(fine_scores))]) if why is None else None
-    return LayoutPlane(side, dist, best, contrast, why)
+        why = f"best {what} at the end of the swept range"
+    return (float(fine[int(np.argmax(fine_scores))]) if why is None else None), best, contrast, why
 
 
 @dataclass

@@ -29,9 +29,16 @@ from typing import Any
 import cv2
 import numpy as np
 
-from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.geometry.erp import erp_directions
-from panoimager_ros.prior.layout_planes import no_parallax_reason, scan_up, zncc_masked
+from panoimager_ros.prior.layout_planes import (
+    judge_sweep,
+    no_parallax_reason,
+    scan_up,
+    sweep_poses,
+    validate_sweep,
+    zncc_masked,
+)
 from panoimager_ros.prior.planesweep import to_gray
 
 MIN_FACING = 0.2  # a ray meets a facet only where cos(ray, normal) exceeds this (grazing rays keep the cylinder)
@@ -63,28 +70,15 @@ class LayoutWallsConfig:
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field (full dotted key)."""
         key = "splat.pose_refine.pre_pass.layout_walls."
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(key + "enabled", f"expected true|false, got {self.enabled!r}")
-        for name, low in (("sectors", 3), ("height", 16), ("num_distances", 3), ("refine_distances", 3),
-                          ("zncc_window", 3), ("yaw_steps", 1)):
-            val = getattr(self, name)
-            if isinstance(val, bool) or not isinstance(val, int) or val < low:
-                raise ConfigError(key + name, f"expected an integer >= {low}, got {val!r}")
-        for name in ("zncc_window", "yaw_steps"):
-            if getattr(self, name) % 2 == 0:
-                raise ConfigError(key + name, f"expected an odd number, got {getattr(self, name)}")
-        for name in ("max_elevation_deg", "near", "far", "max_yaw_deg", "min_zncc", "min_contrast", "min_parallax_px"):
-            val = getattr(self, name)
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-                raise ConfigError(key + name, f"expected a finite number, got {val!r}")
+        validate_sweep(self, key, {"sectors": 3, "height": 16, "num_distances": 3, "refine_distances": 3,
+                                   "zncc_window": 3, "yaw_steps": 1},
+                       ("max_elevation_deg", "max_yaw_deg", "min_zncc", "min_contrast"))
+        if self.yaw_steps % 2 == 0:
+            raise ConfigError(key + "yaw_steps", f"expected an odd number, got {self.yaw_steps}")
         if not 5.0 <= self.max_elevation_deg <= 80.0:
             raise ConfigError(key + "max_elevation_deg", f"expected a number in [5, 80], got {self.max_elevation_deg}")
         if not 0.0 <= self.max_yaw_deg < 60.0:
             raise ConfigError(key + "max_yaw_deg", f"expected a number in [0, 60), got {self.max_yaw_deg}")
-        if self.min_parallax_px < 0:
-            raise ConfigError(key + "min_parallax_px", f"expected a number >= 0, got {self.min_parallax_px}")
-        if not 0.0 < self.near < 1.0 < self.far:
-            raise ConfigError(key + "near", f"expected 0 < near < 1 < far, got near={self.near}, far={self.far}")
 
 
 @dataclass
@@ -171,12 +165,7 @@ def sector_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def sweep_layout_walls(images: Sequence[np.ndarray], world_from_cams: Sequence[np.ndarray],
                        reference_distance: float, cfg: LayoutWallsConfig) -> WallFacets:
     """One wall facet per sector of uint8 ERP ``images[i]`` taken at ``world_from_cams[i]`` (4, 4); see the module."""
-    if len(images) != len(world_from_cams) or len(images) < 2:
-        raise InputError("layout walls", f"two or more panoramas with one pose each, got {len(images)} "
-                                         f"images and {len(world_from_cams)} poses")
-    if not (math.isfinite(reference_distance) and reference_distance > 0):
-        raise InputError("layout walls", f"a reference distance > 0, got {reference_distance}")
-    poses = [np.asarray(p, np.float64) for p in world_from_cams]
+    poses = sweep_poses("layout walls", images, world_from_cams, reference_distance)
     up = scan_up(poses)
     a1, a2 = sector_axes(up)
     out = WallFacets(up, np.mean([p[:3, 3] for p in poses], axis=0), a1, a2, cfg.sectors)
@@ -237,22 +226,11 @@ def _sweep_sector(k: int, walls: WallFacets, grays: list[np.ndarray], dirs: list
     scores = np.array([[_score(patches, grays, poses, n, float(n @ walls.centre) + r, cfg.height, cfg.zncc_window)
                         for r in coarse] for n in normals])  # (yaws, distances)
     y, i = (int(a) for a in np.unravel_index(int(np.argmax(scores)), scores.shape))
-    fine = np.exp(np.linspace(math.log(coarse[max(i - 1, 0)]), math.log(coarse[min(i + 1, len(coarse) - 1)]),
-                              cfg.refine_distances))
     n = normals[y]
-    fine_scores = np.array([_score(patches, grays, poses, n, float(n @ walls.centre) + r, cfg.height,
-                                   cfg.zncc_window) for r in fine])
-    best = float(fine_scores.max())
-    contrast = best - float(np.median(scores))
-    why: str | None = None
-    if best < cfg.min_zncc:
-        why = f"best mean ZNCC {best:.2f} < min_zncc {cfg.min_zncc:g} (no texture, or no wall)"
-    elif contrast < cfg.min_contrast:
-        why = f"best facet stands {contrast:.2f} above the median candidate (< {cfg.min_contrast:g}): no parallax"
-    elif i in (0, len(coarse) - 1):
-        why = "best facet at the end of the swept range"
-    dist = float(fine[int(np.argmax(fine_scores))]) if why is None else None
-    return WallFacet(k, n, dist, best, contrast, why)
+    offset = float(n @ walls.centre)
+    pick = judge_sweep(coarse, scores, i, lambda r: _score(patches, grays, poses, n, offset + r, cfg.height,
+                                                           cfg.zncc_window), cfg.refine_distances, cfg, "facet")
+    return WallFacet(k, n, *pick)
 
 
 def _score(patches: list[_Patch | None], grays: list[np.ndarray], poses: list[np.ndarray], normal: np.ndarray,

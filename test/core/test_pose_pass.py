@@ -117,48 +117,47 @@ def test_warm_start_where_the_prior_measured_no_depth() -> None:
     assert not warm_start_wanted(_warm(cfg, PassWarmStart.OFF), pure)
 
 
+def _spy_on_the_fit(monkeypatch) -> list:
+    """The (init, walls) of every fit_gaussians call from now on, the fit itself run as usual."""
+    from panoimager_ros.splat import train
+
+    seen: list = []
+    real = train.fit_gaussians
+
+    def spy(views, scfg, progress=None, cancel=None, init=None, walls=None):
+        seen.append((init, walls))
+        return real(views, scfg, progress, cancel, init, walls)
+
+    monkeypatch.setattr(train, "fit_gaussians", spy)
+    return seen
+
+
 def test_the_pass_hands_its_map_to_a_warm_started_fit(wobble, monkeypatch) -> None:
     from panoimager_ros.core import pipeline
-    from panoimager_ros.splat import train
 
     panos, charts, prior, cfg = wobble
     res = run_pose_pass(panos, charts, prior, _warm(cfg, PassWarmStart.ON), lambda *a: None, None, {})
     assert res.info["warm_start"] is True and res.start is not None
     assert res.start.init_info["init"] == "pose_pass" and 0 < res.start.num_gaussians <= cfg.splat.pose_refine.pre_pass.max_gaussians
-    seen = []
-    real = train.fit_gaussians
-
-    def spy(views, scfg, progress=None, cancel=None, init=None, walls=None):
-        seen.append(init)
-        return real(views, scfg, progress, cancel, init, walls)
-
-    monkeypatch.setattr(train, "fit_gaussians", spy)
+    seen = _spy_on_the_fit(monkeypatch)
     fit = pipeline._run_splat(charts, res.prior, None, cfg, lambda *a: None, None, {}, res.start)
-    assert seen == [res.start] and fit.diagnostics["init"] == "pose_pass"
+    assert seen == [(res.start, None)] and fit.diagnostics["init"] == "pose_pass"
     assert fit.diagnostics["init_info"]["n_gaussians"] == res.start.num_gaussians
 
 
 def test_the_pass_hands_its_wall_facets_to_the_fit_seeding(wobble, monkeypatch) -> None:
     from panoimager_ros.core import pipeline
-    from panoimager_ros.splat import train
 
     panos, charts, prior, cfg = wobble
     res = run_pose_pass(panos, charts, prior, cfg, lambda *a: None, None, {})
     walls = res.walls  # the orbit's room walls, swept with the pass's poses
     assert walls is not None and len(walls.accepted()) == res.info["layout_walls"]["accepted"] > 0
-    seen = []
-    real = train.fit_gaussians
-
-    def spy(views, scfg, progress=None, cancel=None, init=None, walls=None):
-        seen.append(walls)
-        return real(views, scfg, progress, cancel, init, walls)
-
-    monkeypatch.setattr(train, "fit_gaussians", spy)
+    seen = _spy_on_the_fit(monkeypatch)
     cfg = dataclasses.replace(cfg, splat=dataclasses.replace(  # at 32 px every gap is near confident depth
         cfg.splat, fallback=dataclasses.replace(cfg.splat.fallback, propagate_px=0)))
     fit = pipeline._run_splat(charts, res.prior, None, cfg, lambda *a: None, None, {}, None, walls)
     plain = pipeline._run_splat(charts, res.prior, None, cfg, lambda *a: None, None, {})
-    assert seen == [walls, None]
+    assert seen == [(None, walls), (None, None)]
     assert fit.diagnostics["init_info"]["fallback_candidates"]["facet"] > 0  # the walls' pixels went on the facets
     assert plain.diagnostics["init_info"]["fallback_candidates"]["facet"] == 0
 
