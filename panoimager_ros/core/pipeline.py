@@ -116,6 +116,7 @@ def run_pipeline(
     fit_cfg = with_pose_refine_resolved(cfg, regime, prior)
     pose_pass = run_pose_pass(panos, charts, prior, fit_cfg, report, cancel, timings)
     prior = pose_pass.prior
+    regime = _regime_after_pass(regime, pose_pass, cfg, warnings)
     cancel.raise_if_cancelled("pose pass")
 
     completion = _run_completion(panos, charts, prior, cfg, report, cancel, timings)
@@ -137,6 +138,17 @@ def _motion_regime(prior: PriorResult, cfg: PipelineConfig, warnings: list[str])
     if regime.label is MotionRegime.WEAK_PARALLAX:
         warnings.append(regime_warning(regime))
     return regime
+
+
+def _regime_after_pass(regime: Any, pose_pass: Any, cfg: PipelineConfig, warnings: list[str]) -> Any:
+    """The regime once the pose pass has swept the floor / ceiling (:func:`core.pose_pass.regime_after_pass`)."""
+    from panoimager_ros.core.pose_pass import regime_after_pass
+    from panoimager_ros.prior.regime import MotionRegime
+
+    after = regime_after_pass(regime, pose_pass, cfg)
+    if after is not regime and after.label is MotionRegime.WEAK_PARALLAX and regime.label is not after.label:
+        warnings.append(regime_warning(after))
+    return after
 
 
 def regime_warning(regime: Any) -> str:

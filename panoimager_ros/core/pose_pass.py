@@ -43,6 +43,7 @@ class PosePassResult:
     info: dict[str, Any] = field(default_factory=lambda: {"ran": False})  # report.json's splat.pose_pass
     start: Any = None  # GaussianModel (world units) the fit starts from, or None: seeded from the prior's depth
     walls: Any = None  # prior.layout_walls.WallFacets (world units) for the seeding's fallback, or None
+    planes: Any = None  # prior.layout_planes.LayoutPlanes swept with the pass's poses (a warm start), or None
 
 
 def pass_config(cfg: PipelineConfig) -> PipelineConfig:
@@ -106,12 +107,12 @@ def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult
     prior = pipeline.refined_prior(prior, charts, fit)
     info: dict[str, Any] = {"ran": True, "steps": fit.diagnostics["steps_run"],
                             "corrections": fit.diagnostics.get("pose_refine", {}), "remeasured": False}
-    start = None
+    start = planes = None
     if warm_start_wanted(cfg, prior):
         start = fit.model
         start.init_info = {"init": "pose_pass", "n_gaussians": start.num_gaussians}
         if prior.diagnostics.pure_rotation and cfg.splat.pose_refine.pre_pass.layout_planes.enabled:
-            start, info["layout_planes"] = layout_start(panos, prior, start, cfg, report)
+            start, info["layout_planes"], planes = layout_start(panos, prior, start, cfg, report)
     info["warm_start"] = start is not None
     if cfg.splat.pose_refine.pre_pass.remeasure_depth:
         prior, info["remeasured"] = _remeasure(panos, charts, prior, cfg, report, timings)
@@ -122,7 +123,21 @@ def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult
     timings["pose_pass"] = time.perf_counter() - t0
     report("pose_pass", 1.0, f"pose pass done ({info['time_s']:.1f} s, depth re-measured: {info['remeasured']}, "
                              f"the fit starts from its map: {info['warm_start']})")
-    return PosePassResult(prior, info, start, walls)
+    return PosePassResult(prior, info, start, walls, planes)
+
+
+def regime_after_pass(regime: Any, result: PosePassResult, cfg: PipelineConfig) -> Any:
+    """The prior's regime, or the one the pass's swept floor / ceiling show where they find more of the
+    directions observable (a pure rotation by the prior whose floor does show parallax: weak parallax).
+    """
+    from panoimager_ros.prior.regime import with_measured_depth
+
+    if regime is None or result.planes is None or not result.planes.accepted():
+        return regime
+    poses = result.prior.pano_world_from_cam
+    lcfg = cfg.splat.pose_refine.pre_pass.layout_planes
+    depths = result.planes.depth_maps(poses, cfg.regime.grid_height, lcfg.min_elevation_deg)
+    return with_measured_depth(regime, poses, depths, cfg.regime, "the pose pass's floor / ceiling sweep")
 
 
 def walls_wanted(cfg: PipelineConfig) -> bool:
@@ -158,8 +173,9 @@ def sweep_walls(panos: list[Panorama], prior: PriorResult, cfg: PipelineConfig,
 
 
 def layout_start(panos: list[Panorama], prior: PriorResult, start: Any, cfg: PipelineConfig,
-                 report: ProgressCallback) -> tuple[Any, dict[str, Any]]:
-    """(the pass's map with its floor / ceiling Gaussians moved onto the swept planes, what was done).
+                 report: ProgressCallback) -> tuple[Any, dict[str, Any], Any]:
+    """(the pass's map with its floor / ceiling Gaussians moved onto the swept planes, what was done, the
+    LayoutPlanes).
 
     ``prior`` holds the pass's poses; ``start`` its map, in world units. The sweep is centred on the
     map's median distance from the panoramas (the shell it started as).
@@ -180,7 +196,7 @@ def layout_start(panos: list[Panorama], prior: PriorResult, start: Any, cfg: Pip
     report("pose_pass", 1.0, "layout planes: " + ", ".join(
         f"{p.side.value} at {p.distance:.3g}" if p.distance is not None else f"no {p.side.value} ({p.why})"
         for p in planes.planes))
-    return snapped, info
+    return snapped, info, planes
 
 
 def _remeasure(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,

@@ -129,6 +129,27 @@ class LayoutPlanes:
         """Each side's plane as a dict, keyed ``floor`` / ``ceiling``."""
         return {p.side.value: p.as_dict() for p in self.planes}
 
+    def depth_maps(self, world_from_cams: Sequence[np.ndarray], height: int,
+                   min_elevation_deg: float) -> list[np.ndarray]:
+        """Per panorama, (height, 2 height) ERP ray depth to the accepted planes in their caps (steeper than
+        ``min_elevation_deg`` towards them), 0 elsewhere: the depth the sweep measured.
+        """
+        low = math.sin(math.radians(min_elevation_deg))
+        out = []
+        for pose in world_from_cams:
+            p = np.asarray(pose, np.float64)
+            dirs = erp_directions(height, 2 * height).astype(np.float64) @ p[:3, :3].T  # (h, 2h, 3) world
+            el = dirs @ self.up
+            depth = np.zeros(el.shape)
+            for plane in self.accepted():
+                assert plane.distance is not None
+                cap = plane.side.sign * el > low
+                h = float(self.up @ self.centre) + plane.side.sign * plane.distance - float(self.up @ p[:3, 3])
+                t = h / np.where(cap, el, 1.0)
+                depth = np.where(cap & (t > 0), t, depth)
+            out.append(depth)
+        return out
+
 
 def scan_up(world_from_cams: Sequence[np.ndarray]) -> np.ndarray:
     """The unit mean of the panoramas' optical -y axes (the optical frame's y points down)."""

@@ -242,6 +242,21 @@ def with_feature_parallax(res: RegimeResult, parallax_deg: Sequence[float] | Non
     return res
 
 
+def with_measured_depth(res: RegimeResult, world_from_cams: Sequence[np.ndarray], depths: Sequence[np.ndarray],
+                        cfg: RegimeConfig, source: str) -> RegimeResult:
+    """``res``, or the regime of ``depths`` (ERP ray depth, 0 unknown) measured later at ``world_from_cams``
+    where it finds more observable directions: a label only ever rises from what the prior showed.
+
+    ``source`` names what measured the depth (the result's ``note``).
+    """
+    later = motion_regime(world_from_cams, depths, None, cfg)
+    if later.mean_observable <= res.mean_observable:
+        return res
+    later.note = (f"{source} measured depth the prior did not: {later.mean_observable:.0%} of directions observable "
+                  f"(the prior's: {res.label.value}, {res.mean_observable:.0%})")
+    return later
+
+
 def ground_truth_regime(panoramas: Sequence[Any], cfg: RegimeConfig) -> RegimeResult:
     """The regime of panoramas with ground-truth poses and depth (benchmarks: the label to expect)."""
     return motion_regime([p.world_from_cam_gt for p in panoramas], [p.depth_gt for p in panoramas], None, cfg)

@@ -201,12 +201,21 @@ def test_a_pure_rotation_starts_from_the_pass_map_on_its_swept_floor_and_ceiling
     cfg = make_config("default", overrides=["splat.pose_refine.pre_pass.layout_planes.height=128"])
     prior = SimpleNamespace(pano_world_from_cam=poses)
     events: list[str] = []
-    start, info = layout_start(cap.panoramas, prior, shell, cfg, lambda s, f, m: events.append(m))
+    start, info, planes = layout_start(cap.panoramas, prior, shell, cfg, lambda s, f, m: events.append(m))
+    assert planes.as_dict()["floor"] == info["floor"]
     assert info["floor"]["distance"] is not None and info["ceiling"]["distance"] is not None
     assert info["moved"]["floor"] > 0 and info["moved"]["ceiling"] > 0 and info["time_s"] > 0
     assert any("floor at" in m for m in events)
     radii = np.linalg.norm(start.means.detach().numpy() - centre, axis=1)
     assert radii.min() < 2.0 < 2.5 - 1e-3 < radii.max() + 1e-3  # the caps came in from the 2.5 shell; the rest stayed
+    from panoimager_ros.core.pose_pass import PosePassResult, regime_after_pass
+    from panoimager_ros.prior.regime import MotionRegime, motion_regime
+
+    pure = motion_regime(poses, [np.zeros((16, 32)) for _ in poses], None, cfg.regime)  # the prior measured nothing
+    after = regime_after_pass(pure, PosePassResult(prior, planes=planes), cfg)
+    assert pure.label is MotionRegime.PURE_ROTATION and after.label is MotionRegime.WEAK_PARALLAX  # GT: weak parallax
+    assert "floor / ceiling sweep" in after.note and after.mean_observable > cfg.regime.rotation_fraction
+    assert regime_after_pass(pure, PosePassResult(prior), cfg) is pure  # no planes: the prior's regime stands
 
 
 def test_the_pipeline_warm_starts_a_pure_rotation() -> None:

@@ -53,6 +53,26 @@ def test_without_a_baseline_no_plane_is_accepted() -> None:
     assert swept.accepted() == [] and all(p.why and "min_parallax_px" not in p.why for p in swept.planes)
 
 
+def test_depth_maps_hold_the_accepted_planes_in_their_caps() -> None:
+    from panoimager_ros.prior.layout_planes import LayoutPlane, LayoutPlanes
+
+    up = np.array([0.0, -1.0, 0.0])  # the optical frame's -y
+    planes = LayoutPlanes(up, np.zeros(3), [LayoutPlane(PlaneSide.FLOOR, 1.5, 0.9, 0.5),
+                                             LayoutPlane(PlaneSide.CEILING, None, 0.3, 0.0, "no texture")])
+    pose = np.eye(4)
+    pose[:3, 3] = [0.1, -0.2, 0.0]  # 0.2 above the centre: the floor 1.7 below this panorama
+    (depth,) = planes.depth_maps([pose], 32, 50.0)
+    assert depth.shape == (32, 64)
+    assert depth[-1].min() == pytest.approx(1.7, rel=0.01)  # straight down (the last row, ~3 deg off)
+    assert np.all(depth[:16] == 0.0)  # no ceiling accepted; the horizon and above hold nothing
+    low = np.degrees(np.arcsin(np.abs(_erp_rows_sin(32))))
+    assert np.all(depth[(low < 49.0)] == 0.0) and np.all(depth[-4:] > 0.0)
+
+
+def _erp_rows_sin(h: int) -> np.ndarray:  # (h, 1) sin(latitude) of each ERP row's centre
+    return np.sin(np.pi / 2 - (np.arange(h) + 0.5) / h * np.pi)[:, None] * np.ones((1, 2 * h))
+
+
 def test_scan_up_is_the_optical_minus_y() -> None:
     yaw = np.eye(4)
     yaw[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]  # a turn about the optical y axis keeps "up"

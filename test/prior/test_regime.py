@@ -154,3 +154,22 @@ def test_a_prior_is_judged_on_its_triangulated_depth_not_only_the_confident() ->
     assert prior_regime(other, cfg).observable_fraction == pytest.approx([0.25, 0.25], abs=0.02)
     far = dataclasses.replace(prior, pano_triangulated_depth=[np.where(t > 0, 200.0, 0.0) for t in tri])
     assert prior_regime(far, cfg).label is MotionRegime.PURE_ROTATION  # the angles still decide
+
+
+def test_depth_measured_later_only_ever_raises_the_label() -> None:
+    from panoimager_ros.prior.regime import with_measured_depth
+
+    cfg = RegimeConfig(grid_height=16)
+    poses = [level_pose(np.array([x, 0.0, 0.0]), 0.0) for x in (0.0, 0.1)]  # 10 cm apart
+    prior = motion_regime(poses, _constant_depth(2, 200.0), None, cfg)  # the prior: everything far
+    assert prior.label is MotionRegime.PURE_ROTATION
+    floor = _constant_depth(2, 0.0)
+    for d in floor:
+        d[12:] = 1.5  # a floor a quarter of the rows, 1.5 m away: ~4 deg of ray angle
+    later = with_measured_depth(prior, poses, floor, cfg, "a floor sweep")
+    assert later.label is MotionRegime.WEAK_PARALLAX and later.mean_observable == pytest.approx(0.25, abs=0.03)
+    assert later.note.startswith("a floor sweep measured") and "pure_rotation" in later.note
+    nothing = with_measured_depth(prior, poses, _constant_depth(2, 0.0), cfg, "a floor sweep")
+    assert nothing is prior  # no more observable directions: the prior's regime stands
+    well = motion_regime(poses, _constant_depth(2, 1.5), None, cfg)
+    assert with_measured_depth(well, poses, floor, cfg, "a floor sweep") is well  # never lowered
