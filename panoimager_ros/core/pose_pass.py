@@ -155,12 +155,10 @@ def sweep_walls(panos: list[Panorama], prior: PriorResult, cfg: PipelineConfig,
     import numpy as np
 
     from panoimager_ros.prior.layout_walls import sweep_layout_walls
+    from panoimager_ros.prior.remeasure import confident_pano_depth
 
     t0 = time.perf_counter()
-    thr = cfg.splat.loss.depth_conf_threshold
-    known = [d[(c >= thr) & (d > 0) & np.isfinite(d)]
-             for d, c in zip(prior.pano_depth or [], prior.pano_confidence or [])]
-    vals = np.concatenate(known) if known else np.zeros(0)
+    vals = confident_pano_depth(prior, cfg.splat.loss.depth_conf_threshold)
     if vals.size == 0:
         return None, {"why": "no confident depth to centre the sweep on", "time_s": 0.0}
     poses = [np.asarray(p, np.float64) for p in prior.pano_world_from_cam]

@@ -174,9 +174,16 @@ def sweep_layout_walls(images: Sequence[np.ndarray], world_from_cams: Sequence[n
         return out
     grays = [to_gray(im, cfg.height) / np.float32(255.0) for im in images]  # (H, 2H) in [0, 1]
     dirs = [erp_directions(cfg.height, 2 * cfg.height).astype(np.float64) @ p[:3, :3].T for p in poses]  # (H, W, 3)
+    sectors = [_sector_map(d, out, cfg.max_elevation_deg) for d in dirs]
     coarse = reference_distance * np.exp(np.linspace(math.log(cfg.near), math.log(cfg.far), cfg.num_distances))
-    out.facets = [_sweep_sector(k, out, grays, dirs, poses, coarse, cfg) for k in range(cfg.sectors)]
+    out.facets = [_sweep_sector(k, out, grays, dirs, sectors, poses, coarse, cfg) for k in range(cfg.sectors)]
     return out
+
+
+def _sector_map(dirs: np.ndarray, walls: WallFacets, max_elevation_deg: float) -> np.ndarray:  # (H, W, 3) -> (H, W)
+    """Each direction's sector, -1 outside the walls' band (more than ``max_elevation_deg`` from the horizon)."""
+    band = np.abs(dirs @ walls.up) < math.sin(math.radians(max_elevation_deg))
+    return np.where(band, walls.sector_of(dirs.reshape(-1, 3)).reshape(band.shape), -1)
 
 
 @dataclass
@@ -189,14 +196,11 @@ class _Patch:
     ref: np.ndarray  # (h, w) the panorama's grey crop
 
 
-def _patch(gray: np.ndarray, dirs: np.ndarray, origin: np.ndarray, walls: WallFacets, k: int,
-           cfg: LayoutWallsConfig) -> _Patch | None:
-    el = dirs @ walls.up  # (H, W) sin(elevation)
-    mask = (np.abs(el) < math.sin(math.radians(cfg.max_elevation_deg))) & (walls.sector_of(dirs.reshape(-1, 3))
-                                                                           .reshape(el.shape) == k)
+def _patch(gray: np.ndarray, dirs: np.ndarray, sectors: np.ndarray, origin: np.ndarray, k: int,
+           pad: int) -> _Patch | None:
+    mask = sectors == k  # (H, W)
     if not mask.any():
         return None
-    pad = cfg.zncc_window // 2
     rows = np.flatnonzero(mask.any(axis=1))
     rsl = slice(max(int(rows[0]) - pad, 0), min(int(rows[-1]) + pad + 1, mask.shape[0]))
     cols = _wrapped_span(mask.any(axis=0), pad)
@@ -214,13 +218,13 @@ def _wrapped_span(used: np.ndarray, pad: int) -> np.ndarray:  # (W,) bool -> col
     return np.arange(start - pad, start + length + pad) % w
 
 
-def _sweep_sector(k: int, walls: WallFacets, grays: list[np.ndarray], dirs: list[np.ndarray],
+def _sweep_sector(k: int, walls: WallFacets, grays: list[np.ndarray], dirs: list[np.ndarray], sectors: list[np.ndarray],
                   poses: list[np.ndarray], coarse: np.ndarray, cfg: LayoutWallsConfig) -> WallFacet:
     """Sector k's best facet over the yaws and ``coarse`` distances, refined in distance; accepted or why not."""
     phi = 2 * math.pi * k / cfg.sectors
     mid = math.cos(phi) * walls.a1 + math.sin(phi) * walls.a2
     side = np.cross(walls.up, mid)
-    patches = [_patch(g, d, p[:3, 3], walls, k, cfg) for g, d, p in zip(grays, dirs, poses)]
+    patches = [_patch(g, d, s, p[:3, 3], k, cfg.zncc_window // 2) for g, d, s, p in zip(grays, dirs, sectors, poses)]
     yaws = np.radians(np.linspace(-cfg.max_yaw_deg, cfg.max_yaw_deg, cfg.yaw_steps))
     normals = [math.cos(b) * mid + math.sin(b) * side for b in yaws]
     scores = np.array([[_score(patches, grays, poses, n, float(n @ walls.centre) + r, cfg.height, cfg.zncc_window)

@@ -29,14 +29,20 @@ MIN_CONFIDENT_PIXELS = 200  # fewer confident depth pixels than this: no range t
 
 def depth_range(prior: PriorResult, conf_threshold: float, margin: float) -> tuple[float, float] | None:
     """(near, far) of the sweep: the 2nd / 98th percentiles of the confident depth, widened by ``margin``."""
-    if prior.pano_depth is None or prior.pano_confidence is None:
-        return None
-    vals = [d[(c >= conf_threshold) & (d > 0)] for d, c in zip(prior.pano_depth, prior.pano_confidence)]
-    d = np.concatenate(vals) if vals else np.zeros(0)
+    d = confident_pano_depth(prior, conf_threshold)
     if d.size < MIN_CONFIDENT_PIXELS:
         return None
     lo, hi = np.percentile(d, [2.0, 98.0])
     return float(lo) / margin, float(hi) * margin
+
+
+def confident_pano_depth(prior: PriorResult, conf_threshold: float) -> np.ndarray:  # -> (M,) ray depth
+    """The panorama depth values with confidence >= ``conf_threshold`` (finite, > 0), all panoramas together."""
+    if prior.pano_depth is None or prior.pano_confidence is None:
+        return np.zeros(0)
+    vals = [d[(c >= conf_threshold) & (d > 0) & np.isfinite(d)]
+            for d, c in zip(prior.pano_depth, prior.pano_confidence)]
+    return np.concatenate(vals) if vals else np.zeros(0)
 
 
 def measured_by_sweep(prior: PriorResult) -> bool:

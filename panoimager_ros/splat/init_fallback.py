@@ -37,7 +37,7 @@ import numpy as np
 from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.geometry.se3 import invert_pose
-from panoimager_ros.prior.layout_walls import WallFacets
+from panoimager_ros.prior.layout_walls import WallFacets, sector_axes
 
 SECTORS = 16  # azimuth sectors of the wall cylinder
 MIN_PLANE_POINTS = 30  # confident points needed to place a floor / ceiling plane or a wall sector
@@ -163,9 +163,7 @@ def _wall_radii(layout: _Layout, centre: np.ndarray) -> Walls | None:
     rel = layout.points - centre
     horiz = rel - np.outer(rel @ layout.up, layout.up)
     dist = np.linalg.norm(horiz, axis=1)
-    a1 = np.cross(layout.up, [1.0, 0.0, 0.0] if abs(layout.up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    a1 /= np.linalg.norm(a1)
-    a2 = np.cross(layout.up, a1)
+    a1, a2 = sector_axes(layout.up)
     sector = _sector(horiz, a1, a2)
     glob = float(np.quantile(dist, WALL_QUANTILE))
     radii = np.full(SECTORS, glob)
