@@ -1,7 +1,8 @@
 """The jitter sweep: turning-in-place scans with 0-10 cm of wobble, plus line, orbit, mesh and open sky.
 
     python -m panoimager_ros.eval.bench_jitter [--presets fast default] [--rows j0 j1 j2 j5 j10 line orbit
-        mesh outdoor] [--height 512] [--prior classical] [--seed 0] [--set KEY=VALUE ...] [-o jitter.json]
+        mesh outdoor] [--height 512] [--prior classical] [--seed 0] [--set KEY=VALUE ...] [--gt-depth]
+        [-o jitter.json]
 
 Rows: ``jN`` = the procedural room scanned by 4 panoramas ~90 deg apart in yaw whose centres
 wobble by up to N cm (TrajectoryKind.ROTATION with ``jitter``); ``line`` / ``orbit`` = the
@@ -37,8 +38,20 @@ ROWS = ("j0", "j1", "j2", "j5", "j10", "line", "orbit", "mesh", "outdoor")
 EVAL_HEIGHT = 256  # ERP height of every comparison (512 x 256)
 
 
-def make_row_capture(row: str, height: int, seed: int) -> tuple[Any | None, str | None]:
-    """(SceneCapture, None) for a row name, or (None, why) when its data is absent."""
+def make_row_capture(row: str, height: int, seed: int, gt_depth: bool = False) -> tuple[Any | None, str | None]:
+    """(SceneCapture, None) for a row name, or (None, why) when its data is absent.
+
+    ``gt_depth``: every panorama carries its GT depth as ``Panorama.depth`` (the supplied depth the
+    classical prior uses instead of its sweep): what the pipeline gives with exact geometry.
+    """
+    cap, why = _row_capture(row, height, seed)
+    if cap is not None and gt_depth:
+        for p in cap.panoramas:
+            p.depth = p.depth_gt
+    return cap, why
+
+
+def _row_capture(row: str, height: int, seed: int) -> tuple[Any | None, str | None]:
     from panoimager_ros.core.errors import InputError
     from panoimager_ros.synthetic.scenes import make_capture
     from panoimager_ros.synthetic.trajectories import TrajectoryKind
@@ -123,8 +136,10 @@ def _sky_metrics(capture: Any, result: Any, bg: Any, h: int) -> dict[str, Any]:
 
 
 def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str],
-            eval_height: int = EVAL_HEIGHT) -> dict[str, Any]:
-    """One pipeline run and its figures (see the module docstring); comparisons at ERP height ``eval_height``."""
+            eval_height: int = EVAL_HEIGHT, gt_depth: bool = False) -> dict[str, Any]:
+    """One pipeline run and its figures (see the module docstring); comparisons at ERP height ``eval_height``;
+    ``gt_depth``: the panoramas supply their GT depth (:func:`make_row_capture`).
+    """
     from panoimager_ros.core.config import make_config
     from panoimager_ros.core.pipeline import run_pipeline
     from panoimager_ros.core.selfcheck import SelfCheckConfig, run_self_check
@@ -133,7 +148,7 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
     from panoimager_ros.prior.regime import ground_truth_regime
 
-    capture, why = make_row_capture(row, height, seed)
+    capture, why = make_row_capture(row, height, seed, gt_depth)
     if capture is None:
         return {"row": row, "preset": preset, "skipped": why}
     cfg = make_config(preset, None, [f"seed={seed}", *overrides], prior, None)
@@ -256,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("-o", "--output", help="JSON file of the rows (rewritten after each row)")
+    ap.add_argument("--gt-depth", action="store_true",
+                    help="the panoramas supply their GT depth: the figures with exact geometry (a reference)")
     ap.add_argument("--init-only", action="store_true",
                     help="no fit: the regime labels and fractions, and where the fallback init puts its points")
     args = ap.parse_args(argv)
@@ -270,7 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     for preset in args.presets:
         for row in args.rows:
-            rows.append(run_row(row, preset, args.height, args.prior, args.seed, list(args.overrides)))
+            rows.append(run_row(row, preset, args.height, args.prior, args.seed, list(args.overrides),
+                                gt_depth=args.gt_depth))
             print(table(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
             if args.output:
                 Path(args.output).write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1, default=str))

@@ -25,6 +25,13 @@ def test_row_names() -> None:
         make_row_capture("spiral", 16, 0)
 
 
+def test_gt_depth_rows_supply_their_ground_truth() -> None:
+    plain, _ = make_row_capture("j2", 16, 0)
+    exact, _ = make_row_capture("j2", 16, 0, gt_depth=True)
+    assert all(p.depth is None for p in plain.panoramas)
+    assert all(p.depth is not None and np.array_equal(p.depth, p.depth_gt) for p in exact.panoramas)
+
+
 def test_novel_poses_are_at_the_centre_and_20_to_30_cm_away() -> None:
     cap, _ = make_row_capture("j2", 16, 0)
     yaw, trans = novel_poses(cap, 0)
