@@ -8,7 +8,7 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "panoimager_ros"
 PRODUCT = ("core", "geometry", "prior", "completion", "splat", "io")  # the ROS-free product layers
 ABOVE = ("ros", "eval", "synthetic", "cli", "cli_checks", "demo")  # what the product layers never import
-RCLPY_ALLOWED = ("ros/", "eval/node_stream.py")  # the node and replayer; the benchmark drives the node over DDS
+RCLPY_ALLOWED = ("ros/", "eval/node_stream")  # the node and replayer; the stream benchmark drives the node over DDS
 
 
 def _imports(path: Path) -> set[str]:

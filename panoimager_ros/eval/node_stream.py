@@ -31,16 +31,19 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from panoimager_ros.eval.node_stream_graph import GraphWatch, pick_domain
+
 REPO = Path(__file__).resolve().parents[2]
-TOPIC = "/bench/pano"
-NODE = "pano_bench"
+TOPIC = "/bench/pano"  # the image topic of a run without a run id (run ids give each run its own names)
+NODE = "pano_bench"  # the node's name, likewise
+AUTO_DOMAIN = -1  # --domain default: a DDS domain no other participant on this host uses (pick_domain)
 
 
 @dataclass
@@ -55,8 +58,19 @@ class StreamConfig:
     yaw_deg_per_s: float = 30.0  # camera rotation: a keyframe candidate every 20 deg
     jpeg_quality: int = 90  # JPEG quality of the compressed frames
     fastdds_profile: str = ""  # Fast DDS XML profile for both processes ("" = Fast DDS defaults)
-    domain: int = 57  # ROS_DOMAIN_ID of the run
+    domain: int = AUTO_DOMAIN  # ROS_DOMAIN_ID of the run (AUTO_DOMAIN: one nobody else uses)
     node_params: list[str] = field(default_factory=list)  # extra "key:=value" node parameters
+    run_id: str = ""  # suffix of the node's name and the image topic ("" = NODE and TOPIC)
+
+    @property
+    def node_name(self) -> str:
+        """The node's name in this run."""
+        return f"{NODE}_{self.run_id}" if self.run_id else NODE
+
+    @property
+    def topic(self) -> str:
+        """The image topic of this run."""
+        return f"/bench_{self.run_id}/pano" if self.run_id else TOPIC
 
 
 def frame_pool(cfg: StreamConfig, steps: int = 36) -> list[Any]:
@@ -114,8 +128,9 @@ class Probe:
         def on_status(m: Any) -> None:
             self.statuses.append((time.monotonic(), json.loads(m.data)))
 
-        self.node.create_subscription(String, f"/{NODE}/status", on_status, latched)
-        self.clients = {s: self.node.create_client(Trigger, f"/{NODE}/{s}") for s in ("reconstruct", "cancel")}
+        self.node.create_subscription(String, f"/{cfg.node_name}/status", on_status, latched)
+        self.clients = {s: self.node.create_client(Trigger, f"/{cfg.node_name}/{s}")
+                        for s in ("reconstruct", "cancel")}
         self.request = Trigger.Request
         self.executor = MultiThreadedExecutor(num_threads=2)
         self.executor.add_node(self.node)
@@ -145,8 +160,8 @@ class Probe:
 
 def start_node(cfg: StreamConfig, out_dir: Path, env: dict[str, str], log_path: Path) -> subprocess.Popen:
     """Start the node (manual trigger, on TOPIC) in its own process, its output in ``log_path``."""
-    params = [f"image_topics:=['{TOPIC}']", f"output_dir:={out_dir}", "trigger_policy:=manual", *cfg.node_params]
-    cmd = [sys.executable, "-m", "panoimager_ros.ros.node", "--ros-args", "-r", f"__node:={NODE}"]
+    params = [f"image_topics:=['{cfg.topic}']", f"output_dir:={out_dir}", "trigger_policy:=manual", *cfg.node_params]
+    cmd = [sys.executable, "-m", "panoimager_ros.ros.node", "--ros-args", "-r", f"__node:={cfg.node_name}"]
     for p in params:
         cmd += ["-p", p]
     with open(log_path, "w") as log:
@@ -162,7 +177,7 @@ def publish(cfg: StreamConfig) -> int:
     pool = frame_pool(cfg)
     rclpy.init(domain_id=cfg.domain)
     node = rclpy.create_node("pano_bench_camera")
-    pub = node.create_publisher(Image if cfg.codec == "raw" else CompressedImage, TOPIC,
+    pub = node.create_publisher(Image if cfg.codec == "raw" else CompressedImage, cfg.topic,
                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     deadline = time.monotonic() + 60
     while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
@@ -187,7 +202,8 @@ def publish(cfg: StreamConfig) -> int:
 def _stream(cfg: StreamConfig, probe: Probe, camera: subprocess.Popen, node_pid: int) -> dict[str, Any]:
     """Wait for the camera process to start; sample latency and RSS; trigger the job. Returns the samples."""
     stop = threading.Event()
-    samples: dict[str, Any] = {"lat": [], "rss": [], "child_rss": [], "job_start": None}
+    watch = GraphWatch(frozenset({cfg.node_name, "pano_bench_probe", "pano_bench_camera"}), cfg.topic)
+    samples: dict[str, Any] = {"lat": [], "rss": [], "child_rss": [], "job_start": None, "graph": watch}
     assert camera.stdout is not None
     line = camera.stdout.readline()
     if not line.startswith("START"):
@@ -195,7 +211,11 @@ def _stream(cfg: StreamConfig, probe: Probe, camera: subprocess.Popen, node_pid:
     samples["t0"] = t0 = time.monotonic()
 
     def sample() -> None:
+        k = 0
         while not stop.wait(0.25):
+            if k % 8 == 0:  # the graph every 2 s: anyone else on this run's domain or topic
+                watch.sample(probe.node)
+            k += 1
             phase = "job" if samples["job_start"] is not None else "before"
             t_call = time.monotonic() - t0
             _, msg, dt = probe.call("reconstruct" if phase == "job" else "cancel")
@@ -228,7 +248,9 @@ def summarize(cfg: StreamConfig, probe: Probe, s: dict[str, Any], load: tuple[st
     """The run's figures: received and needed rates, drops, memory and latencies."""
     final = probe.statuses[-1][1] if probe.statuses else {}
     # the last ~/status before the job: frames received by then, against frames published by then
-    before = [(t, st) for t, st in probe.statuses if s["job_start"] is None or t <= s["job_start"]]
+    # (without a job: the last one before the stream ended, not the idle seconds after it)
+    end = s["job_start"] if s["job_start"] is not None else s["t0"] + s["stream_s"]
+    before = [(t, st) for t, st in probe.statuses if t <= end]
     got_before = before[-1][1].get("received") if before else None
     t_before = (before[-1][0] if before else time.monotonic()) - s["t0"]
     times = [t for t, _ in probe.statuses if t >= s["t0"]]
@@ -254,13 +276,23 @@ def summarize(cfg: StreamConfig, probe: Probe, s: dict[str, Any], load: tuple[st
         "latency_before_job": _latency(s["lat"], "before"), "latency_during_job": _latency(s["lat"], "job"),
         "status_max_gap_s": round(max(np.diff(times), default=0.0), 3) if len(times) > 1 else None,
         "job_reply": s.get("job_reply"), "load_start": load[0], "load_end": load[1],
+        "graph": s["graph"].summary(),
         "t0_monotonic": round(s["t0"], 3),
         "job_start_s": round(s["job_start"] - s["t0"], 2) if s["job_start"] else None,
     }
 
 
 def run(cfg: StreamConfig) -> dict[str, Any]:
-    """One streaming run against a node in its own process; returns the summary."""
+    """One streaming run against a node in its own process; returns the summary.
+
+    ``cfg.domain == AUTO_DOMAIN`` takes a domain no other participant uses, and an empty
+    ``cfg.run_id`` becomes this process's id, so the run's node and topic names are its own.
+    """
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if cfg.domain == AUTO_DOMAIN:
+        cfg = replace(cfg, domain=pick_domain())
+    if not cfg.run_id:
+        cfg = replace(cfg, run_id=str(os.getpid()))
     env = dict(os.environ, ROS_DOMAIN_ID=str(cfg.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1", PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
     if cfg.fastdds_profile:
@@ -309,7 +341,7 @@ def _load() -> str:
 def _cli_args(cfg: StreamConfig) -> list[str]:
     return ["--width", str(cfg.width), "--codec", cfg.codec, "--rate", str(cfg.rate_hz), "--duration",
             str(cfg.duration_s), "--job-after", str(cfg.job_after_s), "--fastdds-profile", cfg.fastdds_profile,
-            "--domain", str(cfg.domain), *sum((["--param", x] for x in cfg.node_params), [])]
+            "--domain", str(cfg.domain), "--run-id", cfg.run_id, *sum((["--param", x] for x in cfg.node_params), [])]
 
 
 def row(r: dict[str, Any]) -> str:
@@ -320,7 +352,7 @@ def row(r: dict[str, Any]) -> str:
             f"{json.dumps(r['drops'])} | {r['uncounted_losses']} | "
             f"{r['node_rss_max_mb']:.0f} ({r['job_child_rss_max_mb']:.0f}) | "
             f"{lb.get('max_ms')} / {lj.get('max_ms')} ({lb.get('over_100ms', 0) + lj.get('over_100ms', 0)}) | "
-            f"{r['status_max_gap_s']} | {r['load_start']} |")
+            f"{r['status_max_gap_s']} | {r['load_start']} | {'yes' if r['graph']['isolated'] else 'NO'} |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -332,7 +364,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=30.0)
     p.add_argument("--job-after", type=float, default=10.0)
     p.add_argument("--fastdds-profile", default="")
-    p.add_argument("--domain", type=int, default=57)
+    p.add_argument("--domain", type=int, default=AUTO_DOMAIN,
+                   help="ROS_DOMAIN_ID (default: one on which no other participant is discovered)")
+    p.add_argument("--run-id", default="", help=argparse.SUPPRESS)  # the camera process: the run's names
     p.add_argument("--param", action="append", default=[], help="extra node parameter key:=value")
     p.add_argument("--matrix", action="store_true", help="1920 and 3840 wide, raw and jpeg, 10 and 30 Hz")
     p.add_argument("--publish-only", action="store_true", help=argparse.SUPPRESS)  # the camera process
@@ -341,7 +375,8 @@ def main(argv: list[str] | None = None) -> int:
         else [(a.width, a.codec, a.rate)]
     for w, c, r in combos:
         cfg = StreamConfig(width=w, codec=c, rate_hz=r, duration_s=a.duration, job_after_s=a.job_after,
-                           fastdds_profile=a.fastdds_profile, domain=a.domain, node_params=a.param)
+                           fastdds_profile=a.fastdds_profile, domain=a.domain, node_params=a.param,
+                           run_id=a.run_id)
         if a.publish_only:
             return publish(cfg)
         if a.matrix:  # one process per run: rclpy is initialised once per process
