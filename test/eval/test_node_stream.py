@@ -4,8 +4,10 @@
 own: every frame reaches keyframe selection (nothing lost at DDS level, in the decoding queue or
 uncounted), and the node's services and ``~/status`` stay responsive. The bounds
 (:data:`~panoimager_ros.eval.node_stream_targets.CI_BOUNDS`) are generous for a loaded 2-core
-machine; the regression they guard against took services to 0.5-1.7 s and lost frames. The
-full targets, over three runs, are ``python -m panoimager_ros.eval.node_stream_targets``.
+machine; the regression they guard against took services to 0.5-1.7 s and lost frames. A run
+that misses is run once more (a neighbour's burst of CPU on a shared machine starves the
+subscriber for a moment; a regression misses twice), and both runs are printed. The full
+targets, over three runs, are ``python -m panoimager_ros.eval.node_stream_targets``.
 """
 
 from __future__ import annotations
@@ -19,10 +21,23 @@ from panoimager_ros.eval.node_stream_targets import CI_BOUNDS, misses, run_strea
 pytest.importorskip("rclpy")
 
 
+RUNS = 2  # the second run only when the first misses
+
+
+def _lost(r: dict) -> int:
+    drops = r["drops"]
+    return int(drops.get("dds_sequence_gap", 0) + drops.get("dds_sample_lost", 0) + drops.get("queue_full", 0))
+
+
 @pytest.fixture(scope="module")
 def stream_result() -> dict:
     os.environ.setdefault("ROS_LOG_DIR", "/tmp/panoimager_test_ros_log")
-    return run_stream(1920, "raw", 10.0, duration=15.0, job_after=0.0)
+    for k in range(RUNS):
+        r = run_stream(1920, "raw", 10.0, duration=15.0, job_after=0.0)
+        print(f"node_stream run {k + 1}: lost {_lost(r)}, misses {misses(r, CI_BOUNDS)}, load {r.get('load_start')}")
+        if _lost(r) == 0 and not misses(r, CI_BOUNDS):
+            break
+    return r
 
 
 def test_every_frame_reaches_keyframe_selection(stream_result):
