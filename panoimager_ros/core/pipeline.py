@@ -184,7 +184,7 @@ def _free_space_kernel() -> PanoVotes | None:
     """The C++ votes of the free-space check (splat/csrc/freespace.cpp), when the kernel is built."""
     import torch
 
-    from panoimager_ros.splat.rasterize_cpp import load_extension
+    from panoimager_ros.splat.cpp_ext import load_extension
 
     ext = load_extension()
     if ext is None:

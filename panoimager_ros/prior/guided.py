@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from panoimager_ros.prior.epipolar import skew
 from panoimager_ros.prior.features import PanoFeatures
-from panoimager_ros.prior.relpose import PairModel, PairPose, skew, triangulate_depths
+from panoimager_ros.prior.relpose import PairModel, PairPose, triangulate_depths
 
 _ROWS = 1024  # features of panorama i handled per block (bounds the (rows, N_j) temporaries)
 

@@ -131,6 +131,15 @@ def average_rotations(nodes: list[int], edges: list[PairEdge]) -> dict[int, np.n
     return dict(zip(nodes, unpack(sol.x)))
 
 
+def global_rotations(n: int, edges: list[PairEdge]) -> list[np.ndarray]:
+    """world_from_cam rotations (3, 3) of n panoramas from pairwise ``R = W_j^T W_i`` (W_0 = I).
+
+    Robust averaging over a max-inlier spanning tree start (:func:`average_rotations`).
+    """
+    rots = average_rotations(list(range(n)), edges)
+    return [rots[k] for k in range(n)]
+
+
 def edge_residual_deg(e: PairEdge, rots: dict[int, np.ndarray]) -> float:
     """Angle (deg) between a pair model and the averaged rotations."""
     return rotation_angle_deg(e.pose.R.T @ rots[e.j].T @ rots[e.i])

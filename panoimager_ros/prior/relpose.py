@@ -21,6 +21,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, matrix_to_axis_angle
+from panoimager_ros.prior.epipolar import epipolar_error, null_vectors, skew
 
 
 class PairModel(enum.Enum):
@@ -131,33 +132,6 @@ def eight_point(f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
     return null_vectors(np.swapaxes(a, -1, -2) @ a).reshape(*f_i.shape[:-2], 3, 3)
 
 
-def null_vectors(m: np.ndarray) -> np.ndarray:
-    """Unit eigenvector of the smallest eigenvalue of PSD matrices (..., D, D) -> (..., D).
-
-    A batch (RANSAC's minimal samples, exact null spaces) takes one step of inverse iteration
-    (an LU solve, 3x faster than ``eigh``); a single matrix (a least-squares refit) uses ``eigh``.
-    """
-    if m.ndim == 2:
-        return np.linalg.eigh(m)[1][:, 0]
-    d = m.shape[-1]
-    shift = 1e-9 * np.trace(m, axis1=-2, axis2=-1)[..., None, None] + 1e-300
-    x = np.linalg.solve(m + shift * np.eye(d), np.ones(m.shape[:-1] + (1,)))[..., 0]
-    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-300)
-
-
-def epipolar_error(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
-    """Symmetric angular distance (rad) of bearings to their epipolar planes.
-
-    ``e`` (..., 3, 3), bearings (N, 3) -> (..., N): mean of the angles of ``f_j``
-    to the plane with normal ``E f_i`` and of ``f_i`` to the plane ``E^T f_j``.
-    """
-    n_j = np.einsum("...ab,nb->...na", e, f_i)
-    n_i = np.einsum("...ab,na->...nb", e, f_j)
-    s_j = np.abs(np.sum(n_j * f_j, -1)) / np.maximum(np.linalg.norm(n_j, axis=-1), 1e-12)
-    s_i = np.abs(np.sum(n_i * f_i, -1)) / np.maximum(np.linalg.norm(n_i, axis=-1), 1e-12)
-    return 0.5 * (np.arcsin(np.clip(s_j, 0, 1)) + np.arcsin(np.clip(s_i, 0, 1)))
-
-
 def triangulate_depths(f_i: np.ndarray, f_j: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Midpoint ray depths (d_i, d_j), each (N,), with ``d_j f_j ~= R d_i f_i + t``."""
     a = f_i @ R.T
@@ -165,11 +139,6 @@ def triangulate_depths(f_i: np.ndarray, f_j: np.ndarray, R: np.ndarray, t: np.nd
     at, bt = a @ t, f_j @ t
     den = np.maximum(1.0 - c * c, 1e-12)
     return (-at + c * bt) / den, (bt - c * at) / den
-
-
-def skew(t: np.ndarray) -> np.ndarray:
-    """Cross-product matrix [t]x (3, 3) of a 3-vector."""
-    return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
 
 
 def decompose_essential(e: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -351,17 +320,6 @@ class PairEdge:
 
 def _edge_weight(e: PairEdge) -> float:
     return float(np.sqrt(max(int(e.pose.inliers.sum()), 1)))
-
-
-def global_rotations(n: int, edges: list[PairEdge]) -> list[np.ndarray]:
-    """world_from_cam rotations (3, 3) of n panoramas from pairwise ``R = W_j^T W_i`` (W_0 = I).
-
-    Robust averaging over a max-inlier spanning tree start (:func:`.registration.average_rotations`).
-    """
-    from panoimager_ros.prior.registration import average_rotations
-
-    rots = average_rotations(list(range(n)), edges)
-    return [rots[k] for k in range(n)]
 
 
 def edge_depths(e: PairEdge, f_i: np.ndarray, f_j: np.ndarray) -> tuple[dict[int, float], dict[int, float]]:

@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
+from panoimager_ros.prior.epipolar import epipolar_error, null_vectors, skew
+
 UPRIGHT_SAMPLE = 5  # bearings per minimal upright hypothesis
 
 
@@ -28,8 +30,6 @@ def upright_design(f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
 
 def upright_essential(f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
     """Least-squares upright E (..., 3, 3) from (..., K >= 5, 3) bearings with ``f_j^T E f_i = 0``."""
-    from panoimager_ros.prior.relpose import null_vectors
-
     a = upright_design(f_i, f_j)
     x = null_vectors(np.swapaxes(a, -1, -2) @ a)  # (..., 6) smallest-eigenvalue null vector
     e = np.zeros(x.shape[:-1] + (3, 3))
@@ -53,8 +53,6 @@ def yaw_of(r: np.ndarray) -> float:
 def refine_upright(r: np.ndarray, t: np.ndarray, f_i: np.ndarray, f_j: np.ndarray,
                    threshold_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """Nonlinear (yaw, unit t) refinement of the symmetric epipolar angle (soft-L1 loss)."""
-    from panoimager_ros.prior.relpose import epipolar_error, skew
-
     def res(x: np.ndarray) -> np.ndarray:
         e = skew(x[1:] / np.linalg.norm(x[1:])) @ yaw_matrix(x[0])
         return np.concatenate([epipolar_error(e, f_i, f_j), [np.linalg.norm(x[1:]) - 1.0]])

@@ -25,8 +25,8 @@ from torch import Tensor
 
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.splat import losses as L
+from panoimager_ros.splat.cpp_ext import load_extension
 from panoimager_ros.splat.losses import ForwardSplat
-from panoimager_ros.splat.rasterize_cpp import load_extension
 
 _NOT_BUILT = "the C++ kernel with the loss terms (python -m panoimager_ros.splat.build_ext)"
 

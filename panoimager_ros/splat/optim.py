@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.splat import cpp_ext
 
 
 class OptimizerLike(Protocol):
@@ -89,10 +90,8 @@ class Adam:
         """One update, applied only when every new parameter value is finite. False when some would not
         be: the parameters are as they were, the moments may have moved (clear ``state`` then, as the fit does).
         """
-        from panoimager_ros.splat.rasterize_cpp import load_extension  # here: rasterize_cpp imports model imports us
-
         params = [g["params"][0] for g in self.param_groups if g["params"][0].grad is not None]
-        ext = load_extension()
+        ext = cpp_ext.load_extension()  # looked up at call time: tests switch the kernel off
         if ext is None or not all(_kernel_ok(p) for p in params):
             snap = [p.detach().clone() for p in params]
             self.step()

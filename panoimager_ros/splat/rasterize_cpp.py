@@ -21,8 +21,6 @@ rasterizer's AUTO then uses the reference.
 
 from __future__ import annotations
 
-import functools
-import importlib.util
 import math
 from types import ModuleType
 from typing import Any
@@ -32,7 +30,7 @@ from torch import Tensor
 
 from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.splat import build_ext
-from panoimager_ros.splat.rasterize import RenderOutput
+from panoimager_ros.splat.cpp_ext import load_extension
 from panoimager_ros.splat.rasterize_ref import (
     ALPHA_MAX,
     ALPHA_MIN,
@@ -47,23 +45,7 @@ from panoimager_ros.splat.rasterize_ref import (
     project_gaussians,
     render_projected,
 )
-
-
-@functools.lru_cache(maxsize=1)
-def load_extension() -> ModuleType | None:
-    """The built kernel of the current sources, or None (never compiles: see build_ext)."""
-    path = build_ext.library_path()
-    if not path.is_file():
-        return None
-    try:
-        spec = importlib.util.spec_from_file_location(build_ext.extension_name(), path)
-        if spec is None or spec.loader is None:
-            return None
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    except (ImportError, OSError):
-        return None
-    return module
+from panoimager_ros.splat.render_types import RenderOutput
 
 
 def available() -> bool:

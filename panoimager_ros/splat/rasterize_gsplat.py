@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from panoimager_ros.core.errors import BackendUnavailableError
-from panoimager_ros.splat.rasterize import RenderOutput
+from panoimager_ros.splat.render_types import RenderOutput
 
 _IMPORT_ERROR: str | None = None
 

@@ -34,7 +34,7 @@ import torch
 from torch import Tensor
 
 from panoimager_ros.splat.model import quat_wxyz_to_rotmat
-from panoimager_ros.splat.rasterize import DEPTH_EPS, RenderOutput
+from panoimager_ros.splat.render_types import DEPTH_EPS, RenderOutput
 
 TILE = 16  # tile edge in pixels (binning)
 SUBTILE = 8  # compositing block edge in pixels (divides TILE), see bin_tiles

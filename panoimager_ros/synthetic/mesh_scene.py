@@ -66,6 +66,10 @@ class MeshScene:
     textures: list[list[np.ndarray]]  # per texture, mip pyramid of (h, w, 3) float32 sRGB in [0, 1]
     seed: int = 0  # procedural detail seed
 
+    def tracer(self) -> Tracer:
+        """This scene's tracer (scenes.scene_tracer asks for it)."""
+        return mesh_tracer(self)
+
 
 def mesh_scene_available(root: Path | str = DEFAULT_ROOT) -> bool:
     """True when the scene files are present and trimesh + embreex import."""

@@ -249,10 +249,10 @@ def scene_tracer(scene: object) -> Tracer:
     """The tracer of a Room or a mesh_scene.MeshScene."""
     if isinstance(scene, Room):
         return room_tracer(scene)
-    from panoimager_ros.synthetic import mesh_scene  # lazy: it imports this module
-
-    if isinstance(scene, mesh_scene.MeshScene):
-        return mesh_scene.mesh_tracer(scene)
+    tracer = getattr(scene, "tracer", None)  # a mesh_scene.MeshScene makes its own (it imports this module)
+    if callable(tracer):
+        out: Tracer = tracer()
+        return out
     raise InputError("scene", f"expected a Room or a MeshScene, got {type(scene).__name__}")
 
 

@@ -93,23 +93,20 @@ def held_out_poses(
     seed: int = 0,
     min_dist: float = 0.2,
     max_dist: float = 0.4,
-    is_free: Callable[[np.ndarray], bool] | None = None,
+    *,
+    is_free: Callable[[np.ndarray], bool],
     max_tries: int = 20000,
 ) -> list[np.ndarray]:
     """Novel-view targets: level world_from_cam poses whose centre lies ``min_dist``..``max_dist``
     metres from the nearest input centre and in free space.
 
-    ``is_free(point (3,)) -> bool`` defaults to "at least 0.3 m from every box of the default room".
+    ``is_free(point (3,)) -> bool`` says which centres the scene leaves free (the scenes pass their
+    clearance test, e.g. ``room.clearance(p) > 0.3``).
     """
     if not poses:
         raise InputError("poses", "expected at least one input pose")
     if not 0.0 <= min_dist <= max_dist:
         raise InputError("min_dist/max_dist", f"expected 0 <= min_dist <= max_dist, got {min_dist}, {max_dist}")
-    if is_free is None:
-        from panoimager_ros.synthetic.scenes import default_room
-
-        room = default_room()
-        is_free = lambda p: room.clearance(p) > 0.3  # noqa: E731 - rebinds the optional parameter
     centres = np.array([np.asarray(p)[:3, 3] for p in poses])
     rng = np.random.default_rng(seed + 7919)
     out: list[np.ndarray] = []

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose, rotation_error_deg
+from panoimager_ros.prior import registration
 from panoimager_ros.prior import relpose as rp
 
 P = rp.RansacParams(threshold_deg=0.3, iterations=1000, seed=0)
@@ -126,7 +127,7 @@ def test_global_poses_recover_trajectory(kind: str) -> None:
         centres = np.array([[0, 0, 0], [0.2, 0, 0.1], [0.6, 0, 0.3], [0.8, 0, 0.4]])
     poses, f, edges = _graph(centres)
     assert all(e.pose.model is rp.PairModel.ESSENTIAL for e in edges)
-    rots = rp.global_rotations(len(poses), edges)
+    rots = registration.global_rotations(len(poses), edges)
     for r, p in zip(rots, poses):
         assert rotation_error_deg(r, p[:3, :3]) < 0.05
     depths = [rp.edge_depths(e, f[e.i], f[e.j]) for e in edges]
@@ -141,7 +142,7 @@ def test_rotation_edges_pin_centres_together() -> None:
     centres = np.zeros((3, 3))
     poses, _, edges = _graph(centres, seed=2)
     assert all(e.pose.model is rp.PairModel.ROTATION for e in edges)
-    c = rp.global_centres(3, edges, rp.global_rotations(3, edges), np.full(len(edges), np.nan))
+    c = rp.global_centres(3, edges, registration.global_rotations(3, edges), np.full(len(edges), np.nan))
     np.testing.assert_allclose(c, 0.0, atol=1e-12)
     assert rp.connected_to_first(3, [(0, 1)]).tolist() == [True, True, False]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from panoimager_ros.splat import rasterize_cpp
+from panoimager_ros.splat import cpp_ext, rasterize_cpp
 from panoimager_ros.splat.optim import Adam
 
 needs_kernel = pytest.mark.skipif(not rasterize_cpp.available(),
@@ -53,7 +53,7 @@ def test_a_step_that_would_overflow_changes_nothing(kernel, monkeypatch):
     if kernel and not rasterize_cpp.available():
         pytest.skip("C++ kernel not built")
     if not kernel:
-        monkeypatch.setattr(rasterize_cpp, "load_extension", lambda: None)
+        monkeypatch.setattr(cpp_ext, "load_extension", lambda: None)
     params, _ = _pair(seed=1)
     with torch.no_grad():
         params[3][0, 1] = 3.3e38  # near float32's largest value

@@ -164,7 +164,8 @@ def test_line_and_orbit_trajectory_properties() -> None:
 
 def test_held_out_poses_distance_and_free_space() -> None:
     poses = make_trajectory(TrajectoryKind.ORBIT, seed=0)
-    held = held_out_poses(poses, num=6, seed=3)
+    room = default_room()
+    held = held_out_poses(poses, num=6, seed=3, is_free=lambda p: room.clearance(p) > 0.3)
     centres = np.array([p[:3, 3] for p in poses])
     assert len(held) == 6
     for h in held:
