@@ -93,13 +93,13 @@ def cmd_refine(args: argparse.Namespace) -> int:
     """``panoimager refine``: input -> keyframes -> pipeline -> output folder; returns the exit code."""
     from panoimager_ros.core.config import make_config
     from panoimager_ros.core.keyframes import select_keyframes
-    from panoimager_ros.core.pipeline import run_pipeline
     from panoimager_ros.core.progress import ProgressPrinter
     from panoimager_ros.core.types import Panorama
     from panoimager_ros.io.atomic import ensure_writable_dir
     from panoimager_ros.io.inputs import read_frames
     from panoimager_ros.io.output_contract import check_refine_output
     from panoimager_ros.io.outputs import write_outputs
+    from panoimager_ros.pipeline.run import run_pipeline
 
     overrides = list(args.overrides)
     if args.num_panoramas is not None:
@@ -144,8 +144,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     """``panoimager render``: ERP renders of a refinement output at given poses; returns the exit code."""
     from panoimager_ros.cli_checks import check_output_file, check_render_folder, load_model_checked, parse_render_size
     from panoimager_ros.io.atomic import atomic_path, atomic_write_png
-    from panoimager_ros.io.outputs import render_panorama
     from panoimager_ros.io.tum import read_tum
+    from panoimager_ros.splat.erp_render import render_panorama
 
     height = parse_render_size(args.size)  # every argument is checked before the model is read
     if args.pose:

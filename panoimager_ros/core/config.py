@@ -22,7 +22,7 @@ from panoimager_ros.completion.config import CompletionConfig, CompletionKind
 from panoimager_ros.core.config_tree import apply_dict, apply_overrides, revalidate
 from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.core.presets import PRESET_OVERRIDES, Preset, parse_preset
-from panoimager_ros.core.selfcheck import SelfCheckConfig
+from panoimager_ros.core.selfcheck_config import SelfCheckConfig
 from panoimager_ros.geometry.charts import ChartConfig
 from panoimager_ros.prior.factory import PriorConfig
 from panoimager_ros.prior.kinds import PriorKind
@@ -57,7 +57,7 @@ class PipelineConfig:
     splat: SplatConfig = field(default_factory=SplatConfig)  # Ω4 Gaussian optimisation
     output: OutputConfig = field(default_factory=OutputConfig)  # what is written
     regime: RegimeConfig = field(default_factory=RegimeConfig)  # motion-regime label (prior/regime.py)
-    selfcheck: SelfCheckConfig = field(default_factory=SelfCheckConfig)  # re-render check after the fit (selfcheck.py)
+    selfcheck: SelfCheckConfig = field(default_factory=SelfCheckConfig)  # re-render check (pipeline/selfcheck.py)
 
     def __post_init__(self) -> None:
         revalidate(self)  # the whole tree, errors keyed by full dotted paths

@@ -141,11 +141,12 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     ``gt_depth``: the panoramas supply their GT depth (:func:`make_row_capture`).
     """
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.core.pipeline import run_pipeline
-    from panoimager_ros.core.selfcheck import SelfCheckConfig, run_self_check
+    from panoimager_ros.core.selfcheck_config import SelfCheckConfig
     from panoimager_ros.core.types import ScaleKind
     from panoimager_ros.eval import eval_geometry as eg
     from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
+    from panoimager_ros.pipeline.run import run_pipeline
+    from panoimager_ros.pipeline.selfcheck import run_self_check
     from panoimager_ros.prior.regime import ground_truth_regime
 
     capture, why = make_row_capture(row, height, seed, gt_depth)
@@ -194,11 +195,12 @@ def init_accuracy(row: str, preset: str, height: int, prior: str, seed: int, ove
     points. Procedural rows only.
     """
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
     from panoimager_ros.core.types import ScaleKind
     from panoimager_ros.eval import eval_geometry as eg
     from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
     from panoimager_ros.geometry.charts import decompose
+    from panoimager_ros.pipeline.run import prepare_panoramas
+    from panoimager_ros.pipeline.stages import prior_stage, train_views
     from panoimager_ros.splat.init_fallback import FallbackKind, fallback_points
     from panoimager_ros.splat.model import _lift_confident
 
@@ -209,7 +211,7 @@ def init_accuracy(row: str, preset: str, height: int, prior: str, seed: int, ove
     panos = prepare_panoramas(capture.panoramas, cfg.max_pano_height)
     charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
     panos, charts, pr = prior_stage(panos, charts, cfg, lambda *a: None, {}, [])
-    views = [v for v in _train_views(charts, pr, None)]
+    views = [v for v in train_views(charts, pr, None)]
     thr = cfg.splat.loss.depth_conf_threshold
     gt = [np.asarray(p.world_from_cam_gt, np.float64) for p in panos]
     rot_only = _spread(np.array([g[:3, 3] for g in gt])) < ROTATION_SPREAD_M

@@ -39,7 +39,7 @@ def record(out_dir: Path, preset: str, scene: str, steps: list[int], height: int
            overrides: list[str] | None = None) -> list[Path]:
     """Run one pipeline and save the kernels' arguments at ``steps`` (1-based counts of backward calls)."""
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.core.pipeline import run_pipeline
+    from panoimager_ros.pipeline.run import run_pipeline
     from panoimager_ros.synthetic.scenes import make_capture
     from panoimager_ros.synthetic.trajectories import TrajectoryKind
 

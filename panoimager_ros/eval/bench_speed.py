@@ -26,8 +26,8 @@ def run_one(preset: str, num_panos: int, height: int, prior: str, overrides: lis
             kind: TrajectoryKind = TrajectoryKind.ORBIT) -> dict:
     """Time one pipeline run in this process; returns timings (s), registered panoramas and peak RSS (MB)."""
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.core.pipeline import run_pipeline
     from panoimager_ros.io.outputs import write_outputs
+    from panoimager_ros.pipeline.run import run_pipeline
     from panoimager_ros.synthetic.scenes import make_capture
 
     capture = make_capture(kind, num_panos=num_panos, height=height, seed=0)

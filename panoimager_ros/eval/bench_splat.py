@@ -138,10 +138,11 @@ def _stages_then_fit(capture: Any, cfg: Any, key: str, progress: Any) -> tuple[A
     """
     import hashlib
 
-    from panoimager_ros.core import pipeline as P
     from panoimager_ros.core.config_tree import flatten
     from panoimager_ros.core.types import CancelToken
     from panoimager_ros.geometry.charts import decompose
+    from panoimager_ros.pipeline import run as P
+    from panoimager_ros.pipeline import stages as S
     from panoimager_ros.splat.train import fit_gaussians
 
     stage_cfg = {k: v for k, v in flatten(cfg).items() if not k.startswith(("splat.", "output."))}
@@ -156,12 +157,12 @@ def _stages_then_fit(capture: Any, cfg: Any, key: str, progress: Any) -> tuple[A
         panos = P.prepare_panoramas(capture.panoramas, cfg.max_pano_height)
         charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
         timings = {}
-        panos, charts, prior = P.prior_stage(panos, charts, cfg, progress, timings, [])
-        completion = P._run_completion(panos, charts, prior, cfg, progress, CancelToken(), timings)
+        panos, charts, prior = S.prior_stage(panos, charts, cfg, progress, timings, [])
+        completion = S.run_completion_stage(panos, charts, prior, cfg, progress, CancelToken(), timings)
         cpu = time.process_time() - c0
         npz_cache.save(path, (panos, charts, prior, completion, timings, cpu))
     t0, c0 = time.perf_counter(), time.process_time()
-    fit = fit_gaussians(P._train_views(charts, prior, completion), cfg.splat,
+    fit = fit_gaussians(S.train_views(charts, prior, completion), cfg.splat,
                         progress=None if progress is P._noop_progress else progress)
     timings = {**timings, "splat": time.perf_counter() - t0}
     return P.PipelineResult(panos, charts, prior, completion, fit, timings, []), cpu, time.process_time() - c0
@@ -174,7 +175,7 @@ def _progress(stage: str, fraction: float, message: str) -> None:
 def run_one(capture: Any, args: argparse.Namespace, overrides: Sequence[str]) -> dict[str, Any]:
     """One pipeline run with ``overrides`` and its metrics, timings and counts."""
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.core.pipeline import run_pipeline
+    from panoimager_ros.pipeline.run import run_pipeline
 
     cfg = make_config(args.preset, prior=args.prior, overrides=list(overrides))
     progress = _progress if args.verbose else None

@@ -69,11 +69,12 @@ def baseline_ratios(est: list[np.ndarray], gt: list[np.ndarray], scale: float) -
 
 def run_row(row: str, preset: str, seed: int, overrides: list[str], height: int = 512) -> dict[str, Any]:
     """The row's pass and wall sweep, and the two comparisons (module docstring)."""
-    from panoimager_ros.core import pipeline
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.core.pose_pass import run_pose_pass
     from panoimager_ros.eval.bench_jitter import make_row_capture
     from panoimager_ros.geometry.charts import decompose
+    from panoimager_ros.pipeline import run as pipeline
+    from panoimager_ros.pipeline import stages
+    from panoimager_ros.pipeline.pose_pass import run_pose_pass
 
     cap, why = make_row_capture(row, height, seed)
     if cap is None:
@@ -81,9 +82,9 @@ def run_row(row: str, preset: str, seed: int, overrides: list[str], height: int 
     cfg = make_config(preset, None, [f"seed={seed}", *overrides], "classical", None)
     panos = pipeline.prepare_panoramas(cap.panoramas, cfg.max_pano_height)
     charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
-    panos, charts, prior = pipeline.prior_stage(panos, charts, cfg, lambda *a: None, {}, [])
+    panos, charts, prior = stages.prior_stage(panos, charts, cfg, lambda *a: None, {}, [])
     regime = pipeline._motion_regime(prior, cfg, [])
-    res = run_pose_pass(panos, charts, prior, pipeline.with_pose_refine_resolved(cfg, regime, prior),
+    res = run_pose_pass(panos, charts, prior, stages.with_pose_refine_resolved(cfg, regime, prior),
                         lambda *a: None, None, {})
     walls_info = res.info.get("layout_walls", {})
     out: dict[str, Any] = {"row": row, "preset": preset, "seed": seed, "layout_walls": walls_info.get("accepted"),

@@ -54,7 +54,7 @@ def evaluate_capture(capture: Any, cfg: Any, progress: ProgressCallback | None =
                      out_dir: Path | None = None, tag: str | None = None, views: Sequence[Any] | None = None,
                      opts: EvalOptions | None = None, lpips_fn: LpipsFn | None = None) -> dict[str, Any]:
     """One pipeline run on a SceneCapture plus every metric; returns the row (see evaluate.py)."""
-    from panoimager_ros.core.pipeline import run_pipeline
+    from panoimager_ros.pipeline.run import run_pipeline
 
     tag = tag or f"{capture.name}_{cfg.prior.kind.value}"
     t0 = time.perf_counter()

@@ -38,7 +38,7 @@ from typing import Any
 import torch
 
 from panoimager_ros.core.config import make_config
-from panoimager_ros.core.pipeline import run_pipeline
+from panoimager_ros.pipeline.run import run_pipeline
 from panoimager_ros.splat import losses, losses_cpp, model, optim, rasterize_cpp, rasterize_ref, train
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind

@@ -28,9 +28,10 @@ import torch
 from panoimager_ros import __version__
 from panoimager_ros.core.config import PipelineConfig
 from panoimager_ros.core.config_tree import to_dict
-from panoimager_ros.core.map_product import MapProduct
-from panoimager_ros.core.pipeline import PipelineResult
 from panoimager_ros.io.atomic import atomic_dir, atomic_write_json, atomic_write_png
+from panoimager_ros.pipeline.map_product import MapProduct
+from panoimager_ros.pipeline.run import PipelineResult
+from panoimager_ros.splat.model import model_arrays
 
 
 @dataclass
@@ -43,34 +44,6 @@ class OutputPaths:
     cloud_ply: Path
     renders: Path
     report_json: Path
-
-
-def model_arrays(model: Any) -> dict[str, np.ndarray]:
-    """Detached numpy copies of a GaussianModel's parameters."""
-    with torch.no_grad():
-        return {
-            "means": model.means.detach().cpu().numpy(),
-            "quats_wxyz": model.quats_normalized.detach().cpu().numpy(),
-            "log_scales": model.log_scales.detach().cpu().numpy(),
-            "opacity_logits": model.opacity_logits.detach().cpu().numpy(),
-            "colors": model.colors.detach().cpu().numpy(),
-        }
-
-
-def render_panorama(model: Any, world_from_cam: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """ERP render (rgb (H, 2H, 3) float in [0, 1], ray depth (H, 2H)) of a model at a world_from_cam pose."""
-    from panoimager_ros.splat.erp_render import render_erp
-
-    with torch.no_grad():
-        rgb, depth, _alpha = render_erp(
-            model.means, model.quats_normalized, model.scales, model.opacities, model.colors,
-            np.asarray(world_from_cam, dtype=np.float64), height, 2 * height,
-        )
-    return _np(rgb), _np(depth)
-
-
-def _np(x: Any) -> np.ndarray:
-    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
 
 
 def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Path,

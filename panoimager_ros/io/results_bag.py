@@ -33,13 +33,13 @@ from msg_adapters.image import numpy_to_image
 from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
 from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
 from panoimager_ros.core.errors import InputError
-from panoimager_ros.core.map_product import MapProduct
 from panoimager_ros.io.atomic import move_into_place
 from panoimager_ros.io.bag_io import typestore
+from panoimager_ros.pipeline.map_product import MapProduct
 
 if TYPE_CHECKING:  # heavy imports (torch) only where the results are really built
     from panoimager_ros.core.config import PipelineConfig
-    from panoimager_ros.core.pipeline import PipelineResult
+    from panoimager_ros.pipeline.run import PipelineResult
 
 WORLD_FRAME_ID = "panoimager_map"  # default world frame (the node's world_frame_id default)
 TOPIC_CLOUD = "/panoimager/cloud"

@@ -1,4 +1,4 @@
-"""The classical prior's depth measured again under corrected poses (the pose pass, core/pose_pass.py).
+"""The classical prior's depth measured again under corrected poses (the pose pass, pipeline/pose_pass.py).
 
 The plane sweep triangulates each panorama's depth from the poses the prior solved. Where those
 poses are off (pairs explained by a rotation alone pin their centres together, BENCHMARKS §8.3)

@@ -17,9 +17,9 @@ from panoimager_ros.ros.config import NodeConfig, pipeline_config
 def pipeline_job(cfg: NodeConfig, panos: list[Panorama], out_dir: Path, *, cancel: CancelToken,
                  progress: ProgressCallback) -> dict[str, Any]:
     """Run the pipeline, write ``out_dir`` atomically, return the map to publish."""
-    from panoimager_ros.core.map_product import MapProduct
-    from panoimager_ros.core.pipeline import run_pipeline
     from panoimager_ros.io.outputs import write_outputs
+    from panoimager_ros.pipeline.map_product import MapProduct
+    from panoimager_ros.pipeline.run import run_pipeline
 
     pcfg = pipeline_config(cfg, num_panoramas=len(panos))
     result = run_pipeline(panos, pcfg, progress=progress, cancel=cancel)
@@ -44,7 +44,7 @@ def job_verdict(result: Any) -> dict[str, Any]:
     weak-parallax note of the regime alone does not (it says what to expect, not that the map
     failed its check), and it is shown as ``regime`` instead.
     """
-    from panoimager_ros.core.pipeline import regime_warning
+    from panoimager_ros.pipeline.run import regime_warning
 
     regime = getattr(result, "regime", None)
     note = regime_warning(regime) if regime is not None else None

@@ -12,6 +12,7 @@ transparent chart borders do not pull it to 0. Not differentiable (export / prev
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -21,6 +22,9 @@ from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.charts import ChartConfig, blend_to_erp, chart_intrinsics, chart_rotations
 from panoimager_ros.geometry.pinhole import pixel_rays
 from panoimager_ros.splat.rasterize import RasterBackend, render
+
+if TYPE_CHECKING:
+    from panoimager_ros.splat.model import GaussianModel
 
 
 def default_chart_config(height: int) -> ChartConfig:
@@ -76,3 +80,17 @@ def render_erp(
     alpha = fused[..., 4]
     depth = np.where(alpha > 1e-6, fused[..., 3] / np.maximum(alpha, 1e-6), 0.0)
     return fused[..., :3].astype(np.float32), depth.astype(np.float32), alpha.astype(np.float32)
+
+
+def render_panorama(model: GaussianModel, world_from_cam: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """ERP render (rgb (H, 2H, 3) float in [0, 1], ray depth (H, 2H)) of a model at a world_from_cam pose."""
+    with torch.no_grad():
+        rgb, depth, _alpha = render_erp(
+            model.means, model.quats_normalized, model.scales, model.opacities, model.colors,
+            np.asarray(world_from_cam, dtype=np.float64), height, 2 * height,
+        )
+    return _np(rgb), _np(depth)
+
+
+def _np(x: Any) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)

@@ -415,3 +415,15 @@ def frustum_candidates(means: Tensor, scales: Tensor, cam_from_world: Tensor, K:
     u, v = fx * p[:, 0] / zs + cx, fy * p[:, 1] / zs + cy
     on_screen = (u + radius > -0.5) & (u - radius < width - 0.5) & (v + radius > -0.5) & (v - radius < height - 0.5)
     return in_front & (on_screen | ~torch.isfinite(u) | ~torch.isfinite(v))
+
+
+def model_arrays(model: GaussianModel) -> dict[str, np.ndarray]:
+    """Detached numpy copies of a GaussianModel's parameters."""
+    with torch.no_grad():
+        return {
+            "means": model.means.detach().cpu().numpy(),
+            "quats_wxyz": model.quats_normalized.detach().cpu().numpy(),
+            "log_scales": model.log_scales.detach().cpu().numpy(),
+            "opacity_logits": model.opacity_logits.detach().cpu().numpy(),
+            "colors": model.colors.detach().cpu().numpy(),
+        }

@@ -46,7 +46,7 @@ class PoseGauge(enum.Enum):
 
 
 class PosePassMode(enum.Enum):
-    """Whether the pose pass runs before a fit that refines the poses (core/pose_pass.py)."""
+    """Whether the pose pass runs before a fit that refines the poses (pipeline/pose_pass.py)."""
 
     OFF = "off"  # never
     ON = "on"  # whenever the fit refines the poses
@@ -144,7 +144,7 @@ class PoseRefineConfig:
     #   correction zero (+1 dB on j6 without the pose pass; with it, no result either way, and -0.3 dB on ZInD,
     #   BENCHMARKS §8.6)
     pre_pass: PosePassConfig = field(default_factory=PosePassConfig)  # a short coarse fit for the poses
-    #   alone before the fit, and the prior's depth measured again with its poses (core/pose_pass.py)
+    #   alone before the fit, and the prior's depth measured again with its poses (pipeline/pose_pass.py)
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field (full dotted key)."""

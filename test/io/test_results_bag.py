@@ -15,8 +15,8 @@ from msg_adapters.poses import path_to_matrices, pose_array_to_matrices
 from panoimager_ros.core.config import OutputConfig, PipelineConfig
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.io import results_bag
-from panoimager_ros.io.outputs import render_panorama
 from panoimager_ros.io.results_bag import TOPIC_CLOUD, TOPIC_PATH, TOPIC_POSES, TOPIC_RENDER, write_results_bag
+from panoimager_ros.splat.erp_render import render_panorama
 from panoimager_ros.splat.model import GaussianModel
 
 RENDER_H = 8  # tiny renders keep the module fast

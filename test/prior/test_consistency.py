@@ -140,7 +140,7 @@ def _rig(seed: int, size: int = 24):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_cpp_pano_votes_equal_the_per_chart_votes(seed):
     """The C++ kernel (splat/csrc/freespace.cpp) against _votes of each chart, OR-ed (its oracle)."""
-    from panoimager_ros.core.pipeline import _free_space_kernel
+    from panoimager_ros.pipeline.stages import _free_space_kernel
     from panoimager_ros.prior import consistency as C
 
     kernel = _free_space_kernel()
@@ -156,7 +156,7 @@ def test_cpp_pano_votes_equal_the_per_chart_votes(seed):
 
 
 def test_free_space_check_with_the_kernel_drops_the_same_pixels():
-    from panoimager_ros.core.pipeline import _free_space_kernel
+    from panoimager_ros.pipeline.stages import _free_space_kernel
 
     kernel = _free_space_kernel()
     if kernel is None:

@@ -98,8 +98,8 @@ def test_a_prior_without_panorama_depth_is_judged_on_its_charts() -> None:
     import dataclasses
 
     from panoimager_ros.core.config import make_config
-    from panoimager_ros.core.pipeline import prepare_panoramas
     from panoimager_ros.geometry.charts import decompose
+    from panoimager_ros.pipeline.run import prepare_panoramas
     from panoimager_ros.prior.oracle import OracleConfig, OraclePrior
     from panoimager_ros.prior.regime import prior_regime
 

@@ -7,10 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from panoimager_ros.core.pipeline import drop_unregistered
 from panoimager_ros.eval.metrics import ate, rotation_error_deg
 from panoimager_ros.geometry.charts import ChartConfig, decompose
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix
+from panoimager_ros.pipeline.stages import drop_unregistered
 from panoimager_ros.prior import registration as rg
 from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior
 from panoimager_ros.prior.failure_report import RegistrationError

@@ -576,7 +576,7 @@ def test_regime_note_alone_is_not_degraded_and_shows_on_status(tmp_path, result,
 
 
 def test_job_verdict_separates_the_regime_note_from_failures():
-    from panoimager_ros.core.selfcheck import SelfCheckResult
+    from panoimager_ros.pipeline.selfcheck import SelfCheckResult
     from panoimager_ros.prior.regime import MotionRegime, RegimeResult
     from panoimager_ros.ros.job import job_verdict
 

@@ -11,8 +11,9 @@ import torch
 
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.errors import ConfigError
-from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
 from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.pipeline.run import prepare_panoramas
+from panoimager_ros.pipeline.stages import prior_stage, train_views
 from panoimager_ros.prior.layout_walls import WallFacet, WallFacets, sector_axes
 from panoimager_ros.splat.config import SplatConfig
 from panoimager_ros.splat.densify import DensifyPolicy, DensifyState
@@ -31,7 +32,7 @@ def _views(capture, near_only: float):
     panos = prepare_panoramas(capture.panoramas, cfg.max_pano_height)
     charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
     panos, charts, prior = prior_stage(panos, charts, cfg, lambda *a: None, {}, [])
-    views = _train_views(charts, prior, None)
+    views = train_views(charts, prior, None)
     out = [dataclasses.replace(v, depth_conf=(v.depth_conf * (v.depth < near_only)).astype(np.float32)) for v in views]
     return out, prior.pano_world_from_cam
 

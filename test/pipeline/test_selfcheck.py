@@ -1,4 +1,4 @@
-"""Tests of panoimager_ros/core/selfcheck.py: the figures, and that it catches a planted wrong pose."""
+"""Tests of panoimager_ros/pipeline/selfcheck.py: the figures, and that it catches a planted wrong pose."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from panoimager_ros.core.errors import ConfigError
-from panoimager_ros.core.selfcheck import SelfCheckConfig, compare_view, fit_height, run_self_check
 from panoimager_ros.geometry.erp import pixel_to_dir
+from panoimager_ros.pipeline.selfcheck import SelfCheckConfig, compare_view, fit_height, run_self_check
 from panoimager_ros.splat.model import GaussianModel, _knn_spacing
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind

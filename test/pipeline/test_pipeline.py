@@ -1,4 +1,4 @@
-"""Tests of panoimager_ros/core/pipeline.py and outputs.py on a tiny ground-truth scene."""
+"""Tests of panoimager_ros/pipeline/run.py and outputs.py on a tiny ground-truth scene."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 
 from panoimager_ros.core.config import make_config
 from panoimager_ros.core.errors import CancelledError, InputError
-from panoimager_ros.core.pipeline import STAGES, prepare_panoramas, run_pipeline
 from panoimager_ros.core.types import CancelToken, Panorama
 from panoimager_ros.io.outputs import write_outputs
+from panoimager_ros.pipeline.run import STAGES, prepare_panoramas, run_pipeline
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
@@ -71,7 +71,7 @@ def test_outputs_write_the_map_product(result, tmp_path) -> None:
     """cloud.ply, the render PNGs and the report's point count are the MapProduct's."""
     import cv2
 
-    from panoimager_ros.core.map_product import MapProduct
+    from panoimager_ros.pipeline.map_product import MapProduct
     from panoimager_ros.splat.export import read_cloud_ply
 
     cfg, res, _ = result
@@ -126,7 +126,7 @@ def test_prepare_rejects_bad_panoramas(capture) -> None:
 def test_unregistered_panoramas_are_dropped(capture, result) -> None:
     import dataclasses
 
-    from panoimager_ros.core.pipeline import drop_unregistered
+    from panoimager_ros.pipeline.stages import drop_unregistered
 
     cfg, res, _ = result
     prior = dataclasses.replace(res.prior, diagnostics=dataclasses.replace(
@@ -165,7 +165,7 @@ def test_pose_refinement_moves_panoramas_and_their_charts_together(capture) -> N
 def test_pose_refinement_auto_follows_the_motion_regime() -> None:
     from types import SimpleNamespace
 
-    from panoimager_ros.core.pipeline import with_pose_refine_resolved
+    from panoimager_ros.pipeline.stages import with_pose_refine_resolved
     from panoimager_ros.prior.regime import MotionRegime
     from panoimager_ros.splat.pose_refine import PoseRefineMode
 

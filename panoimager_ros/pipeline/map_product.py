@@ -1,6 +1,6 @@
 """The map a job produces, in one place: what ``cloud.ply``, the results bag and the node publish.
 
-:meth:`MapProduct.from_result` turns a :class:`~panoimager_ros.core.pipeline.PipelineResult` into
+:meth:`MapProduct.from_result` turns a :class:`~panoimager_ros.pipeline.run.PipelineResult` into
   * the cloud: the centres of the Gaussians at least ``min_opacity`` opaque (opacity =
     sigmoid(opacity logit)) with their colours as uint8 RGB;
   * the panorama poses (world_from_cam of each panorama's optical frame) and their stamps;
@@ -55,7 +55,8 @@ class MapProduct:
         """The map of a PipelineResult; renders at ``render_poses`` (pose indices, negative from the
         end; None = every pose). ``min_opacity``/``render_height`` are usually ``cfg.output``'s.
         """
-        from panoimager_ros.io.outputs import model_arrays, render_panorama
+        from panoimager_ros.splat.erp_render import render_panorama
+        from panoimager_ros.splat.model import model_arrays
 
         poses = [np.asarray(p, dtype=np.float64) for p in result.prior.pano_world_from_cam]
         stamps = [float(p.stamp) for p in result.panoramas]

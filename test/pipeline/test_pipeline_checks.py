@@ -8,8 +8,8 @@ import pytest
 
 from panoimager_ros.cli import main
 from panoimager_ros.core.config import make_config
-from panoimager_ros.core.pipeline import run_pipeline
 from panoimager_ros.io.outputs import write_outputs
+from panoimager_ros.pipeline.run import run_pipeline
 from panoimager_ros.prior.regime import MotionRegime
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
@@ -40,7 +40,7 @@ def test_result_carries_regime_and_self_check(rotation_run, tmp_path) -> None:
 
 
 def test_a_failing_self_check_warns_naming_the_panoramas(rotation_run) -> None:
-    from panoimager_ros.core.selfcheck import pipeline_self_check
+    from panoimager_ros.pipeline.selfcheck import pipeline_self_check
 
     cfg, res = rotation_run
     strict = make_config("fast", overrides=TINY + ["selfcheck.min_psnr_db=99"], prior="oracle")

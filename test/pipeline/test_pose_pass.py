@@ -1,4 +1,4 @@
-"""core/pose_pass.py: the poses refined on a coarse map before the fit, and the depth swept again."""
+"""pipeline/pose_pass.py: the poses refined on a coarse map before the fit, and the depth swept again."""
 
 from __future__ import annotations
 
@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from panoimager_ros.core.config import make_config
-from panoimager_ros.core.pipeline import prior_stage, run_pipeline
-from panoimager_ros.core.pose_pass import pass_config, pass_steps, run_pose_pass, wanted, warm_start_wanted
 from panoimager_ros.core.types import PriorDiagnostics
 from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.pipeline.pose_pass import pass_config, pass_steps, run_pose_pass, wanted, warm_start_wanted
+from panoimager_ros.pipeline.run import run_pipeline
+from panoimager_ros.pipeline.stages import prior_stage
 from panoimager_ros.splat.pose_refine import PassWarmStart, PosePassMode, PoseRefineMode, pose_change
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
@@ -133,7 +134,7 @@ def _spy_on_the_fit(monkeypatch) -> list:
 
 
 def test_the_pass_hands_its_map_to_a_warm_started_fit(wobble, monkeypatch) -> None:
-    from panoimager_ros.core import pipeline
+    from panoimager_ros.pipeline import run as pipeline
 
     panos, charts, prior, cfg = wobble
     res = run_pose_pass(panos, charts, prior, _warm(cfg, PassWarmStart.ON), lambda *a: None, None, {})
@@ -146,7 +147,7 @@ def test_the_pass_hands_its_map_to_a_warm_started_fit(wobble, monkeypatch) -> No
 
 
 def test_the_pass_hands_its_wall_facets_to_the_fit_seeding(wobble, monkeypatch) -> None:
-    from panoimager_ros.core import pipeline
+    from panoimager_ros.pipeline import run as pipeline
 
     panos, charts, prior, cfg = wobble
     res = run_pose_pass(panos, charts, prior, cfg, lambda *a: None, None, {})
@@ -163,7 +164,7 @@ def test_the_pass_hands_its_wall_facets_to_the_fit_seeding(wobble, monkeypatch) 
 
 
 def test_no_wall_sweep_without_a_fallback_layout() -> None:
-    from panoimager_ros.core.pose_pass import walls_wanted
+    from panoimager_ros.pipeline.pose_pass import walls_wanted
 
     assert walls_wanted(make_config("default")) and walls_wanted(make_config("fast"))
     assert not walls_wanted(make_config("default", overrides=["splat.fallback.layout=false"]))
@@ -185,7 +186,7 @@ def test_the_pipeline_reports_the_pass() -> None:
 
 
 def test_a_pure_rotation_starts_from_the_pass_map_on_its_swept_floor_and_ceiling() -> None:
-    from panoimager_ros.core.pose_pass import layout_start
+    from panoimager_ros.pipeline.pose_pass import layout_start
     from panoimager_ros.splat.model import GaussianModel
 
     cap = make_capture(TrajectoryKind.ROTATION, num_panos=4, height=128, seed=0, jitter=0.05)
@@ -208,7 +209,7 @@ def test_a_pure_rotation_starts_from_the_pass_map_on_its_swept_floor_and_ceiling
     assert any("floor at" in m for m in events)
     radii = np.linalg.norm(start.means.detach().numpy() - centre, axis=1)
     assert radii.min() < 2.0 < 2.5 - 1e-3 < radii.max() + 1e-3  # the caps came in from the 2.5 shell; the rest stayed
-    from panoimager_ros.core.pose_pass import PosePassResult, regime_after_pass
+    from panoimager_ros.pipeline.pose_pass import PosePassResult, regime_after_pass
     from panoimager_ros.prior.regime import MotionRegime, motion_regime
 
     pure = motion_regime(poses, [np.zeros((16, 32)) for _ in poses], None, cfg.regime)  # the prior measured nothing

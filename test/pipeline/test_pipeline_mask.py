@@ -1,4 +1,4 @@
-"""Tests of the capture-rig mask in panoimager_ros/core/pipeline.py (prior.mask reaches the fit views)."""
+"""Tests of the capture-rig mask in panoimager_ros/pipeline/run.py (prior.mask reaches the fit views)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from panoimager_ros.core.config import make_config
-from panoimager_ros.core.pipeline import _train_views, prepare_panoramas, prior_stage
 from panoimager_ros.geometry.charts import decompose
+from panoimager_ros.pipeline.run import prepare_panoramas
+from panoimager_ros.pipeline.stages import prior_stage, train_views
 from panoimager_ros.prior.mask import MaskConfig
 from panoimager_ros.synthetic.scenes import make_capture
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
@@ -32,8 +33,8 @@ def _down_cosine(chart) -> float:
 
 def test_masked_directions_leave_colour_loss_and_init(stage):
     _, charts, prior = stage
-    plain = _train_views(charts, prior, None)
-    masked = _train_views(charts, prior, None, MaskConfig(nadir_deg=NADIR_DEG))
+    plain = train_views(charts, prior, None)
+    masked = train_views(charts, prior, None, MaskConfig(nadir_deg=NADIR_DEG))
     nadir = max(range(len(charts)), key=lambda k: _down_cosine(charts[k]))
     horizon = min(range(len(charts)), key=lambda k: abs(_down_cosine(charts[k])))
     h, w = charts[nadir].image.shape[:2]
@@ -47,7 +48,7 @@ def test_masked_directions_leave_colour_loss_and_init(stage):
 
 def test_no_mask_keeps_the_views(stage):
     _, charts, prior = stage
-    for a, b in zip(_train_views(charts, prior, None), _train_views(charts, prior, None, MaskConfig())):
+    for a, b in zip(train_views(charts, prior, None), train_views(charts, prior, None, MaskConfig())):
         assert (a.pixel_weight is None) == (b.pixel_weight is None)
         if a.pixel_weight is not None:
             np.testing.assert_array_equal(a.pixel_weight, b.pixel_weight)
@@ -55,7 +56,7 @@ def test_no_mask_keeps_the_views(stage):
 
 
 def test_prior_mask_reaches_the_fit(monkeypatch):
-    from panoimager_ros.core import pipeline
+    from panoimager_ros.pipeline import run as pipeline
     from panoimager_ros.splat import train
 
     seen: list = []

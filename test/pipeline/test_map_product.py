@@ -1,4 +1,4 @@
-"""panoimager_ros.core.map_product: the one map of a job, used by outputs.py, results_bag.py and ros/job.py."""
+"""panoimager_ros.pipeline.map_product: the one map of a job, used by outputs.py, results_bag.py and ros/job.py."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import torch
 from msg_adapters.pointcloud import pointcloud2_to_xyz_rgb
 from panoimager_ros.core.config import OutputConfig, PipelineConfig
 from panoimager_ros.core.errors import InputError
-from panoimager_ros.core.map_product import MapProduct, colors_to_rgb8, confident_mask, to_rgb8
-from panoimager_ros.io.outputs import render_panorama
+from panoimager_ros.pipeline.map_product import MapProduct, colors_to_rgb8, confident_mask, to_rgb8
+from panoimager_ros.splat.erp_render import render_panorama
 from panoimager_ros.splat.model import GaussianModel
 
 RENDER_H = 8  # tiny renders keep the module fast
@@ -81,10 +81,10 @@ def test_a_result_without_matching_poses_is_refused(fake_result) -> None:
 
 
 def test_the_bag_and_the_node_publish_the_product(fake_result, tmp_path, monkeypatch) -> None:
-    from panoimager_ros.core import pipeline
     from panoimager_ros.core.types import CancelToken
     from panoimager_ros.io import outputs
     from panoimager_ros.io.results_bag import TOPIC_CLOUD, TOPIC_RENDER, results_messages
+    from panoimager_ros.pipeline import run as pipeline
     from panoimager_ros.ros.config import NodeConfig
     from panoimager_ros.ros.job import pipeline_job
 

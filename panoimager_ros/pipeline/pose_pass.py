@@ -10,7 +10,7 @@ is the odd one out misplaced (BENCHMARKS §8.6). The pass (``splat.pose_refine.p
 
 1. a short fit on the captured views only, reduced by ``image_downscale``, with a small budget
    (coarse views keep the photometric gradient of a pose coherent, §8.4); its map is dropped,
-   its pose corrections applied to the prior (:func:`core.pipeline.refined_prior`);
+   its pose corrections applied to the prior (:func:`pipeline.stages.refined_prior`);
 2. where the prior had triangulated its depth from its poses, that depth swept again with the
    corrected poses (:mod:`prior.remeasure`), then free-space checked as in the prior stage.
 
@@ -91,20 +91,20 @@ def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult
     """The prior with the pass's poses and, where it applies, re-measured depth; what the pass did; its map
     when the fit is to start from it (:func:`warm_start_wanted`).
 
-    ``cfg`` has the refinement mode resolved (:func:`core.pipeline.with_pose_refine_resolved`); when
+    ``cfg`` has the refinement mode resolved (:func:`pipeline.stages.with_pose_refine_resolved`); when
     :func:`wanted` is False the prior comes back unchanged with ``{"ran": False}`` and no map.
     """
-    from panoimager_ros.core import pipeline
+    from panoimager_ros.pipeline import stages
     from panoimager_ros.splat.train import fit_gaussians
 
     if not wanted(cfg, prior):
         return PosePassResult(prior)
     t0 = time.perf_counter()
     pcfg = pass_config(cfg)
-    views = pipeline._train_views(charts, prior, None, cfg.prior.mask)
+    views = stages.train_views(charts, prior, None, cfg.prior.mask)
     report("pose_pass", 0.0, f"pose pass: {pcfg.splat.iterations} coarse steps on {len(views)} captured views")
     fit = fit_gaussians(views, pcfg.splat, progress=lambda _stage, f, msg: report("pose_pass", f, msg), cancel=cancel)
-    prior = pipeline.refined_prior(prior, charts, fit)
+    prior = stages.refined_prior(prior, charts, fit)
     info: dict[str, Any] = {"ran": True, "steps": fit.diagnostics["steps_run"],
                             "corrections": fit.diagnostics.get("pose_refine", {}), "remeasured": False}
     start = planes = None
@@ -200,7 +200,7 @@ def layout_start(panos: list[Panorama], prior: PriorResult, start: Any, cfg: Pip
 def _remeasure(panos: list[Panorama], charts: list[Chart], prior: PriorResult, cfg: PipelineConfig,
                report: ProgressCallback, timings: dict[str, float]) -> tuple[PriorResult, bool]:
     """The classical prior's depth swept again under the pass's poses, free-space checked; (prior, done)."""
-    from panoimager_ros.core import pipeline
+    from panoimager_ros.pipeline import stages
     from panoimager_ros.prior.factory import PriorKind
     from panoimager_ros.prior.remeasure import remeasure_depth
 
@@ -209,4 +209,4 @@ def _remeasure(panos: list[Panorama], charts: list[Chart], prior: PriorResult, c
     again = remeasure_depth(prior, panos, charts, cfg.prior.classical, cfg.splat.loss.depth_conf_threshold)
     if again is None:
         return prior, False
-    return pipeline.free_space_checked(again, charts, cfg, report, {}), True
+    return stages.free_space_checked(again, charts, cfg, report, {}), True

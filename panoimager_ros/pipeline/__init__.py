@@ -1,0 +1,1 @@
+"""The orchestration above the stages: the pipeline run, the pose pass, the self-check, the map product."""
