@@ -24,7 +24,25 @@ $(EXT_STAMP): $(STAMP) $(CSRC)
 	$(PY) -m panoimager_ros.splat.build_ext || true
 	@touch $(EXT_STAMP)
 
-venv: $(EXT_STAMP)
+# ROS 2 interface packages that the registry's wheels lack (tf2_msgs, for the node's TF), built
+# with rosidl from tools/interfaces/ into the venv by tools/build_ros_interfaces.py (about 30-40 s
+# on 2 cores; skipped while installed and current). For a user a failed build is a warning (the
+# tests that need tf2_msgs skip; rm .venv/.ros_interfaces to retry); under CI (PANOIMAGER_CI=1,
+# set by .ci/run) it fails the run.
+IFACE_SRC := tools/build_ros_interfaces.py $(shell find tools/interfaces -type f 2>/dev/null)
+IFACE_STAMP := $(VENV)/.ros_interfaces
+$(IFACE_STAMP): $(STAMP) requirements-interfaces.txt $(IFACE_SRC)
+	@if $(PY) -m pip install -q -r requirements-interfaces.txt && $(PY) tools/build_ros_interfaces.py --venv $(VENV); \
+	then :; \
+	elif [ "$(PANOIMAGER_CI)" = 1 ]; then \
+		echo "make: the ROS interface packages (tf2_msgs) did not build (PANOIMAGER_CI=1: failing)" >&2; exit 1; \
+	else \
+		echo "make: WARNING: the ROS interface packages (tf2_msgs) did not build; the node publishes no TF" \
+		     "and the tests that need tf2_msgs skip (rm $(IFACE_STAMP) to retry)" >&2; \
+	fi
+	@touch $(IFACE_STAMP)
+
+venv: $(EXT_STAMP) $(IFACE_STAMP)
 
 demo: $(EXT_STAMP)
 	$(PY) -m panoimager_ros.demo -o $(DEMO_OUT)
@@ -35,7 +53,7 @@ lint: $(STAMP)
 	$(PY) -m mypy
 
 # pytest exits 5 when it collects no test: that is a broken suite, so say so and fail.
-test: $(EXT_STAMP) lint
+test: $(EXT_STAMP) $(IFACE_STAMP) lint
 	@$(PY) -m pytest -q test; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5) - failing"; fi; exit $$rc
 
