@@ -18,6 +18,7 @@ It prints one line saying what it did; a failure is one line on stderr and exit 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import re
@@ -167,16 +168,39 @@ def build_package(paths: VenvPaths, pkg: InterfacePackage, jobs: int) -> None:
         _run([cmake, "--install", build], f"cmake install of {pkg.name}", env)
 
 
+def source_digest(pkg: InterfacePackage) -> str:
+    """sha256 over the package's source files (relative names and contents)."""
+    digest = hashlib.sha256()
+    for path in sorted(p for p in pkg.source.rglob("*") if p.is_file()):
+        digest.update(path.relative_to(pkg.source).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def _digest_file(paths: VenvPaths, pkg: InterfacePackage) -> Path:
+    return paths.prefix / "share" / pkg.name / "panoimager_source.sha256"
+
+
+def is_current(paths: VenvPaths, pkg: InterfacePackage) -> bool:
+    """True when the package imports, its probe type has the expected hash and it was built from this source."""
+    found = installed_hash(paths, pkg)
+    if found is None or (pkg.type_hash and found != pkg.type_hash):
+        return False
+    try:
+        return _digest_file(paths, pkg).read_text().strip() == source_digest(pkg)
+    except OSError:
+        return False
+
+
 def ensure_packages(paths: VenvPaths, jobs: int, force: bool) -> tuple[list[str], list[str]]:
-    """Build each package not yet importable with its expected hash; (built, skipped) names."""
+    """Build each package that is not current (see is_current); (built, skipped) names."""
     built: list[str] = []
     skipped: list[str] = []
     for pkg in PACKAGES:
-        found = None if force else installed_hash(paths, pkg)
-        if found is not None and (not pkg.type_hash or found == pkg.type_hash):
+        if not force and is_current(paths, pkg):
             skipped.append(pkg.name)
             continue
         build_package(paths, pkg, jobs)
+        _digest_file(paths, pkg).write_text(source_digest(pkg) + "\n")
         found = installed_hash(paths, pkg)
         if found is None:
             raise InterfaceBuildError(f"{pkg.name}: built and installed, but `import {pkg.probe_module}` fails")
