@@ -93,7 +93,7 @@ def _require_tf2_msgs() -> None:
         pytest.skip(NOT_BUILT)
 
 
-def test_installed_and_current(bri, capsys: pytest.CaptureFixture[str]) -> None:
+def test_installed_and_current(bri) -> None:
     _require_tf2_msgs()
     from tf2_msgs.action import LookupTransform
     from tf2_msgs.msg import TF2Error, TFMessage
@@ -101,8 +101,8 @@ def test_installed_and_current(bri, capsys: pytest.CaptureFixture[str]) -> None:
 
     assert TFMessage().transforms == [] and TF2Error.TRANSFORM_ERROR == 6
     assert FrameGraph.Response().frame_yaml == "" and LookupTransform.Goal().advanced is False
-    assert bri.main(["--venv", sys.prefix]) == 0  # current: nothing rebuilt
-    assert "built nothing" in capsys.readouterr().out
+    paths = bri.venv_paths(Path(sys.prefix))
+    assert all(bri.is_current(paths, pkg) for pkg in bri.PACKAGES), "stale: run tools/build_ros_interfaces.py"
 
 
 PUBLISHER = textwrap.dedent("""
