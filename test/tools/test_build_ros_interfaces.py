@@ -9,6 +9,7 @@ from a publisher in one process to a subscriber started after it in another.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import random
@@ -16,13 +17,14 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 DOMAINS = (201, 232)  # this file's DDS domains (node tests use 100-200, stream benchmarks 1-99)
-NOT_BUILT = "tf2_msgs not built into this venv (make builds it: tools/build_ros_interfaces.py)"
+NOT_BUILT = "{} not built into this venv (make builds it: tools/build_ros_interfaces.py)"
 
 
 @pytest.fixture(scope="module")
@@ -87,14 +89,14 @@ def test_bad_venv_is_one_line(bri, tmp_path: Path, capsys: pytest.CaptureFixture
     assert len(err) == 1 and "missing" in err[0] and "virtual environment" in err[0]
 
 
-def _require_tf2_msgs() -> None:
+def _require(package: str) -> None:
     pytest.importorskip("rclpy")
-    if importlib.util.find_spec("tf2_msgs") is None:
-        pytest.skip(NOT_BUILT)
+    if importlib.util.find_spec(package) is None:
+        pytest.skip(NOT_BUILT.format(package))
 
 
 def test_installed_and_current(bri) -> None:
-    _require_tf2_msgs()
+    _require("tf2_msgs")
     from tf2_msgs.action import LookupTransform
     from tf2_msgs.msg import TF2Error, TFMessage
     from tf2_msgs.srv import FrameGraph
@@ -161,25 +163,36 @@ def _receive_late(domain: int, child: str, deadline_s: float) -> tuple[list, str
     return got, type_hash
 
 
-def test_tf_static_reaches_a_late_subscriber_in_another_process(bri, tmp_path: Path,
-                                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    _require_tf2_msgs()
-    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path))
-    domain = _free_domain()
-    child = f"late_test_{os.getpid()}"
+@contextlib.contextmanager
+def _child(script: str, args: list[str], domain: int, tmp_path: Path, ready: str) -> Iterator[None]:
+    """Run ``script`` in another process on ``domain`` until the block ends; it prints ``ready`` when set up."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-c", PUBLISHER, child], env=env, stdin=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-c", script, *args], env=env, stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None and proc.stderr is not None
-        if proc.stdout.readline().strip() != "published":
+        if proc.stdout.readline().strip() != ready:
             proc.kill()
-            pytest.fail(f"the /tf_static publisher failed: {proc.stderr.read().strip()[-500:]}")
+            pytest.fail(f"the child process failed: {proc.stderr.read().strip()[-500:]}")
+        yield
+    finally:
+        try:
+            proc.communicate("\n", timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+
+
+def test_tf_static_reaches_a_late_subscriber_in_another_process(bri, tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    _require("tf2_msgs")
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path))
+    domain = _free_domain()
+    child = f"late_test_{os.getpid()}"
+    with _child(PUBLISHER, [child], domain, tmp_path, ready="published"):
         time.sleep(1.0)  # the subscriber comes up after the message went out
         got, type_hash = _receive_late(domain, child, deadline_s=10.0)
-    finally:
-        proc.communicate("\n", timeout=10)
     ours = [t for m in got for t in m.transforms if t.child_frame_id == child]
     assert ours, f"no /tf_static with child {child} within 10 s on domain {domain}"
     assert ours[0].header.frame_id == "map" and ours[0].transform.translation.x == 1.5
