@@ -118,3 +118,40 @@ def test_sample_erp_continuous_across_seam() -> None:
     a = erp.sample_erp(img, np.array([128 - 0.5 - eps]), np.array([20.0]))
     b = erp.sample_erp(img, np.array([-0.5 + eps]), np.array([20.0]))
     np.testing.assert_allclose(a, b, atol=1e-4)
+
+
+def _direction_from_the_convention(u: np.ndarray, v: np.ndarray, w: int, h: int) -> np.ndarray:
+    """The convention written out here (DEVELOPING.md), independent of erp.py.
+
+    lon = (u+0.5)/W*2pi - pi, lat = pi/2 - (v+0.5)/H*pi, extended past the poles (|lat| > pi/2
+    is a direction on the far side of the pole); x = cos(lat)sin(lon), y = -sin(lat), z = cos(lat)cos(lon).
+    """
+    lon = (u + 0.5) / w * 2 * np.pi - np.pi
+    lat = np.pi / 2 - (v + 0.5) / h * np.pi
+    return np.stack([np.cos(lat) * np.sin(lon), -np.sin(lat), np.cos(lat) * np.cos(lon)], axis=-1)
+
+
+def _in_range_pixel_of(d: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """The in-range integer pixel a direction falls on, by atan2/asin (not erp.dir_to_pixel)."""
+    lon = np.arctan2(d[..., 0], d[..., 2])
+    lat = np.arcsin(np.clip(-d[..., 1], -1.0, 1.0))
+    u = (lon + np.pi) / (2 * np.pi) * w - 0.5
+    v = (np.pi / 2 - lat) / np.pi * h - 0.5
+    return np.mod(np.rint(u).astype(np.int64), w), np.rint(v).astype(np.int64)
+
+
+@pytest.mark.parametrize("rows_past", [(-1, -2, -3), (H, H + 1, H + 2)], ids=["north", "south"])
+def test_sample_erp_past_the_pole_is_the_pixel_across_it(rows_past: tuple[int, ...]) -> None:
+    # A row k past a pole looks in a direction (computed on the sphere) that lands on an in-range
+    # pixel across the pole, at lon + pi; sampling there must give that pixel's value. Rows one,
+    # two and three past the pole: clipping would hide an off-by-one only on the first.
+    rng = np.random.default_rng(7)
+    img = rng.uniform(size=(H, W))
+    vv, uu = np.meshgrid(np.array(rows_past, dtype=float), np.arange(W, dtype=float), indexing="ij")
+    cols, rows = _in_range_pixel_of(_direction_from_the_convention(uu, vv, W, H), W, H)
+    assert np.all((rows >= 0) & (rows < H))
+    np.testing.assert_array_equal(cols, np.mod(uu.astype(np.int64) + W // 2, W))  # across the pole
+    np.testing.assert_allclose(erp.sample_erp(img, uu, vv), img[rows, cols], atol=1e-12)
+    # Between two rows past the pole the sample blends the two pixels across it.
+    mid = erp.sample_erp(img, uu[0], vv[0] + 0.5 * np.sign(vv[1] - vv[0]))
+    np.testing.assert_allclose(mid, 0.5 * (img[rows[0], cols[0]] + img[rows[1], cols[1]]), atol=1e-12)
