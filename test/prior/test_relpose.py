@@ -69,6 +69,39 @@ def test_eight_point_and_epipolar_error_noiseless() -> None:
     assert batched.shape == (2, 3, 3)
 
 
+def _rotate_about(v: np.ndarray, axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rodrigues, written here: each row of v (N, 3) turned by angle (N,) about the unit axis (3,)."""
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    return v * c + np.cross(axis, v) * s + np.outer(v @ axis, axis) * (1 - c)
+
+
+@pytest.mark.parametrize("thr_deg", [0.3, 2.0])
+def test_epipolar_inliers_at_a_known_angular_error(thr_deg: float) -> None:
+    # Turning f_j by alpha about the baseline t (in j) moves it off its epipolar plane span(t, R f_i)
+    # by an angle whose sine is sin(alpha) |f_j x t|, and turns the plane seen from i, span(R^T t,
+    # R^T f_j), by alpha about R^T t, so f_i is off it by sin(alpha) |f_i x R^T t|: the mean of the
+    # two sines is known exactly. Put it 3 % under / over sin(thr): inliers exactly the under ones.
+    f_i, f_j, r, t = pair_data(np.array([0.4, 0.1, -0.2]), noise_deg=0.0)
+    t_hat = t / np.linalg.norm(t)
+    perp_j = np.linalg.norm(np.cross(f_j, t_hat), axis=1)
+    perp_i = np.linalg.norm(np.cross(f_i, r.T @ t_hat), axis=1)
+    keep = (perp_i > 0.3) & (perp_j > 0.3)  # away from the epipoles
+    f_i, f_j, perp_i, perp_j = f_i[keep], f_j[keep], perp_i[keep], perp_j[keep]
+    n = len(f_i)
+    assert n > 100
+    under = np.arange(n) % 2 == 0
+    mean_sine = np.sin(np.radians(thr_deg)) * np.where(under, 0.97, 1.03)
+    alpha = np.arcsin(mean_sine / ((perp_i + perp_j) / 2)) * np.where(np.arange(n) % 4 < 2, 1.0, -1.0)
+    f_j_off = _rotate_about(f_j, t_hat, alpha)
+    e = rp.skew(t) @ r
+    got = rp.epipolar_inliers(np.stack([e, 5.0 * e]), f_i, f_j_off, np.radians(thr_deg))  # any scale of E
+    assert got.shape == (2, n)
+    np.testing.assert_array_equal(got[0], under)
+    np.testing.assert_array_equal(got[1], under)
+    # The exact correspondences are all inliers.
+    assert rp.epipolar_inliers(e[None], f_i, f_j, np.radians(thr_deg)).all()
+
+
 def test_decompose_and_triangulate() -> None:
     f_i, f_j, r, t = pair_data(np.array([0.4, 0.1, -0.2]), noise_deg=0.0)
     r_d, t_d = rp.decompose_essential(rp.skew(t) @ r, f_i, f_j)
