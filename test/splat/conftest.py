@@ -73,3 +73,55 @@ def perturbed() -> Callable[..., object]:
         return m
 
     return make
+
+
+def _ssim_textbook(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """SSIM from its definition (Wang, Bovik, Sheikh, Simoncelli 2004, eqs. 13-14), per pixel,
+    written here from the paper and sharing nothing with panoimager_ros.splat.losses: an 11 x 11
+    circular-symmetric Gaussian window of sigma 1.5 normalised to sum 1, weighted means and
+    (co)variances taken as sums of w (x - mu_x)(y - mu_y) over the window, C1 = (K1 L)^2 and
+    C2 = (K2 L)^2 with the paper's K1 = 0.01, K2 = 0.03 and L = 1 (images in [0, 1]).
+
+    x, y: (H, W, C) float64; returns (H - 10, W - 10): the mean over channels of the SSIM at each
+    pixel whose whole window lies inside the image (rows and columns 5 .. H - 6, W - 6).
+    """
+    k1, k2, dyn = 0.01, 0.03, 1.0
+    c1, c2 = (k1 * dyn) ** 2, (k2 * dyn) ** 2
+    r = np.arange(-5, 6, dtype=np.float64)
+    w = np.exp(-(r[:, None] ** 2 + r[None, :] ** 2) / (2 * 1.5 ** 2))
+    w /= w.sum()
+    h, wd, _ = x.shape
+    out = np.empty((h - 10, wd - 10))
+    for i in range(5, h - 5):
+        for j in range(5, wd - 5):
+            px, py = x[i - 5:i + 6, j - 5:j + 6], y[i - 5:i + 6, j - 5:j + 6]  # (11, 11, C)
+            mx, my = np.einsum("ab,abc->c", w, px), np.einsum("ab,abc->c", w, py)
+            sxx = np.einsum("ab,abc->c", w, (px - mx) ** 2)
+            syy = np.einsum("ab,abc->c", w, (py - my) ** 2)
+            sxy = np.einsum("ab,abc->c", w, (px - mx) * (py - my))
+            s = (2 * mx * my + c1) * (2 * sxy + c2) / ((mx ** 2 + my ** 2 + c1) * (sxx + syy + c2))
+            out[i - 5, j - 5] = s.mean()
+    return out
+
+
+@pytest.fixture(scope="session")
+def ssim_textbook() -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The textbook SSIM oracle :func:`_ssim_textbook` (interior pixels only)."""
+    return _ssim_textbook
+
+
+def ssim_test_pair(h: int, w: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth low-contrast target and a noisy prediction of it, (H, W, 3) float64 in [0, 1]: both
+    the luminance and the contrast-structure factors of SSIM (so both C1 and C2) matter."""
+    rng = np.random.default_rng(seed)
+    vv, uu = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    base = 0.5 + 0.05 * np.sin(uu[..., None] / 3.0 + np.array([0.0, 1.0, 2.0])) * np.cos(vv[..., None] / 4.0)
+    gt = np.clip(base + 0.02 * rng.normal(size=(h, w, 3)), 0, 1)
+    pred = np.clip(0.9 * gt + 0.03 + 0.04 * rng.normal(size=(h, w, 3)), 0, 1)
+    return pred, gt
+
+
+@pytest.fixture(scope="session")
+def ssim_pair() -> Callable[[int, int, int], tuple[np.ndarray, np.ndarray]]:
+    """The factory :func:`ssim_test_pair`."""
+    return ssim_test_pair

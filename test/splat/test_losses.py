@@ -109,6 +109,20 @@ def test_separable_ssim_matches_the_2d_oracle_and_its_gradient():
     assert torch.allclose(L.ssim_map(xf, yf), L.ssim_map_reference(xf, yf), atol=1e-5)
 
 
+@pytest.mark.parametrize("hw", [(24, 31), (16, 16)])
+def test_ssim_map_matches_the_textbook_formula(hw, ssim_textbook, ssim_pair):
+    # The oracle (test/splat/conftest.py) is SSIM from Wang et al. 2004 with its own constants
+    # K1 = 0.01, K2 = 0.03, L = 1 and explicit windowed (co)variances; compared on the interior,
+    # where the zero padding of ssim_map does not reach.
+    pred, gt = ssim_pair(*hw, 11)
+    want = ssim_textbook(pred, gt)
+    got = L.ssim_map(torch.from_numpy(pred), torch.from_numpy(gt)).numpy()[5:-5, 5:-5]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-10)
+    assert 0.05 < want.mean() < 0.95  # neither trivial end: the constants matter here
+    ref = L.ssim_map_reference(torch.from_numpy(pred), torch.from_numpy(gt)).numpy()[5:-5, 5:-5]
+    np.testing.assert_allclose(ref, want, rtol=0, atol=1e-10)
+
+
 # ------------------------------------------------------------ geometric consistency
 K = torch.tensor(intrinsics_from_fov(60.0, 32, 24))
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -300,3 +301,16 @@ def test_depth_kernels_take_only_cpu_maps_and_fall_back_otherwise():
     with pytest.raises(InputError):
         P.anti_floater_loss(batch, alpha, target, 0.2, 0.5, 0.2, 1.0)
     torch.testing.assert_close(P.depth_term(pred, None, False, 1.0, 0.5), pred.sum() * 0.0)
+
+
+@needs_kernel
+def test_dssim_matches_the_textbook_formula(ssim_textbook, ssim_pair):
+    # The kernel's 1 - SSIM against SSIM from Wang et al. 2004 with its own constants (the oracle in
+    # test/splat/conftest.py), not the constants losses.py hands the kernel: lambda_dssim = 1 and a
+    # weight of 1 on the interior only, where the zero padding does not reach.
+    pred, gt = ssim_pair(26, 30, 12)
+    want = ssim_textbook(pred, gt)
+    w = torch.zeros(26, 30, dtype=torch.float64)
+    w[5:-5, 5:-5] = 1.0
+    out = P.photometric_loss(torch.from_numpy(pred), P.photo_target(torch.from_numpy(gt)), 1.0, w)
+    assert float(out) == pytest.approx(float(np.sum(1.0 - want)) / (26 * 30), rel=1e-10)
