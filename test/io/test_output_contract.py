@@ -69,6 +69,66 @@ def test_partial_folder_must_be_ours(tmp_path) -> None:
     check_partial(tmp_path / "out.partial")
 
 
+def test_a_folder_under_a_contract_file_name_is_a_users(tmp_path) -> None:
+    # A folder named poses.tum (or report.json, or the marker) holding the user's files is not a
+    # previous output, even with every other contract file present: refused, --force included.
+    for name in ("poses.tum", REPORT, MARKER):
+        out = _previous_output(tmp_path / f"out_{name}")
+        (out / name).unlink()
+        (out / name).mkdir()
+        (out / name / "thesis.tex").write_text("mine")
+        assert foreign_entries(out) == [f"{name}/"] and not is_previous_output(out)
+        with pytest.raises(InputError, match=f"not a panoimager output \\({name}/\\)"):
+            check_replaceable(out)
+        with pytest.raises(InputError, match="--force never"):
+            check_replaceable(out, force=True)
+
+
+@pytest.mark.parametrize("where", ["poses.tum", "renders", "renders/render_000.png"])
+def test_a_symlinked_entry_is_a_users(tmp_path, where) -> None:
+    # A contract name that is a symbolic link (to a user's file or folder) is not ours: replacing
+    # the output would delete or follow it. Refused, --force included.
+    user = tmp_path / "user"
+    (user / "photos").mkdir(parents=True)
+    (user / "photos" / "render_000.png").write_bytes(b"holiday")
+    (user / "poses.tum").write_text("my poses")
+    (user / "render_000.png").write_bytes(b"holiday")
+    out = _previous_output(tmp_path / "out")
+    target = {"poses.tum": user / "poses.tum", "renders": user / "photos",
+              "renders/render_000.png": user / "render_000.png"}[where]
+    if where == "renders":
+        for f in (out / "renders").iterdir():
+            f.unlink()
+        (out / "renders").rmdir()
+    else:
+        (out / where).unlink()
+    os.symlink(target, out / where)
+    assert foreign_entries(out) == [where] and not is_previous_output(out)
+    with pytest.raises(InputError, match=f"not a panoimager output \\({where}\\)"):
+        check_replaceable(out)
+    with pytest.raises(InputError, match="--force never"):
+        check_replaceable(out, force=True)
+
+
+def test_a_link_to_a_previous_output_is_not_one(tmp_path) -> None:
+    out = _previous_output(tmp_path / "out")
+    os.symlink(out, tmp_path / "link")
+    assert is_previous_output(out) and not is_previous_output(tmp_path / "link")
+
+
+def test_a_symlinked_partial_folder_is_refused_even_to_one_of_ours(tmp_path) -> None:
+    # <OUT>.partial as a link to a folder that holds the marker: removing it would follow the link.
+    ours = tmp_path / "elsewhere"
+    ours.mkdir()
+    (ours / MARKER).write_text("{}")
+    check_partial(ours)  # the folder itself would be removable
+    os.symlink(ours, tmp_path / "out.partial")
+    with pytest.raises(InputError, match="out.partial.*not a panoimager work folder"):
+        check_partial(tmp_path / "out.partial")
+    with pytest.raises(InputError, match="out.partial.*not a panoimager work folder"):
+        check_refine_output(tmp_path / "out", [tmp_path / "in.mcap"], cwd=tmp_path / "elsewhere")
+
+
 def test_output_may_not_overlap_the_input_or_the_current_folder(tmp_path) -> None:
     inp = tmp_path / "in"
     inp.mkdir()
