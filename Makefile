@@ -16,12 +16,19 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py pyproject.toml
 	$(PY) -m pip install -q --no-deps -e .
 	@touch $(STAMP)
 
-# The optional C++/OpenMP rasterizer: rebuilt when its sources change. A failed build only
-# means the pure-PyTorch reference rasterizer is used.
+# The optional C++/OpenMP rasterizer: rebuilt when its sources change. For a user a failed build
+# only means the pure-PyTorch reference rasterizer is used (with a warning; rm .venv/.cpp_ext to
+# retry); under CI (PANOIMAGER_CI=1, set by .ci/run) it fails the run: ~50 tests would skip.
 CSRC := $(wildcard panoimager_ros/splat/csrc/*)
 EXT_STAMP := $(VENV)/.cpp_ext
 $(EXT_STAMP): $(STAMP) $(CSRC)
-	$(PY) -m panoimager_ros.splat.build_ext || true
+	@if $(PY) -m panoimager_ros.splat.build_ext; then :; \
+	elif [ "$(PANOIMAGER_CI)" = 1 ]; then \
+		echo "make: the C++ kernels did not build (PANOIMAGER_CI=1: failing)" >&2; exit 1; \
+	else \
+		echo "make: WARNING: the C++ kernels did not build; the slower PyTorch reference runs instead" \
+		     "and their tests skip (rm $(EXT_STAMP) to retry)" >&2; \
+	fi
 	@touch $(EXT_STAMP)
 
 venv: $(EXT_STAMP)

@@ -1,12 +1,84 @@
-"""Shared fixtures: tiny rosbag2 bags written with rosbags, for input and CLI tests."""
+"""Shared fixtures (tiny rosbag2 bags written with rosbags, for input and CLI tests) and the skip policy.
+
+Skip policy: every skip's reason is matched against :data:`SKIP_ALLOWLIST`, the skips CI accepts,
+each with why. A skip not on it is listed at the end of the run; with ``PANOIMAGER_CI=1`` (set
+by ``.ci/run``) it fails the run, so a failed C++ build, a missing required package or a timed
+out end-to-end job cannot leave CI green with whole backends untested.
+"""
 
 from __future__ import annotations
 
+import os
+import re
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+
+CI_ENV = "PANOIMAGER_CI"  # =1: a skip whose reason is not on the allowlist fails the run
+SKIP_ALLOWLIST: tuple[tuple[str, str], ...] = (  # (regex searched in the skip reason, why CI accepts it)
+    (r"gsplat with CUDA not available", "no CUDA GPU: the gsplat backend runs only on one"),
+    (r"checks the no-CUDA error path", "a CUDA GPU is present: the no-CUDA error cannot be raised"),
+    (r"AlexNet-LPIPS backbone weights not installed", "the LPIPS weights are not shipped (nothing is downloaded)"),
+    (r"optional package vggt is not installed", "vggt is optional, not in requirements*.txt"),
+    (r"vggt is installed: the not-installed path", "vggt is installed: its absence cannot be exercised"),
+    (r"^no \.\./shared\b", "the real data of ../shared (/work/shared) is not part of a clone"),
+    (r"^reads /proc", "not Linux: no /proc"),
+    (r"^no read-only folder can be made here", "running as root: permissions do not bind"),
+    (r"this CPU has no AVX2 \+ FMA", "the CPU lacks the AVX2 compositing walk's instructions"),
+    (r"^digest stored for ", "another platform than the stored digest's; the constants it guarded have "
+                             "their own tests"),
+)
+_UNLISTED: list[tuple[str, str]] = []  # (test id, skip reason) of the skips not on the allowlist
+
+
+def _skip_reason(report: Any) -> str:
+    longrepr = report.longrepr
+    text = longrepr[2] if isinstance(longrepr, tuple) and len(longrepr) == 3 else str(longrepr)
+    return text[len("Skipped: "):] if text.startswith("Skipped: ") else text
+
+
+def skip_allowed(reason: str) -> bool:
+    """True when a skip with this reason is on :data:`SKIP_ALLOWLIST`."""
+    return any(re.search(pattern, reason) for pattern, _ in SKIP_ALLOWLIST)
+
+
+def _note_skip(report: Any) -> None:
+    if report.skipped and not getattr(report, "wasxfail", None):
+        reason = _skip_reason(report)
+        if not skip_allowed(reason):
+            _UNLISTED.append((report.nodeid, reason))
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    """Collect every test's skip whose reason is not on the allowlist."""
+    _note_skip(report)
+
+
+def pytest_collectreport(report: pytest.CollectReport) -> None:
+    """Collect every module's skip (a module-level importorskip) whose reason is not on the allowlist."""
+    _note_skip(report)
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Under CI, a run with an unlisted skip fails (exit 1) even when every test that ran passed."""
+    if os.environ.get(CI_ENV) == "1" and _UNLISTED and exitstatus == 0:
+        session.exitstatus = 1
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    """List the skips not on the allowlist, and say whether they fail this run."""
+    if not _UNLISTED:
+        return
+    fatal = os.environ.get(CI_ENV) == "1"
+    terminalreporter.section(f"skips not on the allowlist of test/conftest.py ({len(_UNLISTED)})",
+                             red=fatal, yellow=not fatal)
+    for nodeid, reason in _UNLISTED:
+        terminalreporter.line(f"{nodeid}: {reason}")
+    terminalreporter.line(f"{CI_ENV}=1: these fail the run" if fatal else
+                          f"(with {CI_ENV}=1, as .ci/run sets, these fail the run)")
 
 
 def _image_msg(ts, arr: np.ndarray, stamp_s: float, encoding: str = "rgb8"):

@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - any build failure means: use the reference
         print(f"build_ext: the C++ rasterizer was NOT built ({type(exc).__name__}: {exc}); "
               "the PyTorch reference rasterizer will be used instead.")
-        return 0
+        return 1
     _remove_stale_builds()
     print(f"build_ext: built the C++ rasterizer kernel: {library_path()}")
     return 0

@@ -16,8 +16,6 @@ from panoimager_ros.prior.factory import PriorConfig, PriorKind, make_prior
 from panoimager_ros.prior.oracle import OraclePrior
 from panoimager_ros.prior.vggt import VggtConfig
 
-HAVE_CLASSICAL = importlib.util.find_spec("panoimager_ros.prior.classical") is not None
-
 
 def test_defaults_and_kinds():
     cfg = PriorConfig()
@@ -52,7 +50,6 @@ def test_vggt_backend_unavailable_reason(tmp_path):
         make_prior(PriorConfig(kind=PriorKind.VGGT, vggt=VggtConfig(checkpoint=str(tmp_path / "missing.pt"))))
 
 
-@pytest.mark.skipif(not HAVE_CLASSICAL, reason="panoimager_ros.prior.classical not written yet")
 def test_classical_backend():
     from panoimager_ros.prior.classical import ClassicalConfig, ClassicalPrior
 
@@ -62,9 +59,26 @@ def test_classical_backend():
     assert isinstance(backend, ClassicalPrior)
 
 
-@pytest.mark.skipif(HAVE_CLASSICAL, reason="classical exists")
-def test_classical_missing_is_a_clear_error():
-    with pytest.raises(BackendUnavailableError, match="classical"):
+def test_classical_missing_is_a_clear_error(monkeypatch):
+    # The module exists; a None entry in sys.modules makes its import fail as a missing module would.
+    monkeypatch.setitem(sys.modules, "panoimager_ros.prior.classical", None)
+    with pytest.raises(BackendUnavailableError, match="module panoimager_ros.prior.classical is missing"):
+        make_prior(PriorConfig())
+
+
+def test_classical_missing_dependency_is_not_hidden(monkeypatch):
+    # A module the classical backend imports being absent is a broken install, not "not written yet".
+    import builtins
+
+    real_import = builtins.__import__
+
+    def _broken_import(name, *args, **kwargs):
+        if name == "panoimager_ros.prior.classical":
+            raise ModuleNotFoundError("No module named 'cv2'", name="cv2")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", _broken_import)
+    with pytest.raises(ModuleNotFoundError, match="cv2"):
         make_prior(PriorConfig())
 
 

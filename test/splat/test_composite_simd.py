@@ -15,8 +15,12 @@ import torch
 
 from panoimager_ros.splat import rasterize_cpp, rasterize_ref
 
-pytestmark = pytest.mark.skipif(not rasterize_cpp.available() or not rasterize_cpp.simd_compositing_supported(),
-                                reason="C++ rasterizer not built, or this CPU has no AVX2 + FMA")
+pytestmark = [  # two reasons: a kernel not built fails CI (test/conftest.py), a CPU without AVX2 does not
+    pytest.mark.skipif(not rasterize_cpp.available(),
+                       reason="C++ rasterizer not built (python -m panoimager_ros.splat.build_ext)"),
+    pytest.mark.skipif(rasterize_cpp.available() and not rasterize_cpp.simd_compositing_supported(),
+                       reason="this CPU has no AVX2 + FMA"),
+]
 
 
 @contextmanager

@@ -199,7 +199,7 @@ def test_build_ext_names_and_failure_exit(monkeypatch, capsys):
     assert name.startswith(build_ext.NAME_PREFIX + "_") and name == build_ext.extension_name()
     assert build_ext.library_path().parent == build_ext.BUILD_DIR
     monkeypatch.setattr(build_ext, "build", lambda verbose=False: (_ for _ in ()).throw(RuntimeError("no compiler")))
-    assert build_ext.main([]) == 0
+    assert build_ext.main([]) == 1  # the Makefile warns (a user) or fails (PANOIMAGER_CI=1) on it
     assert "NOT built" in capsys.readouterr().out
 
 

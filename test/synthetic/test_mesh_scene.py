@@ -13,7 +13,12 @@ from panoimager_ros.geometry.se3 import invert_pose, make_pose
 from panoimager_ros.synthetic import mesh_scene as ms
 from panoimager_ros.synthetic.trajectories import TrajectoryKind, level_pose
 
-pytestmark = pytest.mark.skipif(not ms.mesh_scene_available(), reason="living-room scene or trimesh/embreex absent")
+_SCENE_FILES = (Path(ms.DEFAULT_ROOT) / "scene.xml").is_file()
+pytestmark = [  # two reasons: no ../shared is on the CI allowlist (test/conftest.py), a missing package is not
+    pytest.mark.skipif(not _SCENE_FILES, reason=f"no ../shared: the living-room scene is absent ({ms.DEFAULT_ROOT})"),
+    pytest.mark.skipif(_SCENE_FILES and not ms.mesh_scene_available(),
+                       reason="the living-room scene is here but trimesh/embreex (requirements-dev.txt) do not import"),
+]
 
 
 @pytest.fixture(scope="module")
