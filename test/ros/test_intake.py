@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
 from typing import Any
 
 import numpy as np
@@ -23,7 +22,7 @@ class SlowCore:
 
     def on_image_msg(self, msg: Any, topic: str) -> None:
         self.entered.set()
-        self.gate.wait(10)
+        self.gate.wait(60)  # generous: a put that waited for the decoder would see it time out
         self.seen.append((msg, topic))
 
 
@@ -31,12 +30,11 @@ def test_intake_hands_off_in_order_and_drops_the_oldest_when_full():
     core = SlowCore()
     intake = FrameIntake(core, capacity=3)
     try:
-        t0 = time.perf_counter()
         intake.put(0, "/a")
         assert core.entered.wait(5)  # frame 0 is being decoded
         for i in range(1, 7):  # 6 more while the decoder is busy: room for 3
             intake.put(i, "/a")
-        assert time.perf_counter() - t0 < 1.0  # put never blocks on the decoder
+        assert core.seen == []  # every put returned while the decoder was still blocked: put never waits on it
         assert core.counters.drops == {DropReason.QUEUE_FULL: 3}
         assert intake.pending() == 4
         core.gate.set()

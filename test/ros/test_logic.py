@@ -234,9 +234,8 @@ def test_request_reconstruct_needs_three_then_busy(tmp_path):
     feed(core, views(4)[:2])
     assert core.request_reconstruct() == (False, "only 2 panoramas buffered, need 3")
     feed(core, views(4)[2:], t0=2.0)
-    t0 = time.perf_counter()
     assert core.request_reconstruct() == (True, "job 1 started")
-    assert time.perf_counter() - t0 < 1.0  # answers at once; the job runs in a worker thread
+    assert not job.release.is_set() and not outcomes  # answered while the job is held: it runs in a worker
     ok, msg = core.request_reconstruct()
     assert not ok and msg.startswith("busy")
     assert job.started.wait(WAIT_S)

@@ -319,7 +319,9 @@ def test_reconstruct_refuses_starts_then_busy_and_cancel(nodes, ros, capture):
     ok3, msg3, dt_cancel = probe.call("cancel")
     print(f"service latency: refuse {dt_refuse * 1e3:.1f} ms, start {dt_start * 1e3:.1f} ms, "
           f"busy (job running) {dt_busy * 1e3:.1f} ms, cancel {dt_cancel * 1e3:.1f} ms")
-    assert max(dt_start, dt_busy, dt_cancel) < 1.0  # ~ms in practice; generous for shared CI cores
+    # No wall-time bound (a loaded host stalls a call for seconds; each call has 10 s to answer): the
+    # order says the node answers while the job runs: busy came before the job ended, and the cancel
+    # found it still running (it ends cancelled, not done).
     assert ok3 and "job 1" in msg3
     assert probe.wait_status(lambda s: s["state"] == "cancelled", JOB_TIMEOUT_S), \
         f"states {probe.states}\n{node.log()}"
