@@ -13,15 +13,23 @@ refactor that claims "nothing changes in behaviour" must leave it untouched.
 
 Floating point results depend on the platform (torch build, CPU kernels, which rasterizer
 backend ``auto`` picks), so the digest holds a platform key; on another platform the test
-skips and says how to write a digest for it:
+skips and says how to write a digest for it (the constants of the code have tests of their own, so
+the skip hides no constant):
 
-    PYTHONPATH=$PWD .venv/bin/python test/test_behaviour_digest.py --write
+    PYTHONPATH=$PWD .venv/bin/python test/test_behaviour_digest.py --write --new-platform
 
-A deliberate change of behaviour rewrites the digest the same way, in its own commit. The script
-runs on the old flat layout too, so a digest of a newer main (before merging it into the layered
-tree) is written with the checkout of main on the path:
+A deliberate change of behaviour rewrites the digest, in its own commit, naming the outputs
+expected to change (an entry's full name ``"refine demo_bag/poses.tum"`` or its file name
+``poses.tum``); the write prints a per-entry diff and refuses, writing nothing, when an output it
+was not told about changed too:
 
-    PYTHONPATH=/path/to/main/checkout .venv/bin/python test/test_behaviour_digest.py --write
+    PYTHONPATH=$PWD .venv/bin/python test/test_behaviour_digest.py --write poses.tum "report.json (less timings, versions, input path)"
+
+A digest for another platform replaces every entry: ``--write --new-platform``. ``--diff`` prints
+the per-entry diff and writes nothing. The script runs on the old flat layout too, so a digest of a
+newer main (before merging it into the layered tree) is written with the checkout of main on the path:
+
+    PYTHONPATH=/path/to/main/checkout .venv/bin/python test/test_behaviour_digest.py --write NAME...
 """
 
 from __future__ import annotations
@@ -139,27 +147,107 @@ def _compute_in_subprocess() -> dict[str, Any]:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def entry_diff(stored: dict[str, Any], here: dict[str, Any]) -> dict[str, tuple[str | None, str | None]]:
+    """``{"job/name": (stored sha or None, new sha or None)}`` of every entry that differs, added or removed."""
+    out: dict[str, tuple[str | None, str | None]] = {}
+    for job in sorted(set(stored["digests"]) | set(here["digests"])):
+        old, new = stored["digests"].get(job, {}), here["digests"].get(job, {})
+        for name in sorted(set(old) | set(new)):
+            if old.get(name) != new.get(name):
+                out[f"{job}/{name}"] = (old.get(name), new.get(name))
+    return out
+
+
+def diff_lines(stored: dict[str, Any], here: dict[str, Any]) -> list[str]:
+    """The per-entry diff, one line per platform key and entry that differs (short hashes)."""
+    lines = [f"platform {k}: {stored['platform'].get(k)} -> {here['platform'].get(k)}"
+             for k in sorted(set(stored["platform"]) | set(here["platform"]))
+             if stored["platform"].get(k) != here["platform"].get(k)]
+    for key, (old, new) in entry_diff(stored, here).items():
+        lines.append(f"{key}: {(old or 'absent')[:12]} -> {(new or 'absent')[:12]}")
+    return lines
+
+
+def _matches(key: str, names: list[str]) -> bool:
+    return any(key == n or key.split("/", 1)[1] == n for n in names)
+
+
+def check_write(stored: dict[str, Any], here: dict[str, Any], expected: list[str],
+                new_platform: bool = False) -> list[str]:
+    """Why ``--write expected...`` must not rewrite the digest ([] when it may).
+
+    Every entry that changed must be named in ``expected`` (full "job/name" or the file name), and
+    the platform may change only with ``new_platform`` (which then accepts any entry). A name that
+    matches no entry is refused too (a typo would otherwise accept nothing and look fine).
+    """
+    if new_platform:
+        return []
+    why = []
+    if here["platform"] != stored["platform"]:
+        why.append(f"the platform changed ({here['platform']}): pass --new-platform to write a digest for it")
+    keys = {f"{job}/{name}" for d in (stored, here) for job, files in d["digests"].items() for name in files}
+    why += [f"{n!r} names no entry of the digest" for n in expected if not any(_matches(k, [n]) for k in keys)]
+    why += [f"{key} changed but was not named" for key in entry_diff(stored, here) if not _matches(key, expected)]
+    return why
+
+
 def test_outputs_match_the_stored_digest() -> None:
     stored = json.loads(DIGEST_FILE.read_text())
     here = _compute_in_subprocess()
     if here["platform"] != stored["platform"]:
         pytest.skip(f"digest stored for {stored['platform']}, this is {here['platform']}; write one for this "
-                    f"platform with: python test/test_behaviour_digest.py --write")
-    diff = {f"{job}/{name}": (want, here["digests"][job].get(name))
-            for job, files in stored["digests"].items() for name, want in files.items()
-            if here["digests"].get(job, {}).get(name) != want}
-    extra = {f"{job}/{name}" for job, files in here["digests"].items() for name in files
-             if name not in stored["digests"].get(job, {})}
-    assert not diff and not extra, f"behaviour changed: differing {sorted(diff)}, new outputs {sorted(extra)}"
+                    f"platform with: python test/test_behaviour_digest.py --write --new-platform")
+    lines = diff_lines(stored, here)
+    assert not lines, "behaviour changed:\n" + "\n".join(lines)
+
+
+# ---------------------------------------------------------------- the --write guard (no pipeline run)
+def _digest(platform: str = "p1", **files: str) -> dict[str, Any]:
+    return {"platform": {"torch": platform}, "digests": {"refine demo_bag": dict(files), "bench orbit oracle": {"rows": "r0"}}}
+
+
+def test_write_refuses_an_unnamed_change_and_says_which() -> None:
+    stored = _digest(**{"poses.tum": "a" * 64, "report.json": "b" * 64})
+    here = _digest(**{"poses.tum": "c" * 64, "report.json": "d" * 64})
+    assert check_write(stored, here, ["report.json"]) == ["refine demo_bag/poses.tum changed but was not named"]
+    assert check_write(stored, here, ["report.json", "refine demo_bag/poses.tum"]) == []
+    assert diff_lines(stored, here) == ["refine demo_bag/poses.tum: aaaaaaaaaaaa -> cccccccccccc",
+                                        "refine demo_bag/report.json: bbbbbbbbbbbb -> dddddddddddd"]
+    assert check_write(stored, stored, []) == [] and diff_lines(stored, stored) == []
+
+
+def test_write_refuses_a_platform_change_a_typo_and_new_or_lost_entries() -> None:
+    stored = _digest(**{"poses.tum": "a" * 64})
+    moved = _digest("p2", **{"poses.tum": "a" * 64})
+    assert check_write(stored, moved, [])[0].startswith("the platform changed")
+    assert check_write(stored, moved, [], new_platform=True) == []
+    assert diff_lines(stored, moved) == ["platform torch: p1 -> p2"]
+    assert check_write(stored, stored, ["poses.tun"]) == ["'poses.tun' names no entry of the digest"]
+    grown = _digest(**{"poses.tum": "a" * 64, "cloud.ply": "e" * 64})
+    assert check_write(stored, grown, []) == ["refine demo_bag/cloud.ply changed but was not named"]
+    assert check_write(grown, stored, []) == ["refine demo_bag/cloud.ply changed but was not named"]
+    assert diff_lines(grown, stored) == ["refine demo_bag/cloud.ply: eeeeeeeeeeee -> absent"]
+    assert check_write(stored, grown, ["cloud.ply"]) == []
 
 
 def _main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--write", action="store_true", help=f"(re)write {DIGEST_FILE}")
+    parser.add_argument("--write", nargs="*", metavar="NAME", default=None,
+                        help=f"rewrite {DIGEST_FILE}, where only the NAMEd outputs may have changed")
+    parser.add_argument("--new-platform", action="store_true", help="with --write: a digest for this platform")
+    parser.add_argument("--diff", action="store_true", help="print the per-entry diff to the stored digest")
     parser.add_argument("--print", action="store_true", help="print the digest as one JSON line")
     args = parser.parse_args()
-    if args.write:
+    if args.write is not None or args.diff:
         result = _compute_in_subprocess()
+        stored = json.loads(DIGEST_FILE.read_text()) if DIGEST_FILE.exists() else {"platform": {}, "digests": {}}
+        print("\n".join(diff_lines(stored, result)) or "no entry changed")
+        if args.diff:
+            return 0
+        why = [] if not DIGEST_FILE.exists() else check_write(stored, result, args.write, args.new_platform)
+        if why:
+            print("refusing to write the digest:\n  " + "\n  ".join(why), file=sys.stderr)
+            return 1
         DIGEST_FILE.parent.mkdir(parents=True, exist_ok=True)
         DIGEST_FILE.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
         print(f"wrote {DIGEST_FILE}")
