@@ -77,7 +77,7 @@ def test_parse_pose_known_value_and_error() -> None:
     pose = parse_pose("1 2 3 0 0 0.7071067811865476 0.7071067811865476")  # 90 deg about z, quat xyzw
     np.testing.assert_allclose(pose[:3, 3], [1, 2, 3])
     np.testing.assert_allclose(pose[:3, :3] @ [1, 0, 0], [0, 1, 0], atol=1e-12)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^--pose:"):
         parse_pose("1 2 3")
 
 

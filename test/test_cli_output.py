@@ -186,7 +186,7 @@ def test_sigint_handler_raises_a_keyboardinterrupt_subclass_and_restores() -> No
     restore = install_termination_handler()
     try:
         for sig, kind in ((signal.SIGINT, Interrupted), (signal.SIGTERM, Terminated)):
-            with pytest.raises(kind) as caught:
+            with pytest.raises(kind, match=f"^signal {int(sig)}$") as caught:
                 os.kill(os.getpid(), sig)
                 time.sleep(5)  # the handler runs before this ends
             assert type(caught.value) is not KeyboardInterrupt

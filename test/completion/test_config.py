@@ -25,7 +25,7 @@ def test_defaults_match_the_paper():
     ({"views_per_position": 0}, "views_per_position"),
 ])
 def test_bad_values_raise_config_error_naming_the_key(kwargs, key):
-    with pytest.raises(ConfigError) as err:
+    with pytest.raises(ConfigError, match=rf"config 'completion\.{key}'") as err:
         CompletionConfig(**kwargs)
     assert key in str(err.value)
 

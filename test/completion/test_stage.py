@@ -37,11 +37,11 @@ def test_cancel_between_targets(small_capture):
     cap, charts, prior = small_capture
     token = CancelToken()
     token.cancel()
-    with pytest.raises(CancelledError):
+    with pytest.raises(CancelledError, match="^cancelled at completion target 0$"):
         run_completion(cap.panoramas, charts, prior, CompletionConfig(size=32, num_targets=2), cancel=token)
 
 
 def test_mismatched_inputs_raise(small_capture):
     cap, charts, prior = small_capture
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"^prior\.pano_world_from_cam:"):
         run_completion(cap.panoramas[:1], charts, prior, CompletionConfig(size=32, num_targets=2))

@@ -103,7 +103,7 @@ def test_duplicate_consecutive_centres_are_merged():
 
 
 def test_bad_poses_raise():
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^pano_world_from_cam: expected at least one"):
         sample_targets([], CompletionConfig())
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^pano_world_from_cam: expected finite"):
         sample_targets([np.eye(3)], CompletionConfig())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -41,7 +42,7 @@ def test_config_errors_are_named(tmp_path) -> None:
         make_config("turbo")
     with pytest.raises(ConfigError, match="num_panoramas"):
         make_config("fast", overrides=["num_panoramas=9"])
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"missing\.yaml': config file does not exist"):
         make_config("fast", tmp_path / "missing.yaml")
     with pytest.raises(ConfigError, match="sigma|blend_sigma"):
         make_config("fast", overrides=["completion.blend_sigma=0"])
@@ -82,13 +83,13 @@ def test_named_overrides_are_all_a_preset_changes(preset) -> None:
     ("regime.grid_height=1", "regime.grid_height"),
 ])
 def test_every_override_is_validated_with_its_full_key(override, key, tmp_path) -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match=f"config '{re.escape(key)}'") as info:
         make_config("fast", overrides=[override])
     assert info.value.key == key
     name, value = override.split("=")
     f = tmp_path / "c.yaml"
     f.write_text(f"{name}: {value}\n")
-    with pytest.raises(ConfigError) as info:  # the --config path
+    with pytest.raises(ConfigError, match=f"config '{re.escape(key)}'") as info:  # the --config path
         make_config("default", f)
     assert info.value.key == key
 
@@ -98,9 +99,9 @@ def test_construction_validates_the_tree() -> None:
 
     cfg = PipelineConfig()
     cfg.splat.iterations = 0
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match=r"config 'splat\.iterations'") as info:
         PipelineConfig(splat=cfg.splat)  # a node built earlier and changed since is checked again
     assert info.value.key == "splat.iterations"
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match="config 'iterations'") as info:
         SplatConfig(iterations=0)
     assert info.value.key == "iterations"

@@ -60,21 +60,21 @@ def test_set_value_coerces_strings() -> None:
 
 
 def test_unknown_key_lists_valid_keys() -> None:
-    with pytest.raises(ConfigError) as err:
+    with pytest.raises(ConfigError, match=r"config 'inner\.nope'") as err:
         apply_overrides(Outer(), ["inner.nope=1"])
     assert "inner.sigma" in str(err.value) and "inner.nope" in str(err.value)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="config 'inner'"):
         set_value(Outer(), "inner", "3")  # a subtree is not a leaf
 
 
 def test_bad_values_and_revalidation() -> None:
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="config 'n'"):
         apply_overrides(Outer(), ["n=abc"])
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"config 'inner\.kind'"):
         apply_overrides(Outer(), ["inner.kind=green"])
     with pytest.raises(ConfigError, match="sigma"):
         apply_overrides(Outer(), ["inner.sigma=-1"])
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="config 'novalue'"):
         apply_overrides(Outer(), ["novalue"])
 
 
@@ -86,7 +86,7 @@ def test_apply_dict_round_trip() -> None:
 
 
 def test_coerce_rejects_lossy_ints() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^expected an integer, got 1\.5$"):
         coerce(1.5, int)
     assert coerce("7", int) == 7 and coerce(True, bool) is True
 
@@ -114,11 +114,11 @@ class Root:
 def test_revalidate_runs_validate_methods_and_names_the_full_key() -> None:
     cfg = Root()
     set_value(cfg, "mid.leaf.steps", 0)  # no check on set
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match=r"config 'mid\.leaf\.steps'") as info:
         revalidate(cfg)
     assert info.value.key == "mid.leaf.steps" and "got 0" in info.value.problem
     cfg = Root()
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match=r"config 'inner\.sigma'") as info:
         apply_overrides(cfg, ["inner.sigma=-1"])
     assert info.value.key == "inner.sigma"
 

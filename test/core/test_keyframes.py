@@ -19,7 +19,7 @@ def _pano(seed: int, h: int = 64) -> np.ndarray:
 
 def test_thumbnail_shape_and_bad_input() -> None:
     assert thumbnail(_pano(0)).shape == (32, 64)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^keyframe image:"):
         thumbnail(np.zeros((10, 10, 3), np.uint8))
 
 

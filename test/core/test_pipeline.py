@@ -103,7 +103,7 @@ def test_cancel_between_steps(capture) -> None:
         if stage == "prior" and fraction >= 1.0:
             token.cancel()
 
-    with pytest.raises(CancelledError):
+    with pytest.raises(CancelledError, match="^cancelled at prior$"):
         run_pipeline(capture.panoramas, make_config("fast", overrides=TINY, prior="oracle"), progress, token)
 
 

@@ -42,7 +42,7 @@ def test_parse_zind_csv_rejects_bad_input() -> None:
         br.parse_zind_csv(CSV.replace("yaw_deg", "heading"))
     with pytest.raises(InputError, match="row 2"):
         br.parse_zind_csv(CSV.replace("30.0", "thirty"))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"^poses_metric\.csv:"):
         br.parse_zind_csv("")
 
 
@@ -79,7 +79,7 @@ def test_pair_index_matches_rotation_error_order() -> None:
     err = rotation_error_deg(est, gt)
     assert err[br.pair_index(n, 2, 3)] == pytest.approx(np.degrees(0.1))
     assert err[br.pair_index(n, 0, 1)] == pytest.approx(0.0, abs=1e-6)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^pair:"):
         br.pair_index(n, 2, 2)
 
 
@@ -136,7 +136,7 @@ def test_load_erp_downsamples_to_2to1(tmp_path: Path) -> None:
     small = br.load_erp(tmp_path / "p.png", 20)
     assert small.shape == (20, 40, 3) and small[10, 5, 0] == 255 and small[10, 35, 0] == 0  # RGB order
     assert br.load_erp(tmp_path / "p.png", 100).shape == (40, 80, 3)  # never upsampled
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"missing\.png: expected a readable image file"):
         br.load_erp(tmp_path / "missing.png", 20)
 
 

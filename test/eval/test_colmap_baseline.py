@@ -114,16 +114,16 @@ def test_pano_poses_from_images_round_trip() -> None:
 
 
 def test_bad_inputs(orbit128: list[Panorama]) -> None:
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^panoramas: expected at least 2"):
         run_colmap_baseline(orbit128[:1])
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^mode:"):
         run_colmap_baseline(orbit128, mode="charts")  # type: ignore[arg-type]
     odd = Panorama(image=np.zeros((64, 128, 3), np.uint8))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^panoramas: expected panoramas of one size"):
         run_colmap_baseline([orbit128[0], odd])
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"config 'colmap\.num_threads'"):
         ColmapConfig(num_threads=0)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"config 'colmap\.chart_size'"):
         ColmapConfig(chart_size=4)
 
 
@@ -136,7 +136,7 @@ def test_result_ate_needs_three_registered(orbit128: list[Panorama]) -> None:
     full = ColmapResult(mode=ColmapMode.CHARTS, registered_fraction=1.0, world_from_cam=poses, num_points3d=0,
                         time_s=1.0)
     assert result_ate(full, orbit128).rmse == pytest.approx(0.0, abs=1e-9)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^panoramas: expected 3 panoramas"):
         result_ate(full, orbit128[:2])
 
 

@@ -94,7 +94,7 @@ def test_warp_coverage_known_values() -> None:
     blind = [SimpleNamespace(image=p.image, depth_gt=np.zeros_like(p.depth_gt),
                              world_from_cam_gt=p.world_from_cam_gt) for p in capture.panoramas]
     assert warp_coverage(blind, cam, 90.0, 8) == 0.0
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^panorama 0:"):
         warp_coverage([SimpleNamespace(image=p0.image, depth_gt=None, world_from_cam_gt=None)], cam, 90.0, 8)
 
 
@@ -187,7 +187,7 @@ def test_scene_and_baseline_fallbacks(monkeypatch) -> None:
     monkeypatch.setattr(ms, "mesh_scene_available", lambda root=None: False)
     cap, why = harness.make_scene("mesh", 3, 32, 0)
     assert cap is None and "mesh scene skipped" in why
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^--scenes:"):
         harness.make_scene("castle", 3, 32, 0)
     monkeypatch.setitem(sys.modules, "panoimager_ros.eval.colmap_baseline", None)
     row, note = harness.colmap_row(SimpleNamespace(name="x"), __import__("pathlib").Path("."), None)

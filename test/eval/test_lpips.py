@@ -71,7 +71,7 @@ def test_unpickler_refuses_code() -> None:
         def __reduce__(self):
             return (print, ("pwned",))
 
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^evil:"):
         L._from_jax_ckpt(pickle.dumps({"AlexNet_0": Evil()}), "evil")
 
 
@@ -87,15 +87,15 @@ def test_save_read_round_trip(tmp_path: Path) -> None:
 
 def test_missing_weights(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     assert not L.available(tmp_path / "nope.npz")
-    with pytest.raises(BackendUnavailableError):
+    with pytest.raises(BackendUnavailableError, match=r"^backend 'lpips' unavailable: no AlexNet weights at .*nope\.npz"):
         L.LpipsAlex.load(tmp_path / "nope.npz")
     monkeypatch.setenv(L.ENV_VAR, str(tmp_path / "nope.npz"))
     assert not L.available()
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^PANOIMAGER_LPIPS_WEIGHTS:"):
         L.find_weights()
     bad = tmp_path / "x.txt"
     bad.write_text("x")
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"x\.txt: a \.npz"):
         L.read_weights(bad)
 
 
@@ -108,13 +108,13 @@ def test_env_var_is_used(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Non
 
 def test_input_checks() -> None:
     m = L.LpipsAlex(L._from_jax_ckpt(pickle.dumps(_random_flax_params(np.random.default_rng(4))), "s"))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^images: expected two"):
         m(torch.rand(1, 3, 64, 64), torch.rand(1, 3, 64, 48))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^images: expected H, W >= 32"):
         m(torch.rand(1, 3, 16, 16), torch.rand(1, 3, 16, 16))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^image: expected a float image"):
         L.to_tensor(np.full((32, 32, 3), 2.0, np.float32))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"^image: expected an \(H, W, 3\)"):
         L.to_tensor(np.zeros((32, 32), np.float32))
 
 

@@ -26,7 +26,7 @@ def test_psnr_known_values() -> None:
     mask = np.ones((4, 4), bool)
     mask[0, 0] = False
     assert psnr(z, b, mask=mask) == float("inf")
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^images:"):
         psnr(z, np.zeros((3, 4), np.uint8))
 
 
@@ -52,7 +52,7 @@ def test_depth_metrics_known_values() -> None:
     pred = gt.copy()
     pred[:5] = 0.0  # unknown predictions are skipped
     assert depth_metrics(pred, gt).count == 50 and depth_metrics(pred, gt).abs_rel == 0.0
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^depth:"):
         depth_metrics(np.zeros((2, 2)), np.ones((2, 2)))
 
 
@@ -107,7 +107,7 @@ def test_rpe_and_relative_rotation_errors() -> None:
     np.testing.assert_allclose(errs[[3, 6, 8, 9]], 10.0, atol=1e-6)
     np.testing.assert_allclose(np.delete(errs, [3, 6, 8, 9]), 0.0, atol=1e-5)
     assert rpe(bad, gt, delta=2).rot_mean_deg == pytest.approx(10.0 / 3.0, abs=1e-6)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^delta:"):
         rpe(est, gt, delta=5)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^trajectories:"):
         ate(est[:3], gt)

@@ -17,7 +17,7 @@ def test_nice_ticks_known_values() -> None:
     ticks = plots.nice_ticks(-0.3, 0.3, 5)
     zero = ticks[np.isclose(ticks, 0.0)]
     assert zero.size == 1 and not np.signbit(zero[0])  # no "-0" label
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^tick range:"):
         plots.nice_ticks(1.0, 1.0)
 
 
@@ -56,7 +56,7 @@ def test_line_and_legend() -> None:
     assert np.all(row[30:170] == color)  # a horizontal line across the box
     ax.draw_legend()
     assert ax.legend == [("mid", color)]
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^axes:"):
         plots.Axes(plots.blank_canvas(50, 50), (1.0, 0.0), (0.0, 1.0))
 
 
@@ -70,7 +70,7 @@ def test_trajectory_plot_draws_both_trajectories(tmp_path) -> None:
     path = atomic_write_png(tmp_path / "traj.png", img)
     back = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
     np.testing.assert_array_equal(back, img)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^est_xy/gt_xy:"):
         plots.trajectory_plot(est[:2], gt)
 
 
@@ -94,7 +94,7 @@ def test_error_map_panel_identical_images_show_no_error() -> None:
     assert third.reshape(-1, 3).max(0).sum() < 30  # zero error everywhere
     worse = plots.error_map_panel(img, 255 - img)
     assert worse[18:, 2 * (24 * up + 4) + 2:].mean() > third.mean()
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^gt/render:"):
         plots.error_map_panel(img, img[:8])
 
 
@@ -102,5 +102,5 @@ def test_depth_error_panel_shape_and_errors() -> None:
     gt = np.full((10, 10), 2.0)
     panel = plots.depth_error_panel(gt, gt * 1.25)
     assert panel.ndim == 3 and panel.dtype == np.uint8
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^gt_depth/pred_depth:"):
         plots.depth_error_panel(gt, gt[:5])

@@ -31,5 +31,5 @@ def test_profile_times_every_part_and_restores_the_code() -> None:
 
 
 def test_a_renamed_function_fails_loudly() -> None:
-    with pytest.raises(AttributeError):
+    with pytest.raises(AttributeError, match="has no attribute 'no_such_function'"):
         P.Timers().wrap(train, "no_such_function", "x")

@@ -36,7 +36,7 @@ def _smooth_erp(h: int, w: int) -> np.ndarray:
      dict(fov_deg=180.0), dict(size=7), dict(blend_sigma=0.0), dict(sampling="rings")],
 )
 def test_config_validation(kwargs: dict) -> None:
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=rf"config 'charts\.{next(iter(kwargs))}'"):
         ch.ChartConfig(**kwargs)
 
 
@@ -108,7 +108,7 @@ def test_coverage_count_known_values_and_bad_input() -> None:
     np.testing.assert_allclose(ch.chart_rotations(cfg)[0], np.eye(3), atol=1e-12)  # a single chart looks +z
     d = np.array([[0, 0, 1.0], [0, 0, -1.0], [0.99, 0, 1.0], [1.01, 0, 1.0]])
     np.testing.assert_array_equal(ch.coverage_count(cfg, d), [1, 0, 1, 0])
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^dirs:"):
         ch.coverage_count(cfg, np.zeros((3, 2)))
 
 
@@ -139,9 +139,9 @@ def test_resample_rotation_convention() -> None:
 
 
 def test_resample_rejects_non_erp() -> None:
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^erp:"):
         ch.resample_erp_to_pinhole(np.zeros((10, 10)), np.eye(3), np.eye(3), 4, 4)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^pano_from_cam:"):
         ch.resample_erp_to_pinhole(np.zeros((8, 16)), np.eye(3), np.eye(2), 4, 4)
 
 
@@ -178,9 +178,9 @@ def test_decompose_shapes_and_metadata() -> None:
     # Each chart equals the generic resampler rounded to uint8.
     ref = ch.resample_erp_to_pinhole(pano, out[9].K, out[9].pano_from_chart, 32, 32)
     assert np.abs(out[9].image.astype(float) - ref).max() <= 0.5 + 1e-9
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^panorama 0:"):
         ch.decompose(pano[..., 0], 0, cfg)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^panorama 0:"):
         ch.decompose(pano.astype(np.float32), 0, cfg)
 
 
@@ -193,7 +193,7 @@ def test_blend_weights_known_values() -> None:
     # Pixel (8, 4): u normalised = (8 - 4) / 4.5.
     assert wgt[4, 8] == pytest.approx(np.exp(-((4 / 4.5) ** 2) / (2 * 0.25**2)))
     np.testing.assert_allclose(wgt, wgt.T)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="config 'blend_sigma'"):
         ch.blend_weights(k, 9, 9, sigma=0.0)
 
 
@@ -240,11 +240,11 @@ def test_blend_masks_exclude_invalid_pixels() -> None:
 
 def test_blend_bad_inputs() -> None:
     k = np.eye(3)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^blend_to_erp:"):
         ch.blend_to_erp([], [], [], 8, 16)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^blend_to_erp:"):
         ch.blend_to_erp([np.zeros((4, 4))], [k, k], [np.eye(3)], 8, 16)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^mask 0:"):
         ch.blend_to_erp([np.zeros((4, 4))], [k], [np.eye(3)], 8, 16, masks=[np.ones((3, 3))])
 
 

@@ -14,9 +14,9 @@ H, W = 8, 16
 def test_check_erp_shape() -> None:
     assert erp.check_erp_shape(np.zeros((H, W, 3))) == (H, W)
     assert erp.check_erp_shape(np.zeros((H, W))) == (H, W)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^panorama: expected a 2:1"):
         erp.check_erp_shape(np.zeros((H, H, 3)))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^panorama: expected an HxW"):
         erp.check_erp_shape(np.zeros((H,)))
 
 

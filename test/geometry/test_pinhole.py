@@ -15,9 +15,9 @@ def test_intrinsics_from_fov_known_values() -> None:
     assert k[0, 0] == pytest.approx(32.0) and k[1, 1] == pytest.approx(32.0)
     assert k[0, 2] == pytest.approx(31.5) and k[1, 2] == pytest.approx(23.5)
     np.testing.assert_allclose(k[2], [0, 0, 1])
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="config 'fov_x_deg'"):
         pinhole.intrinsics_from_fov(180.0, 64, 64)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="config 'fov_x_deg'"):
         pinhole.intrinsics_from_fov(0.0, 64, 64)
 
 

@@ -147,7 +147,7 @@ def test_umeyama_reflection_guard_and_bad_input() -> None:
     dst = src * np.array([1.0, 1.0, -1.0])  # a mirror: best proper rotation, det +1
     _, r, _ = se3.umeyama(src, dst)
     assert np.linalg.det(r) == pytest.approx(1.0)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^umeyama src/dst:"):
         se3.umeyama(src, dst[:5])
 
 

@@ -117,9 +117,9 @@ def test_depth_edge_mask_known_values() -> None:
     ramp = np.tile(np.linspace(1.0, 2.0, 8), (6, 1))  # steps of 1/7 > 0.05 * 2 ...
     assert warp.depth_edge_mask(ramp, rel_thresh=0.05).all()
     assert not warp.depth_edge_mask(ramp, rel_thresh=0.1).any()  # ... but < 0.1 * 2
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="config 'edge_rel_thresh'"):
         warp.depth_edge_mask(d, rel_thresh=-1.0)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^depth:"):
         warp.depth_edge_mask(np.ones(4))
 
 
@@ -152,7 +152,7 @@ def test_forward_warp_points_zbuffer() -> None:
     # Moving the camera back by 0.5 m changes the depths, not the winner.
     moved = warp.forward_warp_points(pts, cols, make_pose(np.eye(3), [0, 0, 0.5]), k, (8, 8))
     assert moved.mask.sum() == 1 and moved.depth[4, 4] == pytest.approx(1.5)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^points_world/colors:"):
         warp.forward_warp_points(pts, cols[:3], np.eye(4), k, (8, 8))
 
 
@@ -219,9 +219,9 @@ def test_erp_to_pinhole_matches_ground_truth() -> None:
 
 
 def test_erp_warp_rejects_bad_shapes() -> None:
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^erp_ray_depth:"):
         warp.warp_erp_to_pinhole(np.zeros((8, 8, 3)), np.ones((8, 8)), np.eye(4), K_DST, np.eye(4), (4, 4))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^cam_from_world_src:"):
         warp.warp_erp_to_pinhole(np.zeros((8, 16, 3)), np.ones((8, 16)), np.eye(3), K_DST, np.eye(4), (4, 4))
 
 

@@ -14,7 +14,7 @@ from panoimager_ros.io.atomic import atomic_dir, atomic_path, atomic_write_json,
 
 def test_atomic_path_leaves_nothing_on_failure(tmp_path) -> None:
     target = tmp_path / "a.ply"
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="^crash$"):
         with atomic_path(target) as tmp:
             tmp.write_text("half")
             raise RuntimeError("crash")

@@ -62,7 +62,7 @@ def test_unreadable_bag_is_one_error_naming_it(tmp_path) -> None:
 
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(b"\x89MCAP0\r\n" + b"\0" * 20)
-    with pytest.raises(InputError) as info:
+    with pytest.raises(InputError, match="^the bag:") as info:
         open_bag(broken, "the bag")
     assert info.value.input_name == "the bag" and "could not open as a rosbag2 bag" in info.value.expected
     with pytest.raises(InputError, match="could not open as a rosbag2 bag"):

@@ -35,8 +35,13 @@ def test_folder_reading_sorted_with_index_stamps(tmp_path, pano) -> None:
     assert [f.source for f in frames] == ["a.jpg", "b.png"] and [f.stamp for f in frames] == [0.0, 1.0]
 
 
-@pytest.mark.parametrize("case", ["missing", "no_image_topic", "named_missing", "encoding", "non_erp", "truncated", "empty_folder"])
-def test_bad_inputs_name_the_input(case, tmp_path, make_bag, pano) -> None:
+@pytest.mark.parametrize("case, match", [
+    ("missing", "nope: path does not exist"), ("no_image_topic", "bag1: bag has no image topic"),
+    ("named_missing", "^topic /other: not in bag"), ("encoding", "bag1: no image topic carries 2:1 .*encoding 'yuv422'"),
+    ("non_erp", r"^/cam frame at 1\.000s: expected a 2:1"), ("truncated", "bag1: could not open as a rosbag2 bag"),
+    ("empty_folder", "empty: folder holds no"),
+])
+def test_bad_inputs_name_the_input(case, match, tmp_path, make_bag, pano) -> None:
     topic = None
     if case == "missing":
         path = tmp_path / "nope"
@@ -57,7 +62,7 @@ def test_bad_inputs_name_the_input(case, tmp_path, make_bag, pano) -> None:
     else:
         path = tmp_path / "empty"
         path.mkdir()
-    with pytest.raises(InputError) as err:
+    with pytest.raises(InputError, match=match) as err:
         read_frames(path, topic)
     assert str(err.value).strip() and "\n" not in str(err.value)
 

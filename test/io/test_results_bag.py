@@ -150,15 +150,15 @@ def test_failure_leaves_nothing(tmp_path, fake_result, cfg, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(results_bag, "_write_bag_dir", broken)
-    with pytest.raises(OSError):
+    with pytest.raises(OSError, match="^disk full$"):
         write_results_bag(fake_result, cfg, tmp_path / "results.mcap")
     assert list(tmp_path.iterdir()) == []
 
 
 def test_bad_inputs(tmp_path, fake_result, cfg):
     mismatched = SimpleNamespace(panoramas=fake_result.panoramas[:2], prior=fake_result.prior, fit=fake_result.fit)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^result with 2 panoramas:"):
         write_results_bag(mismatched, cfg, tmp_path / "a.mcap")
     (tmp_path / "dir.mcap").mkdir()
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"^results bag path .*dir\.mcap: a new path"):
         write_results_bag(fake_result, cfg, tmp_path / "dir.mcap")

@@ -54,9 +54,9 @@ def test_malformed_lines_raise(tmp_path: Path, line: str) -> None:
 
 
 def test_bad_inputs_raise(tmp_path: Path) -> None:
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"^TUM file .*missing\.tum: expected a readable text file"):
         read_tum(tmp_path / "missing.tum")
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^stamps:"):
         write_tum(tmp_path / "x.tum", [0.0], _poses(2))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^world_from_cam:"):
         write_tum(tmp_path / "x.tum", [0.0], [np.eye(3)])

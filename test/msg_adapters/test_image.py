@@ -97,7 +97,7 @@ def test_mono16_endianness_and_scaling(family, bigendian):
 
 def test_bad_encoding_names_topic_and_supported_list(family):
     msg = _raw(family, 1, 1, "32FC1", 4, [0, 0, 0, 0])
-    with pytest.raises(MessageError) as err:
+    with pytest.raises(MessageError, match="^/camera/image encoding '32FC1':") as err:
         image_to_numpy(msg, source="/camera/image")
     text = str(err.value)
     assert "/camera/image" in text and "32FC1" in text
@@ -109,9 +109,9 @@ def test_bad_sizes_raise(family):
         image_to_numpy(_raw(family, 2, 2, "rgb8", 5, np.zeros(12)))
     with pytest.raises(MessageError, match="bytes"):
         image_to_numpy(_raw(family, 2, 2, "rgb8", 6, np.zeros(7)))
-    with pytest.raises(MessageError):
+    with pytest.raises(MessageError, match=r"^array \(2, 2\) uint8 for rgb8:"):
         numpy_to_image(np.zeros((2, 2), np.uint8), "rgb8", msg_cls=family("sensor_msgs/msg/Image"))
-    with pytest.raises(MessageError):
+    with pytest.raises(MessageError, match=r"^array \(2, 2, 3\) for mono8:"):
         numpy_to_image(np.zeros((2, 2, 3), np.uint8), "mono8", msg_cls=family("sensor_msgs/msg/Image"))
 
 

@@ -186,5 +186,5 @@ def test_watchdog_time_going_back_resets():
 
 def test_watchdog_bad_timeout():
     for bad in (0.0, -1.0, float("inf")):
-        with pytest.raises(AdapterConfigError):
+        with pytest.raises(AdapterConfigError, match="config 'slam_timeout_s'"):
             SlamWatchdog(bad)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -142,7 +144,8 @@ def test_any_worker_count_gives_the_same_prior(orbit) -> None:
                                  dict(inlier_threshold_px=0.0), dict(ransac_confidence=1.0), dict(feature_fov_deg=80.0),
                                  dict(detector="sift"), dict(workers=-1)])
 def test_bad_config_raises(bad) -> None:
-    with pytest.raises(ConfigError):
+    key = "workers" if "workers" in bad else f"classical.{next(iter(bad))}"
+    with pytest.raises(ConfigError, match=f"config '{re.escape(key)}'"):
         ClassicalConfig(**bad)
 
 

@@ -108,7 +108,7 @@ def test_package_exports_are_lazy():
     from panoimager_ros import prior
 
     assert prior.make_prior is make_prior
-    with pytest.raises(AttributeError):
+    with pytest.raises(AttributeError, match="has no attribute 'not_a_name'"):
         prior.not_a_name  # noqa: B018
 
 

@@ -79,9 +79,9 @@ def test_mask_image_and_bad_masks(tmp_path) -> None:
     cv2.imwrite(str(path), img)
     m = ignore_mask(MaskConfig(image=str(path)), 32, 64)
     assert m[:, :16].all() and not m[:, 16:].any()
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"config 'prior\.mask\.nadir_deg'"):
         MaskConfig(nadir_deg=95.0)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"config 'prior\.mask\.image'"):
         MaskConfig(image=str(tmp_path / "missing.png"))
     cv2.imwrite(str(tmp_path / "square.png"), np.zeros((16, 16), np.uint8))
     with pytest.raises(InputError, match="2:1"):

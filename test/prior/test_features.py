@@ -106,9 +106,9 @@ def test_constant_image_has_no_features() -> None:
 def test_bad_inputs_raise() -> None:
     c0 = decompose(textured_erp(64), 0, ChartConfig(size=64))[:2]
     c1 = decompose(textured_erp(64), 1, ChartConfig(size=64))[:2]
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^charts:"):
         detect_pano_features(c0 + c1, Detector.SIFT, 100)
     sift = detect_pano_features(c0, Detector.SIFT, 100)
     orb = detect_pano_features(c0, Detector.ORB, 100)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^features:"):
         match_features(sift, orb)

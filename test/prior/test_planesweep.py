@@ -21,7 +21,7 @@ def test_inverse_depth_samples() -> None:
     assert d.shape == (8,) and d[0] == pytest.approx(0.5) and d[-1] == pytest.approx(10.0)
     assert np.all(np.diff(d) > 0)
     np.testing.assert_allclose(np.diff(1.0 / d), (1.0 / 10.0 - 1.0 / 0.5) / 7)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^depth range:"):
         ps.inverse_depth_samples(2.0, 1.0, 8)
 
 
@@ -108,7 +108,7 @@ def test_sweep_depths_on_orbit_scene(orbit) -> None:
 
 def test_sweep_bad_inputs(orbit) -> None:
     img = orbit.panoramas[0].image
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^plane sweep:"):
         ps.sweep_depths([img], [np.eye(4)], 0.5, 5.0, ps.SweepParams(height=16))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^plane sweep:"):
         ps.sweep_depths([img, img], [np.eye(4)], 0.5, 5.0, ps.SweepParams(height=16))

@@ -163,7 +163,7 @@ def test_depth_scale_median_ratio():
     ref[0, :3] = 100.0  # a few outliers do not move the median
     pred[1, 0] = 0.0  # unknown
     assert depth_scale(pred, ref) == pytest.approx(2.0)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^depth_scale:"):
         depth_scale(np.zeros(3), np.ones(3))
 
 

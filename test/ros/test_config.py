@@ -58,7 +58,7 @@ def test_defaults_are_valid():
     (dict(max_decoded_pixels=0), "max_decoded_pixels"),
 ])
 def test_validation_errors_name_the_key(kwargs, key):
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match=f"config '{key}'") as info:
         NodeConfig(**kwargs)
     assert info.value.key == key
     bad = next(iter(kwargs.values()))
@@ -117,12 +117,12 @@ def test_load_node_yaml_forms_and_errors(tmp_path):
     assert load_node_yaml(slash) == {"cooldown_s": 1.0}
     other = tmp_path / "other.yaml"
     other.write_text("some_node:\n  ros__parameters:\n    x: 1\n")
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match=r"other\.yaml': no 'panoimager: ros__parameters") as info:
         load_node_yaml(other)
     assert "panoimager" in str(info.value)
     empty = tmp_path / "empty.yaml"
     empty.write_text("")
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"empty\.yaml': no 'panoimager: ros__parameters"):
         load_node_yaml(empty)
     assert load_node_yaml(other, node_name="some_node") == {"x": 1}
 
@@ -152,7 +152,7 @@ def test_qos_image_names_and_legacy_numbers(value, expected):
     ({"pipeline_overrides": ["splat.iterations=many"]}, "pipeline_overrides", "splat.iterations"),
 ])
 def test_pipeline_settings_are_checked_naming_the_parameter(params, key, allowed):
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match=f"config '{key}'") as info:
         check_pipeline_settings(from_params(params))
     assert info.value.key == key and allowed in str(info.value)
 
@@ -167,7 +167,7 @@ def test_output_dir_is_created_and_checked(tmp_path):
     assert prepare_output_dir(tmp_path / "a" / "b").is_dir()
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match="config 'output_dir'") as info:
         prepare_output_dir(blocker / "sub")
     assert info.value.key == "output_dir" and str(blocker) in str(info.value)
 
@@ -184,7 +184,7 @@ def test_every_field_has_a_description():
     (dict(trigger_policy="sometimes"), "trigger_policy"), (dict(prior="nonsense", preset="turbo"), "preset"),
 ])
 def test_enum_fields_refuse_unknown_names_on_construction(kwargs, key):
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError, match=f"config '{key}'") as info:
         NodeConfig(**kwargs)
     assert info.value.key == key and repr(kwargs[key]) in str(info.value)
 
@@ -212,6 +212,6 @@ def test_pipeline_config_is_the_preset_with_the_node_settings():
     pcfg = pipeline_config(cfg, num_panoramas=3)
     expected = make_config("quality", None, ["splat.iterations=7", "num_panoramas=3"], "oracle", "warp_inpaint")
     assert flatten(pcfg) == flatten(expected)
-    with pytest.raises(ConfigError) as info:  # validated at start, naming the parameter and the full key
+    with pytest.raises(ConfigError, match="config 'pipeline_overrides'") as info:  # validated at start, naming the parameter and the full key
         check_pipeline_settings(from_params({"pipeline_overrides": ["splat.iterations=0"]}))
     assert info.value.key == "pipeline_overrides" and "splat.iterations" in str(info.value)

@@ -27,7 +27,7 @@ def test_cancel_is_forwarded_and_partial_output_removed(tmp_path) -> None:
     token = CancelToken()
     partial = tmp_path / "job_1.partial"
     threading.Timer(3.0, token.cancel).start()
-    with pytest.raises(CancelledError):
+    with pytest.raises(CancelledError, match="^cancelled at spin$"):
         run_in_process(job_waits_for_cancel, (str(partial),), token, partial_dir=partial)
     assert not partial.exists()
 
@@ -54,7 +54,7 @@ def test_process_token_shares_its_flag() -> None:
     assert not tok.cancelled
     ev.set()
     assert tok.cancelled
-    with pytest.raises(CancelledError):
+    with pytest.raises(CancelledError, match="^cancelled at x$"):
         tok.raise_if_cancelled("x")
     other = mp.get_context("spawn").Event()
     ProcessCancelToken(other).cancel()  # cancelling through the token sets the shared event

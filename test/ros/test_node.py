@@ -410,5 +410,5 @@ def test_a_shutdown_racing_the_wait_set_is_a_clean_exit(monkeypatch) -> None:
     monkeypatch.setattr(N.rclpy, "ok", lambda: False)
     N.spin_until_shutdown(Executor())  # type: ignore[arg-type]  # returns: the context is down
     monkeypatch.setattr(N.rclpy, "ok", lambda: True)
-    with pytest.raises(N.RCLError):
+    with pytest.raises(N.RCLError, match="^failed to initialize wait set"):
         N.spin_until_shutdown(Executor())  # type: ignore[arg-type]

@@ -204,7 +204,7 @@ def test_bad_start_parameters_name_the_parameter(ros, tmp_path):
              ({"pipeline_overrides": ["splat.iterations=0"]}, "pipeline_overrides", "'splat.iterations': must be >= 1")]
     for i, (params, key, allowed) in enumerate(cases):
         overrides = [Parameter(k, value=v) for k, v in {"output_dir": str(tmp_path / "o"), **params}.items()]
-        with pytest.raises(ConfigError) as info:
+        with pytest.raises(ConfigError, match=f"config '{key}'") as info:
             PanoImagerNode(f"bad_params_{i}", context=ros[0], parameter_overrides=overrides)
         assert info.value.key == key and allowed in str(info.value)
     overrides = [Parameter("compressed", value=False), Parameter("output_dir", value=str(tmp_path / "new" / "dir"))]

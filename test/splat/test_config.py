@@ -34,12 +34,12 @@ def test_configs_are_independent_instances():
     ("background", (0.0, 2.0, 0.0)), ("backend", "auto"),
 ])
 def test_top_level_bad_values_name_their_key(field, value):
-    with pytest.raises(ConfigError) as e:  # on construction
+    with pytest.raises(ConfigError, match=f"config '{field}'") as e:  # on construction
         dataclasses.replace(SplatConfig(), **{field: value})
     assert e.value.key == field
     cfg = SplatConfig()
     setattr(cfg, field, value)  # set after construction: validate() catches it
-    with pytest.raises(ConfigError) as e:
+    with pytest.raises(ConfigError, match=f"config '{field}'") as e:
         cfg.validate()
     assert e.value.key == field
 
@@ -47,27 +47,27 @@ def test_top_level_bad_values_name_their_key(field, value):
 @pytest.mark.parametrize("field,value", [("lambda_d", -1.0), ("lambda_dssim", 1.5), ("tau", 0.0),
                                          ("huber_delta", 0.0), ("a0", 2.0), ("lambda_g", float("nan"))])
 def test_loss_bad_values(field, value):
-    with pytest.raises(ConfigError) as e:
+    with pytest.raises(ConfigError, match=rf"config 'loss\.{field}'") as e:
         SplatConfig(loss=dataclasses.replace(LossWeights(), **{field: value}))
     assert e.value.key == f"loss.{field}"
 
 
 @pytest.mark.parametrize("field,value", [("log_scales", -1.0), ("means_init", float("inf"))])
 def test_lr_bad_values(field, value):
-    with pytest.raises(ConfigError) as e:
+    with pytest.raises(ConfigError, match=rf"config 'lr\.{field}'") as e:
         SplatConfig(lr=dataclasses.replace(LearningRates(), **{field: value}))
     assert e.value.key == f"lr.{field}"
 
 
 def test_frozen_means_are_allowed():
     SplatConfig(lr=LearningRates(means_init=0.0, means_final=0.0)).validate()
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"config 'lr\.means_final'"):
         SplatConfig(lr=LearningRates(means_init=1e-4, means_final=0.0)).validate()
 
 
 @pytest.mark.parametrize("field,value", [("interval", 0), ("grad_threshold", 0.0), ("split_factor", 1.0),
                                          ("prune_opacity", 1.0), ("max_gaussians", 0), ("start_iter", -1)])
 def test_densify_bad_values(field, value):
-    with pytest.raises(ConfigError) as e:
+    with pytest.raises(ConfigError, match=rf"config 'densify\.{field}'") as e:
         SplatConfig(densify=dataclasses.replace(DensifyPolicy(), **{field: value}))
     assert e.value.key == f"densify.{field}"

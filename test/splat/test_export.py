@@ -81,7 +81,7 @@ def test_failed_write_keeps_previous_file(tmp_path):
     before = target.read_bytes()
     p = _params(4, seed=1)
     p["means"][0, 0] = np.inf
-    with pytest.raises(NumericalError):
+    with pytest.raises(NumericalError, match=r"write_gaussians_ply\(g\.ply\): 1 non-finite values in 'means'"):
         write_gaussians_ply(target, **p)
     assert target.read_bytes() == before and len(list(tmp_path.iterdir())) == 1
 
@@ -111,6 +111,6 @@ def test_cloud_rejects_bad_input(tmp_path):
     with pytest.raises(InputError, match="rgb"):
         write_cloud_ply(tmp_path / "c.ply", xyz, np.zeros((3, 3), np.float32))
     xyz[1, 1] = np.nan
-    with pytest.raises(NumericalError):
+    with pytest.raises(NumericalError, match=r"^non-finite values at write_cloud_ply\(c\.ply\): 1 non-finite xyz"):
         write_cloud_ply(tmp_path / "c.ply", xyz, np.zeros((3, 3), np.uint8))
     assert list(tmp_path.iterdir()) == []

@@ -26,9 +26,9 @@ def test_l1_known_value_weights_and_shape_error():
     w = torch.zeros(4, 5)
     w[:2] = 1.0
     assert float(L.l1(a, b, w)) == pytest.approx(0.25)  # not renormalised by the weights
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^gt:"):
         L.l1(a, b[:3])
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^weight_map:"):
         L.l1(a, b, torch.ones(5, 4))
 
 

@@ -298,7 +298,7 @@ def test_anti_floater_matches_the_oracle(dtype, tol, with_valid):
 def test_depth_kernels_take_only_cpu_maps_and_fall_back_otherwise():
     pred, target, conf, alpha, _ = _depth_maps(torch.float32)
     batch = pred[None]  # not an [H, W] map: the oracle runs (and names the bad shape)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^prior_depth:"):
         P.anti_floater_loss(batch, alpha, target, 0.2, 0.5, 0.2, 1.0)
     torch.testing.assert_close(P.depth_term(pred, None, False, 1.0, 0.5), pred.sum() * 0.0)
 

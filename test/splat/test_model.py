@@ -132,7 +132,7 @@ def test_snapshot_restore_and_optimizer_layout():
     assert not torch.equal(m.means, snap["means"])
     m.restore(snap)
     assert torch.equal(m.means, snap["means"]) and m.all_finite()
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^lrs:"):
         make_optimizer(m, {"means": 0.1})
 
 

@@ -139,7 +139,7 @@ def test_cancel_stops_the_fit(scene):
         seen.append(frac)
         token.cancel()
 
-    with pytest.raises(CancelledError):
+    with pytest.raises(CancelledError, match="^cancelled at splat step 5$"):
         T.fit_gaussians(views, _cfg(100), progress=progress, cancel=token, init=_perturbed(gt))
     assert len(seen) == 1  # the step after the first report was never run
 

@@ -28,7 +28,7 @@ def scene() -> ms.MeshScene:
 
 def test_unavailable_folder(tmp_path: Path) -> None:
     assert not ms.mesh_scene_available(tmp_path)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"^mesh scene .*: expected scene\.xml"):
         ms.load_mesh_scene(tmp_path)
 
 

@@ -55,9 +55,9 @@ def test_cast_oblique_hits_lie_on_box_faces() -> None:
 
 
 def test_camera_outside_free_space_raises() -> None:
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^camera centre:"):
         cast_rays(ROOM, np.array([2.6, 0.0, 1.0]), np.array([[1.0, 0.0, 0.0]]))  # inside the cabinet
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^camera centre:"):
         render_erp(ROOM, make_pose(np.eye(3), [10.0, 0.0, 1.0]), 8, 16)
 
 
@@ -171,7 +171,7 @@ def test_held_out_poses_distance_and_free_space() -> None:
         nearest = np.min(np.linalg.norm(centres - h[:3, 3], axis=1))
         assert 0.2 <= nearest <= 0.4
         assert ROOM.clearance(h[:3, 3]) > 0.3
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^poses:"):
         held_out_poses(poses, num=2, is_free=lambda p: False, max_tries=50)
 
 
@@ -208,7 +208,7 @@ def test_render_scene_dispatch() -> None:
     k = np.array([[5.0, 0, 2.0], [0, 5.0, 2.0], [0, 0, 1]])
     np.testing.assert_array_equal(render_scene_pinhole(ROOM, invert_pose(pose), k, 5, 5)[1],
                                   render_pinhole(ROOM, invert_pose(pose), k, 5, 5)[1])
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^scene:"):
         render_scene_erp("not a scene", pose, 8, 16)
 
 

@@ -110,7 +110,7 @@ def test_mcap_bag_read_by_mcap_ros2(tmp_path: Path, capture: SceneCapture) -> No
 def test_optional_topics_and_existing_path(tmp_path: Path, capture: SceneCapture) -> None:
     path = write_bag(capture, tmp_path / "bag", status_topic=None, gt_pose_topic=None, image_topic="/pano")
     assert set(_read_rosbags(path)) == {"/pano"}
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"^bag path .*bag: expected a path that does not exist"):
         write_bag(capture, path)
     write_bag(capture, path, overwrite=True)
     assert "/slam/status" in _read_rosbags(path)
