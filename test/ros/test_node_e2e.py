@@ -7,8 +7,10 @@ SLAM status INITIALIZING then LOST) at recorded speed; the node must take in all
 trigger on the failure, and publish a map of all 4 panoramas.
 
 This module runs one full default job (about a minute on two idle cores). The frames are
-checked as soon as the job starts; if the job is still running after ``JOB_TIMEOUT_S``
-(``PANOIMAGER_E2E_JOB_TIMEOUT_S``), the map check is skipped with the stage it reached.
+checked as soon as the job starts. A job still running after ``JOB_TIMEOUT_S``
+(``PANOIMAGER_E2E_JOB_TIMEOUT_S``) fails the test with the stage it reached and the load: a map
+that never came is not a pass. On its defaults this capture passes its self-check with no
+warning (``done``); a ``degraded`` job passes only for a reason in ``EXPECTED_DEGRADED``.
 """
 
 from __future__ import annotations
@@ -31,9 +33,21 @@ REPO = Path(__file__).resolve().parents[2]
 DOMAIN = random.randint(100, 200)
 IMAGE_TOPIC = "/e2e_camera/pano/image_raw"
 STATUS_TOPIC = "/e2e_slam/state"
-# a default job takes ~1 min at load 2 and over 10 min at load 9 (shared cores); a job still
-# running at the timeout skips the map check (the host is too slow), it does not fail
+# a default job takes ~1 min at load 2 and ~3 min at load 14 (shared cores); a job still
+# running at the timeout fails (raise PANOIMAGER_E2E_JOB_TIMEOUT_S on a slower host)
 JOB_TIMEOUT_S = float(os.environ.get("PANOIMAGER_E2E_JOB_TIMEOUT_S", "600"))
+# the reasons (prefixes) this job may be degraded for: none. Measured: the 4 panoramas of the
+# synthetic orbit re-render at 29.4-29.9 dB in the self-check, with no warning and no degraded reason
+EXPECTED_DEGRADED: tuple[str, ...] = ()
+
+
+def check_outcome(state: str) -> None:
+    """A finished job's ``~/status`` state must be ``done``, or ``degraded:<reason>`` for an expected reason."""
+    if state.startswith("degraded:"):
+        reason = state.split(":", 1)[1]
+        assert EXPECTED_DEGRADED and reason.startswith(EXPECTED_DEGRADED), f"degraded for an unexpected reason: {reason!r}"
+    else:
+        assert state == "done", f"the job ended {state!r}, not done"
 
 
 def _env() -> dict[str, str]:
@@ -98,16 +112,18 @@ def test_default_node_maps_all_four_1024x512_panoramas(tmp_path):
                 f"{seen['states']}\n{log_path.read_text()}"
             time.sleep(0.2)
         status = seen["status"]
-        if status["state"].startswith("running"):
-            pytest.skip(f"the default job is still {status['state']} after {JOB_TIMEOUT_S:.0f} s: host too loaded "
-                        f"({Path('/proc/loadavg').read_text().split()[0]} load)")
-        assert status["state"].startswith(("done", "degraded")), f"{seen['states']}\n{log_path.read_text()}"
+        assert status["state"].startswith(("done", "degraded")), \
+            (f"the default job is still {status['state']} after {JOB_TIMEOUT_S:.0f} s "
+             f"(load {Path('/proc/loadavg').read_text().split()[0]}; PANOIMAGER_E2E_JOB_TIMEOUT_S raises the limit)\n"
+             f"{log_path.read_text()}")
         deadline = time.monotonic() + 10
         while "poses" not in seen and time.monotonic() < deadline:
             time.sleep(0.05)
         assert len(seen["poses"].poses) == 4
         assert (out_dir / "job_1" / "cloud.ply").stat().st_size > 0
         report = json.loads((out_dir / "job_1" / "report.json").read_text())
+        check_outcome(status["state"])
+        assert report["selfcheck"]["passed"] or any(p.startswith("self-check") for p in EXPECTED_DEGRADED), report["selfcheck"]
         assert report["counts"]["panoramas"] == 4
         assert report["stamps"] == [p.stamp for p in capture.panoramas]  # all four, full stamps kept
     finally:
