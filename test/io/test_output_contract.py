@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 import pytest
@@ -15,6 +16,7 @@ from panoimager_ros.io.output_contract import (
     check_replaceable,
     foreign_entries,
     is_previous_output,
+    write_marker,
 )
 
 
@@ -146,3 +148,96 @@ def test_output_may_not_overlap_the_input_or_the_current_folder(tmp_path) -> Non
     assert check_refine_output(tmp_path / "out", [inp], cwd=inp) == tmp_path / "out"
     with pytest.raises(InputError, match="root folder"):
         check_refine_output("/", [inp])
+
+
+# ------------------------------------------------------------------ each refusal's whole line
+def _refusal(fn, *args, **kw) -> str:
+    with pytest.raises(InputError) as info:
+        fn(*args, **kw)
+    return str(info.value)
+
+
+def test_each_refusal_is_one_line_naming_the_folder_and_what_was_expected(tmp_path) -> None:
+    (tmp_path / "f.txt").write_text("data")
+    os.symlink(tmp_path, tmp_path / "link")
+    assert _refusal(check_replaceable, tmp_path / "f.txt") == (
+        f"output folder {tmp_path / 'f.txt'}: is an existing file; expected a new or empty folder, "
+        "or a previous panoimager output")
+    assert _refusal(check_replaceable, tmp_path / "link", what="job folder") == (
+        f"job folder {tmp_path / 'link'}: is a symbolic link; expected a new folder path")
+    out = _previous_output(tmp_path / "out")
+    (out / MARKER).unlink()
+    (out / REPORT).unlink()
+    assert _refusal(check_replaceable, out) == (
+        f"output folder {out}: looks like an incomplete or older panoimager output (no {MARKER} or {REPORT}); "
+        "pass --force to replace it")
+    (tmp_path / "p.partial").write_text("")
+    assert _refusal(check_partial, tmp_path / "p.partial") == (
+        f"folder {tmp_path / 'p.partial'}: exists and is not a panoimager work folder; move it away first")
+
+
+@pytest.mark.parametrize("count, shown", [(3, "a.txt, b.txt, c.txt"), (4, "a.txt, b.txt, c.txt, ...")])
+def test_a_refusal_quotes_three_foreign_names_at_most(tmp_path, count, shown) -> None:
+    out = _previous_output(tmp_path / "out")
+    for name in "abcd"[:count]:
+        (out / f"{name}.txt").write_text("mine")
+    expected = f"output folder {out}: holds files that are not a panoimager output ({shown}); " \
+               "expected a new or empty folder, or a previous output"
+    assert _refusal(check_replaceable, out) == expected
+    assert _refusal(check_replaceable, out, force=True) == expected + " (--force never replaces such a folder)"
+
+
+def test_a_folder_that_cannot_be_listed_is_refused_with_the_reason(tmp_path, monkeypatch) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+
+    def denied(path):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(os, "scandir", denied)
+    assert _refusal(check_replaceable, out) == f"output folder {out}: could not be listed (Permission denied)"
+
+
+def test_refine_output_refusals_name_the_output_as_given(tmp_path) -> None:
+    inp = tmp_path / "in"
+    inp.mkdir()
+    assert _refusal(check_refine_output, inp / "o", [inp], cwd=tmp_path.parent) == (
+        f"output folder {inp / 'o'}: lies inside the input {inp}; expected a folder apart from the input")
+    assert _refusal(check_refine_output, tmp_path, [inp], cwd=tmp_path.parent) == (
+        f"output folder {tmp_path}: is or contains the input {inp}; expected a folder apart from the input")
+    assert _refusal(check_refine_output, tmp_path, [tmp_path.parent / "x"], cwd=inp) == (
+        f"output folder {tmp_path}: is or contains the current folder {inp}; expected a new folder path")
+    assert _refusal(check_refine_output, "/", [inp]) == "output folder /: is the root folder; expected a new folder path"
+
+
+def test_refine_output_needs_force_for_an_output_without_marker(tmp_path) -> None:
+    out = _previous_output(tmp_path / "out")
+    (out / MARKER).unlink()
+    with pytest.raises(InputError, match=f"no {MARKER}\\); pass --force"):
+        check_refine_output(out, [tmp_path / "in.mcap"], cwd=tmp_path.parent)  # force is off by default
+    assert check_refine_output(out, [tmp_path / "in.mcap"], force=True, cwd=tmp_path.parent) == out
+
+
+def test_a_symlinked_output_is_judged_as_the_link_not_its_target(tmp_path) -> None:
+    # OUT -> the input folder: the link itself is refused (replacing it must not touch the input)
+    inp = tmp_path / "in"
+    inp.mkdir()
+    os.symlink(inp, tmp_path / "out")
+    assert _refusal(check_refine_output, tmp_path / "out", [inp], cwd=tmp_path.parent) == (
+        f"output folder {tmp_path / 'out'}: is a symbolic link; expected a new folder path")
+    # a path through a symlinked folder is resolved: <link to input>/o lies inside the input
+    os.symlink(inp, tmp_path / "via")
+    assert "lies inside the input" in _refusal(check_refine_output, tmp_path / "via" / "o", [inp], cwd=tmp_path.parent)
+
+
+def test_write_marker_makes_a_folder_ours(tmp_path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    path = write_marker(out, "1.2.3")
+    assert path == out / MARKER
+    assert json.loads(path.read_text(encoding="utf-8")) == {"tool": "panoimager_ros", "version": "1.2.3"}
+    assert json.loads(write_marker(out).read_text(encoding="utf-8"))["version"] == ""
+    check_partial(out)  # a work folder holding the marker may be removed
+    assert not is_previous_output(out)  # the marker alone is not a complete output
+    (out / REPORT).write_text("{}")
+    assert is_previous_output(out)
