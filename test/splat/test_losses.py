@@ -26,9 +26,9 @@ def test_l1_known_value_weights_and_shape_error():
     w = torch.zeros(4, 5)
     w[:2] = 1.0
     assert float(L.l1(a, b, w)) == pytest.approx(0.25)  # not renormalised by the weights
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^gt:"):
         L.l1(a, b[:3])
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="^weight_map:"):
         L.l1(a, b, torch.ones(5, 4))
 
 
@@ -107,6 +107,20 @@ def test_separable_ssim_matches_the_2d_oracle_and_its_gradient():
     assert xa.grad is not None and xb.grad is not None and torch.allclose(xa.grad, xb.grad, atol=1e-10)
     xf, yf = x.float(), y.float()
     assert torch.allclose(L.ssim_map(xf, yf), L.ssim_map_reference(xf, yf), atol=1e-5)
+
+
+@pytest.mark.parametrize("hw", [(24, 31), (16, 16)])
+def test_ssim_map_matches_the_textbook_formula(hw, ssim_textbook, ssim_pair):
+    # The oracle (test/splat/conftest.py) is SSIM from Wang et al. 2004 with its own constants
+    # K1 = 0.01, K2 = 0.03, L = 1 and explicit windowed (co)variances; compared on the interior,
+    # where the zero padding of ssim_map does not reach.
+    pred, gt = ssim_pair(*hw, 11)
+    want = ssim_textbook(pred, gt)
+    got = L.ssim_map(torch.from_numpy(pred), torch.from_numpy(gt)).numpy()[5:-5, 5:-5]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-10)
+    assert 0.05 < want.mean() < 0.95  # neither trivial end: the constants matter here
+    ref = L.ssim_map_reference(torch.from_numpy(pred), torch.from_numpy(gt)).numpy()[5:-5, 5:-5]
+    np.testing.assert_allclose(ref, want, rtol=0, atol=1e-10)
 
 
 # ------------------------------------------------------------ geometric consistency
