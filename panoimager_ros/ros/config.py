@@ -1,8 +1,10 @@
 """Configuration of the ROS 2 node (ROS-free, so it is tested without rclpy).
 
 The node declares one ROS parameter per field below, reads
-``config/panoimager.yaml`` (``panoimager: ros__parameters:``), accepts ``-p``
-overrides, and logs every resolved value at start. Pipeline settings beyond
+``config/panoimager.yaml`` (``/**: ros__parameters:``, so it applies under any node name and
+namespace), accepts ``-p`` overrides, and logs every resolved value at start. Topic names are
+relative (they resolve in the node's namespace, ``-r __ns:=/robot1``); ``output_dir`` expands
+``$ROS_HOME`` (``~/.ros`` when unset) and ``~``. Pipeline settings beyond
 these go through ``pipeline_overrides`` as ``key=value`` strings, exactly like
 the CLI's ``--set``.
 """
@@ -40,8 +42,8 @@ class ImageQos(enum.Enum):
     BEST_EFFORT = "best_effort"  # best effort, volatile; was 2
 
     @classmethod
-    def parse(cls, value: object) -> ImageQos:
-        """An ImageQos from its name (or a legacy number); ConfigError names the parameter otherwise."""
+    def parse(cls, value: object, key: str = "qos_image") -> ImageQos:
+        """An ImageQos from its name (or a legacy number); ConfigError names the parameter ``key`` otherwise."""
         if isinstance(value, cls):
             return value
         legacy = {"0": cls.SENSOR_DATA, "system_default": cls.SENSOR_DATA, "1": cls.RELIABLE, "2": cls.BEST_EFFORT}
@@ -51,7 +53,7 @@ class ImageQos(enum.Enum):
         for member in cls:
             if text == member.value:
                 return member
-        raise ConfigError("qos_image", f"expected one of {QOS_CHOICES}, got {value!r}")
+        raise ConfigError(key, f"expected one of {QOS_CHOICES}, got {value!r}")
 
 
 QOS_CHOICES = "auto | reliable | best_effort | sensor_data (or 0 sensor_data, 1 reliable, 2 best_effort)"
@@ -65,7 +67,7 @@ class CompressedMode(enum.Enum):
     FALSE = "false"  # sensor_msgs/Image
 
     @classmethod
-    def parse(cls, value: object) -> CompressedMode:
+    def parse(cls, value: object, key: str = "compressed") -> CompressedMode:
         """A CompressedMode from auto / true / false; ConfigError names the parameter otherwise."""
         if isinstance(value, cls):
             return value
@@ -73,16 +75,16 @@ class CompressedMode(enum.Enum):
         for member in cls:
             if text == member.value:
                 return member
-        raise ConfigError("compressed", f"expected auto, true or false, got {value!r}")
+        raise ConfigError(key, f"expected auto, true or false, got {value!r}")
 
 
 @dataclass
 class NodeConfig:
     """The node's settings; the ROS parameters and config/panoimager.yaml use the same names."""
 
-    image_topics: list[str] = field(default_factory=lambda: ["/camera/pano/image_raw"])  # ERP panorama topics
+    image_topics: list[str] = field(default_factory=lambda: ["camera/pano/image_raw"])  # ERP panorama topics (relative: in the node's namespace)
     compressed: CompressedMode = CompressedMode.AUTO  # auto (by the topic's type), true (CompressedImage), false (Image)
-    slam_status_topic: str = "/slam/status"  # SLAM health topic
+    slam_status_topic: str = "slam/status"  # SLAM health topic (relative: in the node's namespace)
     slam_status_type: SlamStatusType = SlamStatusType.STRING  # string | bool | odometry | diagnostics
     slam_failure_states: list[str] = field(default_factory=lambda: ["NOT_INITIALIZED", "INITIALIZING", "LOST"])  # states that count as failure (string)
     slam_diagnostic_name: str = ""  # status name to watch for "diagnostics" ("" = any)
@@ -91,13 +93,14 @@ class NodeConfig:
     min_rotation_deg: float = 20.0  # minimum yaw between kept frames (unless parallax shows a new viewpoint)
     trigger_policy: TriggerPolicy = TriggerPolicy.ON_FAILURE  # on_failure | manual
     cooldown_s: float = 30.0  # minimum time between automatic jobs
-    output_dir: str = "panoimager_out"  # jobs are written to output_dir/job_N/
+    output_dir: str = "$ROS_HOME/panoimager"  # jobs go to output_dir/job_N/ ($ROS_HOME: ~/.ros when unset)
     world_frame_id: str = "panoimager_map"  # frame of the published map
     preset: Preset = Preset.FAST  # fast | default | quality (the pipeline preset of the jobs)
     prior: PriorKind = PriorKind.CLASSICAL  # classical | da3 | vggt | oracle
     completion: CompletionKind = CompletionKind.WARP_INPAINT  # warp_inpaint | diffusion | none
     qos_image: ImageQos = ImageQos.AUTO  # auto (match the publishers) | reliable | best_effort | sensor_data
     qos_depth: int = 10  # history depth of the image subscriptions (1-100)
+    qos_status: ImageQos = ImageQos.AUTO  # QoS of the SLAM status subscription, as qos_image
     pipeline_overrides: list[str] = field(default_factory=list)  # extra "key=value" pipeline settings
     render_height: int = 256  # height of the ERP render published on ~/rendered/image
     arrival_height: int = 0  # frames are downscaled to this many rows on arrival (0 = the pipeline's max_pano_height)
@@ -114,6 +117,7 @@ class NodeConfig:
         self.trigger_policy = parse_enum("trigger_policy", self.trigger_policy, TriggerPolicy)
         self.compressed = CompressedMode.parse(self.compressed)
         self.qos_image = ImageQos.parse(self.qos_image)
+        self.qos_status = ImageQos.parse(self.qos_status, "qos_status")
         for key, (low, high) in INT_RANGES.items():
             value = getattr(self, key)
             if not low <= value <= high:
@@ -160,17 +164,23 @@ def field_comments(cls: type | None = None) -> dict[str, str]:
 
 
 def from_node_params(values: dict[str, Any]) -> NodeConfig:
-    """NodeConfig from ROS parameter values: blank list entries dropped, each value coerced to its field."""
+    """NodeConfig from ROS parameter values: blank list entries dropped, each value coerced to its field.
+
+    A name that is not a NodeConfig field (``use_sim_time``, ``qos_overrides.*``) is a ConfigError:
+    the caller passes only the node's own parameters (:func:`own_parameters`).
+    """
     from panoimager_ros.core.config_tree import coerce
 
     hints = typing.get_type_hints(NodeConfig)
     coerced: dict[str, Any] = {}
     for key, value in values.items():
+        if key not in hints:
+            raise ConfigError(key, f"not a parameter of the panoimager node (its own: {', '.join(sorted(hints))})")
         if isinstance(value, (list, tuple)):
             value = [v for v in value if not (isinstance(v, str) and not v.strip())]
         parse = getattr(hints[key], "parse", None)
         try:
-            coerced[key] = parse(value) if parse is not None else coerce(value, hints[key])
+            coerced[key] = parse(value, key) if parse is not None else coerce(value, hints[key])
         except (ValueError, TypeError) as exc:
             raise ConfigError(key, f"cannot use {value!r}: {exc}") from None
     return NodeConfig(**coerced)
@@ -214,9 +224,36 @@ def working_height(cfg: NodeConfig, pipeline_max_height: int) -> int:
     return cfg.arrival_height if cfg.arrival_height > 0 else pipeline_max_height
 
 
+def root_topic(name: str) -> str:
+    """``name`` resolved in the root namespace (``camera/x`` -> ``/camera/x``), as a bag records it."""
+    return "/" + name.lstrip("/")
+
+
+def own_parameters(names: typing.Iterable[str]) -> tuple[list[str], list[str]]:
+    """``names`` split into (the node's own parameters, others: ``use_sim_time``, ``qos_overrides.*``...)."""
+    fields = typing.get_type_hints(NodeConfig)
+    listed = list(names)
+    return [n for n in listed if n in fields], [n for n in listed if n not in fields]
+
+
+def ros_home() -> Path:
+    """``$ROS_HOME``, or ``~/.ros`` when unset (as rcl's logging does)."""
+    return Path(os.environ.get("ROS_HOME") or "~/.ros").expanduser()
+
+
+def resolve_output_dir(text: str | Path) -> Path:
+    """``output_dir`` with ``$ROS_HOME`` / ``${ROS_HOME}`` and a leading ``~`` expanded (absolute)."""
+    raw = str(text)
+    for token in ("${ROS_HOME}", "$ROS_HOME"):
+        raw = raw.replace(token, str(ros_home()))
+    return Path(raw).expanduser().absolute()
+
+
 def prepare_output_dir(path: str | Path) -> Path:
-    """Create ``output_dir`` and check that the node can write there (ConfigError otherwise)."""
-    out = Path(path).expanduser()
+    """Create ``output_dir`` (expanded, :func:`resolve_output_dir`) and check that the node can write there
+    (ConfigError otherwise); returns the absolute folder.
+    """
+    out = resolve_output_dir(path)
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / f".panoimager_write_check_{os.getpid()}"

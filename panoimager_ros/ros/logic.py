@@ -27,7 +27,7 @@ from panoimager_ros.core.errors import CancelledError, InputError, PanoImagerErr
 from panoimager_ros.core.keyframes import KeyframeBuffer
 from panoimager_ros.core.types import CancelToken, Panorama
 from panoimager_ros.geometry.erp import check_erp_shape
-from panoimager_ros.ros.config import NodeConfig, TriggerPolicy
+from panoimager_ros.ros.config import NodeConfig, TriggerPolicy, root_topic
 from panoimager_ros.ros.counters import DropReason, InputCounters, RejectReason, truncate
 
 SHUTDOWN_GRACE_S = 3.0  # at shutdown, a job process still running this long after the cancel is terminated
@@ -183,9 +183,10 @@ class NodeCore:
 
     def on_message(self, topic: str, msgtype: str, msg: Any, stamp_s: float) -> None:
         """ReplaySink protocol (replay direct mode): route by topic, with bag time as the clock."""
-        if topic in self.cfg.image_topics and msgtype in IMAGE_TYPES:
+        name = root_topic(topic)  # a bag records /camera/...; the default names are relative
+        if name in {root_topic(t) for t in self.cfg.image_topics} and msgtype in IMAGE_TYPES:
             self.on_image_msg(msg, topic, stamp_s)
-        elif topic == self.cfg.slam_status_topic:
+        elif name == root_topic(self.cfg.slam_status_topic):
             self.on_status_msg(msg, stamp_s)
 
     def _reject(self, text: str, reason: RejectReason = RejectReason.MALFORMED) -> None:

@@ -7,8 +7,11 @@ panoimager_ros panoimager_node``). The logic lives in :mod:`panoimager_ros.ros.l
 * image subscriptions (one callback group each, :mod:`panoimager_ros.ros.topics`) only hand
   messages to a decoding thread (:mod:`panoimager_ros.ros.intake`), off the executor;
 * services (a reentrant group) answer at once — a job runs in a spawned child process;
-* a 2 Hz timer publishes ``~/status`` and ``/diagnostics``, checks the trigger/watchdog and
-  re-reads the graph for each image topic's type and QoS;
+* a 2 Hz timer (steady time, so it runs while a bag is paused) publishes ``~/status`` and
+  ``/diagnostics`` (named after the node's fully qualified name), checks the trigger/watchdog and
+  re-reads the graph for each image topic's type and QoS and the SLAM status topic's QoS;
+* the trigger, watchdog and cooldown run on the node's ROS clock: with ``use_sim_time`` a bag
+  replayed with ``/clock`` (``panoimager_replay --clock``) drives them;
 * parameters are typed and validated (:mod:`panoimager_ros.ros.params`).
 """
 
@@ -25,6 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path as PathMsg
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
@@ -46,7 +50,7 @@ from panoimager_ros.ros.job import pipeline_job
 from panoimager_ros.ros.job_process import run_in_process
 from panoimager_ros.ros.logic import JobOutcome, NodeCore
 from panoimager_ros.ros.params import declare, make_on_set
-from panoimager_ros.ros.topics import ImageTopic
+from panoimager_ros.ros.topics import ImageTopic, StatusTopic
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
@@ -65,13 +69,13 @@ class PanoImagerNode(Node):
     def __init__(self, node_name: str = "panoimager", **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.cfg = declare(self)  # ConfigError names a bad parameter
-        prepare_output_dir(self.cfg.output_dir)
+        self.cfg.output_dir = str(prepare_output_dir(self.cfg.output_dir))  # $ROS_HOME and ~ expanded
         for key, value in flatten(self.cfg).items():
             self.get_logger().info(f"param {key} = {value!r}")
         logger = self.get_logger()
         self.core = NodeCore(self.cfg, run_job=lambda p, c, pr, o: run_job_in_child(self.cfg, p, c, pr, o),
                              on_done=self._publish_outcome, log=logger.info, warn=logger.warning,
-                             arrival_height=self._arrival_height(self.cfg))
+                             arrival_height=self._arrival_height(self.cfg), clock=self._ros_seconds)
         self.add_on_set_parameters_callback(make_on_set(self, self._apply_config))
         self._make_publishers()
         self._make_subscriptions()
@@ -79,8 +83,12 @@ class PanoImagerNode(Node):
         self.create_service(Trigger, "~/reconstruct", self._srv_reconstruct, callback_group=services)
         self.create_service(Trigger, "~/cancel", self._srv_cancel, callback_group=services)
         self.create_service(Trigger, "~/reset", self._srv_reset, callback_group=services)
-        self.create_timer(0.5, self._tick, callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_timer(0.5, self._tick, callback_group=MutuallyExclusiveCallbackGroup(), clock=self._steady)
         self._last_status = ""
+
+    def _ros_seconds(self) -> float:
+        """The trigger clock: the node's ROS clock (sim time from /clock under use_sim_time), in seconds."""
+        return float(self.get_clock().now().nanoseconds) * 1e-9
 
     # ------------------------------------------------------------ parameters
     @staticmethod
@@ -89,6 +97,7 @@ class PanoImagerNode(Node):
 
     def _apply_config(self, cfg: NodeConfig) -> None:
         """A validated change of live parameters (node_params.LIVE): used from the next check / job on."""
+        cfg.output_dir = self.cfg.output_dir  # read-only; keep the folder expanded at start
         self.cfg = cfg
         self.core.cfg = cfg
         for topic in self.image_topics:
@@ -109,17 +118,18 @@ class PanoImagerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
     def _make_subscriptions(self) -> None:
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # timers that must not wait for /clock
         self.intake = FrameIntake(self.core, self.cfg.decode_queue, self.cfg.decode_threads)
         log = self.get_logger()
         self.image_topics = [ImageTopic(self, t, self.cfg, self.intake, self.core.counters, log.info, log.warning)
                              for t in self.cfg.image_topics]
-        self.create_timer(0.5, self._refresh_topics, callback_group=MutuallyExclusiveCallbackGroup())
-        status_type = _status_class(self.cfg.slam_status_type)
-        self.create_subscription(status_type, self.cfg.slam_status_topic, self._on_status, 10,
-                                 callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_timer(0.5, self._refresh_topics, MutuallyExclusiveCallbackGroup(), clock=self._steady)
+        self.status_topic = StatusTopic(self, self.cfg.slam_status_topic, _status_class(self.cfg.slam_status_type),
+                                        self.cfg.qos_status, self._on_status, log.info)
 
     def _refresh_topics(self) -> None:
-        for topic in self.image_topics:
+        topics: list[ImageTopic | StatusTopic] = [*self.image_topics, self.status_topic]
+        for topic in topics:
             try:
                 topic.refresh()
             except Exception as exc:  # noqa: BLE001 - a graph query failing must not stop the others
@@ -158,12 +168,13 @@ class PanoImagerNode(Node):
         status = self.core.status_dict()
         status["thinned"] = sum(t.thinner.thinned for t in self.image_topics)  # frames above max_frame_rate
         status["subscriptions"] = {t.topic: t.choice.text() for t in self.image_topics}
+        status["subscriptions"][self.status_topic.topic] = self.status_topic.text()
         self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
         diag = DiagnosticArray()
         diag.header.stamp = self.get_clock().now().to_msg()
         level = _diag_level(status["state"])
-        diag.status = [DiagnosticStatus(level=level, name="panoimager", message=status["state"],
-                                        hardware_id="panoimager",
+        name = self.get_fully_qualified_name()  # /robot1/panoimager: two instances never collide
+        diag.status = [DiagnosticStatus(level=level, name=name, message=status["state"], hardware_id=name,
                                         values=[KeyValue(key=k, value=str(v)) for k, v in sorted(status.items())])]
         self.pub_diag.publish(diag)
 

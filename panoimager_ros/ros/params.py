@@ -5,7 +5,9 @@ Every :class:`~panoimager_ros.ros.config.NodeConfig` field is one parameter, dec
 as description, integer/float ranges, and ``read_only`` unless the running node applies a
 change (:data:`LIVE`). A change to a live parameter goes through :func:`make_on_set`, which
 validates the whole resulting configuration (as at start) and answers ``successful=False``
-with the reason, or applies it.
+with the reason, or applies it. Parameters the node does not own (``use_sim_time``, handled by
+rclpy's time source; ``qos_overrides.*``, read-only in rclpy; any other a tool declares) are
+left to their owners: this callback accepts them and never fails on them.
 """
 
 from __future__ import annotations
@@ -20,7 +22,14 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 
 from panoimager_ros.core.config_tree import flatten
 from panoimager_ros.core.errors import ConfigError
-from panoimager_ros.ros.config import INT_RANGES, NodeConfig, check_pipeline_settings, field_comments, from_node_params
+from panoimager_ros.ros.config import (
+    INT_RANGES,
+    NodeConfig,
+    check_pipeline_settings,
+    field_comments,
+    from_node_params,
+    own_parameters,
+)
 
 # applied by the running node (at the next trigger check, or to the next job); all others are read-only
 LIVE = frozenset({
@@ -106,9 +115,13 @@ def make_on_set(node: Any, apply: Apply) -> Callable[[list[Any]], SetParametersR
     """An on-set-parameters callback: validate the whole new configuration, then ``apply`` it."""
 
     def on_set(params: list[Any]) -> SetParametersResult:
+        ours, others = own_parameters(p.name for p in params)
+        if not ours:  # use_sim_time, qos_overrides.*: not ours to refuse (their owners validate them)
+            return SetParametersResult(successful=True, reason="not a panoimager parameter: " + ", ".join(others))
         values = {k: node.get_parameter(k).value for k in flatten(NodeConfig())}
         for p in params:
-            values[p.name] = p.value
+            if p.name in values:
+                values[p.name] = p.value
         try:
             cfg = from_node_params(values)
             check_pipeline_settings(cfg)

@@ -85,12 +85,76 @@ def choose(infos: list[Any], current: Choice, cfg: NodeConfig) -> tuple[Choice, 
     if fixed is not None:
         return Choice(msg_type, *fixed), foreign
     matching = [i.qos_profile for i in ours if by_type[i.topic_type] is msg_type]
-    if not matching:
-        return Choice(msg_type, current.reliability, current.durability), foreign
-    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in matching)
-    latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in matching)
-    return Choice(msg_type, ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                  DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE), foreign
+    return Choice(msg_type, *match_qos(matching, (current.reliability, current.durability))), foreign
+
+
+QosPair = tuple[ReliabilityPolicy, DurabilityPolicy]
+
+
+def match_qos(profiles: list[Any], current: QosPair) -> QosPair:
+    """The (reliability, durability) that matches every publisher QoS in ``profiles``: reliable only
+    when they all are, transient local only when they all are; ``current`` when there is none.
+    """
+    if not profiles:
+        return current
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in profiles)
+    latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in profiles)
+    return (ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def type_name(msg_type: type) -> str:
+    """``std_msgs/msg/String`` for rclpy's ``std_msgs.msg.String`` (the graph's name of a type)."""
+    return f"{msg_type.__module__.split('.', 1)[0]}/msg/{msg_type.__name__}"
+
+
+class StatusTopic:
+    """The SLAM status subscription; with ``qos_status: auto`` its QoS follows the publishers (as an image
+    topic's does), so a best-effort status publisher matches. A switch creates the new subscription
+    before the old one goes (one refresh later); a status both deliver meanwhile arrives twice, which
+    the watchdog takes as the same state again.
+    """
+
+    def __init__(self, node: Any, topic: str, msg_type: type, kind: ImageQos, callback: Callable[[Any], None],
+                 log: Callable[[str], None]) -> None:
+        self.node, self.topic, self.msg_type, self.kind = node, topic, msg_type, kind
+        self.callback, self.log = callback, log
+        self.pair: QosPair = explicit_qos(kind) or (ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
+        self._retired: list[Any] = []
+        self.sub = self._subscribe(self.pair)
+        log(f"subscribed to {topic} as {msg_type.__name__}, {self.text()} (qos_status {kind.value})")
+
+    def text(self) -> str:
+        """The subscription's QoS in words."""
+        return f"{self.pair[0].name.lower()}, {self.pair[1].name.lower()}"
+
+    def _subscribe(self, pair: QosPair) -> Any:
+        qos = qos_profile_sensor_data if self.kind is ImageQos.SENSOR_DATA else QoSProfile(
+            depth=10, history=HistoryPolicy.KEEP_LAST, reliability=pair[0], durability=pair[1])
+        return self.node.create_subscription(self.msg_type, self.topic, self.callback, qos,
+                                             callback_group=MutuallyExclusiveCallbackGroup())
+
+    def refresh(self) -> None:
+        """Re-read the graph; switch the QoS when the publishers call for another (``auto`` only)."""
+        for old in self._retired:
+            self.node.destroy_subscription(old)
+        self._retired.clear()
+        if explicit_qos(self.kind) is not None:
+            return
+        infos = self.node.get_publishers_info_by_topic(self.node.resolve_topic_name(self.topic))
+        wanted = match_qos([i.qos_profile for i in infos if i.topic_type == type_name(self.msg_type)], self.pair)
+        if wanted == self.pair:
+            return
+        was, new_sub = self.text(), self._subscribe(wanted)
+        self._retired.append(self.sub)
+        self.sub, self.pair = new_sub, wanted
+        self.log(f"{self.topic}: switched to {self.text()} (was {was}; publishers: {len(infos)})")
+
+    def destroy(self) -> None:
+        """Destroy the subscriptions."""
+        for sub in [*self._retired, self.sub]:
+            self.node.destroy_subscription(sub)
+        self._retired.clear()
 
 
 class ImageTopic:

@@ -19,7 +19,10 @@ from panoimager_ros.ros.config import (
     field_comments,
     from_node_params,
     load_node_yaml,
+    own_parameters,
     prepare_output_dir,
+    resolve_output_dir,
+    root_topic,
 )
 
 REPO = Path(__file__).resolve().parents[2]
@@ -215,3 +218,35 @@ def test_pipeline_config_is_the_preset_with_the_node_settings():
     with pytest.raises(ConfigError) as info:  # validated at start, naming the parameter and the full key
         check_pipeline_settings(from_params({"pipeline_overrides": ["splat.iterations=0"]}))
     assert info.value.key == "pipeline_overrides" and "splat.iterations" in str(info.value)
+
+
+def test_output_dir_expands_ros_home_and_the_home_folder(monkeypatch, tmp_path):
+    monkeypatch.setenv("ROS_HOME", str(tmp_path / "rh"))
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert resolve_output_dir("$ROS_HOME/panoimager") == tmp_path / "rh" / "panoimager"
+    assert resolve_output_dir("${ROS_HOME}/x") == tmp_path / "rh" / "x"
+    assert resolve_output_dir("~/maps") == tmp_path / "home" / "maps"
+    monkeypatch.delenv("ROS_HOME")
+    assert resolve_output_dir(NodeConfig().output_dir) == tmp_path / "home" / ".ros" / "panoimager"  # rcl's default
+    monkeypatch.chdir(tmp_path)
+    assert resolve_output_dir("rel") == tmp_path / "rel"  # absolute: the log says where jobs go
+    assert prepare_output_dir("$ROS_HOME/made").is_dir() and (tmp_path / "home" / ".ros" / "made").is_dir()
+
+
+def test_default_topics_are_relative_and_the_yaml_applies_to_any_node():
+    cfg = NodeConfig()
+    assert not any(t.startswith("/") for t in [*cfg.image_topics, cfg.slam_status_topic])
+    assert root_topic("camera/pano/image_raw") == root_topic("/camera/pano/image_raw") == "/camera/pano/image_raw"
+    import yaml
+
+    assert list(yaml.safe_load(YAML.read_text())) == ["/**"]
+    assert load_node_yaml(YAML, node_name="any_name")["num_panoramas"] == NodeConfig().num_panoramas
+
+
+def test_parameters_the_node_does_not_own_are_told_apart():
+    assert own_parameters(["use_sim_time", "cooldown_s", "qos_overrides./x.depth"]) == (
+        ["cooldown_s"], ["use_sim_time", "qos_overrides./x.depth"])
+    with pytest.raises(ConfigError, match="use_sim_time.*not a parameter of the panoimager node"):
+        from_node_params({"use_sim_time": True})
+    with pytest.raises(ConfigError, match="qos_status.*best_effort"):
+        NodeConfig(qos_status="fast")

@@ -213,3 +213,90 @@ def test_bad_start_parameters_name_the_parameter(ros, tmp_path):
         assert node.cfg.compressed.value == "false" and (tmp_path / "new" / "dir").is_dir()
     finally:
         node.destroy_node()
+
+
+# ------------------------------------------------------------------ the SLAM status topic
+
+
+def test_match_qos_is_the_weakest_of_the_publishers() -> None:
+    from panoimager_ros.ros.topics import match_qos
+
+    rel, be = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
+    vol, tl = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
+    current = (rel, vol)
+    assert match_qos([], current) == current  # no publisher: keep what we have
+    assert match_qos([QoSProfile(depth=1, reliability=rel, durability=tl)], current) == (rel, tl)
+    mixed = [QoSProfile(depth=1, reliability=rel, durability=tl), QoSProfile(depth=1, reliability=be, durability=vol)]
+    assert match_qos(mixed, current) == (be, vol)  # the only QoS both publishers match
+
+
+def test_a_best_effort_slam_status_publisher_reaches_the_node(ros, make_node):
+    """qos_status auto: the subscription follows a best-effort publisher, whose LOST then counts."""
+    from std_msgs.msg import String
+
+    node = make_node("status_be", slam_status_topic="/status_be/slam")
+    status = node.status_topic
+    assert status.pair[0] == ReliabilityPolicy.RELIABLE  # before any publisher
+    pub = ros[2].create_publisher(String, "/status_be/slam", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+    assert wait(lambda: status.pair[0] == ReliabilityPolicy.BEST_EFFORT), status.text()
+    assert not node.core.slam_failed()
+    assert wait(lambda: pub.get_subscription_count() > 0)
+    assert wait(lambda: (pub.publish(String(data="LOST")), node.core.slam_failed())[1]), node.core.status_dict()
+    assert node.core.watchdog.last_state is not None
+
+
+def test_an_explicit_status_qos_stays_reliable(ros, make_node):
+    from std_msgs.msg import String
+
+    node = make_node("status_fixed", slam_status_topic="/status_fixed/slam", qos_status="reliable")
+    ros[2].create_publisher(String, "/status_fixed/slam", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+    assert wait(lambda: len(node.get_publishers_info_by_topic("/status_fixed/slam")) == 1)
+    time.sleep(1.0)  # two refreshes
+    assert node.status_topic.pair[0] == ReliabilityPolicy.RELIABLE
+
+
+# ------------------------------------------------------------------ time and parameters the node does not own
+
+
+def test_the_watchdog_runs_on_the_ros_clock_under_sim_time(ros, make_node):
+    """With use_sim_time the trigger clock is /clock: 6 s of sim time (well under a wall second) are
+    SLAM silence beyond slam_init_timeout 5 s; the same wall time without /clock moving is not."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image
+
+    node = make_node("simtime", image_topics=["/simtime/pano"], slam_status_topic="/simtime/slam",
+                     slam_init_timeout=5.0, use_sim_time=True)
+    clock_pub = ros[2].create_publisher(Clock, "/clock", 10)
+
+    def set_clock(sec: int) -> bool:
+        clock_pub.publish(Clock(clock=Time(sec=sec)))
+        return abs(node.core.clock() - sec) < 1e-6
+
+    assert wait(lambda: set_clock(100)), node.core.clock()
+    pub = ros[2].create_publisher(Image, "/simtime/pano", 10)
+    publish_when_matched(pub, frames(1))
+    assert wait(lambda: node.core.watchdog.first_panorama_t == 100.0), node.core.watchdog.first_panorama_t
+    time.sleep(1.0)
+    assert not node.core.slam_failed()  # a wall second later, sim time has not moved
+    assert wait(lambda: set_clock(106))
+    assert node.core.slam_failed()  # 6 sim seconds of silence since the first panorama
+
+
+def test_parameters_the_node_does_not_own_are_accepted_or_refused(make_node):
+    """use_sim_time toggled at run time takes effect; a qos_overrides.* parameter (declared by another
+    owner) is accepted; the node's own parameters are still validated in a mixed set. Never a KeyError."""
+    node = make_node("foreign_params")
+    wall = node.core.clock()
+    assert wall > 1e9  # the system clock (seconds since 1970)
+    [res] = node.set_parameters([Parameter("use_sim_time", value=True)])
+    assert res.successful, res.reason
+    assert node.core.clock() < 1e9  # sim time, no /clock yet on this topic-less domain (0 or the last /clock)
+    [res] = node.set_parameters([Parameter("use_sim_time", value=False)])
+    assert res.successful and node.core.clock() >= wall
+    node.declare_parameter("qos_overrides./foreign_params/x.reliability", "reliable")
+    [res] = node.set_parameters([Parameter("qos_overrides./foreign_params/x.reliability", value="best_effort")])
+    assert res.successful  # declared by someone else: not ours to refuse
+    res = node.set_parameters_atomically([Parameter("use_sim_time", value=True), Parameter("num_panoramas", value=9)])
+    assert not res.successful and "num_panoramas" in res.reason  # a mixed set: ours is still validated
+    assert node.core.cfg.num_panoramas == 4 and not node.get_parameter("use_sim_time").value  # atomic: neither
