@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test lint bench clean venv colcon-tools
 
 $(STAMP): requirements.txt requirements-dev.txt setup.py pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,13 +29,25 @@ venv: $(EXT_STAMP)
 demo: $(EXT_STAMP)
 	$(PY) -m panoimager_ros.demo -o $(DEMO_OUT)
 
+# colcon (requirements-colcon.txt) for test/test_colcon_build.py: `colcon build` of this package into a
+# temporary workspace and its installed node started. Installed beside the venv (pip --target), never into
+# it, so colcon's own setuptools and pytest plugins cannot change the project's environment.
+COLCON_TOOLS := .colcon-tools
+COLCON_STAMP := $(COLCON_TOOLS)/.installed
+$(COLCON_STAMP): requirements-colcon.txt $(STAMP)
+	rm -rf $(COLCON_TOOLS)
+	$(PY) -m pip install -q --target $(COLCON_TOOLS) -r requirements-colcon.txt
+	@touch $(COLCON_STAMP)
+
+colcon-tools: $(COLCON_STAMP)
+
 # The style and typing rules (pyproject.toml): ruff, then mypy (strict for core/, geometry/, io/).
 lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
 
 # pytest exits 5 when it collects no test: that is a broken suite, so say so and fail.
-test: $(EXT_STAMP) lint
+test: $(EXT_STAMP) $(COLCON_STAMP) lint
 	@$(PY) -m pytest -q test; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5) - failing"; fi; exit $$rc
 
@@ -43,4 +55,4 @@ bench: $(EXT_STAMP)
 	$(PY) -m panoimager_ros.cli bench -o bench_out
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) bench_out build *.egg-info .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(COLCON_TOOLS) $(DEMO_OUT) bench_out build *.egg-info .mypy_cache .ruff_cache

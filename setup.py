@@ -1,4 +1,5 @@
-"""ament_python package: builds with `colcon build` in a ROS 2 Jazzy workspace, and
+"""ament_python package: builds with `colcon build` in a ROS 2 Jazzy workspace (rosdep installs the
+package.xml keys from apt; rosbags and plyfile come from requirements-ros.txt, see the README's ROS 2 section), and
 installs with pip into a virtual environment (see README).
 """
 
@@ -16,7 +17,7 @@ setup(
                             "eval/lpips_weights/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
-        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}", ["package.xml", "LICENSE", "CHANGELOG.rst", "requirements-ros.txt"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
@@ -31,10 +32,11 @@ setup(
     },
     zip_safe=True,
     maintainer="PanoImager maintainers",
-    maintainer_email="panoimager@example.com",
+    maintainer_email="maintainers@panoimager.dev",
+    url="https://panoimager.dev",
     description="SfM-free panoramic mapping fallback for ROS 2 (PanoImager pipeline).",
     license="Apache-2.0",
-    tests_require=["pytest"],
+    license_files=["LICENSE"],
     entry_points={
         "console_scripts": [
             "panoimager = panoimager_ros.cli:main",

@@ -1,0 +1,111 @@
+"""``colcon build`` of this package into a fresh workspace, and the installed node started as a ROS user would:
+
+    source install/setup.bash && install/panoimager_ros/lib/panoimager_ros/panoimager_node --ros-args -r __ns:=/ci
+
+(the file ``ros2 run panoimager_ros panoimager_node`` runs).
+
+colcon comes from ``make colcon-tools`` (requirements-colcon.txt, into .colcon-tools/, never the project's
+venv); the test skips when it is absent. The built package must hold the three executables, package.xml,
+the config and launch files, be found through the ament index of the sourced workspace, and its node must
+come up in its namespace and stop cleanly on Ctrl-C. About 15 s on two cores.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+TOOLS = REPO / ".colcon-tools"
+BUILD_TIMEOUT_S = 300
+START_TIMEOUT_S = 60.0
+
+if not (TOOLS / "colcon_core").is_dir():
+    pytest.skip("colcon is not installed (make colcon-tools)", allow_module_level=True)
+pytest.importorskip("rclpy")
+
+
+def copy_sources(dest: Path) -> None:
+    """The package's tracked and untracked-but-not-ignored files (what a clone holds), into ``dest``."""
+    listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, capture_output=True,
+                            text=True, check=False)
+    if listed.returncode != 0:
+        shutil.copytree(REPO, dest, ignore=shutil.ignore_patterns(".git", ".venv", ".colcon-tools", "build",
+                                                                  "install", "log", "_cpp_build", "__pycache__"))
+        return
+    for rel in listed.stdout.splitlines():
+        src = REPO / rel
+        if src.is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+
+
+def clean_env(tmp: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "AMENT_", "COLCON_", "ROS_"))}
+    return dict(env, ROS_HOME=str(tmp / "ros_home"), ROS_DOMAIN_ID=str(random.randint(100, 200)),
+                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory) -> Path:
+    ws = tmp_path_factory.mktemp("colcon_ws")
+    copy_sources(ws / "src" / "panoimager_ros")
+    env = dict(clean_env(ws), PYTHONPATH=str(TOOLS))
+    done = subprocess.run([sys.executable, "-m", "colcon", "build", "--base-paths", "src"], cwd=ws, env=env,
+                          capture_output=True, text=True, timeout=BUILD_TIMEOUT_S, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return ws
+
+
+def sourced(ws: Path, command: str) -> list[str]:
+    return ["bash", "-c", f"source {ws / 'install' / 'setup.bash'} && {command}"]
+
+
+def test_colcon_build_installs_executables_config_and_launch(workspace) -> None:
+    prefix = workspace / "install" / "panoimager_ros"
+    for exe in ("panoimager", "panoimager_node", "panoimager_replay"):
+        assert os.access(prefix / "lib" / "panoimager_ros" / exe, os.X_OK), exe
+    share = prefix / "share" / "panoimager_ros"
+    for rel in ("package.xml", "LICENSE", "config/panoimager.yaml", "launch/panoimager.launch.py"):
+        assert (share / rel).is_file(), rel
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "panoimager_ros").is_file()
+    probe = ("python3 -c 'import panoimager_ros; from ament_index_python.packages import get_package_share_directory"
+             " as g; print(g(\"panoimager_ros\")); print(panoimager_ros.__file__)'")
+    out = subprocess.run(sourced(workspace, probe.replace("python3", sys.executable)), cwd=workspace, env=clean_env(workspace),
+                         capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 0, out.stderr
+    share_dir, module = out.stdout.split()
+    assert Path(share_dir) == share
+    assert Path(module).is_relative_to(prefix)  # the installed copy, not the source tree
+
+
+def test_the_installed_node_starts_in_its_namespace_and_stops_on_sigint(workspace) -> None:
+    log_path = workspace / "node.log"
+    cmd = f"exec {workspace}/install/panoimager_ros/lib/panoimager_ros/panoimager_node --ros-args -r __ns:=/ci -p trigger_policy:=manual"
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(sourced(workspace, cmd), cwd=workspace, env=clean_env(workspace), stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while "subscribed to slam/status" not in log_path.read_text() and time.monotonic() < deadline:
+            assert proc.poll() is None, log_path.read_text()
+            time.sleep(0.2)
+        text = log_path.read_text()
+        assert "subscribed to slam/status" in text, text
+        assert "[ci.panoimager]" in text  # the logger is named after the namespaced node
+        assert (workspace / "ros_home" / "panoimager").is_dir()  # output_dir's default, under $ROS_HOME
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(30) == 0, log_path.read_text()
+        assert "Traceback" not in log_path.read_text()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
