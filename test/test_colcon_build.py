@@ -1,13 +1,15 @@
 """``colcon build`` of this package into a fresh workspace, and the installed node started as a ROS user would:
 
-    source install/setup.bash && install/panoimager_ros/lib/panoimager_ros/panoimager_node --ros-args -r __ns:=/ci
+    source install/setup.bash && install/panoimager_ros/lib/panoimager_ros/panoimager_node \
+        --ros-args -r __ns:=/ci --params-file my_panoimager.yaml
 
 (the file ``ros2 run panoimager_ros panoimager_node`` runs).
 
 colcon comes from ``make colcon-tools`` (requirements-colcon.txt, into .colcon-tools/, never the project's
 venv); the test skips when it is absent. The built package must hold the three executables, package.xml,
-the config and launch files, be found through the ament index of the sourced workspace, and its node must
-come up in its namespace and stop cleanly on Ctrl-C. About 15 s on two cores.
+the config, RViz and launch files, be found through the ament index of the sourced workspace, and its node
+must come up in its namespace, read the installed parameter file (edited as a user would) and stop cleanly
+on Ctrl-C. About 25 s on two shared cores.
 """
 
 from __future__ import annotations
@@ -74,7 +76,8 @@ def test_colcon_build_installs_executables_config_and_launch(workspace) -> None:
     for exe in ("panoimager", "panoimager_node", "panoimager_replay"):
         assert os.access(prefix / "lib" / "panoimager_ros" / exe, os.X_OK), exe
     share = prefix / "share" / "panoimager_ros"
-    for rel in ("package.xml", "LICENSE", "config/panoimager.yaml", "launch/panoimager.launch.py"):
+    for rel in ("package.xml", "LICENSE", "CHANGELOG.rst", "config/panoimager.yaml", "config/panoimager.rviz",
+                "launch/panoimager.launch.py"):
         assert (share / rel).is_file(), rel
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "panoimager_ros").is_file()
     probe = ("python3 -c 'import panoimager_ros; from ament_index_python.packages import get_package_share_directory"
@@ -89,7 +92,13 @@ def test_colcon_build_installs_executables_config_and_launch(workspace) -> None:
 
 def test_the_installed_node_starts_in_its_namespace_and_stops_on_sigint(workspace) -> None:
     log_path = workspace / "node.log"
-    cmd = f"exec {workspace}/install/panoimager_ros/lib/panoimager_ros/panoimager_node --ros-args -r __ns:=/ci -p trigger_policy:=manual"
+    installed = workspace / "install" / "panoimager_ros" / "share" / "panoimager_ros" / "config" / "panoimager.yaml"
+    text = installed.read_text()
+    assert "num_panoramas: 4 " in text and 'trigger_policy: "on_failure"' in text
+    params = workspace / "my_panoimager.yaml"  # the installed file (keyed /**) with two values changed
+    params.write_text(text.replace("num_panoramas: 4 ", "num_panoramas: 5 ").replace('"on_failure"', '"manual"'))
+    cmd = (f"exec {workspace}/install/panoimager_ros/lib/panoimager_ros/panoimager_node --ros-args -r __ns:=/ci"
+           f" --params-file {params}")
     with open(log_path, "w") as log:
         proc = subprocess.Popen(sourced(workspace, cmd), cwd=workspace, env=clean_env(workspace), stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True)
@@ -101,6 +110,7 @@ def test_the_installed_node_starts_in_its_namespace_and_stops_on_sigint(workspac
         text = log_path.read_text()
         assert "subscribed to slam/status" in text, text
         assert "[ci.panoimager]" in text  # the logger is named after the namespaced node
+        assert "param num_panoramas = 5" in text and "param trigger_policy = 'manual'" in text  # the file is read
         assert (workspace / "ros_home" / "panoimager").is_dir()  # output_dir's default, under $ROS_HOME
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(30) == 0, log_path.read_text()
