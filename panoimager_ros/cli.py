@@ -23,6 +23,7 @@ from panoimager_ros.cli_checks import (
 from panoimager_ros.completion.config import CompletionKind
 from panoimager_ros.core.errors import CancelledError, InputError, PanoImagerError
 from panoimager_ros.core.presets import Preset
+from panoimager_ros.core.versions import check_versions
 from panoimager_ros.prior.kinds import PriorKind
 
 EXIT_INPUT = 2
@@ -198,6 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handlers = {"refine": cmd_refine, "render": cmd_render, "bench": cmd_bench}
     restore_signals = install_termination_handler()
     try:
+        check_versions()  # an unsupported NumPy/OpenCV/SciPy/PyTorch: one line, exit 2
         return handlers[args.command](args)
     except CancelledError as exc:
         print(f"panoimager: cancelled: {exc}", file=sys.stderr)

@@ -44,6 +44,7 @@ from msg_adapters.slam_status import SlamStatusType
 from panoimager_ros.core.config_tree import flatten
 from panoimager_ros.core.errors import PanoImagerError
 from panoimager_ros.core.types import CancelToken, Panorama
+from panoimager_ros.core.versions import UnsupportedVersionError, check_versions
 from panoimager_ros.ros.config import NodeConfig, check_pipeline_settings, prepare_output_dir, working_height
 from panoimager_ros.ros.intake import FrameIntake
 from panoimager_ros.ros.job import pipeline_job
@@ -253,7 +254,12 @@ def spin_until_shutdown(executor: MultiThreadedExecutor) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``panoimager_node``: spin until shutdown; one line on a bad parameter."""
+    """Entry point of ``panoimager_node``: spin until shutdown; one line on a bad parameter or version."""
+    try:
+        check_versions()
+    except UnsupportedVersionError as exc:
+        print(f"panoimager_node: error: {exc}", file=sys.stderr)
+        return 2
     rclpy.init(args=argv if argv is not None else sys.argv)
     node: PanoImagerNode | None = None
     try:
