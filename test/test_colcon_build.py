@@ -90,8 +90,28 @@ def test_colcon_build_installs_executables_config_and_launch(workspace) -> None:
     assert Path(module).is_relative_to(prefix)  # the installed copy, not the source tree
 
 
+def rasterizer_cache(ws: Path) -> tuple[dict[str, str], str]:
+    """The node's environment and the rasterizer its start line must name.
+
+    An installed package has no in-tree C++ build: the node looks in $XDG_CACHE_HOME/panoimager/cpp and
+    compiles there on first start. The compile (about a minute) is the Makefile's: where it built, its
+    library is put in the test's cache (the node must find and load it there); else building is off.
+    """
+    env = dict(clean_env(ws), XDG_CACHE_HOME=str(ws / "xdg_cache"))
+    from panoimager_ros.splat import build_ext
+
+    library = build_ext.library_path()
+    if not library.is_file():
+        return dict(env, PANOIMAGER_BUILD_CPP="0"), "rasterizer: PyTorch reference fallback"
+    cache = ws / "xdg_cache" / "panoimager" / "cpp"
+    cache.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(library, cache / library.name)
+    return env, f"rasterizer: C++ kernels (CPU) ({cache / library.name})"
+
+
 def test_the_installed_node_starts_in_its_namespace_and_stops_on_sigint(workspace) -> None:
     log_path = workspace / "node.log"
+    env, rasterizer = rasterizer_cache(workspace)
     installed = workspace / "install" / "panoimager_ros" / "share" / "panoimager_ros" / "config" / "panoimager.yaml"
     text = installed.read_text()
     assert "num_panoramas: 4 " in text and 'trigger_policy: "on_failure"' in text
@@ -100,17 +120,18 @@ def test_the_installed_node_starts_in_its_namespace_and_stops_on_sigint(workspac
     cmd = (f"exec {workspace}/install/panoimager_ros/lib/panoimager_ros/panoimager_node --ros-args -r __ns:=/ci"
            f" --params-file {params}")
     with open(log_path, "w") as log:
-        proc = subprocess.Popen(sourced(workspace, cmd), cwd=workspace, env=clean_env(workspace), stdout=log,
+        proc = subprocess.Popen(sourced(workspace, cmd), cwd=workspace, env=env, stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True)
     try:
         deadline = time.monotonic() + START_TIMEOUT_S
-        while "subscribed to slam/status" not in log_path.read_text() and time.monotonic() < deadline:
+        while "rasterizer: " not in log_path.read_text() and time.monotonic() < deadline:
             assert proc.poll() is None, log_path.read_text()
             time.sleep(0.2)
         text = log_path.read_text()
         assert "subscribed to slam/status" in text, text
         assert "[ci.panoimager]" in text  # the logger is named after the namespaced node
         assert "param num_panoramas = 5" in text and "param trigger_policy = 'manual'" in text  # the file is read
+        assert text.count("rasterizer: ") == 1 and rasterizer in text, text  # one line: which rasterizer runs
         assert (workspace / "ros_home" / "panoimager").is_dir()  # output_dir's default, under $ROS_HOME
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(30) == 0, log_path.read_text()

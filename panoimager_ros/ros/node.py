@@ -52,6 +52,7 @@ from panoimager_ros.ros.job_process import run_in_process
 from panoimager_ros.ros.logic import JobOutcome, NodeCore
 from panoimager_ros.ros.params import declare, make_on_set
 from panoimager_ros.ros.topics import ImageTopic, StatusTopic
+from panoimager_ros.splat.build_ext import ensure_built
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
@@ -264,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     node: PanoImagerNode | None = None
     try:
         node = PanoImagerNode()
+        node.get_logger().info(ensure_built(node.get_logger().info).line())  # C++ or the PyTorch fallback
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         freeze_startup_objects()

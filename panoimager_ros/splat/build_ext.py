@@ -4,6 +4,11 @@
 
 Compiles the ``csrc/`` SOURCES with ``torch.utils.cpp_extension.load`` (ninja, ``-O3 -fopenmp``) into the
 git-ignored ``panoimager_ros/splat/_cpp_build/`` and prints where the library went.
+
+An installed package (``colcon build``, an apt install) has no in-tree build: :func:`ensure_built` (called once
+when ``panoimager_node`` starts) compiles it on first use into the user's cache,
+``$XDG_CACHE_HOME/panoimager/cpp`` (``~/.cache/panoimager/cpp``), unless ``PANOIMAGER_BUILD_CPP=0``, and
+says in one line which rasterizer runs. A library is looked for in the tree first, then in the cache.
 The module name carries a hash of the sources, flags and torch version, so a stale build is
 never loaded (see :func:`panoimager_ros.splat.rasterize_cpp.load_extension`). A failed build
 prints why and still exits 0: the rasterizer then falls back to the PyTorch reference.
@@ -15,6 +20,9 @@ import argparse
 import hashlib
 import os
 import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
@@ -28,6 +36,7 @@ HEADERS = ("kernels.h", "composite_common.h")  # included headers (part of the h
 CFLAGS = ("-O3", "-fopenmp", "-fno-math-errno")  # compiler flags (no errno: sqrt vectorises; results unchanged)
 LDFLAGS = ("-fopenmp",)  # linker flags
 NAME_PREFIX = "panoimager_splat_cpp"  # Python module name prefix; the hash follows
+BUILD_ENV = "PANOIMAGER_BUILD_CPP"  # "0": never compile on first use (the PyTorch reference runs)
 
 
 def extension_name() -> str:
@@ -43,8 +52,19 @@ def extension_name() -> str:
 
 
 def library_path() -> Path:
-    """Where the built extension of the current sources lies (it may not exist)."""
+    """Where ``make``/this module build the extension of the current sources in the tree (it may not exist)."""
     return BUILD_DIR / f"{extension_name()}.so"
+
+
+def cache_dir() -> Path:
+    """The first-use build folder of an installed package: ``$XDG_CACHE_HOME/panoimager/cpp``."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "panoimager" / "cpp"
+
+
+def find_library() -> Path | None:
+    """The built extension of the current sources: in the tree, else in the cache; None when neither has it."""
+    name = f"{extension_name()}.so"
+    return next((d / name for d in (BUILD_DIR, cache_dir()) if (d / name).is_file()), None)
 
 
 def _ninja_on_path() -> None:
@@ -55,21 +75,71 @@ def _ninja_on_path() -> None:
         os.environ["PATH"] = bin_dir + os.pathsep + path
 
 
-def build(verbose: bool = False) -> ModuleType:
-    """Compile (or reuse an up-to-date build of) the extension and return the loaded module."""
+def build(verbose: bool = False, build_dir: Path = BUILD_DIR) -> ModuleType:
+    """Compile (or reuse an up-to-date build of) the extension into ``build_dir`` and return the loaded module."""
     from torch.utils import cpp_extension
 
     _ninja_on_path()
     os.environ.setdefault("MAX_JOBS", "2")
-    BUILD_DIR.mkdir(parents=True, exist_ok=True)
+    build_dir.mkdir(parents=True, exist_ok=True)
     return cpp_extension.load(
         name=extension_name(),
         sources=[str(CSRC_DIR / s) for s in SOURCES],
         extra_cflags=list(CFLAGS),
         extra_ldflags=list(LDFLAGS),
-        build_directory=str(BUILD_DIR),
+        build_directory=str(build_dir),
         verbose=verbose,
     )
+
+
+@dataclass(frozen=True)
+class Rasterizer:
+    """Which CPU rasterizer the fit runs, and why, as the node's start line says it."""
+
+    cpp: bool
+    detail: str
+
+    def line(self) -> str:
+        """``rasterizer: C++ kernels (CPU) (<library>)`` or ``rasterizer: PyTorch reference fallback ... (<why>)``."""
+        name = "C++ kernels (CPU)" if self.cpp else "PyTorch reference fallback (CPU, slower)"
+        return f"rasterizer: {name} ({self.detail})"
+
+
+def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None = None) -> Rasterizer:
+    """Find the C++ extension, or build it into :func:`cache_dir` (first use); say which rasterizer runs.
+
+    Args:
+        log: where the one progress line goes while compiling (about a minute, once per torch version).
+        build_missing: compile when no build exists; default: unless ``PANOIMAGER_BUILD_CPP=0``.
+    """
+    from panoimager_ros.splat import rasterize_cpp
+
+    found = find_library()
+    if found is not None and rasterize_cpp.available():
+        return Rasterizer(True, str(found))
+    if found is not None:
+        return Rasterizer(False, f"{found} does not load with torch {_torch_version()}")
+    if build_missing is None:
+        build_missing = os.environ.get(BUILD_ENV, "1") != "0"
+    if not build_missing:
+        return Rasterizer(False, f"no C++ build for torch {_torch_version()}; {BUILD_ENV}=0")
+    target = cache_dir()
+    log(f"building the C++ rasterizer into {target} (first start with torch {_torch_version()}, about a minute)")
+    start = time.monotonic()
+    try:
+        build(build_dir=target)
+    except Exception as exc:  # noqa: BLE001 - any build failure (no compiler, no ninja, ...) means the reference
+        return Rasterizer(False, f"the C++ build failed: {' '.join(str(exc).split())[:300]}")
+    rasterize_cpp.load_extension.cache_clear()
+    if not rasterize_cpp.available():
+        return Rasterizer(False, f"the C++ build in {target} does not load")
+    return Rasterizer(True, f"{find_library()}, built in {time.monotonic() - start:.0f} s")
+
+
+def _torch_version() -> str:
+    import torch
+
+    return str(torch.__version__)
 
 
 def _remove_stale_builds() -> None:

@@ -15,8 +15,9 @@ stop position (both saved by the forward), recovering ``T_i = T_{i+1} / (1 - a_i
 ``dL/da_i = T_i g_i - sum_{k>i} w_k g_k / (1 - a_i)`` with ``g_i = dL/dw_i``.
 
 The kernel is compiled once by ``python -m panoimager_ros.splat.build_ext`` (the Makefile's
-venv step); :func:`available` is False when no build of the current sources exists, and the
-rasterizer's AUTO then uses the reference.
+venv step), or on the installed node's first start into the user's cache (``build_ext.ensure_built``);
+:func:`available` is False when no build of the current sources exists, and the rasterizer's AUTO then
+uses the reference.
 """
 
 from __future__ import annotations
@@ -51,9 +52,9 @@ from panoimager_ros.splat.rasterize_ref import (
 
 @functools.lru_cache(maxsize=1)
 def load_extension() -> ModuleType | None:
-    """The built kernel of the current sources, or None (never compiles: see build_ext)."""
-    path = build_ext.library_path()
-    if not path.is_file():
+    """The built kernel of the current sources (in the tree or the cache), or None (never compiles: see build_ext)."""
+    path = build_ext.find_library()
+    if path is None:
         return None
     try:
         spec = importlib.util.spec_from_file_location(build_ext.extension_name(), path)
@@ -74,7 +75,7 @@ def available() -> bool:
 def _kernel() -> ModuleType:
     ext = load_extension()
     if ext is None:
-        raise BackendUnavailableError("cpp", f"no build at {build_ext.library_path()}; "
+        raise BackendUnavailableError("cpp", f"no build at {build_ext.library_path()} or in {build_ext.cache_dir()}; "
                                              "run `python -m panoimager_ros.splat.build_ext`")
     return ext
 
