@@ -33,6 +33,10 @@
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-torch</exec_depend>
+  <!-- the node compiles its C++ rasterizer on first start (into ~/.cache/panoimager/cpp) with torch's
+       cpp_extension: ninja and the Python headers (g++ comes with any ROS 2 development install) -->
+  <exec_depend>ninja-build</exec_depend>
+  <exec_depend>python3-dev</exec_depend>
   <!-- rosbags and plyfile have no apt package and no rosdep rule but pip's: they are not keys here.
        They go into a virtual environment made with venv's system-site-packages option (so it
        sees apt's numpy, OpenCV, SciPy, torch and rclpy) and marked with COLCON_IGNORE, from

@@ -17,6 +17,10 @@ ros_packages:
   std_srvs: 5.3.8-1
 rosdistro_commit: 8468e88ccd523427f9131e39d2af0938f1c298b2
 system:
+  ninja-build:
+  - ninja-build
+  python3-dev:
+  - python3-dev
   python3-numpy:
   - python3-numpy
   python3-opencv:
