@@ -37,6 +37,7 @@ CFLAGS = ("-O3", "-fopenmp", "-fno-math-errno")  # compiler flags (no errno: sqr
 LDFLAGS = ("-fopenmp",)  # linker flags
 NAME_PREFIX = "panoimager_splat_cpp"  # Python module name prefix; the hash follows
 BUILD_ENV = "PANOIMAGER_BUILD_CPP"  # "0": never compile on first use (the PyTorch reference runs)
+STALE_LOCK_S = 900.0  # a build lock older than this is a killed build's (a build takes about a minute)
 
 
 def extension_name() -> str:
@@ -124,6 +125,9 @@ def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None 
     if not build_missing:
         return Rasterizer(False, f"no C++ build for torch {_torch_version()}; {BUILD_ENV}=0")
     target = cache_dir()
+    busy = _held_lock(target)
+    if busy is not None:
+        return Rasterizer(False, f"another process is building the C++ rasterizer ({busy} exists)")
     log(f"building the C++ rasterizer into {target} (first start with torch {_torch_version()}, about a minute)")
     start = time.monotonic()
     try:
@@ -134,6 +138,23 @@ def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None 
     if not rasterize_cpp.available():
         return Rasterizer(False, f"the C++ build in {target} does not load")
     return Rasterizer(True, f"{find_library()}, built in {time.monotonic() - start:.0f} s")
+
+
+def _held_lock(build_dir: Path) -> Path | None:
+    """The torch build lock in ``build_dir`` when another build holds it; a stale one (a killed build) is removed.
+
+    cpp_extension waits for as long as its ``lock`` file exists, so a build killed mid-way would make every
+    later start wait forever.
+    """
+    lock = build_dir / "lock"
+    try:
+        age = time.time() - lock.stat().st_mtime
+    except FileNotFoundError:
+        return None
+    if age > STALE_LOCK_S:
+        lock.unlink(missing_ok=True)
+        return None
+    return lock
 
 
 def _torch_version() -> str:

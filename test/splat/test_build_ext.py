@@ -3,7 +3,9 @@ of an installed package, and the one line saying which rasterizer runs."""
 
 from __future__ import annotations
 
+import os
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -96,3 +98,19 @@ def test_the_in_tree_build_is_used_without_building() -> None:
     logged: list[str] = []
     found = build_ext.ensure_built(logged.append, build_missing=False)
     assert found.cpp and found.detail == str(TREE_LIBRARY) and logged == []
+
+
+def test_a_build_in_progress_is_not_joined_and_a_stale_lock_is_removed(no_builds, monkeypatch) -> None:
+    """torch waits while its lock file exists: a killed build's lock must not hang every later start."""
+    _, cache = no_builds
+    cache.mkdir(parents=True)
+    lock = cache / "lock"
+    lock.write_text("")
+    started: list[Path] = []
+    monkeypatch.setattr(build_ext, "build", lambda verbose=False, build_dir=cache: started.append(build_dir))
+    found = build_ext.ensure_built(lambda _: None)
+    assert not found.cpp and "another process is building" in found.line() and started == []
+    old = time.time() - build_ext.STALE_LOCK_S - 60
+    os.utime(lock, (old, old))
+    build_ext.ensure_built(lambda _: None)
+    assert not lock.exists() and started == [cache]
