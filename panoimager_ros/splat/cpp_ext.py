@@ -15,9 +15,9 @@ from panoimager_ros.splat import build_ext
 
 @functools.lru_cache(maxsize=1)
 def load_extension() -> ModuleType | None:
-    """The built kernel of the current sources, or None (never compiles: see build_ext)."""
-    path = build_ext.library_path()
-    if not path.is_file():
+    """The built kernel of the current sources (in the tree or the cache), or None (never compiles: see build_ext)."""
+    path = build_ext.find_library()
+    if path is None:
         return None
     try:
         spec = importlib.util.spec_from_file_location(build_ext.extension_name(), path)
