@@ -52,7 +52,7 @@ from panoimager_ros.ros.job_process import run_in_process
 from panoimager_ros.ros.logic import JobOutcome, NodeCore
 from panoimager_ros.ros.params import declare, make_on_set
 from panoimager_ros.ros.topics import ImageTopic, StatusTopic
-from panoimager_ros.splat.build_ext import ensure_built
+from panoimager_ros.splat.cpp_ext import ensure_built
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)

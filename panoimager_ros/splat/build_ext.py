@@ -10,7 +10,7 @@ when ``panoimager_node`` starts) compiles it on first use into the user's cache,
 ``$XDG_CACHE_HOME/panoimager/cpp`` (``~/.cache/panoimager/cpp``), unless ``PANOIMAGER_BUILD_CPP=0``, and
 says in one line which rasterizer runs. A library is looked for in the tree first, then in the cache.
 The module name carries a hash of the sources, flags and torch version, so a stale build is
-never loaded (see :func:`panoimager_ros.splat.rasterize_cpp.load_extension`). A failed build
+never loaded (see :func:`panoimager_ros.splat.cpp_ext.load_extension`). A failed build
 prints why and still exits 0: the rasterizer then falls back to the PyTorch reference.
 """
 
@@ -21,8 +21,6 @@ import hashlib
 import os
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
@@ -93,54 +91,7 @@ def build(verbose: bool = False, build_dir: Path = BUILD_DIR) -> ModuleType:
     )
 
 
-@dataclass(frozen=True)
-class Rasterizer:
-    """Which CPU rasterizer the fit runs, and why, as the node's start line says it."""
-
-    cpp: bool
-    detail: str
-
-    def line(self) -> str:
-        """``rasterizer: C++ kernels (CPU) (<library>)`` or ``rasterizer: PyTorch reference fallback ... (<why>)``."""
-        name = "C++ kernels (CPU)" if self.cpp else "PyTorch reference fallback (CPU, slower)"
-        return f"rasterizer: {name} ({self.detail})"
-
-
-def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None = None) -> Rasterizer:
-    """Find the C++ extension, or build it into :func:`cache_dir` (first use); say which rasterizer runs.
-
-    Args:
-        log: where the one progress line goes while compiling (about a minute, once per torch version).
-        build_missing: compile when no build exists; default: unless ``PANOIMAGER_BUILD_CPP=0``.
-    """
-    from panoimager_ros.splat import rasterize_cpp
-
-    found = find_library()
-    if found is not None and rasterize_cpp.available():
-        return Rasterizer(True, str(found))
-    if found is not None:
-        return Rasterizer(False, f"{found} does not load with torch {_torch_version()}")
-    if build_missing is None:
-        build_missing = os.environ.get(BUILD_ENV, "1") != "0"
-    if not build_missing:
-        return Rasterizer(False, f"no C++ build for torch {_torch_version()}; {BUILD_ENV}=0")
-    target = cache_dir()
-    busy = _held_lock(target)
-    if busy is not None:
-        return Rasterizer(False, f"another process is building the C++ rasterizer ({busy} exists)")
-    log(f"building the C++ rasterizer into {target} (first start with torch {_torch_version()}, about a minute)")
-    start = time.monotonic()
-    try:
-        build(build_dir=target)
-    except Exception as exc:  # noqa: BLE001 - any build failure (no compiler, no ninja, ...) means the reference
-        return Rasterizer(False, f"the C++ build failed: {' '.join(str(exc).split())[:300]}")
-    rasterize_cpp.load_extension.cache_clear()
-    if not rasterize_cpp.available():
-        return Rasterizer(False, f"the C++ build in {target} does not load")
-    return Rasterizer(True, f"{find_library()}, built in {time.monotonic() - start:.0f} s")
-
-
-def _held_lock(build_dir: Path) -> Path | None:
+def held_lock(build_dir: Path) -> Path | None:
     """The torch build lock in ``build_dir`` when another build holds it; a stale one (a killed build) is removed.
 
     cpp_extension waits for as long as its ``lock`` file exists, so a build killed mid-way would make every
@@ -157,7 +108,8 @@ def _held_lock(build_dir: Path) -> Path | None:
     return lock
 
 
-def _torch_version() -> str:
+def torch_version() -> str:
+    """The installed torch's version (the build is per torch version)."""
     import torch
 
     return str(torch.__version__)

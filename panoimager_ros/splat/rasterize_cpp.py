@@ -15,7 +15,7 @@ stop position (both saved by the forward), recovering ``T_i = T_{i+1} / (1 - a_i
 ``dL/da_i = T_i g_i - sum_{k>i} w_k g_k / (1 - a_i)`` with ``g_i = dL/dw_i``.
 
 The kernel is compiled once by ``python -m panoimager_ros.splat.build_ext`` (the Makefile's
-venv step), or on the installed node's first start into the user's cache (``build_ext.ensure_built``);
+venv step), or on the installed node's first start into the user's cache (``cpp_ext.ensure_built``);
 :func:`available` is False when no build of the current sources exists, and the rasterizer's AUTO then
 uses the reference.
 """

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from panoimager_ros.splat import build_ext, rasterize_cpp
+from panoimager_ros.splat import build_ext, cpp_ext, rasterize_cpp
 
 TREE_LIBRARY = build_ext.library_path()  # the Makefile's in-tree build, before any monkeypatch
 
@@ -52,7 +52,7 @@ def test_find_library_looks_in_the_tree_then_the_cache(no_builds) -> None:
 def test_without_a_build_and_with_building_off_the_fallback_is_named(no_builds, monkeypatch) -> None:
     monkeypatch.setenv(build_ext.BUILD_ENV, "0")
     logged: list[str] = []
-    found = build_ext.ensure_built(logged.append)
+    found = cpp_ext.ensure_built(logged.append)
     assert not found.cpp and logged == []
     assert found.line().startswith("rasterizer: PyTorch reference fallback") and "PANOIMAGER_BUILD_CPP=0" in found.line()
     assert not rasterize_cpp.available()
@@ -66,7 +66,7 @@ def test_a_failed_first_use_build_falls_back_and_says_why(no_builds, monkeypatch
 
     monkeypatch.setattr(build_ext, "build", no_compiler)
     logged: list[str] = []
-    found = build_ext.ensure_built(logged.append)
+    found = cpp_ext.ensure_built(logged.append)
     assert not found.cpp and "the C++ build failed: Ninja is required" in found.line()
     assert len(logged) == 1 and str(cache) in logged[0]  # the one progress line names where it builds
 
@@ -84,11 +84,11 @@ def test_a_first_use_build_lands_in_the_cache_and_is_loaded_from_there(no_builds
 
     monkeypatch.setattr(build_ext, "build", copy_build)
     assert not rasterize_cpp.available()  # nothing in the tree or the cache yet (and that answer is cached)
-    found = build_ext.ensure_built(lambda _: None)
+    found = cpp_ext.ensure_built(lambda _: None)
     assert built_into == [cache] and found.cpp, found.line()
     assert found.line().startswith("rasterizer: C++ kernels") and str(cache) in found.line()
     assert rasterize_cpp.available() and build_ext.find_library() == cache / TREE_LIBRARY.name
-    again = build_ext.ensure_built(lambda _: None)  # the next start finds it: no second build
+    again = cpp_ext.ensure_built(lambda _: None)  # the next start finds it: no second build
     assert again.cpp and built_into == [cache]
 
 
@@ -96,7 +96,7 @@ def test_a_first_use_build_lands_in_the_cache_and_is_loaded_from_there(no_builds
 def test_the_in_tree_build_is_used_without_building() -> None:
     rasterize_cpp.load_extension.cache_clear()
     logged: list[str] = []
-    found = build_ext.ensure_built(logged.append, build_missing=False)
+    found = cpp_ext.ensure_built(logged.append, build_missing=False)
     assert found.cpp and found.detail == str(TREE_LIBRARY) and logged == []
 
 
@@ -108,9 +108,9 @@ def test_a_build_in_progress_is_not_joined_and_a_stale_lock_is_removed(no_builds
     lock.write_text("")
     started: list[Path] = []
     monkeypatch.setattr(build_ext, "build", lambda verbose=False, build_dir=cache: started.append(build_dir))
-    found = build_ext.ensure_built(lambda _: None)
+    found = cpp_ext.ensure_built(lambda _: None)
     assert not found.cpp and "another process is building" in found.line() and started == []
     old = time.time() - build_ext.STALE_LOCK_S - 60
     os.utime(lock, (old, old))
-    build_ext.ensure_built(lambda _: None)
+    cpp_ext.ensure_built(lambda _: None)
     assert not lock.exists() and started == [cache]
