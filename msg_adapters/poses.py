@@ -21,6 +21,7 @@ from msg_adapters.errors import MessageError
 __all__ = [
     "PoseFrame", "matrix_to_pose", "matrix_to_pose_stamped", "matrices_to_pose_array", "matrices_to_path",
     "pose_msg_to_matrix", "pose_array_to_matrices", "path_to_matrices",
+    "matrix_to_transform_stamped", "transforms_to_tf_message", "transform_msg_to_matrix",
     "seconds_to_stamp", "ns_to_stamp", "stamp_to_seconds", "stamp_to_ns",
 ]
 
@@ -110,3 +111,39 @@ def path_to_matrices(msg: Any, frame: PoseFrame = PoseFrame.OPTICAL) -> tuple[li
     """nav_msgs/Path -> (world_from_cam list (4, 4) OPTICAL, stamps in seconds)."""
     mats = [pose_msg_to_matrix(ps, frame) for ps in msg.poses]
     return mats, [stamp_to_seconds(ps.header.stamp) for ps in msg.poses]
+
+
+def matrix_to_transform_stamped(parent_from_child: np.ndarray, parent_frame: str, child_frame: str,
+                                stamp: float | Any = 0.0, msg_cls: type | None = None) -> Any:
+    """A rigid (4, 4) ``parent_from_child`` -> geometry_msgs/TransformStamped (the TF ``parent -> child``).
+
+    TF's transform from ``parent`` to ``child`` is the child frame's pose in the parent: it maps
+    child coordinates into parent ones, as ``parent_from_child`` does. No camera convention applies.
+    """
+    m = _check_pose(parent_from_child, "parent_from_child")
+    cls = msg_cls if msg_cls is not None else resolve_class("geometry_msgs/msg/TransformStamped")
+    tf_cls = resolve_class("geometry_msgs/msg/Transform", cls)
+    vec_cls = resolve_class("geometry_msgs/msg/Vector3", cls)
+    quat_cls = resolve_class("geometry_msgs/msg/Quaternion", cls)
+    x, y, z, w = (float(v) for v in rot.matrix_to_quat_xyzw(m[:3, :3]))
+    t = m[:3, 3]
+    transform = tf_cls(translation=vec_cls(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+                       rotation=quat_cls(x=x, y=y, z=z, w=w))
+    return cls(header=make_header(stamp, parent_frame, cls), child_frame_id=str(child_frame), transform=transform)
+
+
+def transforms_to_tf_message(transforms: Sequence[Any], msg_cls: type | None = None) -> Any:
+    """TransformStamped messages -> tf2_msgs/TFMessage (what ``/tf`` and ``/tf_static`` carry)."""
+    cls = msg_cls if msg_cls is not None else resolve_class("tf2_msgs/msg/TFMessage")
+    return cls(transforms=list(transforms))
+
+
+def transform_msg_to_matrix(msg: Any) -> np.ndarray:
+    """geometry_msgs/TransformStamped or Transform -> rigid (4, 4) ``parent_from_child``."""
+    tf = msg.transform if hasattr(msg, "transform") else msg
+    q = tf.rotation
+    q_xyzw = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+    if not np.isfinite(q_xyzw).all() or np.linalg.norm(q_xyzw) < 1e-9:
+        raise MessageError("transform rotation", f"a finite non-zero quaternion (x, y, z, w), got {q_xyzw.tolist()}")
+    t = tf.translation
+    return rot.make_pose(rot.quat_xyzw_to_matrix(q_xyzw), np.array([t.x, t.y, t.z]))

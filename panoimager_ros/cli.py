@@ -48,6 +48,8 @@ def _refine_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--completion", choices=COMPLETIONS)
     p.add_argument("--num-panoramas", type=int, help="keyframes to select (3-6, default 4)")
     p.add_argument("--write-bag", action="store_true", help="also write results.mcap (cloud, poses, renders)")
+    p.add_argument("--odom-topic", help="bag topic of the robot's nav_msgs/Odometry: metric scale and gravity "
+                                        "for the map (see frames.* config keys)")
 
 
 def _render_parser(sub: argparse._SubParsersAction) -> None:
@@ -110,6 +112,11 @@ def cmd_refine(args: argparse.Namespace) -> int:
     out = check_refine_output(args.output, [args.input], args.force)  # before any work: never lose a user's files
     ensure_writable_dir(out.parent, "output directory")
     frames = read_frames(args.input, args.image_topic)
+    odometry = None
+    if args.odom_topic:
+        from panoimager_ros.io.odometry import read_odometry
+
+        odometry = read_odometry(args.input, args.odom_topic)  # before the pipeline: a bad topic fails at once
     if len(frames) < 2:
         raise InputError(args.input, f"need at least 2 usable 2:1 frames, found {len(frames)}")
     picked = select_keyframes([f.image for f in frames], cfg.num_panoramas)
@@ -123,11 +130,12 @@ def cmd_refine(args: argparse.Namespace) -> int:
         path = write_failure_report(out, exc, {"input": str(args.input), "keyframe_indices": picked})
         print(f"panoimager: failure report in {path}", file=sys.stderr)
         raise
-    paths = write_outputs(result, cfg, out, {"input": str(args.input), "keyframe_indices": picked}, force=args.force)
+    paths = write_outputs(result, cfg, out, {"input": str(args.input), "keyframe_indices": picked}, force=args.force,
+                          odometry=odometry)
     if cfg.output.write_bag:
         from panoimager_ros.io.results_bag import write_results_bag
 
-        write_results_bag(result, cfg, out / "results.mcap")
+        write_results_bag(result, cfg, out / "results.mcap", odometry=odometry)
     n = result.fit.model.num_gaussians
     total = sum(result.timings.values())
     print(f"outputs in {paths.root}")

@@ -21,6 +21,7 @@ from typing import Any
 from panoimager_ros.completion.config import CompletionConfig, CompletionKind
 from panoimager_ros.core.config_tree import apply_dict, apply_overrides, revalidate
 from panoimager_ros.core.errors import ConfigError
+from panoimager_ros.core.map_frame import FramesConfig
 from panoimager_ros.core.presets import PRESET_OVERRIDES, Preset, parse_preset
 from panoimager_ros.core.selfcheck import SelfCheckConfig
 from panoimager_ros.geometry.charts import ChartConfig
@@ -58,6 +59,7 @@ class PipelineConfig:
     output: OutputConfig = field(default_factory=OutputConfig)  # what is written
     regime: RegimeConfig = field(default_factory=RegimeConfig)  # motion-regime label (prior/regime.py)
     selfcheck: SelfCheckConfig = field(default_factory=SelfCheckConfig)  # re-render check after the fit (selfcheck.py)
+    frames: FramesConfig = field(default_factory=FramesConfig)  # the outputs' z-up map frame and its scale (map_frame.py)
 
     def __post_init__(self) -> None:
         revalidate(self)  # the whole tree, errors keyed by full dotted paths

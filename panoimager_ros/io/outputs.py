@@ -2,9 +2,9 @@
 
 ``OUT`` holds:
   * ``poses.tum`` — one line per selected panorama, ``timestamp tx ty tz qx qy qz qw``: the
-    world_from_camera pose of the panorama's optical frame (ERP convention of geometry/erp.py),
-    in the reconstruction's world frame (the first panorama, unless the prior says otherwise);
-  * ``gaussians.ply`` (INRIA 3DGS layout) and ``cloud.ply`` (xyz + uint8 rgb);
+    map_from_camera pose of the panorama camera's REP-103 body frame (x forward, y left, z up;
+    the header says ``# camera_frame: body_rep103``) in the z-up map frame (core/map_frame.py);
+  * ``gaussians.ply`` (INRIA 3DGS layout) and ``cloud.ply`` (xyz + uint8 rgb), in the same map frame;
   * ``renders/`` — an ERP render at each selected pose beside its input (``render_NNN.png``);
   * ``completed/`` — the completion stage's panoramas, for inspection;
   * ``report.json`` — config, timings, counts, reliability, degeneracy flags, warnings, versions.
@@ -28,7 +28,8 @@ import torch
 from panoimager_ros import __version__
 from panoimager_ros.core.config import PipelineConfig
 from panoimager_ros.core.config_tree import to_dict
-from panoimager_ros.core.map_product import MapProduct
+from panoimager_ros.core.map_product import MapProduct, gaussians_in_map
+from panoimager_ros.core.odometry import OdometryTrack
 from panoimager_ros.core.pipeline import PipelineResult
 from panoimager_ros.io.atomic import atomic_dir, atomic_write_json, atomic_write_png
 
@@ -74,19 +75,22 @@ def _np(x: Any) -> np.ndarray:
 
 
 def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Path,
-                  extra_report: dict[str, Any] | None = None, force: bool = False) -> OutputPaths:
+                  extra_report: dict[str, Any] | None = None, force: bool = False,
+                  odometry: OdometryTrack | None = None) -> OutputPaths:
     """Write the whole output folder atomically; returns where each part is.
 
     ``out_dir`` must be new, empty or a previous output (output_contract; ``force``: see there).
+    ``odometry`` (the robot's, if any) gives the map frame its scale and up (core/map_frame.py).
     """
-    from panoimager_ros.io.tum import write_tum
+    from panoimager_ros.io.tum import TumCameraFrame, write_tum
     from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
 
     out = Path(out_dir)
-    arrays = model_arrays(result.fit.model)
-    product = MapProduct.from_result(result, cfg.output.cloud_min_opacity, cfg.output.render_height)
+    product = MapProduct.from_result(result, cfg.output.cloud_min_opacity, cfg.output.render_height,
+                                     frames=cfg.frames, odometry=odometry)
+    arrays = gaussians_in_map(model_arrays(result.fit.model), product.frame.map_from_world)
     with atomic_dir(out, force) as tmp:
-        write_tum(tmp / "poses.tum", product.stamps, product.world_from_cam)
+        write_tum(tmp / "poses.tum", product.stamps, product.map_from_camera, TumCameraFrame.BODY_REP103, "map")
         write_gaussians_ply(tmp / "gaussians.ply", arrays["means"], arrays["quats_wxyz"], arrays["log_scales"],
                             arrays["opacity_logits"], arrays["colors"])
         write_cloud_ply(tmp / "cloud.ply", product.xyz, product.rgb)
@@ -95,6 +99,8 @@ def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Pa
             for i, pano in enumerate(result.completion.completed_panoramas):
                 atomic_write_png(tmp / "completed" / f"completed_{i:03d}.png", pano)
         report = build_report(result, cfg, product.num_points)
+        report["frames"] = frames_report(product)
+        report["warnings"] = list(report["warnings"]) + product.frame.warnings
         report.update(extra_report or {})
         atomic_write_json(tmp / "report.json", report)
     return OutputPaths(out, out / "poses.tum", out / "gaussians.ply", out / "cloud.ply", out / "renders",
@@ -110,6 +116,19 @@ def _write_renders(result: PipelineResult, product: MapProduct, folder: Path) ->
         h = render.shape[0]
         src = cv2.resize(pano.image, (2 * h, h), interpolation=cv2.INTER_AREA)
         atomic_write_png(folder / f"render_{i:03d}.png", np.concatenate([src, render], axis=1))
+
+
+def frames_report(product: MapProduct) -> dict[str, Any]:
+    """report.json's ``frames``: the map frame, where its up and scale came from, each camera's tilt."""
+    from panoimager_ros.geometry.se3 import rotation_angle_deg
+
+    tilts = []
+    for pose in product.map_from_camera:  # the body z axis against the map's z
+        tilts.append(float(np.degrees(np.arccos(np.clip(pose[2, 2], -1.0, 1.0)))))
+    out = product.frame.to_dict()
+    out["camera_tilt_deg"] = tilts
+    out["map_from_world"]["rotation_deg"] = rotation_angle_deg(product.frame.map_from_world.rotation)
+    return out
 
 
 def build_report(result: PipelineResult, cfg: PipelineConfig, cloud_points: int) -> dict[str, Any]:

@@ -1,18 +1,23 @@
 """A job's results as an mcap rosbag2 bag, so that Foxglove (or ``ros2 bag play``) opens them.
 
 Topics (ROS 2 Jazzy types, CDR, written with ``rosbags`` and the ``ROS2_JAZZY`` typestore),
-all in the world frame ``frame_id`` of the reconstruction:
+all in the z-up map frame ``frame_id`` of core/map_frame.py (the frame of poses.tum and the PLYs):
 
 * ``/panoimager/cloud`` — ``sensor_msgs/msg/PointCloud2`` (x, y, z, packed rgb) of the Gaussians
   at least ``cfg.output.cloud_min_opacity`` opaque (the same points as ``cloud.ply``);
-* ``/panoimager/poses`` — ``geometry_msgs/msg/PoseArray``, world_from_cam of each panorama's
-  optical frame (``quat_xyzw``);
-* ``/panoimager/path`` — ``nav_msgs/msg/Path``, the same poses stamped with the panorama stamps;
+* ``/panoimager/poses`` — ``geometry_msgs/msg/PoseArray``, map_from_camera of each panorama
+  camera's REP-103 body frame (x forward, y left, z up; ``quat_xyzw``);
+* ``/panoimager/path`` — ``nav_msgs/msg/Path``, the same poses, each stamped with its panorama's stamp;
 * ``/panoimager/rendered/image`` — ``sensor_msgs/msg/Image`` (``rgb8``), the ERP render of the
-  model at each pose (height ``cfg.output.render_height``), stamped with that panorama's stamp.
+  model at each pose (height ``cfg.output.render_height``), stamped with that panorama's stamp,
+  in the camera frame ``camera_frame_id``;
+* ``/tf`` — ``tf2_msgs/msg/TFMessage``: ``frame_id -> camera_frame_id`` at each panorama stamp
+  (so the render has a place); with odometry, ``/tf_static`` holds ``frame_id -> odom`` (the map on the
+  robot's odometry frame).
 
-The map messages (cloud, poses, path) are logged at the first panorama stamp so that they are
-visible for the whole playback; renders follow at their own stamps. Stamps below 0 are clamped.
+The map messages (cloud, poses, path) carry the last keyframe's stamp in their headers and are
+logged at the first panorama stamp so that they are visible for the whole playback; renders
+follow at their own stamps. Stamps below 0 are clamped.
 
 ``path`` ending in ``.mcap`` gives a single mcap file (what Foxglove opens; rosbags and
 ``ros2 bag`` read it too); any other ``path`` gives a rosbag2 directory (metadata.yaml + mcap).
@@ -31,9 +36,16 @@ from typing import TYPE_CHECKING, Any
 
 from msg_adapters.image import numpy_to_image
 from msg_adapters.pointcloud import xyz_rgb_to_pointcloud2
-from msg_adapters.poses import matrices_to_path, matrices_to_pose_array
+from msg_adapters.poses import (
+    PoseFrame,
+    matrices_to_path,
+    matrices_to_pose_array,
+    matrix_to_transform_stamped,
+    transforms_to_tf_message,
+)
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.core.map_product import MapProduct
+from panoimager_ros.core.odometry import OdometryTrack
 from panoimager_ros.io.atomic import move_into_place
 from panoimager_ros.io.bag_io import typestore
 
@@ -42,10 +54,13 @@ if TYPE_CHECKING:  # heavy imports (torch) only where the results are really bui
     from panoimager_ros.core.pipeline import PipelineResult
 
 WORLD_FRAME_ID = "panoimager_map"  # default world frame (the node's world_frame_id default)
+CAMERA_FRAME_ID = "panoimager_camera"  # the renders' frame: the panorama camera's REP-103 body frame
 TOPIC_CLOUD = "/panoimager/cloud"
 TOPIC_POSES = "/panoimager/poses"
 TOPIC_PATH = "/panoimager/path"
 TOPIC_RENDER = "/panoimager/rendered/image"
+TOPIC_TF = "/tf"
+TOPIC_TF_STATIC = "/tf_static"
 
 
 @dataclass
@@ -63,27 +78,41 @@ def _bag_stamps(product: MapProduct) -> list[float]:
     return [max(0.0, s) for s in product.stamps]
 
 
-def results_messages(result: PipelineResult, cfg: PipelineConfig, frame_id: str = WORLD_FRAME_ID) -> list[BagMessage]:
+def results_messages(result: PipelineResult, cfg: PipelineConfig, frame_id: str = WORLD_FRAME_ID,
+                     odometry: OdometryTrack | None = None,
+                     camera_frame_id: str = CAMERA_FRAME_ID) -> list[BagMessage]:
     """The bag's messages (rosbags classes) for a PipelineResult, in log-time order."""
-    product = MapProduct.from_result(result, cfg.output.cloud_min_opacity, cfg.output.render_height)
-    ts = typestore()
-    types = ts.types
-    poses, xyz, rgb = product.world_from_cam, product.xyz, product.rgb
+    product = MapProduct.from_result(result, cfg.output.cloud_min_opacity, cfg.output.render_height,
+                                     frames=cfg.frames, odometry=odometry)
+    types = typestore().types
+    poses, xyz, rgb = product.map_from_optical, product.xyz, product.rgb
     stamps = _bag_stamps(product)
-    t0 = min(stamps)
+    t0, last = min(stamps), max(stamps)
     t0_ns = int(round(t0 * 1e9))
+    body = PoseFrame.BODY_REP103
     out = [
         BagMessage(TOPIC_CLOUD, "sensor_msgs/msg/PointCloud2", t0_ns,
-                   xyz_rgb_to_pointcloud2(xyz, rgb, frame_id, t0, msg_cls=types["sensor_msgs/msg/PointCloud2"])),
+                   xyz_rgb_to_pointcloud2(xyz, rgb, frame_id, last, msg_cls=types["sensor_msgs/msg/PointCloud2"])),
         BagMessage(TOPIC_POSES, "geometry_msgs/msg/PoseArray", t0_ns,
-                   matrices_to_pose_array(poses, frame_id, t0, msg_cls=types["geometry_msgs/msg/PoseArray"])),
+                   matrices_to_pose_array(poses, frame_id, last, frame=body,
+                                          msg_cls=types["geometry_msgs/msg/PoseArray"])),
         BagMessage(TOPIC_PATH, "nav_msgs/msg/Path", t0_ns,
-                   matrices_to_path(poses, frame_id, t0, stamps=stamps, msg_cls=types["nav_msgs/msg/Path"])),
+                   matrices_to_path(poses, frame_id, last, stamps=stamps, frame=body,
+                                    msg_cls=types["nav_msgs/msg/Path"])),
     ]
-    for i, stamp in enumerate(stamps):
-        img8 = product.renders[i]
-        out.append(BagMessage(TOPIC_RENDER, "sensor_msgs/msg/Image", int(round(stamp * 1e9)),
-                              numpy_to_image(img8, "rgb8", stamp, frame_id, msg_cls=types["sensor_msgs/msg/Image"])))
+    tf_cls, ts_cls = types["tf2_msgs/msg/TFMessage"], types["geometry_msgs/msg/TransformStamped"]
+    if product.frame.map_from_odom is not None:
+        odom_tf = matrix_to_transform_stamped(product.frame.map_from_odom, frame_id, product.frame.odom_frame_id or
+                                              "odom", t0, msg_cls=ts_cls)
+        out.append(BagMessage(TOPIC_TF_STATIC, "tf2_msgs/msg/TFMessage", t0_ns,
+                              transforms_to_tf_message([odom_tf], tf_cls)))
+    for i, (stamp, cam) in enumerate(zip(stamps, product.map_from_camera)):
+        ns = int(round(stamp * 1e9))
+        cam_tf = matrix_to_transform_stamped(cam, frame_id, camera_frame_id, stamp, msg_cls=ts_cls)
+        out.append(BagMessage(TOPIC_TF, "tf2_msgs/msg/TFMessage", ns, transforms_to_tf_message([cam_tf], tf_cls)))
+        out.append(BagMessage(TOPIC_RENDER, "sensor_msgs/msg/Image", ns,
+                              numpy_to_image(product.renders[i], "rgb8", stamp, camera_frame_id,
+                                             msg_cls=types["sensor_msgs/msg/Image"])))
     out.sort(key=lambda m: m.stamp_ns)  # stable: the map messages stay first at equal times
     return out
 
@@ -101,7 +130,7 @@ def _write_bag_dir(bag_dir: Path, messages: list[BagMessage]) -> None:
 
 
 def write_results_bag(result: PipelineResult, cfg: PipelineConfig, path: str | os.PathLike[str],
-                      frame_id: str = WORLD_FRAME_ID) -> Path:
+                      frame_id: str = WORLD_FRAME_ID, odometry: OdometryTrack | None = None) -> Path:
     """Write a job's results (a PipelineResult under a PipelineConfig) as an mcap bag at ``path``.
 
     Args:
@@ -109,7 +138,8 @@ def write_results_bag(result: PipelineResult, cfg: PipelineConfig, path: str | o
             ``panoramas[i].stamp``).
         cfg: config.PipelineConfig (uses ``output.cloud_min_opacity``, ``output.render_height``).
         path: ``*.mcap`` for a single mcap file, anything else for a rosbag2 directory.
-        frame_id: world frame of every message.
+        frame_id: the map frame of every message.
+        odometry: the robot's odometry, if any: the map's scale and up (core/map_frame.py).
 
     Returns:
         ``path``.
@@ -117,7 +147,7 @@ def write_results_bag(result: PipelineResult, cfg: PipelineConfig, path: str | o
     dst = Path(path)
     if dst.exists() and dst.is_dir() != (dst.suffix != ".mcap"):
         raise InputError(f"results bag path {dst}", "a new path, or an existing bag of the same form (file/dir)")
-    messages = results_messages(result, cfg, frame_id)
+    messages = results_messages(result, cfg, frame_id, odometry)
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp"))
     try:

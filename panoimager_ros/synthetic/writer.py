@@ -8,7 +8,8 @@ Bag contents (ROS 2 Jazzy message types, CDR, written with ``rosbags``):
 * SLAM status on ``status_topic``: ``std_msgs/msg/String``; the first entry of
   ``status_sequence`` just before the first panorama, entry k >= 1 just after panorama k;
 * ground truth on ``gt_pose_topic``: ``geometry_msgs/msg/PoseStamped``, the
-  world_from_cam pose of the optical frame, quaternion in ROS ``quat_xyzw`` order.
+  world_from_cam pose of the optical frame, quaternion in ROS ``quat_xyzw`` order;
+* with ``odometry`` (e.g. synthetic/odometry.py's), ``nav_msgs/msg/Odometry`` on ``odom_topic``.
 
 Log times equal header stamps.
 """
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.odometry import OdometryTrack
 from panoimager_ros.geometry.se3 import matrix_to_quat_wxyz, project_to_so3, quat_wxyz_to_xyzw
 from panoimager_ros.io.atomic import atomic_write_png
 from panoimager_ros.io.bag_io import typestore
@@ -98,6 +100,26 @@ def pose_stamped_msg(ts: Any, world_from_cam: np.ndarray, header: Any) -> Any:
         position=pt, orientation=q))
 
 
+def odometry_records(ts: Any, odometry: OdometryTrack, topic: str) -> list[_Record]:
+    """One nav_msgs/msg/Odometry record per sample of a track (pose only, zero covariance and twist)."""
+    out = []
+    types = ts.types
+    for s, p, q in zip(odometry.stamps, odometry.positions, odometry.quats_wxyz):
+        ns = stamp_to_ns(float(s))
+        pose = types["geometry_msgs/msg/Pose"](
+            position=types["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            orientation=types["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]), z=float(q[3]),
+                                                              w=float(q[0])))
+        zero = types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+        msg = types["nav_msgs/msg/Odometry"](
+            header=_header(ts, ns, odometry.frame_id), child_frame_id=odometry.child_frame_id,
+            pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+            twist=types["geometry_msgs/msg/TwistWithCovariance"](
+                twist=types["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=np.zeros(36)))
+        out.append(_Record(ns, topic, "nav_msgs/msg/Odometry", msg))
+    return out
+
+
 def status_times_ns(stamps: Sequence[float], count: int) -> list[int]:
     """Log times (ns) of ``count`` status messages: before panorama 0, then after panoramas 1, 2, ..."""
     base = [stamp_to_ns(s) for s in stamps]
@@ -146,6 +168,8 @@ def write_bag(
     world_frame_id: str = "world",
     jpeg_quality: int = 90,
     overwrite: bool = False,
+    odometry: OdometryTrack | None = None,
+    odom_topic: str = "/odom",
 ) -> Path:
     """Write a rosbag2 bag directory at ``path`` (metadata.yaml + one storage file); returns ``path``.
 
@@ -165,6 +189,8 @@ def write_bag(
     ts = typestore()
     recs = _records(capture, ts, image_format, topic, status_topic, status_sequence, gt_pose_topic,
                     frame_id, world_frame_id, jpeg_quality)
+    if odometry is not None:
+        recs = sorted(recs + odometry_records(ts, odometry, odom_topic), key=lambda r: r.stamp_ns)
     plugin = StoragePlugin.MCAP if storage is BagStorage.MCAP else StoragePlugin.SQLITE3
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
