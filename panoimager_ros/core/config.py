@@ -59,7 +59,7 @@ class PipelineConfig:
     output: OutputConfig = field(default_factory=OutputConfig)  # what is written
     regime: RegimeConfig = field(default_factory=RegimeConfig)  # motion-regime label (prior/regime.py)
     selfcheck: SelfCheckConfig = field(default_factory=SelfCheckConfig)  # re-render check after the fit (selfcheck.py)
-    frames: FramesConfig = field(default_factory=FramesConfig)  # the outputs' z-up map frame and its scale (map_frame.py)
+    frames: FramesConfig = field(default_factory=FramesConfig)  # the outputs' z-up map frame, its scale (map_frame.py)
 
     def __post_init__(self) -> None:
         revalidate(self)  # the whole tree, errors keyed by full dotted paths

@@ -64,8 +64,8 @@ class FramesConfig:
     """``frames``: the published map frame, its scale and the camera's extrinsic."""
 
     camera_height: float = 0.0  # metres of the cameras above the floor they see (0 = unknown): scale without odometry
-    base_from_camera: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # camera body frame (x fwd, z up) in the odometry child frame: tx ty tz qx qy qz qw
-    odom_tolerance: float = 0.05  # relative RMS of the camera centres after Sim(3) above which the odometry disagrees (warning)
+    base_from_camera: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # camera in odom child: xyz, qxyzw
+    odom_tolerance: float = 0.05  # camera-centre RMS / extent after Sim(3) above which odometry disagrees
     odom_max_gap_s: float = 1.0  # odometry samples around an image stamp may be at most this far apart
 
     def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
@@ -116,7 +116,8 @@ class MapFrame:
             "camera_frame": "body_rep103 (x forward, y left, z up); poses.tum says so in its header",
             "up_source": self.up_source.value,
             "scale_source": self.scale_source.value,
-            "map_from_world": {"scale": s.scale, "rotation": s.rotation.tolist(), "translation": s.translation.tolist()},
+            "map_from_world": {"scale": s.scale, "rotation": s.rotation.tolist(),
+                               "translation": s.translation.tolist()},
             "map_from_odom": None if self.map_from_odom is None else self.map_from_odom.tolist(),
             "odom_frame_id": self.odom_frame_id,
             "odometry": self.odometry,

@@ -2,13 +2,16 @@
 
     python -m panoimager_ros.eval.bench_frames [--scenes line orbit] [--seeds 0] [--preset fast]
         [--noise-m 0.005] [--noise-deg 0.2] [--camera-height 1.4]
+    python -m panoimager_ros.eval.bench_frames --write-bag BAG [--scenes line] [--seeds 7]
+    panoimager refine BAG -o OUT --odom-topic /odom --preset fast
     python -m panoimager_ros.eval.bench_frames --score OUT --gt-bag BAG   # a `panoimager refine` output
 
 The first form renders each scene (4 panoramas, 256 rows, the held-out room), runs the pipeline
 once with the classical prior, and writes its map frame three ways (core/map_frame.py): aligned
 to a synthetic odometry made from GT (synthetic/odometry.py, with noise), scaled by
 ``frames.camera_height`` (the GT camera height), and with neither. The second form scores the
-poses.tum of an output folder against the ``/ground_truth/pose`` topic of the bag it came from.
+poses.tum of an output folder against the ``/ground_truth/pose`` topic of the bag it came from;
+``--write-bag`` writes that bag (the first scene and seed, raw panoramas, odometry on ``/odom``).
 
 Figures, per camera set: ``scale`` = the Sim(3) scale that takes the map's camera centres onto
 GT's (1 = metric); ``tilt_max`` = the largest angle between a camera's z axis (REP-103 body
@@ -75,6 +78,22 @@ def _bench_scene(kind: str, seed: int, args: argparse.Namespace) -> list[dict[st
     return rows
 
 
+def write_scene_bag(bag: Path, kind: str, seed: int, args: argparse.Namespace) -> Path:
+    """A synthetic bag of one scene with the robot's odometry (GT with noise) on ``/odom``."""
+    from dataclasses import replace
+
+    from panoimager_ros.synthetic.odometry import odometry_from_gt
+    from panoimager_ros.synthetic.scenes import make_capture
+    from panoimager_ros.synthetic.trajectories import TrajectoryKind
+    from panoimager_ros.synthetic.writer import write_bag
+
+    cap = make_capture(TrajectoryKind(kind), num_panos=4, height=256, seed=seed)
+    gt = [p.world_from_cam_gt for p in cap.panoramas if p.world_from_cam_gt is not None]
+    odom = odometry_from_gt(gt, [p.stamp for p in cap.panoramas],
+                            noise_m=args.noise_m, noise_deg=args.noise_deg, seed=seed)
+    return write_bag(replace(cap, odometry=odom), bag)
+
+
 def score_output(out_dir: Path, gt_bag: Path) -> dict[str, Any]:
     """frame_metrics of a refine output's poses.tum against the bag's /ground_truth/pose at the same stamps."""
     from msg_adapters.poses import pose_msg_to_matrix
@@ -108,7 +127,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--camera-height", type=float, default=1.4, help="frames.camera_height of that variant (GT: 1.4)")
     ap.add_argument("--score", type=Path, help="score this refine output folder instead")
     ap.add_argument("--gt-bag", type=Path, help="the bag --score's output came from")
+    ap.add_argument("--write-bag", type=Path, help="write a bag of the first scene and seed (with /odom) instead")
     args = ap.parse_args(argv)
+    if args.write_bag is not None:
+        print(write_scene_bag(args.write_bag, args.scenes[0], args.seeds[0], args))
+        return 0
     if args.score is not None:
         print(json.dumps(score_output(args.score, args.gt_bag)))
         return 0

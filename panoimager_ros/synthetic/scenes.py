@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.odometry import OdometryTrack
 from panoimager_ros.core.types import Panorama
 from panoimager_ros.synthetic.render import Tracer, erp_render, pinhole_render
 from panoimager_ros.synthetic.textures import surface_texture
@@ -264,6 +265,7 @@ class SceneCapture:
     panoramas: list[Panorama]  # world_from_cam_gt and depth_gt set, stamps STAMP_STEP apart
     held_out: list[np.ndarray] = field(default_factory=list)  # world_from_cam (4, 4) novel-view targets
     scene: object = None  # the Room (or MeshScene) that rendered it
+    odometry: OdometryTrack | None = None  # the robot's odometry, if simulated (synthetic/odometry.py)
 
 
 def panoramas_from_poses(

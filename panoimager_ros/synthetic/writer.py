@@ -9,7 +9,7 @@ Bag contents (ROS 2 Jazzy message types, CDR, written with ``rosbags``):
   ``status_sequence`` just before the first panorama, entry k >= 1 just after panorama k;
 * ground truth on ``gt_pose_topic``: ``geometry_msgs/msg/PoseStamped``, the
   world_from_cam pose of the optical frame, quaternion in ROS ``quat_xyzw`` order;
-* with ``odometry`` (e.g. synthetic/odometry.py's), ``nav_msgs/msg/Odometry`` on ``odom_topic``.
+* with ``capture.odometry`` (e.g. synthetic/odometry.py's), ``nav_msgs/msg/Odometry`` on ``ODOM_TOPIC``.
 
 Log times equal header stamps.
 """
@@ -36,6 +36,7 @@ from panoimager_ros.synthetic.scenes import SceneCapture
 
 RAW_IMAGE_TOPIC = "/camera/pano/image_raw"  # default topic of raw panoramas
 JPEG_IMAGE_TOPIC = "/camera/pano/image_raw/compressed"  # default topic of JPEG panoramas
+ODOM_TOPIC = "/odom"  # topic of the capture's odometry, if it has one
 STATUS_BEFORE_S = 0.1  # the first status precedes the first panorama by this many seconds
 STATUS_AFTER_S = 0.25  # later statuses follow their panorama by this many seconds
 
@@ -168,8 +169,6 @@ def write_bag(
     world_frame_id: str = "world",
     jpeg_quality: int = 90,
     overwrite: bool = False,
-    odometry: OdometryTrack | None = None,
-    odom_topic: str = "/odom",
 ) -> Path:
     """Write a rosbag2 bag directory at ``path`` (metadata.yaml + one storage file); returns ``path``.
 
@@ -189,8 +188,8 @@ def write_bag(
     ts = typestore()
     recs = _records(capture, ts, image_format, topic, status_topic, status_sequence, gt_pose_topic,
                     frame_id, world_frame_id, jpeg_quality)
-    if odometry is not None:
-        recs = sorted(recs + odometry_records(ts, odometry, odom_topic), key=lambda r: r.stamp_ns)
+    if capture.odometry is not None:
+        recs = sorted(recs + odometry_records(ts, capture.odometry, ODOM_TOPIC), key=lambda r: r.stamp_ns)
     plugin = StoragePlugin.MCAP if storage is BagStorage.MCAP else StoragePlugin.SQLITE3
     out.parent.mkdir(parents=True, exist_ok=True)
     try:

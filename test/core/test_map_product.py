@@ -59,7 +59,14 @@ def test_cloud_poses_stamps_and_renders(fake_result) -> None:
     m = fake_result.fit.model
     product = MapProduct.from_result(fake_result, MIN_OPACITY, RENDER_H)
     assert product.num_points == N_OPAQUE and product.xyz.dtype == np.float32 and product.rgb.dtype == np.uint8
-    np.testing.assert_array_equal(product.xyz, m.means.detach().numpy()[:N_OPAQUE])
+    means = m.means.detach().numpy()[:N_OPAQUE].astype(np.float64)
+    # identity optical poses: map x = optical z (forward), y = -x (left), z = -y (up); camera 0 at the origin
+    np.testing.assert_allclose(product.xyz, np.stack([means[:, 2], -means[:, 0], -means[:, 1]], axis=1), atol=1e-6)
+    assert product.frame.scale_source.value == "none" and product.frame.map_from_world.scale == 1.0
+    for i, cam in enumerate(product.map_from_camera):  # level cameras stepping right: body = map axes, y = -0.2 i
+        np.testing.assert_allclose(cam, np.array([[1, 0, 0, 0], [0, 1, 0, -0.2 * i], [0, 0, 1, 0], [0, 0, 0, 1.0]]),
+                                   atol=1e-12)
+    assert product.last_stamp == 7.0
     np.testing.assert_array_equal(product.rgb, colors_to_rgb8(m.colors.detach().numpy()[:N_OPAQUE]))
     assert product.stamps == [5.0, 6.0, 7.0]
     assert all(np.array_equal(a, b) for a, b in zip(product.world_from_cam, fake_result.prior.pano_world_from_cam))
