@@ -16,7 +16,12 @@
     trigger_policy: "on_failure"                # on_failure | manual
     cooldown_s: 30.0                            # minimum time between automatic jobs
     output_dir: "$ROS_HOME/panoimager"          # jobs go to output_dir/job_N/ ($ROS_HOME: ~/.ros when unset)
-    world_frame_id: "panoimager_map"            # frame of the published map
+    world_frame_id: "panoimager_map"            # frame of the published map (z up, REP-103)
+    camera_frame_id: "panoimager_camera"        # frame of the rendered image (the camera's body frame, on TF)
+    odom_topic: ""                              # nav_msgs/Odometry: metric scale, gravity, TF map -> odom ("" = none)
+    base_from_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # camera body frame in the odometry child frame: tx ty tz qx qy qz qw
+    camera_height: 0.0                          # metres of the camera above the floor: scale without odometry (0 = unknown)
+    publish_tf: true                            # broadcast world_frame_id -> odom and -> camera_frame_id on /tf
     preset: "fast"                              # fast | default | quality
     prior: "classical"                          # classical | da3 | vggt | oracle
     completion: "warp_inpaint"                  # warp_inpaint | diffusion | none

@@ -94,7 +94,12 @@ class NodeConfig:
     trigger_policy: TriggerPolicy = TriggerPolicy.ON_FAILURE  # on_failure | manual
     cooldown_s: float = 30.0  # minimum time between automatic jobs
     output_dir: str = "$ROS_HOME/panoimager"  # jobs go to output_dir/job_N/ ($ROS_HOME: ~/.ros when unset)
-    world_frame_id: str = "panoimager_map"  # frame of the published map
+    world_frame_id: str = "panoimager_map"  # frame of the published map (z up, REP-103)
+    camera_frame_id: str = "panoimager_camera"  # frame of the rendered image: the camera's body frame, on TF
+    odom_topic: str = ""  # nav_msgs/Odometry of the robot: metric scale, gravity, TF map -> odom ("" = none)
+    base_from_camera: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # camera body frame in the odometry's child frame: tx ty tz qx qy qz qw
+    camera_height: float = 0.0  # metres of the camera above the floor: the scale without odometry (0 = unknown)
+    publish_tf: bool = True  # broadcast world_frame_id -> odom and -> camera_frame_id on /tf after a job
     preset: Preset = Preset.FAST  # fast | default | quality (the pipeline preset of the jobs)
     prior: PriorKind = PriorKind.CLASSICAL  # classical | da3 | vggt | oracle
     completion: CompletionKind = CompletionKind.WARP_INPAINT  # warp_inpaint | diffusion | none
@@ -122,7 +127,7 @@ class NodeConfig:
             value = getattr(self, key)
             if not low <= value <= high:
                 raise ConfigError(key, f"must be {low}-{high}, got {value}")
-        for key in ("slam_init_timeout", "cooldown_s", "min_rotation_deg", "max_frame_rate"):
+        for key in ("slam_init_timeout", "cooldown_s", "min_rotation_deg", "max_frame_rate", "camera_height"):
             value = getattr(self, key)
             if not (value >= 0 and math.isfinite(value)):
                 raise ConfigError(key, f"must be a finite number >= 0, got {value}")
@@ -196,11 +201,14 @@ INT_RANGES: dict[str, tuple[int, int]] = {
 
 def pipeline_config(cfg: NodeConfig, num_panoramas: int | None = None) -> Any:
     """The validated PipelineConfig of the node's jobs: ``preset`` < ``prior``/``completion`` <
-    ``pipeline_overrides`` (< ``num_panoramas``, a job's panorama count). Blank overrides are ignored.
+    ``camera_height``/``base_from_camera`` (``frames.*``) < ``pipeline_overrides`` (< ``num_panoramas``,
+    a job's panorama count). Blank overrides are ignored.
     """
     from panoimager_ros.core.config import make_config
 
-    overrides = [o for o in cfg.pipeline_overrides if o.strip()]
+    frames = [f"frames.camera_height={cfg.camera_height}",
+              "frames.base_from_camera=" + ",".join(str(float(v)) for v in cfg.base_from_camera)]
+    overrides = frames + [o for o in cfg.pipeline_overrides if o.strip()]
     if num_panoramas is not None:
         overrides.append(f"num_panoramas={num_panoramas}")
     return make_config(cfg.preset, None, overrides, cfg.prior.value, cfg.completion.value)
@@ -213,6 +221,12 @@ def check_pipeline_settings(cfg: NodeConfig) -> Any:
     for item in cfg.pipeline_overrides:
         if item.strip() and "=" not in item:
             raise ConfigError("pipeline_overrides", f"expected 'key=value' entries, got {item!r}")
+    from panoimager_ros.core.map_frame import FramesConfig
+
+    try:  # the node parameters behind frames.*, named as such
+        FramesConfig(camera_height=cfg.camera_height, base_from_camera=tuple(cfg.base_from_camera))
+    except ConfigError as exc:
+        raise ConfigError(exc.key.removeprefix("frames."), exc.problem) from None
     try:
         return pipeline_config(cfg)
     except ConfigError as exc:

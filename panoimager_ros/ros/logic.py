@@ -91,6 +91,7 @@ class NodeCore:
     last_error: str = ""  # the latest error of any kind (rejected message or job failure)
     state: CoreState = CoreState.IDLE
     last_regime: dict[str, str] | None = None  # the last finished job's motion regime (label, implication)
+    last_frames: dict[str, Any] | None = None  # the last job's map frame: scale/up sources, odometry agreement
     _job_error: str = ""  # why the last job failed (status "failed:<reason>")
     _job: _Job | None = None
     _next_job_id: int = 1
@@ -287,6 +288,8 @@ class NodeCore:
             self.state = outcome.state
             self._job_error = outcome.error
             self.last_regime = outcome.result.get("regime") if isinstance(outcome.result, dict) else None
+            if isinstance(outcome.result, dict) and outcome.result.get("frames") is not None:
+                self.last_frames = outcome.result["frames"]
             if outcome.state is CoreState.FAILED:
                 self.last_error = outcome.error
             self._last_job_end = self.clock()  # the cooldown runs on the injected clock
@@ -339,6 +342,7 @@ class NodeCore:
                 "slam_failed": self.slam_failed(),
                 "last_error": self.last_error,
                 "regime": self.last_regime,  # the last job's motion regime: label + what it implies
+                "frames": self.last_frames,  # the last map's frame: where its scale came from, odometry agreement
             }
 
     def status_json(self) -> str:

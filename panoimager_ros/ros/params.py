@@ -35,10 +35,11 @@ from panoimager_ros.ros.config import (
 LIVE = frozenset({
     "trigger_policy", "cooldown_s", "min_rotation_deg", "preset", "prior", "completion", "pipeline_overrides",
     "render_height", "world_frame_id", "slam_failure_states", "slam_diagnostic_name", "max_frame_rate",
+    "camera_frame_id", "base_from_camera", "camera_height", "publish_tf",
 })
 FLOAT_RANGES: dict[str, tuple[float, float]] = {
     "slam_init_timeout": (0.0, 86400.0), "cooldown_s": (0.0, 86400.0), "min_rotation_deg": (0.0, 180.0),
-    "max_frame_rate": (0.0, 1000.0),
+    "max_frame_rate": (0.0, 1000.0), "camera_height": (0.0, 100.0),
 }
 Apply = Callable[[NodeConfig], None]
 _TYPE_WORDS = {bool: "a boolean (true/false)", int: "an integer", float: "a number", list: "a list of strings",
@@ -67,6 +68,8 @@ def descriptor(key: str, default: Any, hint: Any, description: str) -> Parameter
         if key in FLOAT_RANGES:
             low_f, high_f = FLOAT_RANGES[key]
             d.floating_point_range = [FloatingPointRange(from_value=low_f, to_value=high_f, step=0.0)]
+    elif typing.get_origin(hint) is list and typing.get_args(hint) == (float,):
+        d.type = ParameterType.PARAMETER_DOUBLE_ARRAY
     elif typing.get_origin(hint) is list:
         d.type = ParameterType.PARAMETER_STRING_ARRAY
     else:
@@ -91,7 +94,9 @@ def declare(node: Any) -> NodeConfig:
             values[key] = node.declare_parameter(key, _ros_default(default), desc).value
         except InvalidParameterTypeException as exc:
             got = str(exc).split(" to ", 1)[-1].split(", expecting", 1)[0]
-            raise ConfigError(key, f"expected {_TYPE_WORDS.get(type(default), 'a string')} "
+            words = "a list of numbers (floats: 1.0, not 1)" if hints[key] == list[float] else \
+                _TYPE_WORDS.get(type(default), "a string")
+            raise ConfigError(key, f"expected {words} "
                                    f"({desc.description}), got {got}") from None
         except InvalidParameterValueException as exc:
             given = exc.args[0].split("(", 1)[1].split(")", 1)[0] if "(" in str(exc.args[0]) else "?"

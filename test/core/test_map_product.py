@@ -12,6 +12,8 @@ from msg_adapters.pointcloud import pointcloud2_to_xyz_rgb
 from panoimager_ros.core.config import OutputConfig, PipelineConfig
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.core.map_product import MapProduct, colors_to_rgb8, confident_mask, to_rgb8
+from panoimager_ros.core.odometry import OdometryTrack
+from panoimager_ros.geometry.se3 import OPTICAL_FROM_BODY, make_pose, matrix_to_quat_wxyz
 from panoimager_ros.io.outputs import render_panorama
 from panoimager_ros.splat.model import GaussianModel
 
@@ -112,3 +114,22 @@ def test_the_bag_and_the_node_publish_the_product(fake_result, tmp_path, monkeyp
     np.testing.assert_array_equal(out["rgb"], product.rgb)
     np.testing.assert_array_equal(out["render"], product.renders[2])
     assert out["stamps"] == product.stamps
+    assert all(np.array_equal(a, b) for a, b in zip(out["poses"], product.map_from_optical))
+    assert out["map_from_odom"] is None and out["frames"]["scale_source"] == "none"
+
+    # with the robot's odometry (metres = 2 x the map's units): a metric map on the odom frame, and the TF
+    body = [p @ make_pose(OPTICAL_FROM_BODY, np.zeros(3)) for p in fake_result.prior.pano_world_from_cam]
+    level = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0.0]])  # the optical world (y down) in a z-up odom frame
+    odom = OdometryTrack.from_samples(product.stamps, [2.0 * level @ b[:3, 3] for b in body],
+                                      [matrix_to_quat_wxyz(level @ b[:3, :3]) for b in body], "odom", "base_link")
+    out = pipeline_job(job_cfg, [object()] * 3, tmp_path / "job_2", odom, cancel=CancelToken(),
+                       progress=lambda *a: None)
+    assert out["frames"]["scale_source"] == "odometry" and out["frames"]["odometry"]["agrees"]
+    assert out["frames"]["scale"] == pytest.approx(2.0) and out["odom_frame_id"] == "odom"
+    for pose, b in zip(out["poses"], body):  # each camera where the odometry (through map -> odom) puts it
+        np.testing.assert_allclose(pose @ make_pose(OPTICAL_FROM_BODY, np.zeros(3)),
+                                   out["map_from_odom"] @ make_pose(level @ b[:3, :3], 2.0 * level @ b[:3, 3]),
+                                   atol=1e-9)
+    missing = NodeConfig(output_dir=str(tmp_path), render_height=RENDER_H, odom_topic="odom")
+    out = pipeline_job(missing, [object()] * 3, tmp_path / "job_3", cancel=CancelToken(), progress=lambda *a: None)
+    assert any("odom_topic odom: no odometry received" in r for r in out["degraded_reasons"])  # never silent

@@ -20,6 +20,7 @@ from panoimager_ros.ros.config import (
     from_node_params,
     load_node_yaml,
     own_parameters,
+    pipeline_config,
     prepare_output_dir,
     resolve_output_dir,
     root_topic,
@@ -99,7 +100,7 @@ def test_flatten_gives_ros_parameter_types():
     for key, value in flatten(NodeConfig()).items():
         assert isinstance(value, (bool, int, float, str, list)), key
         if isinstance(value, list):
-            assert all(isinstance(v, str) for v in value), key
+            assert all(isinstance(v, str) for v in value) or all(type(v) is float for v in value), key  # one array type
 
 
 def test_parameter_strings_coerce(tmp_path):
@@ -146,6 +147,16 @@ def test_qos_image_names_and_legacy_numbers(value, expected):
     assert from_params({"qos_image": value}).qos_image is expected
 
 
+def test_frames_parameters_reach_the_jobs_pipeline_config() -> None:
+    cfg = from_params({"camera_height": 1.25, "base_from_camera": [0.1, 0.0, 0.4, 0.0, 0.0, 0.0, 1.0]})
+    frames = pipeline_config(cfg).frames
+    assert frames.camera_height == 1.25 and frames.base_from_camera == (0.1, 0.0, 0.4, 0.0, 0.0, 0.0, 1.0)
+    later = from_params({"camera_height": 1.25, "pipeline_overrides": ["frames.camera_height=2.0"]})
+    assert pipeline_config(later).frames.camera_height == 2.0  # pipeline_overrides come last, as documented
+    with pytest.raises(ConfigError, match="camera_height"):
+        from_params({"camera_height": -1.0})
+
+
 @pytest.mark.parametrize("params, key, allowed", [
     ({"preset": "fastest"}, "preset", "fast, default, quality"),
     ({"prior": "colmap"}, "prior", "classical"),
@@ -153,6 +164,8 @@ def test_qos_image_names_and_legacy_numbers(value, expected):
     ({"pipeline_overrides": ["splat.iterationz=3"]}, "pipeline_overrides", "splat.iterations"),
     ({"pipeline_overrides": ["splat.iterations"]}, "pipeline_overrides", "key=value"),
     ({"pipeline_overrides": ["splat.iterations=many"]}, "pipeline_overrides", "splat.iterations"),
+    ({"base_from_camera": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]}, "base_from_camera", "non-zero quaternion"),
+    ({"base_from_camera": [0.0, 1.0]}, "base_from_camera", "7 finite numbers"),
 ])
 def test_pipeline_settings_are_checked_naming_the_parameter(params, key, allowed):
     with pytest.raises(ConfigError) as info:

@@ -390,7 +390,7 @@ def test_status_json_fields(tmp_path):
     assert status == {
         "state": "buffering", "buffer_size": 2, "buffer_capacity": 5, "dropped": 0, "rejected": 0,
         "last_job_id": 0, "slam_failed": False, "last_error": "", "received": 0, "drops": {}, "rejects": {},
-        "regime": None,
+        "regime": None, "frames": None,
     }
 
 
