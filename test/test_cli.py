@@ -21,7 +21,7 @@ def _run_refine(capsys, *args: str) -> tuple[int, str]:
 
 
 @pytest.mark.parametrize("case", ["missing", "empty_bag", "no_image_topic", "named_topic", "encoding", "non_erp",
-                                  "one_frame", "truncated"])
+                                  "one_frame", "truncated", "odom_topic"])
 def test_bad_input_exit_code_and_one_line(case, tmp_path, make_bag, pano, capsys) -> None:
     extra: list[str] = []
     named = None
@@ -49,6 +49,10 @@ def test_bad_input_exit_code_and_one_line(case, tmp_path, make_bag, pano, capsys
     elif case == "one_frame":
         src = make_bag([pano(1)])
         named = "at least 2"
+    elif case == "odom_topic":
+        src = make_bag([pano(1), pano(2)])
+        extra = ["--odom-topic", "/no_odom"]
+        named = "--odom-topic /no_odom"
     else:
         src = make_bag([pano(1), pano(2)])
         mcap = next(src.glob("*.mcap"))
@@ -113,6 +117,37 @@ def test_refine_then_render_end_to_end(tmp_path, capsys) -> None:
                  str(tmp_path / "many")]) == 0
     assert len(list((tmp_path / "many").glob("render_*.png"))) == 3
     assert main(["render", str(out), "--pose", "0 0 0 0 0 0 1", "--size", "30x16", "-o", str(png)]) == EXIT_INPUT
+
+
+def test_refine_with_odometry_writes_a_metric_z_up_map(tmp_path, capsys) -> None:
+    import json
+    from dataclasses import replace
+
+    from panoimager_ros.io.tum import read_tum
+    from panoimager_ros.synthetic.odometry import odometry_from_gt
+    from panoimager_ros.synthetic.scenes import make_capture
+    from panoimager_ros.synthetic.trajectories import TrajectoryKind
+    from panoimager_ros.synthetic.writer import ODOM_TOPIC, write_bag
+
+    cap = make_capture(TrajectoryKind.ORBIT, num_panos=3, height=64)
+    gt = [p.world_from_cam_gt for p in cap.panoramas]
+    bag = write_bag(replace(cap, odometry=odometry_from_gt(gt, [p.stamp for p in cap.panoramas])), tmp_path / "bag")
+    out = tmp_path / "out"
+    tiny = ["max_pano_height=64", "charts.size=32", "completion.num_targets=2", "completion.size=32",
+            "completion.pano_height=16", "splat.iterations=5", "splat.init_budget=500", "output.render_height=16"]
+    args = ["refine", str(bag), "-o", str(out), "--preset", "fast", "--num-panoramas", "3", "--odom-topic", ODOM_TOPIC]
+    assert main(args + [x for kv in tiny for x in ("--set", kv)]) == 0
+    capsys.readouterr()
+    frames = json.loads((out / "report.json").read_text())["frames"]
+    assert frames["scale_source"] == "odometry" and frames["up_source"] == "odometry"
+    assert frames["odometry"]["source"] == ODOM_TOPIC and np.array(frames["map_from_odom"]).shape == (4, 4)
+    assert "# camera_frame: body_rep103" in (out / "poses.tum").read_text()
+    _, optical = read_tum(out / "poses.tum")
+    centres = np.array([p[:3, 3] for p in optical])
+    gt_centres = np.array([g[:3, 3] for g in gt])
+    extent = lambda c: max(np.linalg.norm(a - b) for a in c for b in c)  # noqa: E731
+    assert extent(centres) == pytest.approx(extent(gt_centres), rel=0.25)  # metres, as the odometry says
+    assert np.all(np.abs(centres[:, 2] - centres[0, 2]) < 0.1 * extent(gt_centres))  # a level orbit stays level
 
 
 @pytest.mark.parametrize("how, key", [
