@@ -8,7 +8,8 @@ Bag contents (ROS 2 Jazzy message types, CDR, written with ``rosbags``):
 * SLAM status on ``status_topic``: ``std_msgs/msg/String``; the first entry of
   ``status_sequence`` just before the first panorama, entry k >= 1 just after panorama k;
 * ground truth on ``gt_pose_topic``: ``geometry_msgs/msg/PoseStamped``, the
-  world_from_cam pose of the optical frame, quaternion in ROS ``quat_xyzw`` order.
+  world_from_cam pose of the optical frame, quaternion in ROS ``quat_xyzw`` order;
+* with ``capture.odometry`` (e.g. synthetic/odometry.py's), ``nav_msgs/msg/Odometry`` on ``ODOM_TOPIC``.
 
 Log times equal header stamps.
 """
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
+from panoimager_ros.core.odometry import OdometryTrack
 from panoimager_ros.geometry.se3 import matrix_to_quat_wxyz, project_to_so3, quat_wxyz_to_xyzw
 from panoimager_ros.io.atomic import atomic_write_png
 from panoimager_ros.io.bag_io import typestore
@@ -34,6 +36,7 @@ from panoimager_ros.synthetic.scenes import SceneCapture
 
 RAW_IMAGE_TOPIC = "/camera/pano/image_raw"  # default topic of raw panoramas
 JPEG_IMAGE_TOPIC = "/camera/pano/image_raw/compressed"  # default topic of JPEG panoramas
+ODOM_TOPIC = "/odom"  # topic of the capture's odometry, if it has one
 STATUS_BEFORE_S = 0.1  # the first status precedes the first panorama by this many seconds
 STATUS_AFTER_S = 0.25  # later statuses follow their panorama by this many seconds
 
@@ -96,6 +99,26 @@ def pose_stamped_msg(ts: Any, world_from_cam: np.ndarray, header: Any) -> Any:
     q = ts.types["geometry_msgs/msg/Quaternion"](x=float(qx), y=float(qy), z=float(qz), w=float(qw))
     return ts.types["geometry_msgs/msg/PoseStamped"](header=header, pose=ts.types["geometry_msgs/msg/Pose"](
         position=pt, orientation=q))
+
+
+def odometry_records(ts: Any, odometry: OdometryTrack, topic: str) -> list[_Record]:
+    """One nav_msgs/msg/Odometry record per sample of a track (pose only, zero covariance and twist)."""
+    out = []
+    types = ts.types
+    for s, p, q in zip(odometry.stamps, odometry.positions, odometry.quats_wxyz):
+        ns = stamp_to_ns(float(s))
+        pose = types["geometry_msgs/msg/Pose"](
+            position=types["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            orientation=types["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]), z=float(q[3]),
+                                                              w=float(q[0])))
+        zero = types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+        msg = types["nav_msgs/msg/Odometry"](
+            header=_header(ts, ns, odometry.frame_id), child_frame_id=odometry.child_frame_id,
+            pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+            twist=types["geometry_msgs/msg/TwistWithCovariance"](
+                twist=types["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=np.zeros(36)))
+        out.append(_Record(ns, topic, "nav_msgs/msg/Odometry", msg))
+    return out
 
 
 def status_times_ns(stamps: Sequence[float], count: int) -> list[int]:
@@ -165,6 +188,8 @@ def write_bag(
     ts = typestore()
     recs = _records(capture, ts, image_format, topic, status_topic, status_sequence, gt_pose_topic,
                     frame_id, world_frame_id, jpeg_quality)
+    if capture.odometry is not None:
+        recs = sorted(recs + odometry_records(ts, capture.odometry, ODOM_TOPIC), key=lambda r: r.stamp_ns)
     plugin = StoragePlugin.MCAP if storage is BagStorage.MCAP else StoragePlugin.SQLITE3
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
