@@ -55,7 +55,13 @@ def test_outputs_contract(result, tmp_path) -> None:
     paths = write_outputs(res, cfg, tmp_path / "out")
     stamps, poses = read_tum(paths.poses_tum)
     assert stamps == pytest.approx([p.stamp for p in res.panoramas]) and len(poses) == 3
-    np.testing.assert_allclose(poses[1], res.prior.pano_world_from_cam[1], atol=1e-6)
+    from panoimager_ros.pipeline.map_product import MapProduct
+
+    product = MapProduct.from_result(res, cfg.output.cloud_min_opacity, 8, render_poses=[], frames=cfg.frames)
+    # poses.tum holds the map frame's body poses; read_tum turns them back to the optical frame
+    np.testing.assert_allclose(poses[1], product.map_from_optical[1], atol=1e-6)
+    back = product.frame.map_from_world.inverse().apply_pose(poses[1])  # the map is one similarity of the world
+    np.testing.assert_allclose(back, res.prior.pano_world_from_cam[1], atol=1e-6)
     g = read_gaussians_ply(paths.gaussians_ply)
     assert g.means.shape == (res.fit.model.num_gaussians, 3)
     xyz, rgb = read_cloud_ply(paths.cloud_ply)
