@@ -7,8 +7,9 @@ git-ignored ``panoimager_ros/splat/_cpp_build/`` and prints where the library we
 
 An installed package (``colcon build``, an apt install) has no in-tree build: :func:`ensure_built` (called once
 when ``panoimager_node`` starts) compiles it on first use into the user's cache,
-``$XDG_CACHE_HOME/panoimager/cpp`` (``~/.cache/panoimager/cpp``), unless ``PANOIMAGER_BUILD_CPP=0``, and
-says in one line which rasterizer runs. A library is looked for in the tree first, then in the cache.
+``$XDG_CACHE_HOME/panoimager/cpp`` (``~/.cache/panoimager/cpp``), and says in one line which rasterizer runs.
+``PANOIMAGER_BUILD_CPP=0`` turns that off, ``=1`` turns it on in a source checkout too (where ``make`` builds in
+the tree and a missing build means the fallback). A library is looked for in the tree first, then in the cache.
 The module name carries a hash of the sources, flags and torch version, so a stale build is
 never loaded (see :func:`panoimager_ros.splat.rasterize_cpp.load_extension`). A failed build
 prints why and still exits 0: the rasterizer then falls back to the PyTorch reference.
@@ -62,6 +63,11 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "panoimager" / "cpp"
 
 
+def source_checkout() -> bool:
+    """Whether the package runs from its source tree (the Makefile beside it builds the kernels in the tree)."""
+    return (CSRC_DIR.parents[2] / "Makefile").is_file()
+
+
 def find_library() -> Path | None:
     """The built extension of the current sources: in the tree, else in the cache; None when neither has it."""
     name = f"{extension_name()}.so"
@@ -111,7 +117,8 @@ def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None 
 
     Args:
         log: where the one progress line goes while compiling (about a minute, once per torch version).
-        build_missing: compile when no build exists; default: unless ``PANOIMAGER_BUILD_CPP=0``.
+        build_missing: compile when no build exists; default: ``PANOIMAGER_BUILD_CPP`` (``1``: yes, ``0``: no),
+            else yes for an installed package and no in a source checkout, whose Makefile builds in the tree.
     """
     from panoimager_ros.splat import rasterize_cpp
 
@@ -121,9 +128,11 @@ def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None 
     if found is not None:
         return Rasterizer(False, f"{found} does not load with torch {_torch_version()}")
     if build_missing is None:
-        build_missing = os.environ.get(BUILD_ENV, "1") != "0"
+        build_missing = os.environ.get(BUILD_ENV, "0" if source_checkout() else "1") != "0"
     if not build_missing:
-        return Rasterizer(False, f"no C++ build for torch {_torch_version()}; {BUILD_ENV}=0")
+        how = "`make venv`" if source_checkout() else f"unset {BUILD_ENV}"
+        return Rasterizer(False, f"no C++ build for torch {_torch_version()} in {BUILD_DIR} or {cache_dir()}; "
+                                 f"build it with {how} or {BUILD_ENV}=1")
     target = cache_dir()
     busy = _held_lock(target)
     if busy is not None:

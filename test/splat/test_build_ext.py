@@ -54,12 +54,24 @@ def test_without_a_build_and_with_building_off_the_fallback_is_named(no_builds, 
     logged: list[str] = []
     found = build_ext.ensure_built(logged.append)
     assert not found.cpp and logged == []
-    assert found.line().startswith("rasterizer: PyTorch reference fallback") and "PANOIMAGER_BUILD_CPP=0" in found.line()
+    assert found.line().startswith("rasterizer: PyTorch reference fallback") and "PANOIMAGER_BUILD_CPP=1" in found.line()
     assert not rasterize_cpp.available()
+
+
+def test_a_source_checkout_builds_with_make_and_an_installed_package_on_first_use(no_builds, monkeypatch) -> None:
+    assert build_ext.source_checkout()  # this test runs from the tree, Makefile beside the package
+    started: list[Path] = []
+    monkeypatch.setattr(build_ext, "build", lambda verbose=False, build_dir=None: started.append(build_dir))
+    found = build_ext.ensure_built(lambda _: None)
+    assert not found.cpp and started == [] and "`make venv`" in found.line()
+    monkeypatch.setattr(build_ext, "source_checkout", lambda: False)  # as installed by colcon
+    build_ext.ensure_built(lambda _: None)
+    assert started == [no_builds[1]]
 
 
 def test_a_failed_first_use_build_falls_back_and_says_why(no_builds, monkeypatch) -> None:
     _, cache = no_builds
+    monkeypatch.setenv(build_ext.BUILD_ENV, "1")
 
     def no_compiler(verbose: bool = False, build_dir: Path = cache) -> None:
         raise RuntimeError("Ninja is required to load C++ extensions")
@@ -83,6 +95,7 @@ def test_a_first_use_build_lands_in_the_cache_and_is_loaded_from_there(no_builds
         shutil.copy2(TREE_LIBRARY, build_dir / TREE_LIBRARY.name)
 
     monkeypatch.setattr(build_ext, "build", copy_build)
+    monkeypatch.setenv(build_ext.BUILD_ENV, "1")
     assert not rasterize_cpp.available()  # nothing in the tree or the cache yet (and that answer is cached)
     found = build_ext.ensure_built(lambda _: None)
     assert built_into == [cache] and found.cpp, found.line()
@@ -108,6 +121,7 @@ def test_a_build_in_progress_is_not_joined_and_a_stale_lock_is_removed(no_builds
     lock.write_text("")
     started: list[Path] = []
     monkeypatch.setattr(build_ext, "build", lambda verbose=False, build_dir=cache: started.append(build_dir))
+    monkeypatch.setenv(build_ext.BUILD_ENV, "1")
     found = build_ext.ensure_built(lambda _: None)
     assert not found.cpp and "another process is building" in found.line() and started == []
     old = time.time() - build_ext.STALE_LOCK_S - 60
