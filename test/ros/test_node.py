@@ -243,7 +243,7 @@ def test_bag_replay_triggers_on_slam_failure_and_publishes_map(nodes, ros, captu
     assert "done: 6 messages published" in replay.stdout
     assert probe.wait_status(lambda s: s["state"] == "done" or s["state"].startswith("degraded:"), JOB_TIMEOUT_S), \
         f"states {probe.states}\n{node.log()}"
-    assert "subscribed to /camera/pano/image_raw as CompressedImage" in node.log()
+    assert "subscribed to camera/pano/image_raw as CompressedImage" in node.log()  # relative, resolved in /
     assert any(s.startswith("running") for s in probe.states)
     assert probe.status["last_job_id"] == 1 and probe.status["slam_failed"]
     deadline = time.monotonic() + 5.0
