@@ -137,7 +137,7 @@ def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None 
     busy = _held_lock(target)
     if busy is not None:
         return Rasterizer(False, f"another process is building the C++ rasterizer ({busy} exists)")
-    log(f"building the C++ rasterizer into {target} (first start with torch {_torch_version()}, about a minute)")
+    log(f"building the C++ rasterizer into {target} (first start with torch {_torch_version()}: a minute or more)")
     start = time.monotonic()
     try:
         build(build_dir=target)
