@@ -7,8 +7,9 @@ git-ignored ``panoimager_ros/splat/_cpp_build/`` and prints where the library we
 
 An installed package (``colcon build``, an apt install) has no in-tree build: :func:`ensure_built` (called once
 when ``panoimager_node`` starts) compiles it on first use into the user's cache,
-``$XDG_CACHE_HOME/panoimager/cpp`` (``~/.cache/panoimager/cpp``), unless ``PANOIMAGER_BUILD_CPP=0``, and
-says in one line which rasterizer runs. A library is looked for in the tree first, then in the cache.
+``$XDG_CACHE_HOME/panoimager/cpp`` (``~/.cache/panoimager/cpp``), and says in one line which rasterizer runs.
+``PANOIMAGER_BUILD_CPP=0`` turns that off, ``=1`` turns it on in a source checkout too (where ``make`` builds in
+the tree and a missing build means the fallback). A library is looked for in the tree first, then in the cache.
 The module name carries a hash of the sources, flags and torch version, so a stale build is
 never loaded (see :func:`panoimager_ros.splat.cpp_ext.load_extension`). A failed build
 prints why and still exits 0: the rasterizer then falls back to the PyTorch reference.
@@ -58,6 +59,11 @@ def library_path() -> Path:
 def cache_dir() -> Path:
     """The first-use build folder of an installed package: ``$XDG_CACHE_HOME/panoimager/cpp``."""
     return Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "panoimager" / "cpp"
+
+
+def source_checkout() -> bool:
+    """Whether the package runs from its source tree (the Makefile beside it builds the kernels in the tree)."""
+    return (CSRC_DIR.parents[2] / "Makefile").is_file()
 
 
 def find_library() -> Path | None:

@@ -53,7 +53,8 @@ def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None 
 
     Args:
         log: where the one progress line goes while compiling (about a minute, once per torch version).
-        build_missing: compile when no build exists; default: unless ``PANOIMAGER_BUILD_CPP=0``.
+        build_missing: compile when no build exists; default: ``PANOIMAGER_BUILD_CPP`` (``1``: yes, ``0``: no),
+            else yes for an installed package and no in a source checkout, whose Makefile builds in the tree.
     """
     found = build_ext.find_library()
     if found is not None and load_extension() is not None:
@@ -61,15 +62,17 @@ def ensure_built(log: Callable[[str], None] = print, build_missing: bool | None 
     if found is not None:
         return Rasterizer(False, f"{found} does not load with torch {build_ext.torch_version()}")
     if build_missing is None:
-        build_missing = os.environ.get(build_ext.BUILD_ENV, "1") != "0"
+        build_missing = os.environ.get(build_ext.BUILD_ENV, "0" if build_ext.source_checkout() else "1") != "0"
     if not build_missing:
-        return Rasterizer(False, f"no C++ build for torch {build_ext.torch_version()}; {build_ext.BUILD_ENV}=0")
+        how = "`make venv`" if build_ext.source_checkout() else f"unset {build_ext.BUILD_ENV}"
+        return Rasterizer(False, f"no C++ build for torch {build_ext.torch_version()} in {build_ext.BUILD_DIR} or "
+                                 f"{build_ext.cache_dir()}; build it with {how} or {build_ext.BUILD_ENV}=1")
     target = build_ext.cache_dir()
     busy = build_ext.held_lock(target)
     if busy is not None:
         return Rasterizer(False, f"another process is building the C++ rasterizer ({busy} exists)")
     log(f"building the C++ rasterizer into {target} "
-        f"(first start with torch {build_ext.torch_version()}, about a minute)")
+        f"(first start with torch {build_ext.torch_version()}: a minute or more)")
     start = time.monotonic()
     try:
         build_ext.build(build_dir=target)
