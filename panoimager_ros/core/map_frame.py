@@ -7,9 +7,10 @@ boundary (core/map_product.py), so the pipeline and its tested accuracy stay as 
 
 * z up (gravity), x along the first keyframe's heading (its forward axis made level), y left;
 * up and scale from the robot's odometry when there is one (``nav_msgs/Odometry`` at the image
-  stamps, each camera at ``odom_from_base @ base_from_camera``, aligned by Sim(3),
-  geometry/sim3.py); the map is then the odometry frame turned about z and shifted so that the
-  first camera sits at x = y = 0 (odometry heights kept), and ``map_from_odom`` is the TF;
+  stamps, each camera at ``odom_from_base @ base_from_camera``, aligned by Sim(3) with the rotation
+  from the cameras' orientations, geometry/sim3.py); the map is then the odometry frame turned
+  about z and shifted so that the first camera sits at x = y = 0 (odometry heights kept), and
+  ``map_from_odom`` is the TF;
 * without odometry, up is the mean up axis of the registered panoramas (the upright prior's
   shared vertical, prior/layout_planes.scan_up) and the scale comes from ``camera_height``:
   the metres above the floor the cameras see, against the floor of the fitted map (the median
@@ -172,7 +173,7 @@ def estimate_map_frame(world_from_cams: Sequence[Mat], stamps: Sequence[float], 
 def _odometry_frame(poses: list[Mat], stamps: Sequence[float], cfg: FramesConfig, odom: OdometryTrack) -> MapFrame:
     base_from_optical = cfg.base_from_camera_pose() @ BODY_FROM_OPTICAL_POSE
     odom_cams = [p @ base_from_optical for p in odom.poses_at(stamps, max_gap_s=cfg.odom_max_gap_s)]
-    al = align_trajectories(poses, odom_cams)
+    al = align_trajectories(poses, odom_cams, method="rotations")  # orientations: robust to short baselines
     odom_from_world = al.dst_from_src
     first = odom_cams[0]
     basis = _level_basis(np.array([0.0, 0.0, 1.0]), first[:3, 2])  # optical z = the camera's forward

@@ -14,6 +14,10 @@ the same in both lists):
   centres;
 * centres that all coincide (a pure rotation scan) or disagree in count: :class:`AlignmentError`.
 
+``method="rotations"`` takes the second way whatever the centres: the rotation then rests on the
+cameras' orientations, which a short, noisy baseline does not blur (core/map_frame.py aligns a
+map to odometry so; a 4 cm scan with 5 mm odometry noise tilts Umeyama's rotation by degrees).
+
 The residual is the RMS distance between the mapped and the target centres, and ``relative`` is
 that over the target trajectory's extent (the largest distance of a centre from their mean).
 """
@@ -140,8 +144,11 @@ def _from_rotations(src: Sequence[Mat], dst: Sequence[Mat], c_src: Mat, c_dst: M
     return Sim3(s, r, c_dst.mean(0) - s * r @ c_src.mean(0))
 
 
-def align_trajectories(src: Sequence[Mat], dst: Sequence[Mat], with_scale: bool = True) -> Alignment:
+def align_trajectories(src: Sequence[Mat], dst: Sequence[Mat], with_scale: bool = True,
+                       method: str = "auto") -> Alignment:
     """``dst_from_src`` (Sim(3), or SE(3) without scale) of two lists of world_from_cam (4, 4) poses.
+
+    ``method``: ``auto`` (Umeyama for spread centres, else the rotations) or ``rotations`` (always).
 
     Raises:
         AlignmentError: different lengths, fewer than 2 cameras, or no baseline in either list.
@@ -157,7 +164,9 @@ def align_trajectories(src: Sequence[Mat], dst: Sequence[Mat], with_scale: bool 
         raise AlignmentError("trajectory alignment", f"expected cameras that move (baselines: source extent "
                                                      f"{ext_src:.3g}, target extent {ext_dst:.3g}); a pure "
                                                      "rotation has no scale")
-    if _is_planar(c_src) and _is_planar(c_dst):
+    if method not in ("auto", "rotations"):
+        raise AlignmentError("trajectory alignment method", f"expected auto or rotations, got {method!r}")
+    if method == "auto" and _is_planar(c_src) and _is_planar(c_dst):
         s, r, t = umeyama(c_src, c_dst, with_scale=with_scale)
         sim, method = Sim3(float(s), project_to_so3(r), t), "umeyama"
     else:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
+from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose, rotation_error_deg
 from panoimager_ros.geometry.sim3 import AlignmentError, Sim3, align_trajectories
 
 
@@ -48,6 +48,21 @@ def test_a_known_sim3_is_recovered_from_spread_centres(n: int) -> None:
     np.testing.assert_allclose(al.dst_from_src.rotation, truth.rotation, atol=1e-9)
     np.testing.assert_allclose(al.dst_from_src.translation, truth.translation, atol=1e-9)
     assert al.rms < 1e-9 and al.rotation_rms_deg < 1e-5
+
+
+def test_rotations_method_keeps_a_short_noisy_baseline_level() -> None:
+    rng = np.random.default_rng(3)
+    truth = _known_sim3(rng)
+    src = _random_poses(rng, rng.normal(0, 0.02, (4, 3)))  # a 4 cm scan (a rotation scan's wobble)
+    dst = [_apply_by_hand(truth, p) for p in src]
+    for d in dst:  # 5 mm of noise on the target centres, exact orientations
+        d[:3, 3] += rng.normal(0, 0.005 * truth.scale, 3)
+    auto, rot = align_trajectories(src, dst), align_trajectories(src, dst, method="rotations")
+    assert (auto.method, rot.method) == ("umeyama", "rotations")
+    err = [rotation_error_deg(a.dst_from_src.rotation, truth.rotation) for a in (auto, rot)]
+    assert err[1] < 1e-6 and err[0] > 1.0  # the centres alone tilt the rotation by degrees
+    with pytest.raises(AlignmentError, match="auto or rotations"):
+        align_trajectories(src, dst, method="icp")
 
 
 @pytest.mark.parametrize("n", [2, 3])
