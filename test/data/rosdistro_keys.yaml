@@ -15,6 +15,8 @@ ros_packages:
   sensor_msgs: 5.3.8-1
   std_msgs: 5.3.8-1
   std_srvs: 5.3.8-1
+  tf2_msgs: 0.36.22-1
+  tf2_ros_py: 0.36.22-1
 rosdistro_commit: 8468e88ccd523427f9131e39d2af0938f1c298b2
 system:
   ninja-build:
