@@ -147,7 +147,7 @@ class ClassicalConfig:
                            fill_confidence=self.fill_confidence)
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class _State:
     """Intermediate results of one :meth:`ClassicalPrior.estimate` call."""
 

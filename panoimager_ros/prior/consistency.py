@@ -111,7 +111,7 @@ def _pano_votes(pts: np.ndarray, charts: Sequence[ChartGeometry], depths: Sequen
     return sup, con
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: == is identity
 class _Stacked:
     """One panorama's charts as a :class:`PanoVotes` kernel reads them."""
 

@@ -33,7 +33,7 @@ class Detector(enum.Enum):
     ORB = "orb"  # binary descriptors (32 bytes), Hamming distance
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class PanoFeatures:
     """Deduplicated features of one panorama."""
 

@@ -113,7 +113,7 @@ class LayoutPlane:
                 "score": round(self.score, 4), "contrast": round(self.contrast, 4), "why": self.why}
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class LayoutPlanes:
     """The scan's up (3,), the panoramas' mean centre (3,) and its floor and ceiling."""
 
@@ -234,7 +234,7 @@ def judge_sweep(coarse: np.ndarray, scores: np.ndarray, k: int, score_at: Callab
     return (float(fine[int(np.argmax(fine_scores))]) if why is None else None), best, contrast, why
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class _Cap:
     rows: slice  # the ERP rows holding the cap (a crop keeps the sweep cheap)
     dirs: np.ndarray  # (h, W, 3) world directions of those rows

@@ -81,7 +81,7 @@ class LayoutWallsConfig:
             raise ConfigError(key + "max_yaw_deg", f"expected a number in [0, 60), got {self.max_yaw_deg}")
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class WallFacet:
     """Sector ``sector``'s wall: the plane ``normal . X = normal . centre + distance``, or None and why."""
 
@@ -98,7 +98,7 @@ class WallFacet:
                 "score": round(self.score, 4), "contrast": round(self.contrast, 4), "why": self.why}
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class WallFacets:
     """The scan's up (3,), its mean centre (3,), the sectors' azimuth axes a1, a2 (3,) and one facet per sector.
 
@@ -186,7 +186,7 @@ def _sector_map(dirs: np.ndarray, walls: WallFacets, max_elevation_deg: float) -
     return np.where(band, walls.sector_of(dirs.reshape(-1, 3)).reshape(band.shape), -1)
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class _Patch:
     """One panorama's view of one sector: the crop's rows and (wrapped) columns, its directions and mask."""
 

@@ -57,7 +57,7 @@ def _fit(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacParams,
     return rp.estimate_pair(fa.bearings[m[:, 0]], fb.bearings[m[:, 1]], p, hint)
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: equality is identity (a field-wise == of arrays raises)
 class _Candidate:
     """One model of a pair from the descriptor matches, before and after guided matching."""
 
@@ -111,13 +111,13 @@ def _candidates(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacP
     out: list[_Candidate] = []
     for r in range(runs):
         c = _first_model(fa, fb, m, replace(p, seed=p.seed + _SEED_STRIDE * r, iterations=cap), cfg, num_pairs)
-        same = next((o for o in out if _same_model(c.pose, o.pose, p.threshold_deg)), None)
-        if same is None:
+        k = next((n for n, o in enumerate(out) if _same_model(c.pose, o.pose, p.threshold_deg)), None)
+        if k is None:  # by position, never list.index: a candidate's arrays have no meaningful ==
             out.append(c)
-        elif c.first_inliers > same.first_inliers:  # the better-supported fit of the same model stands for both
-            out[out.index(same)] = replace(c, runs=same.runs + 1)
+        elif c.first_inliers > out[k].first_inliers:  # the better-supported fit of the same model stands for both
+            out[k] = replace(c, runs=out[k].runs + 1)
         else:
-            same.runs += 1
+            out[k].runs += 1
     return sorted(out, key=lambda c: -c.first_inliers)  # stable: ties keep the run order
 
 

@@ -31,7 +31,7 @@ from panoimager_ros.geometry.se3 import axis_angle_to_matrix, matrix_to_axis_ang
 from panoimager_ros.prior.relpose import PairEdge
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class Registration:
     """The registered component and why everything else is out."""
 

@@ -45,7 +45,7 @@ class RansacParams:
     general: bool = True  # fit the general (8-point) model; False with upright: the upright model alone
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class PairPose:
     """Result of :func:`estimate_pair` for ``cam_j_from_cam_i``."""
 
@@ -338,7 +338,7 @@ def _essential_pose(e: np.ndarray, in_e: np.ndarray, f_i: np.ndarray, f_j: np.nd
 
 # ------------------------------------------------------------ global poses
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class PairEdge:
     """One estimated pair of the pose graph."""
 

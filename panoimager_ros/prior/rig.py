@@ -40,7 +40,7 @@ from panoimager_ros.geometry.se3 import (
 _CAUCHY_DEG = 5.0  # Cauchy scale (deg) of the robust rotation re-weighting
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class RigResiduals:
     """How far each independent chart prediction was from the snapped rig (parallel to the charts)."""
 
@@ -57,7 +57,7 @@ class RigResiduals:
         return out
 
 
-@dataclass
+@dataclass(eq=False)  # holds arrays: == is identity
 class Sim3:
     """World similarity ``x_new = scale * rotation @ x + translation``."""
 

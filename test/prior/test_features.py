@@ -112,3 +112,11 @@ def test_bad_inputs_raise() -> None:
     orb = detect_pano_features(c0, Detector.ORB, 100)
     with pytest.raises(InputError):
         match_features(sift, orb)
+
+
+def test_features_in_lists_compare_by_identity() -> None:
+    """PanoFeatures hold arrays: ``in`` / ``index`` are by identity and never raise (issue 28)."""
+    rng = np.random.default_rng(0)
+    b = rng.normal(size=(5, 3))
+    feats = [PanoFeatures(b, np.zeros((5, 128), np.float32), np.zeros(5, np.int64), Detector.SIFT) for _ in range(3)]
+    assert feats.index(feats[2]) == 2 and feats[1] in feats and feats[0] != feats[1]

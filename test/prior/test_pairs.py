@@ -162,3 +162,90 @@ def test_a_model_no_second_run_reproduces_is_not_used(monkeypatch: pytest.Monkey
     cands[1] = _candidate(yaw_matrix(np.radians(1.0)) @ r, t, 30, 400, runs=1)  # a second run agrees to 1 deg
     edge, rec = pairs.estimate_one(a, b, 0, 1, ClassicalConfig(pair_candidates=3))
     assert edge is not None and rec.candidate_runs_agree == 2
+
+
+def test_a_later_run_with_more_first_inliers_stands_for_its_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 28's crash: run 2 finds run 1's model again with more descriptor inliers while another model
+    (the same PairModel, so the dataclass ``__eq__`` compared its arrays) comes first in the list."""
+    import numpy as np
+
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.upright import yaw_matrix
+
+    a, b, r, t = _level_features()
+    other = yaw_matrix(np.radians(25.0)) @ r
+    script = [_candidate(other, t, 30, 400, runs=1), _candidate(r, t, 25, 400, runs=1),
+              _candidate(yaw_matrix(np.radians(0.05)) @ r, t, 35, 400, runs=1), _candidate(r, t, 28, 400, runs=1)]
+    calls = iter(script)
+    monkeypatch.setattr(pairs, "_first_model", lambda *args, **kw: next(calls))
+    cfg = ClassicalConfig(pair_candidates=4)
+    cands = pairs._candidates(a, b, np.zeros((400, 2), np.int64), cfg.ransac(a.pixel_angle_rad), cfg, 1)
+    assert [c.first_inliers for c in cands] == [35, 30]  # most descriptor inliers first
+    assert cands[0].pose is script[2].pose and cands[0].runs == 3  # runs 1, 2 and 3 found it; run 2 had the most
+    assert cands[1].pose is script[0].pose and cands[1].runs == 1
+
+
+def _two_model_features(seed: int, n_decoy: int, n_outliers: int, noise_deg: float) -> tuple:
+    """Matches of a level pair: 150 true, ``n_decoy`` of a second motion (35 deg more yaw, another baseline:
+    repeated structure), ``n_outliers`` random, bearings jittered by ``noise_deg``; and the two cam_j_from_cam_i R."""
+    import numpy as np
+
+    from panoimager_ros.geometry.se3 import make_pose
+    from panoimager_ros.prior.features import Detector, PanoFeatures
+    from panoimager_ros.prior.upright import yaw_matrix
+
+    rng = np.random.default_rng(seed)
+
+    def unit(v):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+    def seen(n: int, world_from_j: np.ndarray) -> tuple:
+        x = unit(rng.normal(size=(n, 3)))
+        half = np.array([3.0, 1.5, 2.5])
+        x = x * np.min(half / np.maximum(np.abs(x), 1e-9), axis=1, keepdims=True)  # a 6 x 3 x 5 box
+        f_j = (x - world_from_j[:3, 3]) @ world_from_j[:3, :3]
+        return tuple(unit(f + np.radians(noise_deg) * rng.normal(size=f.shape)) for f in (x, f_j))
+
+    true = make_pose(yaw_matrix(0.6), np.array([0.8, 0.0, 0.3]))
+    decoy = make_pose(yaw_matrix(0.6 + np.radians(35.0)), np.array([-0.5, 0.0, 0.6]))
+    parts = [seen(150, true), seen(n_decoy, decoy), tuple(unit(rng.normal(size=(2, n_outliers, 3))))]
+    f_i, f_j = (np.concatenate([p[k] for p in parts]) for k in (0, 1))
+    n = len(f_i)
+
+    def feats(f: np.ndarray) -> PanoFeatures:
+        return PanoFeatures(f, np.zeros((n, 8), np.float32), np.zeros(n, np.int64), Detector.SIFT, np.radians(0.2))
+
+    return feats(f_i), feats(f_j), np.stack([np.arange(n)] * 2, 1), true[:3, :3].T, decoy[:3, :3].T
+
+
+@pytest.mark.parametrize(("seed", "n_decoy", "n_outliers", "noise_deg"),
+                         [(6, 120, 200, 0.15), (1, 120, 200, 0.15)])
+def test_candidates_of_real_runs_on_two_motions_with_noise_and_outliers(
+        monkeypatch: pytest.MonkeyPatch, seed: int, n_decoy: int, n_outliers: int, noise_deg: float) -> None:
+    """Real RANSAC runs (no stub) on two motions: every run is counted once, each candidate has the most
+    descriptor inliers of the runs that found its model, a later run with more of them stands for its model
+    (in case 6 while the decoy's candidate comes first in the list: issue 28's crash), and the true motion
+    comes first although a decoy run came first in both cases."""
+    from panoimager_ros.geometry.se3 import rotation_error_deg
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+
+    a, b, m, r_true, r_decoy = _two_model_features(seed, n_decoy, n_outliers, noise_deg)
+    runs: list = []
+    real = pairs._first_model
+    monkeypatch.setattr(pairs, "_first_model", lambda *args, **kw: runs.append(real(*args, **kw)) or runs[-1])
+    cfg = ClassicalConfig(pair_candidates=8, ransac_iterations=800, seed=seed)
+    p = cfg.ransac(a.pixel_angle_rad)
+    cands = pairs._candidates(a, b, m, p, cfg, 1)
+    assert len(runs) == 8 and sum(c.runs for c in cands) == 8
+    assert [c.first_inliers for c in cands] == sorted((c.first_inliers for c in cands), reverse=True)
+    assert rotation_error_deg(cands[0].pose.R, r_true) < 0.5  # 150 true matches beat the decoy's n_decoy
+    assert any(rotation_error_deg(r.pose.R, r_decoy) < 1.0 for r in runs)  # the decoy was found: two models
+    for c in cands:
+        assert any(c.pose is r.pose for r in runs)
+        same = [r for r in runs if pairs._same_model(r.pose, c.pose, p.threshold_deg)]
+        assert c.first_inliers == max(r.first_inliers for r in same)
+    # a later run replaced an earlier fit of its model (the branch of issue 28)
+    assert any(c.pose is not next(r for r in runs if pairs._same_model(r.pose, c.pose, p.threshold_deg)).pose
+               for c in cands)

@@ -228,3 +228,17 @@ def test_guided_candidates_equal_the_dense_symmetric_rule() -> None:
                      np.zeros(len(f_j), np.int64), Detector.SIFT)
     m = guided_matches(a, b, pose, thr, 0.8)
     assert len(m) > 0.9 * len(f_i) and np.mean(m[:, 0] == m[:, 1]) > 0.99
+
+
+def test_pair_models_in_lists_compare_by_identity() -> None:
+    """``in`` / ``index`` / ``remove`` / ``count`` on lists of models: identity, never a field-wise array ==
+    (which raises 'truth value of an array ... is ambiguous', issue 28); equal contents are still two models."""
+    f_i, f_j, r, t = pair_data(np.array([0.7, -0.2, 0.3]))
+    poses = [rp.PairPose(rp.PairModel.ESSENTIAL, r, t, np.ones(len(f_i), bool), 0.1, 5.0, 0, len(f_i))
+             for _ in range(3)]
+    edges = [rp.PairEdge(0, k, p, np.zeros((len(f_i), 2), np.int64)) for k, p in enumerate(poses)]
+    for items in (poses, edges):
+        assert items.index(items[2]) == 2 and items[1] in items and items.count(items[0]) == 1
+        assert items[0] != items[1]  # the same numbers, two distinct models
+        items.remove(items[1])
+        assert len(items) == 2
