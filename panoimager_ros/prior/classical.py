@@ -41,6 +41,7 @@ from panoimager_ros.geometry.se3 import invert_pose, make_pose
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.feature_charts import FeatureParams, FeatureStats, detect_erp_features
 from panoimager_ros.prior.features import Detector, PanoFeatures
+from panoimager_ros.prior.learned_pairs import LearnedConfig, Matcher, add_learned_pairs, fallback_pairs
 from panoimager_ros.prior.mask import MaskConfig, ignore_mask
 from panoimager_ros.prior.pairs import PairRecord, estimate_pairs
 from panoimager_ros.prior.planesweep import SweepParams, sweep_depths
@@ -94,10 +95,16 @@ class ClassicalConfig:
     seed: int = 0  # RANSAC seed
     workers: int = 0  # threads for the per-panorama features and the pairs (0 = one per CPU core, at most 4);
     #   the result is the same for any count (core/threads.py)
+    matcher: Matcher = Matcher.AUTO  # sift | auto (learned features where SIFT leaves panoramas unregistered)
+    #   | xfeat_lighterglue | aliked_lightglue (learned_pairs.py)
+    learned: LearnedConfig = field(default_factory=LearnedConfig)  # the learned pairs' extraction and acceptance
 
     def __post_init__(self) -> None:
         if not isinstance(self.detector, Detector):
             raise ConfigError("classical.detector", f"expected a Detector, got {self.detector!r}")
+        if not isinstance(self.matcher, Matcher) or not isinstance(self.learned, LearnedConfig):
+            raise ConfigError("classical.matcher", f"expected one of {', '.join(m.value for m in Matcher)}, "
+                                                   f"got {self.matcher!r}")
         for key in ("feature_budget", "ransac_iterations", "depth_height", "num_depth_planes", "min_matches",
                     "feature_max_height"):
             if int(getattr(self, key)) < (8 if key != "num_depth_planes" else 3):
@@ -159,6 +166,7 @@ class _State:
     world_from_cam: list[np.ndarray] = field(default_factory=list)
     sparse_depths: np.ndarray = field(default_factory=lambda: np.zeros(0))
     triangulated: list[np.ndarray] | None = None  # per position: the sweep's triangulated depth (0 elsewhere)
+    learned_bearings: dict[int, np.ndarray] = field(default_factory=dict)  # panorama -> learned keypoints' bearings
     diag: PriorDiagnostics = field(default_factory=PriorDiagnostics)
     times: dict[str, float] = field(default_factory=dict)
 
@@ -212,6 +220,10 @@ class ClassicalPrior:
         notes = {(r.i, r.j): r.rejected for r in st.records if r.rejected}
         st.reg = register(n, edges, cfg.loop_tolerance_deg, notes)
         st.times["relpose"] = time.perf_counter() - t0
+        extra = fallback_pairs(cfg, n, edges, usable, st.reg.registered)
+        if extra:  # SIFT left panoramas unregistered (or a learned matcher is asked for): learned_pairs.py
+            add_learned_pairs(st, [np.asarray(p.image if p.feature_image is None else p.feature_image)
+                                   for p in panoramas], edges, extra, notes, cfg)
         self._registration_diagnostics(st, usable)
         sub = st.reg.registered
         depth = conf = None
@@ -235,6 +247,11 @@ class ClassicalPrior:
             st.features.append(f)
             st.feature_stats.append(stats)
         st.ignore = ignore_mask(self.mask, *np.asarray(panoramas[0].image).shape[:2])
+
+    def _bearings(self, st: _State, a: int) -> np.ndarray:
+        """Panorama a's SIFT bearings, followed by its learned ones (the learned edges' match indices)."""
+        extra = st.learned_bearings.get(a)
+        return st.features[a].bearings if extra is None else np.concatenate([st.features[a].bearings, extra])
 
     def _registration_diagnostics(self, st: _State, usable: list[bool]) -> None:
         """Legacy per-edge lists, the dropped panoramas with reasons, and the degeneracy flag."""
@@ -296,7 +313,7 @@ class ClassicalPrior:
         assert st.reg is not None  # poses are solved after register()
         edges = [rp.PairEdge(pos[e.i], pos[e.j], e.pose, e.matches) for e in st.reg.edges]
         rots = [st.reg.rotations[a] for a in sub]
-        poses = self._solve_centres(st, edges, rots, [st.features[a].bearings for a in sub])
+        poses = self._solve_centres(st, edges, rots, [self._bearings(st, a) for a in sub])
         for a, m in zip(sub, poses):
             st.world_from_cam[a] = m
 

@@ -46,6 +46,8 @@ class PairRecord:
     candidate_spread_deg: float = 0.0  # largest rotation between the kept model and a candidate of comparable support
     candidate_runs_agree: int = 0  # RANSAC runs whose model lies within loop_tolerance_deg of the kept one
     rejected: str | None = None  # why the pair model is not used (None: used)
+    features: str = "sift"  # which features found the matches: sift, or a learned backend (learned_pairs.py)
+    chance_inliers: int | None = None  # learned pairs: most inliers on shuffled correspondences (the chance level)
 
     def to_json(self) -> dict[str, Any]:
         """The record as JSON-ready data."""

@@ -183,7 +183,13 @@ def registration_report(st: Any) -> dict[str, Any]:  # st: classical._State (reg
                      "registered": k in reg.registered, "reason": reg.dropped.get(k)})
     return {"registered": list(reg.registered), "world_frame": reg.registered[0] if reg.registered else None,
             "dropped": {str(k): v for k, v in sorted(reg.dropped.items())}, "panoramas": pans,
-            "pairs": [r.to_json() for r in st.records], "loops": reg.loops}
+            "pairs": [{**r.to_json(), "loops_closed": _closed(reg.loops, r.i, r.j)} for r in st.records],
+            "loops": reg.loops}
+
+
+def _closed(loops: list[dict], i: int, j: int) -> list[list[int]]:
+    """The triplets through pair (i, j) whose rotation loop closed."""
+    return [lp["panoramas"] for lp in loops if lp["ok"] and i in lp["panoramas"] and j in lp["panoramas"]]
 
 
 def first_thing_to_try(report: dict) -> str:

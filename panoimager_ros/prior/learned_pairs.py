@@ -1,0 +1,229 @@
+"""The classical prior's learned-feature pair stage: a fallback where SIFT leaves panoramas unregistered.
+
+``ClassicalConfig.matcher``: ``sift`` (SIFT alone), ``auto`` (SIFT first; when it leaves a
+panorama unregistered, the pairs without an accepted SIFT model are matched again with the
+first learned backend that runs here), or a learned backend by name (every pair without an
+accepted SIFT model is matched again with it). Learned matchers find confident wrong pairs on
+repeated structure (lamps, pergola bays), so a learned pair model is used only when it passes
+every test of :class:`LearnedConfig`:
+
+* at least ``min_inliers`` inliers of the bearing essential / rotation model
+  (:func:`.relpose.estimate_pair`, ``threshold_deg``);
+* at least ``chance_ratio`` times the chance level: the most inliers the same fit finds on the
+  same matches with panorama j's side shuffled (``chance_shuffles`` shuffles);
+* inliers spread over at least ``min_cells`` cells of ``cell_deg`` (azimuth x elevation) in both
+  panoramas (a repeated object in one face pair covers few);
+* a relative rotation that tilts the vertical by at most ``max_tilt_deg`` (level panoramas).
+
+Then the triplet loop checks and the rotation averaging of :mod:`.registration` run over SIFT
+and learned pairs together; a learned pair counts as weaker evidence than any SIFT pair (its
+``log10_nfa`` is ``1 / (inliers / chance)`` > 0), so a loop that breaks drops it first.
+Missing packages or weights: one warning line, and the SIFT result stands.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from panoimager_ros.core.errors import BackendUnavailableError, ConfigError
+from panoimager_ros.core.threads import ordered_map
+from panoimager_ros.prior import learned as lf
+from panoimager_ros.prior import relpose as rp
+from panoimager_ros.prior.pairs import PairRecord
+from panoimager_ros.prior.registration import register
+
+if TYPE_CHECKING:
+    from panoimager_ros.prior.classical import ClassicalConfig
+
+
+class Matcher(enum.Enum):
+    """Which features the classical prior's pairs use (module doc)."""
+
+    SIFT = "sift"
+    AUTO = "auto"
+    XFEAT = lf.XFEAT
+    ALIKED = lf.ALIKED
+
+
+@dataclass
+class LearnedConfig:
+    """Extraction and acceptance rule of the learned pairs (``prior.classical.learned.*``)."""
+
+    max_keypoints: int = 1024  # keypoints per cube face (5 faces: the nadir is dropped)
+    face_px: int = 512  # cube faces are at most this wide
+    threshold_deg: float = 1.0  # angular inlier threshold of the bearing RANSAC (deg)
+    ransac_iterations: int = 10000  # most hypotheses per model (the chance fits use the same budget)
+    min_inliers: int = 50  # inliers below which a learned pair is not used
+    chance_ratio: float = 4.0  # inliers must reach this multiple of the chance level
+    chance_shuffles: int = 3  # shuffles of the correspondences that measure the chance level
+    min_cells: int = 10  # inliers must cover this many cells of cell_deg in both panoramas
+    cell_deg: float = 15.0  # cell size (deg) of the spread test
+    max_tilt_deg: float = 3.0  # the pair rotation may tilt the vertical by at most this (deg)
+
+    def __post_init__(self) -> None:
+        for key in ("max_keypoints", "face_px", "ransac_iterations", "min_inliers", "min_cells"):
+            if int(getattr(self, key)) < 8:
+                raise ConfigError(f"classical.learned.{key}", f"must be >= 8, got {getattr(self, key)}")
+        for key in ("threshold_deg", "chance_ratio", "cell_deg", "max_tilt_deg"):
+            if not float(getattr(self, key)) > 0.0:
+                raise ConfigError(f"classical.learned.{key}", f"must be > 0, got {getattr(self, key)}")
+        if int(self.chance_shuffles) < 1:
+            raise ConfigError("classical.learned.chance_shuffles", f"must be >= 1, got {self.chance_shuffles}")
+
+
+def cells_covered(bearings: np.ndarray, cell_deg: float) -> int:
+    """Distinct (azimuth, elevation) cells of ``cell_deg`` that the bearings (N, 3) fall in."""
+    if len(bearings) == 0:
+        return 0
+    az = np.degrees(np.arctan2(bearings[:, 0], bearings[:, 2])) + 180.0
+    el = np.degrees(np.arcsin(np.clip(-bearings[:, 1], -1.0, 1.0))) + 90.0
+    return len({(int(a // cell_deg), int(e // cell_deg)) for a, e in zip(az, el)})
+
+
+def tilt_deg(r: np.ndarray) -> float:
+    """Angle (deg) by which a rotation tilts the vertical (optical y)."""
+    y = np.array([0.0, 1.0, 0.0])
+    return float(np.degrees(np.arccos(np.clip(float((r @ y) @ y), -1.0, 1.0))))
+
+
+def _params(lc: LearnedConfig, cfg: ClassicalConfig, seed: int) -> rp.RansacParams:
+    return rp.RansacParams(lc.threshold_deg, lc.ransac_iterations, cfg.min_parallax_deg, cfg.rotation_inlier_ratio,
+                           seed, cfg.ransac_confidence, cfg.upright, cfg.upright_ratio)
+
+
+def chance_inliers(ba: np.ndarray, bb: np.ndarray, p: rp.RansacParams, shuffles: int, seed: int) -> int:
+    """Most inliers of the same fit on the matches with one side shuffled (``shuffles`` times)."""
+    rng = np.random.default_rng(seed)
+    best = 0
+    for s in range(shuffles):
+        perm = rng.permutation(len(bb))
+        pose = rp.estimate_pair(ba, bb[perm], rp.RansacParams(**{**p.__dict__, "seed": p.seed + 1 + s}))
+        best = max(best, int(pose.inliers.sum()))
+    return best
+
+
+def judge(pose: rp.PairPose, ba: np.ndarray, bb: np.ndarray, chance: int, lc: LearnedConfig) -> str | None:
+    """Why a learned pair model is not used (the module doc's rule), or None."""
+    k = int(pose.inliers.sum())
+    if k < lc.min_inliers:
+        return f"only {k} inliers (< learned.min_inliers {lc.min_inliers})"
+    if k < lc.chance_ratio * max(chance, 1):
+        return f"{k} inliers, only {k / max(chance, 1):.1f}x the chance level {chance} (< {lc.chance_ratio:g}x)"
+    ca, cb = cells_covered(ba[pose.inliers], lc.cell_deg), cells_covered(bb[pose.inliers], lc.cell_deg)
+    if min(ca, cb) < lc.min_cells:
+        return (f"inliers cover {ca} and {cb} cells of {lc.cell_deg:g} deg (< learned.min_cells {lc.min_cells}): "
+                "one repeated object?")
+    if tilt_deg(pose.R) > lc.max_tilt_deg:
+        return (f"the rotation tilts the vertical by {tilt_deg(pose.R):.1f} deg "
+                f"(> learned.max_tilt_deg {lc.max_tilt_deg:g})")
+    return None
+
+
+def learned_pair(la: lf.LearnedFeatures, lb: lf.LearnedFeatures, i: int, j: int, offsets: tuple[int, int],
+                 cfg: ClassicalConfig) -> tuple[rp.PairEdge | None, PairRecord]:
+    """One pair from learned matches: (edge or None, record). Edge matches index SIFT + learned bearings."""
+    lc = cfg.learned
+    m = lf.match(la, lb, _extract_params(cfg, la.backend))
+    p = _params(lc, cfg, cfg.seed + 1000 * i + j)
+    rec = PairRecord(i, j, len(m), 0, None, False, None, None, float(lc.threshold_deg), features=la.backend)
+    if len(m) < max(lc.min_inliers, 8):
+        rec.rejected = f"only {len(m)} {la.backend} matches (< learned.min_inliers {lc.min_inliers})"
+        return None, rec
+    ba, bb = la.bearings[m[:, 0]], lb.bearings[m[:, 1]]
+    pose = rp.estimate_pair(ba, bb, p)
+    chance = chance_inliers(ba, bb, p, lc.chance_shuffles, p.seed)
+    k = int(pose.inliers.sum())
+    rec.inliers, rec.first_inliers, rec.model, rec.upright = k, k, pose.model.value, bool(pose.upright)
+    rec.residual_deg, rec.parallax_deg, rec.chance_inliers = float(pose.residual_deg), float(pose.parallax_deg), chance
+    rec.log10_nfa = float(max(chance, 1) / max(k, 1))  # > 0: weaker than any significant SIFT pair
+    rec.rejected = judge(pose, ba, bb, chance, lc)
+    if rec.rejected is not None:
+        return None, rec
+    return rp.PairEdge(i, j, pose, m + np.array(offsets), rec.log10_nfa), rec
+
+
+def _extract_params(cfg: ClassicalConfig, backend: str) -> lf.LearnedParams:
+    return lf.LearnedParams(backend, cfg.learned.max_keypoints, cfg.learned.face_px, cfg.feature_fov_deg)
+
+
+def fallback_pairs(cfg: ClassicalConfig, n: int, edges: list[rp.PairEdge], usable: list[bool],
+                   registered: list[int]) -> list[tuple[int, int]]:
+    """The pairs the learned matcher estimates (the pairs without an accepted SIFT model).
+
+    None under ``sift``, and under ``auto`` none unless SIFT leaves a usable panorama unregistered.
+    """
+    if cfg.matcher is Matcher.SIFT:
+        return []
+    if cfg.matcher is Matcher.AUTO and all(k in registered for k in range(n) if usable[k]):
+        return []
+    have = {(e.i, e.j) for e in edges}
+    return [(i, j) for i in range(n) for j in range(i + 1, min(n, i + cfg.max_pair_gap + 1))
+            if usable[i] and usable[j] and (i, j) not in have]
+
+
+def _backend(cfg: ClassicalConfig, warnings: list[str]) -> str | None:
+    names = lf.LEARNED if cfg.matcher is Matcher.AUTO else (cfg.matcher.value,)
+    why = []
+    for name in names:
+        reason = lf.unavailable(name)
+        if reason is None:
+            return name
+        why.append(reason)
+    warnings.append("learned features not used, the SIFT pairs stand: " + "; ".join(why))
+    return None
+
+
+def learned_edges(images: list[np.ndarray], sift_sizes: list[int], pairs: list[tuple[int, int]],
+                  cfg: ClassicalConfig, warnings: list[str]
+                  ) -> tuple[list[rp.PairEdge], list[PairRecord], dict[int, np.ndarray], dict[str, Any]]:
+    """(edges, records, learned bearings per panorama, stats) of ``pairs`` (see fallback_pairs).
+
+    Edge matches index panorama k's SIFT bearings followed by its learned bearings (offset
+    ``sift_sizes[k]``).
+    """
+    backend = _backend(cfg, warnings) if pairs else None
+    if backend is None:
+        return [], [], {}, {}
+    need = sorted({k for ij in pairs for k in ij})
+    params = _extract_params(cfg, backend)
+    try:
+        feats = dict(zip(need, ordered_map(lambda k: lf.extract(images[k], params), need, cfg.workers)))
+
+        def one(ij: tuple[int, int]) -> tuple[rp.PairEdge | None, PairRecord]:
+            i, j = ij
+            return learned_pair(feats[i], feats[j], i, j, (sift_sizes[i], sift_sizes[j]), cfg)
+
+        results = list(ordered_map(one, pairs, cfg.workers))
+    except (BackendUnavailableError, RuntimeError) as exc:
+        warnings.append(f"learned features ({backend}) failed, the SIFT pairs stand: {str(exc).splitlines()[0]}")
+        return [], [], {}, {}
+    edges = [e for e, _ in results if e is not None]
+    stats = {"backend": backend, "pairs": [list(ij) for ij in pairs],
+             "keypoints": {str(k): len(f) for k, f in feats.items()}}
+    return edges, [r for _, r in results], {k: f.bearings for k, f in feats.items()}, stats
+
+
+def add_learned_pairs(st: Any, images: list[np.ndarray], edges: list[rp.PairEdge], pairs: list[tuple[int, int]],
+                      notes: dict[tuple[int, int], str], cfg: ClassicalConfig) -> None:
+    """The learned pairs added to the SIFT ones and the registration redone (st: classical._State).
+
+    Their records join ``st.records`` (report.json says which features found each pair), their
+    rejections the drop reasons ``notes``, their bearings ``st.learned_bearings``.
+    """
+    t0 = time.perf_counter()
+    more, recs, st.learned_bearings, stats = learned_edges(images, [len(f) for f in st.features], pairs, cfg,
+                                                           st.diag.warnings)
+    st.times["learned"] = time.perf_counter() - t0
+    if stats:
+        st.diag.extra["learned"] = stats
+    st.records += recs
+    for r in recs:
+        if r.rejected:
+            notes[(r.i, r.j)] = (notes[(r.i, r.j)] + f"; {r.features}: " if (r.i, r.j) in notes else "") + r.rejected
+    if more:
+        st.reg = register(len(images), edges + more, cfg.loop_tolerance_deg, notes)

@@ -1,0 +1,115 @@
+"""Tests of the learned-feature pair stage (panoimager_ros/prior/learned_pairs.py): rule, loops, fallback, config."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from panoimager_ros.core.config import make_config
+from panoimager_ros.core.config_tree import apply_overrides
+from panoimager_ros.core.errors import ConfigError
+from panoimager_ros.geometry.se3 import axis_angle_to_matrix
+from panoimager_ros.prior import learned_pairs as lp
+from panoimager_ros.prior import registration as rg
+from panoimager_ros.prior.classical import ClassicalConfig
+from panoimager_ros.prior.relpose import PairEdge, PairModel, PairPose, RansacParams
+
+
+def _yaw(deg: float) -> np.ndarray:
+    return axis_angle_to_matrix(np.array([0.0, np.radians(deg), 0.0]))
+
+
+def _edge(i: int, j: int, r: np.ndarray, inliers: int, log10_nfa: float) -> PairEdge:
+    pose = PairPose(PairModel.ROTATION, r, np.zeros(3), np.ones(inliers, bool), 0.1, 0.0, inliers, 0)
+    return PairEdge(i, j, pose, np.zeros((inliers, 2), np.int64), log10_nfa)
+
+
+def _sphere(n: int, seed: int) -> np.ndarray:
+    v = np.random.default_rng(seed).normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_a_confident_wrong_learned_pair_is_dropped_by_the_loop_it_breaks() -> None:
+    """The issue's lamp pair: a learned model with more inliers than the SIFT pairs, 148 deg off. In the
+    triangle every pair breaks the one loop; the learned pair is the weaker evidence and goes."""
+    world = [_yaw(0.0), _yaw(40.0), _yaw(85.0)]
+    sift = [_edge(0, 1, world[1].T @ world[0], 60, -40.0), _edge(1, 2, world[2].T @ world[1], 55, -30.0)]
+    wrong = _edge(0, 2, _yaw(148.0) @ world[2].T @ world[0], 181, 1.0 / 8.0)  # 181 inliers at 8x chance
+    reg = rg.register(3, sift + [wrong], 3.0, {})
+    assert set(reg.rejected) == {(0, 2)}
+    assert reg.registered == [0, 1, 2]
+    for k in range(3):  # the SIFT chain places every panorama right
+        assert rg.rotation_angle_deg(reg.rotations[k].T @ world[k]) < 0.1
+
+
+def test_a_right_learned_pair_joins_a_panorama_and_closes_its_loops() -> None:
+    world = [_yaw(0.0), _yaw(40.0), _yaw(85.0), _yaw(-60.0)]
+    sift = [_edge(0, 1, world[1].T @ world[0], 60, -40.0), _edge(1, 2, world[2].T @ world[1], 55, -30.0),
+            _edge(0, 2, world[2].T @ world[0], 50, -20.0)]
+    learned = [_edge(0, 3, world[3].T @ world[0], 90, 0.2), _edge(2, 3, world[3].T @ world[2], 70, 0.2)]
+    reg = rg.register(4, sift + learned, 3.0, {})
+    assert reg.registered == [0, 1, 2, 3] and not reg.rejected
+    assert any(lpp["ok"] and lpp["panoramas"] == [0, 2, 3] for lpp in reg.loops)
+
+
+def test_the_spread_and_tilt_rules() -> None:
+    b = _sphere(400, 0)
+    assert lp.cells_covered(b, 15.0) > 100
+    one_lamp = np.tile(np.array([[0.0, -0.9, 0.436]]), (50, 1)) + 0.01 * _sphere(50, 1)
+    assert lp.cells_covered(one_lamp / np.linalg.norm(one_lamp, axis=1, keepdims=True), 15.0) <= 2
+    assert lp.tilt_deg(_yaw(70.0)) < 1e-6
+    assert lp.tilt_deg(axis_angle_to_matrix(np.array([np.radians(5.0), 0.0, 0.0]))) == pytest.approx(5.0)
+    lc = lp.LearnedConfig()
+    pose = PairPose(PairModel.ROTATION, _yaw(30.0), np.zeros(3), np.ones(400, bool), 0.1, 0.0, 400, 0)
+    assert lp.judge(pose, b, b, 20, lc) is None
+    assert "chance" in (lp.judge(pose, b, b, 150, lc) or "")  # 400 inliers at 2.7x chance
+    lamp = np.repeat(one_lamp / np.linalg.norm(one_lamp, axis=1, keepdims=True), 8, axis=0)
+    assert "cells" in (lp.judge(pose, lamp, lamp, 5, lc) or "")
+    tilted = PairPose(PairModel.ROTATION, axis_angle_to_matrix(np.array([0.1, 0.0, 0.0])), np.zeros(3),
+                      np.ones(400, bool), 0.1, 0.0, 400, 0)
+    assert "tilts" in (lp.judge(tilted, b, b, 20, lc) or "")
+
+
+def test_chance_level_of_unrelated_bearings_is_low_and_of_a_rotation_is_low_too() -> None:
+    """Shuffling breaks the correspondences: the chance fit keeps few of 300 exact rotation matches."""
+    a = _sphere(300, 2)
+    r = _yaw(50.0)
+    p = RansacParams(1.0, 300, seed=0, upright=True)
+    assert lp.chance_inliers(a, a @ r.T, p, 2, 0) < 30
+
+
+def test_fallback_pairs_follow_the_matcher() -> None:
+    e01 = _edge(0, 1, np.eye(3), 50, -10.0)
+    sift = ClassicalConfig(matcher=lp.Matcher.SIFT)
+    auto = ClassicalConfig()
+    assert auto.matcher is lp.Matcher.AUTO
+    assert lp.fallback_pairs(sift, 3, [e01], [True] * 3, [0, 1]) == []
+    assert lp.fallback_pairs(auto, 3, [e01], [True] * 3, [0, 1, 2]) == []  # SIFT registered everything
+    assert lp.fallback_pairs(auto, 3, [e01], [True] * 3, [0, 1]) == [(0, 2), (1, 2)]
+    assert lp.fallback_pairs(auto, 3, [e01], [True, True, False], [0, 1]) == []  # a featureless one: nothing
+    forced = ClassicalConfig(matcher=lp.Matcher.XFEAT)
+    assert lp.fallback_pairs(forced, 3, [e01], [True] * 3, [0, 1, 2]) == [(0, 2), (1, 2)]
+
+
+def test_the_matcher_is_set_and_validated_in_the_config_tree() -> None:
+    cfg = make_config("fast")
+    apply_overrides(cfg, ["prior.classical.matcher=xfeat_lighterglue", "prior.classical.learned.min_inliers=60"])
+    assert cfg.prior.classical.matcher is lp.Matcher.XFEAT and cfg.prior.classical.learned.min_inliers == 60
+    with pytest.raises(ConfigError, match="matcher"):
+        apply_overrides(cfg, ["prior.classical.matcher=superglue"])
+    with pytest.raises(ConfigError, match="chance_ratio"):
+        lp.LearnedConfig(chance_ratio=0.0)
+
+
+def test_an_unavailable_backend_leaves_one_line_and_the_sift_pairs() -> None:
+    from panoimager_ros.prior import learned as lf
+
+    cfg = ClassicalConfig(matcher=lp.Matcher.ALIKED)
+    if lf.unavailable(lf.ALIKED) is None:
+        pytest.skip("ALIKED runs here (torchvision imports)")
+    warnings: list[str] = []
+    edges, recs, bearings, stats = lp.learned_edges([np.zeros((32, 64, 3), np.uint8)] * 2, [0, 0], [(0, 1)], cfg,
+                                                    warnings)
+    assert (edges, recs, bearings, stats) == ([], [], {}, {})
+    assert len(warnings) == 1 and "SIFT pairs stand" in warnings[0] and "aliked_lightglue" in warnings[0]
+    assert "\n" not in warnings[0]
