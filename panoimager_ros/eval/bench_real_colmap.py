@@ -32,7 +32,7 @@ from panoimager_ros.eval.bench_real import (
     zind_world_from_cam,
 )
 from panoimager_ros.eval.metrics import rotation_error_deg
-from panoimager_ros.prior.classical import ClassicalConfig
+from panoimager_ros.prior.classical_config import ClassicalConfig
 
 HEADER = ["set", "method", "registered", "rot err max (deg)", "rot err median (deg)", "t dir err max (deg)",
           "vs colmap rot (deg)", "time (s)"]

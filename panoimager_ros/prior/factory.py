@@ -24,7 +24,7 @@ from panoimager_ros.prior.vggt import VggtConfig, vggt_unavailable_reason
 _CLASSICAL_MODULE = "panoimager_ros.prior.classical"
 
 try:
-    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.classical_config import ClassicalConfig
 except ModuleNotFoundError as _exc:  # the classical backend module is not written yet
     if _exc.name != _CLASSICAL_MODULE:
         raise

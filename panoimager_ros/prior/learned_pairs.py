@@ -23,57 +23,18 @@ Missing packages or weights: one warning line, and the SIFT result stands.
 
 from __future__ import annotations
 
-import enum
 import time
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from panoimager_ros.core.errors import BackendUnavailableError, ConfigError
+from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.core.threads import ordered_map
 from panoimager_ros.prior import learned as lf
 from panoimager_ros.prior import relpose as rp
+from panoimager_ros.prior.classical_config import ClassicalConfig, LearnedConfig, Matcher
 from panoimager_ros.prior.pairs import PairRecord
 from panoimager_ros.prior.registration import register
-
-if TYPE_CHECKING:
-    from panoimager_ros.prior.classical import ClassicalConfig
-
-
-class Matcher(enum.Enum):
-    """Which features the classical prior's pairs use (module doc)."""
-
-    SIFT = "sift"
-    AUTO = "auto"
-    XFEAT = lf.XFEAT
-    ALIKED = lf.ALIKED
-
-
-@dataclass
-class LearnedConfig:
-    """Extraction and acceptance rule of the learned pairs (``prior.classical.learned.*``)."""
-
-    max_keypoints: int = 1024  # keypoints per cube face (5 faces: the nadir is dropped)
-    face_px: int = 512  # cube faces are at most this wide
-    threshold_deg: float = 1.0  # angular inlier threshold of the bearing RANSAC (deg)
-    ransac_iterations: int = 10000  # most hypotheses per model (the chance fits use the same budget)
-    min_inliers: int = 50  # inliers below which a learned pair is not used
-    chance_ratio: float = 4.0  # inliers must reach this multiple of the chance level
-    chance_shuffles: int = 3  # shuffles of the correspondences that measure the chance level
-    min_cells: int = 10  # inliers must cover this many cells of cell_deg in both panoramas
-    cell_deg: float = 15.0  # cell size (deg) of the spread test
-    max_tilt_deg: float = 3.0  # the pair rotation may tilt the vertical by at most this (deg)
-
-    def __post_init__(self) -> None:
-        for key in ("max_keypoints", "face_px", "ransac_iterations", "min_inliers", "min_cells"):
-            if int(getattr(self, key)) < 8:
-                raise ConfigError(f"classical.learned.{key}", f"must be >= 8, got {getattr(self, key)}")
-        for key in ("threshold_deg", "chance_ratio", "cell_deg", "max_tilt_deg"):
-            if not float(getattr(self, key)) > 0.0:
-                raise ConfigError(f"classical.learned.{key}", f"must be > 0, got {getattr(self, key)}")
-        if int(self.chance_shuffles) < 1:
-            raise ConfigError("classical.learned.chance_shuffles", f"must be >= 1, got {self.chance_shuffles}")
 
 
 def cells_covered(bearings: np.ndarray, cell_deg: float) -> int:

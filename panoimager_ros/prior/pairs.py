@@ -10,18 +10,16 @@ under that model and a refit when it keeps more inliers. Each pair leaves a :cla
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from panoimager_ros.core.threads import ordered_map
 from panoimager_ros.geometry.se3 import rotation_error_deg
 from panoimager_ros.prior import relpose as rp
+from panoimager_ros.prior.classical_config import ClassicalConfig
 from panoimager_ros.prior.features import PanoFeatures, match_features
 from panoimager_ros.prior.guided import guided_matches
-
-if TYPE_CHECKING:
-    from panoimager_ros.prior.classical import ClassicalConfig
 
 _MODELS = 3  # models tried per pair (rotation, upright, general): each is a test of the a-contrario count
 _SEED_STRIDE = 7919  # RANSAC seed offset between the candidate runs of one pair

@@ -11,7 +11,7 @@ import pytest
 
 from panoimager_ros.prior import learned as lf
 from panoimager_ros.prior import learned_pairs as lp
-from panoimager_ros.prior.classical import ClassicalConfig
+from panoimager_ros.prior.classical_config import ClassicalConfig
 from panoimager_ros.prior.relpose import PairModel
 
 

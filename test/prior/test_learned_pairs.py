@@ -11,7 +11,7 @@ from panoimager_ros.core.errors import ConfigError
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix
 from panoimager_ros.prior import learned_pairs as lp
 from panoimager_ros.prior import registration as rg
-from panoimager_ros.prior.classical import ClassicalConfig
+from panoimager_ros.prior.classical_config import ClassicalConfig
 from panoimager_ros.prior.relpose import PairEdge, PairModel, PairPose, RansacParams
 
 

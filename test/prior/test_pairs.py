@@ -80,7 +80,7 @@ def test_the_candidate_with_the_most_guided_support_is_kept(monkeypatch: pytest.
 
     from panoimager_ros.geometry.se3 import rotation_error_deg
     from panoimager_ros.prior import pairs
-    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.classical_config import ClassicalConfig
     from panoimager_ros.prior.upright import yaw_matrix
 
     a, b, r, t = _level_features()
@@ -100,7 +100,7 @@ def test_candidate_runs_share_the_hypothesis_budget_and_are_distinct(monkeypatch
     import numpy as np
 
     from panoimager_ros.prior import pairs
-    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.classical_config import ClassicalConfig
     from panoimager_ros.prior.features import match_features
 
     a, b, _, _ = _level_features(1)
@@ -133,7 +133,7 @@ def test_candidates_that_disagree_make_the_pair_ambiguous(monkeypatch: pytest.Mo
     import numpy as np
 
     from panoimager_ros.prior import pairs
-    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.classical_config import ClassicalConfig
     from panoimager_ros.prior.upright import yaw_matrix
 
     a, b, r, t = _level_features()
@@ -151,7 +151,7 @@ def test_a_model_no_second_run_reproduces_is_not_used(monkeypatch: pytest.Monkey
     import numpy as np
 
     from panoimager_ros.prior import pairs
-    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.classical_config import ClassicalConfig
     from panoimager_ros.prior.upright import yaw_matrix
 
     a, b, r, t = _level_features()
@@ -170,7 +170,7 @@ def test_a_later_run_with_more_first_inliers_stands_for_its_model(monkeypatch: p
     import numpy as np
 
     from panoimager_ros.prior import pairs
-    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.classical_config import ClassicalConfig
     from panoimager_ros.prior.upright import yaw_matrix
 
     a, b, r, t = _level_features()
@@ -229,7 +229,7 @@ def test_candidates_of_real_runs_on_two_motions_with_noise_and_outliers(
     comes first although a decoy run came first in both cases."""
     from panoimager_ros.geometry.se3 import rotation_error_deg
     from panoimager_ros.prior import pairs
-    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.classical_config import ClassicalConfig
 
     a, b, m, r_true, r_decoy = _two_model_features(seed, n_decoy, n_outliers, noise_deg)
     runs: list = []

@@ -41,8 +41,9 @@ def _set_folder(name: str) -> Path:
 
 def _run_fast(panoramas: list[Panorama]) -> tuple[list[Panorama], PriorResult]:
     """The prior stage of the pipeline at the fast preset (core/pipeline.py: prepare, decompose, make_prior)."""
-    from panoimager_ros.core.config import make_config
     from panoimager_ros.core.pipeline import prepare_panoramas
+
+    from panoimager_ros.core.config import make_config
     from panoimager_ros.geometry.charts import decompose
     from panoimager_ros.prior.factory import make_prior
 
