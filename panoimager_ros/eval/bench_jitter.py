@@ -29,6 +29,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -135,22 +136,31 @@ def _sky_metrics(capture: Any, result: Any, bg: Any, h: int) -> dict[str, Any]:
     return {"sky_psnr": float(np.mean(ps)) if ps else None, "sky_black": float(np.mean(black)) if black else None}
 
 
-def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str],
-            eval_height: int = EVAL_HEIGHT, gt_depth: bool = False) -> dict[str, Any]:
-    """One pipeline run and its figures (see the module docstring); comparisons at ERP height ``eval_height``;
-    ``gt_depth``: the panoramas supply their GT depth (:func:`make_row_capture`).
-    """
+@dataclass
+class RowFit:
+    """One pipeline run of a row with its ground truth alignment."""
+
+    capture: Any  # SceneCapture of the row
+    cfg: Any  # the PipelineConfig it ran with
+    result: Any  # PipelineResult
+    est: list[np.ndarray]  # estimated world_from_cam (4, 4) of the registered panoramas
+    traj: dict[str, Any]  # trajectory_metrics figures
+    align: Any  # eval_views.Alignment, gt_from_est
+    t_pipe: float  # pipeline wall seconds
+
+
+def fit_row(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str],
+            gt_depth: bool = False) -> RowFit | str:
+    """The row's capture, pipeline run and alignment to GT, or why the row is skipped."""
     from panoimager_ros.core.config import make_config
     from panoimager_ros.core.pipeline import run_pipeline
-    from panoimager_ros.core.selfcheck import SelfCheckConfig, run_self_check
     from panoimager_ros.core.types import ScaleKind
     from panoimager_ros.eval import eval_geometry as eg
     from panoimager_ros.eval.evaluate import ROTATION_SPREAD_M, _depth_ratio, _spread, trajectory_metrics
-    from panoimager_ros.prior.regime import ground_truth_regime
 
     capture, why = make_row_capture(row, height, seed, gt_depth)
     if capture is None:
-        return {"row": row, "preset": preset, "skipped": why}
+        return str(why)
     cfg = make_config(preset, None, [f"seed={seed}", *overrides], prior, None)
     t0 = time.perf_counter()
     result = run_pipeline(capture.panoramas, cfg)
@@ -162,6 +172,22 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     scale = _depth_ratio(result.prior, gt_depths, cfg.splat.loss.depth_conf_threshold) \
         if result.prior.scale is ScaleKind.UP_TO_SCALE else None
     traj, align = trajectory_metrics(est, gt, rot_only, scale)
+    return RowFit(capture, cfg, result, est, traj, align, t_pipe)
+
+
+def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides: list[str],
+            eval_height: int = EVAL_HEIGHT, gt_depth: bool = False) -> dict[str, Any]:
+    """One pipeline run and its figures (see the module docstring); comparisons at ERP height ``eval_height``;
+    ``gt_depth``: the panoramas supply their GT depth (:func:`make_row_capture`).
+    """
+    from panoimager_ros.core.selfcheck import SelfCheckConfig, run_self_check
+    from panoimager_ros.prior.regime import ground_truth_regime
+
+    fit = fit_row(row, preset, height, prior, seed, overrides, gt_depth)
+    if isinstance(fit, str):
+        return {"row": row, "preset": preset, "skipped": fit}
+    capture, cfg, result, est, traj, align, t_pipe = (fit.capture, fit.cfg, fit.result, fit.est, fit.traj,
+                                                      fit.align, fit.t_pipe)
     bg = cfg.splat.background
     check = run_self_check([p.image for p in result.panoramas], est, result.fit.model, [eval_height],
                            SelfCheckConfig(), bg)

@@ -94,6 +94,19 @@ def rotation_error_deg_between(r_a: np.ndarray, r_b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def align_orientations_then_centres(est: Sequence[np.ndarray], gt: Sequence[np.ndarray]) -> Alignment:
+    """gt_from_est: the rotation is the mean of the cameras' gt R est^T, then scale and translation fit the centres.
+
+    ``est``, ``gt``: world_from_cam (4, 4) lists of equal length, at least 2 with distinct centres.
+    """
+    e, g = np.asarray(est, dtype=np.float64), np.asarray(gt, dtype=np.float64)
+    if e.shape != g.shape or e.ndim != 3 or len(e) < 2:
+        raise InputError("trajectories", f"expected two equal lists of >= 2 (4, 4) poses, got {e.shape}, {g.shape}")
+    r = average_rotations(g[:, :3, :3] @ np.transpose(e[:, :3, :3], (0, 2, 1)))
+    al = _centres_with_rotation(e[:, :3, 3], g[:, :3, 3], r)
+    return Alignment(al.gt_from_est, False, "rotation of the camera orientations, then scale and centres")
+
+
 def _centres_with_rotation(ce: np.ndarray, cg: np.ndarray, r: np.ndarray) -> Alignment:
     """Scale and translation fitted to the centres for a rotation fixed by the camera orientations.
 
