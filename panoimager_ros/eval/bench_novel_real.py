@@ -299,7 +299,8 @@ def _run(args: argparse.Namespace, lpips_function: Callable[[], tuple[LpipsFn | 
                            lpips_fn, args.output))
     meta["load_end"] = os.getloadavg()
     save()
-    text = table(rows, args.preset) + f"\n\n{meta['lpips']}; load {meta['load_start']} -> {meta['load_end']}\n"
+    load = " -> ".join("/".join(f"{x:.1f}" for x in meta[k]) for k in ("load_start", "load_end"))
+    text = table(rows, args.preset) + f"\n\n{meta['lpips']}; load (1/5/15 min) {load}\n"
     (args.output / "results.md").write_text(text)
     print(text)
     return 0
