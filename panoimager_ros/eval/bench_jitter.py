@@ -180,7 +180,8 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     """One pipeline run and its figures (see the module docstring); comparisons at ERP height ``eval_height``;
     ``gt_depth``: the panoramas supply their GT depth (:func:`make_row_capture`).
     """
-    from panoimager_ros.pipeline.selfcheck import SelfCheckConfig, run_self_check
+    from panoimager_ros.core.selfcheck_config import SelfCheckConfig
+    from panoimager_ros.pipeline.selfcheck import run_self_check
     from panoimager_ros.prior.regime import ground_truth_regime
 
     fit = fit_row(row, preset, height, prior, seed, overrides, gt_depth)

@@ -99,8 +99,8 @@ def pipeline_fit(preset: str, seed: int, overrides: Sequence[str]) -> FitFn:
     def fit(photos: list[Photo]) -> FitResult:
         from panoimager_ros.core.config import make_config
         from panoimager_ros.core.types import Panorama
-        from panoimager_ros.io.outputs import render_panorama
         from panoimager_ros.pipeline.run import run_pipeline
+        from panoimager_ros.splat.erp_render import render_panorama
 
         cfg = make_config(preset, None, [f"seed={seed}", *overrides], None, None)
         t0 = time.perf_counter()
@@ -185,7 +185,7 @@ def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: in
     import cv2
 
     from panoimager_ros.eval.bench_jitter import fit_row, novel_poses
-    from panoimager_ros.io.outputs import render_panorama
+    from panoimager_ros.splat.erp_render import render_panorama
     from panoimager_ros.synthetic.scenes import render_scene_erp
 
     out: list[dict[str, Any]] = []
