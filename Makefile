@@ -8,10 +8,11 @@ DEMO_OUT ?= demo_out
 
 .PHONY: demo test lint bench clean venv
 
-$(STAMP): requirements.txt requirements-dev.txt setup.py pyproject.toml
+$(STAMP): requirements.txt requirements-dev.txt requirements-batch.txt setup.py pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements-dev.txt
+	$(PY) -m pip install -q -r requirements-batch.txt
 	$(PY) -m pip install -q --no-deps depth-anything-3==0.1.1
 	$(PY) -m pip install -q --no-deps -e .
 	@touch $(STAMP)

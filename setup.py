@@ -27,6 +27,7 @@ setup(
         "diffusion": ["diffusers", "safetensors"],
         "da3": ["addict", "omegaconf", "einops", "huggingface_hub", "safetensors"],
         "bench": ["pycolmap==4.2.1"],
+        "batch": ["ray[client]==2.61.0"],
         "test": ["pytest"],
     },
     zip_safe=True,

@@ -1,4 +1,4 @@
-"""The ``panoimager`` command: ``refine``, ``render``, ``bench`` and ``replay``.
+"""The ``panoimager`` command: ``refine``, ``batch``, ``render``, ``bench`` and ``replay``.
 
 Every bad input ends with a one-line ``panoimager: error: ...`` naming the input
 and a non-zero exit code (2 for input/config errors, 3 for a cancelled job).
@@ -78,10 +78,13 @@ def _bench_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``panoimager`` argument parser with its four verbs."""
+    """The ``panoimager`` argument parser with its five verbs."""
     parser = OneLineParser(prog="panoimager", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _refine_parser(sub)
+    from panoimager_ros.batch.command import add_batch_parser  # beside the CLI: its tasks call cmd_refine
+
+    add_batch_parser(sub, sub.choices["refine"])
     _render_parser(sub)
     _bench_parser(sub)
     rp = sub.add_parser("replay", help="replay a bag onto ROS 2 topics (see panoimager_replay --help)", add_help=False)
@@ -140,6 +143,13 @@ def cmd_refine(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    """``panoimager batch``: many inputs, each a ``refine`` into ROOT/<name>/ (batch/command.py)."""
+    from panoimager_ros.batch.command import cmd_batch as run_batch
+
+    return run_batch(args)
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     """``panoimager render``: ERP renders of a refinement output at given poses; returns the exit code."""
     from panoimager_ros.cli_checks import check_output_file, check_render_folder, load_model_checked, parse_render_size
@@ -195,7 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return int(replay_main(argv[1:]) or 0)
     args = build_parser().parse_args(argv)
-    handlers = {"refine": cmd_refine, "render": cmd_render, "bench": cmd_bench}
+    handlers = {"refine": cmd_refine, "batch": cmd_batch, "render": cmd_render, "bench": cmd_bench}
     restore_signals = install_termination_handler()
     try:
         return handlers[args.command](args)
