@@ -23,6 +23,7 @@ from panoimager_ros.core.errors import InputError
 from panoimager_ros.io.inputs import IMAGE_SUFFIXES, is_bag
 from panoimager_ros.io.output_contract import PARTIAL_SUFFIX, REPORT, is_previous_output
 
+BAG_SUFFIXES = (".mcap", ".db3")  # a bag file's name loses its suffix in its task's name
 DEFAULT_GLOB = "**/*"  # what a folder argument is searched with when --glob is not given
 WORK_DIR = ".batch"  # ROOT/.batch/: the batch's own files (marker, per-task logs); never a task name
 BATCH_MARKER = ".panoimager-batch"  # ROOT/.batch/<this>: "a panoimager batch root"
@@ -81,7 +82,7 @@ def discover_inputs(args: list[str], root: Path, pattern: str | None = None) -> 
 
 
 def _base_name(path: Path) -> str:
-    stem = path.stem if path.is_file() else path.name
+    stem = path.stem if path.suffix in BAG_SUFFIXES else path.name
     name = _UNSAFE.sub("_", stem).lstrip("._") or "input"
     return name + "_" if name.endswith(PARTIAL_SUFFIX) else name  # OUT.partial is the contract's work folder
 
