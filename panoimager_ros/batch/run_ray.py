@@ -7,7 +7,8 @@ lost): ``retry_exceptions=False``, and bad input is a failed result anyway, neve
 The worker reads its input from its own path (shared storage), nothing goes through the driver
 but the small :class:`~panoimager_ros.batch.worker.TaskResult`.
 
-Ctrl-C (or SIGTERM) cancels every unfinished task (``ray.cancel``), leaving finished outputs.
+Ctrl-C (or SIGTERM) cancels every unfinished task (``ray.cancel``: gently, then by killing the
+workers still busy), leaving finished outputs; a task that finished meanwhile counts as finished.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from panoimager_ros.core.errors import InputError
 
 WAIT_S = 1.0  # the driver looks at its tasks this often
 CANCEL_WAIT_S = 10.0  # after ray.cancel, wait this long for the workers to stop
+OBJECT_STORE_BYTES = 256 * 1024**2  # a local Ray's object store: only the small results travel through it
 
 
 @dataclass(frozen=True)
@@ -98,7 +100,8 @@ def ray_session(ray: ModuleType, opts: EngineOptions) -> Iterator[None]:
         if opts.address:
             ray.init(address=opts.address, logging_level=logging.WARNING, log_to_driver=False)
         else:
-            ray.init(num_cpus=opts.workers * opts.cpus_per_task, include_dashboard=False,
+            ray.init(num_cpus=opts.workers * opts.cpus_per_task, num_gpus=None if opts.gpus_per_task else 0,
+                     object_store_memory=OBJECT_STORE_BYTES, include_dashboard=False,
                      logging_level=logging.WARNING, log_to_driver=False)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         where = f"--address {opts.address}" if opts.address else "local Ray"
@@ -110,17 +113,40 @@ def ray_session(ray: ModuleType, opts: EngineOptions) -> Iterator[None]:
 
 
 def _slots(ray: ModuleType, opts: EngineOptions) -> int:
-    """Tasks that can run at once on the Ray in use (for the progress line)."""
-    cpus = float(ray.cluster_resources().get("CPU", opts.workers * opts.cpus_per_task))
-    return max(1, int(cpus // opts.cpus_per_task))
+    """Tasks that can run at once on the Ray in use (for the progress line); InputError when none can."""
+    have = ray.cluster_resources()
+    cpus, gpus = float(have.get("CPU", 0.0)), float(have.get("GPU", 0.0))
+    where = f"the Ray at {opts.address}" if opts.address else "the local Ray"
+    if cpus < opts.cpus_per_task:
+        raise InputError("--cpus-per-task", f"asks {opts.cpus_per_task} CPUs per task; {where} has {cpus:g}")
+    if gpus < opts.gpus_per_task:
+        raise InputError("--gpus-per-task", f"asks {opts.gpus_per_task:g} GPUs per task (a backend on cuda); "
+                                            f"{where} has {gpus:g}")
+    by_gpu = int(gpus // opts.gpus_per_task) if opts.gpus_per_task else None
+    return max(1, min(int(cpus // opts.cpus_per_task), by_gpu or 10**9))
 
 
-def _cancel(ray: ModuleType, pending: list[Any]) -> None:
-    """Cancel every unfinished task and give the workers a moment to stop."""
-    for ref in pending:
-        ray.cancel(ref, force=True)
-    with contextlib.suppress(Exception):  # a cancelled ref may raise on wait in some Ray versions
-        ray.wait(pending, num_returns=len(pending), timeout=CANCEL_WAIT_S)
+def _cancel(ray: ModuleType, refs: dict[Any, TaskSpec], pending: list[Any]) -> list[TaskResult]:
+    """Cancel every unfinished task; returns the results of those that finished all the same.
+
+    First gently (a queued task never starts; a running one gets KeyboardInterrupt, so its refine
+    removes its ``OUT.partial``), then, after ``CANCEL_WAIT_S``, by killing the workers still busy.
+    """
+    finished: list[TaskResult] = []
+    for force in (False, True):
+        for ref in pending:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=force)
+        with contextlib.suppress(Exception):  # a cancelled ref may raise on wait in some Ray versions
+            done, pending = ray.wait(pending, num_returns=len(pending), timeout=CANCEL_WAIT_S)
+            for ref in done:
+                with contextlib.suppress(Exception):  # cancelled: TaskCancelledError
+                    res = ray.get(ref)
+                    if res.status is TaskStatus.OK:
+                        finished.append(res)
+        if not pending:
+            break
+    return finished
 
 
 def run_ray(ray: ModuleType, specs: list[TaskSpec], refine_options: dict[str, Any], opts: EngineOptions,
@@ -145,6 +171,7 @@ def run_ray(ray: ModuleType, specs: list[TaskSpec], refine_options: dict[str, An
                     results.append(res)
                     bar.task_ended(res.name, res.status is TaskStatus.OK, res.reason)
         except (KeyboardInterrupt, Terminated) as exc:
-            _cancel(ray, pending)
-            raise BatchInterrupted(results, [refs[r] for r in pending]) from exc
+            results += _cancel(ray, refs, pending)
+            ended = {r.name for r in results}
+            raise BatchInterrupted(results, [s for s in refs.values() if s.name not in ended]) from exc
     return results

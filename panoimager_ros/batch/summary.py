@@ -40,6 +40,8 @@ class SummaryRow:
     seconds: float  # wall time of the task (skipped: its pipeline's seconds)
     reason: str  # one line when it did not succeed
     peak_rss_mb: float  # peak memory of the worker process that ran it (MiB; 0 when it did not run)
+    threads: int  # torch/OpenMP threads it ran with (its num_cpus; 0 when it did not run)
+    pid: int  # the process that ran it (a Ray worker, or the batch itself without Ray; 0 when it did not run)
 
 
 def _scale_source(report: dict[str, Any]) -> str:
@@ -71,6 +73,7 @@ def make_row(res: TaskResult, root: Path, ran: bool = True) -> SummaryRow:
         scale=(report.get("prior") or {}).get("scale"),
         scale_source=_scale_source(report) if report else "none",
         seconds=round(seconds, 2), reason=res.reason, peak_rss_mb=round(res.peak_rss_mb, 1),
+        threads=res.threads, pid=res.pid,
     )
 
 

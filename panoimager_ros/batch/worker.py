@@ -49,6 +49,7 @@ class TaskResult:
     seconds: float = 0.0  # wall time of the task
     peak_rss_mb: float = 0.0  # peak resident memory of the process that ran it (MiB)
     pid: int = 0  # that process
+    threads: int = 0  # torch intra-op threads the task ran with (its num_cpus; 0 when it did not run)
 
 
 def log_path(spec: TaskSpec) -> Path:
@@ -82,6 +83,9 @@ def run_task(spec: TaskSpec, refine_options: dict[str, Any], threads: int) -> Ta
     from panoimager_ros.core.errors import PanoImagerError
 
     old = set_threads(threads)
+    import torch
+
+    ran_with = torch.get_num_threads()
     log = log_path(spec)
     log.parent.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
@@ -98,7 +102,6 @@ def run_task(spec: TaskSpec, refine_options: dict[str, Any], threads: int) -> Ta
                 status, reason = TaskStatus.FAILED, f"internal error: {type(exc).__name__}: {text}"
                 traceback.print_exc()  # into the task's log
     finally:
-        import torch
-
         torch.set_num_threads(old)
-    return TaskResult(spec.name, spec.input, status, reason, time.monotonic() - start, _peak_rss_mb(), os.getpid())
+    return TaskResult(spec.name, spec.input, status, reason, time.monotonic() - start, _peak_rss_mb(), os.getpid(),
+                      ran_with)
