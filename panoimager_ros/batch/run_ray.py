@@ -7,14 +7,21 @@ lost): ``retry_exceptions=False``, and bad input is a failed result anyway, neve
 The worker reads its input from its own path (shared storage), nothing goes through the driver
 but the small :class:`~panoimager_ros.batch.worker.TaskResult`.
 
-Ctrl-C (or SIGTERM) cancels every unfinished task (``ray.cancel``: gently, then by killing the
-workers still busy), leaving finished outputs; a task that finished meanwhile counts as finished.
+Ctrl-C (or SIGTERM) stops every unfinished task, leaving finished outputs: the batch collects the
+results that are in, then shuts its Ray down (a local Ray's workers die with it; on a cluster, Ray
+ends the tasks of a driver that left) and waits for the workers of this host to be gone (a grace
+for other hosts' ones) before the caller removes the ``OUT.partial`` folders. ``ray.cancel`` is
+used only on a Ray the caller started (a notebook's, the tests'): in Ray 2.61 it can race with a
+task's reply and abort the driver.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import socket
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from types import ModuleType
@@ -22,12 +29,13 @@ from typing import Any
 
 from panoimager_ros.batch.progress import BatchProgress
 from panoimager_ros.batch.tasks import TaskSpec
-from panoimager_ros.batch.worker import TaskResult, TaskStatus, run_task
+from panoimager_ros.batch.worker import TaskResult, TaskStatus, pid_path, run_task
 from panoimager_ros.cli_checks import Terminated
 from panoimager_ros.core.errors import InputError
 
 WAIT_S = 1.0  # the driver looks at its tasks this often
-CANCEL_WAIT_S = 10.0  # after ray.cancel, wait this long for the workers to stop
+STOP_WAIT_S = 15.0  # after Ctrl-C, wait at most this long for this host's workers of unfinished tasks to die
+REMOTE_GRACE_S = 3.0  # ... and this long for other hosts' ones (their pids are not ours to watch)
 OBJECT_STORE_BYTES = 256 * 1024**2  # a local Ray's object store: only the small results travel through it
 
 
@@ -91,10 +99,10 @@ def ray_failure(ray: ModuleType, spec: TaskSpec, exc: Exception, max_retries: in
 
 
 @contextlib.contextmanager
-def ray_session(ray: ModuleType, opts: EngineOptions) -> Iterator[None]:
-    """Connect to ``opts.address``, or start a local Ray (shut down at the end)."""
+def ray_session(ray: ModuleType, opts: EngineOptions) -> Iterator[bool]:
+    """Connect to ``opts.address``, or start a local Ray (shut down at the end); yields "ours"."""
     if ray.is_initialized():  # a caller's Ray (tests, notebooks): use it, leave it running
-        yield
+        yield False
         return
     try:
         if opts.address:
@@ -105,9 +113,11 @@ def ray_session(ray: ModuleType, opts: EngineOptions) -> Iterator[None]:
                      logging_level=logging.WARNING, log_to_driver=False)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         where = f"--address {opts.address}" if opts.address else "local Ray"
-        raise InputError(where, f"could not start or reach Ray ({' '.join(str(exc).split())[:200]})") from exc
+        hint = "; a ray:// address needs the head's Ray Client server (ray[default] there)" if str(
+            opts.address).startswith("ray://") else ""
+        raise InputError(where, f"could not start or reach Ray ({' '.join(str(exc).split())[:200]}){hint}") from exc
     try:
-        yield
+        yield True
     finally:
         ray.shutdown()
 
@@ -126,26 +136,53 @@ def _slots(ray: ModuleType, opts: EngineOptions) -> int:
     return max(1, min(int(cpus // opts.cpus_per_task), by_gpu or 10**9))
 
 
-def _cancel(ray: ModuleType, refs: dict[Any, TaskSpec], pending: list[Any]) -> list[TaskResult]:
-    """Cancel every unfinished task; returns the results of those that finished all the same.
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # exists, not ours to signal
+    return True
 
-    First gently (a queued task never starts; a running one gets KeyboardInterrupt, so its refine
-    removes its ``OUT.partial``), then, after ``CANCEL_WAIT_S``, by killing the workers still busy.
-    """
+
+def _wait_workers_gone(specs: list[TaskSpec]) -> None:
+    """Wait until the processes that ran ``specs`` (their pid files) are gone: this host's by pid, others' a grace."""
+    host, deadline, remote = socket.gethostname(), time.monotonic() + STOP_WAIT_S, False
+    for spec in specs:
+        try:
+            where, pid = pid_path(spec).read_text(encoding="utf-8").split()
+        except (OSError, ValueError):
+            continue  # never started, or ended and cleaned up
+        if where != host:
+            remote = True
+            continue
+        while time.monotonic() < deadline and _alive(int(pid)):
+            time.sleep(0.05)
+    if remote:
+        time.sleep(REMOTE_GRACE_S)
+    for spec in specs:
+        pid_path(spec).unlink(missing_ok=True)  # a killed worker could not remove its own
+
+
+def _stop(ray: ModuleType, refs: dict[Any, TaskSpec], pending: list[Any], ours: bool) -> list[TaskResult]:
+    """Stop every unfinished task (see module doc); returns the results of those that finished all the same."""
     finished: list[TaskResult] = []
-    for force in (False, True):
+    with contextlib.suppress(Exception):
+        done, _ = ray.wait(pending, num_returns=len(pending), timeout=0)
+        for ref in done:
+            with contextlib.suppress(Exception):
+                res = ray.get(ref, timeout=1.0)
+                if res.status is TaskStatus.OK:
+                    finished.append(res)
+    if ours:
+        ray.shutdown()
+    else:
         for ref in pending:
             with contextlib.suppress(Exception):
-                ray.cancel(ref, force=force)
-        with contextlib.suppress(Exception):  # a cancelled ref may raise on wait in some Ray versions
-            done, pending = ray.wait(pending, num_returns=len(pending), timeout=CANCEL_WAIT_S)
-            for ref in done:
-                with contextlib.suppress(Exception):  # cancelled: TaskCancelledError
-                    res = ray.get(ref)
-                    if res.status is TaskStatus.OK:
-                        finished.append(res)
-        if not pending:
-            break
+                ray.cancel(ref, force=True)
+    ended = {r.name for r in finished}
+    _wait_workers_gone([refs[r] for r in pending if refs[r].name not in ended])
     return finished
 
 
@@ -153,7 +190,9 @@ def run_ray(ray: ModuleType, specs: list[TaskSpec], refine_options: dict[str, An
             bar: BatchProgress) -> list[TaskResult]:
     """Every task as a Ray remote task; results in the order the tasks end."""
     results: list[TaskResult] = []
-    with ray_session(ray, opts):
+    for spec in specs:
+        pid_path(spec).unlink(missing_ok=True)  # a killed run's: not a live task
+    with ray_session(ray, opts) as ours:
         bar.slots = _slots(ray, opts)
         remote = ray.remote(run_task).options(num_cpus=opts.cpus_per_task, num_gpus=opts.gpus_per_task,
                                               max_retries=opts.max_retries, retry_exceptions=False)
@@ -171,7 +210,7 @@ def run_ray(ray: ModuleType, specs: list[TaskSpec], refine_options: dict[str, An
                     results.append(res)
                     bar.task_ended(res.name, res.status is TaskStatus.OK, res.reason)
         except (KeyboardInterrupt, Terminated) as exc:
-            results += _cancel(ray, refs, pending)
+            results += _stop(ray, refs, pending, ours)
             ended = {r.name for r in results}
             raise BatchInterrupted(results, [s for s in refs.values() if s.name not in ended]) from exc
     return results

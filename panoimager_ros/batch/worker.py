@@ -18,6 +18,7 @@ import contextlib
 import enum
 import os
 import resource
+import socket
 import sys
 import time
 import traceback
@@ -57,6 +58,11 @@ def log_path(spec: TaskSpec) -> Path:
     return Path(spec.output).parent / WORK_DIR / "logs" / f"{spec.name}.log"
 
 
+def pid_path(spec: TaskSpec) -> Path:
+    """``ROOT/.batch/logs/<name>.pid``: "HOST PID" of the process running the task, while it runs."""
+    return log_path(spec).with_suffix(".pid")
+
+
 def set_threads(threads: int) -> int:
     """Torch/OpenMP threads of this process (env first: it counts only before torch's import); returns the old."""
     for key in THREAD_ENV:
@@ -88,6 +94,7 @@ def run_task(spec: TaskSpec, refine_options: dict[str, Any], threads: int) -> Ta
     ran_with = torch.get_num_threads()
     log = log_path(spec)
     log.parent.mkdir(parents=True, exist_ok=True)
+    pid_path(spec).write_text(f"{socket.gethostname()} {os.getpid()}\n", encoding="utf-8")
     start = time.monotonic()
     status, reason = TaskStatus.OK, ""
     try:
@@ -103,5 +110,6 @@ def run_task(spec: TaskSpec, refine_options: dict[str, Any], threads: int) -> Ta
                 traceback.print_exc()  # into the task's log
     finally:
         torch.set_num_threads(old)
+        pid_path(spec).unlink(missing_ok=True)
     return TaskResult(spec.name, spec.input, status, reason, time.monotonic() - start, _peak_rss_mb(), os.getpid(),
                       ran_with)

@@ -294,5 +294,5 @@ def test_ctrl_c_cancels_the_rest_and_keeps_finished_outputs(local_ray, fleet, tm
     for name in cancelled:
         assert rows[name]["status"] == "cancelled" and rows[name]["reason"] == "cancelled (Ctrl-C)"
         assert not (root / name).exists()
-    assert not list(root.glob("*.partial"))
+    assert not list(root.glob("*.partial")) and not list(logs.glob("*.pid"))  # the stopped workers are gone
     assert f"{len(finished)} ok, 0 failed, {len(cancelled)} cancelled" in (root / "summary.md").read_text()
