@@ -272,14 +272,14 @@ def test_ctrl_c_cancels_the_rest_and_keeps_finished_outputs(local_ray, fleet, tm
     root, logs = tmp_path / "root", tmp_path / "root" / ".batch" / "logs"
     env = {**os.environ, "RAY_ADDRESS": local_ray.get_runtime_context().gcs_address}
     cmd = [sys.executable, "-m", "panoimager_ros.cli", "batch", *[str(fleet[n]) for n in GOOD], "-o", str(root),
-           "--address", "auto", "--cpus-per-task", "2", *TINY]
+           "--address", "auto", "--cpus-per-task", "2", *TINY, "--set", "splat.iterations=150"]  # tasks of seconds
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline, started = time.monotonic() + 240, []
     while time.monotonic() < deadline and proc.poll() is None:
         done = [n for n in GOOD if (root / n / REPORT).is_file()]
         started = sorted(p.stem for p in logs.glob("*.log")) if logs.is_dir() else []
-        if done and any((root / f"{n}.partial").is_dir() for n in started if n not in done):
-            break  # one output finished, the next task mid-run
+        if done and len(started) >= 2:
+            break  # one output finished, the next task running
         time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
     _out, err = proc.communicate(timeout=60)
