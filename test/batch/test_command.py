@@ -137,16 +137,16 @@ def _pids_holding(path: Path) -> list[int]:
 
 
 def _kill_mid_task(root: Path, name: str, stop: threading.Event, killed: list[int]) -> None:
-    """SIGKILL, once, the Ray worker running task ``name`` once its refine has begun its OUT.partial."""
+    """SIGKILL, once, the Ray worker running task ``name`` (the process holding its log open)."""
     log = root / ".batch" / "logs" / f"{name}.log"
     while not stop.is_set():
-        if log.is_file() and (root / f"{name}.partial").is_dir():
+        if log.is_file():
             pids = _pids_holding(log)
             if pids:
                 os.kill(pids[0], signal.SIGKILL)
                 killed.append(pids[0])
                 return
-        stop.wait(0.02)
+        stop.wait(0.01)
 
 
 @pytest.fixture(scope="module")
