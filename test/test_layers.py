@@ -6,8 +6,8 @@ import ast
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "panoimager_ros"
-PRODUCT = ("core", "geometry", "prior", "completion", "splat", "io")  # the ROS-free product layers
-ABOVE = ("ros", "eval", "synthetic", "cli", "cli_checks", "demo")  # what the product layers never import
+PRODUCT = ("core", "geometry", "prior", "completion", "splat", "pipeline", "io")  # the ROS-free product layers
+ABOVE = ("ros", "eval", "synthetic", "batch", "cli", "cli_checks", "cli_refine", "demo")  # what the product layers never import
 RCLPY_ALLOWED = ("ros/", "eval/node_stream")  # the node and replayer; the stream benchmark drives the node over DDS
 
 
@@ -35,6 +35,18 @@ def test_product_layers_import_nothing_above_them() -> None:
                 parts = name.split(".")
                 if parts[0] == "panoimager_ros" and len(parts) > 1 and parts[1] in ABOVE:
                     bad.append(f"{path.relative_to(SRC)} imports {name}")
+    assert not bad, bad
+
+
+STAGES_BELOW_PIPELINE = ("core", "geometry", "prior", "completion", "splat")  # the orchestration sits above these
+
+
+def test_the_stages_and_core_never_import_the_orchestration() -> None:
+    bad = []
+    for layer in STAGES_BELOW_PIPELINE:
+        for path in (SRC / layer).rglob("*.py"):
+            bad += [f"{path.relative_to(SRC)} imports {n}" for n in _imports(path)
+                    if n == "panoimager_ros.pipeline" or n.startswith("panoimager_ros.pipeline.")]
     assert not bad, bad
 
 
