@@ -136,8 +136,8 @@ def draw(output: str | Path, input_path: str | Path, figure: str | Path, image_t
     """Draw the overview of refine output ``output`` (made from ``input_path``) into PNG ``figure``."""
     from panoimager_ros.io.atomic import atomic_write_bytes
     from panoimager_ros.io.inputs import read_frames
-    from panoimager_ros.io.outputs import render_panorama
     from panoimager_ros.io.tum import read_tum
+    from panoimager_ros.splat.erp_render import render_panorama
     from panoimager_ros.splat.export import read_cloud_ply
     from panoimager_ros.splat.model_io import load_model
 

@@ -82,3 +82,36 @@ def test_compose_and_encode_give_a_small_png_of_the_figure() -> None:
 def test_input_row_refuses_no_inputs() -> None:
     with pytest.raises(InputError, match="at least one input panorama"):
         of.input_row([])
+
+
+def test_draw_makes_the_figure_from_an_output_folder(tmp_path) -> None:
+    """draw() end to end on a tiny refine-like output: poses.tum, cloud.ply, gaussians.ply and 4 inputs."""
+    from panoimager_ros.io.tum import write_tum
+    from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
+
+    rng = np.random.default_rng(2)
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    colours = [(200, 30, 30), (30, 200, 30), (30, 30, 200), (200, 200, 30)]
+    for i, c in enumerate(colours):  # folder frames are stamped by their index
+        cv2.imwrite(str(inputs / f"p{i}.png"), np.full((64, 128, 3), c[::-1], np.uint8))
+    out = tmp_path / "out"
+    out.mkdir()
+    poses = [make_pose(axis_angle_to_matrix(np.array([0.0, 0.5 * i, 0.0])), np.array([0.1 * i, 0.0, 0.0]))
+             for i in range(3)]
+    write_tum(out / "poses.tum", [0.0, 2.0, 3.0], poses)  # panoramas 0, 2 and 3 selected
+    pts = rng.uniform(-2.0, 2.0, (600, 3))
+    write_cloud_ply(out / "cloud.ply", pts, rng.integers(0, 256, (600, 3), dtype=np.uint8))
+    n = 200
+    write_gaussians_ply(out / "gaussians.ply", pts[:n], np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+                        np.full((n, 3), np.log(0.3)), np.full(n, 3.0), rng.uniform(0.1, 0.9, (n, 3)))
+    figure = of.draw(out, inputs, tmp_path / "fig.png")
+    img = cv2.cvtColor(cv2.imread(str(figure)), cv2.COLOR_BGR2RGB)
+    thumb_h = min(of.THUMB_H, of.WIDTH // 3 // 2)  # 3 thumbnails across
+    assert img.shape == (2 * of.TITLE_H + thumb_h + of.MAP_H, of.WIDTH, 3)
+    row = img[of.TITLE_H:of.TITLE_H + 10]  # the top row shows the selected inputs in order: 0, 2, 3
+    thumb_w = of.WIDTH // 3
+    for k, c in enumerate((colours[0], colours[2], colours[3])):
+        assert np.abs(row[:, k * thumb_w + 5].astype(int) - c).max() <= 8, (k, c)
+    render = img[-of.MAP_H:, -2 * of.MAP_H:]
+    assert render.std() > 1.0  # the Gaussians were rendered, not a blank panel
