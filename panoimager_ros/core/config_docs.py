@@ -87,7 +87,7 @@ def type_name(hint: Any) -> str:
         inner = [a for a in args if a is not type(None)]
         return " or ".join(type_name(a) for a in inner) + (" or null" if len(inner) < len(args) else "")
     if origin in (list, tuple):
-        shown = [type_name(a) for a in args if a is not Ellipsis]
+        shown = [type_name(a) if a is not Ellipsis else "..." for a in args]
         return f"{origin.__name__}[{', '.join(shown)}]"
     return getattr(hint, "__name__", str(hint))
 

@@ -6,8 +6,8 @@ Drawn from a ``panoimager refine`` output folder and the input it was made from:
     python -m panoimager_ros.eval.overview_figure OUT --input INPUT -o overview.png
 
 Top row: the panoramas the run selected (matched to ``poses.tum`` by their stamps). Bottom left:
-``cloud.ply`` seen from above (world y is down, so the view looks along +y; the upper part of the
-room is cut away so the floor shows), with each panorama's centre. Bottom right: the Gaussians
+``cloud.ply`` seen from above (the outputs' map frame is z up, so the view looks along −z; the upper
+part of the room is cut away so the floor shows), with each panorama's centre. Bottom right: the Gaussians
 rendered as an ERP panorama at a pose no panorama was taken from (the centres' mean, turned 45°
 from panorama 0).
 """
@@ -57,7 +57,7 @@ def top_view(xyz: np.ndarray, rgb: np.ndarray, centres: np.ndarray, size: tuple[
     """The cloud from above, (h, w, 3) uint8.
 
     Args:
-        xyz: [N, 3] points in the world frame (y down: the first panorama's optical frame).
+        xyz: [N, 3] points in the map frame (z up, as every refine output).
         rgb: [N, 3] uint8 colours.
         centres: [P, 3] panorama centres, drawn as numbered dots.
         size: (w, h) of the image.
@@ -65,20 +65,20 @@ def top_view(xyz: np.ndarray, rgb: np.ndarray, centres: np.ndarray, size: tuple[
     if len(xyz) == 0:
         raise InputError("cloud.ply", "expected a non-empty point cloud")
     w, h = size
-    y = xyz[:, 1]
-    keep = y > np.quantile(y, 0.35)  # cut away the upper 35 % (ceiling, upper walls): the floor shows
+    z = xyz[:, 2]
+    keep = z < np.quantile(z, 0.65)  # cut away the upper 35 % (ceiling, upper walls): the floor shows
     pts, cols = xyz[keep], rgb[keep]
-    order = np.argsort(-pts[:, 1])  # lowest first, so the higher points are drawn over them
+    order = np.argsort(pts[:, 2])  # lowest first, so the higher points are drawn over them
     pts, cols = pts[order], cols[order]
-    origin = np.median(pts[:, [0, 2]], axis=0)
-    axes = room_axes(pts[:, [0, 2]] - origin)
-    flat = (pts[:, [0, 2]] - origin) @ axes.T
+    origin = np.median(pts[:, :2], axis=0)
+    axes = room_axes(pts[:, :2] - origin)
+    flat = (pts[:, :2] - origin) @ axes.T
     lo, hi = np.quantile(flat, 0.01, axis=0), np.quantile(flat, 0.99, axis=0)
     scale = 0.92 * min(w / max(hi[0] - lo[0], 1e-6), h / max(hi[1] - lo[1], 1e-6))
     mid = (lo + hi) / 2
 
     def to_px(p: np.ndarray) -> np.ndarray:  # p: [M, 3] -> [M, 2] int pixels, the room's long axis across
-        q = (p[:, [0, 2]] - origin) @ axes.T - mid
+        q = (p[:, :2] - origin) @ axes.T - mid
         return np.stack([q[:, 0] * scale + w / 2, h / 2 - q[:, 1] * scale], axis=1).round().astype(int)
 
     img = np.full((h, w, 3), 255, np.uint8)
@@ -98,7 +98,7 @@ def room_axes(ground: np.ndarray) -> np.ndarray:
     """(2, 2) rows = the room's axes in the ground plane: the rotation whose 2-98 % box is smallest.
 
     Args:
-        ground: [M, 2] points on the ground plane (x, z), centred.
+        ground: [M, 2] points on the ground plane (x, y), centred.
     """
     sample = ground[:: max(1, len(ground) // 20000)]
     best, best_area = np.eye(2), np.inf
@@ -115,9 +115,13 @@ def room_axes(ground: np.ndarray) -> np.ndarray:
 
 
 def novel_pose(world_from_cams: Sequence[np.ndarray]) -> np.ndarray:
-    """world_from_cam (4, 4) at the centres' mean, turned NOVEL_YAW_DEG about the vertical from panorama 0."""
+    """world_from_cam (4, 4) at the centres' mean, turned NOVEL_YAW_DEG about the vertical from panorama 0.
+
+    Poses are optical (as ``read_tum`` returns them): the turn is about the camera's own y axis, which is
+    the vertical of a level camera.
+    """
     centre = np.mean([p[:3, 3] for p in world_from_cams], axis=0)
-    yaw = axis_angle_to_matrix(np.array([0.0, np.deg2rad(NOVEL_YAW_DEG), 0.0]))  # y is the vertical (down)
+    yaw = axis_angle_to_matrix(np.array([0.0, np.deg2rad(NOVEL_YAW_DEG), 0.0]))  # optical y: the camera's down
     return make_pose(world_from_cams[0][:3, :3] @ yaw, centre)
 
 

@@ -78,6 +78,7 @@ def test_type_names_list_enum_values_and_optionals() -> None:
     assert config_docs.type_name(Preset) == "fast | default | quality"
     assert config_docs.type_name(float | None) == "float or null"
     assert config_docs.type_name(tuple[float, float]) == "tuple[float, float]"
+    assert config_docs.type_name(tuple[float, ...]) == "tuple[float, ...]"
 
 
 def test_configuration_preset_table_is_the_presets() -> None:

@@ -35,9 +35,9 @@ def test_room_axes_align_a_turned_rectangle(yaw) -> None:
 
 def test_top_view_draws_the_cloud_and_the_centres() -> None:
     ground = _rect_outline(6.0, 3.0, 30.0)
-    xyz = np.stack([ground[:, 0], np.full(len(ground), 1.2), ground[:, 1]], axis=1)  # y down: a floor at +1.2
+    xyz = np.stack([ground[:, 0], ground[:, 1], np.full(len(ground), -1.2)], axis=1)  # z up: a floor at -1.2
     ceiling = xyz.copy()
-    ceiling[:, 1] = -1.4
+    ceiling[:, 2] = 1.4
     rgb = np.tile(np.array([[0, 0, 255]], np.uint8), (2 * len(xyz), 1))
     rgb[len(xyz):] = (0, 255, 0)  # the ceiling green: it must be cut away
     img = of.top_view(np.concatenate([xyz, ceiling]), rgb, np.zeros((2, 3)), (300, 200))
