@@ -162,3 +162,201 @@ def test_a_model_no_second_run_reproduces_is_not_used(monkeypatch: pytest.Monkey
     cands[1] = _candidate(yaw_matrix(np.radians(1.0)) @ r, t, 30, 400, runs=1)  # a second run agrees to 1 deg
     edge, rec = pairs.estimate_one(a, b, 0, 1, ClassicalConfig(pair_candidates=3))
     assert edge is not None and rec.candidate_runs_agree == 2
+
+
+def _scripted_runs(monkeypatch: pytest.MonkeyPatch, script: list) -> list[tuple[int, int]]:
+    """``pairs._first_model`` returns the scripted candidates run by run; returns the (seed, cap) of each run."""
+    from panoimager_ros.prior import pairs
+
+    calls: list[tuple[int, int]] = []
+
+    def first_model(fa, fb, m, p, cfg, num_pairs):
+        calls.append((p.seed, p.iterations))
+        return script[len(calls) - 1]
+
+    monkeypatch.setattr(pairs, "_first_model", first_model)
+    return calls
+
+
+def _model(kind: str, yaw_deg: float, first_inliers: int, n: int = 400, offset: int = 0):
+    """A scripted candidate: an essential or rotation model at ``yaw_deg``, its inliers from ``offset`` on."""
+    import numpy as np
+
+    from panoimager_ros.prior import relpose as rp
+    from panoimager_ros.prior.pairs import _Candidate
+    from panoimager_ros.prior.upright import yaw_matrix
+
+    r = yaw_matrix(np.radians(yaw_deg))
+    inl = np.zeros(n, bool)
+    inl[offset:offset + first_inliers] = True
+    model = rp.PairModel.ROTATION if kind == "rotation" else rp.PairModel.ESSENTIAL
+    t = np.zeros(3) if kind == "rotation" else np.array([1.0, 0.0, 0.0])
+    pose = rp.PairPose(model, r, t, inl, 0.1, 5.0, first_inliers, first_inliers, True)
+    return _Candidate(pose, np.stack([np.arange(n), np.arange(n)], 1), first_inliers, -20.0, True, r)
+
+
+def test_candidates_merge_runs_of_one_model_and_sort_by_support(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Five runs find three models (one twice with more support the second time, one twice with less):
+    each model is one candidate counting its runs, the better-supported fit stands for it, most support first."""
+    import numpy as np
+
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+
+    a_first, b, a_better, b_worse, c = (_model("essential", 0.0, 30), _model("essential", 10.0, 50, offset=100),
+                                        _model("essential", 0.01, 35, offset=3), _model("essential", 10.01, 45, offset=90),
+                                        _model("rotation", 20.0, 40, offset=200))
+    calls = _scripted_runs(monkeypatch, [a_first, b, a_better, b_worse, c])
+    cfg = ClassicalConfig(pair_candidates=5, ransac_iterations=1000, seed=11)
+    p = cfg.ransac(np.radians(0.2))
+    out = pairs._candidates(None, None, np.zeros((400, 2), np.int64), p, cfg, 1)
+    assert calls == [(11 + pairs._SEED_STRIDE * r, 200) for r in range(5)]
+    assert [(o.first_inliers, o.runs) for o in out] == [(50, 2), (40, 1), (35, 2)]
+    assert out[0].pose is b.pose and out[1].pose is c.pose and out[2].pose is a_better.pose
+    assert not np.array_equal(out[2].first_R, a_first.first_R)  # the better fit's own first model
+
+
+def test_candidates_keep_the_run_order_on_ties_and_one_run_without_guiding(monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+
+    x, y = _model("essential", 0.0, 40), _model("essential", 15.0, 40, offset=50)
+    _scripted_runs(monkeypatch, [x, y])
+    cfg = ClassicalConfig(pair_candidates=2, ransac_iterations=1000)
+    out = pairs._candidates(None, None, np.zeros((400, 2), np.int64), cfg.ransac(np.radians(0.2)), cfg, 1)
+    assert [o.pose for o in out] == [x.pose, y.pose]
+    calls = _scripted_runs(monkeypatch, [x, y])
+    cfg = ClassicalConfig(pair_candidates=2, ransac_iterations=1000, guided_matching=False)
+    out = pairs._candidates(None, None, np.zeros((400, 2), np.int64), cfg.ransac(np.radians(0.2)), cfg, 1)
+    assert len(calls) == 1 and calls[0][1] == 1000 and [o.pose for o in out] == [x.pose]
+
+
+def test_same_model_is_the_model_kind_rotation_and_direction_to_the_threshold() -> None:
+    import numpy as np
+
+    from panoimager_ros.prior import relpose as rp
+    from panoimager_ros.prior.pairs import _same_model
+
+    base = _model("essential", 0.0, 30).pose
+    assert _same_model(base, _model("essential", 50.0, 30).pose, 0.5)  # the same inliers: one model
+    assert _same_model(base, _model("essential", 0.4, 30, offset=1).pose, 0.5)
+    assert not _same_model(base, _model("essential", 0.6, 30, offset=1).pose, 0.5)
+    assert not _same_model(base, _model("rotation", 0.0, 30, offset=1).pose, 0.5)
+    for deg, same in ((1.4, True), (1.6, False)):  # translation direction: to 3 x the threshold
+        t = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg)), 0.0])
+        other = rp.PairPose(rp.PairModel.ESSENTIAL, base.R, t, np.roll(base.inliers, 1), 0.1, 5.0, 0, 30, True)
+        assert _same_model(base, other, 0.5) is same
+    rot = _model("rotation", 0.0, 30).pose
+    assert _same_model(rot, _model("rotation", 0.4, 30, offset=1).pose, 0.5)  # no translation to compare
+
+
+# ------------------------------------------------------------ one pair, end to end (no stub)
+def _expected_nfa(a, b, cfg, first_inliers: int, sample: int, num_pairs: int) -> float:
+    """The significance estimate_one must record, from the public log10_nfa and the config alone."""
+    import numpy as np
+
+    from panoimager_ros.prior.features import match_features
+
+    n = len(match_features(a, b, cfg.ratio_test, cfg.mutual_check))
+    thr = np.radians(cfg.ransac(max(a.pixel_angle_rad, b.pixel_angle_rad)).threshold_deg)
+    return log10_nfa(n, first_inliers, sample, thr, cfg.ransac_iterations * 3 * num_pairs, False)
+
+
+def test_estimate_one_recovers_a_level_pair_and_records_it() -> None:
+    import numpy as np
+
+    from panoimager_ros.geometry.se3 import rotation_error_deg
+    from panoimager_ros.prior import relpose as rp
+    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.features import match_features
+    from panoimager_ros.prior.pairs import estimate_one
+
+    a, b, r, t = _level_features()
+    cfg = ClassicalConfig(ransac_iterations=2000)
+    edge, rec = estimate_one(a, b, 2, 5, cfg, num_pairs=3)
+    assert edge is not None and rec.rejected is None and (edge.i, edge.j, rec.i, rec.j) == (2, 5, 2, 5)
+    assert rotation_error_deg(edge.pose.R, r) < 0.3 and float(rp.angle_deg(edge.pose.t, t / np.linalg.norm(t))) < 2.0
+    assert edge.pose.model is rp.PairModel.ESSENTIAL and edge.pose.upright and rec.upright and rec.model == "essential"
+    assert rec.inliers == int(edge.pose.inliers.sum()) > 0.9 * 400 and rec.matches == len(edge.matches)
+    assert len(match_features(a, b)) <= rec.matches  # guided matching keeps at least the descriptor matches
+    assert rec.residual_deg == edge.pose.residual_deg and rec.parallax_deg == edge.pose.parallax_deg > 1.0
+    assert rec.threshold_deg == cfg.ransac(a.pixel_angle_rad).threshold_deg
+    assert rec.log10_nfa == edge.log10_nfa == pytest.approx(_expected_nfa(a, b, cfg, rec.first_inliers, 5, 3))
+    assert rec.log10_nfa < cfg.max_log10_nfa and rec.first_inliers > 0.8 * 400
+    assert rec.candidates >= 1 and rec.candidate_runs_agree >= 2 and rec.candidate_spread_deg <= cfg.loop_tolerance_deg
+
+
+def test_estimate_one_says_why_a_pair_is_not_used() -> None:
+    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.features import match_features
+    from panoimager_ros.prior.pairs import estimate_one
+
+    a, b, _, _ = _level_features()
+    n = len(match_features(a, b))
+    edge, rec = estimate_one(a, b, 0, 1, ClassicalConfig(min_matches=n + 1))
+    assert edge is None and rec.rejected == f"only {n} matches (< min_matches {n + 1})" and rec.matches == n
+    assert (rec.inliers, rec.model, rec.log10_nfa) == (0, None, None)
+    cfg = ClassicalConfig(ransac_iterations=2000, max_log10_nfa=-1e6)
+    edge, rec = estimate_one(a, b, 0, 1, cfg)
+    assert edge is None and rec.inliers == rec.first_inliers and rec.model == "essential"
+    assert rec.rejected == (f"not significant: {rec.inliers} essential inliers of {n} matches could be chance "
+                            f"(log10 NFA {rec.log10_nfa:.1f} > max_log10_nfa -1e+06)")
+    edge, rec = estimate_one(a, b, 0, 1, ClassicalConfig(ransac_iterations=2000, min_inliers=n + 1))
+    assert edge is None and 0.8 * n < rec.inliers <= n and rec.model == "essential" and rec.upright is False
+    assert rec.rejected == f"only {rec.inliers} essential inliers of {rec.matches} matches (< min_inliers {n + 1})"
+
+
+def test_first_model_tries_the_upright_model_first_and_falls_back_to_the_general_one() -> None:
+    import numpy as np
+
+    from panoimager_ros.prior.classical import ClassicalConfig
+    from panoimager_ros.prior.features import match_features
+    from panoimager_ros.prior.pairs import _first_model
+
+    a, b, _, _ = _level_features()
+    m = match_features(a, b)
+    cfg = ClassicalConfig(ransac_iterations=2000)
+    c = _first_model(a, b, m, cfg.ransac(a.pixel_angle_rad), cfg, 2)
+    assert c.pose.upright and not c.general_done and c.matches is m and np.array_equal(c.first_R, c.pose.R)
+    assert c.first_inliers == int(c.pose.inliers.sum()) and c.log10_nfa == pytest.approx(
+        _expected_nfa(a, b, cfg, c.first_inliers, 5, 2))
+    strict = ClassicalConfig(ransac_iterations=2000, min_inliers=len(m) + 1)  # the upright fit is "too weak"
+    c = _first_model(a, b, m, strict.ransac(a.pixel_angle_rad), strict, 1)
+    assert c.general_done and not c.pose.upright
+    assert c.log10_nfa == pytest.approx(_expected_nfa(a, b, strict, c.first_inliers, 8, 1))
+    plain = ClassicalConfig(ransac_iterations=2000, guided_matching=False)  # one fit, upright allowed
+    c = _first_model(a, b, m, plain.ransac(a.pixel_angle_rad), plain, 1)
+    assert c.general_done and c.pose.upright
+
+
+def test_estimate_pairs_runs_each_usable_pair_within_the_gap(monkeypatch: pytest.MonkeyPatch) -> None:
+    from panoimager_ros.prior import pairs
+    from panoimager_ros.prior.classical import ClassicalConfig
+
+    seen = []
+
+    def one(fa, fb, i, j, cfg, num_pairs):
+        seen.append((fa, fb, i, j, num_pairs))
+        rec = pairs.PairRecord(i, j, 0, 0, None, False, None, None, 0.5)
+        return (f"edge {i}-{j}" if (i + j) % 2 else None), rec
+
+    monkeypatch.setattr(pairs, "estimate_one", one)
+    feats = ["f0", "f1", "f2", "f3"]
+    edges, records = pairs.estimate_pairs(feats, ClassicalConfig(max_pair_gap=2, workers=1), [True, True, False, True])
+    assert [(i, j) for _, _, i, j, _ in seen] == [(0, 1), (1, 3)] == [(r.i, r.j) for r in records]
+    assert all(fa == feats[i] and fb == feats[j] and k == 2 for fa, fb, i, j, k in seen)
+    assert edges == ["edge 0-1"]
+
+
+def test_log10_nfa_limits() -> None:
+    thr = math.radians(0.5)
+    assert log10_nfa(40, 41, 5, thr, 100, False) == math.inf  # more inliers than matches
+    exact_all = math.log10(100) + (40 - 5) * math.log10(math.sin(thr))  # k = n: every non-sample match agrees
+    assert log10_nfa(40, 40, 5, thr, 100, False) == pytest.approx(exact_all)
+    assert log10_nfa(40, 20, 5, 0.0, 100, False) == pytest.approx(2.0 - 300.0)  # no chance agreement at all
+    assert log10_nfa(40, 20, 5, math.pi / 2, 100, False) == pytest.approx(2.0)  # every bearing agrees
+    assert log10_nfa(40, 20, 5, thr, 0, False) == log10_nfa(40, 20, 5, thr, 1, False)  # at least one hypothesis
+    assert log10_nfa(40, 20, 5, 0.0, 0, False) == pytest.approx(-300.0)
+    assert log10_nfa(40, 20, 5, math.pi / 2, 0, False) == 0.0
