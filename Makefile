@@ -41,10 +41,16 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
 
-# pytest exits 5 when it collects no test: that is a broken suite, so say so and fail.
+# pytest exits 5 when it collects no test: that is a broken suite, so say so and fail. The tests of
+# prior/ and io/ run under coverage.py (branch coverage of those two packages by their own tests,
+# settings in pyproject.toml; its report, with the lines no test reaches, follows the tests); the
+# rest runs untraced, so the trace slows only that part.
 test: $(EXT_STAMP) lint
-	@$(PY) -m pytest -q test; rc=$$?; \
-	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5) - failing"; fi; exit $$rc
+	@$(PY) -m pytest -q test --ignore=test/prior --ignore=test/io; rc=$$?; \
+	$(PY) -m coverage run -m pytest -q test/prior test/io; rc2=$$?; \
+	for r in $$rc $$rc2; do if [ $$r -eq 5 ]; then echo "make test: pytest collected no tests (exit 5) - failing"; fi; done; \
+	$(PY) -m coverage report || true; \
+	if [ $$rc -ne 0 ]; then exit $$rc; fi; exit $$rc2
 
 bench: $(EXT_STAMP)
 	$(PY) -m panoimager_ros.cli bench -o bench_out
