@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,3 +107,113 @@ def test_atomic_files_get_normal_permissions(tmp_path) -> None:
 
     atomic_write_text(tmp_path / "t.txt", "x")
     assert (tmp_path / "t.txt").stat().st_mode & 0o777 == FILE_MODE
+
+
+def test_png_of_floats_and_grey_round_trips_exactly(tmp_path) -> None:
+    import cv2
+
+    floats = np.array([[[0.0, 0.5, 1.0], [np.nan, -1.0, 2.0]]])  # NaN -> 0, out of range clipped
+    back = cv2.imread(str(atomic_write_png(tmp_path / "f.png", floats)), cv2.IMREAD_UNCHANGED)[..., ::-1]
+    assert back.tolist() == [[[0, 128, 255], [0, 0, 255]]]
+    grey = np.arange(12, dtype=np.uint8).reshape(3, 4) * 20
+    assert np.array_equal(cv2.imread(str(atomic_write_png(tmp_path / "g.png", grey)), cv2.IMREAD_UNCHANGED), grey)
+
+
+def test_png_that_cannot_be_encoded_is_named_and_not_written(tmp_path, monkeypatch) -> None:
+    import cv2
+
+    monkeypatch.setattr(cv2, "imencode", lambda ext, img: (False, None))
+    with pytest.raises(InputError, match=r"x\.png: could not encode the image as PNG"):
+        atomic_write_png(tmp_path / "x.png", np.zeros((2, 2, 3), np.uint8))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_partial_folder_left_by_an_earlier_run_is_replaced(tmp_path) -> None:
+    from panoimager_ros.io.output_contract import MARKER
+
+    stale = tmp_path / "out.partial"
+    stale.mkdir()
+    (stale / MARKER).write_text("{}")
+    (stale / "half.ply").write_text("crash")
+    with atomic_dir(tmp_path / "out") as tmp:
+        assert tmp == stale and sorted(p.name for p in tmp.iterdir()) == [MARKER]  # nothing of the old run
+        (tmp / "report.json").write_text("{}")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [MARKER, "report.json"] and not stale.exists()
+
+
+def test_move_into_place_refuses_a_file_onto_a_folder_and_back(tmp_path) -> None:
+    from panoimager_ros.io.atomic import move_into_place
+
+    (tmp_path / "built_dir").mkdir()
+    (tmp_path / "a_file").write_text("mine")
+    with pytest.raises(InputError, match="^output .*a_file: exists and is not a folder; expected a new path or a prev"):
+        move_into_place(tmp_path / "built_dir", tmp_path / "a_file")
+    (tmp_path / "built_file").write_text("new")
+    (tmp_path / "a_dir").mkdir()
+    with pytest.raises(InputError, match="^output .*a_dir: exists and is not a file; expected a new path or a prev"):
+        move_into_place(tmp_path / "built_file", tmp_path / "a_dir")
+    assert (tmp_path / "a_file").read_text() == "mine" and (tmp_path / "built_dir").is_dir()
+
+
+def test_move_into_place_puts_the_old_folder_back_when_the_rename_fails(tmp_path, monkeypatch) -> None:
+    from panoimager_ros.io import atomic
+
+    (tmp_path / "new").mkdir()
+    (tmp_path / "new" / "a").write_text("new")
+    (tmp_path / "dst").mkdir()
+    (tmp_path / "dst" / "a").write_text("old")
+    real = os.replace
+
+    def replace(src, dst):
+        if str(src).endswith("new"):
+            raise OSError(28, "No space left on device")
+        real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", replace)
+    with pytest.raises(OSError, match="No space left"):
+        atomic.move_into_place(tmp_path / "new", tmp_path / "dst")
+    assert (tmp_path / "dst" / "a").read_text() == "old" and (tmp_path / "new" / "a").read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "new"]  # no .dst.old-* left
+
+
+def test_json_writes_numpy_enums_and_paths(tmp_path) -> None:
+    import enum
+
+    class Kind(enum.Enum):
+        A = "a"
+
+    obj = {"arr": np.arange(3), "f": np.float32(0.5), "i": np.int64(7), "b": np.bool_(True), "k": Kind.A,
+           "p": Path("/x/y"), "other": complex(1, 2)}
+    assert json.loads(atomic_write_json(tmp_path / "r.json", obj).read_text()) == {
+        "arr": [0, 1, 2], "f": 0.5, "i": 7, "b": True, "k": "a", "p": "/x/y", "other": "(1+2j)"}
+
+
+def test_ensure_writable_dir_makes_the_folders_and_leaves_no_probe(tmp_path) -> None:
+    deep = tmp_path / "a" / "b"
+    assert ensure_writable_dir(deep) == deep and deep.is_dir() and list(deep.iterdir()) == []
+    assert ensure_writable_dir(str(deep)) == deep and list(deep.iterdir()) == []  # an existing folder is fine
+    (tmp_path / "file").write_text("not a dir")
+    with pytest.raises(InputError) as info:
+        ensure_writable_dir(tmp_path / "file" / "sub", "job folder")
+    assert str(info.value) == f"job folder {tmp_path / 'file' / 'sub'}: expected a writable directory (Not a directory)"
+    with pytest.raises(InputError, match=r"^output directory .*sub: expected a writable directory"):
+        ensure_writable_dir(tmp_path / "file" / "sub")
+
+
+def test_json_is_indented_key_sorted_and_ends_with_a_newline(tmp_path) -> None:
+    text = atomic_write_json(tmp_path / "r.json", {"b": 1, "a": [1, 2]}).read_text(encoding="utf-8")
+    assert text == '{\n  "a": [\n    1,\n    2\n  ],\n  "b": 1\n}\n'
+
+
+def test_the_old_folder_is_renamed_beside_its_place(tmp_path, monkeypatch) -> None:
+    from panoimager_ros.io import atomic
+
+    (tmp_path / "new").mkdir()
+    (tmp_path / "dst").mkdir()
+    moves = []
+    real = os.replace
+    monkeypatch.setattr(atomic.os, "replace", lambda s, d: (moves.append((Path(s), Path(d))), real(s, d))[1])
+    atomic.move_into_place(tmp_path / "new", tmp_path / "dst")
+    (src, old), (built, dst) = moves
+    assert src == tmp_path / "dst" and old.parent == tmp_path and old.name.startswith(".dst.old-")
+    assert (built, dst) == (tmp_path / "new", tmp_path / "dst") and not old.exists()
