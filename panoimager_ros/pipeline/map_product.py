@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +28,9 @@ from panoimager_ros.core.odometry import OdometryTrack
 from panoimager_ros.geometry.se3 import matrix_to_quat_wxyz
 from panoimager_ros.geometry.sim3 import Sim3
 from panoimager_ros.pipeline.map_frame import MapFrame, estimate_map_frame
+
+if TYPE_CHECKING:
+    from panoimager_ros.pipeline.run import PipelineResult
 
 
 def to_rgb8(image: np.ndarray) -> np.ndarray:
@@ -93,7 +96,7 @@ class MapProduct:
         return float(max(self.stamps))
 
     @classmethod
-    def from_result(cls, result: Any, min_opacity: float, render_height: int,
+    def from_result(cls, result: PipelineResult, min_opacity: float, render_height: int,
                     render_poses: Sequence[int] | None = None, frames: FramesConfig | None = None,
                     odometry: OdometryTrack | None = None) -> MapProduct:
         """The map of a PipelineResult; renders at ``render_poses`` (pose indices, negative from the

@@ -29,10 +29,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from panoimager_ros.core.config import PipelineConfig
 from panoimager_ros.core.types import CancelToken, Chart, Panorama, PriorResult, ProgressCallback
+
+if TYPE_CHECKING:
+    from panoimager_ros.prior.regime import RegimeResult
 
 
 @dataclass
@@ -126,7 +129,7 @@ def run_pose_pass(panos: list[Panorama], charts: list[Chart], prior: PriorResult
     return PosePassResult(prior, info, start, walls, planes)
 
 
-def regime_after_pass(regime: Any, result: PosePassResult, cfg: PipelineConfig) -> Any:
+def regime_after_pass(regime: RegimeResult, result: PosePassResult, cfg: PipelineConfig) -> RegimeResult:
     """The prior's regime, or the one the pass's swept floor / ceiling show where they find more of the
     directions observable (a pure rotation by the prior whose floor does show parallax: weak parallax).
     """

@@ -28,7 +28,7 @@ from panoimager_ros.core.types import (
 )
 from panoimager_ros.geometry.charts import decompose
 from panoimager_ros.geometry.erp import check_erp_shape
-from panoimager_ros.pipeline.pose_pass import run_pose_pass
+from panoimager_ros.pipeline.pose_pass import PosePassResult, run_pose_pass
 from panoimager_ros.pipeline.stages import (
     prior_stage,
     refined_prior,
@@ -139,7 +139,7 @@ def run_pipeline(
     return result
 
 
-def _motion_regime(prior: PriorResult, cfg: PipelineConfig, warnings: list[str]) -> Any:
+def _motion_regime(prior: PriorResult, cfg: PipelineConfig, warnings: list[str]) -> RegimeResult:
     from panoimager_ros.prior.regime import MotionRegime, prior_regime
 
     regime = prior_regime(prior, cfg.regime)
@@ -148,7 +148,8 @@ def _motion_regime(prior: PriorResult, cfg: PipelineConfig, warnings: list[str])
     return regime
 
 
-def _regime_after_pass(regime: Any, pose_pass: Any, cfg: PipelineConfig, warnings: list[str]) -> Any:
+def _regime_after_pass(regime: RegimeResult, pose_pass: PosePassResult, cfg: PipelineConfig,
+                       warnings: list[str]) -> RegimeResult:
     """The regime once the pose pass has swept the floor / ceiling (:func:`pipeline.pose_pass.regime_after_pass`)."""
     from panoimager_ros.pipeline.pose_pass import regime_after_pass
     from panoimager_ros.prior.regime import MotionRegime
@@ -159,7 +160,7 @@ def _regime_after_pass(regime: Any, pose_pass: Any, cfg: PipelineConfig, warning
     return after
 
 
-def regime_warning(regime: Any) -> str:
+def regime_warning(regime: RegimeResult) -> str:
     """The warning line of a weak-parallax regime (a note of what to expect, not a failure)."""
     return f"prior: {regime.implication}"
 
@@ -167,7 +168,7 @@ def regime_warning(regime: Any) -> str:
 def _self_check(result: PipelineResult, cfg: PipelineConfig, report: ProgressCallback, cancel: CancelToken) -> None:
     from panoimager_ros.pipeline.selfcheck import pipeline_self_check
 
-    check = pipeline_self_check(result, cfg, cancel)
+    check = pipeline_self_check(result.panoramas, result.prior, result.fit.model, cfg, cancel)
     if check is None:
         return
     result.selfcheck = check  # its time is check.time_s (timings keeps the four stages)

@@ -18,13 +18,18 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.core.selfcheck_config import SelfCheckConfig
+from panoimager_ros.core.types import CancelToken, Panorama, PriorResult
+
+if TYPE_CHECKING:
+    from panoimager_ros.core.config import PipelineConfig
+    from panoimager_ros.splat.model import GaussianModel
 
 
 @dataclass
@@ -207,11 +212,14 @@ def _render(model: Any, pose: np.ndarray, height: int, background: Sequence[floa
     return out[..., :3], out[..., 3]
 
 
-def pipeline_self_check(result: Any, cfg: Any, cancel: Any = None) -> SelfCheckResult | None:
-    """The self-check of a PipelineResult at the fit's resolution and the output render size (None when off)."""
+def pipeline_self_check(panoramas: Sequence[Panorama], prior: PriorResult, model: GaussianModel, cfg: PipelineConfig,
+                        cancel: CancelToken | None = None) -> SelfCheckResult | None:
+    """The self-check of a pipeline run's fitted ``model`` at the prior's poses, at the fit's resolution and the
+    output render size (None when off).
+    """
     sc: SelfCheckConfig = cfg.selfcheck
     if not sc.enabled:
         return None
     heights = (fit_height(cfg.charts.size, cfg.charts.fov_deg, sc.max_fit_height), cfg.output.render_height)
-    return run_self_check([p.image for p in result.panoramas], result.prior.pano_world_from_cam, result.fit.model,
+    return run_self_check([p.image for p in panoramas], prior.pano_world_from_cam, model,
                           heights, sc, cfg.splat.background, cancel=cancel)

@@ -44,10 +44,10 @@ def test_a_failing_self_check_warns_naming_the_panoramas(rotation_run) -> None:
 
     cfg, res = rotation_run
     strict = make_config("fast", overrides=TINY + ["selfcheck.min_psnr_db=99"], prior="oracle")
-    check = pipeline_self_check(res, strict)
+    check = pipeline_self_check(res.panoramas, res.prior, res.fit.model, strict)
     assert check.failing == [0, 1, 2] and [f"panorama {i} " in w for i, w in enumerate(check.warnings)] == [True] * 3
     off = make_config("fast", overrides=TINY + ["selfcheck.enabled=false"], prior="oracle")
-    assert pipeline_self_check(res, off) is None
+    assert pipeline_self_check(res.panoramas, res.prior, res.fit.model, off) is None
 
 
 def test_cli_summary_names_regime_and_self_check(tmp_path, capsys) -> None:
