@@ -25,6 +25,8 @@ SKIP_ALLOWLIST: tuple[tuple[str, str], ...] = (  # (regex searched in the skip r
     (r"optional package vggt is not installed", "vggt is optional, not in requirements*.txt"),
     (r"vggt is installed: the not-installed path", "vggt is installed: its absence cannot be exercised"),
     (r"^no \.\./shared\b", "the real data of ../shared (/work/shared) is not part of a clone"),
+    (r"^could not import 'launch(_ros)?'", "launch and launch_ros are not on the registry: the launch files' "
+                                              "structure and arguments are checked without them"),
     (r"^reads /proc", "not Linux: no /proc"),
     (r"^no read-only folder can be made here", "running as root: permissions do not bind"),
     (r"this CPU has no AVX2 \+ FMA", "the CPU lacks the AVX2 compositing walk's instructions"),

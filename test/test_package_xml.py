@@ -27,7 +27,8 @@ SYSTEM_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "cv2": "pytho
                "torch": "python3-torch"}
 # imports of optional backends and tools (setup.py extras), never needed by the node or `panoimager refine`
 OPTIONAL = {"trimesh", "embreex", "diffusers", "safetensors", "pycolmap", "depth_anything_3", "vggt", "gsplat",
-            "huggingface_hub", "mcap", "mcap_ros2", "pytest", "lpips", "matplotlib", "PIL"}
+            "huggingface_hub", "mcap", "mcap_ros2", "pytest", "lpips", "matplotlib", "PIL",
+            "ray"}  # ray: `panoimager batch` only (requirements-batch.txt), never the node
 # ROS 2 packages (import name = package name) that may be imported
 ROS_PACKAGES = set(SNAPSHOT["ros_packages"]) | {"tf2_ros", "tf2_msgs", "launch_testing", "launch_testing_ros"}
 

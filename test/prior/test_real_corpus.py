@@ -35,7 +35,7 @@ LOAD_HEIGHT = 512  # photos are area-downscaled to this height on load: the fast
 def _set_folder(name: str) -> Path:
     root = DATA / name
     if not root.is_dir():
-        pytest.skip(f"{root} absent (set PANOIMAGER_DATA to the folder of the real photo sets)")
+        pytest.skip(f"no ../shared data: {root} absent (set PANOIMAGER_DATA to the folder of the real photo sets)")
     return root
 
 

@@ -104,7 +104,8 @@ def test_default_node_maps_all_four_1024x512_panoramas(tmp_path):
         status = seen["status"]
         assert status.get("state", "").startswith("running"), f"{seen['states']}\n{log_path.read_text()}"
         assert status["received"] == 4 and status["dropped"] == 0 and status["rejected"] == 0, status
-        assert status["subscriptions"] == {IMAGE_TOPIC: "Image, reliable, volatile"}  # auto matched the replayer
+        # auto matched the replayer, for the images and for the SLAM status
+        assert status["subscriptions"] == {IMAGE_TOPIC: "Image, reliable, volatile", STATUS_TOPIC: "reliable, volatile"}
         assert "job 1 started with 4 panoramas" in log_path.read_text()
         deadline = time.monotonic() + JOB_TIMEOUT_S
         while time.monotonic() < deadline and not str(seen["status"].get("state", "")).startswith(("done", "degraded")):
