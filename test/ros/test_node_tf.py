@@ -175,14 +175,18 @@ def _feed(node: Any, listener: Listener, proc: Any) -> list[float]:
     odom_pub, image_pub = node.create_publisher(Odometry, ODOM_TOPIC, reliable), node.create_publisher(
         Image, IMAGE_TOPIC, reliable)
     _wait_subscribed(odom_pub, proc)
-    for s, p, q in zip(track.stamps, track.positions, track.quats_wxyz):
-        msg = Odometry(child_frame_id="base_link")
-        msg.header.frame_id, msg.header.stamp = "odom", seconds_to_stamp(float(s))
-        pose = msg.pose.pose
-        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
-        pose.orientation.w, pose.orientation.x, pose.orientation.y, pose.orientation.z = (float(v) for v in q)
-        odom_pub.publish(msg)
-        time.sleep(0.005)  # paced: the node's subscription is best effort
+    # The node's subscription is best effort: a node busy for a moment loses samples (CI once kept 32 of 40
+    # at 5 ms pacing). The track goes out twice, paced; the buffer drops the duplicates, so a sample lost
+    # in one pass arrives in the other.
+    for _ in range(2):
+        for s, p, q in zip(track.stamps, track.positions, track.quats_wxyz):
+            msg = Odometry(child_frame_id="base_link")
+            msg.header.frame_id, msg.header.stamp = "odom", seconds_to_stamp(float(s))
+            pose = msg.pose.pose
+            pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+            pose.orientation.w, pose.orientation.x, pose.orientation.y, pose.orientation.z = (float(v) for v in q)
+            odom_pub.publish(msg)
+            time.sleep(0.01)
     assert listener.wait(lambda s: s.status.get("odometry", {}).get("samples", 0) >= len(track) - 2, 20.0), \
         f"odometry not received: {listener.status}\n{proc.log()}"
     _wait_subscribed(image_pub, proc)
