@@ -33,8 +33,8 @@ class Matcher(enum.Enum):
 class LearnedConfig:
     """Extraction and acceptance rule of the learned pairs (``prior.classical.learned.*``)."""
 
-    max_keypoints: int = 1024  # keypoints per cube face (5 faces: the nadir is dropped)
-    face_px: int = 512  # cube faces are at most this wide
+    max_keypoints: int = 2048  # keypoints per cube face (5 faces: the nadir is dropped)
+    face_px: int = 768  # cube faces are at most this wide (and no wider than the panorama's resolution gives)
     threshold_deg: float = 1.0  # angular inlier threshold of the bearing RANSAC (deg)
     ransac_iterations: int = 10000  # most hypotheses per model (the chance fits use the same budget)
     min_inliers: int = 50  # inliers below which a learned pair is not used

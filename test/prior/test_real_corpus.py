@@ -75,13 +75,14 @@ def _registered(res: PriorResult, n: int) -> list[int]:
     return out
 
 
-def _photos(root: Path, pattern: str) -> list[Panorama]:
+def _photos(root: Path, pattern: str, height: int | None = LOAD_HEIGHT) -> list[Panorama]:
+    """The photos matching ``pattern``, area-downscaled to ``height`` (None: as stored)."""
     from panoimager_ros.eval.bench_real import load_erp
 
     files = sorted(root.glob(pattern))
     if len(files) < 2:
         pytest.skip(f"fewer than 2 {pattern} photos in {root}")
-    return [Panorama(load_erp(f, LOAD_HEIGHT), index=k) for k, f in enumerate(files)]
+    return [Panorama(load_erp(f, height if height is not None else 1 << 20), index=k) for k, f in enumerate(files)]
 
 
 def test_zind_living_registers_every_photo_within_a_degree() -> None:
@@ -103,21 +104,24 @@ def test_zind_living_registers_every_photo_within_a_degree() -> None:
 
 
 def test_chester_runs_through_without_a_wrong_pose() -> None:
-    """4 photos of one beer garden, wide baselines: no exception, no placeholder; at least the anchor (SIFT
-    alone accepts no pair at fast, issue 28), and with the learned fallback installed at least 2 (today: 0 and 2
-    by XFeat+LighterGlue), every used learned pair at >= 4x its chance level; the pose graph joins
+    """4 photos of one beer garden, wide baselines, at their full 3500x1750 (what ``refine`` gives the prior:
+    the learned faces are sampled from it): no exception, no placeholder; at least the anchor (SIFT alone
+    accepts no pair at fast, issue 28), and with the learned fallback installed at least 3 (today: 0, 1 and 2 by
+    XFeat+LighterGlue, 0-1 and 0-2 at 4.5x and 7.7x their chance level), every used learned pair at >= 4x its
+    chance level, the pergola pair 2-3 (the same wrong yaw from every matcher) never used; the pose graph joins
     registered panoramas only."""
     from panoimager_ros.prior import learned as lf
 
     root = _set_folder("chester")
-    panos, res = _run_fast(_photos(root, "*.jpg"))
+    panos, res = _run_fast(_photos(root, "*.jpg", height=None))
     reg = _registered(res, len(panos))
     assert len(reg) >= 1
     if lf.unavailable(lf.XFEAT) is None:
-        assert len(reg) >= 2, res.diagnostics.warnings
+        assert len(reg) >= 3, res.diagnostics.warnings
         used = [r for r in res.diagnostics.extra["registration"]["pairs"] if not r["rejected"]]
         assert used and all(r["features"] in ("sift", lf.XFEAT) for r in used)
         assert all(r["chance_inliers"] is None or r["inliers"] >= 4 * r["chance_inliers"] for r in used)
+        assert not any((r["i"], r["j"]) == (2, 3) for r in used), used
     pairs = res.diagnostics.extra.get("pairs", [])
     assert all(i in reg and j in reg for i, j in pairs)  # edges join registered panoramas only
     if len(reg) < 2:
