@@ -35,7 +35,7 @@ from panoimager_ros.eval.metrics import rotation_error_deg
 from panoimager_ros.prior.classical_config import ClassicalConfig
 
 HEADER = ["set", "method", "registered", "rot err max (deg)", "rot err median (deg)", "t dir err max (deg)",
-          "vs colmap rot (deg)", "time (s)"]
+          "vs colmap rot (deg)", "loops closed (max err deg)", "time (s)"]
 
 
 def load_set(root: Path, which: str, height: int) -> list[Panorama]:
@@ -70,15 +70,24 @@ def agreement(a: list[np.ndarray | None], b: list[np.ndarray | None]) -> float |
     return max(errs) if errs else None
 
 
+def loops_text(loops: list[dict]) -> str:
+    """"closed/checked (largest error)" of the registration's triplet loops (registration.loop_filter)."""
+    if not loops:
+        return "none formed"
+    ok = sum(bool(lp["ok"]) for lp in loops)
+    return f"{ok}/{len(loops)} ({max(float(lp['error_deg']) for lp in loops):.2f})"
+
+
 def ours(panos: list[Panorama], chart_size: int, config: ClassicalConfig | None = None,
-         ) -> tuple[list[np.ndarray | None], float]:
-    """Our classical prior's poses (None where unregistered) and its wall time."""
+         ) -> tuple[list[np.ndarray | None], float, str]:
+    """Our classical prior's poses (None where unregistered), its wall time and its loops (loops_text)."""
     t0 = time.perf_counter()
     run = run_prior(panos, chart_size, config or ClassicalConfig())
     poses = [m if np.all(np.isfinite(m)) else None for m in run.result.pano_world_from_cam]
     if sum(p is not None for p in poses) < 2:
         poses = [None] * len(panos)  # a lone world frame is no registration
-    return poses, time.perf_counter() - t0
+    loops = run.result.diagnostics.extra.get("registration", {}).get("loops", [])
+    return poses, time.perf_counter() - t0, loops_text(loops)
 
 
 def colmap(panos: list[Panorama], mode_name: str) -> tuple[list[np.ndarray | None] | None, float, str]:
@@ -92,12 +101,12 @@ def colmap(panos: list[Panorama], mode_name: str) -> tuple[list[np.ndarray | Non
 
 
 def row(name: str, method: str, est: list[np.ndarray | None], panos: list[Panorama], t: float,
-        ref: list[np.ndarray | None] | None) -> list[object]:
-    """One table row: registration count and pairwise rotation / translation-direction errors."""
+        ref: list[np.ndarray | None] | None, loops: str = "-") -> list[object]:
+    """One table row: registration count, pairwise rotation / translation-direction errors, loops, time."""
     rot, tdir = pair_errors(est, panos)
     reg = sum(e is not None for e in est)
     return [name, method, f"{reg}/{len(panos)}", max(rot) if rot else None, float(np.median(rot)) if rot else None,
-            max(tdir) if tdir else None, None if ref is None else agreement(est, ref), t]
+            max(tdir) if tdir else None, None if ref is None else agreement(est, ref), loops, t]
 
 
 def timing(data: Path, height: int, chart_size: int) -> None:
@@ -137,7 +146,7 @@ def seeds(data: Path, height: int, chart_size: int, seed_list: list[int]) -> Non
         panos = load_set(data / folder, which, height)
         runs = []
         for s in seed_list:
-            est, t = ours(panos, chart_size, ClassicalConfig(seed=s))
+            est, t, _ = ours(panos, chart_size, ClassicalConfig(seed=s))
             runs.append(est)
             rows.append(row(which, f"ours seed {s}", est, panos, t, None)[:6] + [t])
         spread = seed_spread(runs)
@@ -188,10 +197,10 @@ def main(argv: list[str] | None = None) -> None:
             notes.append(f"{which}: skipped ({root} absent)")
             continue
         panos = load_set(root, which, args.height)
-        est, t = ours(panos, args.chart_size)
+        est, t, loops = ours(panos, args.chart_size)
         colmaps = [] if args.no_colmap else [(m, *colmap(panos, m)) for m in ("charts", "panorama")]
         ref = next((c[1] for c in colmaps if c[1] is not None and sum(x is not None for x in c[1]) >= 2), None)
-        rows.append(row(which, "ours", est, panos, t, ref))
+        rows.append(row(which, "ours", est, panos, t, ref, loops))
         for mode, c_est, c_t, err in colmaps:
             if c_est is None:
                 notes.append(f"{which} pycolmap {mode}: {err}")

@@ -81,3 +81,14 @@ def test_seeds_mode_skips_absent_sets(tmp_path: Path, capsys: pytest.CaptureFixt
     main(["--data", str(tmp_path), "--seeds", "0", "1"])
     out = capsys.readouterr().out
     assert "zind: skipped" in out and "chester: skipped" in out
+
+
+def test_loops_text_counts_the_closed_loops_and_names_the_worst() -> None:
+    """'closed/checked (largest error)', and 'none formed' when no triplet had all three pairs."""
+    from panoimager_ros.eval.bench_real_colmap import loops_text
+
+    assert loops_text([]) == "none formed"
+    loops = [{"panoramas": [0, 1, 2], "error_deg": 0.4, "ok": True},
+             {"panoramas": [0, 1, 3], "error_deg": 7.6, "ok": False},
+             {"panoramas": [0, 2, 3], "error_deg": 1.25, "ok": True}]
+    assert loops_text(loops) == "2/3 (7.60)"
