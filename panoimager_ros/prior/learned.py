@@ -48,8 +48,8 @@ class LearnedParams:
     """How learned features are extracted and matched (from ClassicalConfig)."""
 
     backend: str = XFEAT  # one of LEARNED
-    max_keypoints: int = 1024  # per cube face
-    face_px: int = 512  # cube faces are at most this wide (smaller when the panorama has fewer pixels)
+    max_keypoints: int = 2048  # per cube face (the default of LearnedConfig, which sets it)
+    face_px: int = 768  # cube faces are at most this wide (smaller when the panorama has fewer pixels)
     fov_deg: float = 100.0  # field of view of each face (deg)
     min_confidence: float = 0.1  # matcher confidence below which a match is dropped
 

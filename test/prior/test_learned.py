@@ -69,3 +69,22 @@ def test_unrelated_images_are_not_a_pair(xfeat: None) -> None:
     fa, fb = lf.extract(_textured_erp(192, 1), params), lf.extract(_textured_erp(192, 2), params)
     edge, rec = lp.learned_pair(fa, fb, 0, 1, (0, 0), cfg)
     assert edge is None and rec.rejected
+
+
+def test_faces_take_the_configured_width_from_a_large_photo_and_never_upsample_a_small_one() -> None:
+    """The defaults (768 px faces) are reached from a photo that resolves them (3500 px: a face's centre pixel is
+    ~0.1 deg, finer than 768 px over 100 deg), while a 1024 px panorama gives faces no wider than it resolves
+    (an upsampled face adds no detail, only cost); five faces, the nadir dropped."""
+    from panoimager_ros.prior.feature_charts import FeatureParams, face_size
+
+    p = lf.LearnedParams(lf.XFEAT)  # the LearnedConfig defaults, as learned_pairs passes them
+    assert (p.face_px, p.max_keypoints) == (lp.LearnedConfig().face_px, lp.LearnedConfig().max_keypoints)
+    big = np.zeros((1750, 3500, 3), np.uint8)
+    faces, k, rots = lf._faces(big, p)
+    assert len(faces) == len(rots) == 5 and faces[0].shape == (p.face_px, p.face_px, 3)
+    small = np.zeros((512, 1024, 3), np.uint8)
+    faces, k, _ = lf._faces(small, p)
+    native = face_size(1024, FeatureParams(fov_deg=p.fov_deg))
+    assert native < p.face_px and faces[0].shape[:2] == (native, native)
+    # the face's centre pixel subtends about one ERP pixel: the focal length matches W / 2 pi
+    assert k[0, 0] == pytest.approx(1024 / (2 * np.pi), rel=0.01)
