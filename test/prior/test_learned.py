@@ -88,3 +88,11 @@ def test_faces_take_the_configured_width_from_a_large_photo_and_never_upsample_a
     assert native < p.face_px and faces[0].shape[:2] == (native, native)
     # the face's centre pixel subtends about one ERP pixel: the focal length matches W / 2 pi
     assert k[0, 0] == pytest.approx(1024 / (2 * np.pi), rel=0.01)
+
+
+def test_loading_the_models_leaves_autograd_on(xfeat: None) -> None:
+    import torch
+
+    assert torch.is_grad_enabled()  # the fixture loaded the models once already
+    lf._load(lf.XFEAT)
+    assert torch.is_grad_enabled()  # a later Gaussian fit in the same process still has gradients
