@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=1 python -m panoimager_ros.eval.bench_novel_real -o OUT [--data ../shared/data]
         [--preset fast] [--height 512] [--eval-height 512] [--margin 0.1] [--rows line orbit]
-        [--rendered-eval-height 256] [--seed 0] [--set KEY=VALUE ...]
+        [--rendered-eval-height 256] [--seed 0] [--render gaussian photos] [--set KEY=VALUE ...]
 
 ``zind``: for every panorama of ``zind_living/poses_metric.csv`` whose centre lies inside the
 floor-plane box of the other centres (grown by ``--margin`` metres), the others are refined at
@@ -48,6 +48,8 @@ from panoimager_ros.eval.view_metrics import (
     side_by_side,
 )
 
+RENDERS = ("gaussian", "photos")  # the map's Gaussians; its photos blended by its depth (splat.photo_blend)
+RenderFn = Callable[[np.ndarray, int], np.ndarray]  # (est world_from_cam, height) -> (h, 2h, 3) float rgb
 DEFAULT_ROWS = ("line", "orbit")  # rendered scenes of bench_jitter judged beside the real photos
 
 
@@ -71,9 +73,14 @@ class FitResult:
 
     registered: list[int]  # positions (in the fitted list) of the registered photos
     est: list[np.ndarray]  # their estimated world_from_cam (4, 4), same order
-    render: Callable[[np.ndarray, int], np.ndarray]  # (est world_from_cam, height) -> (h, 2h, 3) float rgb
+    render: RenderFn  # the Gaussian render
     seconds: float  # wall time of the fit
     info: dict[str, Any] = field(default_factory=dict)  # anything worth reporting (regime, Gaussians)
+    others: dict[str, RenderFn] = field(default_factory=dict)  # further renderers by name (e.g. "photos")
+
+    def renders(self) -> dict[str, RenderFn]:
+        """Every renderer by name, "gaussian" (``render``) first."""
+        return {"gaussian": self.render, **self.others}
 
 
 FitFn = Callable[[list[Photo]], FitResult]
@@ -94,8 +101,22 @@ def load_zind(root: Path, height: int, eval_height: int) -> list[Photo]:
     return photos
 
 
-def pipeline_fit(preset: str, seed: int, overrides: Sequence[str]) -> FitFn:
-    """A FitFn that runs the whole pipeline (``preset``, ``--set`` overrides) on the photos."""
+def extra_renders(model: Any, photos: Sequence[tuple[np.ndarray, np.ndarray]],
+                  names: Sequence[str]) -> dict[str, RenderFn]:
+    """The renderers of ``names`` beyond "gaussian" for a fitted model and its (image, est world_from_cam)."""
+    from panoimager_ros.splat.photo_blend import PhotoBlendRenderer, gaussian_draw
+
+    out: dict[str, RenderFn] = {}
+    if "photos" in names:
+        blender = PhotoBlendRenderer(gaussian_draw(model), photos)
+        out["photos"] = lambda pose, height: blender.render(pose, height).image
+    return out
+
+
+def pipeline_fit(preset: str, seed: int, overrides: Sequence[str], renders: Sequence[str] = ("gaussian",)) -> FitFn:
+    """A FitFn that runs the whole pipeline (``preset``, ``--set`` overrides) on the photos; ``renders`` beyond
+    "gaussian" become FitResult.others, drawn from the photos at the eval height they are asked for.
+    """
     def fit(photos: list[Photo]) -> FitResult:
         from panoimager_ros.core.config import make_config
         from panoimager_ros.core.types import Panorama
@@ -113,8 +134,10 @@ def pipeline_fit(preset: str, seed: int, overrides: Sequence[str]) -> FitFn:
 
         info = {"gaussians": int(model.num_gaussians), "warnings": len(res.warnings),
                 "regime": res.regime.label.value if res.regime else None}
-        return FitResult([p.index for p in res.panoramas],
-                         [np.asarray(m, np.float64) for m in res.prior.pano_world_from_cam], render, seconds, info)
+        est = [np.asarray(m, np.float64) for m in res.prior.pano_world_from_cam]
+        full = [(photos[p.index].at_eval(), e) for p, e in zip(res.panoramas, est)]
+        return FitResult([p.index for p in res.panoramas], est, render, seconds, info,
+                         extra_renders(model, full, renders))
 
     return fit
 
@@ -141,26 +164,37 @@ def judge_view(gt: np.ndarray, render: np.ndarray, nearest: np.ndarray, lpips_fn
 
 
 def leave_one_out_view(photos: list[Photo], k: int, fit_fn: FitFn, eval_height: int,
-                       lpips_fn: LpipsFn | None, out_dir: Path | None) -> dict[str, Any]:
-    """Fit the photos other than k, render photo k at its GT pose, judge it against the nearest photo."""
+                       lpips_fn: LpipsFn | None, out_dir: Path | None) -> list[dict[str, Any]]:
+    """Fit the photos other than k, render photo k at its GT pose, judge it against the nearest photo: one row
+    per renderer of the fit (:meth:`FitResult.renders`).
+    """
     train = [p for i, p in enumerate(photos) if i != k]
     target = photos[k].world_from_cam_gt
     row: dict[str, Any] = {"set": "zind", "view": photos[k].name}
     fr = fit_fn(train)
     row.update(fit_s=fr.seconds, registered=len(fr.registered), **fr.info)
     if len(fr.registered) < 2:
-        return {**row, "skipped": f"only {len(fr.registered)} of {len(train)} photos registered"}
+        return [{**row, "skipped": f"only {len(fr.registered)} of {len(train)} photos registered"}]
     gt_train = [train[j].world_from_cam_gt for j in fr.registered]
     align = align_orientations_then_centres(fr.est, gt_train)
     near = nearest_index([p.world_from_cam_gt[:3, 3] for p in train], target[:3, 3])
     nearest = reorient_erp(train[near].at_eval(), train[near].world_from_cam_gt, target)
-    render = fr.render(align.est_pose(target), eval_height)
-    png = None if out_dir is None else out_dir / f"zind_{photos[k].name}.png"
     row.update(nearest=train[near].name,
                nearest_dist_m=float(np.linalg.norm(train[near].world_from_cam_gt[:3, 3] - target[:3, 3])),
-               align_scale=float(align.gt_from_est.scale), centre_rms_m=centre_residual_m(align, fr.est, gt_train),
-               **judge_view(photos[k].at_eval(), render, nearest, lpips_fn, png))
-    return row
+               align_scale=float(align.gt_from_est.scale), centre_rms_m=centre_residual_m(align, fr.est, gt_train))
+    out = []
+    for name, render_fn in fr.renders().items():
+        t0 = time.perf_counter()
+        render = render_fn(align.est_pose(target), eval_height)
+        seconds = time.perf_counter() - t0
+        png = None if out_dir is None else out_dir / f"zind_{photos[k].name}{_suffix(name)}.png"
+        out.append({**row, "render": name, "render_s": seconds,
+                    **judge_view(photos[k].at_eval(), render, nearest, lpips_fn, png)})
+    return out
+
+
+def _suffix(render: str) -> str:
+    return "" if render == "gaussian" else f"_{render}"
 
 
 def leave_one_out(photos: list[Photo], fit_fn: FitFn, eval_height: int, margin: float,
@@ -173,15 +207,18 @@ def leave_one_out(photos: list[Photo], fit_fn: FitFn, eval_height: int, margin: 
         raise InputError("photos", f"expected at least one centre inside the others' extent (margin {margin} m)")
     rows = []
     for k in picked:
-        rows.append(leave_one_out_view(photos, k, fit_fn, eval_height, lpips_fn, out_dir))
+        new = leave_one_out_view(photos, k, fit_fn, eval_height, lpips_fn, out_dir)
+        rows += new
         if progress is not None:
-            progress(rows[-1])
+            for r in new:
+                progress(r)
     return rows
 
 
 def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: int, seed: int,
-                  overrides: Sequence[str], lpips_fn: LpipsFn | None, out_dir: Path | None) -> list[dict[str, Any]]:
-    """The held-out views of bench_jitter's rendered scenes, judged like the real photos."""
+                  overrides: Sequence[str], lpips_fn: LpipsFn | None, out_dir: Path | None,
+                  renders: Sequence[str] = ("gaussian",)) -> list[dict[str, Any]]:
+    """The held-out views of bench_jitter's rendered scenes, judged like the real photos (one row per renderer)."""
     import cv2
 
     from panoimager_ros.eval.bench_jitter import fit_row, novel_poses
@@ -197,18 +234,25 @@ def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: in
         gts = [p.world_from_cam_gt for p in fit.capture.panoramas]
         inputs = [cv2.resize(p.image, (2 * eval_height, eval_height), interpolation=cv2.INTER_AREA) / 255.0
                   for p in fit.capture.panoramas]
+        model = fit.result.fit.model
+        fns: dict[str, RenderFn] = {
+            "gaussian": lambda pose, h, m=model: np.asarray(render_panorama(m, pose, h)[0]),
+            **extra_renders(model, [(p.image, e) for p, e in zip(fit.result.panoramas, fit.est)], renders)}
         yaw, trans = novel_poses(fit.capture, seed)
         for kind, poses in (("yaw", yaw), ("trans", trans)):
             for j, pose in enumerate(poses):
                 gt = render_scene_erp(fit.capture.scene, pose, eval_height, 2 * eval_height, 2)[0] / 255.0
-                rgb = np.asarray(render_panorama(fit.result.fit.model, fit.align.est_pose(pose), eval_height)[0])
                 near = nearest_index([g[:3, 3] for g in gts], pose[:3, 3])
-                png = None if out_dir is None else out_dir / f"{name}_{kind}{j}.png"
-                out.append({"set": name, "view": f"{kind}{j}", "fit_s": fit.t_pipe, "ate_m": fit.traj.get("ate_rmse_m"),
-                            "nearest": f"input {near}",
-                            "nearest_dist_m": float(np.linalg.norm(gts[near][:3, 3] - pose[:3, 3])),
-                            **judge_view(gt, np.clip(rgb, 0, 1), reorient_erp(inputs[near], gts[near], pose),
-                                         lpips_fn, png)})
+                nearest = reorient_erp(inputs[near], gts[near], pose)
+                for rname, fn in fns.items():
+                    t0 = time.perf_counter()
+                    rgb = np.clip(fn(fit.align.est_pose(pose), eval_height), 0, 1)
+                    png = None if out_dir is None else out_dir / f"{name}_{kind}{j}{_suffix(rname)}.png"
+                    out.append({"set": name, "view": f"{kind}{j}", "render": rname,
+                                "render_s": time.perf_counter() - t0, "fit_s": fit.t_pipe,
+                                "ate_m": fit.traj.get("ate_rmse_m"), "nearest": f"input {near}",
+                                "nearest_dist_m": float(np.linalg.norm(gts[near][:3, 3] - pose[:3, 3])),
+                                **judge_view(gt, rgb, nearest, lpips_fn, png)})
     return out
 
 
@@ -218,9 +262,9 @@ def _f(v: Any, fmt: str) -> str:
 
 def table(rows: Sequence[dict[str, Any]], preset: str) -> str:
     """Markdown table of the views, then the mean of each set."""
-    head = ("| set | view | preset | PSNR dB | SSIM | ZNCC | LPIPS | nearest PSNR | nearest SSIM | nearest ZNCC | "
-            "nearest LPIPS | PSNR gain dB | nearest m | fit s |")
-    lines = [head, "|---|---|---|" + "---:|" * 11]
+    head = ("| set | view | render | preset | PSNR dB | SSIM | ZNCC | LPIPS | nearest PSNR | nearest SSIM | "
+            "nearest ZNCC | nearest LPIPS | PSNR gain dB | nearest m | fit s |")
+    lines = [head, "|---|---|---|---|" + "---:|" * 11]
     keys = ("render_psnr", "render_ssim", "render_zncc", "render_lpips", "nearest_psnr", "nearest_ssim",
             "nearest_zncc", "nearest_lpips")
     fmts = (".2f", ".3f", ".3f", ".3f", ".2f", ".3f", ".3f", ".3f")
@@ -228,18 +272,18 @@ def table(rows: Sequence[dict[str, Any]], preset: str) -> str:
     def line(r: dict[str, Any], label: str) -> str:
         cells = [_f(r.get(k), f) for k, f in zip(keys, fmts)]
         gain = None if r.get("render_psnr") is None else r["render_psnr"] - r["nearest_psnr"]
-        return (f"| {r['set']} | {label} | {preset} | " + " | ".join(cells) +
+        return (f"| {r['set']} | {label} | {r.get('render', 'gaussian')} | {preset} | " + " | ".join(cells) +
                 f" | {_f(gain, '+.2f')} | {_f(r.get('nearest_dist_m'), '.2f')} | {_f(r.get('fit_s'), '.0f')} |")
 
     for r in rows:
-        lines.append(f"| {r['set']} | {r['view']} | {preset} | skipped: {r['skipped']} |" + " |" * 10
+        lines.append(f"| {r['set']} | {r['view']} | – | {preset} | skipped: {r['skipped']} |" + " |" * 10
                      if "skipped" in r else line(r, r["view"]))
-    for s in dict.fromkeys(r["set"] for r in rows):
-        done = [r for r in rows if r["set"] == s and "skipped" not in r]
+    for s, rn in dict.fromkeys((r["set"], r.get("render", "gaussian")) for r in rows):
+        done = [r for r in rows if r["set"] == s and r.get("render", "gaussian") == rn and "skipped" not in r]
         if len(done) > 1:
             mean = {k: (float(np.mean([r[k] for r in done])) if all(r.get(k) is not None for r in done) else None)
                     for k in (*keys, "nearest_dist_m")}
-            lines.append(line({"set": s, **mean}, f"**mean of {len(done)}**"))
+            lines.append(line({"set": s, "render": rn, **mean}, f"**mean of {len(done)}**"))
     return "\n".join(lines)
 
 
@@ -264,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--margin", type=float, default=0.1, help="metres the others' extent is grown by")
     ap.add_argument("--rows", nargs="*", default=list(DEFAULT_ROWS), help="bench_jitter rows (none: real only)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--render", nargs="+", default=["gaussian"], choices=RENDERS,
+                    help="renderers judged on the same fits (gaussian always; photos: splat.photo_blend)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args(argv)
     try:
@@ -290,13 +336,13 @@ def _run(args: argparse.Namespace, lpips_function: Callable[[], tuple[LpipsFn | 
     root = args.data / zind_dir
     if root.is_dir():
         photos = load_zind(root, args.height, args.eval_height)
-        fit_fn = pipeline_fit(args.preset, args.seed, args.overrides)
+        fit_fn = pipeline_fit(args.preset, args.seed, args.overrides, args.render)
         leave_one_out(photos, fit_fn, args.eval_height, args.margin, lpips_fn, args.output, lambda r: save([r]))
     else:
         save([{"set": "zind", "view": "-", "skipped": f"{root} absent"}])
     for name in args.rows:
         save(rendered_rows([name], args.preset, args.height, args.rendered_eval_height, args.seed, args.overrides,
-                           lpips_fn, args.output))
+                           lpips_fn, args.output, args.render))
     meta["load_end"] = os.getloadavg()
     save()
     load = " -> ".join("/".join(f"{x:.1f}" for x in meta[k]) for k in ("load_start", "load_end"))

@@ -88,7 +88,11 @@ def test_table_has_a_mean_row_and_the_gain() -> None:
              "nearest_psnr": 14.0, "nearest_ssim": 0.4, "nearest_zncc": 0.2, "nearest_lpips": None,
              "nearest_dist_m": 1.0, "fit_s": 10.0} for v, p in (("a", 17.0), ("b", 19.0))]
     text = bn.table(rows + [{"set": "line", "view": "-", "skipped": "why"}], "fast")
-    assert "| zind | **mean of 2** | fast | 18.00 |" in text and "+4.00" in text and "skipped: why" in text
+    assert "| zind | **mean of 2** | gaussian | fast | 18.00 |" in text and "+4.00" in text and "skipped: why" in text
+    photos = [{**r, "render": "photos", "render_psnr": r["render_psnr"] + 2.0} for r in rows]
+    both = bn.table(rows + photos, "fast")  # one mean per renderer, never mixed
+    assert "| zind | **mean of 2** | gaussian | fast | 18.00 |" in both
+    assert "| zind | **mean of 2** | photos | fast | 20.00 |" in both
 
 
 def test_main_refuses_a_used_folder_and_reports_absent_data(tmp_path: Path, capsys) -> None:

@@ -1,0 +1,102 @@
+"""Tests of panoimager_ros/splat/photo_blend.py: novel views blended from the photos by the map's depth.
+
+A rendered room stands in for the map: its exact ray depth places the target's pixels, so the
+photos warped into a novel pose must reproduce the room's own render of that pose, where a
+flat grey "map render" is far off. Wrong geometry (a depth that disagrees with the photos) must
+leave the map's render untouched.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.eval.metrics import psnr
+from panoimager_ros.splat.photo_blend import BlendParams, PhotoBlendRenderer, SourcePhoto, blend_photos
+from panoimager_ros.synthetic.scenes import make_capture, render_scene_erp
+from panoimager_ros.synthetic.trajectories import TrajectoryKind
+
+H = 48
+
+
+@pytest.fixture(scope="module")
+def capture():
+    return make_capture(TrajectoryKind.ORBIT, 4, H, seed=0, radius=0.4)
+
+
+def _truth(cap, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    rgb, depth = render_scene_erp(cap.scene, pose, H, 2 * H, 2)
+    return rgb.astype(np.float64) / 255.0, np.asarray(depth, np.float64)
+
+
+def _novel_pose(cap) -> np.ndarray:
+    pose = np.array(cap.panoramas[0].world_from_cam_gt, np.float64)
+    pose[:3, 3] = np.mean([p.world_from_cam_gt[:3, 3] for p in cap.panoramas], axis=0) + [0.05, 0.0, 0.08]
+    return pose
+
+
+def _sources(cap, wall_m: float | None = None) -> list[SourcePhoto]:
+    """The captures with their exact depth, or with a wall ``wall_m`` in front of each (every point occluded)."""
+    out = []
+    for p in cap.panoramas:
+        rgb, depth = _truth(cap, p.world_from_cam_gt)
+        seen = depth if wall_m is None else np.full_like(depth, wall_m)
+        out.append(SourcePhoto(rgb, seen, np.asarray(p.world_from_cam_gt, np.float64)))
+    return out
+
+
+def test_photos_warped_by_exact_depth_reproduce_the_novel_view(capture) -> None:
+    pose = _novel_pose(capture)
+    gt, depth = _truth(capture, pose)
+    grey = np.full_like(gt, 0.5)
+    out = blend_photos(grey, depth, pose, _sources(capture))
+    band = slice(H // 6, H - H // 6)
+    assert psnr(gt[band], out.image[band], data_range=1.0) > psnr(gt[band], grey[band], data_range=1.0) + 10.0
+    assert psnr(gt[band], out.image[band], data_range=1.0) > 24.0
+    assert out.photo_weight[band].mean() > 0.9
+
+
+def test_a_depth_that_disagrees_with_the_photos_leaves_the_map_render(capture) -> None:
+    pose = _novel_pose(capture)
+    gt, depth = _truth(capture, pose)
+    grey = np.full_like(gt, 0.5)
+    out = blend_photos(grey, depth, pose, _sources(capture, wall_m=0.05))  # every point hidden
+    assert np.abs(out.image - grey).max() < 1e-6 and out.photo_weight.max() < 1e-6
+    none = blend_photos(grey, np.zeros_like(depth), pose, _sources(capture))  # the map has no depth here
+    assert np.abs(none.image - grey).max() < 1e-6
+
+
+def test_the_photo_whose_ray_is_closest_dominates(capture) -> None:
+    pose = np.array(capture.panoramas[1].world_from_cam_gt, np.float64)
+    _gt, depth = _truth(capture, pose)
+    src = _sources(capture)
+    red, blue = (SourcePhoto(np.zeros_like(s.image) + c, s.depth, s.world_from_cam)
+                 for s, c in ((src[1], [1.0, 0.0, 0.0]), (src[3], [0.0, 0.0, 1.0])))
+    out = blend_photos(np.zeros_like(red.image), depth, pose, [red, blue])
+    seen = out.photo_weight > 0.5
+    assert seen.mean() > 0.5 and np.median(out.image[seen][:, 0]) > 0.9  # the capture at the target wins
+
+
+def test_renderer_draws_the_capture_depth_once_per_height(capture) -> None:
+    calls: list[int] = []
+
+    def draw(pose: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
+        calls.append(height)
+        rgb, depth = render_scene_erp(capture.scene, pose, height, 2 * height, 1)
+        return rgb / 255.0, depth
+
+    photos = [(p.image, p.world_from_cam_gt) for p in capture.panoramas]
+    blender = PhotoBlendRenderer(draw, photos)
+    first = blender.render(_novel_pose(capture), H // 2)
+    blender.render(_novel_pose(capture), H // 2)
+    assert first.image.shape == (H // 2, H, 3) and calls.count(H // 2) == len(photos) + 2
+
+
+def test_bad_parameters_and_inputs_are_named() -> None:
+    with pytest.raises(ConfigError, match="angle_sigma_deg"):
+        BlendParams(angle_sigma_deg=0.0).check()
+    with pytest.raises(InputError, match="photos"):
+        PhotoBlendRenderer(lambda p, h: (np.zeros((h, 2 * h, 3)), np.zeros((h, 2 * h))), [])
+    with pytest.raises(InputError, match="render_depth"):
+        blend_photos(np.zeros((4, 8, 3)), np.zeros((4, 4)), np.eye(4), [])
