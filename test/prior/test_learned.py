@@ -69,3 +69,11 @@ def test_unrelated_images_are_not_a_pair(xfeat: None) -> None:
     fa, fb = lf.extract(_textured_erp(192, 1), params), lf.extract(_textured_erp(192, 2), params)
     edge, rec = lp.learned_pair(fa, fb, 0, 1, (0, 0), cfg)
     assert edge is None and rec.rejected
+
+
+def test_loading_the_models_leaves_autograd_on(xfeat: None) -> None:
+    import torch
+
+    assert torch.is_grad_enabled()  # the fixture loaded the models once already
+    lf._load(lf.XFEAT)
+    assert torch.is_grad_enabled()  # a later Gaussian fit in the same process still has gradients
