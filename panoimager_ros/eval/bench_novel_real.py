@@ -104,11 +104,11 @@ def load_zind(root: Path, height: int, eval_height: int) -> list[Photo]:
 def extra_renders(model: Any, photos: Sequence[tuple[np.ndarray, np.ndarray]],
                   names: Sequence[str]) -> dict[str, RenderFn]:
     """The renderers of ``names`` beyond "gaussian" for a fitted model and its (image, est world_from_cam)."""
-    from panoimager_ros.splat.photo_blend import PhotoBlendRenderer, gaussian_draw
+    from panoimager_ros.splat.photo_blend import PhotoBlendRenderer, gaussian_draw, room_of_model
 
     out: dict[str, RenderFn] = {}
     if "photos" in names:
-        blender = PhotoBlendRenderer(gaussian_draw(model), photos)
+        blender = PhotoBlendRenderer(gaussian_draw(model), photos, room=room_of_model(model, [p for _, p in photos]))
         out["photos"] = lambda pose, height: blender.render(pose, height).image
     return out
 

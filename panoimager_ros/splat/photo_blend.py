@@ -21,6 +21,7 @@ import numpy as np
 
 from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions, sample_erp
+from panoimager_ros.prior.layout_depth import LayoutRoom, room_from_points
 from panoimager_ros.splat.erp_render import render_panorama
 
 if TYPE_CHECKING:
@@ -35,6 +36,7 @@ class BlendParams:
     angle_sigma_deg: float = 20.0  # Gaussian width of the angle between the target's and the photo's rays
     distance_floor_m: float = 0.1  # map units added to the capture distance before it is inverted
     render_weight: float = 1e-9  # weight of the Gaussian render (wins only where no photo sees)
+    window: int = 15  # pixels over which the candidate geometries' colour spreads are averaged
 
     def check(self) -> None:
         """Raise ConfigError on a value out of range."""
@@ -42,6 +44,8 @@ class BlendParams:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"photo_blend.{name}", f"must be a finite number > 0, got {value}")
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
+            raise ConfigError("photo_blend.window", f"expected an integer >= 1, got {self.window!r}")
 
 
 @dataclass
@@ -104,26 +108,69 @@ def source_weight(points: np.ndarray, target_centre: np.ndarray, src: SourcePhot
     return np.where(visible, weight, 0.0), _at(np.asarray(src.image), dirs, nearest=False)
 
 
+@dataclass
+class _Sum:
+    """The photos' weighted colour sums at one candidate geometry."""
+
+    weight: np.ndarray  # (h, w) sum of weights
+    colour: np.ndarray  # (h, w, 3) sum of weight x colour
+    square: np.ndarray  # (h, w) sum of weight x |colour|^2
+
+    def spread(self) -> np.ndarray:
+        """(h, w) weighted variance of the photos' colours (inf where fewer than a photo's weight)."""
+        w = np.maximum(self.weight, 1e-12)
+        mean = self.colour / w[..., None]
+        var = self.square / w - np.sum(mean * mean, -1)
+        return np.where(self.weight > 0, np.maximum(var, 0.0), np.inf)
+
+
+def _sum(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto], params: BlendParams) -> _Sum:
+    centre = np.asarray(world_from_cam, np.float64)[:3, 3]
+    points = target_points(depth, world_from_cam)
+    has_depth = depth > 0
+    out = _Sum(np.zeros(depth.shape), np.zeros((*depth.shape, 3)), np.zeros(depth.shape))
+    for src in sources:
+        weight, colour = source_weight(points, centre, src, params)
+        weight = np.where(has_depth, weight, 0.0)
+        out.weight += weight
+        out.colour += weight[..., None] * colour
+        out.square += weight * np.sum(colour * colour, -1)
+    return out
+
+
 def blend_photos(render_rgb: np.ndarray, render_depth: np.ndarray, world_from_cam: np.ndarray,
                  sources: Sequence[SourcePhoto], params: BlendParams = BlendParams()) -> BlendResult:
     """The target view (``render_rgb`` (h, 2h, 3), ``render_depth`` (h, 2h) of the map) blended from ``sources``."""
+    return blend_candidates(render_rgb, [(render_depth, sources)], world_from_cam, params)
+
+
+def blend_candidates(render_rgb: np.ndarray, candidates: Sequence[tuple[np.ndarray, Sequence[SourcePhoto]]],
+                     world_from_cam: np.ndarray, params: BlendParams = BlendParams(), window: int = 7) -> BlendResult:
+    """Like :func:`blend_photos` over several candidate geometries, each (target ray depth (h, 2h), the sources
+    with their depth in that geometry): each pixel takes the candidate whose photos agree best (the least
+    weighted colour variance, box-averaged over ``window`` pixels); the first candidate wins ties.
+    """
     params.check()
     rgb = np.asarray(render_rgb, np.float64)
     h = rgb.shape[0]
     if rgb.shape != (h, 2 * h, 3):
         raise InputError("render_rgb", f"expected an (h, 2h, 3) ERP image, got shape {rgb.shape}")
-    depth = _check("render_depth", render_depth, (h, 2 * h))
-    centre = _check("world_from_cam", world_from_cam, (4, 4))[:3, 3]
-    points = target_points(depth, world_from_cam)
-    has_depth = depth > 0
-    total_w = np.full((h, 2 * h), params.render_weight)
-    acc = rgb * params.render_weight
-    for src in sources:
-        weight, colour = source_weight(points, centre, src, params)
-        weight = np.where(has_depth, weight, 0.0)
-        total_w += weight
-        acc += weight[..., None] * colour
-    return BlendResult(np.clip(acc / total_w[..., None], 0.0, 1.0), 1.0 - params.render_weight / total_w)
+    _check("world_from_cam", world_from_cam, (4, 4))
+    if not candidates:
+        raise InputError("candidates", "expected at least one candidate geometry")
+    sums = [_sum(_check("render_depth", d, (h, 2 * h)), world_from_cam, srcs, params) for d, srcs in candidates]
+    best = sums[0]
+    if len(sums) > 1:
+        import cv2
+
+        spreads = np.stack([cv2.blur(np.minimum(s.spread(), 1e6), (window, window)) for s in sums])
+        pick = np.argmin(spreads, axis=0)[None]  # (1, h, w); the first minimum: ties go to the first candidate
+        best = _Sum(np.take_along_axis(np.stack([s.weight for s in sums]), pick, 0)[0],
+                    np.take_along_axis(np.stack([s.colour for s in sums]), pick[..., None], 0)[0],
+                    np.take_along_axis(np.stack([s.square for s in sums]), pick, 0)[0])
+    total = best.weight + params.render_weight
+    image = (best.colour + rgb * params.render_weight) / total[..., None]
+    return BlendResult(np.clip(image, 0.0, 1.0), 1.0 - params.render_weight / total)
 
 
 DrawFn = Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray]]  # (world_from_cam, h) -> (rgb, ray depth)
@@ -134,40 +181,52 @@ def gaussian_draw(model: GaussianModel) -> DrawFn:
     return lambda world_from_cam, height: render_panorama(model, world_from_cam, height)
 
 
+def room_of_model(model: GaussianModel, world_from_cams: Sequence[np.ndarray], min_opacity: float = 0.5) -> LayoutRoom:
+    """The planar room (:func:`~panoimager_ros.prior.layout_depth.room_from_points`) of the model's opaque means."""
+    keep = model.opacities.detach().cpu().numpy() > min_opacity
+    return room_from_points(model.means.detach().cpu().numpy()[keep], world_from_cams)
+
+
 class PhotoBlendRenderer:
-    """Renders a map's novel views blended from its captured photos (:func:`blend_photos`).
+    """Renders a map's novel views blended from its captured photos (:func:`blend_candidates`).
 
     ``draw`` is the map's own render (:func:`gaussian_draw`); its ray depth at each capture is
-    drawn once per output height and kept.
+    drawn once per output height and kept. With a ``room`` (:func:`room_of_model`), each pixel
+    takes the room's planes or the map's depth, whichever the photos agree on best.
     """
 
     def __init__(self, draw: DrawFn, photos: Sequence[tuple[np.ndarray, np.ndarray]],
-                 params: BlendParams = BlendParams()) -> None:
+                 params: BlendParams = BlendParams(), room: LayoutRoom | None = None) -> None:
         """``photos``: (image (H, 2H, 3) uint8 or float [0, 1], world_from_cam (4, 4)) of each capture."""
         params.check()
         if not photos:
             raise InputError("photos", "expected at least one captured photo to blend")
-        self.draw, self.params = draw, params
+        self.draw, self.params, self.room = draw, params, room
         self.photos = [(_as_float(img), _check("photo world_from_cam", pose, (4, 4))) for img, pose in photos]
-        self._sources: dict[int, list[SourcePhoto]] = {}
+        self._sources: dict[tuple[int, bool], list[SourcePhoto]] = {}
 
-    def sources(self, height: int) -> list[SourcePhoto]:
-        """The captures at ERP ``height`` with the map's depth seen from each."""
-        if height not in self._sources:
+    def sources(self, height: int, room: bool = False) -> list[SourcePhoto]:
+        """The captures at ERP ``height`` with the map's depth (``room``: the room's) seen from each."""
+        if (height, room) not in self._sources:
             import cv2
 
             out = []
             for img, pose in self.photos:
                 sized = img if img.shape[0] == height else cv2.resize(img, (2 * height, height),
                                                                        interpolation=cv2.INTER_AREA)
-                out.append(SourcePhoto(sized, np.asarray(self.draw(pose, height)[1], np.float64), pose))
-            self._sources[height] = out
-        return self._sources[height]
+                depth = self.room.ray_depth(pose, height) if room and self.room is not None \
+                    else np.asarray(self.draw(pose, height)[1], np.float64)
+                out.append(SourcePhoto(sized, depth, pose))
+            self._sources[(height, room)] = out
+        return self._sources[(height, room)]
 
     def render(self, world_from_cam: np.ndarray, height: int) -> BlendResult:
         """The blended ERP view (height, 2 height) at ``world_from_cam``."""
         rgb, depth = self.draw(world_from_cam, height)
-        return blend_photos(rgb, depth, world_from_cam, self.sources(height), self.params)
+        candidates = [(np.asarray(depth, np.float64), self.sources(height))]
+        if self.room is not None and self.room.has_geometry:
+            candidates.insert(0, (self.room.ray_depth(world_from_cam, height), self.sources(height, room=True)))
+        return blend_candidates(rgb, candidates, world_from_cam, self.params, self.params.window)
 
 
 def _as_float(image: np.ndarray) -> np.ndarray:

@@ -1,0 +1,126 @@
+"""A planar room of the scan: the swept floor, ceiling and wall facets as one depth for any pose.
+
+The floor and the ceiling (:mod:`panoimager_ros.prior.layout_planes`) and one wall facet per
+azimuth sector (:mod:`panoimager_ros.prior.layout_walls`) are swept from the panoramas at their
+poses. :meth:`LayoutRoom.ray_depth` then gives every ERP ray of a pose the nearest of its hits
+(the floor below the horizon, the ceiling above, its sector's facet), 0 where it meets none: a
+depth for textureless walls and floors that no per-pixel match measures, for views far from any
+capture. ROS-free; numpy and cv2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.geometry.erp import erp_directions
+from panoimager_ros.prior.layout_planes import LayoutPlanes, LayoutPlanesConfig, sweep_layout_planes
+from panoimager_ros.prior.layout_walls import LayoutWallsConfig, WallFacets, sweep_layout_walls
+
+MIN_SLOPE = 1e-3  # rays flatter than this (sine of the elevation) never meet the floor or the ceiling
+
+
+@dataclass(eq=False)  # holds arrays: == is identity
+class LayoutRoom:
+    """The swept floor / ceiling planes and wall facets of one scan, in the poses' frame."""
+
+    planes: LayoutPlanes
+    walls: WallFacets
+
+    @property
+    def has_geometry(self) -> bool:
+        """True when at least one plane or facet was accepted."""
+        return bool(self.planes.accepted() or self.walls.accepted())
+
+    def summary(self) -> str:
+        """One line: what was accepted."""
+        sides = [p.side.value for p in self.planes.accepted()]
+        return (f"{' + '.join(sides) or 'no floor / ceiling'}, {len(self.walls.accepted())} of "
+                f"{self.walls.sectors} wall facets")
+
+    def ray_depth(self, world_from_cam: np.ndarray, height: int) -> np.ndarray:
+        """(height, 2 height) ERP ray depth at ``world_from_cam`` to the nearest accepted surface, 0 = none."""
+        pose = np.asarray(world_from_cam, np.float64)
+        if pose.shape != (4, 4):
+            raise InputError("world_from_cam", f"expected a (4, 4) pose, got shape {pose.shape}")
+        dirs = erp_directions(height, 2 * height) @ pose[:3, :3].T  # (h, 2h, 3) world
+        best = np.full(dirs.shape[:2], np.inf)
+        up = self.planes.up
+        el = dirs @ up
+        for plane in self.planes.accepted():
+            offset = float(up @ self.planes.centre) + plane.side.sign * float(plane.distance or 0.0) \
+                - float(up @ pose[:3, 3])
+            toward = plane.side.sign * el > MIN_SLOPE
+            t = offset / np.where(toward, el, 1.0)
+            best = np.where(toward & (t > 0) & (t < best), t, best)
+        t_wall, met = self.walls.ray_depth(pose[:3, 3], dirs.reshape(-1, 3))
+        t_wall, met = t_wall.reshape(best.shape), met.reshape(best.shape)
+        best = np.where(met & (t_wall < best), t_wall, best)
+        return np.where(np.isfinite(best), best, 0.0)
+
+
+def sweep_layout_room(images: Sequence[np.ndarray], world_from_cams: Sequence[np.ndarray],
+                      reference_distance: float, planes_cfg: LayoutPlanesConfig | None = None,
+                      walls_cfg: LayoutWallsConfig | None = None) -> LayoutRoom:
+    """The floor, ceiling and walls of uint8 ERP ``images`` at ``world_from_cams`` (see the module docstring).
+
+    The walls are swept over the whole horizon band; the floor and ceiling over their caps.
+    """
+    pcfg = planes_cfg if planes_cfg is not None else LayoutPlanesConfig()
+    wcfg = walls_cfg if walls_cfg is not None else LayoutWallsConfig()
+    planes = sweep_layout_planes(images, world_from_cams, reference_distance, replace(pcfg))
+    walls = sweep_layout_walls(images, world_from_cams, reference_distance, replace(wcfg))
+    return LayoutRoom(planes, walls)
+
+
+STEEP_DEG = 50.0  # points this far below / above a camera's horizon are on the floor / ceiling
+WALL_BAND_DEG = 30.0  # points this close to the mean centre's horizon are on the walls
+MIN_POINTS = 50  # a plane or facet needs this many points
+
+
+def _cap_distance(xyz: np.ndarray, centres: np.ndarray, up: np.ndarray, sign: float,
+                  quantile: float) -> tuple[float | None, int]:
+    """The ``quantile`` of the distances along ``sign * up`` from the cameras to the points seen steeply that way,
+    and their count.
+    """
+    d = xyz[None, :, :] - centres[:, None, :]  # (C, N, 3)
+    rise = sign * (d @ up)
+    steep = rise > np.sin(np.radians(STEEP_DEG)) * np.maximum(np.linalg.norm(d, axis=-1), 1e-12)
+    n = int(steep.sum())
+    return (float(np.quantile(rise[steep], quantile)) if n >= MIN_POINTS else None), n
+
+
+def room_from_points(xyz: np.ndarray, world_from_cams: Sequence[np.ndarray], sectors: int = 8,
+                     quantile: float = 0.25, wall_quantile: float = 0.5) -> LayoutRoom:
+    """A planar room fitted to the map's points ``xyz`` (N, 3): the floor and the ceiling at the ``quantile`` of
+    the distances of the points seen steeply below / above the cameras, each sector's wall at the
+    ``wall_quantile`` of its points near the horizon (along the sector's middle direction).
+    """
+    from panoimager_ros.prior.layout_planes import LayoutPlane, PlaneSide, scan_up
+    from panoimager_ros.prior.layout_walls import WallFacet, sector_axes
+
+    pts = np.asarray(xyz, np.float64).reshape(-1, 3)
+    poses = [np.asarray(p, np.float64) for p in world_from_cams]
+    up = scan_up(poses)
+    centres = np.array([p[:3, 3] for p in poses])
+    centre = centres.mean(0)
+    planes = LayoutPlanes(up, centre)
+    for side in PlaneSide:
+        dist, n = _cap_distance(pts, centres, up, side.sign, quantile)
+        planes.planes.append(LayoutPlane(side, dist, float(n), 0.0, None if dist else f"{n} points"))
+    a1, a2 = sector_axes(up)
+    walls = WallFacets(up, centre, a1, a2, sectors)
+    rel = pts - centre
+    horiz = rel - np.outer(rel @ up, up)
+    flat = np.abs(rel @ up) < np.sin(np.radians(WALL_BAND_DEG)) * np.maximum(np.linalg.norm(rel, axis=1), 1e-12)
+    sector = walls.sector_of(horiz / np.maximum(np.linalg.norm(horiz, axis=1, keepdims=True), 1e-12))
+    for k in range(sectors):
+        phi = 2 * np.pi * k / sectors
+        normal = np.cos(phi) * a1 + np.sin(phi) * a2
+        sel = flat & (sector == k)
+        dist = float(np.quantile(horiz[sel] @ normal, wall_quantile)) if sel.sum() >= MIN_POINTS else None
+        walls.facets.append(WallFacet(k, normal, dist, float(sel.sum()), 0.0, None if dist else "too few points"))
+    return LayoutRoom(planes, walls)
