@@ -100,3 +100,25 @@ def test_bad_parameters_and_inputs_are_named() -> None:
         PhotoBlendRenderer(lambda p, h: (np.zeros((h, 2 * h, 3)), np.zeros((h, 2 * h))), [])
     with pytest.raises(InputError, match="render_depth"):
         blend_photos(np.zeros((4, 8, 3)), np.zeros((4, 4)), np.eye(4), [])
+
+
+def test_a_planar_room_rescues_a_map_whose_depth_is_wrong(capture) -> None:
+    from panoimager_ros.prior.layout_depth import room_from_points
+    from panoimager_ros.splat.photo_blend import target_points
+
+    poses = [np.asarray(p.world_from_cam_gt, np.float64) for p in capture.panoramas]
+    pts = np.concatenate([target_points(_truth(capture, p)[1], p).reshape(-1, 3) for p in poses])
+    room = room_from_points(pts[::7], poses)
+
+    def wrong(pose: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:  # a map 3x too far everywhere
+        rgb, depth = render_scene_erp(capture.scene, pose, height, 2 * height, 1)
+        return np.full(rgb.shape, 0.5), 3.0 * depth
+
+    photos = [(p.image, p.world_from_cam_gt) for p in capture.panoramas]
+    pose = _novel_pose(capture)
+    gt = _truth(capture, pose)[0]
+    band = slice(H // 6, H - H // 6)
+    plain = PhotoBlendRenderer(wrong, photos).render(pose, H).image
+    rescued = PhotoBlendRenderer(wrong, photos, room=room).render(pose, H).image
+    assert room.has_geometry
+    assert psnr(gt[band], rescued[band], data_range=1.0) > psnr(gt[band], plain[band], data_range=1.0) + 2.0
