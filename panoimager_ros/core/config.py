@@ -28,6 +28,7 @@ from panoimager_ros.geometry.charts import ChartConfig
 from panoimager_ros.prior.factory import PriorConfig
 from panoimager_ros.prior.kinds import PriorKind
 from panoimager_ros.prior.regime import RegimeConfig
+from panoimager_ros.splat.blend_config import PhotoBlendConfig
 from panoimager_ros.splat.config import SplatConfig
 
 
@@ -39,6 +40,7 @@ class OutputConfig:
     cloud_min_opacity: float = 0.3  # Gaussians at least this opaque go into cloud.ply
     write_bag: bool = False  # also write the results as results.mcap (Foxglove)
     write_completed: bool = True  # write the completed panoramas of the completion stage as PNG
+    photo_blend: PhotoBlendConfig = field(default_factory=PhotoBlendConfig)  # novel views from the photos
 
     def __post_init__(self) -> None:
         if self.render_height < 8:

@@ -19,33 +19,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from panoimager_ros.core.errors import ConfigError, InputError
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions, sample_erp
 from panoimager_ros.prior.layout_depth import LayoutRoom, room_from_points
+from panoimager_ros.splat.blend_config import PhotoBlendConfig
 from panoimager_ros.splat.erp_render import render_panorama
 
 if TYPE_CHECKING:
     from panoimager_ros.splat.model import GaussianModel
-
-
-@dataclass(frozen=True)
-class BlendParams:
-    """How the photos are weighted (see the module docstring)."""
-
-    depth_tolerance: float = 0.3  # relative depth agreement for a photo to see a point
-    angle_sigma_deg: float = 20.0  # Gaussian width of the angle between the target's and the photo's rays
-    distance_floor_m: float = 0.1  # map units added to the capture distance before it is inverted
-    render_weight: float = 1e-9  # weight of the Gaussian render (wins only where no photo sees)
-    window: int = 15  # pixels over which the candidate geometries' colour spreads are averaged
-
-    def check(self) -> None:
-        """Raise ConfigError on a value out of range."""
-        for name in ("depth_tolerance", "angle_sigma_deg", "distance_floor_m", "render_weight"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"photo_blend.{name}", f"must be a finite number > 0, got {value}")
-        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
-            raise ConfigError("photo_blend.window", f"expected an integer >= 1, got {self.window!r}")
 
 
 @dataclass
@@ -91,7 +72,7 @@ def _at(image: np.ndarray, dirs: np.ndarray, nearest: bool) -> np.ndarray:
 
 
 def source_weight(points: np.ndarray, target_centre: np.ndarray, src: SourcePhoto,
-                  params: BlendParams) -> tuple[np.ndarray, np.ndarray]:
+                  params: PhotoBlendConfig) -> tuple[np.ndarray, np.ndarray]:
     """(weight (h, w), colour (h, w, 3)) the photo ``src`` lends the world ``points`` (h, w, 3)."""
     pose = _check("source world_from_cam", src.world_from_cam, (4, 4))
     local = (points - pose[:3, 3]) @ pose[:3, :3]  # R^T (X - C)
@@ -124,7 +105,8 @@ class _Sum:
         return np.where(self.weight > 0, np.maximum(var, 0.0), np.inf)
 
 
-def _sum(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto], params: BlendParams) -> _Sum:
+def _sum(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto],
+         params: PhotoBlendConfig) -> _Sum:
     centre = np.asarray(world_from_cam, np.float64)[:3, 3]
     points = target_points(depth, world_from_cam)
     has_depth = depth > 0
@@ -139,18 +121,18 @@ def _sum(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[Source
 
 
 def blend_photos(render_rgb: np.ndarray, render_depth: np.ndarray, world_from_cam: np.ndarray,
-                 sources: Sequence[SourcePhoto], params: BlendParams = BlendParams()) -> BlendResult:
+                 sources: Sequence[SourcePhoto], params: PhotoBlendConfig | None = None) -> BlendResult:
     """The target view (``render_rgb`` (h, 2h, 3), ``render_depth`` (h, 2h) of the map) blended from ``sources``."""
     return blend_candidates(render_rgb, [(render_depth, sources)], world_from_cam, params)
 
 
 def blend_candidates(render_rgb: np.ndarray, candidates: Sequence[tuple[np.ndarray, Sequence[SourcePhoto]]],
-                     world_from_cam: np.ndarray, params: BlendParams = BlendParams(), window: int = 7) -> BlendResult:
+                     world_from_cam: np.ndarray, params: PhotoBlendConfig | None = None) -> BlendResult:
     """Like :func:`blend_photos` over several candidate geometries, each (target ray depth (h, 2h), the sources
     with their depth in that geometry): each pixel takes the candidate whose photos agree best (the least
-    weighted colour variance, box-averaged over ``window`` pixels); the first candidate wins ties.
+    weighted colour variance, box-averaged over ``params.window`` pixels); the first candidate wins ties.
     """
-    params.check()
+    params = params if params is not None else PhotoBlendConfig()
     rgb = np.asarray(render_rgb, np.float64)
     h = rgb.shape[0]
     if rgb.shape != (h, 2 * h, 3):
@@ -163,7 +145,7 @@ def blend_candidates(render_rgb: np.ndarray, candidates: Sequence[tuple[np.ndarr
     if len(sums) > 1:
         import cv2
 
-        spreads = np.stack([cv2.blur(np.minimum(s.spread(), 1e6), (window, window)) for s in sums])
+        spreads = np.stack([cv2.blur(np.minimum(s.spread(), 1e6), (params.window, params.window)) for s in sums])
         pick = np.argmin(spreads, axis=0)[None]  # (1, h, w); the first minimum: ties go to the first candidate
         best = _Sum(np.take_along_axis(np.stack([s.weight for s in sums]), pick, 0)[0],
                     np.take_along_axis(np.stack([s.colour for s in sums]), pick[..., None], 0)[0],
@@ -196,12 +178,12 @@ class PhotoBlendRenderer:
     """
 
     def __init__(self, draw: DrawFn, photos: Sequence[tuple[np.ndarray, np.ndarray]],
-                 params: BlendParams = BlendParams(), room: LayoutRoom | None = None) -> None:
+                 params: PhotoBlendConfig | None = None, room: LayoutRoom | None = None) -> None:
         """``photos``: (image (H, 2H, 3) uint8 or float [0, 1], world_from_cam (4, 4)) of each capture."""
-        params.check()
         if not photos:
             raise InputError("photos", "expected at least one captured photo to blend")
-        self.draw, self.params, self.room = draw, params, room
+        self.draw, self.room = draw, room
+        self.params = params if params is not None else PhotoBlendConfig()
         self.photos = [(_as_float(img), _check("photo world_from_cam", pose, (4, 4))) for img, pose in photos]
         self._sources: dict[tuple[int, bool], list[SourcePhoto]] = {}
 
@@ -224,9 +206,9 @@ class PhotoBlendRenderer:
         """The blended ERP view (height, 2 height) at ``world_from_cam``."""
         rgb, depth = self.draw(world_from_cam, height)
         candidates = [(np.asarray(depth, np.float64), self.sources(height))]
-        if self.room is not None and self.room.has_geometry:
+        if self.params.room and self.room is not None and self.room.has_geometry:
             candidates.insert(0, (self.room.ray_depth(world_from_cam, height), self.sources(height, room=True)))
-        return blend_candidates(rgb, candidates, world_from_cam, self.params, self.params.window)
+        return blend_candidates(rgb, candidates, world_from_cam, self.params)
 
 
 def _as_float(image: np.ndarray) -> np.ndarray:

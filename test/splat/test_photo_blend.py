@@ -13,7 +13,8 @@ import pytest
 
 from panoimager_ros.core.errors import ConfigError, InputError
 from panoimager_ros.eval.metrics import psnr
-from panoimager_ros.splat.photo_blend import BlendParams, PhotoBlendRenderer, SourcePhoto, blend_photos
+from panoimager_ros.splat.blend_config import PhotoBlendConfig
+from panoimager_ros.splat.photo_blend import PhotoBlendRenderer, SourcePhoto, blend_photos
 from panoimager_ros.synthetic.scenes import make_capture, render_scene_erp
 from panoimager_ros.synthetic.trajectories import TrajectoryKind
 
@@ -94,8 +95,10 @@ def test_renderer_draws_the_capture_depth_once_per_height(capture) -> None:
 
 
 def test_bad_parameters_and_inputs_are_named() -> None:
-    with pytest.raises(ConfigError, match="angle_sigma_deg"):
-        BlendParams(angle_sigma_deg=0.0).check()
+    with pytest.raises(ConfigError, match="output.photo_blend.angle_sigma_deg"):
+        PhotoBlendConfig(angle_sigma_deg=0.0)
+    with pytest.raises(ConfigError, match="output.photo_blend.window"):
+        PhotoBlendConfig(window=0)
     with pytest.raises(InputError, match="photos"):
         PhotoBlendRenderer(lambda p, h: (np.zeros((h, 2 * h, 3)), np.zeros((h, 2 * h))), [])
     with pytest.raises(InputError, match="render_depth"):

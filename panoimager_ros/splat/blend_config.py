@@ -1,0 +1,43 @@
+"""``output.photo_blend``: novel views blended from the captured photos by the map's depth.
+
+The parameters of :mod:`panoimager_ros.splat.photo_blend` (what ``panoimager render --blend photos``
+draws); a light module so that the config tree imports no renderer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from panoimager_ros.core.errors import ConfigError
+
+KEY = "output.photo_blend."
+
+
+@dataclass
+class PhotoBlendConfig:
+    """How the photos are weighted and which geometry places them (splat/photo_blend.py)."""
+
+    enabled: bool = True  # refine writes inputs/ (the panoramas as processed), which `panoimager render` blends
+    room: bool = True  # also place the photos on a planar room fitted to the map's points, where they agree better
+    depth_tolerance: float = 0.3  # relative depth agreement for a photo to see a point
+    angle_sigma_deg: float = 20.0  # Gaussian width (deg) of the angle between the target's and a photo's rays
+    distance_floor_m: float = 0.1  # map units added to a capture's distance from the target before it is inverted
+    render_weight: float = 1e-9  # weight of the Gaussian render: it shows only where no photo sees
+    window: int = 15  # pixels over which the geometries' colour spreads are averaged before one is picked
+
+    def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad field (full dotted key)."""
+        for name in ("enabled", "room"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(KEY + name, f"expected true|false, got {getattr(self, name)!r}")
+        for name in ("depth_tolerance", "angle_sigma_deg", "distance_floor_m", "render_weight"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
+                                                                                     and value > 0):
+                raise ConfigError(KEY + name, f"expected a finite number > 0, got {value!r}")
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
+            raise ConfigError(KEY + "window", f"expected an integer >= 1, got {self.window!r}")
