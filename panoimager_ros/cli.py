@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -64,6 +65,9 @@ def _render_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="PNG file (--pose) or folder (--poses)")
     p.add_argument("--depth", help="also write the ray depth as .npy (--pose only)")
     p.add_argument("--force", action="store_true", help="replace existing output files (never folders)")
+    p.add_argument("--blend", default="auto", choices=["auto", "gaussian", "photos"],
+                   help="photos: the captured photos (RESULT/inputs) blended by the map's depth; gaussian: the "
+                        "Gaussians alone; auto: photos when RESULT holds them")
 
 
 def _bench_parser(sub: argparse._SubParsersAction) -> None:
@@ -107,33 +111,33 @@ def cmd_render(args: argparse.Namespace) -> int:
     """``panoimager render``: ERP renders of a refinement output at given poses; returns the exit code."""
     from panoimager_ros.cli_checks import check_output_file, check_render_folder, load_model_checked, parse_render_size
     from panoimager_ros.io.atomic import atomic_path, atomic_write_png
+    from panoimager_ros.io.blend_inputs import Blend, photo_renderer
     from panoimager_ros.io.tum import read_tum
-    from panoimager_ros.splat.erp_render import render_panorama
 
     height = parse_render_size(args.size)  # every argument is checked before the model is read
     if args.pose:
         pose = parse_pose(args.pose)
-        model = load_model_checked(args.result)
+        draw, what = photo_renderer(Path(args.result), load_model_checked(args.result), Blend(args.blend))
         check_output_file(args.output, "-o", args.force)  # last: it may create the parent folder
         if args.depth:
             check_output_file(args.depth, "--depth", args.force)
-        rgb, depth = render_panorama(model, pose, height)
+        rgb, depth = draw(pose, height)
         atomic_write_png(args.output, rgb)
         if args.depth:
             with atomic_path(args.depth) as tmp:
                 with open(tmp, "wb") as fh:
                     np.save(fh, depth.astype(np.float32))
-        print(f"wrote {args.output}")
+        print(f"wrote {args.output} ({what})")
         return 0
     if args.depth:
         raise InputError("--depth", "is for --pose only; expected no --depth with --poses")
     _stamps, poses = read_tum(args.poses)
-    model = load_model_checked(args.result)
+    draw, what = photo_renderer(Path(args.result), load_model_checked(args.result), Blend(args.blend))
     folder = check_render_folder(args.output, args.force)  # last: it creates the folder
     for i, pose in enumerate(poses):
-        rgb, _ = render_panorama(model, pose, height)
+        rgb, _ = draw(pose, height)
         atomic_write_png(folder / f"render_{i:03d}.png", rgb)
-    print(f"wrote {len(poses)} renders to {args.output}")
+    print(f"wrote {len(poses)} renders to {args.output} ({what})")
     return 0
 
 

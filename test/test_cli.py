@@ -117,6 +117,37 @@ def test_refine_then_render_end_to_end(tmp_path, capsys) -> None:
                  str(tmp_path / "many")]) == 0
     assert len(list((tmp_path / "many").glob("render_*.png"))) == 3
     assert main(["render", str(out), "--pose", "0 0 0 0 0 0 1", "--size", "30x16", "-o", str(png)]) == EXIT_INPUT
+    _blend_photos_at_a_capture(out, tmp_path, capsys)
+
+
+def _blend_photos_at_a_capture(out, tmp_path, capsys) -> None:
+    """At a captured pose the photo blend (default: RESULT holds inputs/) gives back that photo, which the 5-step
+    Gaussians do not; without inputs/ auto draws the Gaussians and --blend photos is refused in one line."""
+    import shutil
+
+    import cv2
+
+    from panoimager_ros.eval.metrics import psnr
+
+    assert len(list((out / "inputs").glob("input_*.png"))) == 3
+    capsys.readouterr()
+    views = {}
+    for blend in ("auto", "gaussian"):  # at the captured poses (poses.tum)
+        assert main(["render", str(out), "--poses", str(out / "poses.tum"), "--size", "128x64", "-o",
+                     str(tmp_path / blend), "--blend", blend]) == 0
+        views[blend] = cv2.imread(str(tmp_path / blend / "render_000.png"))
+    assert "photos blended" in capsys.readouterr().out
+    photo = cv2.resize(cv2.imread(str(out / "inputs" / "input_000.png")), (128, 64), interpolation=cv2.INTER_AREA)
+    band = slice(10, 54)
+    assert psnr(photo[band], views["auto"][band], data_range=255) > psnr(photo[band], views["gaussian"][band],
+                                                                         data_range=255) + 3.0
+    shutil.rmtree(out / "inputs")
+    pose = "0 0 0 0 0 0 1"
+    assert main(["render", str(out), "--pose", pose, "--size", "32x16", "-o", str(tmp_path / "g.png")]) == 0
+    assert "no inputs/" in capsys.readouterr().out
+    assert main(["render", str(out), "--pose", pose, "--size", "32x16", "-o", str(tmp_path / "p.png"),
+                 "--blend", "photos"]) == EXIT_INPUT
+    assert "inputs" in capsys.readouterr().err and not (tmp_path / "p.png").exists()
 
 
 def test_refine_with_odometry_writes_a_metric_z_up_map(tmp_path, capsys) -> None:

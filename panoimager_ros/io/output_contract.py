@@ -24,7 +24,8 @@ MARKER = ".panoimager-output"  # marker file written first into every output fol
 REPORT = "report.json"  # written last; with MARKER, says "a complete previous output"
 TOP_FILES = frozenset({"poses.tum", "gaussians.ply", "cloud.ply", REPORT, "results.mcap", MARKER})  # contract files
 SUB_FOLDERS = {"renders": re.compile(r"render_\d{3,}\.png"),
-               "completed": re.compile(r"completed_\d{3,}\.png")}  # contract folder -> its file names
+               "completed": re.compile(r"completed_\d{3,}\.png"),
+               "inputs": re.compile(r"input_\d{3,}\.png")}  # contract folder -> its file names
 PARTIAL_SUFFIX = ".partial"  # the folder is built as <OUT>.partial and renamed when complete
 SHOW_AT_MOST = 3  # foreign names quoted in a refusal
 

@@ -7,6 +7,8 @@
   * ``gaussians.ply`` (INRIA 3DGS layout) and ``cloud.ply`` (xyz + uint8 rgb), in the same map frame;
   * ``renders/`` — an ERP render at each selected pose beside its input (``render_NNN.png``);
   * ``completed/`` — the completion stage's panoramas, for inspection;
+  * ``inputs/`` — the panoramas as processed (``input_NNN.png``, poses.tum order), when
+    ``output.photo_blend.enabled``: ``panoimager render`` blends them into novel views;
   * ``report.json`` — config, timings, counts, reliability, degeneracy flags, warnings, versions.
 
 Everything is written into ``OUT.partial`` and renamed at the end (io_utils.atomic_dir), so a
@@ -55,6 +57,7 @@ def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Pa
     ``out_dir`` must be new, empty or a previous output (output_contract; ``force``: see there).
     ``odometry`` (the robot's, if any) gives the map frame its scale and up (pipeline/map_frame.py).
     """
+    from panoimager_ros.io.blend_inputs import write_inputs
     from panoimager_ros.io.tum import TumCameraFrame, write_tum
     from panoimager_ros.splat.export import write_cloud_ply, write_gaussians_ply
 
@@ -68,6 +71,8 @@ def write_outputs(result: PipelineResult, cfg: PipelineConfig, out_dir: str | Pa
                             arrays["opacity_logits"], arrays["colors"])
         write_cloud_ply(tmp / "cloud.ply", product.xyz, product.rgb)
         _write_renders(result, product, tmp / "renders")
+        if cfg.output.photo_blend.enabled:  # what `panoimager render --blend photos` blends (io/blend_inputs.py)
+            write_inputs(tmp, [p.image for p in result.panoramas])
         if cfg.output.write_completed and result.completion is not None:
             for i, pano in enumerate(result.completion.completed_panoramas):
                 atomic_write_png(tmp / "completed" / f"completed_{i:03d}.png", pano)

@@ -44,6 +44,7 @@ class BlendResult:
 
     image: np.ndarray  # (h, 2h, 3) float [0, 1]
     photo_weight: np.ndarray  # (h, 2h) sum of the photos' weights over the sum of all weights, in [0, 1]
+    depth: np.ndarray | None = None  # (h, 2h) the map's own ray depth at the pose, where the renderer drew it
 
 
 def _check(name: str, arr: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -208,7 +209,9 @@ class PhotoBlendRenderer:
         candidates = [(np.asarray(depth, np.float64), self.sources(height))]
         if self.params.room and self.room is not None and self.room.has_geometry:
             candidates.insert(0, (self.room.ray_depth(world_from_cam, height), self.sources(height, room=True)))
-        return blend_candidates(rgb, candidates, world_from_cam, self.params)
+        out = blend_candidates(rgb, candidates, world_from_cam, self.params)
+        out.depth = np.asarray(depth, np.float32)
+        return out
 
 
 def _as_float(image: np.ndarray) -> np.ndarray:
