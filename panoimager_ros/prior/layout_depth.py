@@ -1,24 +1,25 @@
-"""A planar room of the scan: the swept floor, ceiling and wall facets as one depth for any pose.
+"""A planar room of a scan: floor, ceiling and one wall facet per azimuth sector, as one depth for any pose.
 
-The floor and the ceiling (:mod:`panoimager_ros.prior.layout_planes`) and one wall facet per
-azimuth sector (:mod:`panoimager_ros.prior.layout_walls`) are swept from the panoramas at their
-poses. :meth:`LayoutRoom.ray_depth` then gives every ERP ray of a pose the nearest of its hits
-(the floor below the horizon, the ceiling above, its sector's facet), 0 where it meets none: a
-depth for textureless walls and floors that no per-pixel match measures, for views far from any
-capture. ROS-free; numpy and cv2.
+The planes are the types of :mod:`panoimager_ros.prior.layout_planes` and
+:mod:`panoimager_ros.prior.layout_walls`; :func:`room_from_points` fits them to a map's points
+(the photometric sweeps of those modules reject the floor of a real room whose sun patches moved
+between captures: best mean ZNCC 0.16 on ZInD). :meth:`LayoutRoom.ray_depth` gives every ERP ray
+of a pose the nearest of its hits (the floor below the horizon, the ceiling above, its sector's
+facet), 0 where it meets none: a depth for textureless walls and floors that the map's own
+Gaussians smear, for views far from any capture. ROS-free; numpy.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from panoimager_ros.core.errors import InputError
 from panoimager_ros.geometry.erp import erp_directions
-from panoimager_ros.prior.layout_planes import LayoutPlanes, LayoutPlanesConfig, sweep_layout_planes
-from panoimager_ros.prior.layout_walls import LayoutWallsConfig, WallFacets, sweep_layout_walls
+from panoimager_ros.prior.layout_planes import LayoutPlane, LayoutPlanes, PlaneSide, scan_up
+from panoimager_ros.prior.layout_walls import WallFacet, WallFacets, sector_axes
 
 MIN_SLOPE = 1e-3  # rays flatter than this (sine of the elevation) never meet the floor or the ceiling
 
@@ -62,20 +63,6 @@ class LayoutRoom:
         return np.where(np.isfinite(best), best, 0.0)
 
 
-def sweep_layout_room(images: Sequence[np.ndarray], world_from_cams: Sequence[np.ndarray],
-                      reference_distance: float, planes_cfg: LayoutPlanesConfig | None = None,
-                      walls_cfg: LayoutWallsConfig | None = None) -> LayoutRoom:
-    """The floor, ceiling and walls of uint8 ERP ``images`` at ``world_from_cams`` (see the module docstring).
-
-    The walls are swept over the whole horizon band; the floor and ceiling over their caps.
-    """
-    pcfg = planes_cfg if planes_cfg is not None else LayoutPlanesConfig()
-    wcfg = walls_cfg if walls_cfg is not None else LayoutWallsConfig()
-    planes = sweep_layout_planes(images, world_from_cams, reference_distance, replace(pcfg))
-    walls = sweep_layout_walls(images, world_from_cams, reference_distance, replace(wcfg))
-    return LayoutRoom(planes, walls)
-
-
 STEEP_DEG = 50.0  # points this far below / above a camera's horizon are on the floor / ceiling
 WALL_BAND_DEG = 30.0  # points this close to the mean centre's horizon are on the walls
 MIN_POINTS = 50  # a plane or facet needs this many points
@@ -99,9 +86,6 @@ def room_from_points(xyz: np.ndarray, world_from_cams: Sequence[np.ndarray], sec
     the distances of the points seen steeply below / above the cameras, each sector's wall at the
     ``wall_quantile`` of its points near the horizon (along the sector's middle direction).
     """
-    from panoimager_ros.prior.layout_planes import LayoutPlane, PlaneSide, scan_up
-    from panoimager_ros.prior.layout_walls import WallFacet, sector_axes
-
     pts = np.asarray(xyz, np.float64).reshape(-1, 3)
     poses = [np.asarray(p, np.float64) for p in world_from_cams]
     up = scan_up(poses)
