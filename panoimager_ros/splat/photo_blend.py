@@ -1,0 +1,221 @@
+"""Novel ERP views blended from the captured photos by the map's depth (image-based rendering).
+
+The map's rendered ray depth at the target pose places every target pixel on a surface point X.
+Each captured photo that sees X (its own rendered depth along the ray to X agrees within
+``depth_tolerance`` of the distance) lends its colour there, weighted by how close its viewing
+ray is to the target's (a Gaussian in the angle between them, ``angle_sigma_deg``) and by the
+distance of the capture from the target (``1 / (distance + distance_floor_m)``). Where no photo
+sees X, or the map has no depth, the Gaussian render fills in with weight ``render_weight``.
+
+Poses are ``world_from_cam`` (4, 4) of the panoramas' optical frames; depths are ray depths,
+0 where unknown.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from panoimager_ros.core.errors import InputError
+from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions, sample_erp
+from panoimager_ros.prior.layout_depth import LayoutRoom, room_from_points
+from panoimager_ros.splat.blend_config import PhotoBlendConfig
+from panoimager_ros.splat.erp_render import render_panorama
+
+if TYPE_CHECKING:
+    from panoimager_ros.splat.model import GaussianModel
+
+
+@dataclass
+class SourcePhoto:
+    """One captured panorama: its colours, the map's ray depth seen from it, its pose."""
+
+    image: np.ndarray  # (h, 2h, 3) float [0, 1]
+    depth: np.ndarray  # (h', 2h') ray depth (0 = unknown), any ERP size
+    world_from_cam: np.ndarray  # (4, 4)
+
+
+@dataclass
+class BlendResult:
+    """The blended view and how much of it came from photos."""
+
+    image: np.ndarray  # (h, 2h, 3) float [0, 1]
+    photo_weight: np.ndarray  # (h, 2h) sum of the photos' weights over the sum of all weights, in [0, 1]
+    depth: np.ndarray | None = None  # (h, 2h) the map's own ray depth at the pose, where the renderer drew it
+
+
+def _check(name: str, arr: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(arr, np.float64)
+    if a.shape != shape:
+        raise InputError(name, f"expected shape {shape}, got {a.shape}")
+    return a
+
+
+def target_points(depth: np.ndarray, world_from_cam: np.ndarray) -> np.ndarray:
+    """(h, w, 3) world points of the ERP ray depth ``depth`` (h, w) at ``world_from_cam``."""
+    pose = _check("world_from_cam", world_from_cam, (4, 4))
+    rays = erp_directions(*depth.shape) * np.asarray(depth, np.float64)[..., None]
+    return np.asarray(rays @ pose[:3, :3].T + pose[:3, 3])
+
+
+def _at(image: np.ndarray, dirs: np.ndarray, nearest: bool) -> np.ndarray:
+    """The ERP ``image`` (any size) along the unit directions ``dirs`` (..., 3): bilinear or nearest pixel."""
+    h, w = image.shape[:2]
+    u, v = dir_to_pixel(dirs, w, h)
+    if not nearest:
+        return sample_erp(np.asarray(image, np.float64), u, v)
+    cols = np.mod(np.floor(u + 0.5).astype(np.int64), w)
+    rows = np.clip(np.floor(v + 0.5).astype(np.int64), 0, h - 1)
+    return np.asarray(image[rows, cols], np.float64)
+
+
+def source_weight(points: np.ndarray, target_centre: np.ndarray, src: SourcePhoto,
+                  params: PhotoBlendConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(weight (h, w), colour (h, w, 3)) the photo ``src`` lends the world ``points`` (h, w, 3)."""
+    pose = _check("source world_from_cam", src.world_from_cam, (4, 4))
+    local = (points - pose[:3, 3]) @ pose[:3, :3]  # R^T (X - C)
+    dist = np.linalg.norm(local, axis=-1)
+    safe = np.maximum(dist, 1e-9)
+    dirs = local / safe[..., None]
+    seen = _at(np.asarray(src.depth), dirs, nearest=True)
+    visible = (seen > 0) & (np.abs(seen - dist) <= params.depth_tolerance * dist)
+    to_t = points - target_centre
+    cos = np.sum(to_t * (points - pose[:3, 3]), -1) / np.maximum(np.linalg.norm(to_t, axis=-1) * safe, 1e-12)
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    baseline = float(np.linalg.norm(pose[:3, 3] - target_centre))
+    weight = np.exp(-0.5 * (angle / params.angle_sigma_deg) ** 2) / (baseline + params.distance_floor_m)
+    return np.where(visible, weight, 0.0), _at(np.asarray(src.image), dirs, nearest=False)
+
+
+@dataclass
+class _Sum:
+    """The photos' weighted colour sums at one candidate geometry."""
+
+    weight: np.ndarray  # (h, w) sum of weights
+    colour: np.ndarray  # (h, w, 3) sum of weight x colour
+    square: np.ndarray  # (h, w) sum of weight x |colour|^2
+
+    def spread(self) -> np.ndarray:
+        """(h, w) weighted variance of the photos' colours (inf where fewer than a photo's weight)."""
+        w = np.maximum(self.weight, 1e-12)
+        mean = self.colour / w[..., None]
+        var = self.square / w - np.sum(mean * mean, -1)
+        return np.where(self.weight > 0, np.maximum(var, 0.0), np.inf)
+
+
+def _sum(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto],
+         params: PhotoBlendConfig) -> _Sum:
+    centre = np.asarray(world_from_cam, np.float64)[:3, 3]
+    points = target_points(depth, world_from_cam)
+    has_depth = depth > 0
+    out = _Sum(np.zeros(depth.shape), np.zeros((*depth.shape, 3)), np.zeros(depth.shape))
+    for src in sources:
+        weight, colour = source_weight(points, centre, src, params)
+        weight = np.where(has_depth, weight, 0.0)
+        out.weight += weight
+        out.colour += weight[..., None] * colour
+        out.square += weight * np.sum(colour * colour, -1)
+    return out
+
+
+def blend_photos(render_rgb: np.ndarray, render_depth: np.ndarray, world_from_cam: np.ndarray,
+                 sources: Sequence[SourcePhoto], params: PhotoBlendConfig | None = None) -> BlendResult:
+    """The target view (``render_rgb`` (h, 2h, 3), ``render_depth`` (h, 2h) of the map) blended from ``sources``."""
+    return blend_candidates(render_rgb, [(render_depth, sources)], world_from_cam, params)
+
+
+def blend_candidates(render_rgb: np.ndarray, candidates: Sequence[tuple[np.ndarray, Sequence[SourcePhoto]]],
+                     world_from_cam: np.ndarray, params: PhotoBlendConfig | None = None) -> BlendResult:
+    """Like :func:`blend_photos` over several candidate geometries, each (target ray depth (h, 2h), the sources
+    with their depth in that geometry): each pixel takes the candidate whose photos agree best (the least
+    weighted colour variance, box-averaged over ``params.window`` pixels); the first candidate wins ties.
+    """
+    params = params if params is not None else PhotoBlendConfig()
+    rgb = np.asarray(render_rgb, np.float64)
+    h = rgb.shape[0]
+    if rgb.shape != (h, 2 * h, 3):
+        raise InputError("render_rgb", f"expected an (h, 2h, 3) ERP image, got shape {rgb.shape}")
+    _check("world_from_cam", world_from_cam, (4, 4))
+    if not candidates:
+        raise InputError("candidates", "expected at least one candidate geometry")
+    sums = [_sum(_check("render_depth", d, (h, 2 * h)), world_from_cam, srcs, params) for d, srcs in candidates]
+    best = sums[0]
+    if len(sums) > 1:
+        import cv2
+
+        spreads = np.stack([cv2.blur(np.minimum(s.spread(), 1e6), (params.window, params.window)) for s in sums])
+        pick = np.argmin(spreads, axis=0)[None]  # (1, h, w); the first minimum: ties go to the first candidate
+        best = _Sum(np.take_along_axis(np.stack([s.weight for s in sums]), pick, 0)[0],
+                    np.take_along_axis(np.stack([s.colour for s in sums]), pick[..., None], 0)[0],
+                    np.take_along_axis(np.stack([s.square for s in sums]), pick, 0)[0])
+    total = best.weight + params.render_weight
+    image = (best.colour + rgb * params.render_weight) / total[..., None]
+    return BlendResult(np.clip(image, 0.0, 1.0), 1.0 - params.render_weight / total)
+
+
+DrawFn = Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray]]  # (world_from_cam, h) -> (rgb, ray depth)
+
+
+def gaussian_draw(model: GaussianModel) -> DrawFn:
+    """The map's own ERP render (rgb, ray depth) of ``model``, as :class:`PhotoBlendRenderer` draws it."""
+    return lambda world_from_cam, height: render_panorama(model, world_from_cam, height)
+
+
+def room_of_model(model: GaussianModel, world_from_cams: Sequence[np.ndarray], min_opacity: float = 0.5) -> LayoutRoom:
+    """The planar room (:func:`~panoimager_ros.prior.layout_depth.room_from_points`) of the model's opaque means."""
+    keep = model.opacities.detach().cpu().numpy() > min_opacity
+    return room_from_points(model.means.detach().cpu().numpy()[keep], world_from_cams)
+
+
+class PhotoBlendRenderer:
+    """Renders a map's novel views blended from its captured photos (:func:`blend_candidates`).
+
+    ``draw`` is the map's own render (:func:`gaussian_draw`); its ray depth at each capture is
+    drawn once per output height and kept. With a ``room`` (:func:`room_of_model`), each pixel
+    takes the room's planes or the map's depth, whichever the photos agree on best.
+    """
+
+    def __init__(self, draw: DrawFn, photos: Sequence[tuple[np.ndarray, np.ndarray]],
+                 params: PhotoBlendConfig | None = None, room: LayoutRoom | None = None) -> None:
+        """``photos``: (image (H, 2H, 3) uint8 or float [0, 1], world_from_cam (4, 4)) of each capture."""
+        if not photos:
+            raise InputError("photos", "expected at least one captured photo to blend")
+        self.draw, self.room = draw, room
+        self.params = params if params is not None else PhotoBlendConfig()
+        self.photos = [(_as_float(img), _check("photo world_from_cam", pose, (4, 4))) for img, pose in photos]
+        self._sources: dict[tuple[int, bool], list[SourcePhoto]] = {}
+
+    def sources(self, height: int, room: bool = False) -> list[SourcePhoto]:
+        """The captures at ERP ``height`` with the map's depth (``room``: the room's) seen from each."""
+        if (height, room) not in self._sources:
+            import cv2
+
+            out = []
+            for img, pose in self.photos:
+                sized = img if img.shape[0] == height else cv2.resize(img, (2 * height, height),
+                                                                       interpolation=cv2.INTER_AREA)
+                depth = self.room.ray_depth(pose, height) if room and self.room is not None \
+                    else np.asarray(self.draw(pose, height)[1], np.float64)
+                out.append(SourcePhoto(sized, depth, pose))
+            self._sources[(height, room)] = out
+        return self._sources[(height, room)]
+
+    def render(self, world_from_cam: np.ndarray, height: int) -> BlendResult:
+        """The blended ERP view (height, 2 height) at ``world_from_cam``."""
+        rgb, depth = self.draw(world_from_cam, height)
+        candidates = [(np.asarray(depth, np.float64), self.sources(height))]
+        if self.params.room and self.room is not None and self.room.has_geometry:
+            candidates.insert(0, (self.room.ray_depth(world_from_cam, height), self.sources(height, room=True)))
+        out = blend_candidates(rgb, candidates, world_from_cam, self.params)
+        out.depth = np.asarray(depth, np.float32)
+        return out
+
+
+def _as_float(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.shape[1] != 2 * img.shape[0]:
+        raise InputError("photo", f"expected an (H, 2H, 3) ERP image, got shape {img.shape}")
+    return img.astype(np.float64) / 255.0 if img.dtype == np.uint8 else img.astype(np.float64)
