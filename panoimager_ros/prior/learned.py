@@ -23,6 +23,7 @@ import contextlib
 import importlib
 import io
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,6 +68,25 @@ class LearnedFeatures:
 
     def __len__(self) -> int:
         return int(self.bearings.shape[0])
+
+
+@contextlib.contextmanager
+def threads_per_worker(workers: int) -> Iterator[int]:
+    """Torch's intra-op threads shared out among ``workers`` Python threads while the block runs (yields each one's).
+
+    ``workers`` threads each running torch on all of torch's threads put ``workers`` x that many
+    OpenMP threads on the cores, whose spin-waits then outlast the work: on 2 cores beside one busy
+    process, one Chester pair's matching took 70 s on 2 threads against 9 s on one.
+    """
+    import torch
+
+    old = torch.get_num_threads()
+    each = max(1, old // max(1, int(workers)))
+    torch.set_num_threads(each)
+    try:
+        yield each
+    finally:
+        torch.set_num_threads(old)
 
 
 def unavailable(backend: str) -> str | None:

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from panoimager_ros.core.errors import BackendUnavailableError
-from panoimager_ros.core.threads import ordered_map
+from panoimager_ros.core.threads import ordered_map, resolve_workers
 from panoimager_ros.prior import learned as lf
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.classical_config import ClassicalConfig, LearnedConfig, Matcher
@@ -152,14 +152,15 @@ def learned_edges(images: list[np.ndarray], sift_sizes: list[int], pairs: list[t
         return [], [], {}, {}
     need = sorted({k for ij in pairs for k in ij})
     params = _extract_params(cfg, backend)
+
+    def one(ij: tuple[int, int]) -> tuple[rp.PairEdge | None, PairRecord]:
+        i, j = ij
+        return learned_pair(feats[i], feats[j], i, j, (sift_sizes[i], sift_sizes[j]), cfg)
+
     try:
-        feats = dict(zip(need, ordered_map(lambda k: lf.extract(images[k], params), need, cfg.workers)))
-
-        def one(ij: tuple[int, int]) -> tuple[rp.PairEdge | None, PairRecord]:
-            i, j = ij
-            return learned_pair(feats[i], feats[j], i, j, (sift_sizes[i], sift_sizes[j]), cfg)
-
-        results = list(ordered_map(one, pairs, cfg.workers))
+        with lf.threads_per_worker(resolve_workers(cfg.workers)):
+            feats = dict(zip(need, ordered_map(lambda k: lf.extract(images[k], params), need, cfg.workers)))
+            results = list(ordered_map(one, pairs, cfg.workers))
     except (BackendUnavailableError, RuntimeError) as exc:
         warnings.append(f"learned features ({backend}) failed, the SIFT pairs stand: {str(exc).splitlines()[0]}")
         return [], [], {}, {}

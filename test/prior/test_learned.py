@@ -96,3 +96,22 @@ def test_loading_the_models_leaves_autograd_on(xfeat: None) -> None:
     assert torch.is_grad_enabled()  # the fixture loaded the models once already
     lf._load(lf.XFEAT)
     assert torch.is_grad_enabled()  # a later Gaussian fit in the same process still has gradients
+
+
+def test_torch_threads_are_shared_out_among_the_workers_and_given_back() -> None:
+    """2 workers on 4 torch threads get 2 each, 3 on 2 get 1 (never 0), and the count is restored after."""
+    import torch
+
+    old = torch.get_num_threads()
+    try:
+        torch.set_num_threads(4)
+        with lf.threads_per_worker(2) as each:
+            assert each == 2 == torch.get_num_threads()
+        assert torch.get_num_threads() == 4
+        torch.set_num_threads(2)
+        with pytest.raises(RuntimeError, match="inside"), lf.threads_per_worker(3) as each:
+            assert each == 1 == torch.get_num_threads()
+            raise RuntimeError("inside")
+        assert torch.get_num_threads() == 2  # restored after an error too
+    finally:
+        torch.set_num_threads(old)
