@@ -61,10 +61,6 @@ class PairPose:
     upright: bool = False  # the essential model is the upright one (yaw about the vertical + translation)
 
 
-def _unit(x: np.ndarray) -> np.ndarray:
-    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-300)
-
-
 def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle (deg) between unit vectors ``a``, ``b`` of shape (..., 3), stable near 0."""
     return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)))

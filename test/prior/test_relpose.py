@@ -106,7 +106,7 @@ def test_epipolar_inliers_at_a_known_angular_error(thr_deg: float) -> None:
 def test_decompose_and_triangulate() -> None:
     f_i, f_j, r, t = pair_data(np.array([0.4, 0.1, -0.2]), noise_deg=0.0)
     r_d, t_d = rp.decompose_essential(rp.skew(t) @ r, f_i, f_j)
-    assert rotation_error_deg(r_d, r) < 1e-4
+    np.testing.assert_allclose(r_d, r, atol=1e-6)  # the matrix itself: a trace-based angle misses non-rotations
     np.testing.assert_allclose(t_d, t / np.linalg.norm(t), atol=1e-8)
     x = room_points(500, 0)
     d_i, d_j = rp.triangulate_depths(f_i, f_j, r, t)
@@ -121,6 +121,118 @@ def test_estimate_pair_translation_is_essential() -> None:
     assert rotation_error_deg(pose.R, r) < 0.1
     assert rp.angle_deg(pose.t, t / np.linalg.norm(t)) < 1.0
     assert pose.inliers[:100].mean() < 0.1 and pose.residual_deg < P.threshold_deg
+
+
+def test_needed_iterations_follow_the_textbook_formula() -> None:
+    # n = log(1 - confidence) / log(1 - w^s): the draws that give one all-inlier minimal set
+    for frac, sample, conf in ((0.5, 8, 0.999), (0.3, 2, 0.99), (0.9, 5, 0.999)):
+        want = int(np.ceil(np.log(1 - conf) / np.log(1 - frac ** sample)))
+        assert rp._needed_iterations(frac, sample, 10**9, conf) == want
+    assert rp._needed_iterations(0.5, 8, 10**9) == int(np.ceil(np.log(1e-3) / np.log(1 - 0.5 ** 8)))  # default 0.999
+    assert rp._needed_iterations(0.5, 8, 100, 0.999) == 100  # capped
+    assert rp._needed_iterations(0.0, 8, 77, 0.999) == 77  # no inlier yet: the cap
+    assert rp._needed_iterations(1.0, 8, 77, 0.999) == 1  # all inliers: one draw suffices
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_decompose_when_the_points_are_nearer_than_one_baseline(seed: int) -> None:
+    # Cheirality counts depths > 0, whatever the unit: points 0.2-0.5 from camera i, camera j 2 away.
+    rng = np.random.default_rng(seed)
+    x = _unit(rng.normal(size=(60, 3))) * rng.uniform(0.2, 0.5, (60, 1))
+    world_from_j = make_pose(axis_angle_to_matrix(rng.normal(0, 0.6, 3)), 2.0 * _unit(rng.normal(size=3)))
+    j_from_i = np.linalg.inv(world_from_j)
+    r, t = j_from_i[:3, :3], j_from_i[:3, 3]
+    f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j)
+    r_d, t_d = rp.decompose_essential(rp.skew(t) @ r, f_i, f_j)
+    np.testing.assert_allclose(r_d, r, atol=1e-6)
+    np.testing.assert_allclose(t_d, t / np.linalg.norm(t), atol=1e-8)
+    # one correspondence: the one candidate of four that puts it in front of both cameras
+    r_1, t_1 = rp.decompose_essential(rp.skew(t) @ r, f_i[:1], f_j[:1])
+    d_i, d_j = rp.triangulate_depths(f_i[:1], f_j[:1], r_1, t_1)
+    assert d_i[0] > 0 and d_j[0] > 0 and r_1.shape == (3, 3)
+
+
+def _epipolar_angles_deg(r: np.ndarray, t: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
+    """Textbook symmetric epipolar error, written here: the mean of the angles of f_j to the plane
+    span(t, R f_i) and of f_i to the plane span(R^T t, R^T f_j) (deg)."""
+    n_j = np.cross(t, f_i @ r.T)
+    n_i = np.cross(r.T @ t, f_j @ r)
+    a_j = np.arcsin(np.abs(np.sum(n_j * f_j, 1)) / np.linalg.norm(n_j, axis=1))
+    a_i = np.arcsin(np.abs(np.sum(n_i * f_i, 1)) / np.linalg.norm(n_i, axis=1))
+    return np.degrees(0.5 * (a_i + a_j))
+
+
+def test_essential_pose_reports_its_own_residual_parallax_and_counts() -> None:
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), outliers=100)
+    pose = rp.estimate_pair(f_i, f_j, P)
+    assert pose.model is rp.PairModel.ESSENTIAL
+    assert pose.num_essential_inliers == int(pose.inliers.sum()) > 350
+    err = _epipolar_angles_deg(pose.R, pose.t, f_i[pose.inliers], f_j[pose.inliers])
+    assert pose.residual_deg == pytest.approx(float(np.median(err)), rel=1e-6)
+    assert err.max() < P.threshold_deg
+    # parallax: median angle between R f_i and f_j over the true correspondences (R fitted, so loose)
+    true_parallax = float(np.median(rp.angle_deg(f_i[100:] @ r.T, f_j[100:])))
+    assert pose.parallax_deg == pytest.approx(true_parallax, rel=0.15)
+    r_rot, in_rot = rp.ransac_rotation(f_i, f_j, P)  # the rotation model it was compared with
+    assert pose.num_rotation_inliers == int(in_rot.sum()) < 0.5 * pose.num_essential_inliers
+
+
+@pytest.mark.parametrize("n", [1, 5])
+def test_too_few_matches_give_a_rotation_with_its_residual(n: int) -> None:
+    f_i, f_j, r, _ = pair_data(np.zeros(3), noise_deg=0.05)
+    pose = rp.estimate_pair(f_i[:n], f_j[:n], P)
+    assert pose.model is rp.PairModel.ROTATION and pose.num_essential_inliers == 0
+    np.testing.assert_array_equal(pose.t, np.zeros(3))
+    if n == 1:  # no rotation can be fitted on one bearing: no inlier, no residual
+        assert not pose.inliers.any() and np.isnan(pose.residual_deg) and pose.num_rotation_inliers == 0
+        return
+    assert pose.num_rotation_inliers == int(pose.inliers.sum()) == n
+    want = float(np.median(rp.angle_deg(f_i[:n] @ pose.R.T, f_j[:n])))
+    assert pose.residual_deg == pytest.approx(want, rel=1e-9) and 0 < pose.residual_deg < P.threshold_deg
+    assert rotation_error_deg(pose.R, r) < 0.2
+
+
+def test_a_hint_lets_a_short_ransac_find_the_model() -> None:
+    # 60 % outliers: one chunk of 8-point draws (iterations=128) holds an all-inlier sample with
+    # ~8 % probability, so alone it fails; started from a hint's inliers it finds the pose.
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), outliers=300)
+    p = rp.RansacParams(threshold_deg=0.3, iterations=128, seed=0)
+    alone = rp.estimate_pair(f_i, f_j, p)
+    assert rotation_error_deg(alone.R, r) > 1.0 or alone.inliers[300:].mean() < 0.5
+    hint = rp.PairPose(rp.PairModel.ESSENTIAL, r, t / np.linalg.norm(t), np.ones(1, bool), 0.0, 5.0, 0, 1)
+    pose = rp.estimate_pair(f_i, f_j, p, hint=hint)
+    assert pose.model is rp.PairModel.ESSENTIAL and rotation_error_deg(pose.R, r) < 0.05
+    assert pose.inliers[300:].mean() > 0.95 and pose.inliers[:300].mean() < 0.02
+    rot_hint = rp.PairPose(rp.PairModel.ROTATION, r, np.zeros(3), np.ones(1, bool), 0.0, 0.0, 1, 0)
+    assert rp._hint_init(rot_hint, f_i, f_j, p)[0] is None  # a rotation hint has no epipolar inliers to give
+
+
+@pytest.mark.parametrize("tilt, fits_upright", [(0.0, True), (0.15, False)])
+def test_a_tilted_general_hint_skips_the_upright_model(monkeypatch, tilt: float, fits_upright: bool) -> None:
+    f_i, f_j, r, t = level_pair(0.6, np.array([1.0, 0.05, 0.5]), tilt=tilt, outliers=50)
+    calls: list[bool] = []
+    real = rp.ransac_essential
+
+    def spy(*args, upright: bool = False, **kw):
+        calls.append(upright)
+        return real(*args, upright=upright, **kw)
+
+    monkeypatch.setattr(rp, "ransac_essential", spy)
+    hint = rp.PairPose(rp.PairModel.ESSENTIAL, r, t / np.linalg.norm(t), np.ones(1, bool), 0.0, 5.0, 0, 1)
+    p = rp.RansacParams(threshold_deg=0.3, iterations=2000, seed=0, upright=True)
+    pose = rp.estimate_pair(f_i, f_j, p, hint=hint)
+    assert (True in calls) is fits_upright  # tilted by 8.6 deg > 2 thresholds: the upright fit is not tried
+    assert pose.upright is fits_upright and rotation_error_deg(pose.R, r) < 0.2
+    tilt_deg = rp._hint_init(hint, f_i, f_j, p)[2]
+    assert tilt_deg == pytest.approx(np.degrees(tilt), abs=1e-6)
+
+
+def test_tilt_of_an_essential_matrix() -> None:
+    # the angle by which E's rotation turns the vertical (optical y), against the tilt put in
+    f_i, f_j, r, t = level_pair(0.6, np.array([1.0, 0.05, 0.5]), tilt=0.1)
+    e = rp.skew(t) @ r
+    assert rp._tilt_deg(e, f_i[:8], f_j[:8]) == pytest.approx(np.degrees(0.1), abs=1e-3)  # 8 suffice
+    assert rp._tilt_deg(e, f_i[:7], f_j[:7]) == 0.0  # too few to decompose: no evidence of tilt
 
 
 @pytest.mark.parametrize("baseline", [0.0, 0.005])
