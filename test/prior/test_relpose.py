@@ -167,6 +167,7 @@ def test_essential_pose_reports_its_own_residual_parallax_and_counts() -> None:
     pose = rp.estimate_pair(f_i, f_j, P)
     assert pose.model is rp.PairModel.ESSENTIAL
     assert pose.num_essential_inliers == int(pose.inliers.sum()) > 350
+    assert np.linalg.norm(pose.t) == pytest.approx(1.0, abs=1e-12)  # a unit direction
     err = _epipolar_angles_deg(pose.R, pose.t, f_i[pose.inliers], f_j[pose.inliers])
     assert pose.residual_deg == pytest.approx(float(np.median(err)), rel=1e-6)
     assert err.max() < P.threshold_deg
@@ -175,6 +176,22 @@ def test_essential_pose_reports_its_own_residual_parallax_and_counts() -> None:
     assert pose.parallax_deg == pytest.approx(true_parallax, rel=0.15)
     r_rot, in_rot = rp.ransac_rotation(f_i, f_j, P)  # the rotation model it was compared with
     assert pose.num_rotation_inliers == int(in_rot.sum()) < 0.5 * pose.num_essential_inliers
+
+
+def test_essential_inliers_nearer_than_one_baseline_are_kept() -> None:
+    # half the points 0.3-0.5 from camera i (under one baseline of 0.8), half on the room's walls:
+    # the re-thresholding keeps every point in front of both cameras, whatever its depth
+    rng = np.random.default_rng(3)
+    near = _unit(rng.normal(size=(150, 3))) * rng.uniform(0.3, 0.5, (150, 1))
+    x = np.concatenate([near, room_points(150, 3)])
+    world_from_j = make_pose(axis_angle_to_matrix([0.05, 0.4, 0.0]), np.array([0.7, 0.1, 0.37]))
+    f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j, 0.02, 3)
+    j_from_i = np.linalg.inv(world_from_j)
+    pose = rp.estimate_pair(f_i, f_j, P)
+    assert pose.model is rp.PairModel.ESSENTIAL and rotation_error_deg(pose.R, j_from_i[:3, :3]) < 0.1
+    d_i, _ = rp.triangulate_depths(f_i, f_j, pose.R, pose.t)
+    assert (d_i[:150] < 1).mean() > 0.9  # the near half is under one baseline
+    assert pose.inliers[:150].mean() > 0.9 and pose.inliers[150:].mean() > 0.9
 
 
 @pytest.mark.parametrize("n", [1, 5])
