@@ -184,9 +184,9 @@ def test_essential_inliers_nearer_than_one_baseline_are_kept() -> None:
     rng = np.random.default_rng(3)
     near = _unit(rng.normal(size=(150, 3))) * rng.uniform(0.3, 0.5, (150, 1))
     x = np.concatenate([near, room_points(150, 3)])
-    world_from_j = make_pose(axis_angle_to_matrix([0.05, 0.4, 0.0]), np.array([0.7, 0.1, 0.37]))
+    world_from_j = make_pose(axis_angle_to_matrix(np.array([0.05, 0.4, 0.0])), np.array([0.7, 0.1, 0.37]))
     f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j, 0.02, 3)
-    j_from_i = np.linalg.inv(world_from_j)
+    j_from_i = np.linalg.inv(world_from_j).astype(np.float64)
     pose = rp.estimate_pair(f_i, f_j, P)
     assert pose.model is rp.PairModel.ESSENTIAL and rotation_error_deg(pose.R, j_from_i[:3, :3]) < 0.1
     d_i, _ = rp.triangulate_depths(f_i, f_j, pose.R, pose.t)
@@ -194,7 +194,7 @@ def test_essential_inliers_nearer_than_one_baseline_are_kept() -> None:
     assert pose.inliers[:150].mean() > 0.9 and pose.inliers[150:].mean() > 0.9
 
 
-@pytest.mark.parametrize("n", [1, 5])
+@pytest.mark.parametrize("n", [1, 2, 5])
 def test_too_few_matches_give_a_rotation_with_its_residual(n: int) -> None:
     f_i, f_j, r, _ = pair_data(np.zeros(3), noise_deg=0.05)
     pose = rp.estimate_pair(f_i[:n], f_j[:n], P)
@@ -207,6 +207,44 @@ def test_too_few_matches_give_a_rotation_with_its_residual(n: int) -> None:
     want = float(np.median(rp.angle_deg(f_i[:n] @ pose.R.T, f_j[:n])))
     assert pose.residual_deg == pytest.approx(want, rel=1e-9) and 0 < pose.residual_deg < P.threshold_deg
     assert rotation_error_deg(pose.R, r) < 0.2
+
+
+def test_eight_matches_suffice_for_an_essential_model() -> None:
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), noise_deg=0.0)
+    pose = rp.estimate_pair(f_i[:8], f_j[:8], P)
+    assert pose.model is rp.PairModel.ESSENTIAL and rotation_error_deg(pose.R, r) < 1e-3
+    assert rp.angle_deg(pose.t, t / np.linalg.norm(t)) < 1e-2
+
+
+def test_rotation_ransac_finds_ten_percent_inliers() -> None:
+    # 50 true correspondences among 500: one all-inlier pair in ~690 draws, within the cap of 1000
+    f_i, f_j, r, _ = pair_data(np.zeros(3), outliers=450)
+    r_est, inl = rp.ransac_rotation(f_i, f_j, rp.RansacParams(threshold_deg=0.3, iterations=20000, seed=0))
+    assert rotation_error_deg(r_est, r) < 0.05 and inl[450:].all() and inl[:450].mean() < 0.01
+
+
+def test_weighted_kabsch_ignores_zero_weights() -> None:
+    r = axis_angle_to_matrix(np.array([0.3, -0.2, 0.9]))
+    src = _unit(np.random.default_rng(0).normal(size=(20, 3)))
+    dst = src @ r.T
+    dst[:5] = _unit(np.random.default_rng(1).normal(size=(5, 3)))  # corrupted, weight 0
+    w = np.array([0.0] * 5 + [1.0] * 15)
+    np.testing.assert_allclose(rp.kabsch_rotation(src, dst, w), r, atol=1e-12)
+    assert rotation_error_deg(rp.kabsch_rotation(src, dst), r) > 1.0  # unweighted, they pull it off
+
+
+def test_small_parallax_gives_the_rotation_of_the_essential_inliers() -> None:
+    # a 3 cm baseline: 0.6 deg of parallax, more than the 0.3 deg rotation threshold keeps but under
+    # min_parallax: a rotation, fitted on the essential inliers (all the true correspondences)
+    f_i, f_j, r, _ = pair_data(np.array([0.03, 0.0, 0.0]), outliers=100)
+    pose = rp.estimate_pair(f_i, f_j, P)
+    _, in_rot = rp.ransac_rotation(f_i, f_j, P)
+    assert pose.model is rp.PairModel.ROTATION and np.all(pose.t == 0)
+    assert pose.inliers[100:].all() and pose.inliers[:100].mean() < 0.05 and in_rot.sum() < 0.5 * 400
+    assert pose.num_rotation_inliers == pose.num_essential_inliers == int(pose.inliers.sum())
+    assert 0.3 < pose.parallax_deg < P.min_parallax_deg and rotation_error_deg(pose.R, r) < 0.1
+    want = float(np.median(rp.angle_deg(f_i[pose.inliers] @ pose.R.T, f_j[pose.inliers])))
+    assert pose.residual_deg == pytest.approx(want, rel=1e-9)
 
 
 def test_a_hint_lets_a_short_ransac_find_the_model() -> None:
@@ -224,34 +262,6 @@ def test_a_hint_lets_a_short_ransac_find_the_model() -> None:
     assert rp._hint_init(rot_hint, f_i, f_j, p)[0] is None  # a rotation hint has no epipolar inliers to give
 
 
-@pytest.mark.parametrize("tilt, fits_upright", [(0.0, True), (0.15, False)])
-def test_a_tilted_general_hint_skips_the_upright_model(monkeypatch, tilt: float, fits_upright: bool) -> None:
-    f_i, f_j, r, t = level_pair(0.6, np.array([1.0, 0.05, 0.5]), tilt=tilt, outliers=50)
-    calls: list[bool] = []
-    real = rp.ransac_essential
-
-    def spy(*args, upright: bool = False, **kw):
-        calls.append(upright)
-        return real(*args, upright=upright, **kw)
-
-    monkeypatch.setattr(rp, "ransac_essential", spy)
-    hint = rp.PairPose(rp.PairModel.ESSENTIAL, r, t / np.linalg.norm(t), np.ones(1, bool), 0.0, 5.0, 0, 1)
-    p = rp.RansacParams(threshold_deg=0.3, iterations=2000, seed=0, upright=True)
-    pose = rp.estimate_pair(f_i, f_j, p, hint=hint)
-    assert (True in calls) is fits_upright  # tilted by 8.6 deg > 2 thresholds: the upright fit is not tried
-    assert pose.upright is fits_upright and rotation_error_deg(pose.R, r) < 0.2
-    tilt_deg = rp._hint_init(hint, f_i, f_j, p)[2]
-    assert tilt_deg == pytest.approx(np.degrees(tilt), abs=1e-6)
-
-
-def test_tilt_of_an_essential_matrix() -> None:
-    # the angle by which E's rotation turns the vertical (optical y), against the tilt put in
-    f_i, f_j, r, t = level_pair(0.6, np.array([1.0, 0.05, 0.5]), tilt=0.1)
-    e = rp.skew(t) @ r
-    assert rp._tilt_deg(e, f_i[:8], f_j[:8]) == pytest.approx(np.degrees(0.1), abs=1e-3)  # 8 suffice
-    assert rp._tilt_deg(e, f_i[:7], f_j[:7]) == 0.0  # too few to decompose: no evidence of tilt
-
-
 @pytest.mark.parametrize("baseline", [0.0, 0.005])
 def test_estimate_pair_rotation_never_invents_translation(baseline: float) -> None:
     f_i, f_j, r, _ = pair_data(np.array([baseline, 0.0, 0.0]), outliers=100)
@@ -259,6 +269,8 @@ def test_estimate_pair_rotation_never_invents_translation(baseline: float) -> No
     assert pose.model is rp.PairModel.ROTATION
     np.testing.assert_array_equal(pose.t, np.zeros(3))
     assert rotation_error_deg(pose.R, r) < 0.1
+    assert 0.0 <= pose.parallax_deg < 0.5 * P.min_parallax_deg  # measured, not a placeholder
+    assert pose.num_rotation_inliers == int(pose.inliers.sum()) >= 0.9 * pose.num_essential_inliers > 300
 
 
 def test_identical_bearings_are_identity_rotation() -> None:
@@ -309,42 +321,7 @@ def test_rotation_edges_pin_centres_together() -> None:
     assert rp.connected_to_first(3, [(0, 1)]).tolist() == [True, True, False]
 
 
-# ------------------------------------------------------------ upright model, guided matching
-
-def level_pair(yaw: float, t: np.ndarray, tilt: float = 0.0, outliers: int = 0, seed: int = 0):
-    from panoimager_ros.prior.upright import yaw_matrix
-
-    x = room_points(400, seed)
-    r_world_j = yaw_matrix(yaw) @ axis_angle_to_matrix([tilt, 0.0, 0.0])
-    world_from_j = make_pose(r_world_j, t)
-    f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j, 0.02, seed)
-    if outliers:
-        f_j[:outliers] = _unit(np.random.default_rng(seed + 5).normal(size=(outliers, 3)))
-    j_from_i = np.linalg.inv(world_from_j)
-    return f_i, f_j, j_from_i[:3, :3], j_from_i[:3, 3]
-
-
-def test_upright_five_point_is_exact_on_level_cameras() -> None:
-    from panoimager_ros.prior.upright import upright_essential, yaw_of
-
-    f_i, f_j, r, t = level_pair(0.8, np.array([0.9, 0.1, -0.4]))
-    f_i, f_j = f_i[:5], bearings(room_points(400, 0)[:5], np.linalg.inv(make_pose(r, t)))
-    e = upright_essential(f_i, f_j)
-    truth = rp.skew(t) @ r
-    assert abs(np.sum(e * truth)) / (np.linalg.norm(e) * np.linalg.norm(truth)) == pytest.approx(1.0, abs=1e-6)
-    assert yaw_of(r) == pytest.approx(-0.8, abs=1e-9)
-
-
-@pytest.mark.parametrize("tilt, want_upright", [(0.0, True), (0.15, False)])
-def test_model_selection_between_upright_and_general(tilt: float, want_upright: bool) -> None:
-    f_i, f_j, r, t = level_pair(0.6, np.array([1.0, 0.05, 0.5]), tilt=tilt, outliers=200)
-    p = rp.RansacParams(threshold_deg=0.3, iterations=20000, seed=0, upright=True)
-    pose = rp.estimate_pair(f_i, f_j, p)
-    assert pose.model is rp.PairModel.ESSENTIAL and pose.upright is want_upright
-    assert rotation_error_deg(pose.R, r) < 0.2
-    assert rp.angle_deg(pose.t, t / np.linalg.norm(t)) < 1.0
-    assert pose.inliers[200:].mean() > 0.95 and pose.inliers[:200].mean() < 0.1
-
+# ------------------------------------------------------------ guided matching
 
 def test_guided_matching_finds_what_the_ratio_test_rejects() -> None:
     from panoimager_ros.prior.features import Detector, PanoFeatures

@@ -39,7 +39,7 @@ def test_relative_scale_makes_shared_depths_equal() -> None:
     assert scales[1] == pytest.approx(1.0 / k, rel=1e-9)
     assert np.isnan(scales[2])  # a rotation edge has no baseline
     assert np.isnan(scales[3])  # shares no panorama with the others: unknown, not 1
-    fewer = [({f: d for f, d in d_a.items() if f != 4}, {}), ({f: d for f, d in d_b.items() if f != 4}, {})]
+    fewer: list[tuple[dict, dict]] = [({f: d for f, d in d_a.items() if f != 4}, {}), ({f: d for f, d in d_b.items() if f != 4}, {})]
     assert np.isnan(rp.relative_scales(edges[:2], fewer)[1])  # 4 shared features < min_common 5
     assert np.isnan(rp.relative_scales([_edge(0, 1, rp.PairModel.ROTATION)], [({}, {})])).all()
 
@@ -56,7 +56,7 @@ def test_edge_depths_follow_the_matches() -> None:
     rng = np.random.default_rng(0)
     x = rng.uniform(-2, 2, (30, 3)) + np.array([0.0, 0.0, 4.0])
     c_j = np.array([0.6, 0.0, 0.0])
-    r_wj = axis_angle_to_matrix([0.0, 0.3, 0.0])
+    r_wj = axis_angle_to_matrix(np.array([0.0, 0.3, 0.0]))
     perm_i, perm_j = rng.permutation(30), rng.permutation(30)
     f_i = np.empty((30, 3))
     f_j = np.empty((30, 3))
@@ -77,7 +77,7 @@ def test_edge_depths_follow_the_matches() -> None:
 def test_centres_from_directions_alone_and_weighted_by_inliers() -> None:
     # one known scale (edge 0-1), the others unknown: the triangle follows from the directions
     c = np.array([[0.0, 0, 0], [1.0, 0.2, 0.1], [0.3, -0.1, 0.9]])
-    rots = [axis_angle_to_matrix(v) for v in ([0, 0, 0], [0, 0.4, 0], [0.1, -0.3, 0])]
+    rots = [axis_angle_to_matrix(np.array(v)) for v in ([0.0, 0, 0], [0, 0.4, 0], [0.1, -0.3, 0])]
     edges = []
     for i, j in ((0, 1), (0, 2), (1, 2)):
         t = rots[j].T @ (c[i] - c[j])  # c_i - c_j = W_j t
