@@ -119,3 +119,161 @@ def test_too_few_registered_raises_with_the_report(with_stranger) -> None:
     with pytest.raises(RegistrationError, match=r"only 1 of 2 .*\(0, 1\)") as exc:
         drop_unregistered(two, sub, res2, [])
     assert exc.value.report["pairs"][0]["rejected"]
+
+
+# ------------------------------------------------------------ loops, components, averaging (oracles here)
+
+def _turn(deg: float, axis: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    return axis_angle_to_matrix(np.radians(deg) * np.asarray(axis, dtype=np.float64))
+
+
+def test_rotation_angle_of_known_turns() -> None:
+    for deg in (0.0, 1e-3, 37.0, 90.0, 179.0, 180.0):
+        assert rg.rotation_angle_deg(_turn(deg, (0.6, 0.0, 0.8))) == pytest.approx(deg, abs=1e-5)
+    assert rg.rotation_angle_deg(1.0000001 * np.eye(3)) == 0.0  # rounding past the identity: clipped, not nan
+
+
+def test_loop_errors_measure_each_full_triplet() -> None:
+    rots = [_turn(10.0 * k, (0.0, 1.0, 0.0)) for k in range(4)]
+    edges = _true_edges(rots)
+    bad = next(e for e in edges if (e.i, e.j) == (0, 2))
+    bad.pose.R = _turn(7.0, (1.0, 0.0, 0.0)) @ bad.pose.R  # 7 deg off
+    errs = dict(rg.loop_errors([e for e in edges if (e.i, e.j) != (1, 3)]))
+    assert set(errs) == {(0, 1, 2), (0, 2, 3)}  # (0, 1, 3) and (1, 2, 3) miss the pair (1, 3)
+    assert errs[(0, 1, 2)] == pytest.approx(7.0, abs=1e-6) and errs[(0, 2, 3)] == pytest.approx(7.0, abs=1e-6)
+    kept, rejected, loops = rg.loop_filter(edges, 3.0)
+    assert set(rejected) == {(0, 2)} and rejected[(0, 2)] == ("loop check: breaks 2 rotation loop(s) by more "
+                                                              "than 3 deg and closes 0")
+    assert {tuple(lp["panoramas"]): lp["ok"] for lp in loops} == {(0, 1, 2): False, (0, 1, 3): True,
+                                                                   (0, 2, 3): False, (1, 2, 3): True}
+    assert [(e.i, e.j) for e in kept] == [(0, 1), (0, 3), (1, 2), (1, 3), (2, 3)]
+
+
+def test_loop_filter_ties_on_evidence_go_to_fewer_inliers() -> None:
+    # (0, 1) and (1, 2) both wrong and equally weak: the one with fewer inliers goes first
+    rots = [_turn(20.0 * k) for k in range(4)]
+    edges = _true_edges(rots)
+    for (i, j), inl in (((0, 1), 30), ((1, 2), 40)):
+        e = next(x for x in edges if (x.i, x.j) == (i, j))
+        e.pose.R = _turn(50.0, (1.0, 0.0, 0.0)) @ e.pose.R
+        e.pose.inliers = np.ones(inl, bool)
+    _, rejected, _ = rg.loop_filter(edges, 3.0)
+    assert list(rejected)[0] == (0, 1)
+
+
+def test_components_largest_first_then_more_inliers_then_lowest_index() -> None:
+    r = np.eye(3)
+    edges = [_edge(0, 1, r, 10), _edge(2, 3, r, 50), _edge(4, 5, r, 50), _edge(5, 6, r, 1)]
+    assert rg.components(8, edges) == [[4, 5, 6], [2, 3], [0, 1], [7]]
+    assert rg.components(4, [_edge(2, 3, r, 5), _edge(0, 1, r, 5)]) == [[0, 1], [2, 3]]  # tie: lowest index
+    assert rg.components(3, [_edge(0, 1, r, 5), _edge(1, 2, r, 5)]) == [[0, 1, 2]]  # chains join
+
+
+def test_average_rotations_outvote_one_wrong_pair() -> None:
+    # five panoramas, all pairs; one pair 20 deg off: the robust average stays on the other nine
+    rots = [_turn(25.0 * k, (0.2, 1.0, 0.1)) for k in range(5)]
+    edges = _true_edges(rots)
+    bad = next(e for e in edges if (e.i, e.j) == (1, 3))
+    bad.pose.R = _turn(20.0, (1.0, 0.0, 0.0)) @ bad.pose.R
+    got = rg.average_rotations([0, 1, 2, 3, 4], edges)
+    for k in range(5):
+        assert rg.rotation_angle_deg(got[k].T @ rots[k]) < 0.5
+    assert rg.edge_residual_deg(bad, got) == pytest.approx(20.0, abs=0.5)
+    # two panoramas: the pair itself; a chain (fewer pairs than panoramas): composed along it
+    two = rg.average_rotations([3, 5], [_edge(3, 5, rots[2].T @ rots[1])])
+    assert rg.rotation_angle_deg(two[3]) < 1e-12 and rg.rotation_angle_deg(two[5].T @ rots[2] @ rots[1].T) < 1e-9
+    chain = rg.average_rotations([0, 1, 2], [_edge(1, 2, rots[2].T @ rots[1]), _edge(0, 1, rots[1].T @ rots[0])])
+    assert rg.rotation_angle_deg(chain[2].T @ rots[2]) < 1e-9
+    back = rg.average_rotations([0, 1], [_edge(0, 1, rots[1].T @ rots[0])])
+    assert rg.rotation_angle_deg(back[1].T @ rots[1]) < 1e-9
+
+
+def test_rotation_averaging_drops_a_pair_no_loop_can_judge() -> None:
+    # a square 0-1-2-3-0 (no triplet, so no loop check); pair (0, 3) 30 deg off and weakest: the
+    # averaging rejects it, says by how much, and keeps everyone
+    rots = [_turn(15.0 * k, (0.0, 1.0, 0.0)) for k in range(4)]
+    edges = [e for e in _true_edges(rots) if (e.i, e.j) in ((0, 1), (1, 2), (2, 3), (0, 3))]
+    for e in edges:
+        e.log10_nfa = -10.0
+    bad = next(e for e in edges if (e.i, e.j) == (0, 3))
+    bad.pose.R = _turn(30.0, (1.0, 0.0, 0.0)) @ bad.pose.R
+    bad.log10_nfa = -2.0
+    reg = rg.register(4, edges, 3.0, {})
+    assert not reg.loops
+    assert reg.registered == [0, 1, 2, 3] and not reg.dropped
+    assert "(0, 3)" not in str([(e.i, e.j) for e in reg.edges]) and (0, 3) in reg.rejected
+    why = reg.rejected[(0, 3)]
+    assert why.startswith("rotation averaging: ") and why.endswith(" deg from the averaged rotations (> 3 deg)")
+    assert 3.0 < float(why.split()[2]) < 31.0
+    for k in range(4):  # from the three consistent pairs
+        assert rg.rotation_angle_deg(reg.rotations[k].T @ rots[k]) < 1e-6
+
+
+def test_a_lone_panorama_says_why_its_pairs_failed() -> None:
+    rots = [_turn(10.0 * k) for k in range(3)]
+    edges = [_edge(0, 1, rots[1].T @ rots[0])]
+    reg = rg.register(3, edges, 3.0, {(1, 2): "only 4 matches (< min_matches 20)", (0, 1): "unused"})
+    assert reg.registered == [0, 1]
+    assert reg.dropped[2] == "no consistent pair with any other panorama - (1, 2): only 4 matches (< min_matches 20)"
+    assert rg.register(3, edges, 3.0, {}).dropped[2] == "no consistent pair with any other panorama"
+
+
+def _report(why: list[str], features: list[int] | None = None) -> dict:
+    pans = [{"index": k, "features": f} for k, f in enumerate(features or [900] * len(why))]
+    return {"registered": [0], "panoramas": pans,
+            "pairs": [{"i": 0, "j": k + 1, "rejected": w} for k, w in enumerate(why)]}
+
+
+@pytest.mark.parametrize("why, fix", [
+    (["only 4 matches (< min_matches 20)"], "feature_budget"),
+    (["ambiguous: 3 candidate models disagree", "not reproduced by guided matching"], "closer together"),
+    (["37 inliers (< min_inliers 40)"], "inlier_threshold_px"),
+    (["loop check: breaks 2 rotation loop(s)"], "loop_tolerance_deg"),
+    (["rotation averaging: 9.0 deg from the averaged rotations"], "loop_tolerance_deg"),
+    (["something else"], "more overlap"),
+])
+def test_first_thing_to_try_follows_why_the_pairs_failed(why: list[str], fix: str) -> None:
+    assert fix in rg.first_thing_to_try(_report(why))
+
+
+def test_first_thing_to_try_names_panoramas_with_few_features_first() -> None:
+    report = _report(["only 4 matches (< min_matches 20)"] * 3, features=[900, 99, 100, 12])
+    assert rg.first_thing_to_try(report).startswith("check panoramas [1, 3] (few features")
+    # half the failed pairs decide: one ambiguous pair of four is not the diagnosis
+    mixed = _report(["ambiguous: two models", "only 3 matches", "only 2 matches", "only 1 matches"])
+    assert "feature_budget" in rg.first_thing_to_try(mixed)
+
+
+def test_failure_message_lists_six_pairs_and_counts_the_rest() -> None:
+    report = _report([f"only {k} matches (< min_matches 20)" for k in range(8)])
+    msg = rg.failure_message(report, 9)
+    assert msg.startswith("only 1 of 9 could be registered; failed pairs: (0, 1) only 0 matches")
+    assert "(0, 6) only 5 matches" in msg and "(0, 7)" not in msg and " and 2 more." in msg
+    assert "failed pairs: none estimated. First thing to try" in rg.failure_message(_report([]), 2)
+
+
+def test_registration_report_lists_the_closed_loops_per_pair() -> None:
+    from types import SimpleNamespace
+
+    from panoimager_ros.prior.feature_charts import FeatureStats
+
+    rots = [_turn(10.0 * k) for k in range(4)]
+    edges = _true_edges(rots)
+    bad = next(e for e in edges if (e.i, e.j) == (2, 3))
+    bad.pose.R = _turn(40.0, (1.0, 0.0, 0.0)) @ bad.pose.R
+    reg = rg.register(4, edges, 3.0, {})
+
+    class Rec(SimpleNamespace):
+        def to_json(self) -> dict:
+            return {"i": self.i, "j": self.j, "rejected": reg.rejected.get((self.i, self.j))}
+
+    stats = FeatureStats(detected=500, kept=5, response_cut=0.0, pixel_angle_deg=0.1, masked_frac=0.0)
+    st = SimpleNamespace(reg=reg, features=[np.zeros((5, 3))] * 4, feature_stats=[stats] * 4,
+                         records=[Rec(i=e.i, j=e.j) for e in edges])
+    rep = rg.registration_report(st)
+    assert rep["registered"] == [0, 1, 2, 3] and rep["world_frame"] == 0 and rep["dropped"] == {}
+    pairs = {(p["i"], p["j"]): p for p in rep["pairs"]}
+    assert pairs[(0, 1)]["loops_closed"] == [[0, 1, 2], [0, 1, 3]]  # (0, 2, 3), (1, 2, 3) fail on (2, 3)
+    assert pairs[(0, 2)]["loops_closed"] == [[0, 1, 2]]
+    assert pairs[(2, 3)]["loops_closed"] == [] and pairs[(2, 3)]["rejected"].startswith("loop check")
+    assert [p["features"] for p in rep["panoramas"]] == [5] * 4 and all(p["registered"] for p in rep["panoramas"])
