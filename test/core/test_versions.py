@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 
 import numpy as np
@@ -47,7 +48,7 @@ def test_noble_apt_and_the_venv_pins_are_supported(found) -> None:
 def test_out_of_range_is_refused_with_one_line_naming_it(module, text, name) -> None:
     found = dict(NOBLE, **{module: text})
     assert unsupported(found) == [f"{name} {text} (supported: {next(s for s in SUPPORTED if s.module == module).describe()})"]
-    with pytest.raises(UnsupportedVersionError) as err:
+    with pytest.raises(UnsupportedVersionError, match=re.escape(f"{name} {text}")) as err:
         check_versions(found)
     message = str(err.value)
     assert "\n" not in message and f"{name} {text}" in message
@@ -55,8 +56,9 @@ def test_out_of_range_is_refused_with_one_line_naming_it(module, text, name) -> 
 
 
 def test_every_bad_version_is_named_at_once() -> None:
-    message = str(pytest.raises(UnsupportedVersionError, check_versions,
-                                dict(NOBLE, numpy="1.21.5", scipy="1.8.0")).value)
+    with pytest.raises(UnsupportedVersionError, match="NumPy 1.21.5") as err:
+        check_versions(dict(NOBLE, numpy="1.21.5", scipy="1.8.0"))
+    message = str(err.value)
     assert "NumPy 1.21.5" in message and "SciPy 1.8.0" in message and "OpenCV" not in message
 
 

@@ -30,7 +30,7 @@ def test_latitude_rows_bound_the_band() -> None:
     assert lat[r0] <= 75.0 < lat[r0 - 1] and lat[r1 - 1] >= -60.0 > lat[r1]
     m = vm.latitude_mask(h, 2 * h)
     assert m[r0:r1].all() and not m[:r0].any() and not m[r1:].any()
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=rf"^latitude band: expected .*-90 <= min < max <= 90, got {h}, 10.0..-10.0$"):
         vm.latitude_rows(h, 10.0, -10.0)
 
 
@@ -85,5 +85,5 @@ def test_side_by_side_stacks_left_to_right() -> None:
     out = vm.side_by_side([a, b], ["a", "b"], gap=2)
     assert out.shape == (16, 66, 3) and out.dtype == np.uint8
     assert out[-1, 0].max() == 0 and out[-1, -1].min() == 255
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"^side_by_side: expected as many labels as images, got 1 and 2$"):
         vm.side_by_side([a], ["a", "b"])

@@ -193,7 +193,7 @@ def test_ensure_writable_dir_makes_the_folders_and_leaves_no_probe(tmp_path) -> 
     assert ensure_writable_dir(deep) == deep and deep.is_dir() and list(deep.iterdir()) == []
     assert ensure_writable_dir(str(deep)) == deep and list(deep.iterdir()) == []  # an existing folder is fine
     (tmp_path / "file").write_text("not a dir")
-    with pytest.raises(InputError) as info:
+    with pytest.raises(InputError, match=r"^job folder .*sub: expected a writable directory") as info:
         ensure_writable_dir(tmp_path / "file" / "sub", "job folder")
     assert str(info.value) == f"job folder {tmp_path / 'file' / 'sub'}: expected a writable directory (Not a directory)"
     with pytest.raises(InputError, match=r"^output directory .*sub: expected a writable directory"):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import pytest
 
@@ -152,7 +153,8 @@ def test_output_may_not_overlap_the_input_or_the_current_folder(tmp_path) -> Non
 
 # ------------------------------------------------------------------ each refusal's whole line
 def _refusal(fn, *args, **kw) -> str:
-    with pytest.raises(InputError) as info:
+    """The refusal's line, for the caller to compare whole; it names the folder refused (``args[0]``)."""
+    with pytest.raises(InputError, match=re.escape(str(args[0]))) as info:
         fn(*args, **kw)
     return str(info.value)
 
