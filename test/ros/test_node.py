@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -44,6 +45,12 @@ FAST_OVERRIDES = [
 ]
 START_TIMEOUT_S = 40.0  # node process up and its services discovered
 JOB_TIMEOUT_S = 90.0  # generous: a job takes ~10-20 s on two shared cores
+# The one way the shrunk job may be degraded: its 30 iterations of training re-render the inputs
+# under the self-check's PSNR threshold (measured: 18.7-19.1 dB < 25 dB on the 4 orbit panoramas),
+# with all of their directions covered (100 %). Any other reason (coverage, the prior, the motion
+# regime, the map frame) is a failure of the test.
+EXPECTED_DEGRADED = re.compile(r"self-check: panorama \d+ re-renders at its pose at [\d.]+ dB \(threshold [\d.]+\) "
+                               r"with (?P<covered>[\d.]+)% of its directions covered")
 MANUAL_IMAGE_TOPIC = "/test_manual/pano"
 MANUAL_STATUS_TOPIC = "/test_manual/slam_status"
 
@@ -218,6 +225,36 @@ def ready(node: NodeProcess, probe: Probe) -> None:
     assert probe.wait_status(lambda s: True, 10.0), node.log()
 
 
+def check_outcome(state: str, report: dict[str, Any]) -> None:
+    """A finished job is ``done`` with no warning, or ``degraded`` only for the expected reason (each of them)."""
+    warnings = report["warnings"]
+    if state == "done":
+        assert not warnings, f"done, yet the report warns: {warnings}"
+        return
+    assert state.startswith("degraded:") and warnings, f"the job ended {state!r} (warnings {warnings})"
+    assert warnings[0].startswith(state[len("degraded:"):].split("... (")[0]), "~/status names the first reason"
+    for w in warnings:
+        m = EXPECTED_DEGRADED.match(w)
+        assert m and float(m["covered"]) >= 98.0, f"degraded for an unexpected reason: {w!r}"
+
+
+def test_check_outcome_accepts_only_the_expected_degradation() -> None:
+    low = ("self-check: panorama {} re-renders at its pose at 19.0 dB (threshold 25) with {}% of its directions "
+           "covered (threshold 98%): the map does not reproduce this input")
+    check_outcome("done", {"warnings": []})
+    check_outcome("degraded:" + low.format(0, "100.0"), {"warnings": [low.format(0, "100.0"), low.format(3, "99.1")]})
+    for state, warnings in (
+            ("degraded:" + low.format(0, "100.0"), [low.format(0, "100.0"), low.format(1, "61.0")]),  # coverage
+            ("degraded:prior: no matches between panoramas 0 and 1", ["prior: no matches between panoramas 0 and 1"]),
+            ("degraded:weak parallax", ["weak parallax: the depth is mostly completed"])):
+        with pytest.raises(AssertionError, match="unexpected reason"):
+            check_outcome(state, {"warnings": warnings})
+    with pytest.raises(AssertionError, match="done, yet the report warns"):
+        check_outcome("done", {"warnings": [low.format(0, "100.0")]})
+    with pytest.raises(AssertionError, match="the job ended 'failed:"):
+        check_outcome("failed:RuntimeError: x", {"warnings": []})
+
+
 def job_dirs(out_dir: Path) -> list[str]:
     return sorted(p.name for p in out_dir.iterdir()) if out_dir.exists() else []
 
@@ -255,6 +292,7 @@ def test_bag_replay_triggers_on_slam_failure_and_publishes_map(nodes, ros, captu
     assert len(probe.poses.poses) == 4
     assert job_dirs(node.output_dir) == ["job_1"]
     assert (node.output_dir / "job_1" / "cloud.ply").exists()
+    check_outcome(probe.status["state"], json.loads((node.output_dir / "job_1" / "report.json").read_text()))
     rc, dt = node.sigint(timeout=15.0)
     print(f"auto node: SIGINT (idle) -> exit {rc} in {dt:.2f} s")
     assert rc == 0, node.log()
