@@ -200,13 +200,23 @@ def test_too_few_matches_give_a_rotation_with_its_residual(n: int) -> None:
     pose = rp.estimate_pair(f_i[:n], f_j[:n], P)
     assert pose.model is rp.PairModel.ROTATION and pose.num_essential_inliers == 0
     np.testing.assert_array_equal(pose.t, np.zeros(3))
-    if n == 1:  # no rotation can be fitted on one bearing: no inlier, no residual
+    assert pose.parallax_deg == 0.0 and pose.inliers.dtype == bool  # no essential inliers: no parallax measured
+    if n == 1:  # no rotation can be fitted on one bearing: the identity, no inlier, no residual
+        np.testing.assert_array_equal(pose.R, np.eye(3))
         assert not pose.inliers.any() and np.isnan(pose.residual_deg) and pose.num_rotation_inliers == 0
         return
     assert pose.num_rotation_inliers == int(pose.inliers.sum()) == n
     want = float(np.median(rp.angle_deg(f_i[:n] @ pose.R.T, f_j[:n])))
     assert pose.residual_deg == pytest.approx(want, rel=1e-9) and 0 < pose.residual_deg < P.threshold_deg
     assert rotation_error_deg(pose.R, r) < 0.2
+
+
+def test_refinement_is_robust_to_a_few_outliers() -> None:
+    # 20 of 400 bearings wrong: the soft-L1 refinement from the true pose stays on it
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), outliers=20)
+    r_x, t_x = rp.refine_relpose(r, t, f_i, f_j, 0.3)
+    assert rotation_error_deg(r_x, r) < 0.1 and rp.angle_deg(t_x, t / np.linalg.norm(t)) < 0.5  # least squares: 0.75, 2.9
+    assert np.linalg.norm(t_x) == pytest.approx(1.0, abs=1e-12)
 
 
 def test_eight_matches_suffice_for_an_essential_model() -> None:

@@ -58,6 +58,8 @@ def test_model_selection_between_upright_and_general(tilt: float, want_upright: 
     pose = rp.estimate_pair(f_i, f_j, p)
     assert pose.model is rp.PairModel.ESSENTIAL and pose.upright is want_upright
     assert rotation_error_deg(pose.R, r) < 0.2
+    if want_upright:  # refined as an upright model: a yaw alone, the vertical kept exactly
+        assert rp.angle_deg(pose.R @ np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0])) < 1e-9
     assert rp.angle_deg(pose.t, t / np.linalg.norm(t)) < 1.0
     assert pose.inliers[200:].mean() > 0.95 and pose.inliers[:200].mean() < 0.1
 
