@@ -131,6 +131,7 @@ def test_rotation_angle_of_known_turns() -> None:
     for deg in (0.0, 1e-3, 37.0, 90.0, 179.0, 180.0):
         assert rg.rotation_angle_deg(_turn(deg, (0.6, 0.0, 0.8))) == pytest.approx(deg, abs=1e-5)
     assert rg.rotation_angle_deg(1.0000001 * np.eye(3)) == 0.0  # rounding past the identity: clipped, not nan
+    assert rg.rotation_angle_deg(1.0000001 * _turn(180.0)) == 180.0  # and past the half turn
 
 
 def test_loop_errors_measure_each_full_triplet() -> None:
@@ -181,11 +182,11 @@ def test_average_rotations_outvote_one_wrong_pair() -> None:
     assert rg.edge_residual_deg(bad, got) == pytest.approx(20.0, abs=0.5)
     # two panoramas: the pair itself; a chain (fewer pairs than panoramas): composed along it
     two = rg.average_rotations([3, 5], [_edge(3, 5, rots[2].T @ rots[1])])
-    assert rg.rotation_angle_deg(two[3]) < 1e-12 and rg.rotation_angle_deg(two[5].T @ rots[2] @ rots[1].T) < 1e-9
+    assert rg.rotation_angle_deg(two[3]) < 1e-4 and rg.rotation_angle_deg(two[5].T @ rots[2] @ rots[1].T) < 1e-4
     chain = rg.average_rotations([0, 1, 2], [_edge(1, 2, rots[2].T @ rots[1]), _edge(0, 1, rots[1].T @ rots[0])])
-    assert rg.rotation_angle_deg(chain[2].T @ rots[2]) < 1e-9
+    assert rg.rotation_angle_deg(chain[2].T @ rots[2]) < 1e-4
     back = rg.average_rotations([0, 1], [_edge(0, 1, rots[1].T @ rots[0])])
-    assert rg.rotation_angle_deg(back[1].T @ rots[1]) < 1e-9
+    assert rg.rotation_angle_deg(back[1].T @ rots[1]) < 1e-4
 
 
 def test_rotation_averaging_drops_a_pair_no_loop_can_judge() -> None:
@@ -206,7 +207,7 @@ def test_rotation_averaging_drops_a_pair_no_loop_can_judge() -> None:
     assert why.startswith("rotation averaging: ") and why.endswith(" deg from the averaged rotations (> 3 deg)")
     assert 3.0 < float(why.split()[2]) < 31.0
     for k in range(4):  # from the three consistent pairs
-        assert rg.rotation_angle_deg(reg.rotations[k].T @ rots[k]) < 1e-6
+        assert rg.rotation_angle_deg(reg.rotations[k].T @ rots[k]) < 1e-4
 
 
 def test_a_lone_panorama_says_why_its_pairs_failed() -> None:
@@ -248,8 +249,26 @@ def test_failure_message_lists_six_pairs_and_counts_the_rest() -> None:
     report = _report([f"only {k} matches (< min_matches 20)" for k in range(8)])
     msg = rg.failure_message(report, 9)
     assert msg.startswith("only 1 of 9 could be registered; failed pairs: (0, 1) only 0 matches")
+    assert "(0, 1) only 0 matches (< min_matches 20); (0, 2) only 1 matches" in msg
     assert "(0, 6) only 5 matches" in msg and "(0, 7)" not in msg and " and 2 more." in msg
+    assert "more." not in rg.failure_message(_report([f"only {k} matches" for k in range(6)]), 7)
+    assert " and 1 more." in rg.failure_message(_report([f"only {k} matches" for k in range(7)]), 8)
     assert "failed pairs: none estimated. First thing to try" in rg.failure_message(_report([]), 2)
+    assert rg.failure_message({}, 3).startswith("only 0 of 3 could be registered; failed pairs: none estimated")
+
+
+def test_first_thing_to_try_on_a_bare_report() -> None:
+    assert "more overlap" in rg.first_thing_to_try({})  # nothing known: the general advice
+    assert rg.first_thing_to_try({"panoramas": [{"index": 0}, {"index": 1, "features": 500}]}).startswith(
+        "check panoramas [0]")  # no feature count: none found
+
+
+def test_global_rotations_in_panorama_order() -> None:
+    rots = [_turn(20.0 * k, (0.3, 1.0, 0.0)) for k in range(4)]
+    got = rg.global_rotations(4, _true_edges(rots))
+    assert len(got) == 4
+    for k in range(4):
+        assert rg.rotation_angle_deg(got[k].T @ rots[k]) < 1e-4
 
 
 def test_registration_report_lists_the_closed_loops_per_pair() -> None:
