@@ -280,19 +280,25 @@ def test_registration_report_lists_the_closed_loops_per_pair() -> None:
     edges = _true_edges(rots)
     bad = next(e for e in edges if (e.i, e.j) == (2, 3))
     bad.pose.R = _turn(40.0, (1.0, 0.0, 0.0)) @ bad.pose.R
-    reg = rg.register(4, edges, 3.0, {})
+    reg = rg.register(5, edges, 3.0, {})  # panorama 4: no pair at all
 
     class Rec(SimpleNamespace):
         def to_json(self) -> dict:
             return {"i": self.i, "j": self.j, "rejected": reg.rejected.get((self.i, self.j))}
 
-    stats = FeatureStats(detected=500, kept=5, response_cut=0.0, pixel_angle_deg=0.1, masked_frac=0.0)
-    st = SimpleNamespace(reg=reg, features=[np.zeros((5, 3))] * 4, feature_stats=[stats] * 4,
+    stats = [FeatureStats(detected=500 + k, kept=5 + k, response_cut=0.1 * k, pixel_angle_deg=0.2 + k,
+                          masked_frac=0.01 * k) for k in range(5)]
+    st = SimpleNamespace(reg=reg, features=[np.zeros((5 + k, 3)) for k in range(5)], feature_stats=stats,
                          records=[Rec(i=e.i, j=e.j) for e in edges])
     rep = rg.registration_report(st)
-    assert rep["registered"] == [0, 1, 2, 3] and rep["world_frame"] == 0 and rep["dropped"] == {}
+    assert rep["registered"] == [0, 1, 2, 3] and rep["world_frame"] == 0
+    assert rep["dropped"] == {"4": "no consistent pair with any other panorama"}
+    assert rep["panoramas"][2] == {"index": 2, "features": 7, "detected": 502, "response_cut": 0.2,
+                                   "pixel_angle_deg": 2.2, "masked_frac": 0.02, "registered": True, "reason": None}
+    assert rep["panoramas"][4]["reason"] == "no consistent pair with any other panorama"
+    assert not rep["panoramas"][4]["registered"]
     pairs = {(p["i"], p["j"]): p for p in rep["pairs"]}
     assert pairs[(0, 1)]["loops_closed"] == [[0, 1, 2], [0, 1, 3]]  # (0, 2, 3), (1, 2, 3) fail on (2, 3)
     assert pairs[(0, 2)]["loops_closed"] == [[0, 1, 2]]
     assert pairs[(2, 3)]["loops_closed"] == [] and pairs[(2, 3)]["rejected"].startswith("loop check")
-    assert [p["features"] for p in rep["panoramas"]] == [5] * 4 and all(p["registered"] for p in rep["panoramas"])
+    assert rep["loops"] == reg.loops and len(rep["loops"]) == 4
