@@ -155,3 +155,27 @@ def test_sample_erp_past_the_pole_is_the_pixel_across_it(rows_past: tuple[int, .
     # Between two rows past the pole the sample blends the two pixels across it.
     mid = erp.sample_erp(img, uu[0], vv[0] + 0.5 * np.sign(vv[1] - vv[0]))
     np.testing.assert_allclose(mid, 0.5 * (img[rows[0], cols[0]] + img[rows[1], cols[1]]), atol=1e-12)
+
+
+def test_the_smallest_erp_and_the_image_centre() -> None:
+    assert erp.check_erp_shape(np.zeros((2, 4))) == (2, 4)  # 2 rows: the smallest 2:1 panorama
+    with pytest.raises(InputError, match=r"^panorama: expected a 2:1 equirectangular image, got 2x1$"):
+        erp.check_erp_shape(np.zeros((1, 2)))
+    lon, lat = erp.pixel_to_lonlat(np.array([7.5, 0.0]), np.array([3.5, 0.0]), 16, 8)
+    assert lon[0] == pytest.approx(0.0) and lat[0] == pytest.approx(0.0)  # the centre looks along +z
+    assert -np.pi <= lon[1] < np.pi and lon[1] == pytest.approx(-np.pi + np.pi / 16)  # within [-pi, pi)
+
+
+def test_dir_to_lonlat_ignores_length_and_survives_zero() -> None:
+    d = erp.lonlat_to_dir(np.array([0.7, -2.0]), np.array([0.3, -1.1]))
+    lon, lat = erp.dir_to_lonlat(0.25 * d)  # shorter than unit: the same angles
+    np.testing.assert_allclose(lon, [0.7, -2.0], atol=1e-12)
+    np.testing.assert_allclose(lat, [0.3, -1.1], atol=1e-12)
+    lon0, lat0 = erp.dir_to_lonlat(np.zeros(3))
+    assert lon0 == 0.0 and lat0 == 0.0  # no direction: finite, not nan
+
+
+def test_sample_erp_far_past_the_poles_stays_in_the_image() -> None:
+    img = np.arange(8 * 16, dtype=np.float64).reshape(8, 16)
+    got = erp.sample_erp(img, np.array([3.0, 3.0]), np.array([-30.0, 40.0]))
+    assert np.isfinite(got).all() and (got >= img.min()).all() and (got <= img.max()).all()

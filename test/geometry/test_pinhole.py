@@ -58,3 +58,11 @@ def test_project_behind_camera_is_nan() -> None:
     u, v, z = pinhole.project(np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 2.0]]), k)
     assert np.isnan(u[0]) and np.isnan(v[0]) and z[0] == -1.0
     assert u[1] == pytest.approx(3.5) and v[1] == pytest.approx(3.5)
+
+
+def test_field_of_view_bounds() -> None:
+    k = pinhole.intrinsics_from_fov(0.5, 64, 48)  # narrow, but a field of view
+    assert k[0, 0] == pytest.approx(32 / np.tan(np.radians(0.25)))
+    for bad in (0.0, 180.0, -10.0):
+        with pytest.raises(ConfigError, match=rf"^config 'fov_x_deg': must lie in \(0, 180\), got {bad}$"):
+            pinhole.intrinsics_from_fov(bad, 64, 48)
