@@ -109,3 +109,69 @@ def test_degenerate_inputs_are_refused() -> None:
         align_trajectories(still, poses)
     with pytest.raises(AlignmentError, match="finite"):
         align_trajectories([np.full((4, 4), np.nan)] * 3, poses)
+
+
+def test_refusals_name_the_input_and_what_was_expected() -> None:
+    rng = np.random.default_rng(6)
+    poses = _random_poses(rng, rng.normal(0, 1, (3, 3)))
+    cases = [
+        ((poses, poses[:2]), r"^trajectory alignment: expected one target pose per source pose, got 2 for 3$"),
+        ((poses[:1], poses[:1]), r"^trajectory alignment: expected at least 2 cameras, got 1$"),
+        (([p[:3] for p in poses], poses), r"^source poses: expected finite \(4, 4\) world_from_cam poses, got shape "
+                                          r"\(3, 3, 4\)$"),
+        ((poses, [np.full((4, 4), np.inf)] * 3), r"^target poses: expected finite \(4, 4\)"),
+        ((_random_poses(rng, np.zeros((3, 3))), poses), r"^trajectory alignment: expected cameras that move "
+                                                        r"\(baselines: source extent 0, .*a pure rotation has no scale$"),
+    ]
+    for (src, dst), message in cases:
+        with pytest.raises(AlignmentError, match=message):
+            align_trajectories(src, dst)
+    with pytest.raises(AlignmentError, match=r"^trajectory alignment method: expected auto or rotations, got 'x'$"):
+        align_trajectories(poses, poses, method="x")
+    backwards = [make_pose(p[:3, :3], -p[:3, 3]) for p in poses]  # centres mirrored, orientations kept
+    with pytest.raises(AlignmentError, match=r"^trajectory alignment: the two trajectories run in opposite "
+                                             r"directions \(negative scale\): expected the same cameras in both$"):
+        align_trajectories(poses, backwards, method="rotations")
+
+
+def test_three_spread_cameras_are_enough_for_umeyama() -> None:
+    rng = np.random.default_rng(7)
+    src = _random_poses(rng, np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1.0, 0.3]]))
+    sim = _known_sim3(rng)
+    al = align_trajectories(src, [_apply_by_hand(sim, p) for p in src])
+    assert al.method == "umeyama" and al.dst_from_src.scale == pytest.approx(2.7)
+
+
+def test_rotations_method_scale_and_offset_on_a_line() -> None:
+    # collinear centres far from the origin, shrunk by 0.5 (a scale under 1 is a scale)
+    rng = np.random.default_rng(8)
+    src = _random_poses(rng, np.array([[5.0, 5, 5], [6.0, 5, 5], [7.0, 5, 5]]))
+    sim = Sim3(0.5, axis_angle_to_matrix(np.array([0.1, 0.4, -0.2])), np.array([3.0, -1.0, 2.0]))
+    dst = [_apply_by_hand(sim, p) for p in src]
+    al = align_trajectories(src, dst)
+    assert al.method == "rotations" and al.dst_from_src.scale == pytest.approx(0.5)
+    np.testing.assert_allclose(al.dst_from_src.translation, sim.translation, atol=1e-9)
+    rigid = align_trajectories(src, dst, with_scale=False)
+    assert rigid.dst_from_src.scale == 1.0 and rigid.method == "rotations"
+    np.testing.assert_allclose(rigid.dst_from_src.apply_points(np.array([6.0, 5, 5])), dst[1][:3, 3], atol=1e-9)
+
+
+@pytest.mark.parametrize("deg", [3.0, 179.0])
+def test_residuals_are_the_rms_of_centres_and_orientations(deg: float) -> None:
+    # every target orientation turned by deg about its own axis, the centres kept: the alignment (on
+    # the centres) stays the identity, the orientation residual is deg; one centre moved by 0.3
+    rng = np.random.default_rng(9)
+    src = _random_poses(rng, rng.normal(0, 1, (5, 3)))
+    dst = []
+    for p in src:
+        q = p.copy()
+        q[:3, :3] = p[:3, :3] @ axis_angle_to_matrix(np.radians(deg) * np.array([0.0, 0.0, 1.0]))
+        dst.append(q)
+    al = align_trajectories(src, dst)
+    assert al.rotation_rms_deg == pytest.approx(deg, abs=1e-6) and al.rms < 1e-9
+    dst[0][:3, 3] += np.array([0.3, 0.0, 0.0])
+    al = align_trajectories(src, dst)
+    mapped = al.dst_from_src.apply_points(np.array([p[:3, 3] for p in src]))
+    c_dst = np.array([p[:3, 3] for p in dst])
+    want = np.sqrt(np.mean(np.sum((mapped - c_dst) ** 2, axis=1)))  # root of the mean squared distance
+    assert al.rms == pytest.approx(want, rel=1e-12) and 0.0 < al.rms < 0.3
