@@ -239,3 +239,73 @@ def test_erp_warp_drops_depth_edges_across_the_seam() -> None:
     assert len(got) > 0 and not edges.reshape(-1)[got].any()  # no edge pixel was warped
     loose = warp.warp_erp_to_pinhole(ids, ray, np.eye(4), k, look_back, (64, 64), edge_rel_thresh=np.inf)
     assert edges.reshape(-1)[loose.image[loose.mask][:, 0].astype(np.int64)].any()
+
+
+def _edges_by_loops(d: np.ndarray, rel: float, wrap: bool) -> np.ndarray:
+    """Oracle, pixel by pixel: both pixels of a valid 4-neighbour pair further apart than rel * d_max."""
+    h, w = d.shape
+    valid = np.isfinite(d) & (d > 0)
+    thr = rel * d[valid].max()
+    edge = np.zeros((h, w), bool)
+    for r in range(h):
+        for c in range(w):
+            for r2, c2 in ((r + 1, c), (r, c + 1)):
+                if c2 == w and wrap:
+                    c2 = 0
+                if r2 < h and c2 < w and valid[r, c] and valid[r2, c2] and abs(d[r, c] - d[r2, c2]) > thr:
+                    edge[r, c] = edge[r2, c2] = True
+    return edge
+
+
+@pytest.mark.parametrize("wrap", [False, True])
+def test_depth_edges_equal_the_pixel_by_pixel_rule(wrap: bool) -> None:
+    # integer depths 1..20 (d_max 20): with rel 0.05 a jump of exactly 1 is not an edge, 2 is
+    rng = np.random.default_rng(0)
+    d = rng.integers(1, 4, (6, 9)).astype(np.float64) * rng.choice([1.0, 1.0, 5.0], (6, 9))
+    d[0, 0], d[2, 3], d[4, 8], d[5, 0] = 20.0, 0.0, np.nan, 0.0
+    d[3, 0], d[3, 8] = 9.0, 2.0  # a jump across the seam (only an edge with wrap)
+    np.testing.assert_array_equal(warp.depth_edge_mask(d, 0.05, wrap_columns=wrap), _edges_by_loops(d, 0.05, wrap))
+    zero = warp.depth_edge_mask(d, 0.0, wrap_columns=wrap)  # every unequal valid pair
+    np.testing.assert_array_equal(zero, _edges_by_loops(d, 0.0, wrap))
+
+
+def test_forward_warp_projects_with_the_skew_of_k() -> None:
+    # u = fx x/z + s y/z + cx, v = fy y/z + cy, rounded to the nearest pixel centre
+    k = np.array([[50.0, 8.0, 20.0], [0.0, 40.0, 15.0], [0.0, 0.0, 1.0]])
+    pts = np.array([[0.1, 0.2, 2.0], [-0.3, 0.1, 1.5], [0.2, -0.25, 3.0]])
+    res = warp.forward_warp_points(pts, np.eye(3), np.eye(4), k, (32, 40))
+    for n, (x, y, z) in enumerate(pts):
+        u = int(np.floor(50 * x / z + 8 * y / z + 20 + 0.5))
+        v = int(np.floor(40 * y / z + 15 + 0.5))
+        assert res.mask[v, u] and res.image[v, u, n] == 1.0 and res.depth[v, u] == pytest.approx(z)
+    assert res.mask.sum() == 3
+
+
+def test_warp_refusals_name_the_input_and_what_was_expected() -> None:
+    k, eye = intrinsics_from_fov(90.0, 4, 4), np.eye(4)
+    cases = [
+        (lambda: warp.depth_edge_mask(np.zeros(3)), InputError, r"^depth: expected an \(h, w\) array, got shape \(3,\)$"),
+        (lambda: warp.depth_edge_mask(np.ones((2, 2)), -1.0), ConfigError,
+         r"^config 'edge_rel_thresh': must be >= 0, got -1.0$"),
+        (lambda: warp.forward_warp_points(np.zeros((4, 2)), np.zeros((4, 3)), eye, k, (4, 4)), InputError,
+         r"^points_world/colors: expected \(N, 3\) and \(N, C\), got \(4, 2\) and \(4, 3\)$"),
+        (lambda: warp.forward_warp_points(np.zeros((4, 3)), np.zeros(4), eye, k, (4, 4)), InputError,
+         r"^points_world/colors: expected \(N, 3\) and \(N, C\), got \(4, 3\) and \(4,\)$"),
+        (lambda: warp.forward_warp_points(np.zeros((4, 3)), np.zeros((4, 3)), eye[:3], k, (4, 4)), InputError,
+         r"^cam_from_world_dst: expected a \(4, 4\) cam_from_world pose, got shape \(3, 4\)$"),
+        (lambda: warp.warp_pinhole_to_pinhole(np.zeros((4, 4)), np.ones((2, 2, 2)), k, eye, k, eye, (4, 4)),
+         InputError, r"^depth_z: expected an \(h, w\) array, got shape \(2, 2, 2\)$"),
+        (lambda: warp.warp_pinhole_to_pinhole(np.zeros((3, 4, 3)), np.ones((4, 4)), k, eye, k, eye, (4, 4)),
+         InputError, r"^image: expected \(h, w\[, C\]\) with h, w = \(4, 4\), got shape \(3, 4, 3\)$"),
+        (lambda: warp.warp_pinhole_to_pinhole(np.zeros((4, 4, 1, 1)), np.ones((4, 4)), k, eye, k, eye, (4, 4)),
+         InputError, r"^image: expected \(h, w\[, C\]\) with h, w = \(4, 4\), got shape \(4, 4, 1, 1\)$"),
+        (lambda: warp.warp_pinhole_to_pinhole(np.zeros((4, 4)), np.ones((4, 4)), k, eye[:3], k, eye, (4, 4)),
+         InputError, r"^cam_from_world_src: expected a \(4, 4\) cam_from_world pose, got shape \(3, 4\)$"),
+        (lambda: warp.warp_erp_to_pinhole(np.zeros((4, 8)), np.ones((4, 8, 1)), eye, k, eye, (4, 4)),
+         InputError, r"^erp_ray_depth: expected an \(H, W\) array, got shape \(4, 8, 1\)$"),
+        (lambda: warp.warp_erp_to_pinhole(np.zeros((4, 4)), np.ones((4, 8)), eye, k, eye, (4, 4)),
+         InputError, r"^erp_image: expected \(h, w\[, C\]\) with h, w = \(4, 8\), got shape \(4, 4\)$"),
+    ]
+    for call, error, message in cases:
+        with pytest.raises(error, match=message):
+            call()
