@@ -181,3 +181,74 @@ def test_rep103_pose_round_trip() -> None:
     np.testing.assert_allclose(world_from_body[:3, 0], world_from_optical[:3, 2], atol=1e-12)
     np.testing.assert_allclose(world_from_body[:3, 2], -world_from_optical[:3, 1], atol=1e-12)
     np.testing.assert_allclose(world_from_body[:3, 3], world_from_optical[:3, 3])
+
+
+def _axes() -> list[np.ndarray]:
+    raw = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1), (0, 1, 1), (1, 1, 1), (-1, 2, 0.5)]
+    return [np.asarray(a, dtype=np.float64) / np.linalg.norm(a) for a in raw]
+
+
+def test_quaternions_round_trip_in_every_branch() -> None:
+    # half turns (trace -1) about each axis pick each diagonal pivot; the rest the trace branch
+    for axis in _axes():
+        for deg in (0.0, 1e-4, 90.0, 179.9, 180.0):
+            r = se3.axis_angle_to_matrix(np.radians(deg) * axis)
+            q = se3.matrix_to_quat_wxyz(r)
+            assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12) and q[0] >= 0.0
+            np.testing.assert_allclose(se3.quat_wxyz_to_matrix(q), r, atol=1e-9)
+            np.testing.assert_allclose(se3.quat_wxyz_to_matrix(3.0 * q), r, atol=1e-9)  # any length
+
+
+def test_quat_to_axis_angle_takes_the_short_way_at_any_length() -> None:
+    axis = _axes()[7]
+    for deg in (30.0, 170.0):
+        half = np.radians(deg) / 2
+        q = np.concatenate([[np.cos(half)], np.sin(half) * axis])
+        for sign, scale in ((1.0, 1.0), (-1.0, 1.0), (1.0, 2.5), (-1.0, 0.3)):  # -q is the same rotation
+            np.testing.assert_allclose(se3.quat_wxyz_to_axis_angle(sign * scale * q), np.radians(deg) * axis,
+                                       atol=1e-12)
+    np.testing.assert_allclose(se3.quat_wxyz_to_axis_angle(np.array([1.0, 1e-14, 0.0, 0.0])), [2e-14, 0.0, 0.0],
+                               rtol=1e-9, atol=0)  # the small-angle branch: 2 sin(a/2) ~ a
+
+
+def test_quaternion_orders_convert_batches() -> None:
+    q = np.array([[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]])  # wxyz
+    np.testing.assert_array_equal(se3.quat_wxyz_to_xyzw(q), [[2.0, 3.0, 4.0, 1.0], [6.0, 7.0, 8.0, 5.0]])
+    np.testing.assert_array_equal(se3.quat_xyzw_to_wxyz(se3.quat_wxyz_to_xyzw(q)), q)
+
+
+@pytest.mark.parametrize("deg, flip", [(100.0, False), (100.0, True), (0.02, False), (0.02, True)])
+def test_slerp_follows_the_geodesic(deg: float, flip: bool) -> None:
+    # oracle: R(t) = exp(t log(R1 R0^T)) R0, via the rotation vector; -q1 is the same end rotation
+    r0 = se3.axis_angle_to_matrix(np.array([0.3, -0.5, 0.2]))
+    r1 = se3.axis_angle_to_matrix(np.radians(deg) * _axes()[6]) @ r0
+    q0, q1 = se3.matrix_to_quat_wxyz(r0), se3.matrix_to_quat_wxyz(r1)
+    rel = se3.matrix_to_axis_angle(r1 @ r0.T)
+    for t in (0.0, 0.25, 0.5, 1.0):
+        q = se3.slerp_quat_wxyz(2.0 * q0, (-1.0 if flip else 1.0) * 0.5 * q1, t)
+        assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(se3.quat_wxyz_to_matrix(q), se3.axis_angle_to_matrix(t * rel) @ r0, atol=1e-7)
+
+
+def test_small_helpers_keep_their_shapes() -> None:
+    np.testing.assert_array_equal(se3.axis_angle_to_matrix(np.zeros(3)), np.eye(3))
+    r = se3.axis_angle_to_matrix(np.array([0.1, 0.2, 0.3]))
+    p = se3.make_pose(r, np.array([[1.0], [2.0], [3.0]]))  # a column translation
+    np.testing.assert_array_equal(p[:3, 3], [1.0, 2.0, 3.0])
+    m = se3.sim3_matrix(2.0, r, np.array([1.0, 0, 0]))
+    assert m.shape == (4, 4) and m[3].tolist() == [0.0, 0.0, 0.0, 1.0]
+    out = se3.apply_sim3_to_world_from_cam(2.0, r, np.array([1.0, 0, 0]), p)
+    assert out.shape == (4, 4)
+    np.testing.assert_allclose(out[:3, 3], (m @ np.append(p[:3, 3], 1.0))[:3], atol=1e-12)
+    assert se3.rotation_angle_deg(1.0000001 * se3.axis_angle_to_matrix(np.array([np.pi, 0, 0]))) == 180.0
+
+
+def test_umeyama_recovers_scale_by_default_even_for_a_small_cloud() -> None:
+    rng = np.random.default_rng(0)
+    src = rng.normal(0, 0.1, (6, 3))  # variance far under 1
+    r = se3.axis_angle_to_matrix(np.array([0.4, -0.1, 0.7]))
+    dst = 1.7 * src @ r.T + np.array([3.0, -2.0, 0.5])
+    s, r_est, t = se3.umeyama(src, dst)
+    assert s == pytest.approx(1.7) and np.allclose(r_est, r, atol=1e-9) and np.allclose(t, [3.0, -2.0, 0.5])
+    with pytest.raises(InputError, match=r"^umeyama src/dst: expected two \(N, 3\) arrays, got \(4, 2\) and \(4, 2\)$"):
+        se3.umeyama(np.zeros((4, 2)), np.zeros((4, 2)))
