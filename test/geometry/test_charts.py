@@ -253,3 +253,115 @@ def test_decompose_full_size_shapes() -> None:
     pano = np.zeros((512, 1024, 3), dtype=np.uint8)
     out = ch.decompose(pano, 0, ch.ChartConfig(size=256))
     assert len(out) == 18 and out[0].image.shape == (256, 256, 3)
+
+
+def _bilinear_by_hand(img: np.ndarray, u: float, v: float) -> np.ndarray:
+    """Textbook bilinear with the border replicated, one sample at a time."""
+    h, w = img.shape[:2]
+    u, v = min(max(u, 0.0), w - 1.0), min(max(v, 0.0), h - 1.0)
+    x0, y0 = int(np.floor(u)), int(np.floor(v))
+    x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+    a, b = u - x0, v - y0
+    return ((1 - a) * (1 - b) * img[y0, x0] + a * (1 - b) * img[y0, x1]
+            + (1 - a) * b * img[y1, x0] + a * b * img[y1, x1])
+
+
+@pytest.mark.parametrize("shape", [(5, 7), (4, 6, 3), (1, 5), (4, 1), (1, 1, 2)])
+def test_bilinear_equals_the_textbook_rule_inside_at_and_past_the_border(shape: tuple[int, ...]) -> None:
+    img = np.random.default_rng(0).normal(size=shape)
+    h, w = shape[:2]
+    u = np.array([0.0, 0.3, w - 1.0, w - 1.5, -2.0, w + 3.0, 1.7, 0.5 * (w - 1)])
+    v = np.array([0.0, h - 1.0, 0.25, -1.0, h + 2.0, 0.6, h - 1.2, 0.5 * (h - 1)])
+    got = ch._bilinear(img, u, v)
+    want = np.array([_bilinear_by_hand(img, a, b) for a, b in zip(u, v)])
+    np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_project_dirs_with_skew_and_the_half_pixel_border() -> None:
+    # fx 2, cx 1.5: x/z = -1 lands on u = -0.5 exactly (inside), a hair further out is not
+    k = np.array([[2.0, 0.5, 1.5], [0.0, 2.0, 1.5], [0.0, 0.0, 1.0]])
+    dirs = np.array([[-1.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, -1.0, 1.0], [0.0, 1.0, 1.0], [-1.001, 0.0, 1.0],
+                     [0.0, 1.001, 1.0], [0.2, 0.4, 1.0], [0.0, 0.0, -1.0]])
+    u, v, inside = ch._project_dirs(dirs, k, np.eye(3), 4, 4)
+    x, y = dirs[:, 0] / dirs[:, 2], dirs[:, 1] / dirs[:, 2]
+    np.testing.assert_allclose(u[:7], (2.0 * x + 0.5 * y + 1.5)[:7], atol=1e-12)
+    np.testing.assert_allclose(v[:7], (2.0 * y + 1.5)[:7], atol=1e-12)
+    assert inside.tolist() == [True, True, True, True, False, False, True, False]  # borders at -0.5, w - 0.5
+
+
+def test_blend_weight_is_the_gaussian_of_the_normalised_offset() -> None:
+    # one chart, a constant image: the ERP weight at a direction is exp(-r^2 / 2 sigma^2), r measured
+    # in half-image units from the principal point
+    k = intrinsics_from_fov(90.0, 8, 8)
+    dirs = np.array([[0.0, 0.0, 1.0], [0.3, 0.0, 1.0], [0.2, -0.4, 1.0]])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    lon, lat = dir_to_lonlat(dirs)
+    h, w = 64, 128
+    cols = np.round((lon + np.pi) / (2 * np.pi) * w - 0.5).astype(int)
+    rows = np.round((np.pi / 2 - lat) / np.pi * h - 0.5).astype(int)
+    erp, wsum = ch.blend_to_erp([np.full((8, 8), 3.0)], [k], [np.eye(3)], h, w, sigma=0.4)
+    d = erp_directions(h, w)[rows, cols]  # the pixel-centre directions near the chosen ones
+    un = (k[0, 0] * d[:, 0] / d[:, 2]) / 4.0  # (u - cx) / (w / 2)
+    vn = (k[1, 1] * d[:, 1] / d[:, 2]) / 4.0
+    np.testing.assert_allclose(wsum[rows, cols], np.exp(-(un**2 + vn**2) / (2 * 0.4**2)), rtol=1e-9)
+    np.testing.assert_allclose(erp[rows, cols], 3.0, rtol=1e-6)
+    with pytest.raises(ConfigError, match=r"^config 'blend_sigma': must be > 0, got 0.0$"):
+        ch.blend_to_erp([np.ones((8, 8))], [k], [np.eye(3)], h, w, sigma=0.0)
+
+
+def test_masked_colour_blend_equals_each_channel_blended_alone() -> None:
+    rng = np.random.default_rng(1)
+    k = intrinsics_from_fov(100.0, 10, 10)
+    rots = [np.eye(3), ch.chart_rotations(ch.ChartConfig())[1]]
+    imgs = [rng.uniform(0, 1, (10, 10, 3)) for _ in rots]
+    masks = [rng.uniform(0, 1, (10, 10)) > 0.3 for _ in rots]
+    for img, m in zip(imgs, masks):
+        img[~m] = 1e6  # masked out: must never bleed in
+    colour, w3 = ch.blend_to_erp(imgs, [k, k], rots, 16, 32, masks=masks)
+    for c in range(3):
+        alone, w1 = ch.blend_to_erp([img[..., c] for img in imgs], [k, k], rots, 16, 32, masks=masks)
+        np.testing.assert_allclose(colour[..., c], alone, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(w3, w1)
+    assert colour.max() <= 1.0 + 1e-9
+
+
+def test_blend_refusals_name_the_input() -> None:
+    k, r = intrinsics_from_fov(90.0, 4, 4), np.eye(3)
+    cases = [
+        (([np.ones((4, 4))], [k, k], [r], None), r"^blend_to_erp: expected equal non-empty lists, got 1 images, 2 Ks, "
+                                                 r"1 poses, None masks$"),
+        (([np.ones((4, 4))], [k], [r, r], None), r"^blend_to_erp: .*got 1 images, 1 Ks, 2 poses, None masks$"),
+        (([np.ones((4, 4))], [k], [r], [np.ones((4, 4))] * 2), r"^blend_to_erp: .*1 poses, 2 masks$"),
+        (([np.ones((4, 4, 3)), np.ones((4, 4))], [k, k], [r, r], None),
+         r"^image 1: expected the same channel layout as image 0 \(4, 4, 3\)$"),
+        (([np.ones((4, 4, 3)), np.ones((4, 4, 2))], [k, k], [r, r], None),
+         r"^image 1: expected the same channel layout as image 0 \(4, 4, 3\)$"),
+        (([np.ones((4, 4, 3))], [k], [r], [np.ones((4, 3))]), r"^mask 0: expected shape \(4, 4\)$"),
+    ]
+    for (images, ks, rots, masks), message in cases:
+        with pytest.raises(InputError, match=message):
+            ch.blend_to_erp(images, ks, rots, 8, 16, masks=masks)
+
+
+def test_ray_depth_to_z_depth_reads_the_right_row_and_drops_invalid_depths() -> None:
+    # ERP depth 1 + row: each pinhole pixel reads the ERP row of its ray's latitude (nearest)
+    h, w = 32, 64
+    depth = np.repeat(1.0 + np.arange(h, dtype=np.float64)[:, None], w, axis=1)
+    k = intrinsics_from_fov(60.0, 9, 7)
+    z = ch.erp_ray_depth_to_pinhole_z(depth, k, np.eye(3), 7, 9)
+    rays = pixel_rays(k, 7, 9)  # z = 1 rays of the optical frame
+    lat = np.arcsin(-rays[..., 1] / np.linalg.norm(rays, axis=-1))
+    row = np.clip(np.floor((np.pi / 2 - lat) / np.pi * h - 0.5 + 0.5), 0, h - 1)
+    np.testing.assert_allclose(z, (1.0 + row) / np.linalg.norm(rays, axis=-1), rtol=1e-12)
+    bad = depth.copy()
+    bad[:, :] = 0.5
+    bad[: h // 2] = np.nan
+    bad[h // 2 + 2:] = -1.0
+    zb = ch.erp_ray_depth_to_pinhole_z(bad, k, np.eye(3), 7, 9)
+    assert np.isfinite(zb).all() and (zb >= 0).all()
+    kept = zb > 0  # the rows of 0.5 (a depth under 1 is a depth)
+    assert kept.any() and np.allclose(zb[kept], 0.5 / np.linalg.norm(rays, axis=-1)[kept])
+    with pytest.raises(InputError, match=r"^erp_ray_depth: expected an \(H, W\) array, got shape \(4, 8, 1\)$"):
+        ch.erp_ray_depth_to_pinhole_z(np.ones((4, 8, 1)), k, np.eye(3), 7, 9)
+    with pytest.raises(InputError, match=r"^erp_ray_depth: expected a 2:1 equirectangular image, got 8x8$"):
+        ch.erp_ray_depth_to_pinhole_z(np.ones((8, 8)), k, np.eye(3), 7, 9)
