@@ -327,7 +327,7 @@ def test_masked_colour_blend_equals_each_channel_blended_alone() -> None:
 
 def test_blend_refusals_name_the_input() -> None:
     k, r = intrinsics_from_fov(90.0, 4, 4), np.eye(3)
-    cases = [
+    cases: list[tuple[tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray] | None], str]] = [
         (([np.ones((4, 4))], [k, k], [r], None), r"^blend_to_erp: expected equal non-empty lists, got 1 images, 2 Ks, "
                                                  r"1 poses, None masks$"),
         (([np.ones((4, 4))], [k], [r, r], None), r"^blend_to_erp: .*got 1 images, 1 Ks, 2 poses, None masks$"),
