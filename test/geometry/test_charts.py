@@ -344,15 +344,17 @@ def test_blend_refusals_name_the_input() -> None:
 
 
 def test_ray_depth_to_z_depth_reads_the_right_row_and_drops_invalid_depths() -> None:
-    # ERP depth 1 + row: each pinhole pixel reads the ERP row of its ray's latitude (nearest)
+    # ERP depth 1 + row + col / 100: each pinhole pixel reads the ERP pixel nearest its ray
     h, w = 32, 64
-    depth = np.repeat(1.0 + np.arange(h, dtype=np.float64)[:, None], w, axis=1)
+    depth = 1.0 + np.arange(h, dtype=np.float64)[:, None] + np.arange(w, dtype=np.float64)[None, :] / 100
     k = intrinsics_from_fov(60.0, 9, 7)
     z = ch.erp_ray_depth_to_pinhole_z(depth, k, np.eye(3), 7, 9)
     rays = pixel_rays(k, 7, 9)  # z = 1 rays of the optical frame
     lat = np.arcsin(-rays[..., 1] / np.linalg.norm(rays, axis=-1))
-    row = np.clip(np.floor((np.pi / 2 - lat) / np.pi * h - 0.5 + 0.5), 0, h - 1)
-    np.testing.assert_allclose(z, (1.0 + row) / np.linalg.norm(rays, axis=-1), rtol=1e-12)
+    lon = np.arctan2(rays[..., 0], rays[..., 2])
+    row = np.clip(np.floor((np.pi / 2 - lat) / np.pi * h), 0, h - 1)  # nearest centre: floor(v + 0.5)
+    col = np.mod(np.floor((lon + np.pi) / (2 * np.pi) * w), w)
+    np.testing.assert_allclose(z, (1.0 + row + col / 100) / np.linalg.norm(rays, axis=-1), rtol=1e-12)
     bad = depth.copy()
     bad[:, :] = 0.5
     bad[: h // 2] = np.nan
