@@ -65,7 +65,9 @@ def test_largest_component_wins_whichever_panorama_anchors_it() -> None:
     edges = [e for e in _true_edges(rots) if e.i >= 2 and e.j >= 2] + [_edge(0, 1, rots[1].T @ rots[0], 20)]
     reg = rg.register(5, edges, 3.0, {(0, 2): "only 3 matches (< min_matches 20)"})
     assert reg.registered == [2, 3, 4]
-    assert set(reg.dropped) == {0, 1} and "smaller" in reg.dropped[0]
+    assert set(reg.dropped) == {0, 1}
+    assert reg.dropped[0] == ("linked only to panoramas [0, 1], a group smaller than the registered panoramas "
+                              "[2, 3, 4]; the two groups share no consistent pair")
     assert rg.rotation_angle_deg(reg.rotations[2]) < 1e-9  # its lowest index is the world frame
 
 
@@ -217,6 +219,8 @@ def test_a_lone_panorama_says_why_its_pairs_failed() -> None:
     assert reg.registered == [0, 1]
     assert reg.dropped[2] == "no consistent pair with any other panorama - (1, 2): only 4 matches (< min_matches 20)"
     assert rg.register(3, edges, 3.0, {}).dropped[2] == "no consistent pair with any other panorama"
+    two = rg.register(3, edges, 3.0, {(0, 2): "only 3 matches", (1, 2): "only 4 matches"}).dropped[2]
+    assert two == "no consistent pair with any other panorama - (0, 2): only 3 matches; (1, 2): only 4 matches"
 
 
 def _report(why: list[str], features: list[int] | None = None) -> dict:
@@ -225,16 +229,32 @@ def _report(why: list[str], features: list[int] | None = None) -> dict:
             "pairs": [{"i": 0, "j": k + 1, "rejected": w} for k, w in enumerate(why)]}
 
 
+AMBIGUOUS = ("the pair models are ambiguous (repetitive texture, or too little overlap for the features): "
+             "panoramas taken closer together, or more of them between these")
+FEW_MATCHES = ("more features and a looser ratio test: --set prior.classical.feature_budget=8000 "
+               "--set prior.classical.ratio_test=0.9, or panoramas taken closer together")
+FEW_INLIERS = "a looser inlier threshold: --set prior.classical.inlier_threshold_px=2.5 (or min_inliers lower)"
+DISAGREE = ("the pair models disagree: a moving object or a repeated pattern? try "
+            "--set prior.classical.loop_tolerance_deg=5, or mask the capture rig (prior.mask.nadir_deg)")
+GENERAL = "panoramas with more overlap (closer together), or more of them"
+
+
 @pytest.mark.parametrize("why, fix", [
-    (["only 4 matches (< min_matches 20)"], "feature_budget"),
-    (["ambiguous: 3 candidate models disagree", "not reproduced by guided matching"], "closer together"),
-    (["37 inliers (< min_inliers 40)"], "inlier_threshold_px"),
-    (["loop check: breaks 2 rotation loop(s)"], "loop_tolerance_deg"),
-    (["rotation averaging: 9.0 deg from the averaged rotations"], "loop_tolerance_deg"),
-    (["something else"], "more overlap"),
+    (["only 4 matches (< min_matches 20)"], FEW_MATCHES),
+    (["ambiguous: 3 candidate models disagree"], AMBIGUOUS),
+    (["not reproduced by guided matching"], AMBIGUOUS),
+    (["ambiguous: two models", "only 3 matches", "something else"], AMBIGUOUS),  # 1 of 3 >= 3 // 2
+    (["ambiguous: two models", "only 3 matches", "only 2 matches", "only 1 matches"], FEW_MATCHES),  # 1 < 4 // 2
+    (["only 3 matches", "only 2 matches"] + ["something else"] * 3, FEW_MATCHES),  # 2 of 5 >= 5 // 2
+    (["only 3 matches", "only 2 matches"] + ["something else"] * 4, GENERAL),  # 2 of 6 < 3
+    (["37 inliers (< min_inliers 40)"], FEW_INLIERS),
+    (["120 matches, 37 inliers (< min_inliers 40)"], FEW_INLIERS),  # matches counted, inliers short
+    (["loop check: breaks 2 rotation loop(s)"], DISAGREE),
+    (["rotation averaging: 9.0 deg from the averaged rotations"], DISAGREE),
+    (["something else"], GENERAL),
 ])
 def test_first_thing_to_try_follows_why_the_pairs_failed(why: list[str], fix: str) -> None:
-    assert fix in rg.first_thing_to_try(_report(why))
+    assert rg.first_thing_to_try(_report(why)) == fix
 
 
 def test_first_thing_to_try_names_panoramas_with_few_features_first() -> None:
