@@ -149,6 +149,8 @@ def test_loop_errors_measure_each_full_triplet() -> None:
                                                               "than 3 deg and closes 0")
     assert {tuple(lp["panoramas"]): lp["ok"] for lp in loops} == {(0, 1, 2): False, (0, 1, 3): True,
                                                                    (0, 2, 3): False, (1, 2, 3): True}
+    assert {tuple(lp["panoramas"]): round(lp["error_deg"], 6) for lp in loops if not lp["ok"]} == {
+        (0, 1, 2): 7.0, (0, 2, 3): 7.0}
     assert [(e.i, e.j) for e in kept] == [(0, 1), (0, 3), (1, 2), (1, 3), (2, 3)]
 
 
@@ -187,6 +189,9 @@ def test_average_rotations_outvote_one_wrong_pair() -> None:
     assert rg.rotation_angle_deg(two[3]) < 1e-4 and rg.rotation_angle_deg(two[5].T @ rots[2] @ rots[1].T) < 1e-4
     chain = rg.average_rotations([0, 1, 2], [_edge(1, 2, rots[2].T @ rots[1]), _edge(0, 1, rots[1].T @ rots[0])])
     assert rg.rotation_angle_deg(chain[2].T @ rots[2]) < 1e-4
+    # the tree also grows backwards along a pair (i, j) whose j is placed first
+    fork = rg.average_rotations([0, 1, 2], [_edge(1, 2, rots[2].T @ rots[1], 90), _edge(0, 2, rots[2].T @ rots[0], 10)])
+    assert rg.rotation_angle_deg(fork[1].T @ rots[1]) < 1e-4 and rg.rotation_angle_deg(fork[2].T @ rots[2]) < 1e-4
     back = rg.average_rotations([0, 1], [_edge(0, 1, rots[1].T @ rots[0])])
     assert rg.rotation_angle_deg(back[1].T @ rots[1]) < 1e-4
 
