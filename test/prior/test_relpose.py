@@ -106,7 +106,7 @@ def test_epipolar_inliers_at_a_known_angular_error(thr_deg: float) -> None:
 def test_decompose_and_triangulate() -> None:
     f_i, f_j, r, t = pair_data(np.array([0.4, 0.1, -0.2]), noise_deg=0.0)
     r_d, t_d = rp.decompose_essential(rp.skew(t) @ r, f_i, f_j)
-    assert rotation_error_deg(r_d, r) < 1e-4
+    np.testing.assert_allclose(r_d, r, atol=1e-6)  # the matrix itself: a trace-based angle misses non-rotations
     np.testing.assert_allclose(t_d, t / np.linalg.norm(t), atol=1e-8)
     x = room_points(500, 0)
     d_i, d_j = rp.triangulate_depths(f_i, f_j, r, t)
@@ -123,6 +123,155 @@ def test_estimate_pair_translation_is_essential() -> None:
     assert pose.inliers[:100].mean() < 0.1 and pose.residual_deg < P.threshold_deg
 
 
+def test_needed_iterations_follow_the_textbook_formula() -> None:
+    # n = log(1 - confidence) / log(1 - w^s): the draws that give one all-inlier minimal set
+    for frac, sample, conf in ((0.5, 8, 0.999), (0.3, 2, 0.99), (0.9, 5, 0.999)):
+        want = int(np.ceil(np.log(1 - conf) / np.log(1 - frac ** sample)))
+        assert rp._needed_iterations(frac, sample, 10**9, conf) == want
+    assert rp._needed_iterations(0.5, 8, 10**9) == int(np.ceil(np.log(1e-3) / np.log(1 - 0.5 ** 8)))  # default 0.999
+    assert rp._needed_iterations(0.5, 8, 100, 0.999) == 100  # capped
+    assert rp._needed_iterations(0.0, 8, 77, 0.999) == 77  # no inlier yet: the cap
+    assert rp._needed_iterations(1.0, 8, 77, 0.999) == 1  # all inliers: one draw suffices
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_decompose_when_the_points_are_nearer_than_one_baseline(seed: int) -> None:
+    # Cheirality counts depths > 0, whatever the unit: points 0.2-0.5 from camera i, camera j 2 away.
+    rng = np.random.default_rng(seed)
+    x = _unit(rng.normal(size=(60, 3))) * rng.uniform(0.2, 0.5, (60, 1))
+    world_from_j = make_pose(axis_angle_to_matrix(rng.normal(0, 0.6, 3)), 2.0 * _unit(rng.normal(size=3)))
+    j_from_i = np.linalg.inv(world_from_j)
+    r, t = j_from_i[:3, :3], j_from_i[:3, 3]
+    f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j)
+    r_d, t_d = rp.decompose_essential(rp.skew(t) @ r, f_i, f_j)
+    np.testing.assert_allclose(r_d, r, atol=1e-6)
+    np.testing.assert_allclose(t_d, t / np.linalg.norm(t), atol=1e-8)
+    # one correspondence: the one candidate of four that puts it in front of both cameras
+    r_1, t_1 = rp.decompose_essential(rp.skew(t) @ r, f_i[:1], f_j[:1])
+    d_i, d_j = rp.triangulate_depths(f_i[:1], f_j[:1], r_1, t_1)
+    assert d_i[0] > 0 and d_j[0] > 0 and r_1.shape == (3, 3)
+
+
+def _epipolar_angles_deg(r: np.ndarray, t: np.ndarray, f_i: np.ndarray, f_j: np.ndarray) -> np.ndarray:
+    """Textbook symmetric epipolar error, written here: the mean of the angles of f_j to the plane
+    span(t, R f_i) and of f_i to the plane span(R^T t, R^T f_j) (deg)."""
+    n_j = np.cross(t, f_i @ r.T)
+    n_i = np.cross(r.T @ t, f_j @ r)
+    a_j = np.arcsin(np.abs(np.sum(n_j * f_j, 1)) / np.linalg.norm(n_j, axis=1))
+    a_i = np.arcsin(np.abs(np.sum(n_i * f_i, 1)) / np.linalg.norm(n_i, axis=1))
+    return np.degrees(0.5 * (a_i + a_j))
+
+
+def test_essential_pose_reports_its_own_residual_parallax_and_counts() -> None:
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), outliers=100)
+    pose = rp.estimate_pair(f_i, f_j, P)
+    assert pose.model is rp.PairModel.ESSENTIAL
+    assert pose.num_essential_inliers == int(pose.inliers.sum()) > 350
+    assert np.linalg.norm(pose.t) == pytest.approx(1.0, abs=1e-12)  # a unit direction
+    err = _epipolar_angles_deg(pose.R, pose.t, f_i[pose.inliers], f_j[pose.inliers])
+    assert pose.residual_deg == pytest.approx(float(np.median(err)), rel=1e-6)
+    assert err.max() < P.threshold_deg
+    # parallax: median angle between R f_i and f_j over the true correspondences (R fitted, so loose)
+    true_parallax = float(np.median(rp.angle_deg(f_i[100:] @ r.T, f_j[100:])))
+    assert pose.parallax_deg == pytest.approx(true_parallax, rel=0.15)
+    r_rot, in_rot = rp.ransac_rotation(f_i, f_j, P)  # the rotation model it was compared with
+    assert pose.num_rotation_inliers == int(in_rot.sum()) < 0.5 * pose.num_essential_inliers
+
+
+def test_essential_inliers_nearer_than_one_baseline_are_kept() -> None:
+    # half the points 0.3-0.5 from camera i (under one baseline of 0.8), half on the room's walls:
+    # the re-thresholding keeps every point in front of both cameras, whatever its depth
+    rng = np.random.default_rng(3)
+    near = _unit(rng.normal(size=(150, 3))) * rng.uniform(0.3, 0.5, (150, 1))
+    x = np.concatenate([near, room_points(150, 3)])
+    world_from_j = make_pose(axis_angle_to_matrix(np.array([0.05, 0.4, 0.0])), np.array([0.7, 0.1, 0.37]))
+    f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j, 0.02, 3)
+    j_from_i = np.linalg.inv(world_from_j).astype(np.float64)
+    pose = rp.estimate_pair(f_i, f_j, P)
+    assert pose.model is rp.PairModel.ESSENTIAL and rotation_error_deg(pose.R, j_from_i[:3, :3]) < 0.1
+    d_i, _ = rp.triangulate_depths(f_i, f_j, pose.R, pose.t)
+    assert (d_i[:150] < 1).mean() > 0.9  # the near half is under one baseline
+    assert pose.inliers[:150].mean() > 0.9 and pose.inliers[150:].mean() > 0.9
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_too_few_matches_give_a_rotation_with_its_residual(n: int) -> None:
+    f_i, f_j, r, _ = pair_data(np.zeros(3), noise_deg=0.05)
+    pose = rp.estimate_pair(f_i[:n], f_j[:n], P)
+    assert pose.model is rp.PairModel.ROTATION and pose.num_essential_inliers == 0
+    np.testing.assert_array_equal(pose.t, np.zeros(3))
+    assert pose.parallax_deg == 0.0 and pose.inliers.dtype == bool  # no essential inliers: no parallax measured
+    if n == 1:  # no rotation can be fitted on one bearing: the identity, no inlier, no residual
+        np.testing.assert_array_equal(pose.R, np.eye(3))
+        assert not pose.inliers.any() and np.isnan(pose.residual_deg) and pose.num_rotation_inliers == 0
+        return
+    assert pose.num_rotation_inliers == int(pose.inliers.sum()) == n
+    want = float(np.median(rp.angle_deg(f_i[:n] @ pose.R.T, f_j[:n])))
+    assert pose.residual_deg == pytest.approx(want, rel=1e-9) and 0 < pose.residual_deg < P.threshold_deg
+    assert rotation_error_deg(pose.R, r) < 0.2
+
+
+def test_refinement_is_robust_to_a_few_outliers() -> None:
+    # 20 of 400 bearings wrong: the soft-L1 refinement from the true pose stays on it
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), outliers=20)
+    r_x, t_x = rp.refine_relpose(r, t, f_i, f_j, 0.3)
+    assert rotation_error_deg(r_x, r) < 0.1 and rp.angle_deg(t_x, t / np.linalg.norm(t)) < 0.5  # least squares: 0.75, 2.9
+    assert np.linalg.norm(t_x) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_eight_matches_suffice_for_an_essential_model() -> None:
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), noise_deg=0.0)
+    pose = rp.estimate_pair(f_i[:8], f_j[:8], P)
+    assert pose.model is rp.PairModel.ESSENTIAL and rotation_error_deg(pose.R, r) < 1e-3
+    assert rp.angle_deg(pose.t, t / np.linalg.norm(t)) < 1e-2
+
+
+def test_rotation_ransac_finds_ten_percent_inliers() -> None:
+    # 50 true correspondences among 500: one all-inlier pair in ~690 draws, within the cap of 1000
+    f_i, f_j, r, _ = pair_data(np.zeros(3), outliers=450)
+    r_est, inl = rp.ransac_rotation(f_i, f_j, rp.RansacParams(threshold_deg=0.3, iterations=20000, seed=0))
+    assert rotation_error_deg(r_est, r) < 0.05 and inl[450:].all() and inl[:450].mean() < 0.01
+
+
+def test_weighted_kabsch_ignores_zero_weights() -> None:
+    r = axis_angle_to_matrix(np.array([0.3, -0.2, 0.9]))
+    src = _unit(np.random.default_rng(0).normal(size=(20, 3)))
+    dst = src @ r.T
+    dst[:5] = _unit(np.random.default_rng(1).normal(size=(5, 3)))  # corrupted, weight 0
+    w = np.array([0.0] * 5 + [1.0] * 15)
+    np.testing.assert_allclose(rp.kabsch_rotation(src, dst, w), r, atol=1e-12)
+    assert rotation_error_deg(rp.kabsch_rotation(src, dst), r) > 1.0  # unweighted, they pull it off
+
+
+def test_small_parallax_gives_the_rotation_of_the_essential_inliers() -> None:
+    # a 3 cm baseline: 0.6 deg of parallax, more than the 0.3 deg rotation threshold keeps but under
+    # min_parallax: a rotation, fitted on the essential inliers (all the true correspondences)
+    f_i, f_j, r, _ = pair_data(np.array([0.03, 0.0, 0.0]), outliers=100)
+    pose = rp.estimate_pair(f_i, f_j, P)
+    _, in_rot = rp.ransac_rotation(f_i, f_j, P)
+    assert pose.model is rp.PairModel.ROTATION and np.all(pose.t == 0)
+    assert pose.inliers[100:].all() and pose.inliers[:100].mean() < 0.05 and in_rot.sum() < 0.5 * 400
+    assert pose.num_rotation_inliers == pose.num_essential_inliers == int(pose.inliers.sum())
+    assert 0.3 < pose.parallax_deg < P.min_parallax_deg and rotation_error_deg(pose.R, r) < 0.1
+    want = float(np.median(rp.angle_deg(f_i[pose.inliers] @ pose.R.T, f_j[pose.inliers])))
+    assert pose.residual_deg == pytest.approx(want, rel=1e-9)
+
+
+def test_a_hint_lets_a_short_ransac_find_the_model() -> None:
+    # 60 % outliers: one chunk of 8-point draws (iterations=128) holds an all-inlier sample with
+    # ~8 % probability, so alone it fails; started from a hint's inliers it finds the pose.
+    f_i, f_j, r, t = pair_data(np.array([0.5, 0.05, 0.3]), outliers=300)
+    p = rp.RansacParams(threshold_deg=0.3, iterations=128, seed=0)
+    alone = rp.estimate_pair(f_i, f_j, p)
+    assert rotation_error_deg(alone.R, r) > 1.0 or alone.inliers[300:].mean() < 0.5
+    hint = rp.PairPose(rp.PairModel.ESSENTIAL, r, t / np.linalg.norm(t), np.ones(1, bool), 0.0, 5.0, 0, 1)
+    pose = rp.estimate_pair(f_i, f_j, p, hint=hint)
+    assert pose.model is rp.PairModel.ESSENTIAL and rotation_error_deg(pose.R, r) < 0.05
+    assert pose.inliers[300:].mean() > 0.95 and pose.inliers[:300].mean() < 0.02
+    rot_hint = rp.PairPose(rp.PairModel.ROTATION, r, np.zeros(3), np.ones(1, bool), 0.0, 0.0, 1, 0)
+    assert rp._hint_init(rot_hint, f_i, f_j, p)[0] is None  # a rotation hint has no epipolar inliers to give
+
+
 @pytest.mark.parametrize("baseline", [0.0, 0.005])
 def test_estimate_pair_rotation_never_invents_translation(baseline: float) -> None:
     f_i, f_j, r, _ = pair_data(np.array([baseline, 0.0, 0.0]), outliers=100)
@@ -130,6 +279,8 @@ def test_estimate_pair_rotation_never_invents_translation(baseline: float) -> No
     assert pose.model is rp.PairModel.ROTATION
     np.testing.assert_array_equal(pose.t, np.zeros(3))
     assert rotation_error_deg(pose.R, r) < 0.1
+    assert 0.0 <= pose.parallax_deg < 0.5 * P.min_parallax_deg  # measured, not a placeholder
+    assert pose.num_rotation_inliers == int(pose.inliers.sum()) >= 0.9 * pose.num_essential_inliers > 300
 
 
 def test_identical_bearings_are_identity_rotation() -> None:
@@ -180,42 +331,7 @@ def test_rotation_edges_pin_centres_together() -> None:
     assert rp.connected_to_first(3, [(0, 1)]).tolist() == [True, True, False]
 
 
-# ------------------------------------------------------------ upright model, guided matching
-
-def level_pair(yaw: float, t: np.ndarray, tilt: float = 0.0, outliers: int = 0, seed: int = 0):
-    from panoimager_ros.prior.upright import yaw_matrix
-
-    x = room_points(400, seed)
-    r_world_j = yaw_matrix(yaw) @ axis_angle_to_matrix([tilt, 0.0, 0.0])
-    world_from_j = make_pose(r_world_j, t)
-    f_i, f_j = bearings(x, np.eye(4)), bearings(x, world_from_j, 0.02, seed)
-    if outliers:
-        f_j[:outliers] = _unit(np.random.default_rng(seed + 5).normal(size=(outliers, 3)))
-    j_from_i = np.linalg.inv(world_from_j)
-    return f_i, f_j, j_from_i[:3, :3], j_from_i[:3, 3]
-
-
-def test_upright_five_point_is_exact_on_level_cameras() -> None:
-    from panoimager_ros.prior.upright import upright_essential, yaw_of
-
-    f_i, f_j, r, t = level_pair(0.8, np.array([0.9, 0.1, -0.4]))
-    f_i, f_j = f_i[:5], bearings(room_points(400, 0)[:5], np.linalg.inv(make_pose(r, t)))
-    e = upright_essential(f_i, f_j)
-    truth = rp.skew(t) @ r
-    assert abs(np.sum(e * truth)) / (np.linalg.norm(e) * np.linalg.norm(truth)) == pytest.approx(1.0, abs=1e-6)
-    assert yaw_of(r) == pytest.approx(-0.8, abs=1e-9)
-
-
-@pytest.mark.parametrize("tilt, want_upright", [(0.0, True), (0.15, False)])
-def test_model_selection_between_upright_and_general(tilt: float, want_upright: bool) -> None:
-    f_i, f_j, r, t = level_pair(0.6, np.array([1.0, 0.05, 0.5]), tilt=tilt, outliers=200)
-    p = rp.RansacParams(threshold_deg=0.3, iterations=20000, seed=0, upright=True)
-    pose = rp.estimate_pair(f_i, f_j, p)
-    assert pose.model is rp.PairModel.ESSENTIAL and pose.upright is want_upright
-    assert rotation_error_deg(pose.R, r) < 0.2
-    assert rp.angle_deg(pose.t, t / np.linalg.norm(t)) < 1.0
-    assert pose.inliers[200:].mean() > 0.95 and pose.inliers[:200].mean() < 0.1
-
+# ------------------------------------------------------------ guided matching
 
 def test_guided_matching_finds_what_the_ratio_test_rejects() -> None:
     from panoimager_ros.prior.features import Detector, PanoFeatures
