@@ -69,10 +69,10 @@ def blend_config(folder: Path) -> Any:
         saved = json.loads(report.read_text())["config"]["output"].get("photo_blend", {}) if report.is_file() else {}
         known = {k: v for k, v in saved.items() if k in PhotoBlendConfig.__dataclass_fields__}
         return PhotoBlendConfig(**known)
+    except ConfigError as exc:  # a ValueError too: caught first
+        raise InputError(str(report), f"expected valid output.photo_blend settings ({exc})") from exc
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise InputError(str(report), f"expected a panoimager report.json with a config ({exc})") from exc
-    except ConfigError as exc:
-        raise InputError(str(report), f"expected valid output.photo_blend settings ({exc})") from exc
 
 
 def photo_renderer(folder: Path, model: Any, blend: Blend) -> tuple[RenderFn, str]:

@@ -39,7 +39,8 @@ def test_folder_reading_sorted_with_index_stamps(tmp_path, pano) -> None:
     ("missing", "nope: path does not exist"), ("no_image_topic", "bag1: bag has no image topic"),
     ("named_missing", "^topic /other: not in bag"), ("encoding", "bag1: no image topic carries 2:1 .*encoding 'yuv422'"),
     ("non_erp", r"^/cam frame at 1\.000s: expected a 2:1"), ("truncated", "bag1: could not open as a rosbag2 bag"),
-    ("empty_folder", "empty: folder holds no"),
+    ("empty_folder", "empty: folder holds no"), ("tiny", r"^/cam frame at 1\.000s: expected a panorama of at least 64x32"),
+    ("undecodable", r"broken\.jpg: could not decode the image"), ("not_an_image", "^topic /slam/status: has type std_msgs"),
 ])
 def test_bad_inputs_name_the_input(case, match, tmp_path, make_bag, pano) -> None:
     topic = None
@@ -59,6 +60,14 @@ def test_bad_inputs_name_the_input(case, match, tmp_path, make_bag, pano) -> Non
         mcap = next(good.glob("*.mcap"))
         mcap.write_bytes(mcap.read_bytes()[: 200])
         path = good
+    elif case == "tiny":  # 2:1 but below MIN_PANO_HEIGHT
+        path, topic = make_bag([np.zeros((16, 32, 3), np.uint8)], topic="/cam"), "/cam"
+    elif case == "undecodable":
+        path = tmp_path / "photos"
+        path.mkdir()
+        (path / "broken.jpg").write_bytes(b"not a jpeg")
+    elif case == "not_an_image":
+        path, topic = make_bag([pano(1)], strings=["OK"]), "/slam/status"
     else:
         path = tmp_path / "empty"
         path.mkdir()

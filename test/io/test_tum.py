@@ -53,6 +53,13 @@ def test_malformed_lines_raise(tmp_path: Path, line: str) -> None:
         read_tum(p)
 
 
+def test_an_unknown_camera_frame_header_is_named(tmp_path: Path) -> None:
+    p = tmp_path / "frame.tum"
+    p.write_text("# camera_frame: sideways\n0 0 0 0 0 0 0 1\n")
+    with pytest.raises(InputError, match="expected camera_frame optical or body_rep103, got 'sideways'"):
+        read_tum(p)
+
+
 def test_bad_inputs_raise(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"^TUM file .*missing\.tum: expected a readable text file"):
         read_tum(tmp_path / "missing.tum")
