@@ -83,8 +83,10 @@ def photo_renderer(folder: Path, model: Any, blend: Blend) -> tuple[RenderFn, st
     draw = gaussian_draw(model)
     if blend is Blend.GAUSSIAN:
         return draw, "the Gaussians"
-    _stamps, poses = read_tum(folder / "poses.tum")
-    photos = read_inputs(folder, len(poses))
+    photos = None
+    if (folder / INPUTS).is_dir():  # poses.tum is read only when there are photos to place
+        _stamps, poses = read_tum(folder / "poses.tum")
+        photos = read_inputs(folder, len(poses))
     if photos is None:
         if blend is Blend.PHOTOS:
             raise InputError(f"{folder}/{INPUTS}", "expected the photos of the refinement (written when "

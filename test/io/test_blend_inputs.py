@@ -116,9 +116,8 @@ def test_photo_renderer_gives_back_the_photo_at_its_capture(tmp_path: Path) -> N
 
 def test_auto_and_gaussian_draw_the_gaussians_and_photos_needs_inputs(tmp_path: Path) -> None:
     model = _shell(500)
-    folder = tmp_path / "bare"
+    folder = tmp_path / "bare"  # no inputs/ and no poses.tum (an output of Gaussians alone): nothing else is read
     folder.mkdir()
-    write_tum(folder / "poses.tum", [0.0, 1.0], _poses())
     plain, _ = gaussian_draw(model)(_poses()[0], H)
     for blend in (bi.Blend.AUTO, bi.Blend.GAUSSIAN):
         render, note = bi.photo_renderer(folder, model, blend)
