@@ -11,6 +11,7 @@ Gaussians smear, for views far from any capture. ROS-free; numpy.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ from panoimager_ros.geometry.erp import erp_directions
 from panoimager_ros.prior.layout_planes import LayoutPlane, LayoutPlanes, PlaneSide, scan_up
 from panoimager_ros.prior.layout_walls import WallFacet, WallFacets, sector_axes
 
-MIN_SLOPE = 1e-3  # rays flatter than this (sine of the elevation) never meet the floor or the ceiling
+MIN_ELEVATION_DEG = math.degrees(math.asin(1e-3))  # rays flatter than this never meet the floor or the ceiling
 
 
 @dataclass(eq=False)  # holds arrays: == is identity
@@ -47,16 +48,9 @@ class LayoutRoom:
         pose = np.asarray(world_from_cam, np.float64)
         if pose.shape != (4, 4):
             raise InputError("world_from_cam", f"expected a (4, 4) pose, got shape {pose.shape}")
-        dirs = erp_directions(height, 2 * height) @ pose[:3, :3].T  # (h, 2h, 3) world
-        best = np.full(dirs.shape[:2], np.inf)
-        up = self.planes.up
-        el = dirs @ up
-        for plane in self.planes.accepted():
-            offset = float(up @ self.planes.centre) + plane.side.sign * float(plane.distance or 0.0) \
-                - float(up @ pose[:3, 3])
-            toward = plane.side.sign * el > MIN_SLOPE
-            t = offset / np.where(toward, el, 1.0)
-            best = np.where(toward & (t > 0) & (t < best), t, best)
+        caps = self.planes.depth_maps([pose], height, MIN_ELEVATION_DEG)[0]  # the floor below, the ceiling above
+        best = np.where(caps > 0, caps, np.inf)
+        dirs = erp_directions(height, 2 * height).astype(np.float64) @ pose[:3, :3].T  # (h, 2h, 3) world
         t_wall, met = self.walls.ray_depth(pose[:3, 3], dirs.reshape(-1, 3))
         t_wall, met = t_wall.reshape(best.shape), met.reshape(best.shape)
         best = np.where(met & (t_wall < best), t_wall, best)

@@ -193,10 +193,11 @@ class PhotoBlendRenderer:
         if (height, room) not in self._sources:
             import cv2
 
+            other = self._sources.get((height, not room))  # the photos at this height, resized once
             out = []
-            for img, pose in self.photos:
-                sized = img if img.shape[0] == height else cv2.resize(img, (2 * height, height),
-                                                                       interpolation=cv2.INTER_AREA)
+            for k, (img, pose) in enumerate(self.photos):
+                sized = other[k].image if other is not None else img if img.shape[0] == height else cv2.resize(
+                    img, (2 * height, height), interpolation=cv2.INTER_AREA)
                 depth = self.room.ray_depth(pose, height) if room and self.room is not None \
                     else np.asarray(self.draw(pose, height)[1], np.float64)
                 out.append(SourcePhoto(sized, depth, pose))
