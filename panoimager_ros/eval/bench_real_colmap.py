@@ -110,20 +110,26 @@ def row(name: str, method: str, est: list[np.ndarray | None], panos: list[Panora
 
 
 def timing(data: Path, height: int, chart_size: int) -> None:
-    """CPU (``time.process_time``) and wall time of the prior on the first 4 panoramas of each set."""
+    """CPU (``time.process_time``) and wall time of the prior on the first 4 panoramas of each set, with SIFT
+    alone and with the learned fallback (``matcher`` sift, then auto: the fallback's cost where it runs).
+    """
     import os
+
+    from panoimager_ros.prior.classical_config import Matcher
 
     for which, folder in (("zind", ZIND_DIR), ("chester", CHESTER_DIR)):
         if not (data / folder).is_dir():
             print(f"- {which}: skipped")
             continue
         panos = load_set(data / folder, which, height)[:4]
-        c0, w0 = time.process_time(), time.perf_counter()
-        run = run_prior(panos, chart_size, ClassicalConfig())
-        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-        reg = run.result.diagnostics.extra["registration"]["registered"]
-        print(f"- {which}: 4 panoramas, registered {reg}, prior CPU {cpu:.1f} s, wall {wall:.1f} s, "
-              f"load {os.getloadavg()[0]:.1f}")
+        for matcher in (Matcher.SIFT, Matcher.AUTO):
+            c0, w0 = time.process_time(), time.perf_counter()
+            run = run_prior(panos, chart_size, ClassicalConfig(matcher=matcher))
+            cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+            reg = run.result.diagnostics.extra["registration"]["registered"]
+            print(f"- {which} {panos[0].image.shape[1]}x{panos[0].image.shape[0]}, matcher {matcher.value}: "
+                  f"4 panoramas, registered {reg}, prior CPU {cpu:.1f} s, wall {wall:.1f} s, "
+                  f"load {os.getloadavg()[0]:.1f}")
 
 
 def seed_spread(runs: list[list[np.ndarray | None]]) -> float | None:
