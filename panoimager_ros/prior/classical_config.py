@@ -43,6 +43,9 @@ class LearnedConfig:
     min_cells: int = 10  # inliers must cover this many cells of cell_deg in both panoramas
     cell_deg: float = 15.0  # cell size (deg) of the spread test
     max_tilt_deg: float = 3.0  # the pair rotation may tilt the vertical by at most this (deg)
+    min_parallax_deg: float = 6.0  # an essential model needs this median parallax (deg; 0: no floor): below it the
+    #   rotation and the side of the translation trade off at threshold_deg (ZInD 4-6: 2.7 deg, 4.5 deg of yaw off
+    #   and the translation reversed, at 5x chance); the right ones reach 7.7-33 deg
 
     def __post_init__(self) -> None:
         for key in ("max_keypoints", "face_px", "ransac_iterations", "min_inliers", "min_cells"):
@@ -51,6 +54,8 @@ class LearnedConfig:
         for key in ("threshold_deg", "chance_ratio", "cell_deg", "max_tilt_deg"):
             if not float(getattr(self, key)) > 0.0:
                 raise ConfigError(f"classical.learned.{key}", f"must be > 0, got {getattr(self, key)}")
+        if not float(self.min_parallax_deg) >= 0.0:
+            raise ConfigError("classical.learned.min_parallax_deg", f"must be >= 0, got {self.min_parallax_deg}")
         if int(self.chance_shuffles) < 1:
             raise ConfigError("classical.learned.chance_shuffles", f"must be >= 1, got {self.chance_shuffles}")
 

@@ -11,6 +11,9 @@ every test of :class:`LearnedConfig`:
   (:func:`.relpose.estimate_pair`, ``threshold_deg``);
 * at least ``chance_ratio`` times the chance level: the most inliers the same fit finds on the
   same matches with panorama j's side shuffled (``chance_shuffles`` shuffles);
+* an essential model with a median parallax of at least ``min_parallax_deg``: with less, a yaw
+  error trades off against the translation at the inlier threshold, and the model may place the
+  panorama on the wrong side of its partner (a rotation model needs no parallax);
 * inliers spread over at least ``min_cells`` cells of ``cell_deg`` (azimuth x elevation) in both
   panoramas (a repeated object in one face pair covers few);
 * a relative rotation that tilts the vertical by at most ``max_tilt_deg`` (level panoramas).
@@ -75,6 +78,9 @@ def judge(pose: rp.PairPose, ba: np.ndarray, bb: np.ndarray, chance: int, lc: Le
         return f"only {k} inliers (< learned.min_inliers {lc.min_inliers})"
     if k < lc.chance_ratio * max(chance, 1):
         return f"{k} inliers, only {k / max(chance, 1):.1f}x the chance level {chance} (< {lc.chance_ratio:g}x)"
+    if pose.model is rp.PairModel.ESSENTIAL and pose.parallax_deg < lc.min_parallax_deg:
+        return (f"median parallax {pose.parallax_deg:.1f} deg (< learned.min_parallax_deg {lc.min_parallax_deg:g}): "
+                "the rotation and the translation's side are not separable")
     ca, cb = cells_covered(ba[pose.inliers], lc.cell_deg), cells_covered(bb[pose.inliers], lc.cell_deg)
     if min(ca, cb) < lc.min_cells:
         return (f"inliers cover {ca} and {cb} cells of {lc.cell_deg:g} deg (< learned.min_cells {lc.min_cells}): "

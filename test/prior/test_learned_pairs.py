@@ -70,6 +70,26 @@ def test_the_spread_and_tilt_rules() -> None:
     assert "tilts" in (lp.judge(tilted, b, b, 20, lc) or "")
 
 
+def test_an_essential_model_needs_the_parallax_floor_and_a_rotation_model_none() -> None:
+    """ZInD 4-6 without 5: a learned essential model at 2.7 deg of parallax, 5x chance, 4.5 deg of yaw off and
+    its translation reversed. Below learned.min_parallax_deg it is not used; at the floor it is; a rotation
+    model (no parallax by definition) is judged without it."""
+    b = _sphere(400, 0)
+    lc = lp.LearnedConfig()
+    t = np.array([1.0, 0.0, 0.0])
+
+    def essential(parallax: float) -> PairPose:
+        return PairPose(PairModel.ESSENTIAL, _yaw(30.0), t, np.ones(400, bool), 0.1, parallax, 0, 400, True)
+
+    assert "parallax 2.7 deg (< learned.min_parallax_deg 6)" in (lp.judge(essential(2.7), b, b, 20, lc) or "")
+    assert lp.judge(essential(lc.min_parallax_deg), b, b, 20, lc) is None
+    assert lp.judge(essential(2.7), b, b, 20, lp.LearnedConfig(min_parallax_deg=0.0)) is None
+    rotation = PairPose(PairModel.ROTATION, _yaw(30.0), np.zeros(3), np.ones(400, bool), 0.1, 0.0, 400, 0)
+    assert lp.judge(rotation, b, b, 20, lc) is None
+    with pytest.raises(ConfigError, match="min_parallax_deg"):
+        lp.LearnedConfig(min_parallax_deg=-1.0)
+
+
 def test_chance_level_of_unrelated_bearings_is_low_and_of_a_rotation_is_low_too() -> None:
     """Shuffling breaks the correspondences: the chance fit keeps few of 300 exact rotation matches."""
     a = _sphere(300, 2)

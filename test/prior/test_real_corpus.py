@@ -85,21 +85,41 @@ def _photos(root: Path, pattern: str, height: int | None = LOAD_HEIGHT) -> list[
     return [Panorama(load_erp(f, height if height is not None else 1 << 20), index=k) for k, f in enumerate(files)]
 
 
-def test_zind_living_registers_every_photo_within_a_degree() -> None:
-    """5 of 5 registered, every relative rotation within 1 deg of ZInD's annotated yaw (today: max 0.6 deg)."""
+def _zind(leave_out: str | None = None) -> list[Panorama]:
+    """zind_living's photos with their annotated poses, ``leave_out`` (a pano name) left out."""
     from panoimager_ros.eval.bench_real import load_erp, parse_zind_csv, zind_world_from_cam
-    from panoimager_ros.eval.metrics import rotation_error_deg
 
     root = _set_folder("zind_living")
-    rows = parse_zind_csv((root / "poses_metric.csv").read_text())
-    panos = [Panorama(load_erp(root / r.image, LOAD_HEIGHT), index=k,
-                      world_from_cam_gt=zind_world_from_cam(r.x_m, r.y_m, r.yaw_deg, r.cam_height_m))
-             for k, r in enumerate(rows)]
-    panos, res = _run_fast(panos)
+    rows = [r for r in parse_zind_csv((root / "poses_metric.csv").read_text()) if r.name != leave_out]
+    return [Panorama(load_erp(root / r.image, LOAD_HEIGHT), index=k,
+                     world_from_cam_gt=zind_world_from_cam(r.x_m, r.y_m, r.yaw_deg, r.cam_height_m))
+            for k, r in enumerate(rows)]
+
+
+def test_zind_living_registers_every_photo_within_a_degree() -> None:
+    """5 of 5 registered, every relative rotation within 1 deg of ZInD's annotated yaw (today: max 0.6 deg)."""
+    from panoimager_ros.eval.metrics import rotation_error_deg
+
+    panos, res = _run_fast(_zind())
+
     assert res.diagnostics.degenerate is None
     reg = _registered(res, len(panos))
-    assert len(reg) == len(rows) == 5
+    assert len(reg) == len(panos) == 5
     err = rotation_error_deg(res.pano_world_from_cam, [p.world_from_cam_gt for p in panos])  # (10,) pairs
+    assert float(err.max()) <= 1.0, np.round(err, 2)
+
+
+def test_zind_without_its_middle_photo_places_no_photo_wrongly() -> None:
+    """The novel-view benchmark's fit for pano_5: SIFT links the kitchen's pano_6 to no other photo, and the
+    learned fallback's only model for it (pano_4-6, 5x chance at 2.7-3.1 deg of parallax) is 4.5 deg of yaw off with
+    its translation reversed. It must not be used (learned.min_parallax_deg): whatever is registered is within
+    1 deg of the annotation, and the 3 living-room photos are."""
+    from panoimager_ros.eval.metrics import rotation_error_deg
+
+    panos, res = _run_fast(_zind(leave_out="pano_5"))
+    reg = _registered(res, len(panos))
+    assert {0, 1, 2} <= set(reg), res.diagnostics.extra.get("registration")
+    err = rotation_error_deg([res.pano_world_from_cam[k] for k in reg], [panos[k].world_from_cam_gt for k in reg])
     assert float(err.max()) <= 1.0, np.round(err, 2)
 
 
