@@ -102,13 +102,19 @@ def load_zind(root: Path, height: int, eval_height: int) -> list[Photo]:
 
 
 def extra_renders(model: Any, photos: Sequence[tuple[np.ndarray, np.ndarray]],
-                  names: Sequence[str]) -> dict[str, RenderFn]:
-    """The renderers of ``names`` beyond "gaussian" for a fitted model and its (image, est world_from_cam)."""
+                  names: Sequence[str], params: Any = None) -> dict[str, RenderFn]:
+    """The renderers of ``names`` beyond "gaussian" for a fitted model and its (image, est world_from_cam), as
+    ``panoimager render`` draws them with the run's ``output.photo_blend`` ``params`` (None: the defaults).
+    """
+    from panoimager_ros.splat.blend_config import PhotoBlendConfig
     from panoimager_ros.splat.photo_blend import PhotoBlendRenderer, gaussian_draw, room_of_model
 
     out: dict[str, RenderFn] = {}
     if "photos" in names:
-        blender = PhotoBlendRenderer(gaussian_draw(model), photos, room=room_of_model(model, [p for _, p in photos]))
+        cfg = params if params is not None else PhotoBlendConfig()
+        poses = [p for _, p in photos]
+        room = room_of_model(model, poses, seen_tolerance=cfg.room_seen_tolerance) if cfg.room else None
+        blender = PhotoBlendRenderer(gaussian_draw(model), photos, cfg, room)
         out["photos"] = lambda pose, height: blender.render(pose, height).image
     return out
 
@@ -137,7 +143,7 @@ def pipeline_fit(preset: str, seed: int, overrides: Sequence[str], renders: Sequ
         est = [np.asarray(m, np.float64) for m in res.prior.pano_world_from_cam]
         full = [(photos[p.index].at_eval(), e) for p, e in zip(res.panoramas, est)]
         return FitResult([p.index for p in res.panoramas], est, render, seconds, info,
-                         extra_renders(model, full, renders))
+                         extra_renders(model, full, renders, cfg.output.photo_blend))
 
     return fit
 
@@ -221,10 +227,12 @@ def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: in
     """The held-out views of bench_jitter's rendered scenes, judged like the real photos (one row per renderer)."""
     import cv2
 
+    from panoimager_ros.core.config import make_config
     from panoimager_ros.eval.bench_jitter import fit_row, novel_poses
     from panoimager_ros.splat.erp_render import render_panorama
     from panoimager_ros.synthetic.scenes import render_scene_erp
 
+    blend = make_config(preset, None, [f"seed={seed}", *overrides], None, None).output.photo_blend
     out: list[dict[str, Any]] = []
     for name in rows:
         fit = fit_row(name, preset, height, "classical", seed, list(overrides))
@@ -237,7 +245,7 @@ def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: in
         model = fit.result.fit.model
         fns: dict[str, RenderFn] = {
             "gaussian": lambda pose, h, m=model: np.asarray(render_panorama(m, pose, h)[0]),
-            **extra_renders(model, [(p.image, e) for p, e in zip(fit.result.panoramas, fit.est)], renders)}
+            **extra_renders(model, [(p.image, e) for p, e in zip(fit.result.panoramas, fit.est)], renders, blend)}
         yaw, trans = novel_poses(fit.capture, seed)
         for kind, poses in (("yaw", yaw), ("trans", trans)):
             for j, pose in enumerate(poses):

@@ -93,7 +93,8 @@ def photo_renderer(folder: Path, model: Any, blend: Blend) -> tuple[RenderFn, st
                                                   "output.photo_blend.enabled); use --blend gaussian without them")
         return draw, "the Gaussians (no inputs/ to blend)"
     cfg = blend_config(folder)
-    blender = PhotoBlendRenderer(draw, list(zip(photos, poses)), cfg, room_of_model(model, poses) if cfg.room else None)
+    room = room_of_model(model, poses, seen_tolerance=cfg.room_seen_tolerance) if cfg.room else None
+    blender = PhotoBlendRenderer(draw, list(zip(photos, poses)), cfg, room)
 
     def render(world_from_cam: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
         out = blender.render(world_from_cam, height)

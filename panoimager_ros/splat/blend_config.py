@@ -25,6 +25,8 @@ class PhotoBlendConfig:
     distance_floor_m: float = 0.1  # map units added to a capture's distance from the target before it is inverted
     render_weight: float = 1e-9  # weight of the Gaussian render: it shows only where no photo sees
     window: int = 15  # pixels over which the geometries' colour spreads are averaged before one is picked
+    room_seen_tolerance: float = 0.05  # the room is fitted to the opaque Gaussians some capture sees: no further
+    #   along its ray than (1 + this) x its rendered depth (hidden ones pull the walls out)
 
     def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
         self.validate()
@@ -34,7 +36,7 @@ class PhotoBlendConfig:
         for name in ("enabled", "room"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(KEY + name, f"expected true|false, got {getattr(self, name)!r}")
-        for name in ("depth_tolerance", "angle_sigma_deg", "distance_floor_m", "render_weight"):
+        for name in ("depth_tolerance", "angle_sigma_deg", "distance_floor_m", "render_weight", "room_seen_tolerance"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
                                                                                      and value > 0):

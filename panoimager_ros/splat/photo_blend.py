@@ -164,10 +164,32 @@ def gaussian_draw(model: GaussianModel) -> DrawFn:
     return lambda world_from_cam, height: render_panorama(model, world_from_cam, height)
 
 
-def room_of_model(model: GaussianModel, world_from_cams: Sequence[np.ndarray], min_opacity: float = 0.5) -> LayoutRoom:
-    """The planar room (:func:`~panoimager_ros.prior.layout_depth.room_from_points`) of the model's opaque means."""
+def seen_points(points: np.ndarray, world_from_cams: Sequence[np.ndarray], depths: Sequence[np.ndarray],
+                tolerance: float) -> np.ndarray:
+    """(N,) bool: which world ``points`` (N, 3) some capture sees, no further along its ray than ``(1 + tolerance)``
+    times its ray depth there (``depths``: one ERP ray depth (h, 2h) per pose, 0 = unknown: sees nothing).
+    """
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    seen = np.zeros(len(pts), bool)
+    for pose, depth in zip(world_from_cams, depths):
+        pose = _check("world_from_cam", pose, (4, 4))
+        local = (pts - pose[:3, 3]) @ pose[:3, :3]  # R^T (X - C)
+        dist = np.linalg.norm(local, axis=1)
+        there = _at(np.asarray(depth, np.float64), local / np.maximum(dist, 1e-9)[:, None], nearest=True)
+        seen |= (there > 0) & (dist <= (1.0 + tolerance) * there)
+    return seen
+
+
+def room_of_model(model: GaussianModel, world_from_cams: Sequence[np.ndarray], min_opacity: float = 0.5,
+                  seen_tolerance: float = PhotoBlendConfig.room_seen_tolerance, depth_height: int = 256) -> LayoutRoom:
+    """The planar room (:func:`~panoimager_ros.prior.layout_depth.room_from_points`) of the model's opaque means
+    that a capture sees (:func:`seen_points` against its render's ray depth at ``depth_height``): Gaussians hidden
+    behind a surface from every capture would pull the walls and the floor outward.
+    """
     keep = model.opacities.detach().cpu().numpy() > min_opacity
-    return room_from_points(model.means.detach().cpu().numpy()[keep], world_from_cams)
+    means = model.means.detach().cpu().numpy()[keep]
+    depths = [render_panorama(model, pose, depth_height)[1] for pose in world_from_cams]
+    return room_from_points(means[seen_points(means, world_from_cams, depths, seen_tolerance)], world_from_cams)
 
 
 class PhotoBlendRenderer:

@@ -125,3 +125,28 @@ def test_a_planar_room_rescues_a_map_whose_depth_is_wrong(capture) -> None:
     rescued = PhotoBlendRenderer(wrong, photos, room=room).render(pose, H).image
     assert room.has_geometry
     assert psnr(gt[band], rescued[band], data_range=1.0) > psnr(gt[band], plain[band], data_range=1.0) + 2.0
+
+
+def test_the_room_is_fitted_to_what_the_captures_see_not_to_points_hidden_behind_the_walls(capture) -> None:
+    """Points behind the room's surfaces (seen from no capture: a map's Gaussians there render nothing) would pull
+    the walls outward; :func:`seen_points` keeps the surfaces, and the room of the kept points has the walls of the
+    surfaces alone."""
+    from panoimager_ros.prior.layout_depth import room_from_points
+    from panoimager_ros.splat.photo_blend import seen_points, target_points
+
+    poses = [np.asarray(p.world_from_cam_gt, np.float64) for p in capture.panoramas]
+    depths = [_truth(capture, p)[1] for p in poses]
+    surface = np.concatenate([target_points(d, p).reshape(-1, 3) for d, p in zip(depths, poses)])[::5]
+    centre = np.mean([p[:3, 3] for p in poses], axis=0)
+    hidden = centre + 1.6 * (surface - centre)  # behind the surface seen along each ray from the centre
+    keep = seen_points(np.vstack([surface, hidden]), poses, depths, 0.05)
+    assert keep[:len(surface)].mean() > 0.95 and keep[len(surface):].mean() < 0.05
+
+    def walls(room) -> float:
+        return float(np.mean([f.distance for f in room.walls.accepted()]))
+
+    alone, mixed = room_from_points(surface, poses), room_from_points(np.vstack([surface, hidden]), poses)
+    kept = room_from_points(np.vstack([surface, hidden])[keep], poses)
+    assert walls(mixed) > 1.15 * walls(alone)
+    assert walls(kept) == pytest.approx(walls(alone), rel=0.03)
+    assert not seen_points(surface, poses, [np.zeros_like(d) for d in depths], 0.05).any()  # unknown depth sees nothing
