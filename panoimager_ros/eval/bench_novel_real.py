@@ -106,15 +106,11 @@ def extra_renders(model: Any, photos: Sequence[tuple[np.ndarray, np.ndarray]],
     """The renderers of ``names`` beyond "gaussian" for a fitted model and its (image, est world_from_cam), as
     ``panoimager render`` draws them with the run's ``output.photo_blend`` ``params`` (None: the defaults).
     """
-    from panoimager_ros.splat.blend_config import PhotoBlendConfig
-    from panoimager_ros.splat.photo_blend import PhotoBlendRenderer, gaussian_draw, room_of_model
+    from panoimager_ros.splat.photo_blend import model_blender
 
     out: dict[str, RenderFn] = {}
     if "photos" in names:
-        cfg = params if params is not None else PhotoBlendConfig()
-        poses = [p for _, p in photos]
-        room = room_of_model(model, poses, seen_tolerance=cfg.room_seen_tolerance) if cfg.room else None
-        blender = PhotoBlendRenderer(gaussian_draw(model), photos, cfg, room)
+        blender = model_blender(model, photos, params)
         out["photos"] = lambda pose, height: blender.render(pose, height).image
     return out
 

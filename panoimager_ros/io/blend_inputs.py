@@ -78,7 +78,7 @@ def blend_config(folder: Path) -> Any:
 def photo_renderer(folder: Path, model: Any, blend: Blend) -> tuple[RenderFn, str]:
     """(what ``render`` draws at a pose, a one-line note of which) for the refine output ``folder``."""
     from panoimager_ros.io.tum import read_tum
-    from panoimager_ros.splat.photo_blend import PhotoBlendRenderer, gaussian_draw, room_of_model
+    from panoimager_ros.splat.photo_blend import gaussian_draw, model_blender
 
     draw = gaussian_draw(model)
     if blend is Blend.GAUSSIAN:
@@ -92,9 +92,7 @@ def photo_renderer(folder: Path, model: Any, blend: Blend) -> tuple[RenderFn, st
             raise InputError(f"{folder}/{INPUTS}", "expected the photos of the refinement (written when "
                                                   "output.photo_blend.enabled); use --blend gaussian without them")
         return draw, "the Gaussians (no inputs/ to blend)"
-    cfg = blend_config(folder)
-    room = room_of_model(model, poses, seen_tolerance=cfg.room_seen_tolerance) if cfg.room else None
-    blender = PhotoBlendRenderer(draw, list(zip(photos, poses)), cfg, room)
+    blender = model_blender(model, list(zip(photos, poses)), blend_config(folder))
 
     def render(world_from_cam: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
         out = blender.render(world_from_cam, height)

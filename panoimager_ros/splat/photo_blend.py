@@ -192,6 +192,18 @@ def room_of_model(model: GaussianModel, world_from_cams: Sequence[np.ndarray], m
     return room_from_points(means[seen_points(means, world_from_cams, depths, seen_tolerance)], world_from_cams)
 
 
+def model_blender(model: GaussianModel, photos: Sequence[tuple[np.ndarray, np.ndarray]],
+                  params: PhotoBlendConfig | None = None) -> PhotoBlendRenderer:
+    """The :class:`PhotoBlendRenderer` of a fitted ``model`` and its captures (image, world_from_cam), as
+    ``panoimager render`` draws them: the model's own render, and its room (:func:`room_of_model`) when
+    ``params.room``.
+    """
+    params = params if params is not None else PhotoBlendConfig()
+    poses = [pose for _, pose in photos]
+    room = room_of_model(model, poses, seen_tolerance=params.room_seen_tolerance) if params.room else None
+    return PhotoBlendRenderer(gaussian_draw(model), photos, params, room)
+
+
 class PhotoBlendRenderer:
     """Renders a map's novel views blended from its captured photos (:func:`blend_candidates`).
 
