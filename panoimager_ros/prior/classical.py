@@ -209,13 +209,14 @@ class ClassicalPrior:
         assert st.reg is not None  # poses are solved after register()
         edges = [rp.PairEdge(pos[e.i], pos[e.j], e.pose, e.matches) for e in st.reg.edges]
         rots = [st.reg.rotations[a] for a in sub]
-        poses = self._solve_centres(st, edges, rots, [self._bearings(st, a) for a in sub])
+        poses = self._solve_centres(st, edges, rots, [self._bearings(st, a) for a in sub], sub)
         for a, m in zip(sub, poses):
             st.world_from_cam[a] = m
 
     def _solve_centres(self, st: _State, edges: list[rp.PairEdge], rots: list[np.ndarray],
-                       f: list[np.ndarray]) -> list[np.ndarray]:
-        """world_from_cam (4, 4) of one registered component (re-indexed 0..m-1), or rotations alone."""
+                       f: list[np.ndarray], names: list[int]) -> list[np.ndarray]:
+        """world_from_cam (4, 4) of one registered component (re-indexed 0..m-1; ``names``: their panorama indices,
+        for the warnings), or rotations alone."""
         n = len(rots)
         rotation_only = [make_pose(r, np.zeros(3)) for r in rots]
         if all(e.pose.model is rp.PairModel.ROTATION for e in edges):
@@ -227,6 +228,9 @@ class ClassicalPrior:
         depths = [rp.edge_depths(e, f[e.i], f[e.j]) for e in edges]
         scales = rp.relative_scales(edges, depths)
         centres = rp.global_centres(n, edges, rots, scales)
+        for k in rp.loose_centres(n, edges, scales):
+            st.diag.warnings.append(f"panorama {names[k]}: its centre is known only along one pair's direction (the "
+                                    "pair's baseline scale is unknown): its distance and side are not measured")
         norm = next((float(np.linalg.norm(c)) for c in centres[1:] if np.linalg.norm(c) > 1e-9), 0.0)
         if norm <= 0.0:
             st.diag.degenerate = "pure rotation: all camera centres coincide after the centre solve"

@@ -372,6 +372,29 @@ def connected_to_first(n: int, links: list[tuple[int, int]]) -> np.ndarray:
     return seen
 
 
+def loose_centres(n: int, edges: list[PairEdge], scales: np.ndarray) -> list[int]:
+    """The panoramas whose centre :func:`global_centres` cannot fix: reached from panorama 0 by no chain of
+    rotation or known-scale edges, and meeting fewer than two fixed panoramas by direction-only edges
+    (unknown scale). One direction fixes a line, not a point: the solve then places the centre at the
+    line's point nearest the origin, which may lie on the wrong side of its partner.
+    """
+    fixed = {0}
+    changed = True
+    while changed:
+        changed = False
+        for k in range(n):
+            if k in fixed:
+                continue
+            exact = [e for e, s in zip(edges, scales) if k in (e.i, e.j)
+                     and (e.pose.model is PairModel.ROTATION or np.isfinite(s))]
+            lines = [e for e, s in zip(edges, scales) if k in (e.i, e.j)
+                     and e.pose.model is not PairModel.ROTATION and not np.isfinite(s)]
+            if any(e.i + e.j - k in fixed for e in exact) or sum(e.i + e.j - k in fixed for e in lines) >= 2:
+                fixed.add(k)
+                changed = True
+    return [k for k in range(n) if k not in fixed]
+
+
 def global_centres(n: int, edges: list[PairEdge], rotations: list[np.ndarray], scales: np.ndarray) -> np.ndarray:
     """Camera centres (n, 3), c_0 = 0, from ``c_i - c_j = s W_j t`` (known scale), the direction
     alone (unknown scale) or ``c_i = c_j`` (rotation pairs). Not normalised.

@@ -89,3 +89,20 @@ def test_centres_from_directions_alone_and_weighted_by_inliers() -> None:
     two = [_edge(0, 1, inliers=1, t=a), _edge(0, 1, inliers=4, t=b)]
     got = rp.global_centres(2, two, [np.eye(3), np.eye(3)], np.ones(2))
     np.testing.assert_allclose(got[1], -(1 * a + 4 * b) / 5, atol=1e-12)
+
+
+def test_a_centre_reached_by_one_direction_alone_is_loose() -> None:
+    """ZInD without pano_5 at full resolution: the kitchen's only link is a learned pair whose scale no shared
+    feature fixes; its direction fixes a line, and the solve put the centre on the wrong side of its partner."""
+    nan = np.nan
+    chain = [_edge(0, 1), _edge(1, 2)]  # 0-1 known scale, 1-2 a direction only
+    assert rp.loose_centres(3, chain, np.array([1.0, nan])) == [2]
+    assert rp.loose_centres(3, chain, np.array([1.0, 0.5])) == []  # known scale fixes it
+    assert rp.loose_centres(3, [_edge(0, 1), _edge(1, 2, rp.PairModel.ROTATION)], np.array([1.0, nan])) == []
+    triangle = [*chain, _edge(0, 2)]  # two directions from two fixed panoramas cross at a point
+    assert rp.loose_centres(3, triangle, np.array([1.0, nan, nan])) == []
+    assert rp.loose_centres(4, [_edge(0, 1), _edge(2, 3)], np.array([1.0, 1.0])) == [2, 3]  # not reached at all
+    # the chain's loose centre: global_centres puts it at the line's point nearest the origin, wherever it is
+    c2 = rp.global_centres(3, [chain[0], _edge(1, 2, t=np.array([1.0, 0.0, 0.0]))], [np.eye(3)] * 3,
+                           np.array([1.0, nan]))[2]
+    assert abs(c2[1]) < 1e-9 and abs(c2[2]) < 1e-9  # on the line through c_1 along x, at c_0's foot
