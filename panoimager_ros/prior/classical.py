@@ -216,7 +216,8 @@ class ClassicalPrior:
     def _solve_centres(self, st: _State, edges: list[rp.PairEdge], rots: list[np.ndarray],
                        f: list[np.ndarray], names: list[int]) -> list[np.ndarray]:
         """world_from_cam (4, 4) of one registered component (re-indexed 0..m-1; ``names``: their panorama indices,
-        for the warnings), or rotations alone."""
+        for the warnings), or rotations alone.
+        """
         n = len(rots)
         rotation_only = [make_pose(r, np.zeros(3)) for r in rots]
         if all(e.pose.model is rp.PairModel.ROTATION for e in edges):
