@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=1 python -m panoimager_ros.eval.bench_novel_real -o OUT [--data ../shared/data]
         [--preset fast] [--height 512] [--eval-height 512] [--margin 0.1] [--rows line orbit]
-        [--rendered-eval-height 256] [--seed 0] [--render gaussian photos] [--set KEY=VALUE ...]
+        [--rendered-eval-height 256] [--seed 0] [--render gaussian photos] [--set KEY=VALUE ...] [--captured]
 
 ``zind``: for every panorama of ``zind_living/poses_metric.csv`` whose centre lies inside the
 floor-plane box of the other centres (grown by ``--margin`` metres), the others are refined at
@@ -10,7 +10,8 @@ floor-plane box of the other centres (grown by ``--margin`` metres), the others 
 floor-plan GT by the camera orientations and then the centres
 (:func:`~panoimager_ros.eval.eval_views.align_orientations_then_centres`), and the left-out photo
 is rendered at its GT pose with :func:`~panoimager_ros.io.outputs.render_panorama` (what
-``panoimager render`` draws) at ``--eval-height``.
+``panoimager render`` draws) at ``--eval-height``. ``zind_captured`` (``--captured``): each fit's
+registered photos rendered at their estimated poses, judged against themselves (no baseline).
 ``rendered``: each ``--rows`` scene of :mod:`panoimager_ros.eval.bench_jitter` (default ``line``
 and ``orbit``) is refined once and its held-out views (novel yaws from the capture centre, poses
 20-30 cm from the nearest input: :func:`~panoimager_ros.eval.bench_jitter.novel_poses`) are
@@ -152,23 +153,47 @@ def centre_residual_m(align: Alignment, est: Sequence[np.ndarray], gt: Sequence[
     return float(np.sqrt(np.mean(np.sum((s.scale * ce @ np.asarray(s.rotation).T + s.translation - cg) ** 2, 1))))
 
 
-def judge_view(gt: np.ndarray, render: np.ndarray, nearest: np.ndarray, lpips_fn: LpipsFn | None,
+def judge_view(gt: np.ndarray, render: np.ndarray, nearest: np.ndarray | None, lpips_fn: LpipsFn | None,
                png: Path | None) -> dict[str, Any]:
-    """Scores of the render and of the nearest photo (float [0, 1] ERP images); the side-by-side PNG."""
-    out: dict[str, Any] = {**score_view(gt, render, lpips_fn).as_dict("render"),
-                           **score_view(gt, nearest, lpips_fn).as_dict("nearest")}
+    """Scores of the render and of the nearest photo (float [0, 1] ERP images; None: no baseline, as at a
+    captured view); the side-by-side PNG.
+    """
+    out: dict[str, Any] = score_view(gt, render, lpips_fn).as_dict("render")
+    images, labels = [gt, render], ["GT", "render"]
+    if nearest is not None:
+        out.update(score_view(gt, nearest, lpips_fn).as_dict("nearest"))
+        images, labels = [*images, nearest], [*labels, "nearest photo"]
     if png is not None:
         from panoimager_ros.io.atomic import atomic_write_png
 
-        atomic_write_png(png, side_by_side([gt, render, nearest], ["GT", "render", "nearest photo"]))
+        atomic_write_png(png, side_by_side(images, labels))
         out["png"] = png.name
     return out
 
 
+def captured_views(train: list[Photo], fr: FitResult, held_out: str, eval_height: int,
+                   lpips_fn: LpipsFn | None, out_dir: Path | None) -> list[dict[str, Any]]:
+    """Each registered photo of a fit rendered at its estimated pose (the map's own frame, no alignment) and
+    judged against itself: set ``zind_captured``, one row per photo and renderer.
+    """
+    out = []
+    for j, est in zip(fr.registered, fr.est):
+        view = f"{train[j].name} (fit without {held_out})"
+        for name, render_fn in fr.renders().items():
+            t0 = time.perf_counter()
+            render = render_fn(est, eval_height)
+            seconds = time.perf_counter() - t0
+            stem = f"zind_captured_{train[j].name}_wo_{held_out}{_suffix(name)}"
+            png = None if out_dir is None else out_dir / f"{stem}.png"
+            out.append({"set": "zind_captured", "view": view, "render": name, "render_s": seconds,
+                        **judge_view(train[j].at_eval(), render, None, lpips_fn, png)})
+    return out
+
+
 def leave_one_out_view(photos: list[Photo], k: int, fit_fn: FitFn, eval_height: int,
-                       lpips_fn: LpipsFn | None, out_dir: Path | None) -> list[dict[str, Any]]:
+                       lpips_fn: LpipsFn | None, out_dir: Path | None, captured: bool = False) -> list[dict[str, Any]]:
     """Fit the photos other than k, render photo k at its GT pose, judge it against the nearest photo: one row
-    per renderer of the fit (:meth:`FitResult.renders`).
+    per renderer of the fit (:meth:`FitResult.renders`); ``captured``: then the fit's :func:`captured_views`.
     """
     train = [p for i, p in enumerate(photos) if i != k]
     target = photos[k].world_from_cam_gt
@@ -192,6 +217,8 @@ def leave_one_out_view(photos: list[Photo], k: int, fit_fn: FitFn, eval_height: 
         png = None if out_dir is None else out_dir / f"zind_{photos[k].name}{_suffix(name)}.png"
         out.append({**row, "render": name, "render_s": seconds,
                     **judge_view(photos[k].at_eval(), render, nearest, lpips_fn, png)})
+    if captured:
+        out += captured_views(train, fr, photos[k].name, eval_height, lpips_fn, out_dir)
     return out
 
 
@@ -201,7 +228,8 @@ def _suffix(render: str) -> str:
 
 def leave_one_out(photos: list[Photo], fit_fn: FitFn, eval_height: int, margin: float,
                   lpips_fn: LpipsFn | None, out_dir: Path | None,
-                  progress: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+                  progress: Callable[[dict[str, Any]], None] | None = None, captured: bool = False,
+                  ) -> list[dict[str, Any]]:
     """:func:`leave_one_out_view` for every photo inside the others' extent (see :func:`inside_extent`)."""
     centres = np.array([p.world_from_cam_gt[:3, 3] for p in photos])
     picked = [k for k in range(len(photos)) if inside_extent(centres, k, margin)]
@@ -209,7 +237,7 @@ def leave_one_out(photos: list[Photo], fit_fn: FitFn, eval_height: int, margin: 
         raise InputError("photos", f"expected at least one centre inside the others' extent (margin {margin} m)")
     rows = []
     for k in picked:
-        new = leave_one_out_view(photos, k, fit_fn, eval_height, lpips_fn, out_dir)
+        new = leave_one_out_view(photos, k, fit_fn, eval_height, lpips_fn, out_dir, captured)
         rows += new
         if progress is not None:
             for r in new:
@@ -275,7 +303,8 @@ def table(rows: Sequence[dict[str, Any]], preset: str) -> str:
 
     def line(r: dict[str, Any], label: str) -> str:
         cells = [_f(r.get(k), f) for k, f in zip(keys, fmts)]
-        gain = None if r.get("render_psnr") is None else r["render_psnr"] - r["nearest_psnr"]
+        psnr, base = r.get("render_psnr"), r.get("nearest_psnr")
+        gain = None if psnr is None or base is None else psnr - base
         return (f"| {r['set']} | {label} | {r.get('render', 'gaussian')} | {preset} | " + " | ".join(cells) +
                 f" | {_f(gain, '+.2f')} | {_f(r.get('nearest_dist_m'), '.2f')} | {_f(r.get('fit_s'), '.0f')} |")
 
@@ -315,6 +344,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--render", nargs="+", default=["gaussian"], choices=RENDERS,
                     help="renderers judged on the same fits (gaussian always; photos: splat.photo_blend)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--captured", action="store_true",
+                    help="also render each fit's registered photos at their estimated poses (set zind_captured)")
     args = ap.parse_args(argv)
     try:
         return _run(args, lpips_function, ZIND_DIR)
@@ -341,7 +372,8 @@ def _run(args: argparse.Namespace, lpips_function: Callable[[], tuple[LpipsFn | 
     if root.is_dir():
         photos = load_zind(root, args.height, args.eval_height)
         fit_fn = pipeline_fit(args.preset, args.seed, args.overrides, args.render)
-        leave_one_out(photos, fit_fn, args.eval_height, args.margin, lpips_fn, args.output, lambda r: save([r]))
+        leave_one_out(photos, fit_fn, args.eval_height, args.margin, lpips_fn, args.output, lambda r: save([r]),
+                      args.captured)
     else:
         save([{"set": "zind", "view": "-", "skipped": f"{root} absent"}])
     for name in args.rows:

@@ -227,7 +227,7 @@ class ClassicalPrior:
                                   "are unobservable")
             return rotation_only
         depths = [rp.edge_depths(e, f[e.i], f[e.j]) for e in edges]
-        scales = rp.relative_scales(edges, depths)
+        scales = rp.relative_scales(edges, depths, bearings=f)
         centres = rp.global_centres(n, edges, rots, scales)
         for k in rp.loose_centres(n, edges, scales):
             st.diag.warnings.append(f"panorama {names[k]}: its centre is known only along one pair's direction (the "

@@ -15,6 +15,7 @@ rotation-compensated parallax is too small: a translation is never invented.
 from __future__ import annotations
 
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ from scipy.optimize import least_squares
 
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, matrix_to_axis_angle
 from panoimager_ros.prior.epipolar import epipolar_error, null_vectors, skew
+from panoimager_ros.prior.scale_links import MIN_NEAR, nearby_log_ratios
 
 
 class PairModel(enum.Enum):
@@ -325,11 +327,15 @@ def edge_depths(e: PairEdge, f_i: np.ndarray, f_j: np.ndarray) -> tuple[dict[int
     return dict(zip(m[:, 0].tolist(), d_i.tolist())), dict(zip(m[:, 1].tolist(), d_j.tolist()))
 
 
-def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_common: int = 5) -> np.ndarray:
+def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_common: int = 5,
+                    bearings: Sequence[np.ndarray] | None = None) -> np.ndarray:
     """Per-edge baseline scale (nan = unknown) so that shared features get equal depths.
 
     ``depths[k]`` is :func:`edge_depths` of ``edges[k]``. The first essential edge has scale 1;
     ``log s_a - log s_b = median(log d_b - log d_a)`` over features of a panorama both edges see.
+    Two edges that share fewer than ``min_common`` features there (a learned edge beside SIFT ones)
+    are related by features along nearly the same ray instead, given each panorama's ``bearings``
+    (N_p, 3) (:func:`~panoimager_ros.prior.scale_links.nearby_log_ratios`, at least ``MIN_NEAR`` of them).
     """
     ess = [k for k, e in enumerate(edges) if e.pose.model is PairModel.ESSENTIAL]
     scales = np.full(len(edges), np.nan)
@@ -348,6 +354,9 @@ def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_
                 if len(common) >= min_common:
                     rows.append((a, b, np.sqrt(len(common))))
                     rhs.append(float(np.median([np.log(db[f] / da[f]) for f in common])))
+                elif bearings is not None and len(near := nearby_log_ratios(da, db, bearings[p])) >= MIN_NEAR:
+                    rows.append((a, b, np.sqrt(len(near))))
+                    rhs.append(float(np.median(near)))
     col = {k: c for c, k in enumerate(ess)}
     a_mat = np.zeros((len(rows) + 1, len(ess)))
     b_vec = np.zeros(len(rows) + 1)

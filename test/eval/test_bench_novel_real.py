@@ -83,6 +83,33 @@ def test_a_wrong_alignment_shows_in_the_scores(capture) -> None:
     assert np.mean([b["render_psnr"] for b in bad]) < np.mean([g["render_psnr"] for g in good])
 
 
+def test_captured_views_render_each_registered_photo_at_its_estimated_pose(capture, tmp_path: Path) -> None:
+    sim = Sim3(0.37, axis_angle_to_matrix(np.array([0.3, -1.1, 0.4])), np.array([2.0, -1.0, 0.5]))
+    photos = photos_of(capture)
+    for ph in photos:
+        ph.eval_image = render_scene_erp(capture.scene, ph.world_from_cam_gt, H, 2 * H, 1)[0]
+    rows = bn.leave_one_out(photos, perfect_fit(capture, sim), H, 0.05, None, tmp_path, captured=True)
+    held = [r for r in rows if r["set"] == "zind"]
+    cap = [r for r in rows if r["set"] == "zind_captured"]
+    assert len(cap) == len(held) * (len(photos) - 1)  # every photo of every fit, held-out one excluded
+    for r in cap:
+        assert r["render_psnr"] >= 40.0 and "nearest_psnr" not in r  # the map's own frame: no alignment needed
+        assert cv2.imread(str(tmp_path / r["png"])).shape[1] < 3 * 2 * H  # GT | render, no baseline
+    assert "| zind_captured | **mean of" in bn.table(rows, "fast")
+    fit = perfect_fit(capture, sim)
+
+    def misplaced(ph: list[bn.Photo]) -> bn.FitResult:
+        fr = fit(ph)
+        fr.est = [e.copy() for e in fr.est]
+        for e in fr.est:
+            e[:3, 3] += 0.3  # in the map's frame: every captured render moves off its photo
+        return fr
+
+    bad = [r for r in bn.leave_one_out(photos, misplaced, H, 0.05, None, None, captured=True)
+           if r["set"] == "zind_captured"]
+    assert max(r["render_psnr"] for r in bad) < min(r["render_psnr"] for r in cap) - 5.0
+
+
 def test_table_has_a_mean_row_and_the_gain() -> None:
     rows = [{"set": "zind", "view": v, "render_psnr": p, "render_ssim": 0.5, "render_zncc": 0.6, "render_lpips": None,
              "nearest_psnr": 14.0, "nearest_ssim": 0.4, "nearest_zncc": 0.2, "nearest_lpips": None,
