@@ -85,13 +85,14 @@ def _photos(root: Path, pattern: str, height: int | None = LOAD_HEIGHT) -> list[
     return [Panorama(load_erp(f, height if height is not None else 1 << 20), index=k) for k, f in enumerate(files)]
 
 
-def _zind(leave_out: str | None = None) -> list[Panorama]:
-    """zind_living's photos with their annotated poses, ``leave_out`` (a pano name) left out."""
+def _zind(leave_out: str | None = None, height: int | None = LOAD_HEIGHT) -> list[Panorama]:
+    """zind_living's photos with their annotated poses, ``leave_out`` (a pano name) left out; at ``height`` (None:
+    as stored, 2048x1024)."""
     from panoimager_ros.eval.bench_real import load_erp, parse_zind_csv, zind_world_from_cam
 
     root = _set_folder("zind_living")
     rows = [r for r in parse_zind_csv((root / "poses_metric.csv").read_text()) if r.name != leave_out]
-    return [Panorama(load_erp(root / r.image, LOAD_HEIGHT), index=k,
+    return [Panorama(load_erp(root / r.image, height if height is not None else 1 << 20), index=k,
                      world_from_cam_gt=zind_world_from_cam(r.x_m, r.y_m, r.yaw_deg, r.cam_height_m))
             for k, r in enumerate(rows)]
 
@@ -121,6 +122,29 @@ def test_zind_without_its_middle_photo_places_no_photo_wrongly() -> None:
     assert {0, 1, 2} <= set(reg), res.diagnostics.extra.get("registration")
     err = rotation_error_deg([res.pano_world_from_cam[k] for k in reg], [panos[k].world_from_cam_gt for k in reg])
     assert float(err.max()) <= 1.0, np.round(err, 2)
+
+
+def test_zind_without_its_middle_photo_as_stored_places_the_kitchen_on_its_side() -> None:
+    """As ``refine`` reads them (2048x1024), the learned fallback links the kitchen's pano_6 to pano_4 (10 deg of
+    parallax, 9.5x chance): that pair's keypoints are not SIFT's, so its baseline scale comes from features along
+    nearly the same rays of pano_4 (scale_links). Without it pano_6 sat on the wrong side of pano_4 (translation
+    directions 64-177 deg off). Every relative rotation within 1.5 deg, every direction between two centres within
+    5 deg, and no centre left known along a line only (today: at most 1.2 deg and 1.7 deg)."""
+    from panoimager_ros.eval.bench_real import translation_direction_error_deg
+    from panoimager_ros.eval.metrics import rotation_error_deg
+    from panoimager_ros.prior import learned as lf
+
+    photos = _zind(leave_out="pano_5", height=None)  # skips first without ../shared
+    if lf.unavailable(lf.XFEAT) is not None:
+        pytest.skip(f"the learned fallback is not installed: {lf.unavailable(lf.XFEAT)}")
+    panos, res = _run_fast(photos)
+    reg = _registered(res, len(panos))
+    assert reg == [0, 1, 2, 3], res.diagnostics.warnings
+    assert not [w for w in res.diagnostics.warnings if "one pair's direction" in w]
+    est, gt = res.pano_world_from_cam, [p.world_from_cam_gt for p in panos]
+    assert float(rotation_error_deg(est, gt).max()) <= 1.5  # pano_6's only link is the learned pair
+    t_err = [translation_direction_error_deg(est[i], est[j], gt[i], gt[j]) for i in reg for j in reg if i < j]
+    assert max(t_err) <= 5.0, np.round(t_err, 1)
 
 
 def test_chester_runs_through_without_a_wrong_pose() -> None:
