@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from panoimager_ros.core.errors import InputError, PanoImagerError
 from panoimager_ros.core.types import Panorama
 from panoimager_ros.eval.bench_real import (
     CHESTER_DIR,
@@ -161,16 +162,23 @@ def seeds(data: Path, height: int, chart_size: int, seed_list: list[int]) -> Non
                     "time (s) / spread (deg)"], rows))
 
 
-def score_tum(root: Path, poses_tum: Path) -> None:
+def score_tum(root: Path, poses_tum: Path, inputs: Path | None = None) -> None:
     """Print the relative rotation / translation-direction errors of ``panoimager refine`` output poses.
 
-    The CLI reads a folder in file-name order, so the ground-truth rows are sorted the same way.
+    The CLI reads a folder in file-name order, so the ground-truth rows are sorted the same way;
+    ``inputs``: the folder that refine read, when it held only some of the photos (matched by file name).
     """
     from panoimager_ros.io.tum import read_tum
 
     panos = load_set(root, "zind", 64)
     rows = parse_zind_csv((root / "poses_metric.csv").read_text())
-    order = sorted(range(len(rows)), key=lambda k: Path(rows[k].image).name)
+    if inputs is not None and not inputs.is_dir():
+        raise InputError(str(inputs), "expected the folder of photos that refine read")
+    names = None if inputs is None else {f.name for f in inputs.iterdir()}
+    order = sorted((k for k in range(len(rows)) if names is None or Path(rows[k].image).name in names),
+                   key=lambda k: Path(rows[k].image).name)
+    if not order:
+        raise InputError(str(inputs), "expected some of the ZInD photos of poses_metric.csv")
     _, poses = read_tum(poses_tum)
     rot, tdir = pair_errors(list(poses), [panos[k] for k in order])
     print(f"{poses_tum}: relative rotation error max {max(rot):.2f} median {float(np.median(rot)):.2f} deg; "
@@ -187,6 +195,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--timing", action="store_true", help="CPU and wall time of ours on 4 panoramas per set, only")
     ap.add_argument("--score-tum", type=Path, metavar="POSES_TUM",
                     help="only score a refine output's poses.tum (ZInD, inputs in file-name order) against the GT")
+    ap.add_argument("--inputs", type=Path, metavar="FOLDER",
+                    help="with --score-tum: the folder refine read, when it held only some ZInD photos")
     ap.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                     help="only ours, once per RANSAC seed, with the spread of the pair rotations between seeds")
     args = ap.parse_args(argv)
@@ -195,7 +205,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.timing:
         return timing(args.data, args.height, args.chart_size)
     if args.score_tum is not None:
-        return score_tum(args.data / ZIND_DIR, args.score_tum)
+        try:
+            return score_tum(args.data / ZIND_DIR, args.score_tum, args.inputs)
+        except PanoImagerError as exc:
+            raise SystemExit(f"bench_real_colmap: error: {exc}") from None
     rows, notes = [], []
     for which, folder in (("zind", ZIND_DIR), ("chester", CHESTER_DIR)):
         root = args.data / folder

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from panoimager_ros.core.errors import InputError
 from panoimager_ros.core.types import Panorama
 from panoimager_ros.eval.bench_real_colmap import agreement, main, pair_errors
 from panoimager_ros.geometry.se3 import axis_angle_to_matrix, make_pose
@@ -65,6 +66,21 @@ def test_score_tum_reads_poses_in_file_name_order(tmp_path: Path, capsys: pytest
     write_tum(tmp_path / "poses.tum", [0.0, 1.0, 2.0], [zind_world_from_cam(x, y, yaw, 1.4) for _, x, y, yaw in rows])
     score_tum(tmp_path, tmp_path / "poses.tum")  # CSV order is the wrong order: large errors
     assert "rotation error max 0.00" not in capsys.readouterr().out
+    some = tmp_path / "some"  # refine read a folder of "a" and "c" only: the GT is those rows
+    some.mkdir()
+    for name in ("a", "c"):
+        (some / f"{name}.jpg").symlink_to(tmp_path / "panos" / f"{name}.jpg")
+    write_tum(tmp_path / "two.tum", [0.0, 1.0], [poses[0], poses[2]])
+    score_tum(tmp_path, tmp_path / "two.tum", some)
+    assert "rotation error max 0.00 median 0.00" in capsys.readouterr().out
+    write_tum(tmp_path / "two.tum", [0.0, 1.0], [poses[0], poses[1]])  # "b" is not in the folder
+    score_tum(tmp_path, tmp_path / "two.tum", some)
+    assert "rotation error max 0.00" not in capsys.readouterr().out
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="expected some of the ZInD photos"):
+        score_tum(tmp_path, tmp_path / "two.tum", tmp_path / "empty")
+    with pytest.raises(InputError, match="expected the folder"):
+        score_tum(tmp_path, tmp_path / "two.tum", tmp_path / "absent")
 
 
 def test_seed_spread_is_the_largest_disagreement_between_runs() -> None:
