@@ -50,6 +50,27 @@ def test_a_failing_self_check_warns_naming_the_panoramas(rotation_run) -> None:
     assert pipeline_self_check(res.panoramas, res.prior, res.fit.model, off) is None
 
 
+def test_the_self_check_does_not_judge_what_the_mask_keeps_out_of_the_fit(rotation_run) -> None:
+    # a robot body painted white over the bottom 40 deg of every input: judged, it fails the inputs; masked
+    # (prior.mask.nadir_deg 50, which the fit also ignores), the check is that of the clean inputs
+    import dataclasses
+
+    from panoimager_ros.pipeline.selfcheck import pipeline_self_check
+
+    cfg, res = rotation_run
+    h = res.panoramas[0].image.shape[0]
+    spoiled = [dataclasses.replace(p, image=p.image.copy()) for p in res.panoramas]
+    for p in spoiled:
+        p.image[h - int(round(h * 40 / 180)):] = 255
+    masked = make_config("fast", overrides=TINY + ["prior.mask.nadir_deg=50"], prior="oracle")
+
+    def psnr(panos, c):
+        return [v["psnr_db"] for v in pipeline_self_check(panos, res.prior, res.fit.model, c).per_panorama()]
+
+    assert max(psnr(spoiled, cfg)) < min(psnr(res.panoramas, cfg)) - 3.0
+    assert psnr(spoiled, masked) == pytest.approx(psnr(res.panoramas, masked), abs=1e-6)
+
+
 def test_cli_summary_names_regime_and_self_check(tmp_path, capsys) -> None:
     from panoimager_ros.synthetic.writer import write_bag
 
