@@ -103,15 +103,18 @@ def load_zind(root: Path, height: int, eval_height: int) -> list[Photo]:
 
 
 def extra_renders(model: Any, photos: Sequence[tuple[np.ndarray, np.ndarray]],
-                  names: Sequence[str], params: Any = None) -> dict[str, RenderFn]:
+                  names: Sequence[str], params: Any = None, mask: Any = None) -> dict[str, RenderFn]:
     """The renderers of ``names`` beyond "gaussian" for a fitted model and its (image, est world_from_cam), as
-    ``panoimager render`` draws them with the run's ``output.photo_blend`` ``params`` (None: the defaults).
+    ``panoimager render`` draws them with the run's ``output.photo_blend`` ``params`` (None: the defaults) and
+    its ``prior.mask`` (a MaskConfig; None: nothing masked).
     """
+    from panoimager_ros.prior.mask import ignore_mask
     from panoimager_ros.splat.photo_blend import model_blender
 
     out: dict[str, RenderFn] = {}
     if "photos" in names:
-        blender = model_blender(model, photos, params)
+        h = photos[0][0].shape[0]
+        blender = model_blender(model, photos, params, None if mask is None else ignore_mask(mask, h, 2 * h))
         out["photos"] = lambda pose, height: blender.render(pose, height).image
     return out
 
@@ -140,7 +143,7 @@ def pipeline_fit(preset: str, seed: int, overrides: Sequence[str], renders: Sequ
         est = [np.asarray(m, np.float64) for m in res.prior.pano_world_from_cam]
         full = [(photos[p.index].at_eval(), e) for p, e in zip(res.panoramas, est)]
         return FitResult([p.index for p in res.panoramas], est, render, seconds, info,
-                         extra_renders(model, full, renders, cfg.output.photo_blend))
+                         extra_renders(model, full, renders, cfg.output.photo_blend, cfg.prior.mask))
 
     return fit
 
@@ -256,7 +259,7 @@ def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: in
     from panoimager_ros.splat.erp_render import render_panorama
     from panoimager_ros.synthetic.scenes import render_scene_erp
 
-    blend = make_config(preset, None, [f"seed={seed}", *overrides], None, None).output.photo_blend
+    run_cfg = make_config(preset, None, [f"seed={seed}", *overrides], None, None)
     out: list[dict[str, Any]] = []
     for name in rows:
         fit = fit_row(name, preset, height, "classical", seed, list(overrides))
@@ -269,7 +272,8 @@ def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: in
         model = fit.result.fit.model
         fns: dict[str, RenderFn] = {
             "gaussian": lambda pose, h, m=model: np.asarray(render_panorama(m, pose, h)[0]),
-            **extra_renders(model, [(p.image, e) for p, e in zip(fit.result.panoramas, fit.est)], renders, blend)}
+            **extra_renders(model, [(p.image, e) for p, e in zip(fit.result.panoramas, fit.est)], renders,
+                            run_cfg.output.photo_blend, run_cfg.prior.mask)}
         yaw, trans = novel_poses(fit.capture, seed)
         for kind, poses in (("yaw", yaw), ("trans", trans)):
             for j, pose in enumerate(poses):

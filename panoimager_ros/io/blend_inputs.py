@@ -60,19 +60,34 @@ def read_inputs(folder: Path, count: int) -> list[np.ndarray] | None:
     return out
 
 
+def _saved(folder: Path, section: str, key: str, fields: Any) -> Any:
+    """The dataclass ``fields`` built from ``folder/report.json``'s ``config[section][key]`` (its defaults for the
+    keys the report lacks, or for all of them without a report).
+    """
+    report = folder / "report.json"
+    try:
+        saved = json.loads(report.read_text())["config"].get(section, {}).get(key, {}) if report.is_file() else {}
+        return fields(**{k: v for k, v in saved.items() if k in fields.__dataclass_fields__})
+    except ConfigError as exc:  # a ValueError too: caught first
+        raise InputError(str(report), f"expected valid {section}.{key} settings ({exc})") from exc
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise InputError(str(report), f"expected a panoimager report.json with a config ({exc})") from exc
+
+
 def blend_config(folder: Path) -> Any:
     """The PhotoBlendConfig of ``folder/report.json``'s config (defaults for the keys it lacks)."""
     from panoimager_ros.splat.blend_config import PhotoBlendConfig
 
-    report = folder / "report.json"
-    try:
-        saved = json.loads(report.read_text())["config"]["output"].get("photo_blend", {}) if report.is_file() else {}
-        known = {k: v for k, v in saved.items() if k in PhotoBlendConfig.__dataclass_fields__}
-        return PhotoBlendConfig(**known)
-    except ConfigError as exc:  # a ValueError too: caught first
-        raise InputError(str(report), f"expected valid output.photo_blend settings ({exc})") from exc
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise InputError(str(report), f"expected a panoimager report.json with a config ({exc})") from exc
+    return _saved(folder, "output", "photo_blend", PhotoBlendConfig)
+
+
+def capture_mask(folder: Path, height: int) -> np.ndarray | None:
+    """(height, 2 height) bool, True = the captures' directions the fit ignored (``folder/report.json``'s
+    ``prior.mask``: a tripod, a robot body); None when nothing was masked.
+    """
+    from panoimager_ros.prior.mask import MaskConfig, ignore_mask
+
+    return ignore_mask(_saved(folder, "prior", "mask", MaskConfig), height, 2 * height)
 
 
 def photo_renderer(folder: Path, model: Any, blend: Blend) -> tuple[RenderFn, str]:
@@ -92,7 +107,8 @@ def photo_renderer(folder: Path, model: Any, blend: Blend) -> tuple[RenderFn, st
             raise InputError(f"{folder}/{INPUTS}", "expected the photos of the refinement (written when "
                                                   "output.photo_blend.enabled); use --blend gaussian without them")
         return draw, "the Gaussians (no inputs/ to blend)"
-    blender = model_blender(model, list(zip(photos, poses)), blend_config(folder))
+    blender = model_blender(model, list(zip(photos, poses)), blend_config(folder),
+                            capture_mask(folder, photos[0].shape[0]))
 
     def render(world_from_cam: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
         out = blender.render(world_from_cam, height)

@@ -193,15 +193,15 @@ def room_of_model(model: GaussianModel, world_from_cams: Sequence[np.ndarray], m
 
 
 def model_blender(model: GaussianModel, photos: Sequence[tuple[np.ndarray, np.ndarray]],
-                  params: PhotoBlendConfig | None = None) -> PhotoBlendRenderer:
+                  params: PhotoBlendConfig | None = None, ignore: np.ndarray | None = None) -> PhotoBlendRenderer:
     """The :class:`PhotoBlendRenderer` of a fitted ``model`` and its captures (image, world_from_cam), as
     ``panoimager render`` draws them: the model's own render, and its room (:func:`room_of_model`) when
-    ``params.room``.
+    ``params.room``; ``ignore``: the captures' directions the fit ignored (``prior.mask``).
     """
     params = params if params is not None else PhotoBlendConfig()
     poses = [pose for _, pose in photos]
     room = room_of_model(model, poses, seen_tolerance=params.room_seen_tolerance) if params.room else None
-    return PhotoBlendRenderer(gaussian_draw(model), photos, params, room)
+    return PhotoBlendRenderer(gaussian_draw(model), photos, params, room, ignore)
 
 
 class PhotoBlendRenderer:
@@ -213,11 +213,17 @@ class PhotoBlendRenderer:
     """
 
     def __init__(self, draw: DrawFn, photos: Sequence[tuple[np.ndarray, np.ndarray]],
-                 params: PhotoBlendConfig | None = None, room: LayoutRoom | None = None) -> None:
-        """``photos``: (image (H, 2H, 3) uint8 or float [0, 1], world_from_cam (4, 4)) of each capture."""
+                 params: PhotoBlendConfig | None = None, room: LayoutRoom | None = None,
+                 ignore: np.ndarray | None = None) -> None:
+        """``photos``: (image (H, 2H, 3) uint8 or float [0, 1], world_from_cam (4, 4)) of each capture;
+        ``ignore``: (h, 2h) bool ERP of any size, True = directions no capture lends its colour from (a tripod,
+        a robot body: ``prior.mask``).
+        """
         if not photos:
             raise InputError("photos", "expected at least one captured photo to blend")
-        self.draw, self.room = draw, room
+        if ignore is not None and (np.ndim(ignore) != 2 or np.shape(ignore)[1] != 2 * np.shape(ignore)[0]):
+            raise InputError("blend ignore mask", f"expected an (h, 2h) ERP mask, got shape {np.shape(ignore)}")
+        self.draw, self.room, self.ignore = draw, room, None if ignore is None else np.asarray(ignore, bool)
         self.params = params if params is not None else PhotoBlendConfig()
         self.photos = [(_as_float(img), _check("photo world_from_cam", pose, (4, 4))) for img, pose in photos]
         self._sources: dict[tuple[int, bool], list[SourcePhoto]] = {}
@@ -234,6 +240,9 @@ class PhotoBlendRenderer:
                     img, (2 * height, height), interpolation=cv2.INTER_AREA)
                 depth = self.room.ray_depth(pose, height) if room and self.room is not None \
                     else np.asarray(self.draw(pose, height)[1], np.float64)
+                if self.ignore is not None:  # no depth there: source_weight lends nothing
+                    depth = np.where(cv2.resize(self.ignore.astype(np.uint8), depth.shape[::-1],
+                                                interpolation=cv2.INTER_NEAREST) > 0, 0.0, depth)
                 out.append(SourcePhoto(sized, depth, pose))
             self._sources[(height, room)] = out
         return self._sources[(height, room)]

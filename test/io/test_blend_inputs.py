@@ -44,8 +44,10 @@ def _poses() -> list[np.ndarray]:
     return out
 
 
-def _output(tmp_path: Path, model: GaussianModel, report: dict | None = None) -> tuple[Path, list[np.ndarray]]:
-    """A refine-like folder: poses.tum, inputs/ (the map's renders with a white square), report.json."""
+def _output(tmp_path: Path, model: GaussianModel, report: dict | None = None,
+            tripod_rows: int = 0) -> tuple[Path, list[np.ndarray]]:
+    """A refine-like folder: poses.tum, inputs/ (the map's renders with a white square, and a black tripod over
+    their bottom ``tripod_rows``), report.json."""
     folder = tmp_path / "out"
     folder.mkdir()
     poses = _poses()
@@ -55,6 +57,7 @@ def _output(tmp_path: Path, model: GaussianModel, report: dict | None = None) ->
         rgb, _ = gaussian_draw(model)(pose, H)
         img = (np.clip(np.asarray(rgb), 0, 1) * 255).astype(np.uint8)
         img[12:20, 28:36] = 255  # a mark only the photos carry, straight ahead
+        img[H - tripod_rows:] = 0
         photos.append(img)
     bi.write_inputs(folder, photos)
     if report is not None:
@@ -96,6 +99,32 @@ def test_blend_config_reads_the_report_and_defaults_the_rest(tmp_path: Path) -> 
     (tmp_path / "report.json").write_text(json.dumps({"config": {"output": {"photo_blend": {"angle_sigma_deg": -1}}}}))
     with pytest.raises(InputError, match="expected valid output.photo_blend settings"):
         bi.blend_config(tmp_path)
+
+
+def test_capture_mask_is_the_reports_prior_mask(tmp_path: Path) -> None:
+    assert bi.capture_mask(tmp_path, H) is None  # no report.json: nothing masked
+    (tmp_path / "report.json").write_text(json.dumps({"config": {"prior": {"mask": {"nadir_deg": 45.0}}}}))
+    mask = bi.capture_mask(tmp_path, H)
+    assert mask is not None and mask.shape == (H, 2 * H)
+    assert mask[-1].all() and not mask[: 3 * H // 4 - 1].any()  # the bottom 45 deg only
+    (tmp_path / "report.json").write_text(json.dumps({"config": {"prior": {"mask": {"nadir_deg": 95.0}}}}))
+    with pytest.raises(InputError, match="expected valid prior.mask settings"):
+        bi.capture_mask(tmp_path, H)
+
+
+def test_the_directions_the_fit_ignored_lend_no_colour(tmp_path: Path) -> None:
+    # a black tripod over the photos' bottom 6 rows (34 deg): masked by prior.mask, the blend draws the map
+    # there, not the tripod; the rest of the photo comes back as before
+    model = _shell()
+    report = {"config": {"output": {"photo_blend": {"room": False}}, "prior": {"mask": {"nadir_deg": 40.0}}}}
+    folder, photos = _output(tmp_path, model, report, tripod_rows=6)
+    rgb, _ = bi.photo_renderer(folder, model, bi.Blend.PHOTOS)[0](_poses()[1], H)
+    plain = np.asarray(gaussian_draw(model)(_poses()[1], H)[0])
+    assert np.abs(rgb[H - 6:] - plain[H - 6:]).mean() < 0.02 and rgb[H - 6:].mean() > 0.3  # the map, no tripod
+    assert float(rgb[12:20, 28:36].mean()) > 0.93  # the photo's mark still comes back
+    (folder / "report.json").write_text(json.dumps({"config": {"output": {"photo_blend": {"room": False}}}}))
+    unmasked, _ = bi.photo_renderer(folder, model, bi.Blend.PHOTOS)[0](_poses()[1], H)
+    assert unmasked[H - 6:].mean() < 0.05  # without the mask the tripod is drawn
 
 
 def test_photo_renderer_gives_back_the_photo_at_its_capture(tmp_path: Path) -> None:

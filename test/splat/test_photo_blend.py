@@ -103,6 +103,9 @@ def test_bad_parameters_and_inputs_are_named() -> None:
         PhotoBlendRenderer(lambda p, h: (np.zeros((h, 2 * h, 3)), np.zeros((h, 2 * h))), [])
     with pytest.raises(InputError, match="render_depth"):
         blend_photos(np.zeros((4, 8, 3)), np.zeros((4, 4)), np.eye(4), [])
+    with pytest.raises(InputError, match="blend ignore mask"):
+        PhotoBlendRenderer(lambda p, h: (np.zeros((h, 2 * h, 3)), np.zeros((h, 2 * h))),
+                           [(np.zeros((4, 8, 3)), np.eye(4))], ignore=np.zeros((4, 4), bool))
 
 
 def test_a_planar_room_rescues_a_map_whose_depth_is_wrong(capture) -> None:
