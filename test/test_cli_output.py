@@ -26,7 +26,9 @@ from panoimager_ros.io.output_contract import MARKER, foreign_entries, is_previo
 
 TINY = ["--preset", "fast"] + [x for kv in ("max_pano_height=64", "charts.size=32", "completion.num_targets=2",
                                             "completion.size=32", "completion.pano_height=16", "splat.iterations=5",
-                                            "splat.init_budget=500", "output.render_height=16") for x in ("--set", kv)]
+                                            "splat.init_budget=500", "output.render_height=16",
+                                            "prior.mask.nadir_deg=0")  # no rig; 64-px inputs need every feature
+                               for x in ("--set", kv)]
 
 
 def _write_images(folder: Path) -> Path:

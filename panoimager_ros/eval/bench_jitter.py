@@ -14,7 +14,7 @@ Columns (all ERP renders 512 x 256, the model in its own frame, GT poses mapped 
 alignment of :func:`panoimager_ros.eval.evaluate.trajectory_metrics`):
 ``captured`` — PSNR at the estimated input poses against the inputs (min / mean over
 panoramas), ``cov`` — the least fraction of directions with alpha >= 0.5 at those poses
-(SelfCheckConfig.covered_alpha);
+(SelfCheckConfig.covered_alpha); both over the directions ``prior.mask`` keeps (as the self-check);
 ``yaw`` — novel yaws (input yaws + 45 deg) from the GT capture centre against GT renders;
 ``trans`` — 2 poses 20-30 cm from the nearest input centre against GT renders; ``ATE``;
 ``regime`` (estimated) and ``gt regime`` (the same rule on GT poses and depth); ``time`` — the
@@ -182,6 +182,7 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     """
     from panoimager_ros.core.selfcheck_config import SelfCheckConfig
     from panoimager_ros.pipeline.selfcheck import run_self_check
+    from panoimager_ros.prior.mask import ignore_mask
     from panoimager_ros.prior.regime import ground_truth_regime
 
     fit = fit_row(row, preset, height, prior, seed, overrides, gt_depth)
@@ -190,8 +191,9 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     capture, cfg, result, est, traj, align, t_pipe = (fit.capture, fit.cfg, fit.result, fit.est, fit.traj,
                                                       fit.align, fit.t_pipe)
     bg = cfg.splat.background
-    check = run_self_check([p.image for p in result.panoramas], est, result.fit.model, [eval_height],
-                           SelfCheckConfig(), bg)
+    images = [p.image for p in result.panoramas]
+    kept = [None if m is None else ~m for m in (ignore_mask(cfg.prior.mask, *img.shape[:2]) for img in images)]
+    check = run_self_check(images, est, result.fit.model, [eval_height], SelfCheckConfig(), bg, masks=kept)
     per = check.per_panorama()
     yaw, trans = novel_poses(capture, seed)
     gt_regime = ground_truth_regime(capture.panoramas, cfg.regime)

@@ -102,7 +102,10 @@ def test_blend_config_reads_the_report_and_defaults_the_rest(tmp_path: Path) -> 
 
 
 def test_capture_mask_is_the_reports_prior_mask(tmp_path: Path) -> None:
-    assert bi.capture_mask(tmp_path, H) is None  # no report.json: nothing masked
+    default = bi.capture_mask(tmp_path, H)  # no report.json: the default mask (20 deg)
+    assert default is not None and default[-1].all() and not default[: H - 4].any()
+    (tmp_path / "report.json").write_text(json.dumps({"config": {"prior": {"mask": {"nadir_deg": 0.0}}}}))
+    assert bi.capture_mask(tmp_path, H) is None  # masked nothing
     (tmp_path / "report.json").write_text(json.dumps({"config": {"prior": {"mask": {"nadir_deg": 45.0}}}}))
     mask = bi.capture_mask(tmp_path, H)
     assert mask is not None and mask.shape == (H, 2 * H)
@@ -122,7 +125,8 @@ def test_the_directions_the_fit_ignored_lend_no_colour(tmp_path: Path) -> None:
     plain = np.asarray(gaussian_draw(model)(_poses()[1], H)[0])
     assert np.abs(rgb[H - 6:] - plain[H - 6:]).mean() < 0.02 and rgb[H - 6:].mean() > 0.3  # the map, no tripod
     assert float(rgb[12:20, 28:36].mean()) > 0.93  # the photo's mark still comes back
-    (folder / "report.json").write_text(json.dumps({"config": {"output": {"photo_blend": {"room": False}}}}))
+    (folder / "report.json").write_text(json.dumps(
+        {"config": {"output": {"photo_blend": {"room": False}}, "prior": {"mask": {"nadir_deg": 0.0}}}}))
     unmasked, _ = bi.photo_renderer(folder, model, bi.Blend.PHOTOS)[0](_poses()[1], H)
     assert unmasked[H - 6:].mean() < 0.05  # without the mask the tripod is drawn
 

@@ -48,7 +48,7 @@ def test_masked_directions_leave_colour_loss_and_init(stage):
 
 def test_no_mask_keeps_the_views(stage):
     _, charts, prior = stage
-    for a, b in zip(train_views(charts, prior, None), train_views(charts, prior, None, MaskConfig())):
+    for a, b in zip(train_views(charts, prior, None), train_views(charts, prior, None, MaskConfig(nadir_deg=0.0))):
         assert (a.pixel_weight is None) == (b.pixel_weight is None)
         if a.pixel_weight is not None:
             np.testing.assert_array_equal(a.pixel_weight, b.pixel_weight)

@@ -67,7 +67,7 @@ def test_mask_removes_features_at_the_nadir(erp: np.ndarray) -> None:
     f, st = detect_erp_features(erp, FeatureParams(), m)
     assert st.masked_frac == pytest.approx(m.mean(), abs=0.01)
     assert np.degrees(np.arccos(f.bearings[:, 1].max())) >= 40.0 - 1.0  # no bearing inside the cap (+y = down)
-    assert ignore_mask(MaskConfig(), 8, 16) is None
+    assert ignore_mask(MaskConfig(nadir_deg=0.0), 8, 16) is None
 
 
 def test_mask_image_and_bad_masks(tmp_path) -> None:
@@ -77,7 +77,7 @@ def test_mask_image_and_bad_masks(tmp_path) -> None:
     img[:, :8] = 255
     path = tmp_path / "mask.png"
     cv2.imwrite(str(path), img)
-    m = ignore_mask(MaskConfig(image=str(path)), 32, 64)
+    m = ignore_mask(MaskConfig(nadir_deg=0.0, image=str(path)), 32, 64)
     assert m[:, :16].all() and not m[:, 16:].any()
     with pytest.raises(ConfigError, match=r"config 'prior\.mask\.nadir_deg'"):
         MaskConfig(nadir_deg=95.0)
