@@ -23,7 +23,7 @@ from panoimager_ros.geometry.erp import erp_directions
 class MaskConfig:
     """Pixels every panorama should ignore (the capture rig)."""
 
-    nadir_deg: float = 20.0  # ignore directions within this angle of the nadir (deg; 0 = off): a tripod, a robot's body
+    nadir_deg: float = 0.0  # ignore directions within this angle of the nadir (deg; 0 = off): a tripod, a robot's body
     image: str = ""  # path of an ERP mask image (white = ignore), any 2:1 size; "" = none
 
     def __post_init__(self) -> None:

@@ -102,8 +102,7 @@ def test_blend_config_reads_the_report_and_defaults_the_rest(tmp_path: Path) -> 
 
 
 def test_capture_mask_is_the_reports_prior_mask(tmp_path: Path) -> None:
-    default = bi.capture_mask(tmp_path, H)  # no report.json: the default mask (20 deg)
-    assert default is not None and default[-1].all() and not default[: H - 4].any()
+    assert bi.capture_mask(tmp_path, H) is None  # no report.json: the default, nothing masked
     (tmp_path / "report.json").write_text(json.dumps({"config": {"prior": {"mask": {"nadir_deg": 0.0}}}}))
     assert bi.capture_mask(tmp_path, H) is None  # masked nothing
     (tmp_path / "report.json").write_text(json.dumps({"config": {"prior": {"mask": {"nadir_deg": 45.0}}}}))
