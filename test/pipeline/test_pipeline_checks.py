@@ -71,6 +71,22 @@ def test_the_self_check_does_not_judge_what_the_mask_keeps_out_of_the_fit(rotati
     assert psnr(spoiled, masked) == pytest.approx(psnr(res.panoramas, masked), abs=1e-6)
 
 
+def test_a_tripod_at_the_nadir_is_named_in_the_warnings() -> None:
+    # the same dark base pasted under every panorama of a rotation scan (whose floor turns with the camera)
+    import dataclasses
+
+    cap = make_capture(TrajectoryKind.ROTATION, num_panos=3, height=32, seed=0, jitter=0.0)
+    cfg = make_config("fast", overrides=TINY, prior="oracle")
+    plain = run_pipeline(cap.panoramas, cfg)
+    assert not [w for w in plain.warnings if "straight down" in w]
+    panos = [dataclasses.replace(p, image=p.image.copy()) for p in cap.panoramas]
+    for p in panos:
+        p.image[-3:] = 5
+        p.image[-4, ::8] = 5
+    rig = run_pipeline(panos, cfg)
+    assert [w for w in rig.warnings if "straight down" in w and "prior.mask.nadir_deg=20" in w]
+
+
 def test_cli_summary_names_regime_and_self_check(tmp_path, capsys) -> None:
     from panoimager_ros.synthetic.writer import write_bag
 
