@@ -182,7 +182,7 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     """
     from panoimager_ros.core.selfcheck_config import SelfCheckConfig
     from panoimager_ros.pipeline.selfcheck import run_self_check
-    from panoimager_ros.prior.mask import ignore_mask
+    from panoimager_ros.prior.mask import kept_masks
     from panoimager_ros.prior.regime import ground_truth_regime
 
     fit = fit_row(row, preset, height, prior, seed, overrides, gt_depth)
@@ -192,8 +192,8 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
                                                       fit.align, fit.t_pipe)
     bg = cfg.splat.background
     images = [p.image for p in result.panoramas]
-    kept = [None if m is None else ~m for m in (ignore_mask(cfg.prior.mask, *img.shape[:2]) for img in images)]
-    check = run_self_check(images, est, result.fit.model, [eval_height], SelfCheckConfig(), bg, masks=kept)
+    check = run_self_check(images, est, result.fit.model, [eval_height], SelfCheckConfig(), bg,
+                           masks=kept_masks(cfg.prior.mask, images))
     per = check.per_panorama()
     yaw, trans = novel_poses(capture, seed)
     gt_regime = ground_truth_regime(capture.panoramas, cfg.regime)

@@ -111,8 +111,8 @@ def run_pipeline(
     report("charts", 0.0, f"decomposing {len(panoramas)} panoramas")
     panos = prepare_panoramas(panoramas, cfg.max_pano_height)
     charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
-    rig = rig_warning([p.image for p in panos], cfg.prior.mask)
-    warnings.extend([] if rig is None else [rig])
+    if (rig := rig_warning([p.image for p in panos], cfg.prior.mask)) is not None:
+        warnings.append(rig)
     timings["charts"] = time.perf_counter() - t0
     report("charts", 1.0, f"{len(charts)} charts")
     cancel.raise_if_cancelled("charts")

@@ -217,13 +217,12 @@ def pipeline_self_check(panoramas: Sequence[Panorama], prior: PriorResult, model
     """The self-check of a pipeline run's fitted ``model`` at the prior's poses, at the fit's resolution and the
     output render size (None when off). The directions ``prior.mask`` keeps out of the fit are not judged.
     """
-    from panoimager_ros.prior.mask import ignore_mask
+    from panoimager_ros.prior.mask import kept_masks
 
     sc: SelfCheckConfig = cfg.selfcheck
     if not sc.enabled:
         return None
     heights = (fit_height(cfg.charts.size, cfg.charts.fov_deg, sc.max_fit_height), cfg.output.render_height)
     images = [p.image for p in panoramas]
-    ignored = [ignore_mask(cfg.prior.mask, *np.asarray(img).shape[:2]) for img in images]
     return run_self_check(images, prior.pano_world_from_cam, model, heights, sc, cfg.splat.background,
-                          masks=[None if m is None else ~m for m in ignored], cancel=cancel)
+                          masks=kept_masks(cfg.prior.mask, images), cancel=cancel)

@@ -10,6 +10,7 @@ The classical prior detects no features there; the ignore mask is exposed on the
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,3 +64,9 @@ def ignore_mask(cfg: MaskConfig, height: int, width: int) -> np.ndarray | None:
         img = cv2.resize(_load_mask_image(cfg.image), (width, height), interpolation=cv2.INTER_NEAREST)
         out |= img >= 128
     return out
+
+
+def kept_masks(cfg: MaskConfig, images: Sequence[np.ndarray]) -> list[np.ndarray | None]:
+    """Per image (H, W, ...), its (H, W) bool of the directions ``cfg`` keeps (True = judged); None keeps all."""
+    ignored = [ignore_mask(cfg, *np.asarray(img).shape[:2]) for img in images]
+    return [None if m is None else ~m for m in ignored]
