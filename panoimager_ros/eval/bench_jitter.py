@@ -193,7 +193,7 @@ def run_row(row: str, preset: str, height: int, prior: str, seed: int, overrides
     bg = cfg.splat.background
     images = [p.image for p in result.panoramas]
     check = run_self_check(images, est, result.fit.model, [eval_height], SelfCheckConfig(), bg,
-                           masks=kept_masks(cfg.prior.mask, images))
+                           masks=kept_masks((result.config or cfg).prior.mask, images))
     per = check.per_panorama()
     yaw, trans = novel_poses(capture, seed)
     gt_regime = ground_truth_regime(capture.panoramas, cfg.regime)

@@ -142,8 +142,9 @@ def pipeline_fit(preset: str, seed: int, overrides: Sequence[str], renders: Sequ
                 "regime": res.regime.label.value if res.regime else None}
         est = [np.asarray(m, np.float64) for m in res.prior.pano_world_from_cam]
         full = [(photos[p.index].at_eval(), e) for p, e in zip(res.panoramas, est)]
+        ran = res.config if res.config is not None else cfg  # with the rig mask the run set itself
         return FitResult([p.index for p in res.panoramas], est, render, seconds, info,
-                         extra_renders(model, full, renders, cfg.output.photo_blend, cfg.prior.mask))
+                         extra_renders(model, full, renders, ran.output.photo_blend, ran.prior.mask))
 
     return fit
 

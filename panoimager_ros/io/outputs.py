@@ -117,7 +117,7 @@ def build_report(result: PipelineResult, cfg: PipelineConfig, cloud_points: int)
     history = result.fit.diagnostics.get("loss_history", {})
     fit_diag["final_losses"] = {k: float(v[-1]) for k, v in history.items() if len(v)}
     return {
-        "config": to_dict(cfg),
+        "config": to_dict(result.config if result.config is not None else cfg),  # a rig mask the run set, too
         "timings_s": result.timings,
         "counts": {
             "panoramas": len(result.panoramas),

@@ -36,7 +36,7 @@ from panoimager_ros.pipeline.stages import (
     train_views,
     with_pose_refine_resolved,
 )
-from panoimager_ros.prior.rig_check import rig_warning
+from panoimager_ros.prior.rig_check import rig_mask
 
 if TYPE_CHECKING:
     from panoimager_ros.pipeline.selfcheck import SelfCheckResult
@@ -59,6 +59,7 @@ class PipelineResult:
     warnings: list[str] = field(default_factory=list)
     regime: RegimeResult | None = None  # the motion regime of the registered panoramas
     selfcheck: SelfCheckResult | None = None  # the fitted map re-rendered at the input poses, or None when off
+    config: PipelineConfig | None = None  # what the stages ran with: the caller's, with a rig mask it set itself
 
 
 def _noop_progress(stage: str, fraction: float, message: str) -> None:
@@ -111,8 +112,11 @@ def run_pipeline(
     report("charts", 0.0, f"decomposing {len(panoramas)} panoramas")
     panos = prepare_panoramas(panoramas, cfg.max_pano_height)
     charts = [c for p in panos for c in decompose(p.image, p.index, cfg.charts)]
-    if (rig := rig_warning([p.image for p in panos], cfg.prior.mask)) is not None:
+    mask, rig = rig_mask([p.image for p in panos], cfg.prior.mask)
+    if rig is not None:
         warnings.append(rig)
+    if mask is not cfg.prior.mask:  # a rig found and masked: every later stage, and the report, use the mask
+        cfg = dataclasses.replace(cfg, prior=dataclasses.replace(cfg.prior, mask=mask))
     timings["charts"] = time.perf_counter() - t0
     report("charts", 1.0, f"{len(charts)} charts")
     cancel.raise_if_cancelled("charts")
@@ -137,7 +141,7 @@ def run_pipeline(
     fit.diagnostics["pose_pass"] = pose_pass.info
     warnings.extend(f"splat: {w}" for w in fit.diagnostics.get("warnings", []))
     prior = refined_prior(prior, charts, fit)
-    result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime)
+    result = PipelineResult(panos, charts, prior, completion, fit, timings, warnings, regime, config=cfg)
     _self_check(result, cfg, report, cancel)
     return result
 

@@ -26,10 +26,14 @@ class MaskConfig:
 
     nadir_deg: float = 0.0  # ignore directions within this angle of the nadir (deg; 0 = off): a tripod, a robot's body
     image: str = ""  # path of an ERP mask image (white = ignore), any 2:1 size; "" = none
+    auto_nadir_deg: float = 20.0  # with neither set, a rig the run finds at the nadir (prior/rig_check.py) is
+    #   masked within this angle of straight down (deg; 0 = only warn)
 
     def __post_init__(self) -> None:
-        if not 0.0 <= float(self.nadir_deg) < 90.0:
-            raise ConfigError("prior.mask.nadir_deg", f"must lie in [0, 90), got {self.nadir_deg}")
+        for name in ("nadir_deg", "auto_nadir_deg"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) < 90.0:
+                raise ConfigError(f"prior.mask.{name}", f"must lie in [0, 90), got {value!r}")
         if self.image and not Path(self.image).is_file():
             raise ConfigError("prior.mask.image", f"expected an ERP mask image file, {self.image!r} does not exist")
 

@@ -4,11 +4,13 @@ of every panorama, while the floor under a moving or turning camera does not.
 The grey ERP band within ``CAP_DEG`` of straight down is compared between every two panoramas
 (zero-normalised cross-correlation at ``HEIGHT`` rows). Measured: the ZInD tripod photos agree at a
 median of 0.81, the Chester set at 0.98; the rendered scans (rotation, line, orbit, yard) at 0.15 or
-less (``python -m panoimager_ros.eval.bench_rig``). Above ``AGREEMENT`` the run warns, unless a mask is set.
+less (``python -m panoimager_ros.eval.bench_rig``). Above ``AGREEMENT``, unless a mask is set, the run masks the
+nadir (``prior.mask.auto_nadir_deg``) and says so.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Sequence
 
@@ -44,13 +46,24 @@ def nadir_agreement(images: Sequence[np.ndarray], cap_deg: float = CAP_DEG, heig
     return float(np.median(scores))
 
 
-def rig_warning(images: Sequence[np.ndarray], mask: MaskConfig) -> str | None:
-    """The warning that a rig at the nadir is being fitted (None when a mask is set or the nadir varies)."""
+def rig_mask(images: Sequence[np.ndarray], mask: MaskConfig) -> tuple[MaskConfig, str | None]:
+    """The mask a run uses and its warning line (None: nothing to say).
+
+    With a mask set, or a nadir that varies, ``mask`` unchanged and no line. A rig found: masked within
+    ``mask.auto_nadir_deg`` of straight down, and the line says so; with ``auto_nadir_deg`` 0, ``mask``
+    unchanged and the line says how to mask it.
+    """
     if mask.enabled:
-        return None
+        return mask, None
     agreement = nadir_agreement(images)
     if agreement is None or agreement < AGREEMENT:
-        return None
-    return (f"panoramas: the view within {CAP_DEG:g} deg of straight down looks alike in all {len(images)} "
-            f"(median agreement {agreement:.2f} >= {AGREEMENT}): a tripod or robot body there is fitted as "
-            "floaters that other views see; mask it with --set prior.mask.nadir_deg=20")
+        return mask, None
+    found = (f"panoramas: the view within {CAP_DEG:g} deg of straight down looks alike in all {len(images)} "
+             f"(median agreement {agreement:.2f} >= {AGREEMENT}): a tripod or robot body")
+    auto = float(mask.auto_nadir_deg)
+    if auto > 0.0:
+        return (dataclasses.replace(mask, nadir_deg=auto),
+                f"{found}; masked within {auto:g} deg of straight down (prior.mask.auto_nadir_deg; a larger rig: "
+                "--set prior.mask.nadir_deg=30; keep it: --set prior.mask.auto_nadir_deg=0)")
+    return mask, (f"{found} there is fitted as floaters that other views see; "
+                  "mask it with --set prior.mask.nadir_deg=20")
