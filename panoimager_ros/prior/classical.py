@@ -231,7 +231,8 @@ class ClassicalPrior:
         centres = rp.global_centres(n, edges, rots, scales)
         for k in rp.loose_centres(n, edges, scales):
             st.diag.warnings.append(f"panorama {names[k]}: its centre is known only along one pair's direction (the "
-                                    "pair's baseline scale is unknown): its distance and side are not measured")
+                                    "pair's baseline scale is unknown): placed at the median measured baseline; its "
+                                    "distance is not measured")
         norm = next((float(np.linalg.norm(c)) for c in centres[1:] if np.linalg.norm(c) > 1e-9), 0.0)
         if norm <= 0.0:
             st.diag.degenerate = "pure rotation: all camera centres coincide after the centre solve"

@@ -26,8 +26,8 @@ class MaskConfig:
 
     nadir_deg: float = 0.0  # ignore directions within this angle of the nadir (deg; 0 = off): a tripod, a robot's body
     image: str = ""  # path of an ERP mask image (white = ignore), any 2:1 size; "" = none
-    auto_nadir_deg: float = 20.0  # with neither set, a rig the run finds at the nadir (prior/rig_check.py) is
-    #   masked within this angle of straight down (deg; 0 = only warn)
+    auto_nadir_deg: float = 0.0  # with neither set, a rig the run finds at the nadir (prior/rig_check.py) is
+    #   masked within this angle of straight down (deg; 0 = only warn; 20 for a tripod)
 
     def __post_init__(self) -> None:
         for name in ("nadir_deg", "auto_nadir_deg"):

@@ -384,8 +384,8 @@ def connected_to_first(n: int, links: list[tuple[int, int]]) -> np.ndarray:
 def loose_centres(n: int, edges: list[PairEdge], scales: np.ndarray) -> list[int]:
     """The panoramas whose centre :func:`global_centres` cannot fix: reached from panorama 0 by no chain of
     rotation or known-scale edges, and meeting fewer than two fixed panoramas by direction-only edges
-    (unknown scale). One direction fixes a line, not a point: the solve then places the centre at the
-    line's point nearest the origin, which may lie on the wrong side of its partner.
+    (unknown scale). One direction fixes a line, not a point: :func:`global_centres` places the centre on
+    it at the median measured baseline from its partner, on the side the pair's translation points to.
     """
     fixed = {0}
     changed = True
@@ -406,10 +406,19 @@ def loose_centres(n: int, edges: list[PairEdge], scales: np.ndarray) -> list[int
 
 def global_centres(n: int, edges: list[PairEdge], rotations: list[np.ndarray], scales: np.ndarray) -> np.ndarray:
     """Camera centres (n, 3), c_0 = 0, from ``c_i - c_j = s W_j t`` (known scale), the direction
-    alone (unknown scale) or ``c_i = c_j`` (rotation pairs). Not normalised.
+    alone (unknown scale) or ``c_i = c_j`` (rotation pairs). Not normalised. A :func:`loose_centres`
+    panorama's direction-only edges also take the median known scale as their baseline: one line and no
+    distance would otherwise leave the centre at the line's point nearest the origin, which may be its
+    partner's own centre (a zero baseline).
     """
     rows, rhs = [], []
+    loose = set(loose_centres(n, edges, scales))
+    known = scales[np.isfinite(scales)]
+    guess = float(np.median(known)) if len(known) else float("nan")
     for e, s in zip(edges, scales):
+        if np.isfinite(guess) and not np.isfinite(s) and e.pose.model is not PairModel.ROTATION \
+                and loose & {e.i, e.j}:
+            s = guess
         sel = np.zeros((3, 3 * n))
         sel[:, 3 * e.i:3 * e.i + 3], sel[:, 3 * e.j:3 * e.j + 3] = np.eye(3), -np.eye(3)
         w = _edge_weight(e)

@@ -4,8 +4,8 @@ of every panorama, while the floor under a moving or turning camera does not.
 The grey ERP band within ``CAP_DEG`` of straight down is compared between every two panoramas
 (zero-normalised cross-correlation at ``HEIGHT`` rows). Measured: the ZInD tripod photos agree at a
 median of 0.81, the Chester set at 0.98; the rendered scans (rotation, line, orbit, yard) at 0.15 or
-less (``python -m panoimager_ros.eval.bench_rig``). Above ``AGREEMENT``, unless a mask is set, the run masks the
-nadir (``prior.mask.auto_nadir_deg``) and says so.
+less (``python -m panoimager_ros.eval.bench_rig``). Above ``AGREEMENT``, unless a mask is set, the run warns, and
+with ``prior.mask.auto_nadir_deg`` > 0 masks the nadir itself and says so.
 """
 
 from __future__ import annotations

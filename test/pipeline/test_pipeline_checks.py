@@ -71,7 +71,7 @@ def test_the_self_check_does_not_judge_what_the_mask_keeps_out_of_the_fit(rotati
     assert psnr(spoiled, masked) == pytest.approx(psnr(res.panoramas, masked), abs=1e-6)
 
 
-def test_a_tripod_at_the_nadir_is_masked_and_named_in_the_warnings() -> None:
+def test_a_tripod_at_the_nadir_is_named_and_masked_on_request() -> None:
     # the same dark base pasted under every panorama of a rotation scan (whose floor turns with the camera)
     import dataclasses
 
@@ -84,15 +84,15 @@ def test_a_tripod_at_the_nadir_is_masked_and_named_in_the_warnings() -> None:
         p.image[-3:] = 5
         p.image[-4, ::8] = 5
     assert plain.config is not None and plain.config.prior.mask == cfg.prior.mask  # nothing found: unchanged
-    rig = run_pipeline(panos, cfg)
-    assert [w for w in rig.warnings if "straight down" in w and "masked within 20 deg" in w]
-    assert rig.config is not None and rig.config.prior.mask.nadir_deg == 20.0  # every later stage masks it
-    assert cfg.prior.mask.nadir_deg == 0.0  # the caller's config untouched
-    assert build_report(rig, cfg, 0)["config"]["prior"]["mask"]["nadir_deg"] == 20.0  # what render reads back
-    off = make_config("fast", overrides=TINY + ["prior.mask.auto_nadir_deg=0"], prior="oracle")
-    named = run_pipeline(panos, off)
+    named = run_pipeline(panos, cfg)  # by default the rig is named, with the setting that masks it
     assert [w for w in named.warnings if "straight down" in w and "prior.mask.nadir_deg=20" in w]
     assert named.config is not None and named.config.prior.mask.nadir_deg == 0.0
+    auto = make_config("fast", overrides=TINY + ["prior.mask.auto_nadir_deg=20"], prior="oracle")
+    rig = run_pipeline(panos, auto)
+    assert [w for w in rig.warnings if "straight down" in w and "masked within 20 deg" in w]
+    assert rig.config is not None and rig.config.prior.mask.nadir_deg == 20.0  # every later stage masks it
+    assert auto.prior.mask.nadir_deg == 0.0  # the caller's config untouched
+    assert build_report(rig, auto, 0)["config"]["prior"]["mask"]["nadir_deg"] == 20.0  # what render reads back
 
 
 def test_cli_summary_names_regime_and_self_check(tmp_path, capsys) -> None:

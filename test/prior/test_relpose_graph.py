@@ -102,7 +102,14 @@ def test_a_centre_reached_by_one_direction_alone_is_loose() -> None:
     triangle = [*chain, _edge(0, 2)]  # two directions from two fixed panoramas cross at a point
     assert rp.loose_centres(3, triangle, np.array([1.0, nan, nan])) == []
     assert rp.loose_centres(4, [_edge(0, 1), _edge(2, 3)], np.array([1.0, 1.0])) == [2, 3]  # not reached at all
-    # the chain's loose centre: global_centres puts it at the line's point nearest the origin, wherever it is
-    c2 = rp.global_centres(3, [chain[0], _edge(1, 2, t=np.array([1.0, 0.0, 0.0]))], [np.eye(3)] * 3,
-                           np.array([1.0, nan]))[2]
-    assert abs(c2[1]) < 1e-9 and abs(c2[2]) < 1e-9  # on the line through c_1 along x, at c_0's foot
+    # the chain's loose centre: on its line, at the median known baseline (here 2) from its partner, on the
+    # side the pair's translation gives (c_1 - c_2 = s W_2 t); a line alone would leave it at c_0's foot
+    c = rp.global_centres(3, [_edge(0, 1, t=np.array([0.0, 1.0, 0.0])), _edge(1, 2, t=np.array([1.0, 0.0, 0.0]))],
+                          [np.eye(3)] * 3, np.array([2.0, nan]))
+    np.testing.assert_allclose(c[1], [0.0, -2.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(c[2], c[1] - [2.0, 0.0, 0.0], atol=1e-9)
+    # a centre that two directions fix takes no guess: the triangle's centres are where the lines cross
+    tri = [_edge(0, 1, t=np.array([0.0, 1.0, 0.0])), _edge(1, 2, t=np.array([1.0, 0.0, 0.0])),
+           _edge(0, 2, t=np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0))]
+    c = rp.global_centres(3, tri, [np.eye(3)] * 3, np.array([5.0, nan, nan]))
+    np.testing.assert_allclose(c[2], [-5.0, -5.0, 0.0], atol=1e-9)  # not 5 (the median) from c_1

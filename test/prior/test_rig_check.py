@@ -37,22 +37,22 @@ def test_a_rig_at_the_same_pixels_agrees_and_a_moving_floor_does_not() -> None:
 
 
 def test_a_rig_found_is_masked_and_named_unless_a_mask_is_set() -> None:
-    mask, text = rig_mask(_panoramas(3, tripod=True), MaskConfig())
-    assert mask.nadir_deg == 20.0 and mask.enabled  # auto_nadir_deg's default
+    mask, text = rig_mask(_panoramas(3, tripod=True), MaskConfig(auto_nadir_deg=20.0))
+    assert mask.nadir_deg == 20.0 and mask.enabled
     assert text is not None and "all 3" in text and "masked within 20 deg" in text
     assert "prior.mask.auto_nadir_deg=0" in text and "prior.mask.nadir_deg=30" in text
     wider = MaskConfig(auto_nadir_deg=35.0)
     assert rig_mask(_panoramas(3, tripod=True), wider)[0].nadir_deg == 35.0
     assert rig_mask(_panoramas(3, tripod=True), wider)[0].auto_nadir_deg == 35.0  # the rest kept
-    set_by_user = MaskConfig(nadir_deg=12.0)
+    set_by_user = MaskConfig(nadir_deg=12.0, auto_nadir_deg=20.0)
     assert rig_mask(_panoramas(3, tripod=True), set_by_user) == (set_by_user, None)  # already masked
-    plain = MaskConfig()
+    plain = MaskConfig(auto_nadir_deg=20.0)
     kept, none = rig_mask(_panoramas(3, tripod=False), plain)
     assert kept is plain and none is None  # a floor that moves: nothing found
 
 
 def test_with_the_auto_mask_off_the_rig_is_only_named_with_its_fix() -> None:
-    off = MaskConfig(auto_nadir_deg=0.0)
+    off = MaskConfig()  # the default: only warn
     mask, text = rig_mask(_panoramas(3, tripod=True), off)
     assert mask is off and not mask.enabled
     assert text is not None and "all 3" in text and "--set prior.mask.nadir_deg=20" in text
