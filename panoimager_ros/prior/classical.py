@@ -29,6 +29,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.classical_config import ClassicalConfig
 from panoimager_ros.prior.feature_charts import FeatureStats, detect_erp_features
 from panoimager_ros.prior.features import PanoFeatures
-from panoimager_ros.prior.learned_pairs import add_learned_pairs, fallback_pairs
+from panoimager_ros.prior.learned_pairs import add_learned_pairs, bridge_edges, bridge_pairs, fallback_pairs
 from panoimager_ros.prior.mask import MaskConfig, ignore_mask
 from panoimager_ros.prior.pairs import PairRecord, estimate_pairs
 from panoimager_ros.prior.planesweep import sweep_depths
@@ -63,6 +64,7 @@ class _State:
     sparse_depths: np.ndarray = field(default_factory=lambda: np.zeros(0))
     triangulated: list[np.ndarray] | None = None  # per position: the sweep's triangulated depth (0 elsewhere)
     learned_bearings: dict[int, np.ndarray] = field(default_factory=dict)  # panorama -> learned keypoints' bearings
+    learned_features: dict[int, Any] = field(default_factory=dict)  # panorama -> learned.LearnedFeatures
     diag: PriorDiagnostics = field(default_factory=PriorDiagnostics)
     times: dict[str, float] = field(default_factory=dict)
 
@@ -228,6 +230,10 @@ class ClassicalPrior:
             return rotation_only
         depths = [rp.edge_depths(e, f[e.i], f[e.j]) for e in edges]
         scales = rp.relative_scales(edges, depths, bearings=f)
+        if bridges := self._bridges(st, edges, scales, names):  # a loose learned edge: relate it to SIFT's
+            both = [*edges, *bridges]
+            scales = rp.relative_scales(both, depths + [rp.edge_depths(e, f[e.i], f[e.j]) for e in bridges],
+                                        bearings=f)[:len(edges)]
         centres = rp.global_centres(n, edges, rots, scales)
         for k in rp.loose_centres(n, edges, scales):
             st.diag.warnings.append(f"panorama {names[k]}: its centre is known only along one pair's direction (the "
@@ -252,6 +258,20 @@ class ClassicalPrior:
                 st.diag.warnings.append("measured translations discarded (rotation-only poses)")
                 return rotation_only
         return [make_pose(r, c) for r, c in zip(rots, centres)]
+
+    def _bridges(self, st: _State, edges: list[rp.PairEdge], scales: np.ndarray, names: list[int]) -> list[rp.PairEdge]:
+        """Learned models of the known-scale SIFT pairs beside each learned edge whose unknown scale leaves a
+        centre loose (:func:`~panoimager_ros.prior.learned_pairs.bridge_edges`), re-indexed like ``edges``.
+        """
+        sizes = [len(f) for f in st.features]
+        learned = [len(e.matches) > 0 and int(e.matches[:, 0].min()) >= sizes[names[e.i]] for e in edges]
+        pairs = [(names[i], names[j]) for i, j in bridge_pairs(len(names), edges, scales, learned)]
+        if not pairs or not st.learned_features:
+            return []
+        pos = {a: k for k, a in enumerate(names)}
+        found = bridge_edges(st.learned_features, pairs, sizes, self.config, st.diag.warnings)
+        st.diag.extra["scale_bridges"] = [[e.i, e.j] for e in found]
+        return [rp.PairEdge(pos[e.i], pos[e.j], e.pose, e.matches) for e in found]
 
     def _depth(self, panoramas: list[Panorama], st: _State,
                sub: list[int]) -> tuple[list[np.ndarray], list[np.ndarray]]:

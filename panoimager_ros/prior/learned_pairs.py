@@ -27,6 +27,7 @@ Missing packages or weights: one warning line, and the SIFT result stands.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -146,9 +147,9 @@ def _backend(cfg: ClassicalConfig, warnings: list[str]) -> str | None:
 
 
 def learned_edges(images: list[np.ndarray], sift_sizes: list[int], pairs: list[tuple[int, int]],
-                  cfg: ClassicalConfig, warnings: list[str]
-                  ) -> tuple[list[rp.PairEdge], list[PairRecord], dict[int, np.ndarray], dict[str, Any]]:
-    """(edges, records, learned bearings per panorama, stats) of ``pairs`` (see fallback_pairs).
+                  cfg: ClassicalConfig, warnings: list[str],
+                  ) -> tuple[list[rp.PairEdge], list[PairRecord], dict[int, lf.LearnedFeatures], dict[str, Any]]:
+    """(edges, records, learned features per panorama, stats) of ``pairs`` (see fallback_pairs).
 
     Edge matches index panorama k's SIFT bearings followed by its learned bearings (offset
     ``sift_sizes[k]``).
@@ -173,7 +174,39 @@ def learned_edges(images: list[np.ndarray], sift_sizes: list[int], pairs: list[t
     edges = [e for e, _ in results if e is not None]
     stats = {"backend": backend, "pairs": [list(ij) for ij in pairs],
              "keypoints": {str(k): len(f) for k, f in feats.items()}}
-    return edges, [r for _, r in results], {k: f.bearings for k, f in feats.items()}, stats
+    return edges, [r for _, r in results], feats, stats
+
+
+def bridge_pairs(n: int, edges: Sequence[rp.PairEdge], scales: np.ndarray, learned: Sequence[bool]
+                 ) -> list[tuple[int, int]]:
+    """The known-scale essential SIFT pairs to match again with the learned matcher (:func:`bridge_edges`): those
+    beside a fixed end of an essential learned edge whose unknown scale leaves its other end loose
+    (:func:`~panoimager_ros.prior.relpose.loose_centres`; ``learned[k]``: edge k came from learned matches).
+    """
+    loose = set(rp.loose_centres(n, list(edges), scales))
+    ends = {p for e, s, lrn in zip(edges, scales, learned) if lrn and loose & {e.i, e.j} and not np.isfinite(s)
+            and e.pose.model is rp.PairModel.ESSENTIAL for p in (e.i, e.j) if p not in loose}
+    return sorted({(e.i, e.j) for e, s, lrn in zip(edges, scales, learned) if np.isfinite(s) and not lrn
+                   and e.pose.model is rp.PairModel.ESSENTIAL and {e.i, e.j} & ends})
+
+
+def bridge_edges(feats: dict[int, lf.LearnedFeatures], pairs: Sequence[tuple[int, int]], sift_sizes: Sequence[int],
+                 cfg: ClassicalConfig, warnings: list[str]) -> list[rp.PairEdge]:
+    """Learned models of SIFT pairs (i, j), for a learned pair's scale only: such a model shares the learned
+    pair's keypoints in their common panorama, and its baseline is the SIFT pair's own
+    (:func:`~panoimager_ros.prior.relpose.relative_scales` ties two models of one pair). A pair whose
+    panoramas have no learned features, or whose model fails :func:`judge`, gives none.
+    """
+    todo = [(i, j) for i, j in pairs if i in feats and j in feats]
+    try:
+        with lf.threads_per_worker(resolve_workers(cfg.workers)):
+            out = list(ordered_map(lambda ij: learned_pair(feats[ij[0]], feats[ij[1]], ij[0], ij[1],
+                                                           (sift_sizes[ij[0]], sift_sizes[ij[1]]), cfg)[0],
+                                   todo, cfg.workers))
+    except (BackendUnavailableError, RuntimeError) as exc:
+        warnings.append(f"learned scale bridges failed: {str(exc).splitlines()[0]}")
+        return []
+    return [e for e in out if e is not None]
 
 
 def add_learned_pairs(st: Any, images: list[np.ndarray], edges: list[rp.PairEdge], pairs: list[tuple[int, int]],
@@ -181,11 +214,13 @@ def add_learned_pairs(st: Any, images: list[np.ndarray], edges: list[rp.PairEdge
     """The learned pairs added to the SIFT ones and the registration redone (st: classical._State).
 
     Their records join ``st.records`` (report.json says which features found each pair), their
-    rejections the drop reasons ``notes``, their bearings ``st.learned_bearings``.
+    rejections the drop reasons ``notes``, their features ``st.learned_features`` (and bearings
+    ``st.learned_bearings``), which :func:`bridge_edges` reuses.
     """
     t0 = time.perf_counter()
-    more, recs, st.learned_bearings, stats = learned_edges(images, [len(f) for f in st.features], pairs, cfg,
+    more, recs, st.learned_features, stats = learned_edges(images, [len(f) for f in st.features], pairs, cfg,
                                                            st.diag.warnings)
+    st.learned_bearings = {k: f.bearings for k, f in st.learned_features.items()}
     st.times["learned"] = time.perf_counter() - t0
     if stats:
         st.diag.extra["learned"] = stats

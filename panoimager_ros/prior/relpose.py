@@ -327,6 +327,9 @@ def edge_depths(e: PairEdge, f_i: np.ndarray, f_j: np.ndarray) -> tuple[dict[int
     return dict(zip(m[:, 0].tolist(), d_i.tolist())), dict(zip(m[:, 1].tolist(), d_j.tolist()))
 
 
+SAME_PAIR_WEIGHT = 100.0  # two models of one pair share their baseline exactly (sqrt(#features) weighs the others)
+
+
 def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_common: int = 5,
                     bearings: Sequence[np.ndarray] | None = None) -> np.ndarray:
     """Per-edge baseline scale (nan = unknown) so that shared features get equal depths.
@@ -336,6 +339,7 @@ def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_
     Two edges that share fewer than ``min_common`` features there (a learned edge beside SIFT ones)
     are related by features along nearly the same ray instead, given each panorama's ``bearings``
     (N_p, 3) (:func:`~panoimager_ros.prior.scale_links.nearby_log_ratios`, at least ``MIN_NEAR`` of them).
+    Two essential edges of the same pair (a SIFT model and a learned one) measure one baseline: equal scales.
     """
     ess = [k for k, e in enumerate(edges) if e.pose.model is PairModel.ESSENTIAL]
     scales = np.full(len(edges), np.nan)
@@ -348,6 +352,10 @@ def relative_scales(edges: list[PairEdge], depths: list[tuple[dict, dict]], min_
 
     for ia, a in enumerate(ess):
         for b in ess[ia + 1:]:
+            if {edges[a].i, edges[a].j} == {edges[b].i, edges[b].j}:
+                rows.append((a, b, SAME_PAIR_WEIGHT))
+                rhs.append(0.0)
+                continue
             for p in {edges[a].i, edges[a].j} & {edges[b].i, edges[b].j}:
                 da, db = per_pano(a, p), per_pano(b, p)
                 common = [f for f in da if f in db and da[f] > 0 and db[f] > 0]
