@@ -255,12 +255,10 @@ def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: in
     """The held-out views of bench_jitter's rendered scenes, judged like the real photos (one row per renderer)."""
     import cv2
 
-    from panoimager_ros.core.config import make_config
     from panoimager_ros.eval.bench_jitter import fit_row, novel_poses
     from panoimager_ros.splat.erp_render import render_panorama
     from panoimager_ros.synthetic.scenes import render_scene_erp
 
-    run_cfg = make_config(preset, None, [f"seed={seed}", *overrides], None, None)
     out: list[dict[str, Any]] = []
     for name in rows:
         fit = fit_row(name, preset, height, "classical", seed, list(overrides))
@@ -271,10 +269,11 @@ def rendered_rows(rows: Sequence[str], preset: str, height: int, eval_height: in
         inputs = [cv2.resize(p.image, (2 * eval_height, eval_height), interpolation=cv2.INTER_AREA) / 255.0
                   for p in fit.capture.panoramas]
         model = fit.result.fit.model
+        ran = fit.result.config if fit.result.config is not None else fit.cfg  # with a rig mask the run set itself
         fns: dict[str, RenderFn] = {
             "gaussian": lambda pose, h, m=model: np.asarray(render_panorama(m, pose, h)[0]),
             **extra_renders(model, [(p.image, e) for p, e in zip(fit.result.panoramas, fit.est)], renders,
-                            run_cfg.output.photo_blend, run_cfg.prior.mask)}
+                            ran.output.photo_blend, ran.prior.mask)}
         yaw, trans = novel_poses(fit.capture, seed)
         for kind, poses in (("yaw", yaw), ("trans", trans)):
             for j, pose in enumerate(poses):

@@ -64,10 +64,6 @@ def renders_line(out: Path, cap_deg: float) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Print the agreement of every real set found under --data, then of the rendered rows; or --renders."""
-    import cv2
-
-    from panoimager_ros.eval.bench_jitter import make_row_capture
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[3] / "shared" / "data")
     ap.add_argument("--rows", nargs="*", default=list(ROWS))
@@ -83,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"bench_rig: error: {exc}", file=sys.stderr)
             return 2
         return 0
+    import cv2
+
+    from panoimager_ros.eval.bench_jitter import make_row_capture
+
     for name, sub in REAL_SETS:
         files = sorted((args.data / sub).glob("*.jpg"))
         if not files:
