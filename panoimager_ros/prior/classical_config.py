@@ -43,9 +43,10 @@ class LearnedConfig:
     min_cells: int = 10  # inliers must cover this many cells of cell_deg in both panoramas
     cell_deg: float = 15.0  # cell size (deg) of the spread test
     max_tilt_deg: float = 3.0  # the pair rotation may tilt the vertical by at most this (deg)
-    min_parallax_deg: float = 6.0  # an essential model needs this median parallax (deg; 0: no floor): below it the
-    #   rotation and the side of the translation trade off at threshold_deg (ZInD 4-6: 2.7 deg, 4.5 deg of yaw off
-    #   and the translation reversed, at 5x chance); the right ones reach 7.7-33 deg
+    runs: int = 4  # RANSAC runs per pair (seeds apart): the model with most inliers is kept, and at least two runs
+    #   must agree with it to loop_tolerance_deg (ZInD 4-6: one run in two lands 3-5 deg of yaw off, 5 fewer inliers)
+    min_parallax_deg: float = 2.0  # an essential model needs this median parallax (deg; 0: no floor): below it the
+    #   rotation and the side of the translation trade off at threshold_deg; ZInD 4-6's right model has 2.2-2.6
 
     def __post_init__(self) -> None:
         for key in ("max_keypoints", "face_px", "ransac_iterations", "min_inliers", "min_cells"):
@@ -56,6 +57,8 @@ class LearnedConfig:
                 raise ConfigError(f"classical.learned.{key}", f"must be > 0, got {getattr(self, key)}")
         if not float(self.min_parallax_deg) >= 0.0:
             raise ConfigError("classical.learned.min_parallax_deg", f"must be >= 0, got {self.min_parallax_deg}")
+        if int(self.runs) < 1:
+            raise ConfigError("classical.learned.runs", f"must be >= 1, got {self.runs}")
         if int(self.chance_shuffles) < 1:
             raise ConfigError("classical.learned.chance_shuffles", f"must be >= 1, got {self.chance_shuffles}")
 

@@ -11,6 +11,9 @@ every test of :class:`LearnedConfig`:
   (:func:`.relpose.estimate_pair`, ``threshold_deg``);
 * at least ``chance_ratio`` times the chance level: the most inliers the same fit finds on the
   same matches with panorama j's side shuffled (``chance_shuffles`` shuffles);
+* the model with most inliers of ``runs`` RANSAC runs, found again (to ``loop_tolerance_deg``)
+  by at least one other run: on weak parallax one run in two can land in a basin a few degrees
+  of yaw off, with slightly fewer inliers;
 * an essential model with a median parallax of at least ``min_parallax_deg``: with less, a yaw
   error trades off against the translation at the inlier threshold, and the model may place the
   panorama on the wrong side of its partner (a rotation model needs no parallax);
@@ -28,12 +31,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from panoimager_ros.core.errors import BackendUnavailableError
 from panoimager_ros.core.threads import ordered_map, resolve_workers
+from panoimager_ros.geometry.se3 import rotation_error_deg
 from panoimager_ros.prior import learned as lf
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.classical_config import ClassicalConfig, LearnedConfig, Matcher
@@ -92,6 +97,20 @@ def judge(pose: rp.PairPose, ba: np.ndarray, bb: np.ndarray, chance: int, lc: Le
     return None
 
 
+SEED_STRIDE = 7919  # RANSAC seed offset between the runs of one learned pair
+
+
+def best_of_runs(ba: np.ndarray, bb: np.ndarray, p: rp.RansacParams, runs: int, tolerance_deg: float
+                 ) -> tuple[rp.PairPose, int]:
+    """The model with most inliers of ``runs`` RANSAC runs (seeds ``SEED_STRIDE`` apart; the first of ties) and how
+    many runs found a rotation within ``tolerance_deg`` of it (itself included).
+    """
+    poses = [rp.estimate_pair(ba, bb, replace(p, seed=p.seed + SEED_STRIDE * r)) for r in range(runs)]
+    best = max(poses, key=lambda q: int(q.inliers.sum()))
+    agree = sum(1 for q in poses if rotation_error_deg(q.R, best.R) <= tolerance_deg)
+    return best, agree
+
+
 def learned_pair(la: lf.LearnedFeatures, lb: lf.LearnedFeatures, i: int, j: int, offsets: tuple[int, int],
                  cfg: ClassicalConfig) -> tuple[rp.PairEdge | None, PairRecord]:
     """One pair from learned matches: (edge or None, record). Edge matches index SIFT + learned bearings."""
@@ -103,13 +122,16 @@ def learned_pair(la: lf.LearnedFeatures, lb: lf.LearnedFeatures, i: int, j: int,
         rec.rejected = f"only {len(m)} {la.backend} matches (< learned.min_inliers {lc.min_inliers})"
         return None, rec
     ba, bb = la.bearings[m[:, 0]], lb.bearings[m[:, 1]]
-    pose = rp.estimate_pair(ba, bb, p)
+    pose, rec.candidate_runs_agree = best_of_runs(ba, bb, p, lc.runs, cfg.loop_tolerance_deg)
     chance = chance_inliers(ba, bb, p, lc.chance_shuffles, p.seed)
     k = int(pose.inliers.sum())
     rec.inliers, rec.first_inliers, rec.model, rec.upright = k, k, pose.model.value, bool(pose.upright)
     rec.residual_deg, rec.parallax_deg, rec.chance_inliers = float(pose.residual_deg), float(pose.parallax_deg), chance
     rec.log10_nfa = float(max(chance, 1) / max(k, 1))  # > 0: weaker than any significant SIFT pair
     rec.rejected = judge(pose, ba, bb, chance, lc)
+    if rec.rejected is None and lc.runs >= 2 and rec.candidate_runs_agree < 2:
+        rec.rejected = (f"not reproduced: only 1 of {lc.runs} RANSAC runs found this model (the others disagree "
+                        f"by > loop_tolerance_deg {cfg.loop_tolerance_deg:g})")
     if rec.rejected is not None:
         return None, rec
     return rp.PairEdge(i, j, pose, m + np.array(offsets), rec.log10_nfa), rec

@@ -71,9 +71,9 @@ def test_the_spread_and_tilt_rules() -> None:
 
 
 def test_an_essential_model_needs_the_parallax_floor_and_a_rotation_model_none() -> None:
-    """ZInD 4-6 without 5: a learned essential model at 2.7 deg of parallax, 5x chance, 4.5 deg of yaw off and
-    its translation reversed. Below learned.min_parallax_deg it is not used; at the floor it is; a rotation
-    model (no parallax by definition) is judged without it."""
+    """Below learned.min_parallax_deg an essential model is not used (the rotation and the translation's side
+    trade off); at the floor it is; a rotation model (no parallax by definition) is judged without it. ZInD 4-6
+    without 5: the right model has 2.2-2.6 deg of parallax, so the floor lies under it."""
     b = _sphere(400, 0)
     lc = lp.LearnedConfig()
     t = np.array([1.0, 0.0, 0.0])
@@ -81,13 +81,63 @@ def test_an_essential_model_needs_the_parallax_floor_and_a_rotation_model_none()
     def essential(parallax: float) -> PairPose:
         return PairPose(PairModel.ESSENTIAL, _yaw(30.0), t, np.ones(400, bool), 0.1, parallax, 0, 400, True)
 
-    assert "parallax 2.7 deg (< learned.min_parallax_deg 6)" in (lp.judge(essential(2.7), b, b, 20, lc) or "")
+    assert "parallax 1.5 deg (< learned.min_parallax_deg 2)" in (lp.judge(essential(1.5), b, b, 20, lc) or "")
     assert lp.judge(essential(lc.min_parallax_deg), b, b, 20, lc) is None
-    assert lp.judge(essential(2.7), b, b, 20, lp.LearnedConfig(min_parallax_deg=0.0)) is None
+    assert lp.judge(essential(2.2), b, b, 20, lc) is None
+    assert lp.judge(essential(1.5), b, b, 20, lp.LearnedConfig(min_parallax_deg=0.0)) is None
     rotation = PairPose(PairModel.ROTATION, _yaw(30.0), np.zeros(3), np.ones(400, bool), 0.1, 0.0, 400, 0)
     assert lp.judge(rotation, b, b, 20, lc) is None
     with pytest.raises(ConfigError, match="min_parallax_deg"):
         lp.LearnedConfig(min_parallax_deg=-1.0)
+    with pytest.raises(ConfigError, match="runs"):
+        lp.LearnedConfig(runs=0)
+
+
+def _runs_by_seed(monkeypatch: pytest.MonkeyPatch, runs: list[tuple[float, int]]) -> list[int]:
+    """rp.estimate_pair replaced: run r (seed base + r * SEED_STRIDE) returns (yaw deg, inliers) ``runs[r]``."""
+    seeds: list[int] = []
+
+    def fake(f_i: np.ndarray, f_j: np.ndarray, p: RansacParams, hint: PairPose | None = None) -> PairPose:
+        seeds.append(p.seed)
+        yaw, k = runs[(p.seed - 100) // lp.SEED_STRIDE]
+        inl = np.arange(len(f_i)) < k
+        return PairPose(PairModel.ESSENTIAL, _yaw(yaw), np.array([1.0, 0.0, 0.0]), inl, 0.2, 2.6, 0, k, True)
+
+    monkeypatch.setattr(lp.rp, "estimate_pair", fake)
+    return seeds
+
+
+def test_the_kept_model_has_most_inliers_of_the_runs_and_counts_those_that_agree(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """ZInD 4-6 without 5, as measured: runs alternate between the right model (133-134 inliers) and a basin
+    3-5 deg of yaw off (127-129); a single run kept the wrong one."""
+    b = _sphere(300, 3)
+    seeds = _runs_by_seed(monkeypatch, [(4.9, 128), (1.1, 133), (3.2, 129), (0.4, 134)])
+    p = RansacParams(1.0, 100, seed=100)
+    best, agree = lp.best_of_runs(b, b, p, 4, 3.0)
+    assert int(best.inliers.sum()) == 134 and lp.rotation_error_deg(best.R, _yaw(0.4)) < 1e-9
+    assert agree == 3  # 0.4, 1.1 and 3.2 deg lie within 3 deg of it; 4.9 does not
+    assert seeds == [100 + r * lp.SEED_STRIDE for r in range(4)]
+    best1, agree1 = lp.best_of_runs(b, b, p, 1, 3.0)
+    assert int(best1.inliers.sum()) == 128 and agree1 == 1
+
+
+def test_a_learned_model_no_other_run_finds_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    b = _sphere(300, 4)
+    monkeypatch.setattr(lp.lf, "match", lambda la, lb, p: np.stack([np.arange(300), np.arange(300)], 1))
+    monkeypatch.setattr(lp, "chance_inliers", lambda ba, bb, p, s, seed: 10)
+    cfg = ClassicalConfig(seed=100)
+
+    class Feats:
+        backend, bearings = "xfeat_lighterglue", b
+
+    _runs_by_seed(monkeypatch, [(0.0, 200), (10.0, 150), (20.0, 150), (30.0, 150)])
+    edge, rec = lp.learned_pair(Feats(), Feats(), 0, 0, (0, 0), cfg)  # type: ignore[arg-type]
+    assert edge is None and rec.candidate_runs_agree == 1
+    assert "not reproduced: only 1 of 4 RANSAC runs" in (rec.rejected or "")
+    _runs_by_seed(monkeypatch, [(0.0, 200), (1.0, 190), (20.0, 150), (30.0, 150)])
+    edge, rec = lp.learned_pair(Feats(), Feats(), 0, 0, (0, 0), cfg)  # type: ignore[arg-type]
+    assert edge is not None and rec.rejected is None and rec.candidate_runs_agree == 2 and rec.inliers == 200
 
 
 def test_chance_level_of_unrelated_bearings_is_low_and_of_a_rotation_is_low_too() -> None:
