@@ -27,6 +27,10 @@ class PhotoBlendConfig:
     window: int = 15  # pixels over which the geometries' colour spreads are averaged before one is picked
     room_seen_tolerance: float = 0.05  # the room is fitted to the opaque Gaussians some capture sees: no further
     #   along its ray than (1 + this) x its rendered depth (hidden ones pull the walls out)
+    floor_sweep: float = 0.3  # the room's floor is searched over (1 +- this) x the map's for where the photos agree
+    #   (splat/room_floor.py; 0: the map's floor)
+    floor_nadir_deg: float = 20.0  # directions this close to a capture's nadir (a tripod, a robot body) stay out of it
+    floor_sweep_height: int = 128  # ERP rows the photos are compared at in that search
 
     def __post_init__(self) -> None:  # validated on construction (and by config_tree.revalidate)
         self.validate()
@@ -43,3 +47,12 @@ class PhotoBlendConfig:
                 raise ConfigError(KEY + name, f"expected a finite number > 0, got {value!r}")
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             raise ConfigError(KEY + "window", f"expected an integer >= 1, got {self.window!r}")
+        if isinstance(self.floor_sweep, bool) or not isinstance(self.floor_sweep, (int, float)) or not (
+                0.0 <= self.floor_sweep < 1.0):
+            raise ConfigError(KEY + "floor_sweep", f"expected a number in [0, 1), got {self.floor_sweep!r}")
+        if isinstance(self.floor_nadir_deg, bool) or not isinstance(self.floor_nadir_deg, (int, float)) or not (
+                0.0 <= self.floor_nadir_deg <= 50.0):
+            raise ConfigError(KEY + "floor_nadir_deg", f"expected a number in [0, 50], got {self.floor_nadir_deg!r}")
+        if isinstance(self.floor_sweep_height, bool) or not isinstance(self.floor_sweep_height, int) or (
+                self.floor_sweep_height < 16):
+            raise ConfigError(KEY + "floor_sweep_height", f"expected an integer >= 16, got {self.floor_sweep_height!r}")

@@ -27,6 +27,7 @@ from panoimager_ros.splat.erp_render import render_panorama
 
 if TYPE_CHECKING:
     from panoimager_ros.splat.model import GaussianModel
+    from panoimager_ros.splat.room_floor import FloorSweep
 
 
 @dataclass
@@ -201,7 +202,28 @@ def model_blender(model: GaussianModel, photos: Sequence[tuple[np.ndarray, np.nd
     params = params if params is not None else PhotoBlendConfig()
     poses = [pose for _, pose in photos]
     room = room_of_model(model, poses, seen_tolerance=params.room_seen_tolerance) if params.room else None
+    if room is not None and params.floor_sweep > 0 and len(photos) >= 2:
+        floor_from_photos(room, photos, params)
     return PhotoBlendRenderer(gaussian_draw(model), photos, params, room, ignore)
+
+
+def floor_from_photos(room: LayoutRoom, photos: Sequence[tuple[np.ndarray, np.ndarray]],
+                      params: PhotoBlendConfig) -> FloorSweep | None:
+    """The room's floor moved to where the photos (image, world_from_cam) agree on it (:mod:`.room_floor`),
+    in place; the sweep, or None when the room has no floor to start from.
+    """
+    from panoimager_ros.prior.layout_planes import PlaneSide
+    from panoimager_ros.splat.room_floor import swept_floor
+
+    floor = next((p for p in room.planes.planes if p.side is PlaneSide.FLOOR and p.distance), None)
+    if floor is None or floor.distance is None:
+        return None
+    sweep = swept_floor([img for img, _ in photos], [pose for _, pose in photos], room.planes.up,
+                        room.planes.centre, floor.distance, params.floor_sweep, params.floor_nadir_deg,
+                        params.floor_sweep_height)
+    if sweep.distance is not None:
+        floor.distance = sweep.distance
+    return sweep
 
 
 class PhotoBlendRenderer:

@@ -111,15 +111,18 @@ def test_zind_living_registers_every_photo_within_a_degree() -> None:
 
 
 def test_zind_without_its_middle_photo_places_no_photo_wrongly() -> None:
-    """The novel-view benchmark's fit for pano_5: SIFT links the kitchen's pano_6 to no other photo, and the
-    learned fallback's only model for it (pano_4-6, 5x chance at 2.7-3.1 deg of parallax) is 4.5 deg of yaw off with
-    its translation reversed. It must not be used (learned.min_parallax_deg): whatever is registered is within
-    1 deg of the annotation, and the 3 living-room photos are."""
+    """The novel-view benchmark's fit for pano_5: SIFT links the kitchen's pano_6 to no other photo; the learned
+    fallback's pano_4-6 pair is its only link, at 2.2-2.6 deg of parallax, and one RANSAC run in two lands 3-5 deg
+    of yaw off with a few inliers fewer (learned.runs keeps the most inliers). All 4 are registered, every
+    relative rotation within 1 deg of the annotation."""
     from panoimager_ros.eval.metrics import rotation_error_deg
+    from panoimager_ros.prior import learned as lf
 
     panos, res = _run_fast(_zind(leave_out="pano_5"))
     reg = _registered(res, len(panos))
     assert {0, 1, 2} <= set(reg), res.diagnostics.extra.get("registration")
+    if lf.unavailable(lf.XFEAT) is None:
+        assert reg == [0, 1, 2, 3], res.diagnostics.warnings
     err = rotation_error_deg([res.pano_world_from_cam[k] for k in reg], [panos[k].world_from_cam_gt for k in reg])
     assert float(err.max()) <= 1.0, np.round(err, 2)
 
