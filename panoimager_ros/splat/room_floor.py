@@ -11,10 +11,11 @@ the map's: each capture's directions between ``MIN_BELOW_DEG`` below its horizon
 out) meet the candidate plane, and every other capture that sees the point in the same band lends
 its colour there (bilinear, at ``floor_sweep_height`` rows). A candidate's cost is the mean over
 the ordered capture pairs of their mean squared colour difference, each pair weighted alike; the
-cheapest candidate wins when it lies inside the range, after a parabola through it and its
-neighbours. Otherwise (no texture, no parallax: the cost is flat or falls towards an end), the
-map's floor stays. Unlike the pose pass's ZNCC sweep (``prior/layout_planes.py``), single pixels
-are compared, so a fine carpet texture seen from metres apart still votes. ROS-free; numpy, cv2.
+cheapest candidate wins when it lies inside the range and costs ``MIN_CONTRAST`` less than the
+median candidate, after a parabola through it and its neighbours. Otherwise (no texture, no
+parallax: the cost is flat or falls towards an end), the map's floor stays. Unlike the pose pass's
+ZNCC sweep (``prior/layout_planes.py``), single pixels are compared, so a fine carpet texture seen
+from metres apart still votes. ROS-free; numpy, cv2.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from panoimager_ros.geometry.erp import dir_to_pixel, erp_directions, sample_erp
 MIN_BELOW_DEG = 30.0  # floor directions start this far below a capture's horizon (walls sit above)
 CANDIDATES = 25  # floor distances tried over the range
 MIN_PAIR_PIXELS = 200  # a capture pair votes with at least this many shared floor pixels
+MIN_CONTRAST = 0.05  # the cheapest candidate must cost at least this fraction less than the median one
 
 
 @dataclass
@@ -102,6 +104,9 @@ def swept_floor(images: Sequence[np.ndarray], poses: Sequence[np.ndarray], up: n
     k = int(np.argmin(costs))
     if not np.isfinite(costs[k]):
         return FloorSweep(None, cands, costs, "no two photos share floor pixels")
+    median = float(np.median(costs[np.isfinite(costs)]))
+    if not costs[k] < (1.0 - MIN_CONTRAST) * median - 1e-9:  # 1e-9: colours equal to rounding everywhere
+        return FloorSweep(None, cands, costs, "the photos agree alike on every candidate (no texture, no parallax)")
     if k in (0, len(cands) - 1):
         return FloorSweep(None, cands, costs, "the photos agree best at an end of the range")
     c0, c1, c2 = costs[k - 1], costs[k], costs[k + 1]
