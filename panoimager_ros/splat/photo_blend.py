@@ -196,7 +196,8 @@ def room_of_model(model: GaussianModel, world_from_cams: Sequence[np.ndarray], m
 def model_blender(model: GaussianModel, photos: Sequence[tuple[np.ndarray, np.ndarray]],
                   params: PhotoBlendConfig | None = None, ignore: np.ndarray | None = None) -> PhotoBlendRenderer:
     """The :class:`PhotoBlendRenderer` of a fitted ``model`` and its captures (image, world_from_cam), as
-    ``panoimager render`` draws them: the model's own render, and its room (:func:`room_of_model`) when
+    ``panoimager render`` draws them: the model's own render, and its room (:func:`room_of_model`, its floor then
+    moved to where the photos agree, :func:`floor_from_photos`, when ``params.floor_sweep`` > 0) when
     ``params.room``; ``ignore``: the captures' directions the fit ignored (``prior.mask``).
     """
     params = params if params is not None else PhotoBlendConfig()
