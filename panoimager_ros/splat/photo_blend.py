@@ -204,14 +204,15 @@ def model_blender(model: GaussianModel, photos: Sequence[tuple[np.ndarray, np.nd
     poses = [pose for _, pose in photos]
     room = room_of_model(model, poses, seen_tolerance=params.room_seen_tolerance) if params.room else None
     if room is not None and params.floor_sweep > 0 and len(photos) >= 2:
-        floor_from_photos(room, photos, params)
+        floor_from_photos(room, photos, params, ignore)
     return PhotoBlendRenderer(gaussian_draw(model), photos, params, room, ignore)
 
 
 def floor_from_photos(room: LayoutRoom, photos: Sequence[tuple[np.ndarray, np.ndarray]],
-                      params: PhotoBlendConfig) -> FloorSweep | None:
+                      params: PhotoBlendConfig, ignore: np.ndarray | None = None) -> FloorSweep | None:
     """The room's floor moved to where the photos (image, world_from_cam) agree on it (:mod:`.room_floor`),
-    in place; the sweep, or None when the room has no floor to start from.
+    in place; the sweep, or None when the room has no floor to start from. ``ignore``: the captures'
+    directions the fit ignored (``prior.mask``), left out of the sweep too.
     """
     from panoimager_ros.prior.layout_planes import PlaneSide
     from panoimager_ros.splat.room_floor import swept_floor
@@ -221,7 +222,7 @@ def floor_from_photos(room: LayoutRoom, photos: Sequence[tuple[np.ndarray, np.nd
         return None
     sweep = swept_floor([img for img, _ in photos], [pose for _, pose in photos], room.planes.up,
                         room.planes.centre, floor.distance, params.floor_sweep, params.floor_nadir_deg,
-                        params.floor_sweep_height)
+                        params.floor_sweep_height, ignore)
     if sweep.distance is not None:
         floor.distance = sweep.distance
     return sweep

@@ -2,20 +2,21 @@
 
 :func:`~panoimager_ros.splat.photo_blend.room_of_model` places the room's floor at a quantile of
 the map's opaque points seen steeply below the captures. Where the map's floor is biased, so is
-every floor pixel the blend draws from it: on ZInD's carpet the fitted floor lies 5-20 % too deep
-below some captures, because the plane sweep's confident floor pixels are a deep-biased few.
+every floor pixel the blend draws from it: on ZInD's carpet the room's floor came out up to 15 % too
+deep, because the plane sweep's confident floor pixels are a deep-biased few.
 
 :func:`swept_floor` searches the floor's distance over ``1 ± output.photo_blend.floor_sweep`` times
-the map's: each capture's directions between ``MIN_BELOW_DEG`` below its horizon and
+the map's. Each capture's directions between ``MIN_BELOW_DEG`` below its horizon and
 ``floor_nadir_deg`` from its nadir (a tripod or a robot body moves with the camera, so it is left
-out) meet the candidate plane, and every other capture that sees the point in the same band lends
-its colour there (bilinear, at ``floor_sweep_height`` rows). A candidate's cost is the mean over
-the ordered capture pairs of their mean squared colour difference, each pair weighted alike; the
-cheapest candidate wins when it lies inside the range and costs ``MIN_CONTRAST`` less than the
-median candidate, after a parabola through it and its neighbours. Otherwise (no texture, no
-parallax: the cost is flat or falls towards an end), the map's floor stays. Unlike the pose pass's
-ZNCC sweep (``prior/layout_planes.py``), single pixels are compared, so a fine carpet texture seen
-from metres apart still votes. ROS-free; numpy, cv2.
+out, as are the directions ``prior.mask`` ignores) meet the candidate plane, and every other
+capture that sees the point in the same band lends its colour there (bilinear, at
+``floor_sweep_height`` rows). A candidate's cost is the mean over the ordered capture pairs of
+their mean squared colour difference, each pair weighted alike. The cheapest candidate wins when
+it lies inside the range and costs ``MIN_CONTRAST`` less than the median candidate, after a
+parabola through it and its neighbours. Otherwise (no texture, no parallax: the cost is flat or
+falls towards an end), the map's floor stays. Unlike the pose pass's ZNCC sweep
+(``prior/layout_planes.py``), single pixels are compared, so a fine carpet texture seen from
+metres apart still votes. ROS-free; numpy, cv2.
 """
 
 from __future__ import annotations
@@ -56,18 +57,20 @@ def _band(elevation_deg: np.ndarray, nadir_deg: float) -> np.ndarray:
 
 
 def floor_cost(images: Sequence[np.ndarray], poses: Sequence[np.ndarray], up: np.ndarray, offset: float,
-               nadir_deg: float) -> float:
+               nadir_deg: float, ignore: np.ndarray | None = None) -> float:
     """Mean over ordered capture pairs of the mean squared colour difference on the floor ``up . X = offset``.
 
     ``images``: (h, 2h, 3) float ERP photos of equal size; ``poses``: their world_from_cam (4, 4);
+    ``ignore``: (h, 2h) bool, True = the directions of every capture that lend nothing (``prior.mask``);
     inf when no pair shares ``MIN_PAIR_PIXELS`` floor pixels.
     """
     h = images[0].shape[0]
     dirs = erp_directions(h, 2 * h).astype(np.float64).reshape(-1, 3)
+    keep = np.ones((h, 2 * h), bool) if ignore is None else ~np.asarray(ignore, bool)
     costs = []
     for j, pj in enumerate(poses):
         dw = dirs @ pj[:3, :3].T  # world directions of capture j's pixels
-        sel = _band(np.degrees(np.arcsin(np.clip(dw @ up, -1.0, 1.0))), nadir_deg)
+        sel = _band(np.degrees(np.arcsin(np.clip(dw @ up, -1.0, 1.0))), nadir_deg) & keep.reshape(-1)
         centre = pj[:3, 3]
         t = (offset - float(centre @ up)) / np.minimum(dw[sel] @ up, -1e-9)
         points = centre + t[:, None] * dw[sel]
@@ -77,19 +80,23 @@ def floor_cost(images: Sequence[np.ndarray], poses: Sequence[np.ndarray], up: np
                 continue
             local = (points - pi[:3, 3]) @ pi[:3, :3]  # R^T (X - C)
             v = local / np.maximum(np.linalg.norm(local, axis=1, keepdims=True), 1e-12)
-            ok = _band(np.degrees(np.arcsin(np.clip((v @ pi[:3, :3].T) @ up, -1.0, 1.0))), nadir_deg)
+            u, vv = dir_to_pixel(v, 2 * h, h)
+            seen = keep[np.clip(np.floor(vv + 0.5).astype(np.int64), 0, h - 1),
+                        np.mod(np.floor(u + 0.5).astype(np.int64), 2 * h)]
+            ok = _band(np.degrees(np.arcsin(np.clip((v @ pi[:3, :3].T) @ up, -1.0, 1.0))), nadir_deg) & seen
             if int(ok.sum()) < MIN_PAIR_PIXELS:
                 continue
-            u, vv = dir_to_pixel(v[ok], 2 * h, h)
-            colour = sample_erp(np.asarray(images[i], np.float64), u, vv)
+            colour = sample_erp(np.asarray(images[i], np.float64), u[ok], vv[ok])
             costs.append(float(np.mean(np.sum((colour - own[ok]) ** 2, axis=-1))))
     return float(np.mean(costs)) if costs else float("inf")
 
 
 def swept_floor(images: Sequence[np.ndarray], poses: Sequence[np.ndarray], up: np.ndarray, centre: np.ndarray,
-                distance: float, sweep: float, nadir_deg: float, height: int) -> FloorSweep:
+                distance: float, sweep: float, nadir_deg: float, height: int,
+                ignore: np.ndarray | None = None) -> FloorSweep:
     """The floor distance (below ``centre`` along ``-up``) the photos agree on best, searched over
-    ``distance x [1 - sweep, 1 + sweep]``; see the module doc. ``images``: uint8 or float [0, 1] ERP photos.
+    ``distance x [1 - sweep, 1 + sweep]``; see the module doc. ``images``: uint8 or float [0, 1] ERP photos;
+    ``ignore``: an (h, 2h) bool ERP of any size, True = directions no capture lends (``prior.mask``).
     """
     if len(images) != len(poses) or len(images) < 2:
         raise InputError("floor sweep", f"two or more photos with one pose each, got {len(images)} and {len(poses)}")
@@ -100,7 +107,9 @@ def swept_floor(images: Sequence[np.ndarray], poses: Sequence[np.ndarray], up: n
     up = np.asarray(up, np.float64)
     base = float(up @ np.asarray(centre, np.float64))
     cands = distance * np.linspace(1.0 - sweep, 1.0 + sweep, CANDIDATES)
-    costs = np.array([floor_cost(small, ps, up, base - d, nadir_deg) for d in cands])
+    ign = None if ignore is None else cv2.resize(np.asarray(ignore, np.uint8), (2 * height, height),
+                                                 interpolation=cv2.INTER_NEAREST) > 0
+    costs = np.array([floor_cost(small, ps, up, base - d, nadir_deg, ign) for d in cands])
     k = int(np.argmin(costs))
     if not np.isfinite(costs[k]):
         return FloorSweep(None, cands, costs, "no two photos share floor pixels")

@@ -95,3 +95,18 @@ def test_the_blend_room_takes_the_swept_floor_and_bad_inputs_are_named() -> None
         PhotoBlendConfig(floor_nadir_deg=80.0)
     with pytest.raises(ConfigError, match="output.photo_blend.floor_sweep_height"):
         PhotoBlendConfig(floor_sweep_height=8)
+
+
+def test_a_masked_robot_body_off_the_nadir_is_left_out() -> None:
+    """A body over half the azimuths, 35-68 deg below the horizon, dark in every photo (it moves with the camera):
+    unmasked it spoils the sweep; given as ``ignore`` (``prior.mask``), the true floor comes back."""
+    lat = 90.0 - (np.arange(H) + 0.5) * 180.0 / H
+    body = np.zeros((H, 2 * H), bool)
+    body[(lat < -35.0) & (lat > -68.0), :H] = True
+    photos = [(np.where(body[..., None], 0.05, img).astype(np.float32), pose) for img, pose in _photos()]
+    centre = np.mean(CENTRES, axis=0)
+    imgs, poses = [p[0] for p in photos], [p[1] for p in photos]
+    spoilt = swept_floor(imgs, poses, UP, centre, 1.2 * FLOOR_M, 0.3, 20.0, H).distance
+    assert spoilt is None or abs(spoilt / FLOOR_M - 1.0) > 0.02
+    masked = swept_floor(imgs, poses, UP, centre, 1.2 * FLOOR_M, 0.3, 20.0, H, ignore=np.repeat(np.repeat(body, 2, axis=0), 2, axis=1))
+    assert masked.distance == pytest.approx(FLOOR_M, rel=0.02)  # an ignore mask of another size is resized
