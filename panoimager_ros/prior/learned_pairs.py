@@ -42,7 +42,7 @@ from panoimager_ros.geometry.se3 import rotation_error_deg
 from panoimager_ros.prior import learned as lf
 from panoimager_ros.prior import relpose as rp
 from panoimager_ros.prior.classical_config import ClassicalConfig, LearnedConfig, Matcher
-from panoimager_ros.prior.pairs import PairRecord
+from panoimager_ros.prior.pairs import SEED_STRIDE, PairRecord, not_reproduced
 from panoimager_ros.prior.registration import register
 
 
@@ -97,9 +97,6 @@ def judge(pose: rp.PairPose, ba: np.ndarray, bb: np.ndarray, chance: int, lc: Le
     return None
 
 
-SEED_STRIDE = 7919  # RANSAC seed offset between the runs of one learned pair
-
-
 def best_of_runs(ba: np.ndarray, bb: np.ndarray, p: rp.RansacParams, runs: int, tolerance_deg: float
                  ) -> tuple[rp.PairPose, int]:
     """The model with most inliers of ``runs`` RANSAC runs (seeds ``SEED_STRIDE`` apart; the first of ties) and how
@@ -129,9 +126,8 @@ def learned_pair(la: lf.LearnedFeatures, lb: lf.LearnedFeatures, i: int, j: int,
     rec.residual_deg, rec.parallax_deg, rec.chance_inliers = float(pose.residual_deg), float(pose.parallax_deg), chance
     rec.log10_nfa = float(max(chance, 1) / max(k, 1))  # > 0: weaker than any significant SIFT pair
     rec.rejected = judge(pose, ba, bb, chance, lc)
-    if rec.rejected is None and lc.runs >= 2 and rec.candidate_runs_agree < 2:
-        rec.rejected = (f"not reproduced: only 1 of {lc.runs} RANSAC runs found this model (the others disagree "
-                        f"by > loop_tolerance_deg {cfg.loop_tolerance_deg:g})")
+    if rec.rejected is None:
+        rec.rejected = not_reproduced(rec.candidate_runs_agree, lc.runs, cfg.loop_tolerance_deg)
     if rec.rejected is not None:
         return None, rec
     return rp.PairEdge(i, j, pose, m + np.array(offsets), rec.log10_nfa), rec

@@ -22,7 +22,7 @@ from panoimager_ros.prior.features import PanoFeatures, match_features
 from panoimager_ros.prior.guided import guided_matches
 
 _MODELS = 3  # models tried per pair (rotation, upright, general): each is a test of the a-contrario count
-_SEED_STRIDE = 7919  # RANSAC seed offset between the candidate runs of one pair
+SEED_STRIDE = 7919  # RANSAC seed offset between the candidate runs of one pair
 
 
 @dataclass
@@ -110,7 +110,7 @@ def _candidates(fa: PanoFeatures, fb: PanoFeatures, m: np.ndarray, p: rp.RansacP
     cap = max(p.iterations // runs, 1)
     out: list[_Candidate] = []
     for r in range(runs):
-        c = _first_model(fa, fb, m, replace(p, seed=p.seed + _SEED_STRIDE * r, iterations=cap), cfg, num_pairs)
+        c = _first_model(fa, fb, m, replace(p, seed=p.seed + SEED_STRIDE * r, iterations=cap), cfg, num_pairs)
         k = next((n for n, o in enumerate(out) if _same_model(c.pose, o.pose, p.threshold_deg)), None)
         if k is None:  # by position, never list.index: a candidate's arrays have no meaningful ==
             out.append(c)
@@ -138,6 +138,16 @@ def _spread_deg(best: _Candidate, guided: list[_Candidate], ratio: float) -> flo
                 if c is not best and int(c.pose.inliers.sum()) >= support), default=0.0)
 
 
+def not_reproduced(agree: int, runs: int, tolerance_deg: float) -> str | None:
+    """Why a pair model that no other of ``runs`` RANSAC runs found (``agree`` runs within ``tolerance_deg`` of
+    it, itself included) is not used, or None.
+    """
+    if runs >= 2 and agree < 2:
+        return (f"not reproduced: only 1 of {runs} RANSAC runs found this model (the others disagree "
+                f"by > loop_tolerance_deg {tolerance_deg:g}): chance agreement?")
+    return None
+
+
 def _select(fa: PanoFeatures, fb: PanoFeatures, cands: list[_Candidate], p: rp.RansacParams, cfg: ClassicalConfig,
             rec: PairRecord) -> tuple[_Candidate, str | None]:
     """The kept candidate after guided matching and, when the pair is not to be used, why (see estimate_one).
@@ -155,9 +165,9 @@ def _select(fa: PanoFeatures, fb: PanoFeatures, cands: list[_Candidate], p: rp.R
     rec.candidate_runs_agree = sum(c.runs for c in cands
                                    if rotation_error_deg(c.first_R, best.first_R) <= cfg.loop_tolerance_deg)
     runs, tol = sum(c.runs for c in cands), cfg.loop_tolerance_deg
-    if runs >= 2 and rec.candidate_runs_agree < 2:
-        return best, (f"not reproduced: only 1 of {runs} RANSAC runs found this model (the others disagree "
-                      f"by > loop_tolerance_deg {tol:g}): chance agreement?")
+    why = not_reproduced(rec.candidate_runs_agree, runs, tol)
+    if why is not None:
+        return best, why
     if rec.candidate_spread_deg > tol:
         return best, (f"ambiguous: {len(guided)} candidate models with comparable support disagree by "
                       f"{rec.candidate_spread_deg:.1f} deg (> loop_tolerance_deg {tol:g})")

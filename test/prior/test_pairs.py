@@ -116,7 +116,7 @@ def test_candidate_runs_share_the_hypothesis_budget_and_are_distinct(monkeypatch
     cfg = ClassicalConfig(pair_candidates=4, ransac_iterations=8000, seed=3)
     p = cfg.ransac(a.pixel_angle_rad)
     cands = pairs._candidates(a, b, m, p, cfg, 1)
-    assert sorted({s for s, _ in seen}) == [3 + pairs._SEED_STRIDE * k for k in range(4)]
+    assert sorted({s for s, _ in seen}) == [3 + pairs.SEED_STRIDE * k for k in range(4)]
     assert all(cap == 2000 for _, cap in seen)  # 4 runs x 2000 = the pair's 8000
     assert [c.first_inliers for c in cands] == sorted((c.first_inliers for c in cands), reverse=True)
     assert all(not np.array_equal(x.pose.inliers, y.pose.inliers) for k, x in enumerate(cands) for y in cands[k + 1:])
@@ -297,7 +297,7 @@ def test_candidates_merge_runs_of_one_model_and_sort_by_support(monkeypatch: pyt
     cfg = ClassicalConfig(pair_candidates=5, ransac_iterations=1000, seed=11)
     p = cfg.ransac(np.radians(0.2))
     out = pairs._candidates(None, None, np.zeros((400, 2), np.int64), p, cfg, 1)
-    assert calls == [(11 + pairs._SEED_STRIDE * r, 200) for r in range(5)]
+    assert calls == [(11 + pairs.SEED_STRIDE * r, 200) for r in range(5)]
     assert [(o.first_inliers, o.runs) for o in out] == [(50, 2), (40, 1), (35, 2)]
     assert out[0].pose is b.pose and out[1].pose is c.pose and out[2].pose is a_better.pose
     assert not np.array_equal(out[2].first_R, a_first.first_R)  # the better fit's own first model
