@@ -19,12 +19,16 @@ class PhotoBlendConfig:
     """How the photos are weighted and which geometry places them (splat/photo_blend.py)."""
 
     enabled: bool = True  # refine writes inputs/ (the panoramas as processed), which `panoimager render` blends
+    exposure: bool = True  # the captures' colours are first brought to agree, one gain per capture and channel
+    #   (splat/blend_exposure.py), at the levels of the captures nearest to the view
     room: bool = True  # also place the photos on a planar room fitted to the map's points, where they agree better
     depth_tolerance: float = 0.3  # relative depth agreement for a photo to see a point
     angle_sigma_deg: float = 20.0  # Gaussian width (deg) of the angle between the target's and a photo's rays
     distance_floor_m: float = 0.1  # map units added to a capture's distance from the target before it is inverted
     render_weight: float = 1e-9  # weight of the Gaussian render: it shows only where no photo sees
     window: int = 15  # pixels over which the geometries' colour spreads are averaged before one is picked
+    pick_softness: float = 0.0  # 0: each pixel takes the geometry whose photos agree best; > 0: geometries that agree
+    #   nearly as well mix in, by exp(-(spread - least) / (this x least)) (splat/photo_blend.candidate_shares)
     room_seen_tolerance: float = 0.05  # the room is fitted to the opaque Gaussians some capture sees: no further
     #   along its ray than (1 + this) x its rendered depth (hidden ones pull the walls out)
     floor_sweep: float = 0.3  # the room's floor is searched over (1 +- this) x the map's for where the photos agree
@@ -37,7 +41,7 @@ class PhotoBlendConfig:
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field (full dotted key)."""
-        for name in ("enabled", "room"):
+        for name in ("enabled", "exposure", "room"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(KEY + name, f"expected true|false, got {getattr(self, name)!r}")
         for name in ("depth_tolerance", "angle_sigma_deg", "distance_floor_m", "render_weight", "room_seen_tolerance"):
@@ -45,6 +49,9 @@ class PhotoBlendConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
                                                                                      and value > 0):
                 raise ConfigError(KEY + name, f"expected a finite number > 0, got {value!r}")
+        if isinstance(self.pick_softness, bool) or not isinstance(self.pick_softness, (int, float)) or not (
+                math.isfinite(self.pick_softness) and self.pick_softness >= 0):
+            raise ConfigError(KEY + "pick_softness", f"expected a finite number >= 0, got {self.pick_softness!r}")
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             raise ConfigError(KEY + "window", f"expected an integer >= 1, got {self.window!r}")
         if isinstance(self.floor_sweep, bool) or not isinstance(self.floor_sweep, (int, float)) or not (

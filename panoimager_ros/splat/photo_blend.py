@@ -6,6 +6,8 @@ Each captured photo that sees X (its own rendered depth along the ray to X agree
 ray is to the target's (a Gaussian in the angle between them, ``angle_sigma_deg``) and by the
 distance of the capture from the target (``1 / (distance + distance_floor_m)``). Where no photo
 sees X, or the map has no depth, the Gaussian render fills in with weight ``render_weight``.
+With ``exposure``, the photos' colours are first scaled to agree, one gain per photo and colour
+channel (:mod:`.blend_exposure`).
 
 Poses are ``world_from_cam`` (4, 4) of the panoramas' optical frames; depths are ray depths,
 0 where unknown.
@@ -46,6 +48,7 @@ class BlendResult:
     image: np.ndarray  # (h, 2h, 3) float [0, 1]
     photo_weight: np.ndarray  # (h, 2h) sum of the photos' weights over the sum of all weights, in [0, 1]
     depth: np.ndarray | None = None  # (h, 2h) the map's own ray depth at the pose, where the renderer drew it
+    gains: np.ndarray | None = None  # (n, 3) the per-channel gain of each source (output.photo_blend.exposure)
 
 
 def _check(name: str, arr: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -107,19 +110,57 @@ class _Sum:
         return np.where(self.weight > 0, np.maximum(var, 0.0), np.inf)
 
 
-def _sum(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto],
-         params: PhotoBlendConfig) -> _Sum:
+def _samples(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto],
+             params: PhotoBlendConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(weights (n, h, w), colours (n, h, w, 3) float32) the n ``sources`` lend the view's pixels at ray ``depth``."""
     centre = np.asarray(world_from_cam, np.float64)[:3, 3]
     points = target_points(depth, world_from_cam)
-    has_depth = depth > 0
+    weights = np.zeros((len(sources), *depth.shape))
+    colours = np.zeros((len(sources), *depth.shape, 3), np.float32)
+    for i, src in enumerate(sources):
+        weight, colours[i] = source_weight(points, centre, src, params)
+        weights[i] = np.where(depth > 0, weight, 0.0)
+    return weights, colours
+
+
+def _sum(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto],
+         params: PhotoBlendConfig, gains: np.ndarray | None = None) -> _Sum:
+    """The sources' weighted sums at ray ``depth``, each source's colour times its ``gains`` (n, 3) row."""
+    centre = np.asarray(world_from_cam, np.float64)[:3, 3]
+    points = target_points(depth, world_from_cam)
     out = _Sum(np.zeros(depth.shape), np.zeros((*depth.shape, 3)), np.zeros(depth.shape))
-    for src in sources:
+    for i, src in enumerate(sources):
         weight, colour = source_weight(points, centre, src, params)
-        weight = np.where(has_depth, weight, 0.0)
-        out.weight += weight
-        out.colour += weight[..., None] * colour
-        out.square += weight * np.sum(colour * colour, -1)
+        _add(out, np.where(depth > 0, weight, 0.0), colour if gains is None else colour * gains[i])
     return out
+
+
+def _add(out: _Sum, weight: np.ndarray, colour: np.ndarray) -> None:
+    out.weight += weight
+    out.colour += weight[..., None] * colour
+    out.square += weight * np.sum(colour * colour, -1)
+
+
+def _gained_sums(candidates: Sequence[tuple[np.ndarray, Sequence[SourcePhoto]]], world_from_cam: np.ndarray,
+                 params: PhotoBlendConfig) -> tuple[list[_Sum], np.ndarray | None]:
+    """Each candidate's sums, the captures' colours first brought to agree (:func:`.blend_exposure.source_gains`,
+    found on the first candidate) when ``params.exposure``; and those gains (n, 3), or None.
+    """
+    from panoimager_ros.splat.blend_exposure import source_gains
+
+    first = candidates[0][1]
+    if not params.exposure or len(first) < 2:
+        return [_sum(d, world_from_cam, srcs, params) for d, srcs in candidates], None
+    if any(len(srcs) != len(first) for _, srcs in candidates):
+        raise InputError("candidates", "expected the same captures, in the same order, in every candidate")
+    weights, colours = _samples(candidates[0][0], world_from_cam, first, params)
+    centre = np.asarray(world_from_cam, np.float64)[:3, 3]
+    gains = source_gains(weights, colours, np.array([np.linalg.norm(s.world_from_cam[:3, 3] - centre)
+                                                     for s in first]), params.distance_floor_m)
+    head = _Sum(np.zeros(weights.shape[1:]), np.zeros((*weights.shape[1:], 3)), np.zeros(weights.shape[1:]))
+    for i in range(len(first)):
+        _add(head, weights[i], colours[i] * gains[i])
+    return [head, *(_sum(d, world_from_cam, srcs, params, gains) for d, srcs in candidates[1:])], gains
 
 
 def blend_photos(render_rgb: np.ndarray, render_depth: np.ndarray, world_from_cam: np.ndarray,
@@ -132,7 +173,8 @@ def blend_candidates(render_rgb: np.ndarray, candidates: Sequence[tuple[np.ndarr
                      world_from_cam: np.ndarray, params: PhotoBlendConfig | None = None) -> BlendResult:
     """Like :func:`blend_photos` over several candidate geometries, each (target ray depth (h, 2h), the sources
     with their depth in that geometry): each pixel takes the candidate whose photos agree best (the least
-    weighted colour variance, box-averaged over ``params.window`` pixels); the first candidate wins ties.
+    weighted colour variance, box-averaged over ``params.window`` pixels), or a mix of those that agree nearly
+    as well (:func:`candidate_shares`, ``params.pick_softness``).
     """
     params = params if params is not None else PhotoBlendConfig()
     rgb = np.asarray(render_rgb, np.float64)
@@ -142,19 +184,37 @@ def blend_candidates(render_rgb: np.ndarray, candidates: Sequence[tuple[np.ndarr
     _check("world_from_cam", world_from_cam, (4, 4))
     if not candidates:
         raise InputError("candidates", "expected at least one candidate geometry")
-    sums = [_sum(_check("render_depth", d, (h, 2 * h)), world_from_cam, srcs, params) for d, srcs in candidates]
-    best = sums[0]
+    sums, gains = _gained_sums([(_check("render_depth", d, (h, 2 * h)), srcs) for d, srcs in candidates],
+                               world_from_cam, params)
+    shares = np.ones((1, h, 2 * h))
     if len(sums) > 1:
         import cv2
 
         spreads = np.stack([cv2.blur(np.minimum(s.spread(), 1e6), (params.window, params.window)) for s in sums])
-        pick = np.argmin(spreads, axis=0)[None]  # (1, h, w); the first minimum: ties go to the first candidate
-        best = _Sum(np.take_along_axis(np.stack([s.weight for s in sums]), pick, 0)[0],
-                    np.take_along_axis(np.stack([s.colour for s in sums]), pick[..., None], 0)[0],
-                    np.take_along_axis(np.stack([s.square for s in sums]), pick, 0)[0])
-    total = best.weight + params.render_weight
-    image = (best.colour + rgb * params.render_weight) / total[..., None]
-    return BlendResult(np.clip(image, 0.0, 1.0), 1.0 - params.render_weight / total)
+        shares = candidate_shares(spreads, params.pick_softness)
+    image, photo_weight = np.zeros_like(rgb), np.zeros((h, 2 * h))
+    for share, best in zip(shares, sums):
+        total = best.weight + params.render_weight
+        image += share[..., None] * (best.colour + rgb * params.render_weight) / total[..., None]
+        photo_weight += share * (1.0 - params.render_weight / total)
+    return BlendResult(np.clip(image, 0.0, 1.0), photo_weight, gains=gains)
+
+
+SPREAD_FLOOR = 1e-4  # colour variance of a photo's noise: spreads are judged relative to the least plus this
+
+
+def candidate_shares(spreads: np.ndarray, softness: float) -> np.ndarray:
+    """(k, h, w) each candidate geometry's share of a pixel, from the k candidates' box-averaged colour
+    spreads (k, h, w): all to the least (the first on ties) when ``softness`` is 0, else in proportion to
+    ``exp(-(spread - least) / (softness (least + SPREAD_FLOOR)))``, so that near-equal candidates mix instead of
+    switching from one pixel to the next.
+    """
+    least = spreads.min(axis=0, keepdims=True)  # (1, h, w)
+    if softness <= 0:
+        pick = np.argmin(spreads, axis=0)[None]  # (1, h, w); the first minimum
+        return np.asarray(np.arange(len(spreads))[:, None, None] == pick, np.float64)
+    share = np.exp(-(spreads - least) / (softness * (least + SPREAD_FLOOR)))
+    return np.asarray(share / share.sum(axis=0, keepdims=True))
 
 
 DrawFn = Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray]]  # (world_from_cam, h) -> (rgb, ray depth)

@@ -99,6 +99,10 @@ def test_bad_parameters_and_inputs_are_named() -> None:
         PhotoBlendConfig(angle_sigma_deg=0.0)
     with pytest.raises(ConfigError, match="output.photo_blend.window"):
         PhotoBlendConfig(window=0)
+    with pytest.raises(ConfigError, match="output.photo_blend.pick_softness"):
+        PhotoBlendConfig(pick_softness=-1.0)
+    with pytest.raises(ConfigError, match="output.photo_blend.exposure"):
+        PhotoBlendConfig(exposure=1)  # type: ignore[arg-type]
     with pytest.raises(InputError, match="photos"):
         PhotoBlendRenderer(lambda p, h: (np.zeros((h, 2 * h, 3)), np.zeros((h, 2 * h))), [])
     with pytest.raises(InputError, match="render_depth"):
@@ -106,6 +110,19 @@ def test_bad_parameters_and_inputs_are_named() -> None:
     with pytest.raises(InputError, match="blend ignore mask"):
         PhotoBlendRenderer(lambda p, h: (np.zeros((h, 2 * h, 3)), np.zeros((h, 2 * h))),
                            [(np.zeros((4, 8, 3)), np.eye(4))], ignore=np.zeros((4, 4), bool))
+
+
+def test_candidate_shares_pick_the_least_spread_or_mix_the_near_equal() -> None:
+    from panoimager_ros.splat.photo_blend import candidate_shares
+
+    spreads = np.array([[[0.01, 0.02, 0.0100, 0.05]], [[0.02, 0.01, 0.0101, 0.05]]])  # (2, 1, 4)
+    hard = candidate_shares(spreads, 0.0)
+    np.testing.assert_array_equal(hard[:, 0], [[1, 0, 1, 1], [0, 1, 0, 0]])  # ties go to the first
+    soft = candidate_shares(spreads, 2.0)
+    np.testing.assert_allclose(soft.sum(0), 1.0)
+    assert 0.5 < soft[0, 0, 2] < 0.55 and soft[0, 0, 3] == 0.5  # near-equal and equal spreads mix
+    assert soft[0, 0, 0] > 0.6 and soft[1, 0, 1] > 0.6  # the better one still leads where they differ twofold
+    assert candidate_shares(spreads, 0.1)[0, 0, 0] > 0.999  # a small softness is the hard pick
 
 
 def test_a_planar_room_rescues_a_map_whose_depth_is_wrong(capture) -> None:
