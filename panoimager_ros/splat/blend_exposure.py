@@ -17,7 +17,8 @@ from panoimager_ros.core.errors import InputError
 
 SHARED = 0.2  # a pixel takes part for a capture when the others hold at least this share of its weight
 DARK, BRIGHT = 0.03, 0.97  # colours outside (DARK, BRIGHT) in any channel are clipped or noise: left out
-MIN_PIXELS = 500  # a capture with fewer shared pixels keeps its gain
+SAMPLE_PIXELS = 2 ** 15  # the view's pixels are thinned by a stride in rows and columns to about this many
+MIN_PIXELS = 500  # a capture with fewer shared (thinned) pixels keeps its gain
 ROUNDS = 6  # at most this many median-ratio rounds
 SETTLED = 1e-3  # they stop once no gain moves by more than this (relative)
 NEAREST_POWER = 4.0  # the reference leans on the captures nearest to the view by 1 / (distance + floor) ** this
@@ -40,6 +41,8 @@ def source_gains(weights: np.ndarray, colours: np.ndarray, distances: np.ndarray
     if w.ndim != 3 or c.shape != (*w.shape, 3) or np.shape(distances) != (n,):
         raise InputError("blend gains", f"expected weights (n, h, w), colours (n, h, w, 3), distances (n,); got "
                          f"{w.shape}, {c.shape}, {np.shape(distances)}")
+    stride = max(1, int(np.sqrt(w[0].size / SAMPLE_PIXELS))) if n else 1
+    w, c = w[:, ::stride, ::stride], c[:, ::stride, ::stride]  # 12 numbers need no more
     gains = np.ones((n, 3))
     valid = np.where((c.min(-1) > DARK) & (c.max(-1) < BRIGHT), w, 0.0)  # (n, h, w): clipped colours weigh 0
     total = valid.sum(0)  # (h, w)
