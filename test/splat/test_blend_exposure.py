@@ -103,3 +103,15 @@ def test_the_blend_takes_the_gains(capture) -> None:
     np.testing.assert_allclose(on.gains[0], 1.0, atol=0.01)  # the view keeps the capture's own levels
     np.testing.assert_allclose(on.gains[1:] * levels[1:], np.tile(levels[0], (3, 1)), rtol=0.05)
     assert psnr(truth[band], on.image[band], data_range=1.0) > psnr(truth[band], off.image[band], data_range=1.0) + 3
+
+
+def test_candidates_with_other_captures_are_named(capture) -> None:
+    from panoimager_ros.splat.photo_blend import blend_candidates
+
+    sources = _sources(capture, np.ones((4, 3)))
+    at = np.array(capture.panoramas[0].world_from_cam_gt, np.float64)
+    depth = sources[0].depth
+    with pytest.raises(InputError, match="same captures"):
+        blend_candidates(np.zeros((H, 2 * H, 3)), [(depth, sources), (depth, sources[:3])], at)
+    one = blend_candidates(np.zeros((H, 2 * H, 3)), [(depth, sources[:1])], at)
+    assert one.gains is None  # a single capture has nothing to agree with
