@@ -1,7 +1,7 @@
 """The captures' exposure and white balance, made to agree before a novel view blends them.
 
 Real photos of one room differ by a camera's auto exposure and white balance: ZInD's differ by up
-to 20 % per channel. Blended as they are, a view stitches those levels into patches wherever the
+to a quarter in a channel. Blended as they are, a view stitches those levels into patches wherever the
 photo that lends the most weight changes. :func:`source_gains` finds one gain per capture and
 colour channel from the pixels of the view that several captures see: each capture's colour is
 scaled towards the weighted mean of all of them (the median ratio, twice). The gains are then
