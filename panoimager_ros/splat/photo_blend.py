@@ -15,7 +15,7 @@ Poses are ``world_from_cam`` (4, 4) of the panoramas' optical frames; depths are
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -110,35 +110,26 @@ class _Sum:
         return np.where(self.weight > 0, np.maximum(var, 0.0), np.inf)
 
 
-def _samples(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto],
-             params: PhotoBlendConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(weights (n, h, w), colours (n, h, w, 3) float32) the n ``sources`` lend the view's pixels at ray ``depth``."""
+def _lent(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto],
+          params: PhotoBlendConfig) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """(weight (h, w), colour (h, w, 3)) each source lends the view's pixels at ray ``depth``, in turn."""
     centre = np.asarray(world_from_cam, np.float64)[:3, 3]
     points = target_points(depth, world_from_cam)
-    weights = np.zeros((len(sources), *depth.shape))
-    colours = np.zeros((len(sources), *depth.shape, 3), np.float32)
-    for i, src in enumerate(sources):
-        weight, colours[i] = source_weight(points, centre, src, params)
-        weights[i] = np.where(depth > 0, weight, 0.0)
-    return weights, colours
-
-
-def _sum(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[SourcePhoto],
-         params: PhotoBlendConfig, gains: np.ndarray | None = None) -> _Sum:
-    """The sources' weighted sums at ray ``depth``, each source's colour times its ``gains`` (n, 3) row."""
-    centre = np.asarray(world_from_cam, np.float64)[:3, 3]
-    points = target_points(depth, world_from_cam)
-    out = _Sum(np.zeros(depth.shape), np.zeros((*depth.shape, 3)), np.zeros(depth.shape))
-    for i, src in enumerate(sources):
+    for src in sources:
         weight, colour = source_weight(points, centre, src, params)
-        _add(out, np.where(depth > 0, weight, 0.0), colour if gains is None else colour * gains[i])
+        yield np.where(depth > 0, weight, 0.0), colour
+
+
+def _sum(lent: Iterable[tuple[np.ndarray, np.ndarray]], shape: tuple[int, ...],
+         gains: np.ndarray | None = None) -> _Sum:
+    """The weighted sums over ``shape`` (h, w) of what the sources lend, each colour times its ``gains`` (n, 3) row."""
+    out = _Sum(np.zeros(shape), np.zeros((*shape, 3)), np.zeros(shape))
+    for i, (weight, colour) in enumerate(lent):
+        colour = colour if gains is None else colour * gains[i]
+        out.weight += weight
+        out.colour += weight[..., None] * colour
+        out.square += weight * np.sum(colour * colour, -1)
     return out
-
-
-def _add(out: _Sum, weight: np.ndarray, colour: np.ndarray) -> None:
-    out.weight += weight
-    out.colour += weight[..., None] * colour
-    out.square += weight * np.sum(colour * colour, -1)
 
 
 def _gained_sums(candidates: Sequence[tuple[np.ndarray, Sequence[SourcePhoto]]], world_from_cam: np.ndarray,
@@ -148,19 +139,20 @@ def _gained_sums(candidates: Sequence[tuple[np.ndarray, Sequence[SourcePhoto]]],
     """
     from panoimager_ros.splat.blend_exposure import source_gains
 
-    first = candidates[0][1]
+    (depth, first), shape = candidates[0], candidates[0][0].shape
     if not params.exposure or len(first) < 2:
-        return [_sum(d, world_from_cam, srcs, params) for d, srcs in candidates], None
+        return [_sum(_lent(d, world_from_cam, srcs, params), shape) for d, srcs in candidates], None
     if any(len(srcs) != len(first) for _, srcs in candidates):
         raise InputError("candidates", "expected the same captures, in the same order, in every candidate")
-    weights, colours = _samples(candidates[0][0], world_from_cam, first, params)
+    weights = np.zeros((len(first), *shape))  # (n, h, w): the first candidate's warps, kept for the gains
+    colours = np.zeros((len(first), *shape, 3), np.float32)  # (n, h, w, 3)
+    for i, (weight, colour) in enumerate(_lent(depth, world_from_cam, first, params)):
+        weights[i], colours[i] = weight, colour
     centre = np.asarray(world_from_cam, np.float64)[:3, 3]
     gains = source_gains(weights, colours, np.array([np.linalg.norm(s.world_from_cam[:3, 3] - centre)
                                                      for s in first]), params.distance_floor_m)
-    head = _Sum(np.zeros(weights.shape[1:]), np.zeros((*weights.shape[1:], 3)), np.zeros(weights.shape[1:]))
-    for i in range(len(first)):
-        _add(head, weights[i], colours[i] * gains[i])
-    return [head, *(_sum(d, world_from_cam, srcs, params, gains) for d, srcs in candidates[1:])], gains
+    return [_sum(zip(weights, colours), shape, gains),
+            *(_sum(_lent(d, world_from_cam, srcs, params), shape, gains) for d, srcs in candidates[1:])], gains
 
 
 def blend_photos(render_rgb: np.ndarray, render_depth: np.ndarray, world_from_cam: np.ndarray,
