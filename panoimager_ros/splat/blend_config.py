@@ -29,6 +29,8 @@ class PhotoBlendConfig:
     window: int = 15  # pixels over which the geometries' colour spreads are averaged before one is picked
     pick_softness: float = 0.0  # 0: each pixel takes the geometry whose photos agree best; > 0: geometries that agree
     #   nearly as well mix in, by exp(-(spread - least) / (this x least)) (splat/photo_blend.candidate_shares)
+    lone_photo_spread: float = 2.0  # where one photo alone sees a pixel at a geometry, its spread there is this x
+    #   its squared colour distance from the map's own render (a photo always agrees with itself); 0: no penalty
     room_seen_tolerance: float = 0.05  # the room is fitted to the opaque Gaussians some capture sees: no further
     #   along its ray than (1 + this) x its rendered depth (hidden ones pull the walls out)
     floor_sweep: float = 0.3  # the room's floor is searched over (1 +- this) x the map's for where the photos agree
@@ -49,9 +51,11 @@ class PhotoBlendConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
                                                                                      and value > 0):
                 raise ConfigError(KEY + name, f"expected a finite number > 0, got {value!r}")
-        if isinstance(self.pick_softness, bool) or not isinstance(self.pick_softness, (int, float)) or not (
-                math.isfinite(self.pick_softness) and self.pick_softness >= 0):
-            raise ConfigError(KEY + "pick_softness", f"expected a finite number >= 0, got {self.pick_softness!r}")
+        for name in ("pick_softness", "lone_photo_spread"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
+                                                                                     and value >= 0):
+                raise ConfigError(KEY + name, f"expected a finite number >= 0, got {value!r}")
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             raise ConfigError(KEY + "window", f"expected an integer >= 1, got {self.window!r}")
         if isinstance(self.floor_sweep, bool) or not isinstance(self.floor_sweep, (int, float)) or not (

@@ -101,12 +101,17 @@ class _Sum:
     weight: np.ndarray  # (h, w) sum of weights
     colour: np.ndarray  # (h, w, 3) sum of weight x colour
     square: np.ndarray  # (h, w) sum of weight x |colour|^2
+    count: np.ndarray  # (h, w) how many photos lend a pixel a weight
 
-    def spread(self) -> np.ndarray:
-        """(h, w) weighted variance of the photos' colours (inf where fewer than a photo's weight)."""
+    def spread(self, render: np.ndarray, lone: float) -> np.ndarray:
+        """(h, w) weighted variance of the photos' colours; where one photo alone lends a weight, ``lone`` times the
+        squared distance of its colour from the map's ``render`` (h, w, 3) instead (one photo agrees with itself);
+        inf where none does.
+        """
         w = np.maximum(self.weight, 1e-12)
         mean = self.colour / w[..., None]
-        var = self.square / w - np.sum(mean * mean, -1)
+        alone = lone * np.sum((mean - render) ** 2, -1)
+        var = np.where(self.count > 1, self.square / w - np.sum(mean * mean, -1), alone)
         return np.where(self.weight > 0, np.maximum(var, 0.0), np.inf)
 
 
@@ -123,9 +128,10 @@ def _lent(depth: np.ndarray, world_from_cam: np.ndarray, sources: Sequence[Sourc
 def _sum(lent: Iterable[tuple[np.ndarray, np.ndarray]], shape: tuple[int, ...],
          gains: np.ndarray | None = None) -> _Sum:
     """The weighted sums over ``shape`` (h, w) of what the sources lend, each colour times its ``gains`` (n, 3) row."""
-    out = _Sum(np.zeros(shape), np.zeros((*shape, 3)), np.zeros(shape))
+    out = _Sum(np.zeros(shape), np.zeros((*shape, 3)), np.zeros(shape), np.zeros(shape, np.int64))
     for i, (weight, colour) in enumerate(lent):
         colour = colour if gains is None else colour * gains[i]
+        out.count += weight > 0
         out.weight += weight
         out.colour += weight[..., None] * colour
         out.square += weight * np.sum(colour * colour, -1)
@@ -165,8 +171,9 @@ def blend_candidates(render_rgb: np.ndarray, candidates: Sequence[tuple[np.ndarr
                      world_from_cam: np.ndarray, params: PhotoBlendConfig | None = None) -> BlendResult:
     """Like :func:`blend_photos` over several candidate geometries, each (target ray depth (h, 2h), the sources
     with their depth in that geometry): each pixel takes the candidate whose photos agree best (the least
-    weighted colour variance, box-averaged over ``params.window`` pixels), or a mix of those that agree nearly
-    as well (:func:`candidate_shares`, ``params.pick_softness``).
+    weighted colour variance, box-averaged over ``params.window`` pixels; a photo alone is judged by its
+    agreement with ``render_rgb``, :meth:`_Sum.spread`), or a mix of those that agree nearly as well
+    (:func:`candidate_shares`, ``params.pick_softness``).
     """
     params = params if params is not None else PhotoBlendConfig()
     rgb = np.asarray(render_rgb, np.float64)
@@ -182,7 +189,8 @@ def blend_candidates(render_rgb: np.ndarray, candidates: Sequence[tuple[np.ndarr
     if len(sums) > 1:
         import cv2
 
-        spreads = np.stack([cv2.blur(np.minimum(s.spread(), 1e6), (params.window, params.window)) for s in sums])
+        spreads = np.stack([cv2.blur(np.minimum(s.spread(rgb, params.lone_photo_spread), 1e6),
+                                     (params.window, params.window)) for s in sums])
         shares = candidate_shares(spreads, params.pick_softness)
     image, photo_weight = np.zeros_like(rgb), np.zeros((h, 2 * h))
     for share, best in zip(shares, sums):

@@ -101,6 +101,8 @@ def test_bad_parameters_and_inputs_are_named() -> None:
         PhotoBlendConfig(window=0)
     with pytest.raises(ConfigError, match="output.photo_blend.pick_softness"):
         PhotoBlendConfig(pick_softness=-1.0)
+    with pytest.raises(ConfigError, match="output.photo_blend.lone_photo_spread"):
+        PhotoBlendConfig(lone_photo_spread=-1.0)
     with pytest.raises(ConfigError, match="output.photo_blend.exposure"):
         PhotoBlendConfig(exposure=1)  # type: ignore[arg-type]
     with pytest.raises(InputError, match="photos"):
@@ -123,6 +125,29 @@ def test_candidate_shares_pick_the_least_spread_or_mix_the_near_equal() -> None:
     assert 0.5 < soft[0, 0, 2] < 0.55 and soft[0, 0, 3] == 0.5  # near-equal and equal spreads mix
     assert soft[0, 0, 0] > 0.6 and soft[1, 0, 1] > 0.6  # the better one still leads where they differ twofold
     assert candidate_shares(spreads, 0.1)[0, 0, 0] > 0.999  # a small softness is the hard pick
+
+
+def test_a_photo_alone_at_a_geometry_is_judged_by_the_maps_render(capture) -> None:
+    from panoimager_ros.splat.photo_blend import blend_candidates
+
+    pose = _novel_pose(capture)
+    gt, depth = _truth(capture, pose)
+    src = _sources(capture)
+    lone_src = [SourcePhoto(np.zeros_like(src[0].image) + [1.0, 0.0, 0.0], src[0].depth, src[0].world_from_cam),
+            *(SourcePhoto(s.image, np.zeros_like(s.depth), s.world_from_cam) for s in src[1:])]  # they see nothing
+    band = slice(H // 6, H - H // 6)
+
+    def blend(lone: float, render: np.ndarray) -> np.ndarray:
+        params = PhotoBlendConfig(exposure=False, lone_photo_spread=lone)
+        return blend_candidates(render, [(depth, lone_src), (depth, src)], pose, params).image[band]
+
+    judged, naive = blend(2.0, np.full_like(gt, 0.5)), blend(0.0, np.full_like(gt, 0.5))
+    red = np.all(np.abs(naive - [1.0, 0.0, 0.0]) < 1e-6, axis=-1)
+    assert red.mean() > 0.3  # one red photo agrees with itself: it wins wherever it sees, when not judged
+    assert np.all(np.abs(judged - [1.0, 0.0, 0.0]) < 1e-6, axis=-1).mean() < 0.02
+    assert psnr(gt[band], judged, data_range=1.0) > psnr(gt[band], naive, data_range=1.0) + 5.0
+    red_map = np.zeros_like(gt) + [1.0, 0.0, 0.0]  # where the map's own render agrees with the lone photo, it wins
+    assert np.all(np.abs(blend(2.0, red_map) - [1.0, 0.0, 0.0]) < 1e-6, axis=-1).mean() > 0.3
 
 
 def test_a_planar_room_rescues_a_map_whose_depth_is_wrong(capture) -> None:
