@@ -127,6 +127,19 @@ def test_candidate_shares_pick_the_least_spread_or_mix_the_near_equal() -> None:
     assert candidate_shares(spreads, 0.1)[0, 0, 0] > 0.999  # a small softness is the hard pick
 
 
+def test_spread_is_the_photos_variance_or_a_lone_photos_distance_from_the_render() -> None:
+    from panoimager_ros.splat.photo_blend import _sum
+
+    red, blue = np.zeros((1, 3, 3)) + [1.0, 0.0, 0.0], np.zeros((1, 3, 3)) + [0.0, 0.0, 1.0]
+    sums = _sum([(np.array([[1.0, 1.0, 0.0]]), red), (np.array([[3.0, 0.0, 0.0]]), blue)], (1, 3))
+    np.testing.assert_array_equal(sums.count, [[2, 1, 0]])
+    render = np.zeros((1, 3, 3)) + [0.5, 0.0, 0.0]
+    spread = sums.spread(render, 2.0)[0]
+    assert spread[0] == pytest.approx(2 * 0.25 * 0.75)  # weights 1 and 3 on colours 2 apart: 2 x 1/4 x 3/4
+    assert spread[1] == pytest.approx(2.0 * 0.25) and spread[2] == np.inf  # red alone, 0.5 from the render; none
+    assert sums.spread(render, 0.0)[0, 1] == 0.0
+
+
 def test_a_photo_alone_at_a_geometry_is_judged_by_the_maps_render(capture) -> None:
     from panoimager_ros.splat.photo_blend import blend_candidates
 
@@ -134,7 +147,7 @@ def test_a_photo_alone_at_a_geometry_is_judged_by_the_maps_render(capture) -> No
     gt, depth = _truth(capture, pose)
     src = _sources(capture)
     lone_src = [SourcePhoto(np.zeros_like(src[0].image) + [1.0, 0.0, 0.0], src[0].depth, src[0].world_from_cam),
-            *(SourcePhoto(s.image, np.zeros_like(s.depth), s.world_from_cam) for s in src[1:])]  # they see nothing
+                *(SourcePhoto(s.image, np.zeros_like(s.depth), s.world_from_cam) for s in src[1:])]  # they see nothing
     band = slice(H // 6, H - H // 6)
 
     def blend(lone: float, render: np.ndarray) -> np.ndarray:
