@@ -46,16 +46,13 @@ class PhotoBlendConfig:
         for name in ("enabled", "exposure", "room"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(KEY + name, f"expected true|false, got {getattr(self, name)!r}")
-        for name in ("depth_tolerance", "angle_sigma_deg", "distance_floor_m", "render_weight", "room_seen_tolerance"):
+        for name, zero in (("depth_tolerance", False), ("angle_sigma_deg", False), ("distance_floor_m", False),
+                           ("render_weight", False), ("room_seen_tolerance", False), ("pick_softness", True),
+                           ("lone_photo_spread", True)):  # zero: whether 0 itself is allowed
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
-                                                                                     and value > 0):
-                raise ConfigError(KEY + name, f"expected a finite number > 0, got {value!r}")
-        for name in ("pick_softness", "lone_photo_spread"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
-                                                                                     and value >= 0):
-                raise ConfigError(KEY + name, f"expected a finite number >= 0, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    math.isfinite(value) and (value >= 0 if zero else value > 0)):
+                raise ConfigError(KEY + name, f"expected a finite number {'>=' if zero else '>'} 0, got {value!r}")
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             raise ConfigError(KEY + "window", f"expected an integer >= 1, got {self.window!r}")
         if isinstance(self.floor_sweep, bool) or not isinstance(self.floor_sweep, (int, float)) or not (

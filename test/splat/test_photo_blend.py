@@ -154,13 +154,15 @@ def test_a_photo_alone_at_a_geometry_is_judged_by_the_maps_render(capture) -> No
         params = PhotoBlendConfig(exposure=False, lone_photo_spread=lone)
         return blend_candidates(render, [(depth, lone_src), (depth, src)], pose, params).image[band]
 
+    def red(image: np.ndarray) -> float:  # the share of the pixels that took the red photo
+        return float(np.all(np.abs(image - [1.0, 0.0, 0.0]) < 1e-6, axis=-1).mean())
+
     judged, naive = blend(2.0, np.full_like(gt, 0.5)), blend(0.0, np.full_like(gt, 0.5))
-    red = np.all(np.abs(naive - [1.0, 0.0, 0.0]) < 1e-6, axis=-1)
-    assert red.mean() > 0.3  # one red photo agrees with itself: it wins wherever it sees, when not judged
-    assert np.all(np.abs(judged - [1.0, 0.0, 0.0]) < 1e-6, axis=-1).mean() < 0.02
+    assert red(naive) > 0.3  # one red photo agrees with itself: it wins wherever it sees, when not judged
+    assert red(judged) < 0.02
     assert psnr(gt[band], judged, data_range=1.0) > psnr(gt[band], naive, data_range=1.0) + 5.0
     red_map = np.zeros_like(gt) + [1.0, 0.0, 0.0]  # where the map's own render agrees with the lone photo, it wins
-    assert np.all(np.abs(blend(2.0, red_map) - [1.0, 0.0, 0.0]) < 1e-6, axis=-1).mean() > 0.3
+    assert red(blend(2.0, red_map)) > 0.3
 
 
 def test_a_planar_room_rescues_a_map_whose_depth_is_wrong(capture) -> None:
